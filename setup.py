@@ -1,0 +1,26 @@
+from setuptools import find_packages, setup
+
+setup(
+    name="deco_ros",
+    version="0.1.0",
+    description="DECO depth-guided co-visibility visual localization for low-altitude UAVs (ROS 2 Jazzy)",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    packages=find_packages(include=["deco_core", "deco_core.*", "deco_ros", "deco_ros.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/deco_ros"]),
+        ("share/deco_ros", ["package.xml"]),
+        ("share/deco_ros/config", ["config/deco.yaml"]),
+    ],
+    install_requires=[
+        "numpy",
+        "opencv-python-headless",
+        "onnxruntime",
+        "rasterio",
+        "pyproj",
+        "rosbags",
+        "PyYAML",
+        "tqdm",
+    ],
+    entry_points={"console_scripts": ["deco = deco_core.cli:main"]},
+)
