@@ -1,0 +1,430 @@
+"""Reference map: a georeferenced orthophoto + DSM (GeoTIFF or anything rasterio
+reads), the local ENU frame the rest of the pipeline works in, pixel <-> world
+transforms, DSM sampling, WGS84 conversion and resampling of map regions.
+
+Local frame (this module owns it):
+  * projected CRS (e.g. UTM): x = E - E0, y = N - N0, z = h, where (E0, N0) is the
+    orthophoto's centre rounded to whole metres and h the DSM's own vertical datum.
+    Grid convergence is ignored: over a tile it is well below the map's accuracy.
+  * geographic CRS (lon/lat degrees): a transverse Mercator projection (scale 1)
+    centred on the orthophoto's centre, so x/y are metres East/North of that centre.
+  * rasters without a CRS, or labelled geographic with coordinates outside
+    [-180, 180] x [-90, 90] (local metres mislabelled as EPSG:4326), are refused with
+    an error naming the file; ``crs_override`` says what they really are.
+Heights are taken as ellipsoidal metres for WGS84 output unless ``geoid_height_m``
+(geoid undulation N, h = H + N) is given.
+
+Pixels follow OpenCV (centre of the top-left pixel = (0, 0)); rasterio's affine maps
+pixel *corners*, hence the half-pixel shifts below.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import rasterio
+from affine import Affine
+from pyproj import CRS, Transformer
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+from rasterio.windows import Window
+
+log = logging.getLogger(__name__)
+
+
+class MapError(ValueError):
+    """A reference raster that cannot be used, with the file and the reason."""
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """Local metric frame: working CRS (projected) plus an origin in it."""
+
+    crs: CRS
+    origin_e: float
+    origin_n: float
+
+    def describe(self) -> str:
+        return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f})"
+
+
+class _Raster:
+    """One raster file: georeferencing, and reads of whole or windowed data."""
+
+    def __init__(self, path: Path, role: str, crs_override: str | None, memory_budget_bytes: int):
+        self.path = Path(path)
+        self.role = role
+        if not self.path.exists():
+            raise MapError(f"{role} {self.path} does not exist")
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error", NotGeoreferencedWarning)
+                ds = rasterio.open(self.path)
+        except NotGeoreferencedWarning:
+            raise MapError(f"{role} {self.path} has no georeferencing (no geotransform / CRS)") from None
+        except RasterioIOError as exc:
+            raise MapError(f"{role} {self.path} cannot be read as a raster: {exc}") from None
+        self._ds = ds
+        if crs_override:
+            self.crs = CRS.from_user_input(crs_override)
+        elif ds.crs is None:
+            raise MapError(f"{role} {self.path} has no CRS; pass crs_override (e.g. 'EPSG:32632') if you know it")
+        else:
+            self.crs = CRS.from_user_input(ds.crs)
+        self.transform: Affine = ds.transform
+        if self.transform.is_identity:
+            raise MapError(f"{role} {self.path} has an identity geotransform: it is not georeferenced")
+        if abs(self.transform.b) > 1e-12 or abs(self.transform.d) > 1e-12:
+            raise MapError(f"{role} {self.path} has a rotated geotransform {tuple(self.transform)[:6]}, not supported")
+        self.width, self.height, self.count = ds.width, ds.height, ds.count
+        self.dtype = np.dtype(ds.dtypes[0])
+        self.nodata = ds.nodata
+        bounds = ds.bounds
+        if self.crs.is_geographic and not (
+            -180.5 <= bounds.left <= 360.5 and -180.5 <= bounds.right <= 360.5
+            and -90.5 <= bounds.bottom <= 90.5 and -90.5 <= bounds.top <= 90.5
+        ):
+            raise MapError(
+                f"{role} {self.path} is labelled geographic ({self.crs.to_string()}) but its bounds "
+                f"{tuple(round(b, 3) for b in bounds)} are not degrees; it is probably in metres: "
+                "pass crs_override with its real CRS"
+            )
+        size = self.width * self.height * self.count * self.dtype.itemsize
+        self.in_memory = size <= memory_budget_bytes
+        self._data: np.ndarray | None = None
+        if self.in_memory:
+            self._data = self._read(None)
+            ds.close()
+        else:
+            log.info("%s %s (%d MB) exceeds the memory budget: reading windows", role, self.path, size >> 20)
+
+    def _read(self, window: Window | None, out_shape: tuple[int, int] | None = None) -> np.ndarray:
+        try:
+            if out_shape is None:
+                data = self._ds.read(window=window)
+            else:
+                data = self._ds.read(window=window, out_shape=(self.count,) + out_shape,
+                                     resampling=rasterio.enums.Resampling.average)
+        except RasterioIOError as exc:
+            raise MapError(f"{self.role} {self.path} is corrupt: reading failed with {exc}") from None
+        return data
+
+    def read_window(self, col0: int, row0: int, cols: int, rows: int, decimation: int = 1) -> np.ndarray:
+        """Bands x rows x cols of [row0:row0+rows, col0:col0+cols] clipped to the
+        raster, optionally averaged down by ``decimation``."""
+        c0, r0 = max(0, col0), max(0, row0)
+        c1, r1 = min(self.width, col0 + cols), min(self.height, row0 + rows)
+        if c1 <= c0 or r1 <= r0:
+            return np.zeros((self.count, 0, 0), dtype=self.dtype)
+        if self._data is not None:
+            data = self._data[:, r0:r1, c0:c1]
+            if decimation > 1:
+                out = (max(1, (r1 - r0) // decimation), max(1, (c1 - c0) // decimation))
+                data = np.stack([cv2.resize(b, out[::-1], interpolation=cv2.INTER_AREA) for b in data])
+            return data
+        out_shape = None
+        if decimation > 1:
+            out_shape = (max(1, (r1 - r0) // decimation), max(1, (c1 - c0) // decimation))
+        return self._read(Window(c0, r0, c1 - c0, r1 - r0), out_shape)
+
+    def overview(self, max_side: int = 512) -> np.ndarray:
+        step = max(1, int(np.ceil(max(self.width, self.height) / max_side)))
+        return self.read_window(0, 0, self.width, self.height, step)
+
+    def pixel_from_crs(self, e: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raster CRS coordinates to OpenCV pixel coordinates (col, row)."""
+        inv = ~self.transform
+        col = inv.a * e + inv.b * n + inv.c - 0.5
+        row = inv.d * e + inv.e * n + inv.f - 0.5
+        return col, row
+
+    def crs_from_pixel(self, col: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = self.transform
+        c = np.asarray(col, float) + 0.5
+        r = np.asarray(row, float) + 0.5
+        return t.a * c + t.b * r + t.c, t.d * c + t.e * r + t.f
+
+    @property
+    def gsd(self) -> float:
+        return float(np.sqrt(abs(self.transform.a * self.transform.e)))
+
+
+@dataclass(frozen=True)
+class MapRegion:
+    """A map region resampled onto a rotated metric grid.
+
+    ``local_from_pixel`` is the 2x3 affine (patch px -> local x, y) of the chain
+    patch px -> map px -> world.
+    """
+
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB."""
+    valid: np.ndarray
+    """(H, W) bool: inside the orthophoto."""
+    local_from_pixel: np.ndarray
+    gsd: float
+    yaw_deg: float
+
+    def local_xy(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        return uv @ self.local_from_pixel[:, :2].T + self.local_from_pixel[:, 2]
+
+    def pixel_of(self, xy: np.ndarray) -> np.ndarray:
+        A = self.local_from_pixel[:, :2]
+        return (np.asarray(xy, float).reshape(-1, 2) - self.local_from_pixel[:, 2]) @ np.linalg.inv(A).T
+
+
+def grid_affine(centre_xy, yaw_deg: float, gsd: float, width: int, height: int) -> np.ndarray:
+    """2x3 affine patch px -> local xy for a grid whose up direction is ``yaw_deg``
+    (clockwise from North) and whose centre is ``centre_xy``."""
+    psi = np.radians(yaw_deg)
+    right = np.array([np.cos(psi), -np.sin(psi)])
+    up = np.array([np.sin(psi), np.cos(psi)])
+    cu, cv_ = (width - 1) / 2.0, (height - 1) / 2.0
+    A = np.column_stack([right * gsd, -up * gsd])
+    b = np.asarray(centre_xy, float) - A @ [cu, cv_]
+    return np.column_stack([A, b])
+
+
+class ReferenceMap:
+    """Orthophoto + DSM in one local frame."""
+
+    def __init__(
+        self,
+        ortho_path: str | Path,
+        dsm_path: str | Path,
+        memory_budget_mb: float = 1024.0,
+        crs_override: str | None = None,
+        geoid_height_m: float = 0.0,
+    ):
+        budget = int(memory_budget_mb * 2**20)
+        self.ortho = _Raster(Path(ortho_path), "orthophoto", crs_override, budget)
+        self.dsm = _Raster(Path(dsm_path), "DSM", crs_override, budget)
+        if self.ortho.count not in (1, 3, 4):
+            raise MapError(f"orthophoto {self.ortho.path} has {self.ortho.count} bands; expected 1, 3 or 4")
+        self.geoid_height_m = float(geoid_height_m)
+        self.frame = self._make_frame()
+        self._to_ortho = self._transformer(self.ortho.crs)
+        self._to_dsm = self._transformer(self.dsm.crs)
+        self._to_wgs84 = Transformer.from_crs(self.frame.crs, CRS.from_epsg(4326), always_xy=True)
+        self._from_wgs84 = Transformer.from_crs(CRS.from_epsg(4326), self.frame.crs, always_xy=True)
+        self._stretch = self._ortho_stretch()
+        self._check_dsm()
+        self.bounds_local = self._bounds_local()
+
+    # -- frame -----------------------------------------------------------------
+
+    def _make_frame(self) -> LocalFrame:
+        centre_e, centre_n = self.ortho.crs_from_pixel((self.ortho.width - 1) / 2, (self.ortho.height - 1) / 2)
+        if self.ortho.crs.is_projected:
+            return LocalFrame(self.ortho.crs, float(np.round(centre_e)), float(np.round(centre_n)))
+        lon, lat = Transformer.from_crs(self.ortho.crs, CRS.from_epsg(4326), always_xy=True).transform(centre_e, centre_n)
+        tmerc = CRS.from_proj4(f"+proj=tmerc +lat_0={lat:.9f} +lon_0={lon:.9f} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
+        return LocalFrame(tmerc, 0.0, 0.0)
+
+    def _transformer(self, crs: CRS) -> Transformer | None:
+        if crs == self.frame.crs:
+            return None
+        return Transformer.from_crs(self.frame.crs, crs, always_xy=True)
+
+    def _local_to_raster_crs(self, raster: _Raster, x, y):
+        e = np.asarray(x, float) + self.frame.origin_e
+        n = np.asarray(y, float) + self.frame.origin_n
+        t = self._to_ortho if raster is self.ortho else self._to_dsm
+        if t is None:
+            return e, n
+        return t.transform(e, n)
+
+    def _bounds_local(self) -> tuple[float, float, float, float]:
+        cols = np.array([-0.5, self.ortho.width - 0.5])
+        rows = np.array([-0.5, self.ortho.height - 0.5])
+        cc, rr = np.meshgrid(cols, rows)
+        e, n = self.ortho.crs_from_pixel(cc.ravel(), rr.ravel())
+        if self._to_ortho is not None:
+            e, n = Transformer.from_crs(self.ortho.crs, self.frame.crs, always_xy=True).transform(e, n)
+        x = np.asarray(e) - self.frame.origin_e
+        y = np.asarray(n) - self.frame.origin_n
+        return float(x.min()), float(x.max()), float(y.min()), float(y.max())
+
+    @property
+    def gsd(self) -> float:
+        """Orthophoto ground sample distance in metres (approximate for geographic maps)."""
+        if self.ortho.crs.is_projected:
+            return self.ortho.gsd
+        x0, x1, y0, y1 = self.bounds_local
+        return float(np.sqrt((x1 - x0) * (y1 - y0) / (self.ortho.width * self.ortho.height)))
+
+    def contains(self, xy: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        x0, x1, y0, y1 = self.bounds_local
+        return (xy[:, 0] >= x0 + margin_m) & (xy[:, 0] <= x1 - margin_m) & (xy[:, 1] >= y0 + margin_m) & (
+            xy[:, 1] <= y1 - margin_m)
+
+    # -- conversions -----------------------------------------------------------
+
+    def local_to_wgs84(self, xyz: np.ndarray) -> np.ndarray:
+        """(N, 3) local -> (N, 3) latitude, longitude (degrees), ellipsoidal height (m)."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        lon, lat = self._to_wgs84.transform(xyz[:, 0] + self.frame.origin_e, xyz[:, 1] + self.frame.origin_n)
+        return np.column_stack([lat, lon, xyz[:, 2] + self.geoid_height_m])
+
+    def wgs84_to_local(self, lat_lon_h: np.ndarray) -> np.ndarray:
+        llh = np.asarray(lat_lon_h, float).reshape(-1, 3)
+        e, n = self._from_wgs84.transform(llh[:, 1], llh[:, 0])
+        return np.column_stack([np.asarray(e) - self.frame.origin_e, np.asarray(n) - self.frame.origin_n,
+                                llh[:, 2] - self.geoid_height_m])
+
+    def local_to_crs(self, xyz: np.ndarray) -> np.ndarray:
+        """Local -> working CRS coordinates (E, N, h)."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        return xyz + [self.frame.origin_e, self.frame.origin_n, 0.0]
+
+    def ortho_pixel_from_local(self, xy: np.ndarray) -> np.ndarray:
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        e, n = self._local_to_raster_crs(self.ortho, xy[:, 0], xy[:, 1])
+        return np.column_stack(self.ortho.pixel_from_crs(np.asarray(e), np.asarray(n)))
+
+    # -- DSM -------------------------------------------------------------------
+
+    def _check_dsm(self) -> None:
+        heights = self._as_heights(self.dsm.overview())
+        if not np.isfinite(heights).any():
+            raise MapError(f"DSM {self.dsm.path} holds no valid height (every value is nodata={self.dsm.nodata!r})")
+
+    def _as_heights(self, data: np.ndarray) -> np.ndarray:
+        h = data[0].astype(np.float32)
+        if self.dsm.nodata is not None and np.isfinite(self.dsm.nodata):
+            h[data[0] == self.dsm.nodata] = np.nan
+        h[~np.isfinite(h)] = np.nan
+        return h
+
+    def dsm_height(self, xy: np.ndarray) -> np.ndarray:
+        """Bilinear DSM height at local (N, 2) points; NaN where any of the four
+        neighbours is nodata or the point is outside the DSM (no lift on holes)."""
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        out = np.full(len(xy), np.nan)
+        if len(xy) == 0:
+            return out
+        e, n = self._local_to_raster_crs(self.dsm, xy[:, 0], xy[:, 1])
+        col, row = self.dsm.pixel_from_crs(np.asarray(e), np.asarray(n))
+        finite = np.isfinite(col) & np.isfinite(row)
+        if not finite.any():
+            return out
+        c0 = int(np.floor(col[finite].min()))
+        r0 = int(np.floor(row[finite].min()))
+        c1 = int(np.floor(col[finite].max())) + 2
+        r1 = int(np.floor(row[finite].max())) + 2
+        c0, r0 = max(c0, 0), max(r0, 0)
+        c1, r1 = min(c1, self.dsm.width), min(r1, self.dsm.height)
+        if c1 <= c0 or r1 <= r0:
+            return out
+        h = self._as_heights(self.dsm.read_window(c0, r0, c1 - c0, r1 - r0))
+        lc, lr = col - c0, row - r0
+        inside = finite & (lc >= 0) & (lr >= 0) & (lc <= h.shape[1] - 1) & (lr <= h.shape[0] - 1)
+        if not inside.any():
+            return out
+        x, y = lc[inside], lr[inside]
+        x0 = np.minimum(np.floor(x).astype(int), max(h.shape[1] - 2, 0))
+        y0 = np.minimum(np.floor(y).astype(int), max(h.shape[0] - 2, 0))
+        x1 = np.minimum(x0 + 1, h.shape[1] - 1)
+        y1 = np.minimum(y0 + 1, h.shape[0] - 1)
+        fx, fy = x - x0, y - y0
+        top = h[y0, x0] * (1 - fx) + h[y0, x1] * fx
+        bottom = h[y1, x0] * (1 - fx) + h[y1, x1] * fx
+        # NaN in any neighbour propagates: nodata is rejected, not smoothed over.
+        out[inside] = top * (1 - fy) + bottom * fy
+        return out
+
+    def dsm_region(self, local_from_pixel: np.ndarray, width: int, height: int) -> np.ndarray:
+        """DSM heights resampled (bilinear, NaN on nodata) onto a patch grid."""
+        u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+        xy = np.column_stack([u.ravel(), v.ravel()]) @ local_from_pixel[:, :2].T + local_from_pixel[:, 2]
+        return self.dsm_height(xy).reshape(height, width).astype(np.float32)
+
+    # -- orthophoto ------------------------------------------------------------
+
+    def _ortho_stretch(self) -> tuple[float, float] | None:
+        """uint8 maps are used as they are; other dtypes get a 0.5-99.5 % stretch."""
+        if self.ortho.dtype == np.uint8:
+            return None
+        sample = self.ortho.overview().astype(np.float64)
+        finite = sample[np.isfinite(sample)]
+        if finite.size == 0:
+            raise MapError(f"orthophoto {self.ortho.path} holds no finite pixel")
+        lo, hi = np.percentile(finite, [0.5, 99.5])
+        return float(lo), float(max(hi, lo + 1e-6))
+
+    def _to_rgb8(self, data: np.ndarray) -> np.ndarray:
+        if self._stretch is not None:
+            lo, hi = self._stretch
+            data = np.clip((data.astype(np.float32) - lo) * (255.0 / (hi - lo)), 0, 255)
+        data = data.astype(np.uint8)
+        if data.shape[0] == 1:
+            data = np.repeat(data, 3, axis=0)
+        return np.ascontiguousarray(np.moveaxis(data[:3], 0, -1))
+
+    def render_region(self, local_from_pixel: np.ndarray, width: int, height: int, yaw_deg: float = 0.0) -> MapRegion:
+        """Resample the orthophoto onto a grid (patch px -> local xy affine).
+
+        Only the map window under the grid is read; when the grid is coarser than
+        the map, the window is area-averaged first so the map does not alias.
+        """
+        A = np.asarray(local_from_pixel, float)
+        gsd = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+        corners = np.array([[0, 0], [width - 1, 0], [0, height - 1], [width - 1, height - 1], [(width - 1) / 2, (height - 1) / 2]])
+        map_px = self.ortho_pixel_from_local(corners @ A[:, :2].T + A[:, 2])
+        decimation = max(1, int(np.floor(gsd / self.gsd)))
+        c0 = int(np.floor(map_px[:, 0].min())) - 2 * decimation
+        r0 = int(np.floor(map_px[:, 1].min())) - 2 * decimation
+        c1 = int(np.ceil(map_px[:, 0].max())) + 2 * decimation
+        r1 = int(np.ceil(map_px[:, 1].max())) + 2 * decimation
+        window = self.ortho.read_window(c0, r0, c1 - c0, r1 - r0, decimation)
+        image = np.zeros((height, width, 3), np.uint8)
+        valid = np.zeros((height, width), bool)
+        if window.shape[1] == 0 or window.shape[2] == 0:
+            return MapRegion(image, valid, A, gsd, yaw_deg)
+        rgb = self._to_rgb8(window)
+        alpha = (window[3] > 0) if window.shape[0] == 4 else None
+        wc0, wr0 = max(c0, 0), max(r0, 0)
+        # Window pixel (i, j) of the decimated read covers map pixels around
+        # wc0 + (i + 0.5) * decimation - 0.5 (OpenCV centres).
+        scale_c = (min(c1, self.ortho.width) - wc0) / rgb.shape[1]
+        scale_r = (min(r1, self.ortho.height) - wr0) / rgb.shape[0]
+        u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+        if self._to_ortho is None:
+            mx = self.ortho_pixel_from_local(np.column_stack([u.ravel(), v.ravel()]) @ A[:, :2].T + A[:, 2])
+        else:
+            mx = self._coarse_grid_pixels(A, width, height)
+        map_x = ((mx[:, 0] - wc0 + 0.5) / scale_c - 0.5).reshape(height, width).astype(np.float32)
+        map_y = ((mx[:, 1] - wr0 + 0.5) / scale_r - 0.5).reshape(height, width).astype(np.float32)
+        image = cv2.remap(rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = np.ones(rgb.shape[:2], np.uint8) if alpha is None else alpha.astype(np.uint8)
+        valid = cv2.remap(inside, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0
+        image[~valid] = 0
+        return MapRegion(image, valid, A, gsd, yaw_deg)
+
+    def _coarse_grid_pixels(self, A: np.ndarray, width: int, height: int, step: int = 32) -> np.ndarray:
+        """Map pixels of every grid pixel through a non-affine CRS chain, evaluated on
+        a coarse grid and bilinearly interpolated (the chain is smooth over a patch)."""
+        gu = np.linspace(0, width - 1, max(2, width // step + 1))
+        gv = np.linspace(0, height - 1, max(2, height // step + 1))
+        uu, vv = np.meshgrid(gu, gv)
+        coarse = self.ortho_pixel_from_local(np.column_stack([uu.ravel(), vv.ravel()]) @ A[:, :2].T + A[:, 2])
+        Wu = _linear_weights(gu, width)
+        Wv = _linear_weights(gv, height)
+        return np.column_stack([(Wv @ coarse[:, k].reshape(len(gv), len(gu)) @ Wu.T).ravel() for k in range(2)])
+
+
+def _linear_weights(knots: np.ndarray, n: int) -> np.ndarray:
+    """(n, len(knots)) matrix of 1-D linear interpolation from knots to 0..n-1."""
+    x = np.arange(n, dtype=float)
+    i = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(knots) - 2)
+    f = (x - knots[i]) / (knots[i + 1] - knots[i])
+    W = np.zeros((n, len(knots)))
+    W[np.arange(n), i] = 1 - f
+    W[np.arange(n), i + 1] = f
+    return W
