@@ -1,0 +1,127 @@
+"""Where to look in the map: the camera's ground footprint from the prior pose and
+the reference patch around it (the paper's protocol: footprint x 1.5, rotated so the
+camera's yaw points up), enlarged by the prior's uncertainty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from deco_core.camera import Intrinsics
+from deco_core.refmap import grid_affine
+
+
+@dataclass(frozen=True)
+class PatchParams:
+    footprint_scale: float = 1.5
+    """Patch extent = footprint extent x this (paper: 1.5)."""
+    max_range_m: float = 600.0
+    """Rays are clipped at this horizontal distance (near-horizontal views, sky)."""
+    uncertainty_sigmas: float = 2.0
+    """The patch grows by this many prior sigmas on every side."""
+    max_patch_px: int = 1024
+    """Longest patch side; the patch GSD coarsens to respect it."""
+
+    def __post_init__(self) -> None:
+        if not self.footprint_scale >= 1.0:
+            raise ValueError(f"footprint_scale must be >= 1, got {self.footprint_scale!r}")
+        if not self.max_range_m > 0:
+            raise ValueError(f"max_range_m must be > 0, got {self.max_range_m!r}")
+        if not self.uncertainty_sigmas >= 0:
+            raise ValueError(f"uncertainty_sigmas must be >= 0, got {self.uncertainty_sigmas!r}")
+        if not self.max_patch_px >= 64:
+            raise ValueError(f"max_patch_px must be >= 64, got {self.max_patch_px!r}")
+
+
+@dataclass(frozen=True)
+class PatchPlan:
+    centre_xy: np.ndarray
+    yaw_deg: float
+    gsd: float
+    width_px: int
+    height_px: int
+    footprint_xy: np.ndarray
+    """(N, 2) local ground points of the image border rays (clipped)."""
+
+    @property
+    def local_from_pixel(self) -> np.ndarray:
+        return grid_affine(self.centre_xy, self.yaw_deg, self.gsd, self.width_px, self.height_px)
+
+
+def ground_footprint(
+    centre_xyz: np.ndarray, R_wc: np.ndarray, intrinsics: Intrinsics, ground_z: float, max_range_m: float,
+    samples_per_edge: int = 5,
+) -> np.ndarray:
+    """Ground points (N, 2) hit by rays along the image border, intersected with the
+    plane z = ground_z; rays that miss it or hit beyond ``max_range_m`` (horizontal)
+    are clipped at that range along their heading."""
+    w, h = intrinsics.width - 1, intrinsics.height - 1
+    t = np.linspace(0.0, 1.0, samples_per_edge, endpoint=False)
+    border = np.concatenate([
+        np.column_stack([t * w, np.zeros_like(t)]),
+        np.column_stack([np.full_like(t, w), t * h]),
+        np.column_stack([w - t * w, np.full_like(t, h)]),
+        np.column_stack([np.zeros_like(t), h - t * h]),
+    ])
+    rays = intrinsics.rays(border) @ np.asarray(R_wc, float).T
+    c = np.asarray(centre_xyz, float).reshape(3)
+    horiz = np.linalg.norm(rays[:, :2], axis=1)
+    depth_below = c[2] - ground_z
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hit = np.where(rays[:, 2] < -1e-9, -depth_below / rays[:, 2], np.inf)
+    reach = t_hit * horiz
+    clip = ~(reach <= max_range_m)
+    points = c[:2] + t_hit[:, None] * rays[:, :2]
+    # A ray pointing straight down never reaches max range, so horiz > 0 where clipped.
+    heading = rays[clip, :2] / np.maximum(horiz[clip, None], 1e-12)
+    points[clip] = c[:2] + max_range_m * heading
+    return points
+
+
+def plan_patch(
+    prior_xyz: np.ndarray,
+    prior_sigma_xy_m: float,
+    R_wc: np.ndarray,
+    yaw_deg: float,
+    intrinsics: Intrinsics,
+    ground_z: float,
+    map_gsd: float,
+    params: PatchParams = PatchParams(),
+) -> PatchPlan:
+    """Rotated patch (yaw up) covering the footprint x scale plus the uncertainty."""
+    if not np.isfinite(ground_z):
+        raise ValueError(f"ground height under the prior must be finite, got {ground_z!r}")
+    if prior_xyz[2] - ground_z <= 1.0:
+        raise ValueError(
+            f"the prior camera height {prior_xyz[2]:.1f} m is not above the ground ({ground_z:.1f} m)"
+        )
+    fp = ground_footprint(prior_xyz, R_wc, intrinsics, ground_z, params.max_range_m)
+    psi = np.radians(yaw_deg)
+    right = np.array([np.cos(psi), -np.sin(psi)])
+    up = np.array([np.sin(psi), np.cos(psi)])
+    a = fp @ right
+    b = fp @ up
+    centre = right * (a.min() + a.max()) / 2 + up * (b.min() + b.max()) / 2
+    margin = 2.0 * params.uncertainty_sigmas * max(prior_sigma_xy_m, 0.0)
+    width_m = (a.max() - a.min()) * params.footprint_scale + margin
+    height_m = (b.max() - b.min()) * params.footprint_scale + margin
+    # Match the UAV image's mean ground resolution, never finer than the map and
+    # never more than max_patch_px on a side.
+    area = _polygon_area(fp)
+    image_gsd = np.sqrt(area / (intrinsics.width * intrinsics.height)) if area > 0 else map_gsd
+    gsd = max(map_gsd, image_gsd, max(width_m, height_m) / params.max_patch_px)
+    return PatchPlan(
+        centre_xy=centre,
+        yaw_deg=float(yaw_deg),
+        gsd=float(gsd),
+        width_px=max(16, int(np.ceil(width_m / gsd))),
+        height_px=max(16, int(np.ceil(height_m / gsd))),
+        footprint_xy=fp,
+    )
+
+
+def _polygon_area(points: np.ndarray) -> float:
+    x, y = points[:, 0], points[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1))))
