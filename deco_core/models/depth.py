@@ -1,0 +1,244 @@
+"""Depth sources: per-pixel depth (or declared inverse depth) plus a validity mask.
+
+Every source answers `estimate(image, intrinsics, prior_pose)` so that the
+localizer can swap a monocular network (`OnnxDepthSource`), depth rendered from the
+reference DSM at the prior pose (`dsm_render`, elsewhere), or ground truth
+(`OracleDepthSource`, benchmarks only) without changing its code.
+
+Relative depth is enough for DECO: normals and the co-visibility prior do not
+change with a global scale.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal, Protocol
+
+import cv2
+import numpy as np
+
+from . import session
+
+LOG = logging.getLogger(__name__)
+
+DepthKind = Literal["depth", "inverse_depth"]
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class DepthPrediction:
+    """values: (H, W) float32 at image resolution, `kind` says what they are;
+    valid: (H, W) bool; relative: true when the scale is unknown;
+    converted_from: "inverse_depth" when `values` were converted to depth."""
+
+    values: np.ndarray
+    kind: DepthKind
+    valid: np.ndarray
+    relative: bool = True
+    converted_from: DepthKind | None = None
+
+    def __post_init__(self) -> None:
+        if self.values.ndim != 2 or self.values.dtype != np.float32:
+            raise ValueError(f"values must be (H, W) float32, got {self.values.shape} {self.values.dtype}")
+        if self.valid.shape != self.values.shape or self.valid.dtype != np.bool_:
+            raise ValueError(f"valid must be {self.values.shape} bool, got {self.valid.shape} {self.valid.dtype}")
+        if self.kind not in ("depth", "inverse_depth"):
+            raise ValueError(f"kind must be 'depth' or 'inverse_depth', got {self.kind!r}")
+
+
+class DepthSource(Protocol):
+    """intrinsics: (3, 3) camera matrix of `image`; prior_pose: optional (4, 4)
+    world->camera transform (the DSM renderer needs it; the others ignore it)."""
+
+    name: str
+
+    def estimate(
+        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
+    ) -> DepthPrediction: ...
+
+
+@dataclass(frozen=True)
+class DepthPreset:
+    """How to feed one MDE family and read its output.
+
+    size: target length of the shorter image side (rounded to `multiple`), used
+    when the ONNX input has dynamic H, W; a fixed-size input is used as it is.
+    """
+
+    name: str
+    size: int
+    multiple: int
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    output: DepthKind
+    relative: bool
+    how_to_export: str
+
+
+PRESETS: dict[str, DepthPreset] = {
+    "depth-anything-v2": DepthPreset(
+        "depth-anything-v2", 518, 14, IMAGENET_MEAN, IMAGENET_STD, "inverse_depth", True,
+        "Depth Anything V2 (relative, affine-invariant inverse depth). From the official repository "
+        "(DepthAnything/Depth-Anything-V2) and checkpoint depth_anything_v2_vits.pth: build "
+        "DepthAnythingV2(encoder='vits', features=64, out_channels=[48, 96, 192, 384]), load the state dict, "
+        "then torch.onnx.export(model, torch.rand(1, 3, 518, 518), 'da2.onnx', input_names=['image'], "
+        "output_names=['depth'], dynamic_axes={'image': {2: 'h', 3: 'w'}}, opset_version=17). "
+        "Input RGB in [0, 1], ImageNet-normalised, sides multiples of 14; output (1, H, W).",
+    ),
+    "depth-anything-3": DepthPreset(
+        "depth-anything-3", 504, 14, IMAGENET_MEAN, IMAGENET_STD, "depth", True,
+        "Depth Anything 3 (monocular depth head, e.g. DA3-SMALL or DA3METRIC-LARGE). From the official "
+        "repository (ByteDance-Seed/Depth-Anything-3): load the model with its API, wrap the forward so it "
+        "takes a (1, 3, H, W) ImageNet-normalised RGB tensor and returns only the (1, H, W) depth, export with "
+        "torch.onnx.export at 504x504 (multiple of 14), opset 17, dynamic H and W. Output is depth "
+        "(metric for the metric variant; treated as relative here).",
+    ),
+    "midas": DepthPreset(
+        "midas", 384, 32, (0.5, 0.5, 0.5), (0.5, 0.5, 0.5), "inverse_depth", True,
+        "MiDaS v3 DPT (dpt_hybrid_384 / dpt_large_384, relative inverse depth). From the official repository "
+        "(isl-org/MiDaS): model = DPTDepthModel(path='dpt_hybrid_384.pt', backbone='vitb_rn50_384', "
+        "non_negative=True), then torch.onnx.export(model, torch.rand(1, 3, 384, 384), 'midas.onnx', "
+        "opset_version=17). Input RGB in [0, 1] normalised with mean = std = 0.5, 384x384 (multiples of 32); "
+        "output (1, H, W) inverse depth.",
+    ),
+}
+
+
+def _network_size(preset: DepthPreset, input_shape: list, height: int, width: int) -> tuple[int, int]:
+    fixed_h, fixed_w = input_shape[2], input_shape[3]
+    if isinstance(fixed_h, int) and isinstance(fixed_w, int):
+        return fixed_h, fixed_w
+    scale = preset.size / min(height, width)
+
+    def snap(v: float) -> int:
+        return max(preset.multiple, int(round(v / preset.multiple)) * preset.multiple)
+
+    return snap(height * scale), snap(width * scale)
+
+
+def inverse_to_depth(inverse: np.ndarray, far_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Relative depth from relative inverse depth.
+
+    Assumption (documented in docs/models.md): the network's affine-invariant
+    output has zero shift, so depth is proportional to 1 / output. Pixels whose
+    inverse depth is at most `far_fraction` of the image's 99th percentile (sky,
+    far background, where the shift dominates) are invalid.
+    """
+    finite = np.isfinite(inverse)
+    if not finite.any():
+        return np.zeros_like(inverse, np.float32), np.zeros(inverse.shape, bool)
+    reference = float(np.percentile(inverse[finite], 99))
+    valid = finite & (inverse > far_fraction * reference) & (inverse > 0)
+    depth = np.zeros(inverse.shape, np.float32)
+    depth[valid] = 1.0 / inverse[valid]
+    return depth, valid
+
+
+class OnnxDepthSource:
+    """A user-provided monocular depth network on onnxruntime, read through a preset.
+
+    convert_inverse: turn inverse-depth outputs into depth (see `inverse_to_depth`);
+    otherwise the prediction keeps kind "inverse_depth".
+    """
+
+    def __init__(
+        self,
+        model_path: str | Path,
+        preset: DepthPreset | str,
+        config: session.SessionConfig = session.SessionConfig(),
+        far_fraction: float = 0.02,
+        convert_inverse: bool = True,
+    ) -> None:
+        if isinstance(preset, str):
+            if preset not in PRESETS:
+                raise KeyError(f"unknown depth preset {preset!r}; known: {', '.join(PRESETS)}")
+            preset = PRESETS[preset]
+        if not 0.0 <= far_fraction < 1.0:
+            raise ValueError(f"far_fraction must be in [0, 1), got {far_fraction}")
+        self.preset = preset
+        self.name = f"onnx:{preset.name}"
+        self.far_fraction = far_fraction
+        self.convert_inverse = convert_inverse
+        self.session = session.create_session(model_path, config)
+        inputs = self.session.get_inputs()
+        if len(inputs) != 1 or len(inputs[0].shape) != 4:
+            raise ValueError(f"{model_path}: expected one (1, 3, H, W) input, got {[i.shape for i in inputs]}")
+        self._input = inputs[0]
+
+    def preprocess(self, image: np.ndarray) -> np.ndarray:
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"depth sources take (H, W, 3) uint8 RGB images, got {image.shape} {image.dtype}")
+        h, w = _network_size(self.preset, self._input.shape, *image.shape[:2])
+        resized = cv2.resize(image, (w, h), interpolation=cv2.INTER_CUBIC).astype(np.float32) / 255.0
+        normalised = (resized - np.array(self.preset.mean, np.float32)) / np.array(self.preset.std, np.float32)
+        return np.ascontiguousarray(normalised.transpose(2, 0, 1)[None], dtype=np.float32)
+
+    def postprocess(self, raw: np.ndarray, height: int, width: int) -> DepthPrediction:
+        raw = np.asarray(raw, np.float32)
+        while raw.ndim > 2:
+            if raw.shape[0] != 1:
+                raise ValueError(f"{self.name}: expected one depth map, got output shape {raw.shape}")
+            raw = raw[0]
+        values = cv2.resize(raw, (width, height), interpolation=cv2.INTER_LINEAR)
+        if self.preset.output == "depth":
+            valid = np.isfinite(values) & (values > 0)
+            return DepthPrediction(np.where(valid, values, 0).astype(np.float32), "depth", valid, self.preset.relative)
+        if not self.convert_inverse:
+            valid = np.isfinite(values) & (values > 0)
+            return DepthPrediction(np.where(valid, values, 0).astype(np.float32), "inverse_depth", valid, True)
+        depth, valid = inverse_to_depth(values, self.far_fraction)
+        return DepthPrediction(depth, "depth", valid, True, converted_from="inverse_depth")
+
+    def estimate(
+        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
+    ) -> DepthPrediction:
+        tensor = self.preprocess(image)
+        (raw, *_) = self.session.run(None, {self._input.name: tensor})
+        return self.postprocess(raw, image.shape[0], image.shape[1])
+
+
+def load_depth_file(path: str | Path) -> np.ndarray:
+    """A float32 depth map from .npy or a single-band float TIFF/EXR/PFM (OpenCV)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no depth file at {path}")
+    if path.suffix == ".npy":
+        depth = np.load(path)
+    else:
+        depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if depth is None:
+            raise ValueError(f"OpenCV cannot read depth file {path}")
+    if depth.ndim != 2 or depth.dtype != np.float32:
+        raise ValueError(f"{path}: depth must be (H, W) float32, got {depth.shape} {depth.dtype}")
+    return depth
+
+
+class OracleDepthSource:
+    """Ground-truth depth, for benchmarks only. `provider` returns the depth for
+    the frame being estimated (a scene loader passes one per frame); see `from_file`."""
+
+    name = "oracle"
+
+    def __init__(self, provider: Callable[[], np.ndarray]) -> None:
+        self._provider = provider
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> OracleDepthSource:
+        return cls(lambda: load_depth_file(path))
+
+    @classmethod
+    def from_array(cls, depth: np.ndarray) -> OracleDepthSource:
+        return cls(lambda: depth)
+
+    def estimate(
+        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
+    ) -> DepthPrediction:
+        depth = np.asarray(self._provider())
+        if depth.shape != image.shape[:2]:
+            raise ValueError(f"oracle depth is {depth.shape}, image is {image.shape[:2]}")
+        depth = depth.astype(np.float32, copy=False)
+        valid = np.isfinite(depth) & (depth > 0)
+        return DepthPrediction(np.where(valid, depth, 0).astype(np.float32), "depth", valid, relative=False)

@@ -1,0 +1,147 @@
+"""Detectors: image -> Features in original-image pixels.
+
+Each detector owns its preprocessing (colour, optional resize) and maps keypoints
+back to the original image, so callers never see the network's input frame.
+Images are numpy arrays: (H, W) grayscale or (H, W, 3) RGB, uint8.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from . import registry, session
+from .features import Features
+
+LOG = logging.getLogger(__name__)
+
+
+class Detector(Protocol):
+    name: str
+
+    def detect(self, image: np.ndarray) -> Features: ...
+
+
+def _as_rgb_u8(image: np.ndarray) -> np.ndarray:
+    if image.dtype != np.uint8:
+        raise TypeError(f"images must be uint8, got {image.dtype}")
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return image
+    raise ValueError(f"images must be (H, W) or (H, W, 3), got {image.shape}")
+
+
+class OnnxDetector:
+    """A detector exported by `deco models export` (ALIKED-n16, DISK).
+
+    num_candidates: the K fixed at export, when known (from_registry reads it
+    from the manifest), to reject images smaller than K pixels with a clear error.
+
+    max_edge: if set, images whose longer side exceeds it are downscaled (area
+    interpolation) before the network, and keypoints are mapped back.
+    """
+
+    def __init__(
+        self,
+        model_path: str,
+        name: str,
+        config: session.SessionConfig = session.SessionConfig(),
+        max_edge: int | None = None,
+        num_candidates: int | None = None,
+    ) -> None:
+        if max_edge is not None and max_edge < 32:
+            raise ValueError(f"max_edge must be >= 32 pixels, got {max_edge}")
+        self.name = name
+        self.max_edge = max_edge
+        self.session = session.create_session(model_path, config)
+        # the export fixes K (recorded in the manifest); top-K needs at least K pixels
+        self.num_candidates = num_candidates
+
+    @classmethod
+    def from_registry(
+        cls,
+        name: str = "aliked-n16",
+        num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
+        config: session.SessionConfig = session.SessionConfig(),
+        reg: registry.ModelRegistry | None = None,
+        max_edge: int | None = None,
+    ) -> OnnxDetector:
+        if registry.spec(name).kind != "detector":
+            raise ValueError(f"{name!r} is a {registry.spec(name).kind}, not a detector")
+        entry = (reg or registry.ModelRegistry()).resolve(name, num_keypoints)
+        return cls(str(entry.path), name, config, max_edge, entry.manifest["options"]["num_keypoints"])
+
+    def _network_input(self, image: np.ndarray) -> tuple[np.ndarray, float, float]:
+        rgb = _as_rgb_u8(image)
+        h, w = rgb.shape[:2]
+        sx = sy = 1.0
+        if self.max_edge is not None and max(h, w) > self.max_edge:
+            scale = self.max_edge / max(h, w)
+            nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
+            rgb = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_AREA)
+            sx, sy = nw / w, nh / h
+        if self.num_candidates is not None and rgb.shape[0] * rgb.shape[1] < self.num_candidates:
+            raise ValueError(
+                f"{self.name}: image of {rgb.shape[1]}x{rgb.shape[0]} px is smaller than the "
+                f"{self.num_candidates} candidates the model was exported for"
+            )
+        tensor = np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32) / np.float32(255.0)
+        return tensor, sx, sy
+
+    def detect(self, image: np.ndarray) -> Features:
+        tensor, sx, sy = self._network_input(image)
+        kpts, scores, desc, valid = self.session.run(None, {"image": tensor})
+        kpts, scores, desc = kpts[valid], scores[valid], desc[valid]
+        order = np.argsort(-scores, kind="stable")
+        kpts = kpts[order]
+        # pixel centres stay at integer coordinates through the resize
+        kpts = (kpts + 0.5) / np.array([sx, sy], np.float32) - 0.5
+        h, w = image.shape[:2]
+        return Features(kpts.astype(np.float32), scores[order].astype(np.float32),
+                        np.ascontiguousarray(desc[order], dtype=np.float32), (w, h))
+
+    def warm_up(self, width: int = 640, height: int = 480) -> None:
+        self.detect(np.zeros((height, width, 3), np.uint8))
+
+
+class SiftDetector:
+    """OpenCV SIFT: needs no weights. Descriptors are L2-normalised (for MNN);
+    scores are the keypoint responses."""
+
+    name = "sift"
+
+    def __init__(self, num_features: int = registry.DEFAULT_NUM_KEYPOINTS) -> None:
+        if num_features <= 0:
+            raise ValueError(f"num_features must be > 0, got {num_features}")
+        self.num_features = num_features
+        self._sift = cv2.SIFT_create(nfeatures=num_features)
+
+    def detect(self, image: np.ndarray) -> Features:
+        rgb = _as_rgb_u8(image)
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        keypoints, desc = self._sift.detectAndCompute(gray, None)
+        h, w = gray.shape
+        if not keypoints:
+            return Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, 128), np.float32), (w, h))
+        xy = np.array([k.pt for k in keypoints], np.float32)
+        scores = np.array([k.response for k in keypoints], np.float32)
+        desc = desc.astype(np.float32)
+        desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-12)
+        order = np.argsort(-scores, kind="stable")[: self.num_features]
+        return Features(xy[order], scores[order], desc[order], (w, h))
+
+
+def create_detector(
+    name: str = "aliked-n16",
+    num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
+    config: session.SessionConfig = session.SessionConfig(),
+    reg: registry.ModelRegistry | None = None,
+) -> Detector:
+    """A detector by name: "aliked-n16", "disk" (ONNX, from the cache) or "sift"."""
+    if name == "sift":
+        return SiftDetector(num_keypoints)
+    return OnnxDetector.from_registry(name, num_keypoints, config, reg)

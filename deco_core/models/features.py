@@ -1,0 +1,66 @@
+"""Keypoint features of one image and matches between two feature sets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Features:
+    """Keypoints of one image.
+
+    keypoints_xy: (N, 2) float32, original-image pixels, OpenCV convention (the
+    centre of the top-left pixel is (0, 0)); scores: (N,) float32, the detector's
+    own score (higher is better, scale depends on the detector); descriptors:
+    (N, D) float32; image_size: (width, height) of the image they came from.
+    """
+
+    keypoints_xy: np.ndarray
+    scores: np.ndarray
+    descriptors: np.ndarray
+    image_size: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        n = self.keypoints_xy.shape[0]
+        if self.keypoints_xy.ndim != 2 or self.keypoints_xy.shape[1] != 2:
+            raise ValueError(f"keypoints_xy must be (N, 2), got {self.keypoints_xy.shape}")
+        if self.scores.shape != (n,):
+            raise ValueError(f"scores must be ({n},), got {self.scores.shape}")
+        if self.descriptors.ndim != 2 or self.descriptors.shape[0] != n:
+            raise ValueError(f"descriptors must be ({n}, D), got {self.descriptors.shape}")
+        for field in ("keypoints_xy", "scores", "descriptors"):
+            if getattr(self, field).dtype != np.float32:
+                raise TypeError(f"{field} must be float32, got {getattr(self, field).dtype}")
+        if len(self.image_size) != 2 or min(self.image_size) <= 0:
+            raise ValueError(f"image_size must be (width, height) > 0, got {self.image_size}")
+
+    def __len__(self) -> int:
+        return int(self.keypoints_xy.shape[0])
+
+    def subset(self, index: np.ndarray) -> Features:
+        """The features at `index` (integer indices or a boolean mask), same image."""
+        return Features(self.keypoints_xy[index], self.scores[index], self.descriptors[index], self.image_size)
+
+
+@dataclass(frozen=True)
+class Matches:
+    """indices: (M, 2) int64 rows (index into features 0, index into features 1);
+    scores: (M,) float32 match confidence in [0, 1]."""
+
+    indices: np.ndarray
+    scores: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.indices.ndim != 2 or self.indices.shape[1] != 2 or self.indices.dtype != np.int64:
+            raise ValueError(f"indices must be (M, 2) int64, got {self.indices.shape} {self.indices.dtype}")
+        if self.scores.shape != (self.indices.shape[0],) or self.scores.dtype != np.float32:
+            raise ValueError(f"scores must be ({self.indices.shape[0]},) float32, got {self.scores.shape} {self.scores.dtype}")
+
+    def __len__(self) -> int:
+        return int(self.indices.shape[0])
+
+    @staticmethod
+    def empty() -> Matches:
+        return Matches(np.zeros((0, 2), np.int64), np.zeros((0,), np.float32))
