@@ -7,8 +7,12 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.deco-stamp-$(shell cat requirements.txt setup.py | sha256sum | cut -c1-16)
+# ONNX models live in the user cache ($$XDG_CACHE_HOME/deco/models), keyed by content;
+# `deco models export` is itself a no-op when they are current.
+MODEL_SOURCES := $(wildcard deco_core/models/export/*.py) deco_core/models/registry.py
+MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | cut -c1-16)
 
-.PHONY: test demo venv bench-covis clean
+.PHONY: test demo venv models bench-covis clean
 
 venv: $(STAMP)
 
@@ -20,12 +24,19 @@ $(STAMP): requirements.txt setup.py
 	@rm -f $(VENV)/.deco-stamp-*
 	@touch $@
 
-test: venv
+models: $(MODELS_STAMP)
+
+$(MODELS_STAMP): $(STAMP) $(MODEL_SOURCES)
+	$(PY) -m deco_core.cli models export
+	@rm -f $(VENV)/.deco-models-*
+	@touch $@
+
+test: venv models
 	@set +e; $(PY) -m pytest -q tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose" >&2; exit 1; fi; \
 	exit $$rc
 
-demo: venv
+demo: venv models
 	@echo "make demo arrives with the localizer (issue 5); nothing to run yet." >&2
 	@exit 1
 
@@ -33,4 +44,4 @@ bench-covis: venv
 	$(VENV)/bin/deco bench-covis
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) .venv-export build *.egg-info

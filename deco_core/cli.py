@@ -12,6 +12,8 @@ import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
     "deco_core.bench_covis",
+    "deco_core.synth.command",
+    "deco_core.models.command",
 )
 
 

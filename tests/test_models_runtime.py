@@ -1,0 +1,125 @@
+"""Runtime pieces that need no exported model: sessions, registry, MNN, SIFT, types."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper
+
+from deco_core.models import registry
+from deco_core.models.detectors import SiftDetector
+from deco_core.models.features import Features, Matches
+from deco_core.models.matchers import MutualNearestNeighbourMatcher
+from deco_core.models.session import SessionConfig, create_session
+
+
+def _identity_model(path) -> str:
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["y"])], "identity",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
+    onnx.save(model, str(path))
+    return str(path)
+
+
+def _features(desc: np.ndarray) -> Features:
+    n = len(desc)
+    return Features(np.zeros((n, 2), np.float32), np.ones(n, np.float32), desc.astype(np.float32), (10, 10))
+
+
+def test_cuda_provider_falls_back_to_cpu_with_a_warning(tmp_path, caplog):
+    path = _identity_model(tmp_path / "id.onnx")
+    with caplog.at_level(logging.WARNING, logger="deco_core.models.session"):
+        session = create_session(path, SessionConfig(providers=("cuda", "tensorrt", "cpu"), intra_op_threads=1))
+    assert session.get_providers() == ["CPUExecutionProvider"]
+    assert "CUDAExecutionProvider" in caplog.text and "falling back" in caplog.text
+    assert session.run(None, {"x": np.array([3.0], np.float32)})[0][0] == 3.0
+
+
+def test_session_config_rejects_unknown_provider_and_negative_threads():
+    with pytest.raises(ValueError, match="'gpu'"):
+        SessionConfig(providers=("gpu",))
+    with pytest.raises(ValueError, match="intra=-1"):
+        SessionConfig(intra_op_threads=-1)
+
+
+def test_missing_model_tells_the_user_to_export(tmp_path):
+    reg = registry.ModelRegistry(tmp_path)
+    with pytest.raises(registry.ModelNotFoundError, match="deco models export --num-keypoints 2048"):
+        reg.resolve("aliked-n16", num_keypoints=2048)
+    with pytest.raises(KeyError, match="'superpoint'"):
+        reg.resolve("superpoint")
+
+
+def test_cache_key_changes_with_options_only_for_detectors():
+    assert registry.file_name("aliked-n16", 4096) != registry.file_name("aliked-n16", 2048)
+    assert registry.file_name("lightglue-aliked", 4096) == registry.file_name("lightglue-aliked", 2048)
+    assert registry.file_name("disk").startswith("disk-k4096-")
+
+
+def test_default_cache_dir_follows_xdg(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert registry.default_cache_dir() == tmp_path / "deco" / "models"
+
+
+def test_mnn_returns_only_mutual_matches():
+    rng = np.random.default_rng(1)
+    d1 = rng.standard_normal((50, 16)).astype(np.float32)
+    d1 /= np.linalg.norm(d1, axis=1, keepdims=True)
+    # rows 0..29 are noisy copies of d1[perm]; rows 30..39 all sit next to d1[0] (many-to-one)
+    perm = rng.permutation(50)[:30]
+    d0 = np.concatenate([d1[perm] + 0.01 * rng.standard_normal((30, 16)), d1[[0] * 10] + 0.05], axis=0)
+    matches = MutualNearestNeighbourMatcher().match(_features(d0), _features(d1))
+    dist = ((d0[:, None] - d1[None]) ** 2).sum(-1)
+    for i, j in matches.indices:
+        assert dist[i].argmin() == j and dist[:, j].argmin() == i
+    assert len(set(matches.indices[:, 1].tolist())) == len(matches)  # one-to-one
+    # exactly the mutual pairs of the brute force, nothing left out
+    mutual = {(i, int(dist[i].argmin())) for i in range(len(d0)) if dist[:, dist[i].argmin()].argmin() == i}
+    assert {tuple(m) for m in matches.indices.tolist()} == mutual
+    assert np.all((matches.scores >= 0) & (matches.scores <= 1))
+
+
+def test_mnn_max_distance_and_empty_inputs():
+    d = np.eye(4, dtype=np.float32)
+    far = MutualNearestNeighbourMatcher(max_distance=0.5).match(_features(d), _features(-d))
+    assert len(far) == 0
+    assert len(MutualNearestNeighbourMatcher().match(_features(d[:0]), _features(d))) == 0
+
+
+def test_sift_detects_on_a_photograph_without_weights():
+    from skimage import data
+
+    image = data.astronaut()
+    features = SiftDetector(num_features=500).detect(image)
+    assert 100 < len(features) <= 500
+    assert features.image_size == (image.shape[1], image.shape[0])
+    assert np.allclose(np.linalg.norm(features.descriptors, axis=1), 1.0, atol=1e-5)
+    assert np.all(np.diff(features.scores) <= 0)
+
+
+def test_value_types_name_the_offending_shape():
+    with pytest.raises(ValueError, match=r"got \(3, 3\)"):
+        Features(np.zeros((3, 3), np.float32), np.zeros(3, np.float32), np.zeros((3, 8), np.float32), (4, 4))
+    with pytest.raises(TypeError, match="float64"):
+        Features(np.zeros((3, 2)), np.zeros(3, np.float32), np.zeros((3, 8), np.float32), (4, 4))
+    with pytest.raises(ValueError, match="int32"):
+        Matches(np.zeros((2, 2), np.int32), np.zeros(2, np.float32))
+
+
+def test_runtime_modules_never_import_torch():
+    code = (
+        "import sys\n"
+        "import deco_core.models.detectors, deco_core.models.matchers, deco_core.models.depth\n"
+        "import deco_core.models.registry, deco_core.models.exporting, deco_core.models.command\n"
+        "import deco_core.models.bench, deco_core.models.export.parity\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
