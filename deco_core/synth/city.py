@@ -122,12 +122,12 @@ def generate_layout(rng: np.random.Generator, size_m: float, cell: float, terrai
     trees: list[Tree] = []
     slots: list[CarSlot] = []
     for block in blocks:
-        for lot in _split(rng, block, m(22), m(48)):
+        for lot in _split(rng, block, m(26), m(60)):
             r0, c0, r1, c1 = lot
-            dist = np.hypot((r0 + r1) / 2 - centre, (c0 + c1) / 2 - centre) / n
-            downtown = float(np.exp(-(dist / 0.33) ** 2))
+            dist_m = np.hypot((r0 + r1) / 2 - centre, (c0 + c1) / 2 - centre) * cell
+            downtown = float(np.exp(-(dist_m / 220.0) ** 2))  # taller and denser towards the centre
             u = rng.random()
-            kind = "building" if u < 0.70 + 0.15 * downtown else ("parking" if u < 0.86 + 0.07 * downtown else "park")
+            kind = "building" if u < 0.62 + 0.18 * downtown else ("parking" if u < 0.82 + 0.08 * downtown else "park")
             lots.append((lot, kind))
             if kind == "building":
                 b = _building(rng, len(buildings) + 1, lot, terrain, downtown, m, max_height_m)
@@ -192,7 +192,7 @@ def _split(rng, rect: Rect, min_cells: int, max_cells: int) -> list[Rect]:
 
 def _building(rng, bid, lot: Rect, terrain, downtown, m, max_height_m) -> Building | None:
     r0, c0, r1, c1 = lot
-    sb = [m(rng.uniform(1.0, 5.0)) for _ in range(4)]
+    sb = [m(rng.uniform(2.0, 6.0)) for _ in range(4)]
     rect = (r0 + sb[0], c0 + sb[1], r1 - sb[2], c1 - sb[3])
     h_cells, w_cells = rect[2] - rect[0], rect[3] - rect[1]
     if min(h_cells, w_cells) < m(7):
@@ -206,7 +206,8 @@ def _building(rng, bid, lot: Rect, terrain, downtown, m, max_height_m) -> Buildi
         nr = (rect[0], rect[0] + nh) if top else (rect[2] - nh, rect[2])
         nc = (rect[1], rect[1] + nw) if left else (rect[3] - nw, rect[3])
         notch = (nr[0], nc[0], nr[1], nc[1])
-    height = float(np.clip(4.0 + rng.gamma(2.0, 2.5 + 11.0 * downtown), 4.0, max_height_m))
+    # mostly low and mid-rise, a long tail of towers up to max_height_m
+    height = float(np.clip(4.0 + rng.gamma(1.6, 2.0 + 10.0 * downtown), 4.0, max_height_m))
     gable = notch is None and height < 14.0 and rng.random() < 0.6
     base = float(terrain[rect[0]:rect[2], rect[1]:rect[3]].max())
     return Building(
@@ -244,7 +245,7 @@ def _roof_details(rng, b: Building, m) -> list[RoofDetail]:
 
 def _tree(rng, row, col, m) -> Tree:
     return Tree(row=float(row), col=float(col), radius=float(rng.uniform(1.8, 5.0) * m(1)),
-                trunk=float(rng.uniform(1.5, 4.0)), crown=float(rng.uniform(3.0, 9.0)), tone=float(rng.random()))
+                trunk=float(rng.uniform(0.8, 2.5)), crown=float(rng.uniform(3.0, 9.0)), tone=float(rng.random()))
 
 
 def _scatter_trees(rng, lot: Rect, m, density: float) -> list[Tree]:
@@ -280,7 +281,7 @@ def _street_trees(rng, roads, n, m) -> list[Tree]:
         for side in (road.lo - road.sidewalk // 2, road.hi + road.sidewalk // 2):
             pos = m(rng.uniform(2, 10))
             while pos < n:
-                if rng.random() < 0.55:
+                if rng.random() < 0.4:
                     along, across = pos + m(rng.uniform(-1, 1)), side
                     out.append(_tree(rng, along, across, m) if road.along_rows else _tree(rng, across, along, m))
                 pos += m(rng.uniform(8, 16))

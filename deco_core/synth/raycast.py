@@ -100,13 +100,14 @@ class RaycastResult:
 class HeightfieldTracer:
     """Max-mipmap index of a :class:`HeightRaster`, built once, cast many times."""
 
-    def __init__(self, raster: HeightRaster, slope_step_m: float = 0.5) -> None:
-        if not np.isfinite(slope_step_m) or slope_step_m < 0:
-            raise ValueError(f"slope_step_m must be >= 0, got {slope_step_m!r}")
+    def __init__(self, raster: HeightRaster, vertical_slope_deg: float = 75.0) -> None:
+        if not 0.0 < vertical_slope_deg < 90.0:
+            raise ValueError(f"vertical_slope_deg must be in (0, 90), got {vertical_slope_deg!r}")
         self.raster = raster
-        # Wall steps lower than this are risers of a sampled slope (pitched roof,
-        # terrain, canopy), classified as horizontal-ish rather than as walls.
-        self.slope_step_m = float(slope_step_m)
+        # A riser between two cells is a wall only if it is steeper than
+        # vertical_slope_deg over one cell; lower risers sample a slope (pitched roof,
+        # terrain, canopy) and count as horizontal-ish.
+        self.slope_step_m = float(raster.gsd * np.tan(np.radians(vertical_slope_deg)))
         base = np.where(np.isfinite(raster.heights), raster.heights, _HOLE).astype(np.float32)
         self.zmax = float(base.max()) if np.any(base > _HOLE) else 0.0
         levels = [base]
@@ -188,11 +189,11 @@ def pixel_rays(intrinsics: Intrinsics, supersample: int = 1) -> np.ndarray:
 
 def raycast_heightfield(heights: np.ndarray, west: float, north: float, gsd: float,
                         R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics,
-                        max_range: float = np.inf, slope_step_m: float = 0.5) -> RaycastResult:
+                        max_range: float = np.inf, vertical_slope_deg: float = 75.0) -> RaycastResult:
     """One-shot convenience: z-depth (NaN on miss), surface class and normals of a
     camera at ``centre`` (local ENU) with rotation ``R_wc`` over a heightfield.
     Build a :class:`HeightfieldTracer` once instead when casting many frames."""
-    tracer = HeightfieldTracer(HeightRaster(heights, west, north, gsd), slope_step_m)
+    tracer = HeightfieldTracer(HeightRaster(heights, west, north, gsd), vertical_slope_deg)
     return tracer.cast(R_wc, centre, intrinsics, max_range)
 
 

@@ -90,6 +90,27 @@ def _clearance_ok(tracer, position, clearance=15.0) -> bool:
     return win.size > 0 and position[2] > float(np.nanmax(win)) + clearance
 
 
+def _draw_pitch(rng, pitch_range) -> float:
+    """Uniform in the range, except that a range reaching nadir (the nadir preset)
+    concentrates near 90 degrees as survey flights do (density rising towards nadir)."""
+    lo, hi = pitch_range
+    if hi >= 90.0 and lo >= 45.0:
+        return float(hi - (hi - lo) * rng.random() ** 3)
+    return float(rng.uniform(lo, hi))
+
+
+def _draw_altitude(rng, pitch_range, lo, hi) -> float:
+    """Survey-style nadir flights (a range reaching nadir) use the upper half of the
+    altitude band, low-altitude oblique flights (a range ending above 70 degrees) the
+    lower half, mixed flights all of it."""
+    mid = 0.5 * (lo + hi)
+    if pitch_range[0] >= 45.0 and pitch_range[1] >= 90.0:
+        return float(rng.uniform(mid, hi))
+    if pitch_range[1] <= 70.0:
+        return float(rng.uniform(lo, mid))
+    return float(rng.uniform(lo, hi))
+
+
 def _random(rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range, roll_max, max_range) -> TrajectoryPlan:
     r = tracer.raster
     half = 0.5 * (r.east - r.west)
@@ -97,12 +118,12 @@ def _random(rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range, roll_max,
     pos, att = [], []
     for i in range(n):
         for _ in range(2000):
-            pitch = rng.uniform(*pitch_range)
+            pitch = _draw_pitch(rng, pitch_range)
             yaw = rng.uniform(-180.0, 180.0)
             roll = rng.uniform(-roll_max, roll_max)
             # keep the optical-axis range within 60% of the far clip so the view is mostly scene, not haze
             cap = float(np.clip(0.6 * max_range * np.sin(np.radians(pitch)), alt_range[0], alt_range[1]))
-            alt = rng.uniform(alt_range[0], cap)
+            alt = _draw_altitude(rng, pitch_range, alt_range[0], cap)
             gx, gy = cx + rng.uniform(-0.8, 0.8) * half, cy + rng.uniform(-0.8, 0.8) * half
             back = alt / np.tan(np.radians(max(pitch, 1e-3)))
             psi = np.radians(yaw)

@@ -1,0 +1,258 @@
+"""Reader of the scene folder format (docs/synthetic-scenes.md).
+
+A scene folder holds ``scene.yaml``, ``frames.jsonl``, ``reference/ortho.tif``,
+``reference/dsm.tif``, the frames and optionally per-frame depth, surface classes
+and ``imu.csv``. Every problem is a ``ValueError`` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from deco_core.attitude import Attitude, camera_to_world
+from deco_core.camera import Intrinsics
+
+SCENE_FORMAT = "deco-scene/1"
+IMU_COLUMNS = ("stamp_ns", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az")
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    root: Path
+    crs: str
+    origin_easting: float
+    origin_northing: float
+    origin_height: float          # ellipsoidal metres; local ENU = (E - easting, N - northing, h - height)
+    frame_rate_hz: float
+    generator: dict
+    imu_rate_hz: float | None
+    imu_path: Path | None
+    R_body_camera: np.ndarray | None   # camera optical -> body (FLU) mount
+    notes: str
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    id: int
+    stamp_ns: int
+    image_path: Path
+    intrinsics: Intrinsics        # distortion included in ``intrinsics.dist``
+    attitude: Attitude
+    R_wc: np.ndarray              # (3, 3) camera -> local ENU
+    quaternion_wc: np.ndarray     # (4,) x, y, z, w
+    position_enu: np.ndarray      # (3,) local metres
+    position_crs: np.ndarray      # (3,) easting, northing, ellipsoidal height
+    position_wgs84: np.ndarray    # (3,) lat deg, lon deg, ellipsoidal height
+    depth_path: Path | None
+    classes_path: Path | None
+    height_above_ground_m: float | None
+
+    def load_image(self) -> np.ndarray:
+        """RGB uint8 (H, W, 3)."""
+        img = cv2.imread(str(self.image_path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"{self.image_path}: cannot read the image of frame {self.id}")
+        if img.shape[:2] != (self.intrinsics.height, self.intrinsics.width):
+            raise ValueError(f"{self.image_path}: image is {img.shape[1]}x{img.shape[0]}, intrinsics say "
+                             f"{self.intrinsics.width}x{self.intrinsics.height}")
+        return img[..., ::-1].copy()
+
+    def load_depth(self) -> np.ndarray:
+        """z-depth along the optical axis (H, W) float32 metres, NaN where nothing was hit."""
+        if self.depth_path is None:
+            raise ValueError(f"frame {self.id} has no depth in frames.jsonl")
+        depth = np.load(self.depth_path)
+        if depth.shape != (self.intrinsics.height, self.intrinsics.width) or depth.dtype != np.float32:
+            raise ValueError(f"{self.depth_path}: depth must be float32 {self.intrinsics.height}x"
+                             f"{self.intrinsics.width}, got {depth.dtype} {depth.shape}")
+        return depth
+
+    def load_classes(self) -> np.ndarray:
+        """uint8 (H, W): 0 sky, 1 horizontal-ish top surface, 2 vertical wall."""
+        if self.classes_path is None:
+            raise ValueError(f"frame {self.id} has no surface_class in frames.jsonl")
+        cls = cv2.imread(str(self.classes_path), cv2.IMREAD_UNCHANGED)
+        if cls is None or cls.ndim != 2:
+            raise ValueError(f"{self.classes_path}: cannot read a single-channel class image")
+        return cls
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.position_enu
+
+
+@dataclass(frozen=True)
+class ImuTable:
+    stamp_ns: np.ndarray          # (N,) int64
+    quaternion: np.ndarray        # (N, 4) body FLU in ENU, x y z w
+    gyro: np.ndarray              # (N, 3) rad/s body
+    accel: np.ndarray             # (N, 3) m/s^2 body, specific force
+
+
+@dataclass(frozen=True)
+class Scene:
+    info: SceneInfo
+    frames: tuple[FrameRecord, ...]
+
+    @property
+    def ortho_path(self) -> Path:
+        return self.info.root / "reference" / "ortho.tif"
+
+    @property
+    def dsm_path(self) -> Path:
+        return self.info.root / "reference" / "dsm.tif"
+
+    def load_imu(self) -> ImuTable:
+        return load_imu(self.info)
+
+
+def load_scene(path: Path | str) -> Scene:
+    root = Path(path)
+    if not root.is_dir():
+        raise ValueError(f"{root}: scene folder does not exist")
+    info = _read_info(root)
+    frames = tuple(_read_frames(root))
+    for ref in ("ortho.tif", "dsm.tif"):
+        if not (root / "reference" / ref).is_file():
+            raise ValueError(f"{root / 'reference' / ref}: reference raster is missing")
+    return Scene(info=info, frames=frames)
+
+
+def load_imu(info: SceneInfo) -> ImuTable:
+    if info.imu_path is None:
+        raise ValueError(f"{info.root / 'scene.yaml'}: no imu section, the scene has no IMU samples")
+    path = info.imu_path
+    if not path.is_file():
+        raise ValueError(f"{path}: IMU file named in scene.yaml imu.file is missing")
+    with open(path) as fh:
+        header = fh.readline().strip().split(",")
+    if tuple(header) != IMU_COLUMNS:
+        raise ValueError(f"{path}: header must be {','.join(IMU_COLUMNS)}, got {','.join(header)}")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
+    stamps = np.loadtxt(path, delimiter=",", skiprows=1, usecols=0, dtype=np.int64, ndmin=1)
+    if data.shape[1] != len(IMU_COLUMNS):
+        raise ValueError(f"{path}: rows must have {len(IMU_COLUMNS)} columns, got {data.shape[1]}")
+    return ImuTable(stamp_ns=stamps, quaternion=data[:, 1:5], gyro=data[:, 5:8], accel=data[:, 8:11])
+
+
+def _read_info(root: Path) -> SceneInfo:
+    path = root / "scene.yaml"
+    if not path.is_file():
+        raise ValueError(f"{path}: scene.yaml is missing")
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{path}: invalid YAML: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: top level must be a mapping, got {type(meta).__name__}")
+    if meta.get("format") != SCENE_FORMAT:
+        raise ValueError(f"{path}: field 'format' must be {SCENE_FORMAT!r}, got {meta.get('format')!r}")
+    origin = _field(meta, "local_origin", dict, path)
+    imu = meta.get("imu")
+    imu_path = R_bc = rate = None
+    if imu is not None:
+        if not isinstance(imu, dict):
+            raise ValueError(f"{path}: field 'imu' must be a mapping")
+        imu_path = root / str(_field(imu, "file", str, path, "imu."))
+        rate = float(_field(imu, "rate_hz", (int, float), path, "imu."))
+        R_bc = np.asarray(_field(imu, "camera_mount_R_bc", list, path, "imu."), dtype=float)
+        if R_bc.shape != (3, 3):
+            raise ValueError(f"{path}: field 'imu.camera_mount_R_bc' must be 3x3, got shape {R_bc.shape}")
+    return SceneInfo(
+        root=root.resolve(),
+        crs=str(_field(meta, "crs", str, path)),
+        origin_easting=float(_field(origin, "easting", (int, float), path, "local_origin.")),
+        origin_northing=float(_field(origin, "northing", (int, float), path, "local_origin.")),
+        origin_height=float(_field(origin, "height", (int, float), path, "local_origin.")),
+        frame_rate_hz=float(_field(meta, "frame_rate_hz", (int, float), path)),
+        generator=dict(meta.get("generator") or {}),
+        imu_rate_hz=rate,
+        imu_path=imu_path,
+        R_body_camera=R_bc,
+        notes=str(meta.get("notes", "")),
+    )
+
+
+def _read_frames(root: Path):
+    path = root / "frames.jsonl"
+    if not path.is_file():
+        raise ValueError(f"{path}: frames.jsonl is missing")
+    with open(path) as fh:
+        for line_no, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            where = f"{path}:{line_no}"
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{where}: invalid JSON: {exc}") from None
+            yield _frame(root, rec, where)
+
+
+def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
+    if not isinstance(rec, dict):
+        raise ValueError(f"{where}: each line must be a JSON object")
+    intr = _field(rec, "intrinsics", dict, where)
+    dist = _field(rec, "distortion", list, where)
+    try:
+        K = Intrinsics.from_dict({**intr, "dist": dist})
+    except ValueError as exc:
+        raise ValueError(f"{where}: field 'intrinsics': {exc}") from None
+    att = _field(rec, "attitude", dict, where)
+    try:
+        attitude = Attitude(float(_field(att, "yaw", (int, float), where, "attitude.")),
+                            float(_field(att, "pitch", (int, float), where, "attitude.")),
+                            float(_field(att, "roll", (int, float), where, "attitude.")))
+    except ValueError as exc:
+        raise ValueError(f"{where}: field 'attitude': {exc}") from None
+    pose = _field(rec, "pose", dict, where)
+    R_wc = _array(pose, "R_wc", (3, 3), where)
+    if not np.allclose(R_wc, camera_to_world(attitude), atol=1e-5):
+        raise ValueError(f"{where}: 'pose.R_wc' disagrees with 'attitude' {attitude.as_tuple()}")
+    image = root / str(_field(rec, "image", str, where))
+    if not image.is_file():
+        raise ValueError(f"{where}: field 'image' names a missing file {image}")
+    depth = rec.get("depth")
+    classes = rec.get("surface_class")
+    hag = rec.get("height_above_ground_m")
+    return FrameRecord(
+        id=int(_field(rec, "id", int, where)),
+        stamp_ns=int(_field(rec, "stamp_ns", int, where)),
+        image_path=image.resolve(),
+        intrinsics=K,
+        attitude=attitude,
+        R_wc=R_wc,
+        quaternion_wc=_array(pose, "quaternion_wc", (4,), where),
+        position_enu=_array(pose, "position_enu", (3,), where),
+        position_crs=_array(pose, "position_crs", (3,), where),
+        position_wgs84=_array(pose, "position_wgs84", (3,), where),
+        depth_path=(root / depth).resolve() if depth else None,
+        classes_path=(root / classes).resolve() if classes else None,
+        height_above_ground_m=float(hag) if hag is not None else None,
+    )
+
+
+def _field(d: dict, key: str, kind, where, prefix: str = ""):
+    if key not in d:
+        raise ValueError(f"{where}: field '{prefix}{key}' is missing")
+    value = d[key]
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise ValueError(f"{where}: field '{prefix}{key}' has the wrong type {type(value).__name__}: {value!r}")
+    return value
+
+
+def _array(d: dict, key: str, shape: tuple[int, ...], where) -> np.ndarray:
+    value = _field(d, key, list, where, "pose.")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: field 'pose.{key}' is not numeric: {value!r}") from None
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{where}: field 'pose.{key}' must be finite with shape {shape}, got {value!r}")
+    return arr
