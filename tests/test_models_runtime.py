@@ -123,3 +123,15 @@ def test_runtime_modules_never_import_torch():
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_record_replaces_superseded_files_only(tmp_path):
+    reg = registry.ModelRegistry(tmp_path)
+    for name in ("aliked-n16-k4096-00000000000000aa.onnx", "aliked-n16-k2048-00000000000000bb.onnx", "aliked-n16-k4096-00000000000000cc.onnx"):
+        (tmp_path / name).write_bytes(b"x")  # as an export writes the file, then records it
+        reg.record({"file": name, "size_bytes": 1})
+    (tmp_path / "aliked-n16-k4096-00000000000000dd.partial.onnx").write_bytes(b"x")  # another export's
+    reg.record({"file": "aliked-n16-k4096-00000000000000cc.onnx", "size_bytes": 1})
+    kept = ["aliked-n16-k2048-00000000000000bb.onnx", "aliked-n16-k4096-00000000000000cc.onnx"]
+    assert sorted(p.name for p in tmp_path.glob("*.onnx")) == sorted(kept + ["aliked-n16-k4096-00000000000000dd.partial.onnx"])
+    assert sorted(reg.manifest()["models"]) == kept

@@ -36,7 +36,7 @@ def _as_rgb_u8(image: np.ndarray) -> np.ndarray:
 
 
 class OnnxDetector:
-    """A detector exported by `deco models export` (ALIKED-n16, DISK).
+    """A detector exported by `deco models export` (ALIKED-n16, DISK, XFeat).
 
     num_candidates: the K fixed at export, when known (from_registry reads it
     from the manifest), to reject images smaller than K pixels with a clear error.
@@ -141,7 +141,7 @@ def create_detector(
     config: session.SessionConfig = session.SessionConfig(),
     reg: registry.ModelRegistry | None = None,
 ) -> Detector:
-    """A detector by name: "aliked-n16", "disk" (ONNX, from the cache) or "sift"."""
+    """A detector by name: "aliked-n16", "disk", "xfeat" (ONNX, from the cache) or "sift"."""
     if name == "sift":
         return SiftDetector(num_keypoints)
     return OnnxDetector.from_registry(name, num_keypoints, config, reg)

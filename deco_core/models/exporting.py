@@ -7,6 +7,8 @@ starts processes and reads what they wrote.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -73,6 +75,18 @@ def _export_one(python: Path, name: str, num_keypoints: int, reg: registry.Model
     return registry.ModelEntry(name, out, entry)
 
 
+@contextlib.contextmanager
+def _cache_lock(cache_dir: Path):
+    """One exporter per cache at a time: parallel `make test` runs share the cache."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    with open(cache_dir / ".export.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def ensure_exported(
     names: list[str] | None = None,
     num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
@@ -89,7 +103,14 @@ def ensure_exported(
     order = [n for n in names if registry.spec(n).kind == "detector"]
     order += [registry.spec(n).features for n in names if registry.spec(n).kind == "matcher"]
     order = list(dict.fromkeys(order + names))
-    reg.cache_dir.mkdir(parents=True, exist_ok=True)
+    with _cache_lock(reg.cache_dir):
+        entries = _export_missing(order, num_keypoints, reg, venv, force)
+    return [entries[n] for n in names]
+
+
+def _export_missing(
+    order: list[str], num_keypoints: int, reg: registry.ModelRegistry, venv: Path, force: bool
+) -> dict[str, registry.ModelEntry]:
     entries: dict[str, registry.ModelEntry] = {}
     python = None
     for name in order:
@@ -103,4 +124,4 @@ def ensure_exported(
         features = entries[model.features].path if model.kind == "matcher" else None
         LOG.info("%s: exporting (this takes up to a minute)", name)
         entries[name] = _export_one(python, name, num_keypoints, reg, features)
-    return [entries[n] for n in names]
+    return entries

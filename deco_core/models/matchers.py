@@ -102,7 +102,8 @@ def create_matcher(
     name: str = "lightglue-aliked", threshold: float = 0.1,
     config: session.SessionConfig = session.SessionConfig(), reg: registry.ModelRegistry | None = None,
 ) -> Matcher:
-    """A matcher by name: "lightglue-aliked", "lightglue-disk" (ONNX, from the cache) or "mnn"."""
+    """A matcher by name: "lightglue-aliked", "lightglue-disk", "lighterglue-xfeat" (ONNX, from the
+    cache) or "mnn"."""
     if name == "mnn":
         return MutualNearestNeighbourMatcher()
     return LightGlueMatcher.from_registry(name, threshold, config, reg)

@@ -25,8 +25,7 @@ import torch
 from . import parity, reference
 
 LOG = logging.getLogger("deco_core.models.export")
-DETECTORS = ("aliked-n16", "disk")
-MATCHERS = ("lightglue-aliked", "lightglue-disk")
+DETECTORS = ("aliked-n16", "disk", "xfeat")
 MATCH_THRESHOLD = 0.1
 PARITY_MATCH_POINTS = 1024
 OPSET = 19
@@ -36,7 +35,7 @@ DETECTOR_CONTRACT = {
     "outputs": {
         "keypoints": "float32 (K, 2), x, y in input pixels, pixel centres at integer coordinates",
         "scores": "float32 (K,), detector score",
-        "descriptors": "float32 (K, D), L2-normalised",
+        "descriptors": "float32 (K, D), L2-normalised (D = 128; 64 for xfeat)",
         "valid": "bool (K,), false for padding when the image has fewer than K maxima",
     },
 }

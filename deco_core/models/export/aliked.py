@@ -16,6 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import torchvision_shim
+from .shapes import pair, scalar
 
 
 class _DeformConv(torch.autograd.Function):
@@ -34,13 +35,8 @@ class _DeformConv(torch.autograd.Function):
         )
 
 
-def _scalar(v: int | torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """A shape entry as a tensor: traced shapes are tensors, eager ones are ints."""
-    return v.to(dtype) if isinstance(v, torch.Tensor) else torch.tensor(v, dtype=dtype)
-
-
 def _max_offset(x: torch.Tensor) -> torch.Tensor:
-    return torch.maximum(_scalar(x.shape[2], x.dtype), _scalar(x.shape[3], x.dtype)) / 4.0
+    return torch.maximum(scalar(x.shape[2], x.dtype), scalar(x.shape[3], x.dtype)) / 4.0
 
 
 def _deform_conv(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -131,7 +127,7 @@ class ALIKEDExport(nn.Module):
         max_v = win.max(dim=1).values[:, None]
         x_exp = ((win - max_v) / self.net.dkd.temperature).exp()
         residual = (x_exp @ grid) / x_exp.sum(dim=1)[:, None]
-        wh = torch.stack([_scalar(w - 1, score_map.dtype), _scalar(h - 1, score_map.dtype)])
+        wh = pair(w - 1, h - 1, score_map.dtype)
         kp_xy = torch.stack([kx, ky], dim=1).to(score_map) + residual
         kp_n = kp_xy / wh * 2 - 1
         scores = F.grid_sample(score_map, kp_n.reshape(1, 1, -1, 2), mode="bilinear", align_corners=True)[0, 0, 0]
@@ -146,8 +142,8 @@ class ALIKEDExport(nn.Module):
         n = kp_n.shape[0]
         kp_wh = (kp_n / 2 + 0.5) * wh
         corner = (kp_wh.long().to(kp_wh.dtype) - ps / 2 + 1).long()
-        cx = torch.minimum(torch.clamp(corner[:, 0], min=0), _scalar(w - 1 - ps, torch.long))
-        cy = torch.minimum(torch.clamp(corner[:, 1], min=0), _scalar(h - 1 - ps, torch.long))
+        cx = torch.minimum(torch.clamp(corner[:, 0], min=0), scalar(w - 1 - ps, torch.long))
+        cy = torch.minimum(torch.clamp(corner[:, 1], min=0), scalar(h - 1 - ps, torch.long))
         o = torch.arange(ps)
         idx = (cy[:, None, None] + o[None, :, None]) * w + (cx[:, None, None] + o[None, None, :])  # (N, ps, ps)
         flat = feature_map[0].reshape(c, -1)
