@@ -40,6 +40,7 @@ reference:
 patch:
   footprint_scale: 1.5      # reference patch = footprint x 1.5 (paper protocol)
   max_range_m: 600.0        # ground footprint rays clipped at this horizontal range
+  max_range_heights: 3.0    # ... and at this many heights above ground
   uncertainty_sigmas: 2.0   # patch grows by this many prior sigmas on each side
   max_patch_px: 1024
 

@@ -11,7 +11,10 @@ import importlib
 import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "deco_core.bench_covis",
+    "deco_core.commands.bench_covis",
+    "deco_core.commands.localize",
+    "deco_core.commands.bench",
+    "deco_core.commands.viz",
     "deco_core.synth.command",
     "deco_core.models.command",
 )

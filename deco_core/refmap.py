@@ -3,8 +3,10 @@ reads), the local ENU frame the rest of the pipeline works in, pixel <-> world
 transforms, DSM sampling, WGS84 conversion and resampling of map regions.
 
 Local frame (this module owns it):
-  * projected CRS (e.g. UTM): x = E - E0, y = N - N0, z = h, where (E0, N0) is the
-    orthophoto's centre rounded to whole metres and h the DSM's own vertical datum.
+  * projected CRS (e.g. UTM): x = E - E0, y = N - N0, z = h - h0, where (E0, N0) is
+    the orthophoto's centre rounded to whole metres and h0 = 0 (heights in the DSM's
+    own vertical datum), unless ``origin=(E0, N0, h0)`` is given (scene folders pass
+    their ``local_origin`` so that ground truth and map share one frame).
     Grid convergence is ignored: over a tile it is well below the map's accuracy.
   * geographic CRS (lon/lat degrees): a transverse Mercator projection (scale 1)
     centred on the orthophoto's centre, so x/y are metres East/North of that centre.
@@ -47,9 +49,10 @@ class LocalFrame:
     crs: CRS
     origin_e: float
     origin_n: float
+    origin_h: float = 0.0
 
     def describe(self) -> str:
-        return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f})"
+        return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f}, {self.origin_h:.3f})"
 
 
 class _Raster:
@@ -174,8 +177,13 @@ class MapRegion:
         return uv @ self.local_from_pixel[:, :2].T + self.local_from_pixel[:, 2]
 
     def pixel_of(self, xy: np.ndarray) -> np.ndarray:
-        A = self.local_from_pixel[:, :2]
-        return (np.asarray(xy, float).reshape(-1, 2) - self.local_from_pixel[:, 2]) @ np.linalg.inv(A).T
+        return pixel_from_local(self.local_from_pixel, xy)
+
+
+def pixel_from_local(local_from_pixel: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Inverse of a 2x3 patch px -> local xy affine, applied to (N, 2) points."""
+    A = np.asarray(local_from_pixel, float)
+    return (np.asarray(xy, float).reshape(-1, 2) - A[:, 2]) @ np.linalg.inv(A[:, :2]).T
 
 
 def grid_affine(centre_xy, yaw_deg: float, gsd: float, width: int, height: int) -> np.ndarray:
@@ -200,6 +208,7 @@ class ReferenceMap:
         memory_budget_mb: float = 1024.0,
         crs_override: str | None = None,
         geoid_height_m: float = 0.0,
+        origin: tuple[float, float, float] | None = None,
     ):
         budget = int(memory_budget_mb * 2**20)
         self.ortho = _Raster(Path(ortho_path), "orthophoto", crs_override, budget)
@@ -207,7 +216,7 @@ class ReferenceMap:
         if self.ortho.count not in (1, 3, 4):
             raise MapError(f"orthophoto {self.ortho.path} has {self.ortho.count} bands; expected 1, 3 or 4")
         self.geoid_height_m = float(geoid_height_m)
-        self.frame = self._make_frame()
+        self.frame = self._make_frame(origin)
         self._to_ortho = self._transformer(self.ortho.crs)
         self._to_dsm = self._transformer(self.dsm.crs)
         self._to_wgs84 = Transformer.from_crs(self.frame.crs, CRS.from_epsg(4326), always_xy=True)
@@ -218,10 +227,15 @@ class ReferenceMap:
 
     # -- frame -----------------------------------------------------------------
 
-    def _make_frame(self) -> LocalFrame:
+    def _make_frame(self, origin) -> LocalFrame:
         centre_e, centre_n = self.ortho.crs_from_pixel((self.ortho.width - 1) / 2, (self.ortho.height - 1) / 2)
         if self.ortho.crs.is_projected:
+            if origin is not None:
+                return LocalFrame(self.ortho.crs, *(float(v) for v in origin))
             return LocalFrame(self.ortho.crs, float(np.round(centre_e)), float(np.round(centre_n)))
+        if origin is not None:
+            raise MapError(f"an explicit local origin needs a projected CRS; {self.ortho.path} is "
+                           f"{self.ortho.crs.to_string()}")
         lon, lat = Transformer.from_crs(self.ortho.crs, CRS.from_epsg(4326), always_xy=True).transform(centre_e, centre_n)
         tmerc = CRS.from_proj4(f"+proj=tmerc +lat_0={lat:.9f} +lon_0={lon:.9f} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
         return LocalFrame(tmerc, 0.0, 0.0)
@@ -270,18 +284,22 @@ class ReferenceMap:
         """(N, 3) local -> (N, 3) latitude, longitude (degrees), ellipsoidal height (m)."""
         xyz = np.asarray(xyz, float).reshape(-1, 3)
         lon, lat = self._to_wgs84.transform(xyz[:, 0] + self.frame.origin_e, xyz[:, 1] + self.frame.origin_n)
-        return np.column_stack([lat, lon, xyz[:, 2] + self.geoid_height_m])
+        return np.column_stack([lat, lon, xyz[:, 2] + self.frame.origin_h + self.geoid_height_m])
 
     def wgs84_to_local(self, lat_lon_h: np.ndarray) -> np.ndarray:
         llh = np.asarray(lat_lon_h, float).reshape(-1, 3)
         e, n = self._from_wgs84.transform(llh[:, 1], llh[:, 0])
         return np.column_stack([np.asarray(e) - self.frame.origin_e, np.asarray(n) - self.frame.origin_n,
-                                llh[:, 2] - self.geoid_height_m])
+                                llh[:, 2] - self.geoid_height_m - self.frame.origin_h])
 
     def local_to_crs(self, xyz: np.ndarray) -> np.ndarray:
         """Local -> working CRS coordinates (E, N, h)."""
         xyz = np.asarray(xyz, float).reshape(-1, 3)
-        return xyz + [self.frame.origin_e, self.frame.origin_n, 0.0]
+        return xyz + [self.frame.origin_e, self.frame.origin_n, self.frame.origin_h]
+
+    def crs_to_local(self, enh: np.ndarray) -> np.ndarray:
+        """Working CRS coordinates (E, N, h) -> local."""
+        return np.asarray(enh, float).reshape(-1, 3) - [self.frame.origin_e, self.frame.origin_n, self.frame.origin_h]
 
     def ortho_pixel_from_local(self, xy: np.ndarray) -> np.ndarray:
         xy = np.asarray(xy, float).reshape(-1, 2)
@@ -296,11 +314,12 @@ class ReferenceMap:
             raise MapError(f"DSM {self.dsm.path} holds no valid height (every value is nodata={self.dsm.nodata!r})")
 
     def _as_heights(self, data: np.ndarray) -> np.ndarray:
+        """DSM values -> local z (float32, NaN on nodata)."""
         h = data[0].astype(np.float32)
         if self.dsm.nodata is not None and np.isfinite(self.dsm.nodata):
             h[data[0] == self.dsm.nodata] = np.nan
         h[~np.isfinite(h)] = np.nan
-        return h
+        return h - np.float32(self.frame.origin_h)
 
     def dsm_height(self, xy: np.ndarray) -> np.ndarray:
         """Bilinear DSM height at local (N, 2) points; NaN where any of the four
@@ -344,6 +363,29 @@ class ReferenceMap:
         u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
         xy = np.column_stack([u.ravel(), v.ravel()]) @ local_from_pixel[:, :2].T + local_from_pixel[:, 2]
         return self.dsm_height(xy).reshape(height, width).astype(np.float32)
+
+    def dsm_heightfield(self, max_cells: int = 16_000_000) -> tuple[np.ndarray, float, float, float]:
+        """The DSM as a north-up local grid (heights, west, north, gsd) for ray casting.
+
+        A DSM in the frame's CRS is used on its own grid (area-averaged down when it
+        has more than ``max_cells`` cells); any other DSM is resampled through world
+        coordinates onto a grid of its approximate resolution over the map bounds.
+        """
+        if self._to_dsm is None:
+            decimation = max(1, int(np.ceil(np.sqrt(self.dsm.width * self.dsm.height / max_cells))))
+            heights = self._as_heights(self.dsm.read_window(0, 0, self.dsm.width, self.dsm.height, decimation))
+            gsd = self.dsm.gsd * self.dsm.width / heights.shape[1]
+            t = self.dsm.transform
+            return heights, t.c - self.frame.origin_e, t.f - self.frame.origin_n, float(gsd)
+        x0, x1, y0, y1 = self.bounds_local
+        gsd = max(self.gsd, np.sqrt((x1 - x0) * (y1 - y0) / max_cells))
+        cols = max(1, int(np.ceil((x1 - x0) / gsd)))
+        rows = max(1, int(np.ceil((y1 - y0) / gsd)))
+        xs = x0 + (np.arange(cols) + 0.5) * gsd
+        ys = y1 - (np.arange(rows) + 0.5) * gsd
+        xx, yy = np.meshgrid(xs, ys)
+        heights = self.dsm_height(np.column_stack([xx.ravel(), yy.ravel()])).reshape(rows, cols)
+        return heights.astype(np.float32), x0, y1, float(gsd)
 
     # -- orthophoto ------------------------------------------------------------
 

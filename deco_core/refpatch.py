@@ -18,7 +18,10 @@ class PatchParams:
     footprint_scale: float = 1.5
     """Patch extent = footprint extent x this (paper: 1.5)."""
     max_range_m: float = 600.0
-    """Rays are clipped at this horizontal distance (near-horizontal views, sky)."""
+    """Rays are clipped at this horizontal distance (near-horizontal views, sky)..."""
+    max_range_heights: float = 3.0
+    """... and at this many heights above ground: farther ground is seen too coarsely
+    and too hazily to match, and would only blow up the patch."""
     uncertainty_sigmas: float = 2.0
     """The patch grows by this many prior sigmas on every side."""
     max_patch_px: int = 1024
@@ -29,6 +32,8 @@ class PatchParams:
             raise ValueError(f"footprint_scale must be >= 1, got {self.footprint_scale!r}")
         if not self.max_range_m > 0:
             raise ValueError(f"max_range_m must be > 0, got {self.max_range_m!r}")
+        if not self.max_range_heights > 0:
+            raise ValueError(f"max_range_heights must be > 0, got {self.max_range_heights!r}")
         if not self.uncertainty_sigmas >= 0:
             raise ValueError(f"uncertainty_sigmas must be >= 0, got {self.uncertainty_sigmas!r}")
         if not self.max_patch_px >= 64:
@@ -97,7 +102,9 @@ def plan_patch(
         raise ValueError(
             f"the prior camera height {prior_xyz[2]:.1f} m is not above the ground ({ground_z:.1f} m)"
         )
-    fp = ground_footprint(prior_xyz, R_wc, intrinsics, ground_z, params.max_range_m)
+    height = prior_xyz[2] - ground_z
+    max_range = min(params.max_range_m, params.max_range_heights * height)
+    fp = ground_footprint(prior_xyz, R_wc, intrinsics, ground_z, max_range)
     psi = np.radians(yaw_deg)
     right = np.array([np.cos(psi), -np.sin(psi)])
     up = np.array([np.sin(psi), np.cos(psi)])
@@ -107,11 +114,9 @@ def plan_patch(
     margin = 2.0 * params.uncertainty_sigmas * max(prior_sigma_xy_m, 0.0)
     width_m = (a.max() - a.min()) * params.footprint_scale + margin
     height_m = (b.max() - b.min()) * params.footprint_scale + margin
-    # Match the UAV image's mean ground resolution, never finer than the map and
+    # Match the image's ground resolution at its centre, never finer than the map and
     # never more than max_patch_px on a side.
-    area = _polygon_area(fp)
-    image_gsd = np.sqrt(area / (intrinsics.width * intrinsics.height)) if area > 0 else map_gsd
-    gsd = max(map_gsd, image_gsd, max(width_m, height_m) / params.max_patch_px)
+    gsd = max(map_gsd, centre_ground_resolution(height, R_wc, intrinsics), max(width_m, height_m) / params.max_patch_px)
     return PatchPlan(
         centre_xy=centre,
         yaw_deg=float(yaw_deg),
@@ -122,6 +127,11 @@ def plan_patch(
     )
 
 
-def _polygon_area(points: np.ndarray) -> float:
-    x, y = points[:, 0], points[:, 1]
-    return float(0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1))))
+def centre_ground_resolution(height_m: float, R_wc: np.ndarray, intrinsics: Intrinsics) -> float:
+    """Metres per pixel on flat ground at the image centre: slant range r over f across
+    the view and r / (f sin(depression)) along it; their geometric mean."""
+    forward = np.asarray(R_wc, float)[:, 2]
+    sin_dep = max(-forward[2], 0.1)  # below ~6 degrees the centre ray barely meets the ground
+    r = height_m / sin_dep
+    f = np.sqrt(intrinsics.fx * intrinsics.fy)
+    return float(r / (f * np.sqrt(sin_dep)))

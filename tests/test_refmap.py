@@ -143,3 +143,14 @@ def test_uint16_and_gray_orthophotos_are_converted(tmp_path):
     assert region.image.dtype == np.uint8 and region.image.shape == (20, 20, 3)
     assert np.array_equal(region.image[..., 0], region.image[..., 1])
     assert region.image[region.valid].max() > 200
+
+
+def test_explicit_origin_shifts_the_frame_and_heights(tmp_path):
+    ortho, dsm = utm_tile(tmp_path)
+    m = ReferenceMap(ortho, dsm, origin=(E0, N0, 400.0))
+    assert m.bounds_local == pytest.approx((0, 100, 0, 100))
+    assert m.dsm_height([[50.0, 50.0]])[0] == pytest.approx(height_function(E0 + 50, N0 + 50) - 400.0, abs=1e-3)
+    llh = m.local_to_wgs84([[50.0, 50.0, 100.0]])
+    np.testing.assert_allclose(m.wgs84_to_local(llh), [[50.0, 50.0, 100.0]], atol=1e-6)
+    assert llh[0, 2] == pytest.approx(500.0)
+    np.testing.assert_allclose(m.crs_to_local(m.local_to_crs([[1.0, 2.0, 3.0]])), [[1.0, 2.0, 3.0]])

@@ -1,0 +1,397 @@
+"""The DECO localization pipeline of one frame (ARCHITECTURE.md, "Data flow").
+
+    reference patch -> depth -> co-visibility prior -> detect 4K -> select K
+    -> match -> lift with the DSM -> PnP RANSAC + refinement -> gates, covariance
+
+Every failure is a result with a status and a reason, never an exception, so that a
+node or a benchmark can report it and go on. Only construction (loading the map and
+the models) raises.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose, gravity_from_attitude
+from deco_core.camera import Intrinsics
+from deco_core.config import LocalizerConfig
+from deco_core.covis import CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, select_baseline, select_deco
+from deco_core.models.depth import OnnxDepthSource
+from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector
+from deco_core.models.dsm_render import DsmRenderDepth
+from deco_core.models.features import Features, Matches
+from deco_core.models.matchers import Matcher, create_matcher
+from deco_core.models.session import SessionConfig
+from deco_core.pose import PnPResult, solve_pnp
+from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
+from deco_core.refmap import ReferenceMap
+from deco_core.refpatch import plan_patch
+
+log = logging.getLogger(__name__)
+
+
+class Status(enum.IntEnum):
+    """Outcome of one frame; values are stable (deco_msgs/LocalizationStatus mirrors them)."""
+
+    OK = 0
+    BAD_INPUT = 1
+    NO_PRIOR = 2
+    OUTSIDE_MAP = 3
+    DEPTH_FAILED = 4
+    TOO_FEW_KEYPOINTS = 5
+    TOO_FEW_MATCHES = 6
+    PNP_FAILED = 7
+    REJECTED_INLIERS = 8
+    REJECTED_INLIER_RATIO = 9
+    REJECTED_REPROJECTION = 10
+    REJECTED_IMPLAUSIBLE = 11
+    INTERNAL_ERROR = 12
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame with its priors, in the map's local ENU frame."""
+
+    image: np.ndarray
+    """(H, W, 3) RGB or (H, W) gray, uint8."""
+    intrinsics: Intrinsics
+    stamp_ns: int = 0
+    attitude: Attitude | None = None
+    """Camera attitude prior (IMU + mount, or gimbal)."""
+    prior_position: np.ndarray | None = None
+    """(3,) local ENU prior of the camera centre (estimator, last fix, ...)."""
+    prior_sigma_m: float = 10.0
+    """1-sigma horizontal uncertainty of the prior position."""
+    depth: np.ndarray | None = None
+    """Ground-truth z-depth, only for the ``oracle`` depth source."""
+
+
+@dataclass
+class LocalizationResult:
+    success: bool
+    status: Status
+    reason: str
+    stamp_ns: int = 0
+    position_enu: np.ndarray | None = None
+    position_wgs84: np.ndarray | None = None
+    """(lat deg, lon deg, ellipsoidal height m)."""
+    R_wc: np.ndarray | None = None
+    """Camera (optical) orientation in ENU."""
+    covariance: np.ndarray | None = None
+    """6x6 over (x, y, z [m], rotation about x, y, z [rad]) in ENU."""
+    num_candidates: int = 0
+    num_selected: int = 0
+    num_reference: int = 0
+    num_matches: int = 0
+    num_correspondences: int = 0
+    num_inliers: int = 0
+    inlier_ratio: float = float("nan")
+    reprojection_rmse_px: float = float("nan")
+    mean_covis_selected: float = float("nan")
+    mean_covis_all: float = float("nan")
+    gravity_source: str = "none"
+    reached_pnp: bool = False
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    debug: "LocalizationDebug | None" = None
+
+    def to_json(self) -> dict:
+        arr = lambda a: None if a is None else np.asarray(a).tolist()
+        return {
+            "stamp_ns": int(self.stamp_ns), "success": self.success, "status": self.status.name,
+            "reason": self.reason, "position_enu": arr(self.position_enu),
+            "position_wgs84": arr(self.position_wgs84), "R_wc": arr(self.R_wc), "covariance": arr(self.covariance),
+            "num_candidates": self.num_candidates, "num_selected": self.num_selected,
+            "num_reference": self.num_reference, "num_matches": self.num_matches,
+            "num_correspondences": self.num_correspondences, "num_inliers": self.num_inliers,
+            "inlier_ratio": _finite_or_none(self.inlier_ratio),
+            "reprojection_rmse_px": _finite_or_none(self.reprojection_rmse_px),
+            "mean_covis_selected": _finite_or_none(self.mean_covis_selected),
+            "mean_covis_all": _finite_or_none(self.mean_covis_all),
+            "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
+            "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
+        }
+
+
+@dataclass
+class LocalizationDebug:
+    """Intermediate arrays for visualisation (``localize(..., debug=True)``)."""
+
+    depth: np.ndarray | None
+    prior: CovisPrior | None
+    candidates: Features
+    selection: Selection
+    reference: ReferencePatch
+    matches: Matches
+    inlier_mask: np.ndarray
+    """(len(matches),) bool: match is a PnP inlier."""
+
+
+class FrameError(Exception):
+    """A frame that cannot be processed; carries the status to report."""
+
+    def __init__(self, status: Status, reason: str):
+        super().__init__(reason)
+        self.status = status
+        self.reason = reason
+
+
+class Localizer:
+    def __init__(
+        self,
+        config: LocalizerConfig,
+        refmap: ReferenceMap,
+        detector: Detector,
+        matcher: Matcher,
+        depth_source=None,
+        reference: ReferenceFeatureCache | None = None,
+    ):
+        """``depth_source`` follows the DepthSource protocol of deco_core.models.depth;
+        by default it is made from ``config.depth``. ``reference`` shares a feature
+        cache between localizers over the same map and detector."""
+        self.config = config
+        self.refmap = refmap
+        self.detector = detector
+        self.matcher = matcher
+        self.reference = reference or ReferenceFeatureCache(
+            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features
+        )
+        self.depth_source = depth_source if depth_source is not None else create_depth_source(config, refmap)
+
+    @classmethod
+    def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
+        """Models and depth source as configured (ONNX models from the export cache)."""
+        sessions = session_config(config)
+        n = config.covis.num_candidates
+        if config.models.detector == "sift":
+            detector = SiftDetector(n)
+        else:
+            detector = OnnxDetector.from_registry(config.models.detector, n, sessions,
+                                                  max_edge=config.models.detector_max_edge)
+        matcher = create_matcher(config.models.matcher, config.models.match_threshold, sessions)
+        return cls(config, refmap, detector, matcher)
+
+    # -- the pipeline ----------------------------------------------------------
+
+    def localize(self, frame: Frame, mode: str | None = None, debug: bool = False) -> LocalizationResult:
+        mode = mode or self.config.mode
+        result = LocalizationResult(False, Status.INTERNAL_ERROR, "", stamp_ns=int(frame.stamp_ns))
+        timings = result.timings_ms
+        t_start = time.perf_counter()
+        try:
+            self._run(frame, mode, debug, result, timings)
+        except FrameError as exc:
+            result.status, result.reason = exc.status, exc.reason
+        except Exception as exc:  # the pipeline must never take its caller down
+            log.exception("frame %d: unexpected error", frame.stamp_ns)
+            result.status, result.reason = Status.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}"
+        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        return result
+
+    def _run(self, frame: Frame, mode: str, debug: bool, result: LocalizationResult, timings: dict) -> None:
+        cfg = self.config
+        if mode not in ("deco", "baseline"):
+            raise FrameError(Status.BAD_INPUT, f"unknown mode {mode!r}")
+        image = _check_image(frame)
+        if frame.prior_position is None or frame.attitude is None:
+            raise FrameError(Status.NO_PRIOR, "a prior position and a camera attitude are needed to pick the map patch")
+        prior = np.asarray(frame.prior_position, float).reshape(3)
+        if not np.all(np.isfinite(prior)):
+            raise FrameError(Status.BAD_INPUT, f"prior position is not finite: {prior.tolist()}")
+        if not self.refmap.contains(prior[:2])[0]:
+            x0, x1, y0, y1 = self.refmap.bounds_local
+            raise FrameError(Status.OUTSIDE_MAP, f"prior position ({prior[0]:.1f}, {prior[1]:.1f}) m is outside the map "
+                                                 f"[{x0:.0f}, {x1:.0f}] x [{y0:.0f}, {y1:.0f}]")
+        R_prior = camera_to_world(frame.attitude)
+
+        with _timed(timings, "reference"):
+            ground = self._ground_height(prior)
+            try:
+                plan = plan_patch(prior, frame.prior_sigma_m, R_prior, frame.attitude.yaw, frame.intrinsics,
+                                  ground, self.refmap.gsd, cfg.patch)
+            except ValueError as exc:
+                raise FrameError(Status.BAD_INPUT, str(exc)) from None
+            reference = self.reference.patch(plan)
+        result.num_reference = len(reference.features)
+        if len(reference.features) < cfg.gates.min_inliers:
+            raise FrameError(Status.TOO_FEW_KEYPOINTS,
+                             f"only {len(reference.features)} reference keypoints in the map patch")
+
+        depth = None
+        prior_map = None
+        if mode == "deco":
+            with _timed(timings, "depth"):
+                depth = self._depth(frame, image, prior)
+            with _timed(timings, "prior"):
+                prior_map, result.gravity_source = self._prior(frame, depth)
+
+        with _timed(timings, "detect"):
+            candidates = self.detector.detect(image)
+        result.num_candidates = len(candidates)
+        if len(candidates) < cfg.gates.min_inliers:
+            raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
+                                                       "(textureless or blank frame?)")
+        with _timed(timings, "select"):
+            if prior_map is not None:
+                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, cfg.covis)
+            else:
+                selection = select_baseline(candidates.scores, cfg.covis)
+            selected = candidates.subset(selection.indices)
+        result.num_selected = len(selected)
+        if prior_map is not None:
+            result.mean_covis_all = float(np.mean(selection.covis))
+            result.mean_covis_selected = float(np.mean(selection.covis[selection.indices]))
+
+        with _timed(timings, "match"):
+            matches = self.matcher.match(selected, reference.features)
+        result.num_matches = len(matches)
+
+        with _timed(timings, "lift"):
+            uv = selected.keypoints_xy[matches.indices[:, 0]].astype(np.float64)
+            ref_xy = reference.local_xy(reference.features.keypoints_xy[matches.indices[:, 1]])
+            z = self.refmap.dsm_height(ref_xy)
+            lifted = np.isfinite(z)
+            pts2d, pts3d = uv[lifted], np.column_stack([ref_xy[lifted], z[lifted]])
+        result.num_correspondences = int(lifted.sum())
+        inlier_mask = np.zeros(len(matches), bool)
+        if debug:
+            result.debug = LocalizationDebug(depth, prior_map, candidates, selection, reference, matches, inlier_mask)
+        if len(pts2d) < cfg.gates.min_inliers:
+            raise FrameError(Status.TOO_FEW_MATCHES,
+                             f"{len(matches)} matches, {len(pts2d)} with DSM heights: fewer than "
+                             f"min_inliers={cfg.gates.min_inliers}")
+
+        with _timed(timings, "pnp"):
+            pnp = solve_pnp(pts2d, pts3d, frame.intrinsics, cfg.pnp)
+        result.reached_pnp = True
+        result.inlier_ratio = pnp.inlier_ratio
+        result.num_inliers = pnp.num_inliers
+        if pnp.inliers is not None:
+            inlier_mask[np.flatnonzero(lifted)[pnp.inliers]] = True
+        if not pnp.success:
+            raise FrameError(Status.PNP_FAILED, pnp.reason)
+        result.reprojection_rmse_px = pnp.reprojection_rmse_px
+        self._gate(pnp, prior, frame.prior_sigma_m)
+        centre = pnp.camera_centre
+        result.position_enu = centre
+        result.position_wgs84 = self.refmap.local_to_wgs84(centre)[0]
+        result.R_wc = pnp.R_cw.T
+        result.covariance = pnp.covariance
+        result.success, result.status, result.reason = True, Status.OK, ""
+
+    # -- stages ----------------------------------------------------------------
+
+    def _ground_height(self, prior: np.ndarray) -> float:
+        """Ground under the prior: the lowest DSM height nearby (roofs would shrink
+        the footprint), falling back to the map's median height on nodata."""
+        offsets = np.array([[dx, dy] for dx in (-20, 0, 20) for dy in (-20, 0, 20)], float)
+        h = self.refmap.dsm_height(prior[:2] + offsets)
+        h = h[np.isfinite(h)]
+        if h.size:
+            return float(h.min())
+        heights = self.refmap.dsm_heightfield(max_cells=250_000)[0]
+        return float(np.nanmedian(heights))
+
+    def _depth(self, frame: Frame, image: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        if self.depth_source is None:
+            if frame.depth is None:
+                raise FrameError(Status.DEPTH_FAILED, "depth source 'oracle' needs a ground-truth depth with the frame")
+            depth = np.asarray(frame.depth, np.float32)
+        else:
+            rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
+            w2c = extrinsic_from_pose(frame.attitude, prior)
+            try:
+                pred = self.depth_source.estimate(rgb, frame.intrinsics.K, w2c)
+            except ValueError as exc:
+                raise FrameError(Status.DEPTH_FAILED, f"depth source {self.depth_source.name}: {exc}") from None
+            depth = np.where(pred.valid, pred.values, np.nan).astype(np.float32)
+        expected = (frame.intrinsics.height, frame.intrinsics.width)
+        if depth.shape != expected:
+            raise FrameError(Status.DEPTH_FAILED, f"depth map shape {depth.shape} != image {expected}")
+        if not np.any(np.isfinite(depth) & (depth > 0)):
+            raise FrameError(Status.DEPTH_FAILED, "depth map has no valid pixel")
+        return depth
+
+    def _prior(self, frame: Frame, depth: np.ndarray) -> tuple[CovisPrior | None, str]:
+        cfg = self.config
+        intr = frame.intrinsics
+        if cfg.gravity.source == "attitude" and frame.attitude is not None:
+            return covisibility_prior(depth, intr, gravity_from_attitude(frame.attitude), cfg.covis), "attitude"
+        plane = dominant_plane_gravity(depth, intr)
+        if plane.confidence < cfg.gravity.plane_min_confidence:
+            log.info("dominant-plane confidence %.2f below %.2f: baseline ranking for this frame",
+                     plane.confidence, cfg.gravity.plane_min_confidence)
+            return None, "none"
+        return covisibility_prior(depth, intr, plane.gravity_cam, cfg.covis), "plane"
+
+    def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float) -> None:
+        g = self.config.gates
+        if pnp.num_inliers < g.min_inliers:
+            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < min_inliers={g.min_inliers}")
+        if pnp.inlier_ratio < g.min_inlier_ratio:
+            raise FrameError(Status.REJECTED_INLIER_RATIO,
+                             f"inlier ratio {pnp.inlier_ratio:.3f} < min_inlier_ratio={g.min_inlier_ratio}")
+        if pnp.reprojection_rmse_px > g.max_reprojection_rmse_px:
+            raise FrameError(Status.REJECTED_REPROJECTION,
+                             f"reprojection RMSE {pnp.reprojection_rmse_px:.2f} px > {g.max_reprojection_rmse_px}")
+        if pnp.covariance is None:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE, "degenerate inlier geometry: the pose covariance is singular")
+        c = pnp.camera_centre
+        dist = float(np.hypot(*(c[:2] - prior[:2])))
+        limit = max(g.max_prior_distance_m, 3.0 * prior_sigma_m)
+        if dist > limit:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE, f"fix is {dist:.1f} m from the prior (limit {limit:.1f} m)")
+        if abs(c[2] - prior[2]) > g.max_height_error_m:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE,
+                             f"fix height {c[2]:.1f} m differs from the prior's {prior[2]:.1f} m by more than "
+                             f"{g.max_height_error_m} m")
+        ground = self.refmap.dsm_height(c[:2])[0]
+        if np.isfinite(ground) and c[2] < ground + 1.0:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE,
+                             f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
+
+
+def create_depth_source(config: LocalizerConfig, refmap: ReferenceMap):
+    """The configured depth source (``oracle`` reads the frame's own depth: None here)."""
+    source = config.depth.source
+    if source == "oracle":
+        return None
+    if source == "dsm_render":
+        return DsmRenderDepth(refmap)
+    if not config.depth.onnx_model:
+        raise ValueError("depth.source 'onnx' needs depth.onnx_model (path of an ONNX depth model)")
+    return OnnxDepthSource(config.depth.onnx_model, config.depth.onnx_preset, session_config(config))
+
+
+def session_config(config: LocalizerConfig) -> SessionConfig:
+    return SessionConfig(providers=config.models.providers, intra_op_threads=config.models.intra_op_threads)
+
+
+def _check_image(frame: Frame) -> np.ndarray:
+    img = frame.image
+    if not isinstance(img, np.ndarray) or img.dtype != np.uint8:
+        raise FrameError(Status.BAD_INPUT, f"image must be a uint8 array, got {getattr(img, 'dtype', type(img))}")
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3) or img.size == 0:
+        raise FrameError(Status.BAD_INPUT, f"image must be (H, W) or (H, W, 3) and non-empty, got shape {img.shape}")
+    if img.shape[:2] != (frame.intrinsics.height, frame.intrinsics.width):
+        raise FrameError(Status.BAD_INPUT, f"image is {img.shape[1]}x{img.shape[0]} but the intrinsics are "
+                                           f"{frame.intrinsics.width}x{frame.intrinsics.height}")
+    return img
+
+
+@contextmanager
+def _timed(timings: dict, stage: str):
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = (time.perf_counter() - t0) * 1e3
+
+
+def _finite_or_none(x: float):
+    return float(x) if np.isfinite(x) else None

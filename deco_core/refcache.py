@@ -1,0 +1,215 @@
+"""Reference features: detected on the map once per (yaw bin, GSD level) and reused,
+so that detecting on the map is not a per-frame cost.
+
+For each key the map is seen as a "sheet" rotated to the bin's yaw at the level's
+GSD, cut into overlapping tiles that are resampled and detected the first time a
+frame's patch touches them; a patch is a rectangle of its sheet, and its features
+are the cached tile features inside it. Consecutive frames of a flight share most
+tiles, so only the leading edge is detected. The uncached path
+(``cache_features: false``) renders and detects the exact patch every frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from deco_core.models.detectors import Detector
+from deco_core.models.features import Features
+from deco_core.refmap import MapRegion, ReferenceMap, grid_affine, pixel_from_local
+from deco_core.refpatch import PatchPlan
+
+log = logging.getLogger(__name__)
+
+# Features closer than this to the map's edge (or to nodata) see a cut texture.
+_EDGE_MARGIN_PX = 4
+
+
+@dataclass(frozen=True)
+class ReferencePatch:
+    """Reference features of one frame, in patch pixels, with the patch geometry."""
+
+    features: Features
+    local_from_pixel: np.ndarray
+    """2x3 affine patch px -> local xy."""
+    width_px: int
+    height_px: int
+    gsd: float
+    yaw_deg: float
+    from_cache: bool
+
+    def local_xy(self, uv: np.ndarray) -> np.ndarray:
+        uv = np.asarray(uv, float).reshape(-1, 2)
+        return uv @ self.local_from_pixel[:, :2].T + self.local_from_pixel[:, 2]
+
+
+@dataclass
+class _Sheet:
+    """The map rotated to one yaw bin at one GSD level, detected lazily tile by tile."""
+
+    local_from_pixel: np.ndarray
+    width: int
+    height: int
+    yaw: float
+
+
+@dataclass(frozen=True)
+class _Tile:
+    keypoints_xy: np.ndarray
+    """In sheet pixels."""
+    scores: np.ndarray
+    descriptors: np.ndarray
+
+
+class ReferenceFeatureCache:
+    def __init__(
+        self,
+        refmap: ReferenceMap,
+        detector: Detector,
+        yaw_bin_deg: float = 15.0,
+        enabled: bool = True,
+        tile_px: int = 512,
+        overlap_px: int = 32,
+        max_features: int = 2048,
+        max_tiles: int = 256,
+    ):
+        if not 0 < yaw_bin_deg <= 90:
+            raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
+        if not 0 <= 2 * overlap_px < tile_px:
+            raise ValueError(f"overlap_px must be in [0, tile_px / 2), got {overlap_px!r} for tile_px={tile_px!r}")
+        self.refmap = refmap
+        self.detector = detector
+        self.yaw_bin_deg = float(yaw_bin_deg)
+        self.enabled = enabled
+        self.tile_px = int(tile_px)
+        self.overlap_px = int(overlap_px)
+        self.max_features = int(max_features)
+        self.max_tiles = int(max_tiles)
+        self._sheets: dict[tuple[int, int], _Sheet] = {}
+        self._tiles: OrderedDict[tuple[int, int, int, int], _Tile | None] = OrderedDict()
+        self.tiles_detected = 0
+        self.detect_seconds = 0.0
+
+    # -- keys ------------------------------------------------------------------
+
+    def yaw_bin(self, yaw_deg: float) -> tuple[int, float]:
+        n_bins = int(round(360.0 / self.yaw_bin_deg))
+        index = int(round((yaw_deg % 360.0) / self.yaw_bin_deg)) % n_bins
+        return index, index * self.yaw_bin_deg
+
+    def gsd_level(self, gsd: float) -> tuple[int, float]:
+        """GSD quantised to half-octaves of the map GSD (never finer than the map)."""
+        base = self.refmap.gsd
+        level = max(0, int(round(2.0 * np.log2(max(gsd, base) / base))))
+        return level, base * 2.0 ** (level / 2.0)
+
+    # -- public ----------------------------------------------------------------
+
+    def patch(self, plan: PatchPlan) -> ReferencePatch:
+        if not self.enabled:
+            return self._detect_patch(plan)
+        yaw_index, yaw = self.yaw_bin(plan.yaw_deg)
+        level, gsd = self.gsd_level(plan.gsd)
+        sheet = self._sheet(yaw_index, yaw, level, gsd)
+        width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
+        height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
+        A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
+        # Same yaw and GSD: patch px = sheet px - offset (sub-pixel).
+        offset = pixel_from_local(sheet.local_from_pixel, A[:, 2])[0]
+        kps, scores, descs = [], [], []
+        for tile in self._tiles_under(yaw_index, level, sheet, offset, width, height):
+            kp = tile.keypoints_xy - offset.astype(np.float32)
+            inside = (kp[:, 0] >= 0) & (kp[:, 1] >= 0) & (kp[:, 0] <= width - 1) & (kp[:, 1] <= height - 1)
+            kps.append(kp[inside])
+            scores.append(tile.scores[inside])
+            descs.append(tile.descriptors[inside])
+        if not kps:
+            empty = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, 0), np.float32),
+                             (width, height))
+            return ReferencePatch(empty, A, width, height, gsd, yaw, True)
+        kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
+        keep = np.argsort(-sc, kind="stable")[: self.max_features]
+        feats = Features(kp[keep], sc[keep], de[keep], (width, height))
+        return ReferencePatch(feats, A, width, height, gsd, yaw, True)
+
+    def render(self, patch: ReferencePatch) -> MapRegion:
+        """The map image under a patch (for visualisation)."""
+        return self.refmap.render_region(patch.local_from_pixel, patch.width_px, patch.height_px, patch.yaw_deg)
+
+    # -- internals -------------------------------------------------------------
+
+    def _detect_patch(self, plan: PatchPlan) -> ReferencePatch:
+        A = plan.local_from_pixel
+        region = self.refmap.render_region(A, plan.width_px, plan.height_px, plan.yaw_deg)
+        feats = _detect_valid(self.detector, region)
+        order = np.argsort(-feats.scores, kind="stable")[: self.max_features]
+        return ReferencePatch(feats.subset(order), A, plan.width_px, plan.height_px, plan.gsd, plan.yaw_deg, False)
+
+    def _sheet(self, yaw_index: int, yaw: float, level: int, gsd: float) -> _Sheet:
+        key = (yaw_index, level)
+        if key not in self._sheets:
+            x0, x1, y0, y1 = self.refmap.bounds_local
+            psi = np.radians(yaw)
+            right = np.array([np.cos(psi), -np.sin(psi)])
+            up = np.array([np.sin(psi), np.cos(psi)])
+            corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]])
+            a, b = corners @ right, corners @ up
+            width = int(np.ceil((a.max() - a.min()) / gsd)) + 1
+            height = int(np.ceil((b.max() - b.min()) / gsd)) + 1
+            centre = right * (a.max() + a.min()) / 2 + up * (b.max() + b.min()) / 2
+            self._sheets[key] = _Sheet(grid_affine(centre, yaw, gsd, width, height), width, height, yaw)
+        return self._sheets[key]
+
+    def _tiles_under(self, yaw_index: int, level: int, sheet: _Sheet, offset: np.ndarray, width: int, height: int):
+        step = self.tile_px - 2 * self.overlap_px
+        c0 = max(0, int(np.floor(offset[0] / step)))
+        r0 = max(0, int(np.floor(offset[1] / step)))
+        c1 = min(int(np.floor((offset[0] + width) / step)), (sheet.width - 1) // step)
+        r1 = min(int(np.floor((offset[1] + height) / step)), (sheet.height - 1) // step)
+        for tr in range(r0, r1 + 1):
+            for tc in range(c0, c1 + 1):
+                key = (yaw_index, level, tr, tc)
+                if key in self._tiles:
+                    self._tiles.move_to_end(key)
+                else:
+                    self._tiles[key] = self._detect_tile(sheet, tr, tc, step)
+                    while len(self._tiles) > self.max_tiles:
+                        self._tiles.popitem(last=False)
+                if self._tiles[key] is not None:
+                    yield self._tiles[key]
+
+    def _detect_tile(self, sheet: _Sheet, tr: int, tc: int, step: int) -> _Tile | None:
+        """Features of one tile, None where the tile holds no map pixel."""
+        t0 = time.perf_counter()
+        core_c, core_r = tc * step, tr * step
+        oc, orow = core_c - self.overlap_px, core_r - self.overlap_px
+        A = sheet.local_from_pixel.copy()
+        A[:, 2] = sheet.local_from_pixel[:, :2] @ [oc, orow] + sheet.local_from_pixel[:, 2]
+        region = self.refmap.render_region(A, self.tile_px, self.tile_px, sheet.yaw)
+        if region.valid.any():
+            f = _detect_valid(self.detector, region)
+            kp = f.keypoints_xy + np.array([oc, orow], np.float32)
+            # Each keypoint belongs to the tile whose core holds it: no duplicates.
+            own = (kp[:, 0] >= core_c) & (kp[:, 0] < core_c + step) & (kp[:, 1] >= core_r) & (kp[:, 1] < core_r + step)
+            tile = _Tile(kp[own], f.scores[own], f.descriptors[own])
+        else:
+            tile = None
+        self.tiles_detected += 1
+        self.detect_seconds += time.perf_counter() - t0
+        log.debug("reference tile (%d, %d) at yaw %.0f detected in %.2f s", tr, tc, sheet.yaw, time.perf_counter() - t0)
+        return tile
+
+
+def _detect_valid(detector: Detector, region: MapRegion) -> Features:
+    feats = detector.detect(region.image)
+    if len(feats) == 0:
+        return feats
+    inner = cv2.erode(region.valid.astype(np.uint8), np.ones((2 * _EDGE_MARGIN_PX + 1,) * 2, np.uint8)) > 0
+    u = np.clip(np.round(feats.keypoints_xy[:, 0]).astype(int), 0, region.valid.shape[1] - 1)
+    v = np.clip(np.round(feats.keypoints_xy[:, 1]).astype(int), 0, region.valid.shape[0] - 1)
+    return feats.subset(np.flatnonzero(inner[v, u]))

@@ -1,0 +1,164 @@
+"""End-to-end localization on a small generated scene with the exported ONNX models
+(ALIKED-n16 + LightGlue), plus every bad input the pipeline must survive."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from deco_core.config import load_config
+from deco_core.dataset import load_scene
+from deco_core.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map, summarize_results
+from deco_core.localizer import Frame, Localizer, Status
+from deco_core.scene_cache import cached_scene
+from deco_core.synth.options import SynthOptions
+
+SMALL_OBLIQUE = SynthOptions(preset="oblique", frames=8, seed=11, tile_m=400.0, altitude_min_m=80.0,
+                             altitude_max_m=160.0)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene(cached_scene(SMALL_OBLIQUE, "test-oblique"))
+
+
+@pytest.fixture(scope="module")
+def localizer(scene):
+    config = load_config(overrides={"depth": {"source": "oracle"}})
+    return Localizer.from_config(config, scene_reference_map(scene, config))
+
+
+@pytest.fixture(scope="module")
+def deco_results(scene, localizer):
+    noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)
+    return [localizer.localize(frame_from_record(r, noise, with_depth=True)) for r in scene.frames]
+
+
+def test_deco_localizes_most_frames_within_3m(scene, deco_results):
+    summary = summarize_results(deco_results, scene)
+    reasons = [r.reason for r in deco_results if not r.success]
+    assert summary.t3 >= 80.0, f"T@3 {summary.t3:.1f}% ({reasons})"
+    for res, rec in zip(deco_results, scene.frames):
+        if res.success:
+            assert res.status == Status.OK and res.reason == ""
+            assert np.all(np.linalg.eigvalsh(res.covariance) > 0)
+            # WGS84 and ENU agree through the scene CRS.
+            np.testing.assert_allclose(res.position_wgs84[:2], rec.position_wgs84[:2], atol=1e-4)
+            assert res.num_selected <= 1024 and res.num_candidates <= 4096
+            assert res.mean_covis_selected > res.mean_covis_all
+            assert {"reference", "depth", "prior", "detect", "select", "match", "lift", "pnp", "total"} <= set(res.timings_ms)
+
+
+def test_baseline_uses_no_depth_and_same_k(scene, localizer):
+    rec = scene.frames[0]
+    res = localizer.localize(frame_from_record(rec, PriorNoise()), mode="baseline")
+    assert "depth" not in res.timings_ms and res.gravity_source == "none"
+    assert res.num_selected == min(1024, res.num_candidates)
+
+
+def test_plane_gravity_fallback_when_attitude_is_missing(scene):
+    config = load_config(overrides={"depth": {"source": "oracle"}, "gravity": {"source": "plane"}})
+    loc = Localizer.from_config(config, scene_reference_map(scene, config))
+    rec = scene.frames[1]
+    res = loc.localize(frame_from_record(rec, PriorNoise(), with_depth=True))
+    assert res.gravity_source in ("plane", "none")
+    assert res.success, res.reason
+
+
+def _frame(scene, **changes):
+    rec = scene.frames[0]
+    base = frame_from_record(rec, PriorNoise(), with_depth=True)
+    fields = {k: getattr(base, k) for k in Frame.__dataclass_fields__}
+    fields.update(changes)
+    return Frame(**fields)
+
+
+def test_prior_outside_the_tile(scene, localizer):
+    res = localizer.localize(_frame(scene, prior_position=np.array([5000.0, 0.0, 150.0])))
+    assert res.status == Status.OUTSIDE_MAP and "outside the map" in res.reason
+
+
+def test_missing_prior_and_bad_images(scene, localizer):
+    assert localizer.localize(_frame(scene, attitude=None)).status == Status.NO_PRIOR
+    res = localizer.localize(_frame(scene, image=np.zeros((10, 10, 3), np.uint8)))
+    assert res.status == Status.BAD_INPUT and "intrinsics" in res.reason
+    res = localizer.localize(_frame(scene, image=np.zeros((480, 640, 3), np.float32)))
+    assert res.status == Status.BAD_INPUT and "uint8" in res.reason
+    res = localizer.localize(_frame(scene, prior_position=np.array([np.nan, 0.0, 100.0])))
+    assert res.status == Status.BAD_INPUT
+
+
+def test_textureless_image(scene, localizer):
+    res = localizer.localize(_frame(scene, image=np.full((480, 640, 3), 128, np.uint8)))
+    assert not res.success
+    assert res.status in (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED,
+                          Status.REJECTED_INLIERS, Status.REJECTED_INLIER_RATIO), res.reason
+    assert res.reason
+
+
+def test_too_few_matches_for_an_unrelated_image(scene, localizer):
+    noise = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    res = localizer.localize(_frame(scene, image=noise))
+    assert not res.success and res.reason
+    assert res.status != Status.INTERNAL_ERROR
+
+
+def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
+    res = localizer.localize(_frame(scene, depth=None))
+    assert res.status == Status.DEPTH_FAILED and "oracle" in res.reason
+
+
+def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene):
+    config = load_config()
+    assert config.depth.source == "dsm_render"
+    loc = Localizer.from_config(config, scene_reference_map(scene, config))
+    rec = scene.frames[2]
+    frame = frame_from_record(rec, PriorNoise())
+    from deco_core.attitude import extrinsic_from_pose
+
+    pred = loc.depth_source.estimate(frame.image, rec.intrinsics.K, extrinsic_from_pose(rec.attitude, rec.position_enu))
+    oracle = rec.load_depth()
+    top = (rec.load_classes() == 1) & pred.valid & np.isfinite(oracle)
+    rel = np.abs(pred.values[top] - oracle[top]) / oracle[top]
+    assert top.mean() > 0.3
+    assert np.median(rel) < 0.02
+
+
+def test_bench_json_schema(scene):
+    out = subprocess.run(
+        [sys.executable, "-m", "deco_core.cli", "bench", "--scene", str(scene.info.root), "--depth", "oracle",
+         "--frames", "2", "--json"], capture_output=True, text=True, check=True)
+    data = json.loads(out.stdout)
+    assert set(data) == {"runs"} and len(data["runs"]) == 2
+    for run in data["runs"]:
+        assert run["scene"] == str(scene.info.root) and run["mode"] in ("baseline", "deco")
+        assert run["depth"] == ("oracle" if run["mode"] == "deco" else "none")
+        assert run["frames"] == 2 and 0 <= run["localized"] <= 2
+        for key in ("t1", "t3"):
+            assert isinstance(run[key], float) and 0.0 <= run[key] <= 100.0
+        assert run["inlier_ratio"] is None or 0.0 <= run["inlier_ratio"] <= 100.0
+        assert run["median_error_m"] is None or run["median_error_m"] >= 0
+        assert isinstance(run["stage_ms"], dict) and "total" in run["stage_ms"]
+
+
+def test_cli_reports_bad_config_without_traceback(scene, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("covis:\n  top_k: -5\n")
+    out = subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(scene.info.root),
+                          "--config", str(bad), "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert "top_k must be >= 1, got -5" in out.stderr and "Traceback" not in out.stderr
+    out = subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(tmp_path / "nope"),
+                          "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
+    assert out.returncode == 2 and "does not exist" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_localize_cli_writes_one_line_per_frame(scene, tmp_path):
+    out_file = tmp_path / "results.jsonl"
+    subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(scene.info.root), "--mode",
+                    "baseline", "--frames", "2", "--out", str(out_file)], capture_output=True, text=True, check=True)
+    rows = [json.loads(line) for line in out_file.read_text().splitlines()]
+    assert [r["frame_id"] for r in rows] == [f.id for f in scene.frames[:2]]
+    assert all("status" in r and "timings_ms" in r for r in rows)
