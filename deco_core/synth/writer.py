@@ -35,6 +35,8 @@ class SceneWriter:
             raise OSError(f"could not write {self.root / 'frames' / (name + '.png')}")
         np.save(self.root / "depth" / f"{name}.npy", depth.astype(np.float32))
         cv2.imwrite(str(self.root / "classes" / f"{name}.png"), classes.astype(np.uint8))
+        # the recorded attitude is the rounded one, and R_wc is derived from it exactly
+        attitude = Attitude(_r(attitude.yaw, 9), _r(attitude.pitch, 9), _r(attitude.roll, 9))
         R_wc = camera_to_world(attitude)
         p = np.asarray(position_enu, float)
         e, n, h = p[0] + self.geo.easting, p[1] + self.geo.northing, p[2] + self.geo.height
@@ -45,13 +47,13 @@ class SceneWriter:
             "stamp_ns": int(stamp_ns),
             "intrinsics": intrinsics.to_dict(),
             "distortion": list(intrinsics.dist),
-            "attitude": {"yaw": _r(attitude.yaw), "pitch": _r(attitude.pitch), "roll": _r(attitude.roll)},
+            "attitude": {"yaw": attitude.yaw, "pitch": attitude.pitch, "roll": attitude.roll},
             "pose": {
                 "position_enu": [_r(v) for v in p],
                 "position_crs": [_r(e), _r(n), _r(h)],
                 "position_wgs84": [round(float(lat), 10), round(float(lon), 10), _r(h)],
-                "R_wc": [[_r(v, 12) for v in row] for row in R_wc],
-                "quaternion_wc": [_r(v, 12) for v in matrix_to_quaternion(R_wc)],
+                "R_wc": [[float(v) for v in row] for row in R_wc],
+                "quaternion_wc": [float(v) for v in matrix_to_quaternion(R_wc)],
             },
             "depth": f"depth/{name}.npy",
             "surface_class": f"classes/{name}.png",
