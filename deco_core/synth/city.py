@@ -122,7 +122,7 @@ def generate_layout(rng: np.random.Generator, size_m: float, cell: float, terrai
     trees: list[Tree] = []
     slots: list[CarSlot] = []
     for block in blocks:
-        for lot in _split(rng, block, m(26), m(60)):
+        for lot in _split(rng, block, m(30), m(70)):
             r0, c0, r1, c1 = lot
             dist_m = np.hypot((r0 + r1) / 2 - centre, (c0 + c1) / 2 - centre) * cell
             downtown = float(np.exp(-(dist_m / 220.0) ** 2))  # taller and denser towards the centre

@@ -27,7 +27,7 @@ class SynthOptions:
     dsm_holes: int = 0                   # number of nodata blobs punched into the DSM
     cross_domain: bool = False           # reference from another epoch/source
     camera: str = "640x480"
-    fx_factor: float = 1.0               # fx = factor * width (0.8 .. 1.2)
+    fx_factor: float = 1.2               # fx = factor * width (0.8 .. 1.2); 1.2 = 45 deg horizontal FOV
     distortion: tuple[float, ...] = ()   # OpenCV order; images are rendered with it
     altitude_min_m: float = 80.0
     altitude_max_m: float = 300.0
