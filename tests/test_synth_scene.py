@@ -4,7 +4,6 @@ determinism. One small scene per preset is generated once per test session."""
 from __future__ import annotations
 
 import filecmp
-from pathlib import Path
 
 import cv2
 import numpy as np

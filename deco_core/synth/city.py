@@ -97,9 +97,9 @@ class CityLayout:
     terrain: np.ndarray         # (rows, cols) float32 ground height, local metres
 
 
-def generate_layout(rng: np.random.Generator, size_m: float, cell: float, terrain: np.ndarray,
+def generate_layout(rng: np.random.Generator, cell: float, terrain: np.ndarray,
                     max_height_m: float = 60.0) -> CityLayout:
-    """Lay out a city over a square tile of ``size_m`` metres with ``cell``-metre cells."""
+    """Lay out a city over the square ``terrain`` grid of ``cell``-metre cells."""
     n = terrain.shape[0]
     m = lambda metres: max(1, int(round(metres / cell)))  # noqa: E731  metres -> cells
     roads_ns = _road_lines(rng, n, m)

@@ -71,7 +71,7 @@ def build_scene(options: SynthOptions) -> SceneModel:
     terrain = (4.0 * value_noise(rt, (n, n), 250.0 / o.cell_m) + 1.5 * value_noise(rt, (n, n), 80.0 / o.cell_m))
     yy, xx = np.mgrid[0:n, 0:n] * o.cell_m
     terrain = (terrain + rt.uniform(-0.01, 0.01) * (xx - half) + rt.uniform(-0.01, 0.01) * (yy - half)).astype(np.float32)
-    layout = generate_layout(rng_for(o.seed, "layout"), o.tile_m, o.cell_m, terrain)
+    layout = generate_layout(rng_for(o.seed, "layout"), o.cell_m, terrain)
     cars = draw_cars(rng_for(o.seed, "cars"), layout.car_slots, o.car_occupancy)
     surface = rasterize(layout, cars, rng_for(o.seed, "surface"), o.tex_factor)
     sun = Sun(o.sun_azimuth_deg, o.sun_elevation_deg)

@@ -177,7 +177,7 @@ def _render(origin, R, rays, n_sub, f_px, west, north, gsd, mip_flat, mip_offset
                     if b > 0 and bid[pr, pc] != b:
                         s = (y - facades[b, F_Y0]) if axis == 0 else (x - facades[b, F_X0])
                         hz = z - facades[b, F_BASE]
-                        facade_colour(facades[b], b, s, hz, fpw, c)
+                        facade_colour(facades[b], s, hz, fpw, c)
                         occl = 0.72 + 0.28 * min(hz / 4.0, 1.0)
                         light = (ambient * 0.9 + sun_int * lam * lit) * occl
                     else:

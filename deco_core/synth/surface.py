@@ -299,7 +299,7 @@ def _raster_tree(heights, A, tree, f, rng):
     inside = d < 1.0
     ground = float(heights[r0c:r1c, c0c:c1c].min())
     bumps = value_noise(rng, rr.shape, max(2.0, R / 2.5)) * 0.25 * tree.crown
-    dome = ground + tree.trunk + tree.crown * np.sqrt(np.clip(1.0 - d * d, 0.0, 1.0)) * (1.0 + 0.0 * d) + bumps * (1 - d)
+    dome = ground + tree.trunk + tree.crown * np.sqrt(np.clip(1.0 - d * d, 0.0, 1.0)) + bumps * (1 - d)
     hs = heights[r0c:r1c, c0c:c1c]
     sel = inside & (dome > hs)
     hs[sel] = dome[sel]
@@ -307,7 +307,7 @@ def _raster_tree(heights, A, tree, f, rng):
     t0, t1, u0, u1 = r0c * f, r1c * f, c0c * f, c1c * f
     tr, tc = np.mgrid[t0:t1, u0:u1]
     dt = np.hypot((tr + 0.5) / f - tree.row, (tc + 0.5) / f - tree.col) / R
-    clumps = value_noise(rng, tr.shape, max(1.5, f * 0.6 / max(0.05, 1.0))) * 0.5 + value_noise(rng, tr.shape, max(2.0, R * f / 3)) * 0.5
+    clumps = 0.5 * value_noise(rng, tr.shape, 1.5 * f) + 0.5 * value_noise(rng, tr.shape, max(2.0, R * f / 3))
     base = np.array([0.16 + 0.1 * tree.tone, 0.3 + 0.12 * (1 - tree.tone), 0.1 + 0.05 * tree.tone], np.float32)
     col = base * (0.95 + 0.45 * clumps - 0.35 * dt * dt)[..., None]
     sel_t = dt < 1.0

@@ -107,8 +107,8 @@ def _box(x, lo, hi, w):
 
 
 @njit(cache=True)
-def facade_colour(p, bid, s, hz, fp, out):
-    """Colour of building ``bid``'s facade at ``s`` metres along the wall and ``hz``
+def facade_colour(p, s, hz, fp, out):
+    """Colour of the facade with parameters ``p`` at ``s`` metres along the wall and ``hz``
     metres above its base; ``fp`` is the pixel footprint (m) for antialiasing."""
     w = max(fp, 0.02)
     seed = int(p[F_SEED])
