@@ -11,8 +11,11 @@ STAMP := $(VENV)/.deco-stamp-$(shell cat requirements.txt setup.py | sha256sum |
 # `deco models export` is itself a no-op when they are current.
 MODEL_SOURCES := $(wildcard deco_core/models/export/*.py) deco_core/models/registry.py
 MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | cut -c1-16)
+# deco_msgs (msg_defs/, ament_cmake) is built into the venv, keyed on its sources.
+MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/build.sh $(wildcard msg_defs/msg/*.msg) requirements-build.txt
+MSGS_STAMP := $(VENV)/.deco-msgs-$(shell cat $(MSG_SOURCES) | sha256sum | cut -c1-16)
 
-.PHONY: test demo venv models bench-covis clean
+.PHONY: test demo venv models msgs bench-covis clean
 
 venv: $(STAMP)
 
@@ -31,14 +34,21 @@ $(MODELS_STAMP): $(STAMP) $(MODEL_SOURCES)
 	@rm -f $(VENV)/.deco-models-*
 	@touch $@
 
-test: venv models
+msgs: $(MSGS_STAMP)
+
+$(MSGS_STAMP): $(STAMP) $(MSG_SOURCES)
+	$(PY) -m pip install -q -r requirements-build.txt
+	msg_defs/build.sh $(VENV)
+	@rm -f $(VENV)/.deco-msgs-*
+	@touch $@
+
+test: venv models msgs
 	@set +e; $(PY) -m pytest -q tests; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose" >&2; exit 1; fi; \
 	exit $$rc
 
-demo: venv models
-	@echo "make demo arrives with the localizer (issue 5); nothing to run yet." >&2
-	@exit 1
+demo: venv models msgs
+	$(VENV)/bin/deco demo --out out/demo
 
 bench-covis: venv
 	$(VENV)/bin/deco bench-covis

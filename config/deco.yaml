@@ -57,3 +57,7 @@ gates:
   max_prior_distance_m: 150.0
   max_height_error_m: 150.0
   max_reprojection_rmse_px: 3.0
+
+covariance:                 # calibrated on the demo scene (docs/benchmark.md)
+  scale: 2.2                # inflation of the PnP (Gauss-Newton) standard deviations
+  floor_ref_px: 0.5         # horizontal position floor, in reference-patch pixels

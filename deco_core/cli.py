@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "deco_core.commands.localize",
     "deco_core.commands.bench",
     "deco_core.commands.viz",
+    "deco_core.commands.demo",
     "deco_core.synth.command",
     "deco_core.models.command",
 )

@@ -123,6 +123,25 @@ class GateParams:
 
 
 @dataclass(frozen=True)
+class CovarianceConfig:
+    """The PnP covariance assumes independent pixel noise; the real error also has
+    parts shared by all correspondences (map registration, DSM sampling at building
+    edges). ``scale`` inflates its standard deviations and ``floor_ref_px`` adds a
+    horizontal position floor of that many reference-patch pixels. The defaults were
+    calibrated on the demo scene (seed 7), not on the benchmark scenes they are
+    reported on (docs/benchmark.md)."""
+
+    scale: float = 2.2
+    floor_ref_px: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.scale >= 1.0:
+            raise ValueError(f"scale must be >= 1 (the PnP covariance is a lower bound), got {self.scale!r}")
+        if not self.floor_ref_px >= 0.0:
+            raise ValueError(f"floor_ref_px must be >= 0, got {self.floor_ref_px!r}")
+
+
+@dataclass(frozen=True)
 class LocalizerConfig:
     mode: str = "deco"
     models: ModelsConfig = field(default_factory=ModelsConfig)
@@ -133,6 +152,7 @@ class LocalizerConfig:
     patch: PatchParams = field(default_factory=PatchParams)
     pnp: PnPParams = field(default_factory=PnPParams)
     gates: GateParams = field(default_factory=GateParams)
+    covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

@@ -46,6 +46,24 @@ class PriorNoise:
             raise ValueError(f"prior offset and yaw error must be >= 0 and sigma > 0, got {self}")
 
 
+class SharedFrameDetector:
+    """Reuses the detections of the last image when the very same array comes again,
+    so the baseline and DECO runs of one frame in a benchmark detect it once (the
+    detector is deterministic; only the selection differs between modes)."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.name = detector.name
+        self._last = None
+
+    def detect(self, image):
+        if self._last is not None and self._last[0] is image:
+            return self._last[1]
+        features = self.detector.detect(image)
+        self._last = (image, features)
+        return features
+
+
 def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), with_depth: bool = False) -> Frame:
     rng = np.random.default_rng([noise.seed, record.id])
     angle = rng.uniform(0.0, 2.0 * np.pi)

@@ -281,7 +281,7 @@ class Localizer:
         result.position_enu = centre
         result.position_wgs84 = self.refmap.local_to_wgs84(centre)[0]
         result.R_wc = pnp.R_cw.T
-        result.covariance = pnp.covariance
+        result.covariance = self._reported_covariance(pnp.covariance, reference.gsd)
         result.success, result.status, result.reason = True, Status.OK, ""
 
     # -- stages ----------------------------------------------------------------
@@ -328,6 +328,11 @@ class Localizer:
                      plane.confidence, cfg.gravity.plane_min_confidence)
             return None, "none"
         return covisibility_prior(depth, intr, plane.gravity_cam, cfg.covis), "plane"
+
+    def _reported_covariance(self, cov: np.ndarray, reference_gsd: float) -> np.ndarray:
+        c = self.config.covariance
+        floor = (c.floor_ref_px * reference_gsd) ** 2
+        return cov * c.scale**2 + np.diag([floor, floor, 0.0, 0.0, 0.0, 0.0])
 
     def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float) -> None:
         g = self.config.gates

@@ -1,8 +1,9 @@
 """`deco bench`: baseline and DECO on the same frames in one run, side by side.
 
 Every frame is localized by the baseline first and then by DECO with each requested
-depth source; all share one reference-feature cache, so reference tiles are detected
-once (the baseline pays for them: compare the other stages across modes).
+depth source; all share one reference-feature cache and the frame's detections, so
+reference tiles and the image are detected once, in the baseline row: compare the
+other stages across modes, and read "reference" and "detect" from the baseline row.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from tqdm import tqdm
 from deco_core.commands.common import add_config_arguments, config_from_args, prior_noise_from_args, run_guarded, setup_logging
 from deco_core.config import from_dict, to_dict
 from deco_core.dataset import load_scene
-from deco_core.evaluate import frame_from_record, scene_reference_map, stage_medians, summarize_results
+from deco_core.evaluate import SharedFrameDetector, frame_from_record, scene_reference_map, stage_medians, summarize_results
 from deco_core.localizer import Localizer, create_depth_source
 
 
@@ -28,6 +29,7 @@ def run_scene(scene_dir: str, args: argparse.Namespace) -> list[dict]:
     records = scene.frames[: args.frames] if args.frames else scene.frames
     refmap = scene_reference_map(scene, base_config)
     baseline = Localizer.from_config(base_config.with_mode("baseline"), refmap)
+    baseline.detector = SharedFrameDetector(baseline.detector)
     decos = {}
     for depth in depths:
         cfg = from_dict({**to_dict(base_config), "mode": "deco", "depth": {**to_dict(base_config.depth), "source": depth}})
