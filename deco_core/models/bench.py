@@ -57,18 +57,24 @@ def _random_features(n: int, size: tuple[int, int], dim: int, rng: np.random.Gen
     return Features(xy, rng.random(n).astype(np.float32), desc, size)
 
 
-def run(reg: registry.ModelRegistry, num_keypoints: int, repeats: int, threads: int) -> list[dict]:
+def run(
+    reg: registry.ModelRegistry, num_keypoints: int, repeats: int, threads: int, names: list[str] | None = None
+) -> list[dict]:
+    """Time `names` (default: every exported model) on the CPU provider."""
+    for name in names or ():
+        registry.spec(name)
+    names = list(names or registry.MODELS)
     config = SessionConfig(("cpu",), intra_op_threads=threads)
     rng = np.random.default_rng(0)
     rows = []
-    for name in ("aliked-n16", "disk", "xfeat"):
+    for name in (n for n in names if registry.spec(n).kind == "detector"):
         detector = OnnxDetector.from_registry(name, num_keypoints, config, reg)
         for w, h in IMAGE_SIZES:
             image = _textured_image(w, h, rng)
             wall, cpu = _median_seconds(lambda: detector.detect(image), repeats)
             rows.append({"model": name, "input": f"{w}x{h} image, K={num_keypoints}", "median_s": round(wall, 3),
                          "median_cpu_s": round(cpu, 3)})
-    for name in ("lightglue-aliked", "lightglue-disk", "lighterglue-xfeat"):
+    for name in (n for n in names if registry.spec(n).kind == "matcher"):
         matcher = LightGlueMatcher.from_registry(name, config=config, reg=reg)
         for n0, n1 in POINT_COUNTS:
             dim = matcher.descriptor_dim

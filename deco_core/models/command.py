@@ -32,7 +32,11 @@ def _bench(args: argparse.Namespace) -> int:
     from . import bench
 
     reg = registry.ModelRegistry(args.cache_dir)
-    rows = bench.run(reg, args.num_keypoints, args.repeats, args.threads)
+    try:
+        rows = bench.run(reg, args.num_keypoints, args.repeats, args.threads, args.models or None)
+    except (KeyError, registry.ModelNotFoundError) as error:
+        logging.getLogger(__name__).error("%s", error.args[0])
+        return 2
     print(json.dumps(rows, indent=2) if args.json else bench.format_table(rows))
     return 0
 
@@ -55,6 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.set_defaults(func=_export)
 
     bench = sub.add_parser("bench", help="onnxruntime CPU timings, median of N runs")
+    bench.add_argument("models", nargs="*", metavar="MODEL", help="models to time (default: all)")
     bench.add_argument("--num-keypoints", type=int, default=registry.DEFAULT_NUM_KEYPOINTS)
     bench.add_argument("--repeats", type=int, default=5)
     bench.add_argument("--threads", type=int, default=0, help="intra-op threads (0: onnxruntime default)")
