@@ -11,7 +11,6 @@ change with a global scale.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Literal, Protocol
@@ -20,8 +19,6 @@ import cv2
 import numpy as np
 
 from . import session
-
-LOG = logging.getLogger(__name__)
 
 DepthKind = Literal["depth", "inverse_depth"]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

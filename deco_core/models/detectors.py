@@ -7,7 +7,6 @@ Images are numpy arrays: (H, W) grayscale or (H, W, 3) RGB, uint8.
 
 from __future__ import annotations
 
-import logging
 from typing import Protocol
 
 import cv2
@@ -15,8 +14,6 @@ import numpy as np
 
 from . import registry, session
 from .features import Features
-
-LOG = logging.getLogger(__name__)
 
 
 class Detector(Protocol):
