@@ -36,8 +36,25 @@ def _run(cmd: list[str], **kwargs) -> None:
         raise ExportError(f"{' '.join(cmd)} exited with {result.returncode}:\n{result.stdout[-4000:]}")
 
 
+@contextlib.contextmanager
+def _file_lock(path: Path):
+    """Exclusive lock: parallel `make test` runs share the cache and the export venv."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def export_python(venv: Path = DEFAULT_EXPORT_VENV) -> Path:
     """The export environment's interpreter, creating and installing it when absent or stale."""
+    with _file_lock(venv.with_name(venv.name + ".lock")):
+        return _build_export_venv(venv)
+
+
+def _build_export_venv(venv: Path) -> Path:
     python = venv / "bin" / "python"
     pins = hashlib.sha256(repr(registry.EXPORT_REQUIREMENTS).encode()).hexdigest()[:16]
     stamp = venv / f".deco-export-{pins}"
@@ -75,18 +92,6 @@ def _export_one(python: Path, name: str, num_keypoints: int, reg: registry.Model
     return registry.ModelEntry(name, out, entry)
 
 
-@contextlib.contextmanager
-def _cache_lock(cache_dir: Path):
-    """One exporter per cache at a time: parallel `make test` runs share the cache."""
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    with open(cache_dir / ".export.lock", "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 def ensure_exported(
     names: list[str] | None = None,
     num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
@@ -103,7 +108,7 @@ def ensure_exported(
     order = [n for n in names if registry.spec(n).kind == "detector"]
     order += [registry.spec(n).features for n in names if registry.spec(n).kind == "matcher"]
     order = list(dict.fromkeys(order + names))
-    with _cache_lock(reg.cache_dir):
+    with _file_lock(reg.cache_dir / ".export.lock"):
         entries = _export_missing(order, num_keypoints, reg, venv, force)
     return [entries[n] for n in names]
 
