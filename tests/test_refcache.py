@@ -48,9 +48,9 @@ def test_cached_patch_features_are_where_the_map_is(refmap):
     # No keypoint counted twice by overlapping tiles (SIFT itself repeats a location
     # with another orientation, hence the descriptor in the key).
     near = np.linalg.norm(f.keypoints_xy[:, None] - f.keypoints_xy[None], axis=2) < 0.5
-    same = np.linalg.norm(f.descriptors[:, None] - f.descriptors[None], axis=2) < 0.1
     np.fill_diagonal(near, False)
-    assert not (near & same).any()
+    i, j = np.nonzero(near)
+    assert not (np.linalg.norm(f.descriptors[i] - f.descriptors[j], axis=1) < 0.1).any()
     # The same world point seen through the patch affine and through the map: a
     # keypoint's local xy lies inside the map and the patch's own image shows texture there.
     xy = patch.local_xy(f.keypoints_xy)
