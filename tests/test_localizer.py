@@ -10,7 +10,7 @@ import pytest
 
 from deco_core.config import load_config
 from deco_core.dataset import load_scene
-from deco_core.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map, summarize_results
+from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
 from deco_core.localizer import Frame, Localizer, Status
 from deco_core.scene_cache import cached_scene
 from deco_core.synth.options import SynthOptions
