@@ -25,15 +25,20 @@ def class_overlay(rgb: np.ndarray, classes: np.ndarray) -> np.ndarray:
 
 
 def hillshade(dsm: np.ndarray, gsd: float, azimuth_deg: float = 315.0, altitude_deg: float = 45.0) -> np.ndarray:
-    z = np.where(np.isfinite(dsm), dsm, np.nanmin(dsm))
+    """RGB hillshade tinted by height (viridis), nodata black."""
+    valid = np.isfinite(dsm)
+    z = np.where(valid, dsm, np.nanmin(dsm))
     gy, gx = np.gradient(z, gsd)
     slope = np.arctan(np.hypot(gx, gy))
     aspect = np.arctan2(-gx, gy)
     az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
-    shade = np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect)
-    img = np.clip(shade * 255, 0, 255).astype(np.uint8)
-    img[~np.isfinite(dsm)] = 0
-    return np.dstack([img] * 3)
+    shade = np.clip(np.sin(alt) * np.cos(slope) + np.cos(alt) * np.sin(slope) * np.cos(az - aspect), 0, 1)
+    lo, hi = np.percentile(z[valid], [1, 99.5])
+    level = np.clip((z - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
+    tint = cv2.applyColorMap(level, cv2.COLORMAP_VIRIDIS)[..., ::-1].astype(np.float32)
+    img = (tint * (0.35 + 0.65 * shade[..., None])).astype(np.uint8)
+    img[~valid] = 0
+    return img
 
 
 def contact_sheet(scene_dirs: list[Path], out_png: Path, tile: int = 232, frames_per_scene: int = 3) -> None:
