@@ -10,7 +10,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/deco_ros"]),
         ("share/deco_ros", ["package.xml"]),
-        ("share/deco_ros/config", ["config/deco.yaml"]),
+        ("share/deco_ros/config", ["config/deco.yaml", "config/deco_node.yaml"]),
+        ("share/deco_ros/launch", ["launch/deco_node.launch.py"]),
+        ("lib/deco_ros", ["deco_ros/scripts/deco_node"]),
     ],
     install_requires=[
         "numpy",
@@ -22,5 +24,5 @@ setup(
         "PyYAML",
         "tqdm",
     ],
-    entry_points={"console_scripts": ["deco = deco_core.cli:main"]},
+    entry_points={"console_scripts": ["deco = deco_core.cli:main", "deco_node = deco_ros.node:main"]},
 )

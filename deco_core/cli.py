@@ -18,6 +18,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "deco_core.commands.demo",
     "deco_core.synth.command",
     "deco_core.models.command",
+    "deco_ros.bag_command",
+    "deco_ros.replay_command",
 )
 
 

@@ -1,0 +1,222 @@
+"""rosbag2 files (mcap or sqlite3, written with `rosbags`) from a scene folder.
+
+Topics (``BagTopics``): camera images at the scene's frame rate (Image rgb8, or
+CompressedImage png: lossless, so replay sees the offline pixels), CameraInfo, the
+body IMU at the scene's IMU rate (100-200 Hz), the gimbal (camera optical) orientation
+at the same rate, an estimator prior (nav_msgs/Odometry in the map frame) and the
+ground truth (PoseStamped of the body in the map frame, NavSatFix of the camera centre).
+
+The prior simulates an estimator exactly as ``deco localize`` does
+(deco_core.evaluate.frame_from_record with the same PriorNoise): the position is the
+truth displaced by ``offset_m`` in a seeded direction, and the yaw error is applied to
+both orientation topics around the frame's stamp, so replay and the offline benchmark
+see the same inputs. Everything the node needs to run on the bag (map paths, local
+origin, camera mount, topic names) is stored in the bag's metadata ``custom_data``
+under ``deco.*``; ``deco replay`` turns it into node parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import CompressedImage, Imu
+from std_msgs.msg import Header
+
+import cv2
+
+from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
+from deco_core.dataset import FrameRecord, load_scene
+from deco_core.evaluate import PriorNoise, frame_from_record
+from deco_ros import convert
+
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+DEFAULT_START_NS = 1_700_000_000 * 10**9
+"""Scene stamps start at 0, which ROS reads as 'time not set': bags start here instead."""
+PRIOR_LEAD_NS = 1_000_000
+"""The estimator message is logged 1 ms before its image, as a running estimator would be."""
+
+
+@dataclass(frozen=True)
+class BagTopics:
+    image: str = "/camera/image_raw"
+    compressed: str = "/camera/image_raw/compressed"
+    camera_info: str = "/camera/camera_info"
+    imu: str = "/imu/data"
+    gimbal: str = "/gimbal/camera_orientation"
+    prior: str = "/estimator/odom"
+    truth_pose: str = "/ground_truth/pose"
+    truth_fix: str = "/ground_truth/fix"
+
+
+@dataclass(frozen=True)
+class BagOptions:
+    storage: str = "mcap"
+    compressed: bool = False
+    noise: PriorNoise = PriorNoise()
+    start_ns: int = DEFAULT_START_NS
+    frames: int = 0
+    """Use only the first N frames (0: all)."""
+    map_frame: str = "map"
+    body_frame: str = "base_link"
+    camera_frame: str = "camera_optical"
+
+    def __post_init__(self) -> None:
+        if self.storage not in STORAGES:
+            raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {self.storage!r}")
+        if self.start_ns <= 0 or self.frames < 0:
+            raise ValueError(f"start_ns must be > 0 and frames >= 0, got {self.start_ns!r}, {self.frames!r}")
+
+
+@dataclass(frozen=True)
+class BagSummary:
+    path: Path
+    frames: int
+    imu_samples: int
+    duration_s: float
+
+
+def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagOptions()) -> BagSummary:
+    scene = load_scene(scene_dir)
+    if scene.info.imu_path is None or scene.info.R_body_camera is None:
+        raise ValueError(f"{scene.info.root}: the scene has no IMU (imu section of scene.yaml): cannot build a bag")
+    records = scene.frames[: options.frames] if options.frames else scene.frames
+    imu = scene.load_imu()
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    topics = BagTopics()
+    R_bc = np.asarray(scene.info.R_body_camera, float)
+    frames = [frame_from_record(r, options.noise) for r in records]
+    yaw_errors = np.array([_wrap180(f.attitude.yaw - r.attitude.yaw) for f, r in zip(frames, records)])
+    t0 = options.start_ns
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
+    writer.open()
+    try:
+        image_topic = topics.compressed if options.compressed else topics.image
+        image_type = "sensor_msgs/msg/CompressedImage" if options.compressed else "sensor_msgs/msg/Image"
+        conns = {name: writer.add_connection(topic, msgtype, typestore=typestore) for name, topic, msgtype in (
+            ("image", image_topic, image_type),
+            ("camera_info", topics.camera_info, "sensor_msgs/msg/CameraInfo"),
+            ("imu", topics.imu, "sensor_msgs/msg/Imu"),
+            ("gimbal", topics.gimbal, "sensor_msgs/msg/Imu"),
+            ("prior", topics.prior, "nav_msgs/msg/Odometry"),
+            ("truth_pose", topics.truth_pose, "geometry_msgs/msg/PoseStamped"),
+            ("truth_fix", topics.truth_fix, "sensor_msgs/msg/NavSatFix"),
+        )}
+        # Messages are written in log-time order (stable for equal times), as a recorder would.
+        entries: list[tuple[int, int, str, object]] = []
+        frame_stamps = np.array([r.stamp_ns for r in records], np.int64)
+        for k, (rec, frame) in enumerate(zip(records, frames)):
+            stamp = t0 + rec.stamp_ns
+            entries += [
+                (stamp - PRIOR_LEAD_NS, 0, "prior", _prior(stamp, frame.prior_position, options)),
+                (stamp, 1, "camera_info", convert.camera_info(_header(stamp, options.camera_frame), rec.intrinsics)),
+                (stamp, 2, "image", _image(stamp, frame.image, options)),
+                (stamp, 3, "truth_pose", _truth_pose(stamp, rec, R_bc, options.map_frame)),
+                (stamp, 4, "truth_fix", convert.nav_sat_fix(_header(stamp, options.map_frame), rec.position_wgs84,
+                                                             np.diag([1e-4] * 3))),
+            ]
+        end = frame_stamps[-1] + int(0.5e9)
+        keep = (imu.stamp_ns >= frame_stamps[0] - int(0.5e9)) & (imu.stamp_ns <= end)
+        for i in np.flatnonzero(keep):
+            s = int(imu.stamp_ns[i])
+            k = int(np.argmin(np.abs(frame_stamps - s)))
+            R_wb = rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
+                imu.quaternion[i])
+            entries.append((t0 + s, 5, "imu", _imu(t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i],
+                                                   options.body_frame)))
+            entries.append((t0 + s, 6, "gimbal", _imu(t0 + s, matrix_to_quaternion(R_wb @ R_bc), None, None,
+                                                      options.camera_frame)))
+        entries.sort(key=lambda e: (e[0], e[1]))
+        for log_time, _, name, msg in entries:
+            writer.write(conns[name], log_time, serialize_message(msg))
+        mount_q = matrix_to_quaternion(R_bc)
+        meta = {
+            "deco.scene": str(scene.info.root),
+            "deco.map.ortho": str(scene.ortho_path),
+            "deco.map.dsm": str(scene.dsm_path),
+            "deco.map.origin": json.dumps([scene.info.origin_easting, scene.info.origin_northing,
+                                           scene.info.origin_height]),
+            "deco.camera_mount.rotation": json.dumps([float(v) for v in mount_q]),
+            "deco.topics": json.dumps(dict(vars(topics), image=image_topic)),
+            "deco.compressed": json.dumps(options.compressed),
+            "deco.prior": json.dumps(vars(options.noise)),
+            "deco.start_ns": str(t0),
+        }
+        for key, value in meta.items():
+            writer.set_custom_data(key, value)
+    except BaseException:
+        writer.close()
+        shutil.rmtree(out, ignore_errors=True)
+        raise
+    writer.close()
+    return BagSummary(out, len(records), int(keep.sum()), float(end - frame_stamps[0]) / 1e9)
+
+
+def bag_metadata(bag: Path | str) -> dict[str, str]:
+    """The ``deco.*`` custom data of a bag written by :func:`build_bag` (empty for others)."""
+    path = Path(bag) / "metadata.yaml"
+    if not path.is_file():
+        raise ValueError(f"{bag}: not a rosbag2 folder (metadata.yaml is missing)")
+    info = yaml.safe_load(path.read_text()).get("rosbag2_bagfile_information", {})
+    return {k: v for k, v in (info.get("custom_data") or {}).items() if k.startswith("deco.")}
+
+
+def _wrap180(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def _header(stamp_ns: int, frame_id: str) -> Header:
+    return Header(stamp=convert.ns_to_stamp(stamp_ns), frame_id=frame_id)
+
+
+def _image(stamp: int, rgb: np.ndarray, options: BagOptions):
+    header = _header(stamp, options.camera_frame)
+    if options.compressed:
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+        if not ok:
+            raise ValueError("PNG encoding of a frame failed")
+        return CompressedImage(header=header, format="png", data=png.tobytes())
+    return convert.rgb_image(header, rgb)
+
+
+def _imu(stamp: int, q_xyzw: np.ndarray, gyro, accel, frame_id: str) -> Imu:
+    msg = Imu(header=_header(stamp, frame_id))
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = (float(v) for v in q_xyzw)
+    msg.orientation_covariance = np.diag([np.radians(0.1) ** 2] * 3).ravel().tolist()
+    if gyro is None:  # a gimbal reports attitude only (REP-145: -1 marks "not provided")
+        msg.angular_velocity_covariance[0] = -1.0
+        msg.linear_acceleration_covariance[0] = -1.0
+    else:
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(v) for v in gyro)
+        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (float(v) for v in accel)
+    return msg
+
+
+def _prior(stamp: int, position: np.ndarray, options: BagOptions) -> Odometry:
+    msg = Odometry(header=_header(stamp, options.map_frame), child_frame_id=options.body_frame)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in position)
+    msg.pose.pose.orientation.w = 1.0
+    sigma2 = options.noise.sigma_m ** 2
+    msg.pose.covariance = np.diag([sigma2, sigma2, sigma2, 1e6, 1e6, 1e6]).ravel().tolist()
+    return msg
+
+
+def _truth_pose(stamp: int, rec: FrameRecord, R_bc: np.ndarray, frame_id: str) -> PoseStamped:
+    msg = PoseStamped(header=_header(stamp, frame_id))
+    p, q = rec.position_enu, matrix_to_quaternion(rec.R_wc @ R_bc.T)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
+    msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = (
+        float(v) for v in q)
+    return msg

@@ -1,0 +1,120 @@
+"""Evaluation of a replay from the files alone: the node's outputs (OUTBAG) against the
+ground-truth topics of the input bag, with the metrics of deco_core.metrics.
+
+Latency is the wall time from the image's publication by the player (OUTBAG metadata
+``deco.replay.image_wall_ns``) to the fix's reception (its log time in OUTBAG): the
+image stamp is the publication instant in the replayed time line.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader
+
+from deco_core.metrics import FrameOutcome, summarize
+from deco_ros import convert
+from deco_ros.bag import BagTopics
+from deco_ros.node import NODE_NAME
+from deco_ros.replay import IMAGE_TYPES, msg_class
+
+
+@dataclass(frozen=True)
+class Latency:
+    median: float
+    p95: float
+
+
+@dataclass(frozen=True)
+class ReplayReport:
+    frames: int
+    fixes: int
+    t1: float
+    t3: float
+    inlier_ratio: float
+    median_error_m: float
+    latency_ms: Latency
+    dropped: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class FrameOutputs:
+    """Everything recorded for one image stamp."""
+
+    truth_xy: tuple[float, float] | None = None
+    pose: object = None
+    pose_cov: object = None
+    fix: object = None
+    status: object = None
+    fix_log_ns: int | None = None
+
+
+def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[int, FrameOutputs], dict[int, int]]:
+    """Per image stamp: ground truth and node outputs; and the image publication wall times."""
+    frames: dict[int, FrameOutputs] = {}
+    truth_topic = BagTopics().truth_pose
+    with Reader(input_bag) as reader:
+        for conn, _, raw in reader.messages():
+            if conn.msgtype in IMAGE_TYPES or conn.topic == truth_topic:
+                msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+                f = frames.setdefault(convert.stamp_to_ns(msg.header.stamp), FrameOutputs())
+                if conn.topic == truth_topic:
+                    f.truth_xy = (msg.pose.position.x, msg.pose.position.y)
+    names = {f"/{NODE_NAME}/pose": "pose", f"/{NODE_NAME}/pose_cov": "pose_cov", f"/{NODE_NAME}/fix": "fix",
+             f"/{NODE_NAME}/status": "status"}
+    with Reader(output_bag) as reader:
+        for conn, log_ns, raw in reader.messages():
+            if conn.topic not in names:
+                continue
+            msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+            f = frames.setdefault(convert.stamp_to_ns(msg.header.stamp), FrameOutputs())
+            setattr(f, names[conn.topic], msg)
+            if names[conn.topic] == "fix":
+                f.fix_log_ns = log_ns
+    meta = yaml.safe_load((Path(output_bag) / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    published = json.loads((meta.get("custom_data") or {}).get("deco.replay.image_wall_ns", "{}"))
+    return frames, {int(k): int(v) for k, v in published.items()}
+
+
+def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
+    frames, published = read_outputs(input_bag, output_bag)
+    images = {s: f for s, f in frames.items() if f.truth_xy is not None}
+    outcomes, latencies, dropped = [], [], 0
+    for stamp, f in sorted(images.items()):
+        st = f.status
+        est = (f.pose.pose.position.x, f.pose.pose.position.y) if f.pose is not None else None
+        cov = None if f.pose_cov is None else np.asarray(f.pose_cov.pose.covariance).reshape(6, 6)[:2, :2]
+        outcomes.append(FrameOutcome(success=est is not None, estimate_xy=est, truth_xy=f.truth_xy,
+                                     reached_pnp=bool(st is not None and np.isfinite(st.inlier_ratio)),
+                                     inlier_ratio=float(st.inlier_ratio) if st is not None else float("nan"),
+                                     covariance_xy=cov))
+        if f.fix_log_ns is not None and stamp in published:
+            latencies.append((f.fix_log_ns - published[stamp]) / 1e6)
+        if st is not None:
+            dropped = max(dropped, int(st.frames_dropped))
+    s = summarize(outcomes)
+    lat = np.asarray(latencies)
+    return ReplayReport(
+        frames=len(images), fixes=sum(o.success for o in outcomes), t1=s.t1, t3=s.t3,
+        inlier_ratio=s.inlier_ratio, median_error_m=s.median_error_m,
+        latency_ms=Latency(float(np.median(lat)) if lat.size else float("nan"),
+                           float(np.percentile(lat, 95)) if lat.size else float("nan")),
+        dropped=dropped)
+
+
+def format_report(r: ReplayReport) -> str:
+    rows = [("frames", f"{r.frames}"), ("fixes", f"{r.fixes}"), ("T@1 m", f"{r.t1:.1f} %"),
+            ("T@3 m", f"{r.t3:.1f} %"), ("inlier ratio", f"{r.inlier_ratio:.1f} %"),
+            ("median error", f"{r.median_error_m:.2f} m"),
+            ("latency median / p95", f"{r.latency_ms.median:.0f} / {r.latency_ms.p95:.0f} ms"),
+            ("frames dropped", f"{r.dropped}")]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

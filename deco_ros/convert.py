@@ -1,0 +1,273 @@
+"""Conversions between ROS messages and deco_core types: every piece of arithmetic
+the node needs lives here (the node itself only wires callbacks to these).
+
+Frames: the map frame is the reference map's local ENU frame (REP-103/105); IMU
+orientations are body FLU in ENU (REP-145); the camera frame is the OpenCV optical
+frame. ``R_bc`` maps camera optical vectors into the body frame (the rotation of the
+tf transform body -> camera_optical).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix, NavSatStatus
+from std_msgs.msg import Header
+
+from deco_core.attitude import Attitude, attitude_from_camera_to_world, matrix_to_quaternion, quaternion_to_matrix
+from deco_core.camera import Intrinsics
+from deco_core.localizer import LocalizationResult
+
+_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "mono16": 1}
+
+
+class ConversionError(ValueError):
+    """A message that cannot be turned into a localizer input; the text names the value."""
+
+
+# -- time --------------------------------------------------------------------
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+# -- inputs ------------------------------------------------------------------
+
+
+def image_to_array(msg: Image, mono16_max: float = 65535.0) -> np.ndarray:
+    """sensor_msgs/Image -> RGB (H, W, 3) or gray (H, W) uint8.
+
+    mono16 is scaled linearly so that ``mono16_max`` maps to 255 (clipped)."""
+    enc = msg.encoding.lower()
+    if enc not in _CHANNELS:
+        raise ConversionError(f"unsupported image encoding {msg.encoding!r}; expected one of {sorted(_CHANNELS)}")
+    h, w = int(msg.height), int(msg.width)
+    if h <= 0 or w <= 0:
+        raise ConversionError(f"image is empty: {w}x{h}")
+    bpp = 2 if enc == "mono16" else 1
+    row = w * _CHANNELS[enc] * bpp
+    step = int(msg.step) or row
+    if step < row:
+        raise ConversionError(f"image step {step} is shorter than a row of {w} {enc} pixels ({row} bytes)")
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if data.size != step * h:
+        raise ConversionError(f"image data is {data.size} bytes, expected step {step} x height {h} = {step * h} "
+                              f"for {w}x{h} {enc}")
+    rows = data.reshape(h, step)[:, :row]
+    if enc == "mono16":
+        order = ">u2" if msg.is_bigendian else "<u2"
+        gray16 = np.ascontiguousarray(rows).view(order).reshape(h, w).astype(np.float32)
+        return np.clip(gray16 * (255.0 / mono16_max), 0, 255).astype(np.uint8)
+    if enc == "mono8":
+        return np.ascontiguousarray(rows)
+    rgb = rows.reshape(h, w, 3)
+    return np.ascontiguousarray(rgb[..., ::-1] if enc == "bgr8" else rgb)
+
+
+def compressed_to_array(msg: CompressedImage) -> np.ndarray:
+    """sensor_msgs/CompressedImage (jpeg, png, ...) -> RGB or gray uint8."""
+    data = np.frombuffer(bytes(msg.data), np.uint8)
+    if data.size == 0:
+        raise ConversionError(f"compressed image ({msg.format!r}) has no data")
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ConversionError(f"cannot decode the {data.size}-byte compressed image (format {msg.format!r})")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    return np.ascontiguousarray(img[..., ::-1]) if img.ndim == 3 else img
+
+
+def camera_info_to_intrinsics(msg: CameraInfo) -> Intrinsics:
+    K = np.asarray(msg.k, float).reshape(3, 3)
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ConversionError(f"CameraInfo K has no focal length (fx={K[0, 0]}, fy={K[1, 1]}): uncalibrated camera")
+    dist = np.asarray(msg.d, float)
+    if dist.size and not np.any(dist):
+        dist = np.zeros(0)
+    try:
+        return Intrinsics.from_matrix(K, int(msg.width), int(msg.height), dist=dist[:8] if dist.size > 8 else dist)
+    except ValueError as exc:
+        raise ConversionError(f"CameraInfo: {exc}") from None
+
+
+def intrinsics_from_parameters(values: list[float], width: int, height: int, dist: list[float]) -> Intrinsics:
+    """``camera.intrinsics`` = [fx, fy, cx, cy] with ``camera.width`` / ``camera.height``."""
+    if len(values) != 4:
+        raise ConversionError(f"camera.intrinsics must be [fx, fy, cx, cy], got {list(values)}")
+    try:
+        return Intrinsics(*values, width, height, tuple(dist))
+    except ValueError as exc:
+        raise ConversionError(f"camera.intrinsics: {exc}") from None
+
+
+def quaternion_from_msg(q: Quaternion) -> np.ndarray:
+    """(x, y, z, w), checked finite and of usable length (renormalized)."""
+    v = np.array([q.x, q.y, q.z, q.w], float)
+    if not np.all(np.isfinite(v)):
+        raise ConversionError(f"orientation quaternion is not finite: {v.tolist()}")
+    n = np.linalg.norm(v)
+    if not 0.5 < n < 1.5:
+        raise ConversionError(f"orientation quaternion has norm {n:.3f}, expected 1: {v.tolist()}")
+    return v / n
+
+
+def imu_orientation(msg: Imu) -> np.ndarray:
+    """Orientation of an Imu message; REP-145 marks 'no orientation' with covariance[0] = -1."""
+    if msg.orientation_covariance[0] == -1.0:
+        raise ConversionError("Imu message has no orientation (orientation_covariance[0] == -1)")
+    return quaternion_from_msg(msg.orientation)
+
+
+def camera_attitude(q_world_sensor: np.ndarray, R_sensor_camera: np.ndarray) -> Attitude:
+    """Camera attitude from an orientation (body in ENU, or the camera's own in gimbal
+    mode with ``R_sensor_camera`` = identity) composed with the mount."""
+    return attitude_from_camera_to_world(quaternion_to_matrix(q_world_sensor) @ R_sensor_camera)
+
+
+def mount_rotation(q_body_camera: list[float]) -> np.ndarray:
+    """``camera_mount.rotation`` (x, y, z, w of body -> camera_optical) -> R_bc."""
+    if len(q_body_camera) != 4:
+        raise ConversionError(f"camera_mount.rotation must be a quaternion [x, y, z, w], got {list(q_body_camera)}")
+    q = np.asarray(q_body_camera, float)
+    if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
+        raise ConversionError(f"camera_mount.rotation must be a unit quaternion, got {q.tolist()} "
+                              f"(norm {np.linalg.norm(q):.4f})")
+    return quaternion_to_matrix(q / np.linalg.norm(q))
+
+
+@dataclass(frozen=True)
+class PriorPosition:
+    stamp_ns: int
+    position: np.ndarray
+    """(3,) local ENU."""
+    sigma_m: float
+    """1-sigma horizontal uncertainty."""
+
+
+def _sigma_from_cov(cov: np.ndarray, default_sigma_m: float) -> float:
+    var = max(cov[0, 0], cov[1, 1])
+    return float(np.sqrt(var)) if np.isfinite(var) and var > 0 else default_sigma_m
+
+
+def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: float) -> PriorPosition:
+    """Odometry / PoseWithCovariance position in the map frame."""
+    p = np.array([position.x, position.y, position.z], float)
+    if not np.all(np.isfinite(p)):
+        raise ConversionError(f"prior position is not finite: {p.tolist()}")
+    cov = np.asarray(covariance, float).reshape(6, 6)
+    return PriorPosition(stamp_ns, p, _sigma_from_cov(cov, default_sigma_m))
+
+
+def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float) -> PriorPosition:
+    if msg.status.status < NavSatStatus.STATUS_FIX:
+        raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status})")
+    llh = np.array([msg.latitude, msg.longitude, msg.altitude], float)
+    if not np.all(np.isfinite(llh)):
+        raise ConversionError(f"prior NavSatFix is not finite: {llh.tolist()}")
+    cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
+    sigma = default_sigma_m if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN else \
+        _sigma_from_cov(cov, default_sigma_m)
+    return PriorPosition(stamp_to_ns(msg.header.stamp), wgs84_to_local(llh)[0], sigma)
+
+
+# -- outputs -----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PublishedPose:
+    """The pose the node publishes: the body (or, in gimbal mode, camera) frame in the map."""
+
+    position: np.ndarray
+    quaternion: np.ndarray
+    covariance: np.ndarray
+    """6x6 over (x, y, z, rotation about x, y, z) in the map frame."""
+
+
+def output_pose(result: LocalizationResult, R_bc: np.ndarray, t_bc: np.ndarray) -> PublishedPose:
+    """Body pose from the camera pose: R_wb = R_wc R_bc^T, p = c - R_wb t_bc.
+
+    The rotation covariance is in world axes, so it carries over unchanged; the lever
+    arm adds rotation uncertainty to the position (first order: dp = dc + [a]x dtheta
+    with a = R_wb t_bc)."""
+    R_wb = result.R_wc @ R_bc.T
+    a = R_wb @ np.asarray(t_bc, float)
+    J = np.eye(6)
+    J[:3, 3:] = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    cov = J @ np.asarray(result.covariance, float) @ J.T
+    return PublishedPose(result.position_enu - a, matrix_to_quaternion(R_wb), 0.5 * (cov + cov.T))
+
+
+def _pose_msg(pose: PublishedPose) -> Pose:
+    p, q = pose.position, pose.quaternion
+    out = Pose()
+    out.position.x, out.position.y, out.position.z = (float(v) for v in p)
+    out.orientation.x, out.orientation.y, out.orientation.z, out.orientation.w = (float(v) for v in q)
+    return out
+
+
+def pose_stamped(header: Header, pose: PublishedPose) -> PoseStamped:
+    return PoseStamped(header=header, pose=_pose_msg(pose))
+
+
+def pose_with_covariance(header: Header, pose: PublishedPose) -> PoseWithCovarianceStamped:
+    msg = PoseWithCovarianceStamped(header=header)
+    msg.pose.pose = _pose_msg(pose)
+    msg.pose.covariance = [float(v) for v in pose.covariance.ravel()]
+    return msg
+
+
+def nav_sat_fix(header: Header, lat_lon_h: np.ndarray, covariance_enu: np.ndarray) -> NavSatFix:
+    """A GNSS-like fix; status and service are set explicitly (the Jazzy default status
+    is STATUS_UNKNOWN, which consumers reject). Altitude: metres above the ellipsoid."""
+    msg = NavSatFix(header=header)
+    msg.status.status = NavSatStatus.STATUS_FIX
+    msg.status.service = NavSatStatus.SERVICE_GPS
+    msg.latitude, msg.longitude, msg.altitude = (float(v) for v in lat_lon_h)
+    msg.position_covariance = [float(v) for v in np.asarray(covariance_enu, float)[:3, :3].ravel()]
+    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_KNOWN
+    return msg
+
+
+def camera_info(header: Header, intr: Intrinsics) -> CameraInfo:
+    """Intrinsics -> CameraInfo (plumb_bob, or rational_polynomial for 8 coefficients)."""
+    dist = list(intr.dist)
+    model = "rational_polynomial" if len(dist) == 8 else "plumb_bob"
+    if model == "plumb_bob":
+        dist = (dist + [0.0] * 5)[:5]
+    P = np.hstack([intr.K, np.zeros((3, 1))])
+    return CameraInfo(header=header, width=intr.width, height=intr.height, distortion_model=model, d=dist,
+                      k=intr.K.ravel().tolist(), r=np.eye(3).ravel().tolist(), p=P.ravel().tolist())
+
+
+def rgb_image(header: Header, rgb: np.ndarray) -> Image:
+    rgb = np.ascontiguousarray(rgb, np.uint8)
+    h, w = rgb.shape[:2]
+    return Image(header=header, height=h, width=w, encoding="rgb8", is_bigendian=0, step=3 * w, data=rgb.tobytes())
+
+
+def status_message(header: Header, result: LocalizationResult, prior_source: int, latency_ms: float,
+                   frames_dropped: int):
+    """deco_msgs/LocalizationStatus of one frame (successful or not)."""
+    from deco_msgs.msg import LocalizationStatus
+
+    t = result.timings_ms
+    return LocalizationStatus(
+        header=header, success=bool(result.success), status=int(result.status), reason=result.reason,
+        num_candidates=result.num_candidates, num_selected=result.num_selected,
+        num_reference=result.num_reference, num_matches=result.num_matches, num_inliers=result.num_inliers,
+        inlier_ratio=float(result.inlier_ratio), reprojection_rmse_px=float(result.reprojection_rmse_px),
+        mean_covis_selected=float(result.mean_covis_selected), mean_covis_all=float(result.mean_covis_all),
+        stage_names=list(t), stage_ms=[float(v) for v in t.values()], latency_ms=float(latency_ms),
+        prior_source=int(prior_source), gravity_source=result.gravity_source, frames_dropped=int(frames_dropped),
+    )

@@ -1,0 +1,299 @@
+"""`deco_node`: the ROS 2 wrapper around deco_core.Localizer.
+
+Callbacks convert messages (deco_ros.convert), pair images with attitude samples
+(deco_ros.pairing) and put complete frames into a latest-frame slot; one worker
+thread localizes and publishes (deco_ros.worker). Health goes to /diagnostics
+(deco_ros.diagnostics). The map and the models load once in the constructor: any
+problem there raises StartupError and `main` exits non-zero; afterwards every
+failure is a published status, never an exception.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
+from std_msgs.msg import Header
+
+from deco_core.camera import Intrinsics
+from deco_core.config import ConfigError
+from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
+from deco_core.refmap import MapError, ReferenceMap
+from deco_core.viz import covis_heatmap
+from deco_ros import convert, params
+from deco_ros.convert import ConversionError, PriorPosition
+from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
+from deco_ros.pairing import ImageAttitudePairer, Paired, StampedBuffer
+from deco_ros.worker import Worker
+
+NODE_NAME = "deco_node"
+PRIOR_NONE, PRIOR_ESTIMATOR, PRIOR_LAST_FIX, PRIOR_INITIAL = 0, 1, 2, 3
+OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (parameters, map or models); the text says why."""
+
+
+@dataclass(frozen=True)
+class Job:
+    """A paired frame waiting for the worker."""
+
+    stamp_ns: int
+    image: np.ndarray
+    orientation: np.ndarray
+    intrinsics: Intrinsics
+
+
+class DecoNode(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        try:
+            values = params.declare(self)
+            self.settings = params.settings(values)
+            config = params.localizer_config(values)
+            s = self.settings
+            self.refmap = ReferenceMap(s.ortho, s.dsm, config.reference.memory_budget_mb,
+                                       config.reference.crs_override or None, config.reference.geoid_height_m,
+                                       origin=s.origin)
+            self.localizer = Localizer.from_config(config, self.refmap)
+            self._initial = self._initial_prior()
+        except (InvalidParameterValueException, params.ParameterError, ConfigError, MapError,
+                FileNotFoundError, ValueError) as exc:
+            raise StartupError(f"{type(exc).__name__}: {exc}") from None
+        s = self.settings
+        self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}), models "
+                               f"{config.models.detector} + {config.models.matcher}, mode {config.mode}")
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
+        self._priors = StampedBuffer(capacity=200)
+        self._last_fix: PriorPosition | None = None
+        self._intrinsics: Intrinsics | None = s.intrinsics
+        self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(s.max_age_s, s.timeout_s)
+        self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate),
+                                          needs_camera_info=s.use_camera_info)
+        self._diag_lock = threading.Lock()
+
+        sensor = dict(qos_profile=qos_profile_sensor_data,
+                      qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        image_type = CompressedImage if s.compressed else Image
+        self.create_subscription(image_type, s.image_topic, self._on_image, **sensor)
+        self.create_subscription(Imu, s.attitude_topic, self._on_attitude, **sensor)
+        if s.use_camera_info:
+            self.create_subscription(CameraInfo, s.camera_info_topic, self._on_camera_info, **sensor)
+        prior_types = {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}
+        if s.prior_type in prior_types:
+            self.create_subscription(prior_types[s.prior_type], s.prior_topic, self._on_prior, **sensor)
+
+        from deco_msgs.msg import LocalizationStatus
+
+        out = dict(qos_profile=OUTPUT_QOS, qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self.pub_pose = self.create_publisher(PoseStamped, "~/pose", **out)
+        self.pub_pose_cov = self.create_publisher(PoseWithCovarianceStamped, "~/pose_cov", **out)
+        self.pub_fix = self.create_publisher(NavSatFix, "~/fix", **out)
+        self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if s.publish_covis else None
+
+        # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
+        self.create_timer(0.05, self._poll_pairing, clock=self._steady)
+        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
+        self.worker: Worker[Job] = Worker(self._process)
+        self.worker.start()
+
+    # -- start-up helpers ------------------------------------------------------
+
+    def _initial_prior(self) -> PriorPosition | None:
+        s = self.settings
+        if s.initial_position is None:
+            return None
+        p = np.asarray(s.initial_position, float)
+        local = self.refmap.wgs84_to_local(p)[0] if s.initial_frame == "wgs84" else p
+        if not self.refmap.contains(local[:2])[0]:
+            raise params.ParameterError(f"prior.initial_position {s.initial_position} ({s.initial_frame}) is "
+                                        f"outside the map (local {local[:2].round(1).tolist()})")
+        return PriorPosition(0, local, s.initial_sigma_m)
+
+    # -- callbacks: convert and enqueue ---------------------------------------
+
+    def _now(self) -> float:
+        return time.monotonic()
+
+    def _on_image(self, msg) -> None:
+        now = self._now()
+        stamp = convert.stamp_to_ns(msg.header.stamp)
+        with self._diag_lock:
+            self.diag.image(now)
+        try:
+            image = (convert.compressed_to_array(msg) if self.settings.compressed
+                     else convert.image_to_array(msg, self.settings.mono16_max))
+        except ConversionError as exc:
+            self._input_failure(stamp, Status.BAD_INPUT, str(exc))
+            return
+        self._dispatch(self.pairer.add_image(stamp, image, now))
+
+    def _on_attitude(self, msg: Imu) -> None:
+        now = self._now()
+        try:
+            q = convert.imu_orientation(msg)
+        except ConversionError as exc:
+            self.pairer.reject_attitude(str(exc))
+            with self._diag_lock:
+                self.diag.imu_rejection(str(exc))
+            return
+        with self._diag_lock:
+            self.diag.imu(now)
+        self._dispatch(self.pairer.add_attitude(convert.stamp_to_ns(msg.header.stamp), q, now))
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            self._intrinsics = convert.camera_info_to_intrinsics(msg)
+        except ConversionError as exc:
+            with self._diag_lock:
+                self.diag.input_error(str(exc))
+            return
+        with self._diag_lock:
+            self.diag.camera_info()
+
+    def _on_prior(self, msg) -> None:
+        s = self.settings
+        try:
+            if isinstance(msg, NavSatFix):
+                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m)
+            else:
+                prior = convert.pose_prior(convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position,
+                                           msg.pose.covariance, s.prior_default_sigma_m)
+        except ConversionError as exc:
+            with self._diag_lock:
+                self.diag.input_error(str(exc))
+            return
+        with self._lock:
+            self._priors.add(prior.stamp_ns, prior)
+
+    def _poll_pairing(self) -> None:
+        self._dispatch(self.pairer.poll(self._now()))
+
+    def _dispatch(self, ready: list[Paired[np.ndarray]]) -> None:
+        for p in ready:
+            if p.orientation is None:
+                self._input_failure(p.stamp_ns, Status.NO_PRIOR, p.reason)
+            elif self._intrinsics is None:
+                self._input_failure(p.stamp_ns, Status.BAD_INPUT,
+                                    f"no CameraInfo received on {self.settings.camera_info_topic} yet")
+            elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._intrinsics)) is not None:
+                with self._diag_lock:
+                    self.diag.dropped(self._now())
+
+    def _input_failure(self, stamp_ns: int, status: Status, reason: str) -> None:
+        """A frame that never reaches the localizer still gets its status."""
+        with self._diag_lock:
+            self.diag.input_error(reason)
+        self._publish(LocalizationResult(False, status, reason, stamp_ns=stamp_ns), PRIOR_NONE)
+
+    # -- worker ----------------------------------------------------------------
+
+    def _process(self, job: Job) -> None:
+        s = self.settings
+        prior, source = self._prior_for(job.stamp_ns)
+        try:
+            attitude = convert.camera_attitude(job.orientation, s.R_bc)
+        except ValueError as exc:
+            self._publish(LocalizationResult(False, Status.BAD_INPUT, f"attitude: {exc}", stamp_ns=job.stamp_ns),
+                          source)
+            return
+        if prior is None:
+            self._publish(LocalizationResult(False, Status.NO_PRIOR, "no position prior: no estimator message, no "
+                                             "recent fix and no prior.initial_position", stamp_ns=job.stamp_ns),
+                          source)
+            return
+        # The body/camera lever arm (centimetres) is negligible against the prior's sigma.
+        frame = Frame(job.image, job.intrinsics, job.stamp_ns, attitude, prior.position, prior.sigma_m)
+        result = self.localizer.localize(frame, debug=self.pub_covis is not None)
+        self._publish(result, source)
+        if self.pub_covis is not None and result.debug is not None:
+            self.pub_covis.publish(convert.rgb_image(self._header(job.stamp_ns, s.camera_frame),
+                                                     covis_heatmap(frame.image if frame.image.ndim == 3 else
+                                                                   np.repeat(frame.image[..., None], 3, 2), result)))
+
+    def _prior_for(self, stamp_ns: int) -> tuple[PriorPosition | None, int]:
+        """Estimator prior at or before the image stamp, else the last fix, else the initial position."""
+        s = self.settings
+        with self._lock:
+            hit = self._priors.latest_at(stamp_ns)
+            last = self._last_fix
+        if hit is not None and (stamp_ns - hit[0]) / 1e9 <= s.prior_max_age_s:
+            return hit[1], PRIOR_ESTIMATOR
+        if last is not None and abs(stamp_ns - last.stamp_ns) / 1e9 <= s.last_fix_max_age_s:
+            return last, PRIOR_LAST_FIX
+        if self._initial is not None:
+            return self._initial, PRIOR_INITIAL
+        return None, PRIOR_NONE
+
+    def _header(self, stamp_ns: int, frame_id: str) -> Header:
+        return Header(stamp=convert.ns_to_stamp(stamp_ns), frame_id=frame_id)
+
+    def _publish(self, result: LocalizationResult, prior_source: int) -> None:
+        s = self.settings
+        header = self._header(result.stamp_ns, s.map_frame)
+        if result.success:
+            pose = convert.output_pose(result, s.R_bc, s.t_bc)
+            self.pub_pose.publish(convert.pose_stamped(header, pose))
+            self.pub_pose_cov.publish(convert.pose_with_covariance(header, pose))
+            self.pub_fix.publish(convert.nav_sat_fix(header, self.refmap.local_to_wgs84(pose.position)[0],
+                                                     pose.covariance))
+            with self._lock:
+                self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, s.last_fix_sigma_m)
+        latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
+        self.pub_status.publish(convert.status_message(header, result, prior_source, latency_ms,
+                                                       self.worker.slot.dropped))
+        with self._diag_lock:
+            self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms)
+
+    def _publish_diagnostics(self) -> None:
+        with self._diag_lock:
+            entries = self.diag.entries(self._now())
+        header = Header(stamp=self.get_clock().now().to_msg())
+        self.pub_diag.publish(diagnostic_array(header, self.get_name(), entries))
+
+    def close(self) -> None:
+        self.worker.stop()
+        self.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = DecoNode()
+    except StartupError as exc:
+        print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,233 @@
+"""The node's parameters: declared with descriptions and ranges, read into one typed
+settings object, and the localizer configuration built from them.
+
+Every parameter is read-only: the map, the models and the reference cache are built
+once at start-up from them. Out-of-range values are rejected by rclpy with the range
+in the reason; values that rclpy cannot range-check (choices, array lengths) are
+checked here and raise ParameterError naming the parameter and the value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from deco_core.camera import Intrinsics
+from deco_core.config import LocalizerConfig, load_config
+from deco_ros.convert import ConversionError, intrinsics_from_parameters, mount_rotation
+
+
+class ParameterError(ValueError):
+    """A parameter value the node cannot run with."""
+
+
+ATTITUDE_MODES = ("imu", "gimbal")
+PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix")
+INITIAL_FRAMES = ("wgs84", "local")
+MODES = ("deco", "baseline")
+
+# Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
+# optical y = body -x (image bottom towards the tail).
+NADIR_MOUNT_XYZW = [0.7071067811865476, -0.7071067811865476, 0.0, 0.0]
+
+
+@dataclass(frozen=True)
+class Spec:
+    default: object
+    description: str
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+
+
+SPECS: dict[str, Spec] = {
+    # topics
+    "topics.image": Spec("/camera/image_raw", "camera image (sensor_msgs/Image, or CompressedImage with "
+                         "image.compressed)"),
+    "topics.camera_info": Spec("/camera/camera_info", "sensor_msgs/CameraInfo (unless camera.use_camera_info is false)"),
+    "topics.attitude": Spec("/imu/data", "sensor_msgs/Imu orientation: body FLU in ENU (REP-145), or in gimbal "
+                            "mode the camera optical frame's own orientation in ENU"),
+    "topics.prior": Spec("/estimator/odom", "optional position prior from an estimator (see prior.type)"),
+    "image.compressed": Spec(False, "subscribe sensor_msgs/CompressedImage instead of Image"),
+    "image.mono16_max": Spec(65535.0, "mono16 value mapped to 255 when scaling to 8 bit", (1.0, 65535.0)),
+    # map
+    "map.ortho": Spec("", "orthophoto GeoTIFF (required)"),
+    "map.dsm": Spec("", "DSM GeoTIFF (required)"),
+    "map.origin": Spec(Parameter.Type.DOUBLE_ARRAY, "local map frame origin [E0, N0, h0] in the map CRS; "
+                       "unset: the orthophoto centre at height 0"),
+    "map.crs_override": Spec("", "CRS of rasters without one (or mislabelled), e.g. EPSG:32632"),
+    "map.geoid_height_m": Spec(0.0, "geoid undulation N: ellipsoidal h = DSM height + N", (-150.0, 150.0)),
+    "map.memory_budget_mb": Spec(1024.0, "larger rasters are read in windows", (16.0, 65536.0)),
+    # localizer
+    "config_file": Spec("", "optional deco localizer YAML (config/deco.yaml format); the parameters below "
+                        "override it"),
+    "mode": Spec("deco", "deco | baseline (top-K by detector score)", choices=MODES),
+    "models.detector": Spec("aliked-n16", "aliked-n16 | disk | sift"),
+    "models.matcher": Spec("lightglue-aliked", "lightglue-aliked | lightglue-disk | mnn"),
+    "models.providers": Spec(["cpu"], "onnxruntime providers in priority order: cuda, tensorrt, cpu"),
+    "models.intra_op_threads": Spec(0, "onnxruntime threads (0: onnxruntime decides)", (0, 256)),
+    "depth.source": Spec("dsm_render", "onnx | dsm_render (DSM rendered at the prior pose)"),
+    "depth.onnx_model": Spec("", "ONNX monocular depth model (depth.source onnx)"),
+    "covis.top_k": Spec(1024, "K keypoints kept (4K candidates detected)", (16, 8192)),
+    "covis.lam": Spec(1.0, "lambda of w = a^lambda * rho", (0.0, 10.0)),
+    "gates.min_inliers": Spec(12, "minimum PnP inliers for a fix", (4, 10000)),
+    "gates.min_inlier_ratio": Spec(0.08, "minimum PnP inlier ratio for a fix", (0.0, 1.0)),
+    "gates.max_reprojection_rmse_px": Spec(3.0, "maximum inlier reprojection RMSE", (0.1, 50.0)),
+    "gates.max_prior_distance_m": Spec(150.0, "maximum horizontal distance of a fix from its prior", (1.0, 10000.0)),
+    # camera
+    "camera.use_camera_info": Spec(True, "intrinsics from the camera_info topic; false: from camera.intrinsics"),
+    "camera.intrinsics": Spec(Parameter.Type.DOUBLE_ARRAY, "[fx, fy, cx, cy] in pixels (camera.use_camera_info false)"),
+    "camera.width": Spec(0, "image width for camera.intrinsics", (0, 100000)),
+    "camera.height": Spec(0, "image height for camera.intrinsics", (0, 100000)),
+    "camera.distortion": Spec(Parameter.Type.DOUBLE_ARRAY, "OpenCV distortion for camera.intrinsics (0, 4, 5 or 8)"),
+    "camera_mount.rotation": Spec(NADIR_MOUNT_XYZW, "body -> camera_optical rotation as quaternion [x, y, z, w] "
+                                  "(tf2 is not available: the mount is a parameter); default: nadir"),
+    "camera_mount.translation": Spec([0.0, 0.0, 0.0], "camera_optical origin in the body frame, metres"),
+    "attitude.mode": Spec("imu", "imu: topics.attitude is the body IMU, composed with the mount; gimbal: it is "
+                          "the camera's own orientation", choices=ATTITUDE_MODES),
+    # pairing
+    "pairing.max_age_s": Spec(0.05, "largest |IMU stamp - image stamp| accepted", (0.001, 5.0)),
+    "pairing.timeout_s": Spec(0.5, "how long an image waits for an IMU sample after its stamp", (0.0, 10.0)),
+    # prior
+    "prior.type": Spec("odometry", "message type of topics.prior: none | odometry | pose (PoseWithCovarianceStamped) "
+                       "| navsatfix", choices=PRIOR_TYPES),
+    "prior.max_age_s": Spec(2.0, "an estimator prior older than this (vs the image stamp) is not used", (0.0, 3600.0)),
+    "prior.default_sigma_m": Spec(10.0, "prior sigma when the prior message has no covariance", (0.1, 1000.0)),
+    "prior.last_fix_sigma_m": Spec(10.0, "sigma of the last accepted fix used as prior", (0.1, 1000.0)),
+    "prior.last_fix_max_age_s": Spec(30.0, "the last fix is not used as prior after this long", (0.0, 3600.0)),
+    "prior.initial_position": Spec(Parameter.Type.DOUBLE_ARRAY, "first prior before any fix: [lat, lon, h_ellipsoid] "
+                                   "(prior.initial_frame wgs84) or [x, y, z] local"),
+    "prior.initial_frame": Spec("wgs84", "wgs84 | local", choices=INITIAL_FRAMES),
+    "prior.initial_sigma_m": Spec(50.0, "sigma of the initial position", (0.1, 10000.0)),
+    # frames and outputs
+    "frames.map": Spec("map", "frame id of poses and fixes (REP-105)"),
+    "frames.body": Spec("base_link", "child frame of the published pose (imu mode)"),
+    "frames.camera": Spec("camera_optical", "child frame of the published pose in gimbal mode, and of debug images"),
+    "debug.publish_covis": Spec(False, "publish ~/debug/covis (heatmap, kept green / filtered red keypoints)"),
+    "diagnostics.period_s": Spec(1.0, "period of /diagnostics", (0.1, 60.0)),
+    "diagnostics.min_success_rate": Spec(0.5, "success rate below this: WARN", (0.0, 1.0)),
+}
+
+
+def _descriptor(name: str, spec: Spec) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=name, description=spec.description, read_only=True)
+    if spec.choices:
+        d.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.range is not None:
+        lo, hi = spec.range
+        if isinstance(spec.default, bool) or not isinstance(spec.default, (int, float)):
+            raise TypeError(f"range on non-numeric parameter {name}")
+        if isinstance(spec.default, int):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+    return d
+
+
+def declare(node: Node) -> dict[str, object]:
+    """Declare every parameter; rclpy raises InvalidParameterValueException on an
+    out-of-range override. Returns name -> value (None for unset optional arrays)."""
+    values = {}
+    for name, spec in SPECS.items():
+        values[name] = node.declare_parameter(name, spec.default, _descriptor(name, spec)).value
+        if spec.choices and values[name] not in spec.choices:
+            raise ParameterError(f"parameter {name} must be one of {list(spec.choices)}, got {values[name]!r}")
+    return values
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    image_topic: str
+    compressed: bool
+    mono16_max: float
+    camera_info_topic: str
+    attitude_topic: str
+    prior_topic: str
+    prior_type: str
+    ortho: str
+    dsm: str
+    origin: tuple[float, float, float] | None
+    use_camera_info: bool
+    intrinsics: Intrinsics | None
+    gimbal: bool
+    R_bc: np.ndarray
+    """Camera optical -> body (identity in gimbal mode: the attitude is the camera's)."""
+    t_bc: np.ndarray
+    max_age_s: float
+    timeout_s: float
+    prior_max_age_s: float
+    prior_default_sigma_m: float
+    last_fix_sigma_m: float
+    last_fix_max_age_s: float
+    initial_position: tuple[float, ...] | None
+    initial_frame: str
+    initial_sigma_m: float
+    map_frame: str
+    child_frame: str
+    camera_frame: str
+    publish_covis: bool
+    diagnostics_period_s: float
+    min_success_rate: float
+
+
+def _triple(values: dict, name: str) -> tuple[float, float, float] | None:
+    v = values[name]
+    if v is None:
+        return None
+    if len(v) != 3 or not all(np.isfinite(v)):
+        raise ParameterError(f"parameter {name} must be 3 finite numbers, got {list(v)}")
+    return tuple(float(x) for x in v)
+
+
+def settings(values: dict) -> NodeSettings:
+    for name in ("map.ortho", "map.dsm"):
+        if not values[name]:
+            raise ParameterError(f"parameter {name} is required (path of a GeoTIFF)")
+    gimbal = values["attitude.mode"] == "gimbal"
+    try:
+        R_bc = np.eye(3) if gimbal else mount_rotation(values["camera_mount.rotation"])
+        intrinsics = None
+        if not values["camera.use_camera_info"]:
+            if values["camera.intrinsics"] is None:
+                raise ParameterError("camera.use_camera_info is false: camera.intrinsics [fx, fy, cx, cy] is required")
+            intrinsics = intrinsics_from_parameters(values["camera.intrinsics"], values["camera.width"],
+                                                    values["camera.height"], values["camera.distortion"] or [])
+    except ConversionError as exc:
+        raise ParameterError(str(exc)) from None
+    t_bc = np.zeros(3) if gimbal else np.asarray(_triple(values, "camera_mount.translation"), float)
+    return NodeSettings(
+        image_topic=values["topics.image"], compressed=values["image.compressed"],
+        mono16_max=values["image.mono16_max"], camera_info_topic=values["topics.camera_info"],
+        attitude_topic=values["topics.attitude"], prior_topic=values["topics.prior"], prior_type=values["prior.type"],
+        ortho=values["map.ortho"], dsm=values["map.dsm"], origin=_triple(values, "map.origin"),
+        use_camera_info=values["camera.use_camera_info"], intrinsics=intrinsics, gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,
+        max_age_s=values["pairing.max_age_s"], timeout_s=values["pairing.timeout_s"],
+        prior_max_age_s=values["prior.max_age_s"], prior_default_sigma_m=values["prior.default_sigma_m"],
+        last_fix_sigma_m=values["prior.last_fix_sigma_m"], last_fix_max_age_s=values["prior.last_fix_max_age_s"],
+        initial_position=_triple(values, "prior.initial_position"), initial_frame=values["prior.initial_frame"],
+        initial_sigma_m=values["prior.initial_sigma_m"], map_frame=values["frames.map"],
+        child_frame=values["frames.camera"] if gimbal else values["frames.body"], camera_frame=values["frames.camera"],
+        publish_covis=values["debug.publish_covis"], diagnostics_period_s=values["diagnostics.period_s"],
+        min_success_rate=values["diagnostics.min_success_rate"],
+    )
+
+
+def localizer_config(values: dict) -> LocalizerConfig:
+    """config_file (or config/deco.yaml) with the parameter overrides; raises ConfigError."""
+    overrides = {
+        "mode": values["mode"],
+        "models": {"detector": values["models.detector"], "matcher": values["models.matcher"],
+                   "providers": list(values["models.providers"]),
+                   "intra_op_threads": values["models.intra_op_threads"]},
+        "depth": {"source": values["depth.source"], "onnx_model": values["depth.onnx_model"]},
+        "covis": {"top_k": values["covis.top_k"], "lam": values["covis.lam"]},
+        "gates": {"min_inliers": values["gates.min_inliers"], "min_inlier_ratio": values["gates.min_inlier_ratio"],
+                  "max_reprojection_rmse_px": values["gates.max_reprojection_rmse_px"],
+                  "max_prior_distance_m": values["gates.max_prior_distance_m"]},
+        "reference": {"memory_budget_mb": values["map.memory_budget_mb"],
+                      "crs_override": values["map.crs_override"], "geoid_height_m": values["map.geoid_height_m"]},
+    }
+    return load_config(values["config_file"] or None, overrides)

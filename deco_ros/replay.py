@@ -1,0 +1,366 @@
+"""Bag replay through the real node: start `deco_node` as its own process, publish
+/clock and the bag's messages with their timing, record every node output.
+
+The node gets one parameter file: the bag's ``deco.*`` metadata (map paths, local
+origin, camera mount, topics; see deco_ros.bag), then the user's ``--params`` file on
+top, then ``use_sim_time: true`` and RELIABLE input QoS overrides (best-effort inputs
+lose the first samples during discovery). Outputs are written to OUTBAG with the wall
+time of their reception as log time, and the wall time at which each image was
+published is stored in OUTBAG's metadata (``deco.replay.image_wall_ns``), so latency
+is measurable from the files alone (deco_ros.bag_eval).
+
+``lockstep`` publishes an image only once the node has reported the previous one (the
+sim clock waits meanwhile): no frame is dropped, for evaluations that must see every
+frame on a slow machine. Without it the bag plays at ``rate`` and a slow node drops
+frames by design (latest-frame queue).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import rclpy
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosgraph_msgs.msg import Clock
+
+from deco_ros import convert
+from deco_ros.bag import bag_metadata
+from deco_ros.node import NODE_NAME
+
+RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                      durability=DurabilityPolicy.VOLATILE)
+OUTPUTS = {
+    f"/{NODE_NAME}/pose": "geometry_msgs/msg/PoseStamped",
+    f"/{NODE_NAME}/pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    f"/{NODE_NAME}/fix": "sensor_msgs/msg/NavSatFix",
+    f"/{NODE_NAME}/status": "deco_msgs/msg/LocalizationStatus",
+    f"/{NODE_NAME}/debug/covis": "sensor_msgs/msg/Image",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+}
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+
+
+class ReplayError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    rate: float = 1.0
+    params: Path | None = None
+    """User parameter file (``deco_node: ros__parameters:`` or ``/**:``) applied over the bag's."""
+    overrides: dict = field(default_factory=dict)
+    """Parameters applied last (tests: gimbal mode, QoS)."""
+    storage: str = "mcap"
+    startup_timeout_s: float = 180.0
+    drain_timeout_s: float = 120.0
+    """After the last message: wait this long at most for the last frame's outputs."""
+    memory_at: tuple[int, ...] = ()
+    """Record the node's resident memory when this many statuses have arrived."""
+    lockstep: bool = False
+
+    def __post_init__(self) -> None:
+        if not 0.001 <= self.rate <= 100.0:
+            raise ValueError(f"rate must be in [0.001, 100], got {self.rate!r}")
+        if self.storage not in ("mcap", "sqlite3"):
+            raise ValueError(f"storage must be mcap or sqlite3, got {self.storage!r}")
+
+
+@dataclass
+class ReplayRun:
+    out: Path
+    images: int
+    statuses: int
+    node_returncode: int
+    memory_mb: dict[int, float]
+    log: Path
+
+
+def msg_class(msgtype: str):
+    """'sensor_msgs/msg/Image' -> the rclpy message class."""
+    pkg, kind, name = msgtype.split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError):
+        raise ReplayError(f"message type {msgtype} is not installed") from None
+
+
+def deco_typestore():
+    """Jazzy types plus deco_msgs (from the installed .msg text) for rosbags."""
+    from ament_index_python.packages import get_package_share_directory
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    try:
+        share = Path(get_package_share_directory("deco_msgs"))
+    except Exception:  # noqa: BLE001 - without AMENT_PREFIX_PATH: the venv prefix
+        share = Path(sys.prefix) / "share" / "deco_msgs"
+    text = (share / "msg" / "LocalizationStatus.msg").read_text()
+    store.register(get_types_from_msg(text, "deco_msgs/msg/LocalizationStatus"))
+    return store
+
+
+def node_parameters(bag: Path, options: ReplayOptions) -> dict:
+    """The flat parameter dict the node runs with for this bag."""
+    meta = bag_metadata(bag)
+    values: dict = {}
+    if meta:
+        topics = json.loads(meta["deco.topics"])
+        values.update({
+            "map.ortho": meta["deco.map.ortho"], "map.dsm": meta["deco.map.dsm"],
+            "map.origin": json.loads(meta["deco.map.origin"]),
+            "camera_mount.rotation": json.loads(meta["deco.camera_mount.rotation"]),
+            "topics.image": topics["image"], "image.compressed": json.loads(meta["deco.compressed"]),
+            "topics.camera_info": topics["camera_info"], "topics.attitude": topics["imu"],
+            "topics.prior": topics["prior"], "prior.type": "odometry",
+        })
+    if options.params is not None:
+        values.update(_read_params(Path(options.params)))
+    values.update(options.overrides)
+    if values.get("attitude.mode") == "gimbal" and meta and "topics.attitude" not in options.overrides:
+        values["topics.attitude"] = json.loads(meta["deco.topics"])["gimbal"]
+    values["use_sim_time"] = True
+    for key in ("topics.image", "topics.camera_info", "topics.attitude", "topics.prior"):
+        if key in values:
+            values[f"qos_overrides.{values[key]}.subscription.reliability"] = "reliable"
+            values[f"qos_overrides.{values[key]}.subscription.depth"] = 200
+    return values
+
+
+def _read_params(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ReplayError(f"{path}: cannot read the parameter file: {exc}") from None
+    for key in (NODE_NAME, f"/{NODE_NAME}", "/**"):
+        section = data.get(key)
+        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
+            return _flatten(section["ros__parameters"])
+    raise ReplayError(f"{path}: no '{NODE_NAME}: ros__parameters:' section")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, name + "."))
+        else:
+            out[name] = v
+    return out
+
+
+def write_params_file(values: dict, path: Path) -> Path:
+    path.write_text(yaml.safe_dump({NODE_NAME: {"ros__parameters": values}}, sort_keys=True))
+    return path
+
+
+@dataclass
+class _Recorder:
+    sim_ns: int = 0
+    records: list = field(default_factory=list)
+    """(topic, log_time_ns, raw bytes)."""
+    status_stamps: set = field(default_factory=set)
+    dropped: int = 0
+    image_wall_ns: dict = field(default_factory=dict)
+    """Image stamp -> wall time of its publication."""
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def callback(self, topic: str):
+        status_cls = msg_class(OUTPUTS[f"/{NODE_NAME}/status"]) if topic.endswith("/status") else None
+
+        def on_message(raw: bytes) -> None:
+            with self.lock:
+                self.records.append((topic, time.time_ns(), bytes(raw)))
+                if status_cls is not None:
+                    msg = deserialize_message(raw, status_cls)
+                    self.status_stamps.add(convert.stamp_to_ns(msg.header.stamp))
+                    self.dropped = max(self.dropped, msg.frames_dropped)
+        return on_message
+
+
+def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOptions()) -> ReplayRun:
+    bag, out = Path(bag), Path(out)
+    if out.exists():
+        raise ReplayError(f"{out} exists: choose another output bag or remove it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    values = node_parameters(bag, options)
+    params_path = write_params_file(values, out.with_name(out.name + ".params.yaml"))
+    inputs = {values[k] for k in ("topics.image", "topics.camera_info", "topics.attitude") if k in values}
+    if values.get("prior.type", "odometry") != "none" and "topics.prior" in values:
+        inputs.add(values["topics.prior"])
+    log_path = out.with_name(out.name + ".node.log")
+    context = rclpy.context.Context()
+    rclpy.init(context=context, args=[])
+    node = rclpy.create_node("deco_replay", context=context)
+    recorder = _Recorder()
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    spin = threading.Thread(target=executor.spin, daemon=True)
+    proc = None
+    try:
+        with Reader(bag) as reader:
+            pubs = {c.topic: node.create_publisher(msg_class(c.msgtype), c.topic, RELIABLE)
+                    for c in reader.connections}
+            clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            for topic, msgtype in OUTPUTS.items():
+                node.create_subscription(msg_class(msgtype), topic, recorder.callback(topic), RELIABLE, raw=True)
+            spin.start()
+            with open(log_path, "w") as log:
+                proc = subprocess.Popen([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file",
+                                         str(params_path)], stdout=log, stderr=subprocess.STDOUT,
+                                        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            _wait_for_node(node, proc, [pubs[t] for t in inputs if t in pubs], options.startup_timeout_s, log_path)
+            image_types = {c.topic: msg_class(c.msgtype) for c in reader.connections if c.msgtype in IMAGE_TYPES}
+            images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options)
+        _drain(recorder, clock, images, proc, options, memory)
+    finally:
+        code = _stop(proc)
+        executor.shutdown()
+        spin.join(timeout=10.0)
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    if code not in (0, -signal.SIGINT):
+        raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
+    _write_outputs(out, recorder, bag, options)
+    return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path)
+
+
+def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -> None:
+    """Until the node has subscribed to every input the bag has and offers its status topic."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ReplayError(f"deco_node exited during start-up with code {proc.returncode}:\n{_tail(log_path)}")
+        if node.count_publishers(f"/{NODE_NAME}/status") > 0 and all(p.get_subscription_count() for p in inputs):
+            time.sleep(1.0)  # let discovery of the remaining endpoints settle
+            return
+        time.sleep(0.1)
+    raise ReplayError(f"deco_node did not come up within {timeout_s:g} s:\n{_tail(log_path)}")
+
+
+def _publish_clock(clock, recorder: _Recorder, sim_ns: int) -> None:
+    with recorder.lock:
+        recorder.sim_ns = sim_ns
+    clock.publish(Clock(clock=convert.ns_to_stamp(sim_ns)))
+
+
+def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, options: ReplayOptions):
+    """Publish every message at its log time scaled by the rate, /clock at 100 Hz between."""
+    images = 0
+    memory: dict[int, float] = {}
+    start_ns = reader.start_time
+    _publish_clock(clock, recorder, start_ns)
+    wall0 = time.monotonic()
+    for conn, log_ns, raw in reader.messages():
+        is_image = conn.topic in image_types
+        if is_image and options.lockstep and images:
+            waited = time.monotonic()
+            _wait_reported(recorder, images, proc, options.drain_timeout_s)
+            wall0 += time.monotonic() - waited
+        due = wall0 + (log_ns - start_ns) / 1e9 / options.rate
+        while (now := time.monotonic()) < due:
+            _publish_clock(clock, recorder, start_ns + int((now - wall0) * options.rate * 1e9))
+            time.sleep(min(0.01, due - now))
+        _publish_clock(clock, recorder, log_ns)
+        if is_image:
+            stamp = convert.stamp_to_ns(deserialize_message(bytes(raw), image_types[conn.topic]).header.stamp)
+            with recorder.lock:
+                recorder.image_wall_ns[stamp] = time.time_ns()
+            images += 1
+        pubs[conn.topic].publish(bytes(raw))
+        _sample_memory(proc, recorder, options, memory)
+        if proc.poll() is not None:
+            raise ReplayError(f"deco_node exited during the replay with code {proc.returncode}")
+    return images, memory
+
+
+def _reported(recorder: _Recorder, images: int) -> bool:
+    with recorder.lock:
+        return len(recorder.status_stamps) + recorder.dropped >= images
+
+
+def _wait_reported(recorder: _Recorder, images: int, proc, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not _reported(recorder, images) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.01)
+
+
+def _drain(recorder: _Recorder, clock, images: int, proc, options: ReplayOptions, memory: dict) -> None:
+    """Keep the clock running until every frame not dropped has its status."""
+    deadline = time.monotonic() + options.drain_timeout_s
+    sim0, wall0 = recorder.sim_ns, time.monotonic()
+    while time.monotonic() < deadline and proc.poll() is None:
+        if _reported(recorder, images):
+            time.sleep(0.5)  # the last frame's diagnostics and fix
+            return
+        _publish_clock(clock, recorder, sim0 + int((time.monotonic() - wall0) * options.rate * 1e9))
+        _sample_memory(proc, recorder, options, memory)
+        time.sleep(0.01)
+
+
+def _sample_memory(proc, recorder: _Recorder, options: ReplayOptions, memory: dict) -> None:
+    n = len(recorder.status_stamps)
+    for at in options.memory_at:
+        if n >= at and at not in memory:
+            memory[at] = rss_mb(proc.pid)
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _stop(proc) -> int:
+    if proc is None:
+        return 0
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _write_outputs(out: Path, recorder: _Recorder, bag: Path, options: ReplayOptions) -> None:
+    store = deco_typestore()
+    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if options.storage == "mcap"
+                    else StoragePlugin.SQLITE3)
+    writer.open()
+    try:
+        conns = {}
+        for topic, log_ns, raw in sorted(recorder.records, key=lambda r: r[1]):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, OUTPUTS[topic], typestore=store)
+            writer.write(conns[topic], log_ns, raw)
+        writer.set_custom_data("deco.replay.input", str(bag.resolve()))
+        writer.set_custom_data("deco.replay.rate", repr(options.rate))
+        writer.set_custom_data("deco.replay.lockstep", json.dumps(options.lockstep))
+        writer.set_custom_data("deco.replay.image_wall_ns",
+                               json.dumps({str(k): v for k, v in sorted(recorder.image_wall_ns.items())}))
+    finally:
+        writer.close()
+
+
+def _tail(path: Path, lines: int = 30) -> str:
+    try:
+        return "\n".join(path.read_text().splitlines()[-lines:])
+    except OSError:
+        return ""

@@ -1,0 +1,72 @@
+"""Latest-frame queue and the worker thread that drains it.
+
+Localization takes seconds on a CPU; a queue of depth one that replaces its content
+keeps the node on the newest frame instead of building a backlog. Each replaced
+frame is counted as dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Callable, Generic, TypeVar
+
+T = TypeVar("T")
+log = logging.getLogger(__name__)
+
+
+class LatestSlot(Generic[T]):
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._item: T | None = None
+        self._closed = False
+        self.dropped = 0
+
+    def put(self, item: T) -> T | None:
+        """Store ``item``; returns the frame it replaced (dropped), if any."""
+        with self._cond:
+            replaced = self._item
+            if replaced is not None:
+                self.dropped += 1
+            self._item = item
+            self._cond.notify()
+            return replaced
+
+    def take(self) -> T | None:
+        """Block until an item is there (returns it) or the slot is closed (None)."""
+        with self._cond:
+            while self._item is None and not self._closed:
+                self._cond.wait()
+            item, self._item = self._item, None
+            return item
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+
+class Worker(Generic[T]):
+    """Runs ``handle`` on every item taken from the slot, on one thread.
+
+    ``handle`` must not raise; if it does, the error is logged and the worker goes
+    on with the next frame (after start-up nothing may take the node down)."""
+
+    def __init__(self, handle: Callable[[T], None], name: str = "deco-worker"):
+        self.slot: LatestSlot[T] = LatestSlot()
+        self._handle = handle
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 30.0) -> None:
+        self.slot.close()
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while (item := self.slot.take()) is not None:
+            try:
+                self._handle(item)
+            except Exception:  # noqa: BLE001 - a bug in one frame must not stop the node
+                log.exception("frame handler failed")

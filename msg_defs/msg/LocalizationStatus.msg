@@ -1,0 +1,48 @@
+# Outcome of one processed camera frame, published for every frame (success or not).
+# header.stamp is the image stamp; header.frame_id the map frame.
+
+# Status codes mirror deco_core.localizer.Status (stable values).
+uint8 OK = 0
+uint8 BAD_INPUT = 1
+uint8 NO_PRIOR = 2
+uint8 OUTSIDE_MAP = 3
+uint8 DEPTH_FAILED = 4
+uint8 TOO_FEW_KEYPOINTS = 5
+uint8 TOO_FEW_MATCHES = 6
+uint8 PNP_FAILED = 7
+uint8 REJECTED_INLIERS = 8
+uint8 REJECTED_INLIER_RATIO = 9
+uint8 REJECTED_REPROJECTION = 10
+uint8 REJECTED_IMPLAUSIBLE = 11
+uint8 INTERNAL_ERROR = 12
+
+# Which position prior picked the map patch.
+uint8 PRIOR_NONE = 0
+uint8 PRIOR_ESTIMATOR = 1
+uint8 PRIOR_LAST_FIX = 2
+uint8 PRIOR_INITIAL = 3
+
+std_msgs/Header header
+bool success
+uint8 status
+string reason
+
+uint32 num_candidates        # detector candidates (4K)
+uint32 num_selected          # keypoints kept (K)
+uint32 num_reference         # reference patch keypoints
+uint32 num_matches
+uint32 num_inliers
+float32 inlier_ratio         # NaN when PnP was not reached
+float32 reprojection_rmse_px # NaN when PnP was not reached
+float32 mean_covis_selected  # mean co-visibility of the kept keypoints (NaN in baseline mode)
+float32 mean_covis_all       # ... of all candidates
+
+# Per-stage wall times (same length, names: reference, depth, prior, detect, select,
+# match, lift, pnp, total).
+string[] stage_names
+float32[] stage_ms
+float32 latency_ms           # image stamp -> this message, in node clock time
+
+uint8 prior_source
+string gravity_source        # attitude | plane | none
+uint32 frames_dropped        # frames replaced in the latest-frame queue so far

@@ -1,0 +1,295 @@
+"""deco_ros building blocks without a running node: message conversions, image/IMU
+pairing, the latest-frame queue and the diagnostics aggregation."""
+
+import threading
+
+import cv2
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import CompressedImage, Image, Imu, NavSatFix, NavSatStatus
+from std_msgs.msg import Header
+
+from deco_core.attitude import Attitude, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
+from deco_core.camera import Intrinsics
+from deco_core.localizer import LocalizationResult, Status
+from deco_ros import convert
+from deco_ros.convert import ConversionError
+from deco_ros.diagnostics import ERROR, OK, WARN, DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
+from deco_ros.pairing import ImageAttitudePairer, StampedBuffer
+from deco_ros.params import NADIR_MOUNT_XYZW
+from deco_ros.worker import LatestSlot, Worker
+
+RNG = np.random.default_rng(0)
+RGB = RNG.integers(0, 256, (4, 5, 3), dtype=np.uint8)
+
+
+def image_msg(array: np.ndarray, encoding: str, step_pad: int = 0, bigendian: bool = False) -> Image:
+    h, w = array.shape[:2]
+    rows = array.reshape(h, -1).view(np.uint8) if array.dtype != np.uint8 else array.reshape(h, -1)
+    rows = np.hstack([rows, np.zeros((h, step_pad), np.uint8)])
+    return Image(height=h, width=w, encoding=encoding, is_bigendian=int(bigendian), step=rows.shape[1],
+                 data=rows.tobytes())
+
+
+# -- images --------------------------------------------------------------------
+
+
+def test_rgb8_bgr8_mono8_convert_to_rgb_or_gray():
+    assert np.array_equal(convert.image_to_array(image_msg(RGB, "rgb8")), RGB)
+    assert np.array_equal(convert.image_to_array(image_msg(RGB[..., ::-1].copy(), "bgr8")), RGB)
+    gray = RGB[..., 0].copy()
+    assert np.array_equal(convert.image_to_array(image_msg(gray, "mono8")), gray)
+
+
+def test_row_padding_in_step_is_skipped():
+    assert np.array_equal(convert.image_to_array(image_msg(RGB, "rgb8", step_pad=3)), RGB)
+
+
+@pytest.mark.parametrize("bigendian", [False, True])
+def test_mono16_is_scaled_to_8_bit(bigendian):
+    values = np.array([[0, 1000, 4095]], np.uint16)
+    data = values.astype(">u2" if bigendian else "<u2")
+    out = convert.image_to_array(image_msg(data, "mono16", bigendian=bigendian), mono16_max=4095.0)
+    assert out.dtype == np.uint8 and out.tolist() == [[0, 62, 255]]
+
+
+def test_wrong_encoding_names_the_encoding():
+    with pytest.raises(ConversionError, match="yuv422"):
+        convert.image_to_array(image_msg(RGB, "yuv422"))
+
+
+def test_data_length_mismatch_names_both_sizes():
+    msg = image_msg(RGB, "rgb8")
+    msg.data = msg.data[:-7]
+    with pytest.raises(ConversionError, match=r"53 bytes, expected step 15 x height 4 = 60"):
+        convert.image_to_array(msg)
+
+
+def test_zero_size_image_is_rejected():
+    with pytest.raises(ConversionError, match="empty: 0x0"):
+        convert.image_to_array(Image(height=0, width=0, encoding="rgb8", step=0))
+
+
+def test_compressed_png_round_trips_and_garbage_is_rejected():
+    ok, png = cv2.imencode(".png", RGB[..., ::-1].copy())
+    assert ok
+    assert np.array_equal(convert.compressed_to_array(CompressedImage(format="png", data=png.tobytes())), RGB)
+    with pytest.raises(ConversionError, match="cannot decode"):
+        convert.compressed_to_array(CompressedImage(format="jpeg", data=b"not an image"))
+    with pytest.raises(ConversionError, match="no data"):
+        convert.compressed_to_array(CompressedImage(format="jpeg"))
+
+
+# -- camera and attitude ---------------------------------------------------------
+
+
+def test_camera_info_round_trip_and_uncalibrated_camera():
+    intr = Intrinsics(768.0, 770.0, 319.5, 239.5, 640, 480, (0.1, -0.02, 0.001, 0.0, 0.003))
+    back = convert.camera_info_to_intrinsics(convert.camera_info(Header(), intr))
+    assert back == intr
+    plain = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    assert convert.camera_info_to_intrinsics(convert.camera_info(Header(), plain)).dist == ()
+    with pytest.raises(ConversionError, match="uncalibrated"):
+        convert.camera_info_to_intrinsics(convert.camera_info(Header(), plain).__class__())
+
+
+def test_imu_orientation_checks():
+    imu = Imu()
+    imu.orientation.w = 1.0
+    assert convert.imu_orientation(imu).tolist() == [0.0, 0.0, 0.0, 1.0]
+    imu.orientation_covariance[0] = -1.0
+    with pytest.raises(ConversionError, match="no orientation"):
+        convert.imu_orientation(imu)
+    imu = Imu()
+    imu.orientation.x = float("nan")
+    with pytest.raises(ConversionError, match="not finite"):
+        convert.imu_orientation(imu)
+    imu = Imu()
+    imu.orientation.w = 0.0
+    with pytest.raises(ConversionError, match="norm 0.000"):
+        convert.imu_orientation(imu)
+
+
+def test_nadir_mount_points_the_camera_down_and_composes_with_the_imu():
+    R_bc = convert.mount_rotation(NADIR_MOUNT_XYZW)
+    level_north = matrix_to_quaternion(np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float))  # body x = North
+    att = convert.camera_attitude(level_north, R_bc)
+    assert att.pitch == pytest.approx(90.0)
+    # Gimbal mode: the orientation is the camera's own, the mount is identity.
+    truth = Attitude(30.0, 45.0, 2.0)
+    back = convert.camera_attitude(matrix_to_quaternion(camera_to_world(truth)), np.eye(3))
+    assert back.as_tuple() == pytest.approx(truth.as_tuple())
+    with pytest.raises(ConversionError, match="unit quaternion"):
+        convert.mount_rotation([0.0, 0.0, 0.0, 2.0])
+
+
+def test_priors_from_pose_and_navsatfix():
+    from geometry_msgs.msg import Point
+
+    cov = np.diag([4.0, 9.0, 1.0, 0, 0, 0]).ravel()
+    p = convert.pose_prior(5, Point(x=1.0, y=2.0, z=3.0), cov, default_sigma_m=10.0)
+    assert p.position.tolist() == [1.0, 2.0, 3.0] and p.sigma_m == 3.0
+    assert convert.pose_prior(5, Point(), np.zeros(36), 7.0).sigma_m == 7.0
+    fix = NavSatFix(latitude=48.0, longitude=11.0, altitude=600.0)
+    fix.status.status = NavSatStatus.STATUS_FIX
+    prior = convert.navsat_prior(fix, lambda llh: np.asarray(llh).reshape(1, 3) * 2, default_sigma_m=12.0)
+    assert prior.position.tolist() == [96.0, 22.0, 1200.0] and prior.sigma_m == 12.0
+    fix.status.status = NavSatStatus.STATUS_NO_FIX
+    with pytest.raises(ConversionError, match="no fix"):
+        convert.navsat_prior(fix, lambda llh: llh, 1.0)
+
+
+# -- outputs ---------------------------------------------------------------------
+
+
+def _result(R_wc: np.ndarray, cov: np.ndarray) -> LocalizationResult:
+    return LocalizationResult(True, Status.OK, "", 7, position_enu=np.array([10.0, 20.0, 100.0]), R_wc=R_wc,
+                              covariance=cov)
+
+
+def test_output_pose_applies_mount_and_lever_arm_with_covariance():
+    R_bc = convert.mount_rotation(NADIR_MOUNT_XYZW)
+    R_wb = quaternion_to_matrix(matrix_to_quaternion(np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float)))
+    cov = np.diag([0.04, 0.04, 0.09, 1e-4, 1e-4, 4e-4])
+    t_bc = np.array([0.5, 0.0, -0.1])
+    pose = convert.output_pose(_result(R_wb @ R_bc, cov), R_bc, t_bc)
+    assert np.allclose(quaternion_to_matrix(pose.quaternion), R_wb)
+    assert np.allclose(pose.position, np.array([10.0, 20.0, 100.0]) - R_wb @ t_bc)
+    assert np.all(np.linalg.eigvalsh(pose.covariance) > 0)
+    # A yaw uncertainty moves a forward lever arm sideways: the position variance grows.
+    assert pose.covariance[0, 0] > cov[0, 0]
+    assert np.allclose(convert.output_pose(_result(R_wb @ R_bc, cov), R_bc, np.zeros(3)).covariance, cov)
+
+
+def test_navsatfix_sets_status_service_and_enu_covariance():
+    cov = np.diag([0.04, 0.09, 0.25, 0, 0, 0])
+    fix = convert.nav_sat_fix(Header(frame_id="map"), np.array([48.1, 11.5, 660.0]), cov)
+    assert fix.status.status == NavSatStatus.STATUS_FIX and fix.status.service == NavSatStatus.SERVICE_GPS
+    assert fix.position_covariance_type == NavSatFix.COVARIANCE_TYPE_KNOWN
+    assert list(fix.position_covariance) == pytest.approx([0.04, 0, 0, 0, 0.09, 0, 0, 0, 0.25])
+    assert (fix.latitude, fix.longitude, fix.altitude) == (48.1, 11.5, 660.0)
+
+
+def test_stamps_round_trip():
+    ns = 1_700_000_123_456_789_012
+    assert convert.stamp_to_ns(convert.ns_to_stamp(ns)) == ns
+    assert convert.stamp_to_ns(Time(sec=3, nanosec=5)) == 3_000_000_005
+
+
+def test_status_message_carries_counts_timings_and_reason():
+    r = LocalizationResult(False, Status.REJECTED_INLIERS, "6 inliers < 12", 9, num_candidates=4096,
+                           num_selected=1024, num_matches=80, num_inliers=6, inlier_ratio=0.075,
+                           timings_ms={"detect": 700.0, "total": 2000.0})
+    msg = convert.status_message(Header(), r, 1, 2500.0, 3)
+    assert (msg.status, msg.reason, msg.success) == (msg.REJECTED_INLIERS, "6 inliers < 12", False)
+    assert (msg.num_candidates, msg.num_selected, msg.num_matches, msg.num_inliers) == (4096, 1024, 80, 6)
+    assert list(msg.stage_names) == ["detect", "total"] and list(msg.stage_ms) == [700.0, 2000.0]
+    assert msg.frames_dropped == 3 and msg.prior_source == msg.PRIOR_ESTIMATOR and np.isnan(msg.mean_covis_all)
+
+
+def test_status_constants_mirror_the_core_status():
+    from deco_msgs.msg import LocalizationStatus
+
+    for s in Status:
+        assert getattr(LocalizationStatus, s.name) == s.value
+
+
+# -- pairing ---------------------------------------------------------------------
+
+Q = np.array([0.0, 0.0, 0.0, 1.0])
+S = 1_000_000_000
+
+
+def test_image_before_imu_waits_for_the_bracketing_sample():
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    assert p.add_attitude(S - 5_000_000, Q, now_s=0.0) == []
+    assert p.add_image(S, "img", now_s=0.0) == []  # the sample after the stamp may be nearer
+    ready = p.add_attitude(S + 2_000_000, Q * 2, now_s=0.01)
+    assert len(ready) == 1 and ready[0].image == "img" and ready[0].attitude_dt_s == pytest.approx(0.002)
+
+
+def test_imu_before_image_pairs_at_once():
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    for k in range(-3, 4):
+        p.add_attitude(S + k * 5_000_000, Q, now_s=0.0)
+    (ready,) = p.add_image(S + 1_000_000, "img", now_s=0.0)
+    assert ready.orientation is not None and ready.attitude_dt_s == pytest.approx(-0.001)
+
+
+def test_stale_or_missing_imu_is_released_with_a_reason_after_the_timeout():
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    assert p.add_image(S, "a", now_s=0.0) == []
+    (missing,) = p.poll(now_s=0.6)
+    assert missing.orientation is None and "no attitude" in missing.reason
+    p.add_attitude(S - 2 * S, Q, now_s=1.0)
+    p.reject_attitude("orientation quaternion is not finite: [nan, 0.0, 0.0, 1.0]")
+    p.add_image(S, "b", now_s=1.0)
+    (stale,) = p.poll(now_s=1.6)
+    assert stale.orientation is None and "-2.000 s" in stale.reason and "not finite" in stale.reason
+
+
+def test_stamped_buffer_keeps_order_and_capacity():
+    b = StampedBuffer(capacity=3)
+    for s in (30, 10, 20, 40):
+        b.add(s, s)
+    assert b.stamps == [20, 30, 40]
+    assert b.latest_at(35) == (30, 30) and b.latest_at(5) is None and b.nearest(36) == (40, 40)
+
+
+# -- worker ----------------------------------------------------------------------
+
+
+def test_latest_slot_replaces_and_counts_drops():
+    slot = LatestSlot()
+    assert slot.put(1) is None
+    assert slot.put(2) == 1 and slot.put(3) == 2
+    assert slot.take() == 3 and slot.dropped == 2
+    slot.close()
+    assert slot.take() is None
+
+
+def test_worker_survives_a_failing_handler():
+    seen, done = [], threading.Event()
+
+    def handle(item):
+        if item == "boom":
+            raise RuntimeError("bug")
+        seen.append(item)
+        done.set()
+
+    w = Worker(handle)
+    w.start()
+    w.slot.put("boom")
+    while w.slot._item is not None:  # wait until the failing item was taken
+        threading.Event().wait(0.01)
+    w.slot.put("ok")
+    assert done.wait(5.0)
+    w.stop()
+    assert seen == ["ok"]
+
+
+# -- diagnostics -----------------------------------------------------------------
+
+
+def test_diagnostics_levels():
+    agg = DiagnosticsAggregator(DiagnosticsThresholds(window_s=10.0, error_after_failures=3))
+    inputs, loc = agg.entries(0.0)
+    assert inputs.level == WARN and loc.level == OK  # nothing received yet
+    for t in range(5):
+        agg.image(float(t))
+        agg.imu(float(t))
+    agg.camera_info()
+    agg.frame(4.0, True, "OK", "", 2000.0)
+    inputs, loc = agg.entries(4.5)
+    assert inputs.level == OK and loc.level == OK and loc.values["latency_median_ms"] == "2000"
+    agg.dropped(4.6)
+    assert agg.entries(4.7)[1].level == WARN
+    for _ in range(3):
+        agg.frame(5.0, False, "OUTSIDE_MAP", "prior outside the map", 100.0)
+    inputs, loc = agg.entries(5.0)
+    assert loc.level == ERROR and "OUTSIDE_MAP: prior outside the map" in loc.message
+    assert agg.entries(30.0)[0].level == ERROR  # images stopped after frames came
+    msg = diagnostic_array(Header(), "deco_node", agg.entries(30.0))
+    assert [s.name for s in msg.status] == ["deco_node: inputs", "deco_node: localization"]
+    assert msg.status[1].level == ERROR
