@@ -8,10 +8,10 @@ setup(
     python_requires=">=3.10",
     packages=find_packages(include=["deco_core", "deco_core.*", "deco_ros", "deco_ros.*"]),
     data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/deco_ros"]),
+        ("share/ament_index/resource_index/packages", ["deco_ros/resource/deco_ros"]),
         ("share/deco_ros", ["package.xml"]),
         ("share/deco_ros/config", ["config/deco.yaml", "config/deco_node.yaml"]),
-        ("share/deco_ros/launch", ["launch/deco_node.launch.py"]),
+        ("share/deco_ros/launch", ["deco_ros/launch/deco_node.launch.py"]),
         ("lib/deco_ros", ["deco_ros/scripts/deco_node"]),
     ],
     install_requires=[

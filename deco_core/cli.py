@@ -15,11 +15,11 @@ COMMAND_MODULES: tuple[str, ...] = (
     "deco_core.commands.localize",
     "deco_core.commands.bench",
     "deco_core.commands.viz",
-    "deco_core.commands.demo",
     "deco_core.synth.command",
     "deco_core.models.command",
     "deco_ros.bag_command",
     "deco_ros.replay_command",
+    "deco_ros.demo_command",
 )
 
 

@@ -53,6 +53,8 @@ class DiagnosticsAggregator:
     drops: deque = field(default_factory=deque)
     consecutive_failures: int = 0
     last_failure: str = ""
+    received: dict = field(default_factory=lambda: {"images": 0, "imu": 0, "priors": 0})
+    """Messages accepted per input since start-up."""
     imu_rejected: int = 0
     last_imu_rejection: str = ""
     input_errors: int = 0
@@ -64,9 +66,14 @@ class DiagnosticsAggregator:
 
     def image(self, now: float) -> None:
         self.images.append(now)
+        self.received["images"] += 1
 
     def imu(self, now: float) -> None:
         self.imus.append(now)
+        self.received["imu"] += 1
+
+    def prior(self) -> None:
+        self.received["priors"] += 1
 
     def imu_rejection(self, reason: str) -> None:
         self.imu_rejected += 1
@@ -108,7 +115,8 @@ class DiagnosticsAggregator:
         values = {"image_rate_hz": f"{image_hz:.2f}", "imu_rate_hz": f"{imu_hz:.1f}",
                   "camera_info_received": str(self.camera_info_seen), "imu_rejected": str(self.imu_rejected),
                   "last_imu_rejection": self.last_imu_rejection, "input_errors": str(self.input_errors),
-                  "last_input_error": self.last_input_error}
+                  "last_input_error": self.last_input_error,
+                  **{f"{k}_received": str(v) for k, v in self.received.items()}}
         if not self.images or now - self.images[-1] > t.stale_s:
             return Entry("inputs", WARN if self.frames_total == 0 else ERROR,
                          f"no image for {t.stale_s:g} s", values)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,6 +44,8 @@ from deco_ros.worker import Worker
 NODE_NAME = "deco_node"
 PRIOR_NONE, PRIOR_ESTIMATOR, PRIOR_LAST_FIX, PRIOR_INITIAL = 0, 1, 2, 3
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+MAX_HELD = 8
+"""Frames held while waiting for the first CameraInfo."""
 
 
 class StartupError(RuntimeError):
@@ -84,6 +87,9 @@ class DecoNode(Node):
         self._priors = StampedBuffer(capacity=200)
         self._last_fix: PriorPosition | None = None
         self._intrinsics: Intrinsics | None = s.intrinsics
+        # Frames paired before the first CameraInfo: a driver may publish it just after
+        # the image. Held for pairing.timeout_s; touched by executor callbacks only.
+        self._held: deque[tuple[float, Paired[np.ndarray]]] = deque()
         self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(s.max_age_s, s.timeout_s)
         self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate),
                                           needs_camera_info=s.use_camera_info)
@@ -169,6 +175,8 @@ class DecoNode(Node):
             return
         with self._diag_lock:
             self.diag.camera_info()
+        held, self._held = [p for _, p in self._held], deque()
+        self._dispatch(held)
 
     def _on_prior(self, msg) -> None:
         s = self.settings
@@ -184,17 +192,27 @@ class DecoNode(Node):
             return
         with self._lock:
             self._priors.add(prior.stamp_ns, prior)
+        with self._diag_lock:
+            self.diag.prior()
 
     def _poll_pairing(self) -> None:
-        self._dispatch(self.pairer.poll(self._now()))
+        now = self._now()
+        while self._held and now - self._held[0][0] >= self.settings.timeout_s:
+            self._fail_without_camera_info(self._held.popleft()[1])
+        self._dispatch(self.pairer.poll(now))
+
+    def _fail_without_camera_info(self, p: Paired[np.ndarray]) -> None:
+        self._input_failure(p.stamp_ns, Status.BAD_INPUT, f"no CameraInfo received on "
+                            f"{self.settings.camera_info_topic} within {self.settings.timeout_s:g} s of the image")
 
     def _dispatch(self, ready: list[Paired[np.ndarray]]) -> None:
         for p in ready:
             if p.orientation is None:
                 self._input_failure(p.stamp_ns, Status.NO_PRIOR, p.reason)
             elif self._intrinsics is None:
-                self._input_failure(p.stamp_ns, Status.BAD_INPUT,
-                                    f"no CameraInfo received on {self.settings.camera_info_topic} yet")
+                self._held.append((self._now(), p))
+                if len(self._held) > MAX_HELD:
+                    self._fail_without_camera_info(self._held.popleft()[1])
             elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._intrinsics)) is not None:
                 with self._diag_lock:
                     self.diag.dropped(self._now())

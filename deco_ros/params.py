@@ -188,7 +188,9 @@ def settings(values: dict) -> NodeSettings:
             raise ParameterError(f"parameter {name} is required (path of a GeoTIFF)")
     gimbal = values["attitude.mode"] == "gimbal"
     try:
-        R_bc = np.eye(3) if gimbal else mount_rotation(values["camera_mount.rotation"])
+        # The mount is checked in gimbal mode too: a bad value is an error wherever it is unused.
+        mount = mount_rotation(values["camera_mount.rotation"])
+        R_bc = np.eye(3) if gimbal else mount
         intrinsics = None
         if not values["camera.use_camera_info"]:
             if values["camera.intrinsics"] is None:

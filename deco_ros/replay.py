@@ -9,6 +9,9 @@ time of their reception as log time, and the wall time at which each image was
 published is stored in OUTBAG's metadata (``deco.replay.image_wall_ns``), so latency
 is measurable from the files alone (deco_ros.bag_eval).
 
+Before playback the bag's first CameraInfo, attitude and prior messages are repeated
+until the node's /diagnostics confirm each (discovery; see ``_prime_inputs``).
+
 ``lockstep`` publishes an image only once the node has reported the previous one (the
 sim clock waits meanwhile): no frame is dropped, for evaluations that must see every
 frame on a slow machine. Without it the bag plays at ``rate`` and a slow node drops
@@ -177,10 +180,13 @@ class _Recorder:
     dropped: int = 0
     image_wall_ns: dict = field(default_factory=dict)
     """Image stamp -> wall time of its publication."""
+    inputs: dict = field(default_factory=dict)
+    """The latest values of the node's /diagnostics ``inputs`` entry."""
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def callback(self, topic: str):
         status_cls = msg_class(OUTPUTS[f"/{NODE_NAME}/status"]) if topic.endswith("/status") else None
+        diag_cls = msg_class(OUTPUTS["/diagnostics"]) if topic == "/diagnostics" else None
 
         def on_message(raw: bytes) -> None:
             with self.lock:
@@ -189,6 +195,10 @@ class _Recorder:
                     msg = deserialize_message(raw, status_cls)
                     self.status_stamps.add(convert.stamp_to_ns(msg.header.stamp))
                     self.dropped = max(self.dropped, msg.frames_dropped)
+                if diag_cls is not None:
+                    for st in deserialize_message(raw, diag_cls).status:
+                        if st.name.endswith(": inputs"):
+                            self.inputs = {kv.key: kv.value for kv in st.values}
         return on_message
 
 
@@ -224,6 +234,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
                                          str(params_path)], stdout=log, stderr=subprocess.STDOUT,
                                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
             _wait_for_node(node, proc, [pubs[t] for t in inputs if t in pubs], options.startup_timeout_s, log_path)
+            _prime_inputs(reader, pubs, values, recorder, proc, log_path)
             image_types = {c.topic: msg_class(c.msgtype) for c in reader.connections if c.msgtype in IMAGE_TYPES}
             images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options)
         _drain(recorder, clock, images, proc, options, memory)
@@ -250,6 +261,39 @@ def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -
             return
         time.sleep(0.1)
     raise ReplayError(f"deco_node did not come up within {timeout_s:g} s:\n{_tail(log_path)}")
+
+
+PRIMED = {"topics.camera_info": "camera_info_received", "topics.attitude": "imu_received",
+          "topics.prior": "priors_received"}
+"""Input parameter -> the node's /diagnostics value that confirms its reception."""
+
+
+def _prime_inputs(reader, pubs, values: dict, recorder: "_Recorder", proc, log_path: Path,
+                  timeout_s: float = 60.0) -> None:
+    """Publish the first CameraInfo, attitude and prior of the bag until the node's
+    /diagnostics confirm each.
+
+    A publisher sees its subscriber before the subscriber has matched the publisher;
+    volatile samples sent in that window are lost, and on a loaded machine the window
+    lasts seconds. These messages are older than the first image (CameraInfo is
+    static), so repeating them before playback changes nothing but proves discovery."""
+    topics = {values[k]: key for k, key in PRIMED.items()
+              if values.get(k) in pubs and pubs[values[k]].get_subscription_count()}
+    first = {}
+    for conn in reader.connections:
+        if conn.topic in topics and conn.topic not in first:
+            first[conn.topic] = bytes(next(m for _, _, m in reader.messages(connections=[conn])))
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with recorder.lock:
+            pending = [t for t in first if recorder.inputs.get(topics[t], "0") in ("0", "False")]
+        if not pending:
+            return
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise ReplayError(f"deco_node did not confirm {pending} within {timeout_s:g} s:\n{_tail(log_path)}")
+        for t in pending:
+            pubs[t].publish(first[t])
+        time.sleep(0.2)
 
 
 def _publish_clock(clock, recorder: _Recorder, sim_ns: int) -> None:

@@ -7,21 +7,19 @@ import sys
 
 import numpy as np
 import pytest
+from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 
 from deco_core.config import load_config
 from deco_core.dataset import load_scene
 from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
 from deco_core.localizer import Frame, Localizer, Status
 from deco_core.scene_cache import cached_scene
-from deco_core.synth.options import SynthOptions
 
-SMALL_OBLIQUE = SynthOptions(preset="oblique", frames=8, seed=11, tile_m=400.0, altitude_min_m=80.0,
-                             altitude_max_m=160.0)
 
 
 @pytest.fixture(scope="module")
 def scene():
-    return load_scene(cached_scene(SMALL_OBLIQUE, "test-oblique"))
+    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""`deco demo`: the main job on the embedded default scene.
+"""The offline half of `deco demo` (the command itself lives in deco_ros.demo_command,
+which adds the live-node replay).
 
 Builds (once, cached by content) an oblique synthetic scene flown as a lawnmower
 survey, localizes every frame with the baseline and with DECO from priors displaced
@@ -16,7 +17,7 @@ from pathlib import Path
 import cv2
 
 from deco_core.commands.bench import format_table, run_scene
-from deco_core.commands.common import add_config_arguments, run_guarded, setup_logging
+from deco_core.commands.common import setup_logging
 from deco_core.config import load_config
 from deco_core.dataset import load_scene
 from deco_core.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
@@ -30,9 +31,9 @@ DEMO_SCENE = SynthOptions(preset="oblique", frames=30, seed=7, trajectory="lawnm
 DEMO_PRIOR = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
 
 
-def _main(args: argparse.Namespace) -> int:
+def run_offline_demo(args: argparse.Namespace, out: Path) -> Path:
+    """Table and panel into ``out``; returns the demo scene folder."""
     setup_logging(args)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print("demo scene: oblique, 30 frames, lawnmower (generated once, then cached) ...", file=sys.stderr)
     scene_dir = cached_scene(DEMO_SCENE, "demo-oblique")
@@ -51,11 +52,4 @@ def _main(args: argparse.Namespace) -> int:
     image = panel(frame.image, base, deco, localizer.reference, (horizontal_error(base, record), horizontal_error(deco, record)))
     cv2.imwrite(str(out / "panel.png"), image[..., ::-1])
     print(f"\nscene {scene_dir}\nwrote {out / 'bench.json'} and {out / 'panel.png'}")
-    return 0
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="baseline vs DECO on the embedded demo scene")
-    p.add_argument("--out", default="out/demo", help="folder for bench.json and panel.png")
-    add_config_arguments(p, repeatable_depth=True)
-    p.set_defaults(func=lambda a: run_guarded(_main, a))
+    return scene_dir

@@ -1,0 +1,87 @@
+"""`deco demo`: the main job on the embedded default scene.
+
+1. Offline: baseline vs DECO on the cached demo scene, side-by-side table and the
+   Figure-5 panel of one frame (deco_core.commands.demo).
+2. Live: the scene's bag (built once, cached by content) replayed at its real rate
+   through the running deco_node; the evaluation of its fixes is printed and the
+   output bag kept in ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import shutil
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+
+def cached_bag(scene_dir: Path, options) -> Path:
+    """The scene's bag under the cache, keyed by the scene, the options and the bag writer."""
+    from deco_core.scene_cache import cache_root
+    from deco_ros import bag as bag_module
+
+    h = hashlib.sha256(json.dumps({"scene": scene_dir.name, **asdict(options)}, sort_keys=True, default=str).encode())
+    h.update(Path(bag_module.__file__).read_bytes())
+    path = cache_root().parent / "bags" / f"{scene_dir.name}-{h.hexdigest()[:16]}"
+    if (path / ".complete").exists():
+        return path
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    bag_module.build_bag(scene_dir, tmp / "bag", options)
+    (tmp / ".complete").write_text("ok\n")
+    shutil.rmtree(path, ignore_errors=True)
+    tmp.rename(path)
+    return path
+
+
+def _main(args: argparse.Namespace) -> int:
+    from deco_core.commands.demo import DEMO_PRIOR, run_offline_demo
+    from deco_ros.bag import BagOptions
+    from deco_ros.bag_eval import evaluate, format_report
+    from deco_ros.replay import ReplayOptions, replay
+
+    out = Path(args.out)
+    scene_dir = run_offline_demo(args, out)
+    if args.offline_only:
+        return 0
+    bag = cached_bag(scene_dir, BagOptions(noise=DEMO_PRIOR)) / "bag"
+    out_bag = out / "replay"
+    shutil.rmtree(out_bag, ignore_errors=True)
+    for stale in (out / "replay.params.yaml", out / "replay.node.log"):
+        stale.unlink(missing_ok=True)
+    print(f"\nreplaying {bag} through deco_node at {args.rate:g}x real time ...", file=sys.stderr)
+    run = replay(bag, out_bag, ReplayOptions(rate=args.rate, memory_at=(10, len_or_zero(bag))))
+    report = evaluate(bag, run.out)
+    print("\nlive node (deco_node on the replayed bag):")
+    print(format_report(report))
+    for at, mb in sorted(run.memory_mb.items()):
+        print(f"node memory after {at} frames: {mb:.0f} MB")
+    (out / "replay.json").write_text(json.dumps(report.to_json(), indent=2))
+    print(f"output bag {out_bag}, evaluation {out / 'replay.json'}, node log {run.log}")
+    return 0
+
+
+def len_or_zero(bag: Path) -> int:
+    """Number of camera frames in a bag built by deco bag build (0 if unknown)."""
+    import yaml
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = [t["message_count"] for t in info.get("topics_with_message_count", [])
+              if t["topic_metadata"]["type"] in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")]
+    return int(sum(counts))
+
+
+def register(subparsers) -> None:
+    from deco_core.commands.common import add_config_arguments, run_guarded
+
+    p = subparsers.add_parser("demo", help="baseline vs DECO on the embedded demo scene, then its bag through deco_node")
+    p.add_argument("--out", default="out/demo", help="folder for bench.json, panel.png, the output bag and replay.json")
+    p.add_argument("--rate", type=float, default=1.0, help="replay rate (1 = the bag's real rate)")
+    p.add_argument("--offline-only", action="store_true", help="skip the live-node replay")
+    add_config_arguments(p, repeatable_depth=True)
+    p.set_defaults(func=lambda a: run_guarded(_main, a))

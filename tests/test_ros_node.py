@@ -1,0 +1,357 @@
+"""The live deco_node: bags replayed through real rclpy topics (mcap and sqlite3, Image
+and CompressedImage, IMU and gimbal attitude), bad input on a running node, and
+parameter validation at start-up. No mocks: the node, the executor and the bags are
+the real ones."""
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
+from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
+from std_msgs.msg import Header
+
+import rclpy
+from deco_core.attitude import camera_to_world, matrix_to_quaternion
+from deco_core.config import load_config
+from deco_core.dataset import load_scene
+from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
+from deco_core.localizer import Localizer, Status
+from deco_core.scene_cache import cached_scene
+from deco_ros import convert
+from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag
+from deco_ros.bag_eval import evaluate, read_outputs
+from deco_ros.node import DecoNode, StartupError
+from deco_ros.replay import ReplayOptions, replay
+
+NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
+RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
+
+
+@pytest.fixture(scope="module")
+def refmap(scene):
+    return scene_reference_map(scene, load_config())
+
+
+@pytest.fixture(scope="module")
+def offline(scene, refmap):
+    """`deco localize` on the same frames with the same prior noise and the node's defaults."""
+    localizer = Localizer.from_config(load_config(), refmap)
+    return [localizer.localize(frame_from_record(r, NOISE)) for r in scene.frames]
+
+
+def _replay(scene, tmp_path, bag_options: BagOptions, **replay_kwargs):
+    bag = tmp_path / "in"
+    build_bag(scene.info.root, bag, bag_options)
+    run = replay(bag, tmp_path / "out", ReplayOptions(lockstep=True, **replay_kwargs))
+    return bag, run
+
+
+def _check_outputs(bag, out, refmap, frames: int, min_fixes: int):
+    outputs, _ = read_outputs(bag, out)
+    image_stamps = {s for s, f in outputs.items() if f.truth_xy is not None}
+    assert len(image_stamps) == frames
+    # Every output is stamped with its image: nothing keyed by another stamp.
+    assert set(outputs) == image_stamps
+    statuses = [f.status for f in outputs.values() if f.status is not None]
+    assert len(statuses) == frames, "one LocalizationStatus per frame"
+    fixes = [f for f in outputs.values() if f.fix is not None]
+    assert len(fixes) >= min_fixes, [(s.status, s.reason) for s in statuses if not s.success]
+    for f in fixes:
+        assert f.pose is not None and f.pose_cov is not None and f.status.success
+        cov = np.asarray(f.pose_cov.pose.covariance).reshape(6, 6)
+        np.testing.assert_allclose(cov, cov.T, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+        fix = f.fix
+        assert fix.status.status == NavSatStatus.STATUS_FIX and fix.status.service == NavSatStatus.SERVICE_GPS
+        assert fix.position_covariance_type == NavSatFix.COVARIANCE_TYPE_KNOWN
+        local = refmap.wgs84_to_local(np.array([fix.latitude, fix.longitude, fix.altitude]))[0]
+        p = f.pose.pose.position
+        np.testing.assert_allclose(local, [p.x, p.y, p.z], atol=0.01)
+        assert f.pose.header.frame_id == f.fix.header.frame_id == "map"
+    return outputs
+
+
+def test_replayed_mcap_bag_matches_offline_localization(scene, refmap, offline, tmp_path):
+    bag, run = _replay(scene, tmp_path, BagOptions(storage="mcap", noise=NOISE))
+    n = len(scene.frames)
+    assert run.images == n and run.node_returncode in (0, -2)
+    _check_outputs(bag, run.out, refmap, n, min_fixes=int(np.ceil(0.9 * n)))
+    report = evaluate(bag, run.out)
+    assert report.frames == n and report.dropped == 0
+    offline_t3 = summarize_results(offline, scene).t3
+    assert abs(report.t3 - offline_t3) <= 2.0, (report, offline_t3)
+    assert report.latency_ms.median > 0
+
+
+def test_sqlite3_bag_with_compressed_images(scene, refmap, tmp_path):
+    bag, run = _replay(scene, tmp_path, BagOptions(storage="sqlite3", compressed=True, noise=NOISE, frames=3),
+                       storage="sqlite3")
+    assert (bag / "in.db3").exists() or any(bag.glob("*.db3"))
+    _check_outputs(bag, run.out, refmap, 3, min_fixes=2)
+
+
+def test_gimbal_mode_uses_the_camera_orientation_topic(scene, refmap, tmp_path):
+    bag, run = _replay(scene, tmp_path, BagOptions(noise=NOISE, frames=3), overrides={"attitude.mode": "gimbal"})
+    outputs = _check_outputs(bag, run.out, refmap, 3, min_fixes=2)
+    params = (tmp_path / "out.params.yaml").read_text()
+    assert "/gimbal/camera_orientation" in params
+    # In gimbal mode the published orientation is the camera's own (no mount applied).
+    truth = {DEFAULT_START_NS + r.stamp_ns: r for r in scene.frames}
+    for stamp, f in outputs.items():
+        if f.pose is not None:
+            q = f.pose.pose.orientation
+            dot = abs(np.dot([q.x, q.y, q.z, q.w], matrix_to_quaternion(truth[stamp].R_wc)))
+            assert np.degrees(2 * np.arccos(min(dot, 1.0))) < 1.0
+
+
+# -- a live node fed message by message ------------------------------------------------
+
+
+class LiveNode:
+    """deco_node in this process beside a tester node, both on one executor thread."""
+
+    def __init__(self, scene, **parameters):
+        info = scene.info
+        values = {
+            "map.ortho": str(scene.ortho_path), "map.dsm": str(scene.dsm_path),
+            "map.origin": [info.origin_easting, info.origin_northing, info.origin_height],
+            "attitude.mode": "gimbal", "pairing.timeout_s": 0.5, "diagnostics.period_s": 0.2,
+        }
+        values.update(parameters)
+        for topic in ("/camera/image_raw", "/camera/camera_info", "/imu/data", "/estimator/odom"):
+            values[f"qos_overrides.{topic}.subscription.reliability"] = "reliable"
+            values[f"qos_overrides.{topic}.subscription.depth"] = 200
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, args=[])
+        try:
+            self.node = DecoNode(context=self.context,
+                                 parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+        except BaseException:
+            rclpy.shutdown(context=self.context)
+            raise
+        from deco_msgs.msg import LocalizationStatus
+
+        self.tester = rclpy.create_node("deco_tester", context=self.context)
+        self.pubs = {name: self.tester.create_publisher(cls, topic, RELIABLE) for name, cls, topic in (
+            ("image", Image, "/camera/image_raw"), ("info", CameraInfo, "/camera/camera_info"),
+            ("imu", Imu, "/imu/data"), ("prior", Odometry, "/estimator/odom"))}
+        self.lock = threading.Lock()
+        self.statuses: dict[int, object] = {}
+        self.diagnostics: list[DiagnosticArray] = []
+        self.fixes: dict[int, NavSatFix] = {}
+        self.tester.create_subscription(LocalizationStatus, "/deco_node/status", self._on_status, RELIABLE)
+        self.tester.create_subscription(NavSatFix, "/deco_node/fix", self._on_fix, RELIABLE)
+        self.tester.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, RELIABLE)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.tester)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 30
+        while not all(p.get_subscription_count() for p in self.pubs.values()):
+            assert time.monotonic() < deadline, "deco_node did not subscribe"
+            time.sleep(0.05)
+
+    def _on_status(self, msg):
+        with self.lock:
+            self.statuses[convert.stamp_to_ns(msg.header.stamp)] = msg
+
+    def _on_fix(self, msg):
+        with self.lock:
+            self.fixes[convert.stamp_to_ns(msg.header.stamp)] = msg
+
+    def _on_diag(self, msg):
+        with self.lock:
+            self.diagnostics.append(msg)
+
+    def status(self, stamp_ns: int, timeout_s: float = 120.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                if stamp_ns in self.statuses:
+                    return self.statuses[stamp_ns]
+            time.sleep(0.02)
+        raise AssertionError(f"no status for stamp {stamp_ns}")
+
+    def diagnostic_value(self, key: str, contains: str, timeout_s: float = 10.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self.lock:
+                for array in reversed(self.diagnostics):
+                    for status in array.status:
+                        for kv in status.values:
+                            if kv.key == key and contains in kv.value:
+                                return kv.value
+            time.sleep(0.05)
+        raise AssertionError(f"no /diagnostics value {key} containing {contains!r}")
+
+    def close(self):
+        self.node.close()
+        self.executor.shutdown()
+        self.thread.join(timeout=10)
+        self.tester.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+class Feeder:
+    """Publishes scene frames (gimbal attitude and estimator prior with the NOISE errors)
+    with stamps one second apart. Good frames are those the offline localizer fixes."""
+
+    def __init__(self, live: LiveNode, scene, good_ids: list[int]):
+        self.live, self.scene = live, scene
+        self.stamp = 1_700_000_000 * 10**9
+        self.k = 0
+        self.good_ids = good_ids
+        self.g = 0
+
+    def next_stamp(self) -> int:
+        self.stamp += 10**9
+        return self.stamp
+
+    def header(self, stamp: int, frame_id: str = "camera_optical") -> Header:
+        return Header(stamp=convert.ns_to_stamp(stamp), frame_id=frame_id)
+
+    def camera_info(self):
+        rec = self.scene.frames[0]
+        self.live.pubs["info"].publish(convert.camera_info(self.header(self.stamp), rec.intrinsics))
+        time.sleep(0.2)
+
+    def imu(self, stamp: int, q_xyzw):
+        msg = Imu(header=self.header(stamp))
+        msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = (float(v) for v in q_xyzw)
+        self.live.pubs["imu"].publish(msg)
+
+    def prior(self, stamp: int, position):
+        msg = Odometry(header=self.header(stamp - 10**6, "map"))
+        msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in position)
+        msg.pose.covariance = np.diag([100.0, 100.0, 100.0, 1e6, 1e6, 1e6]).ravel().tolist()
+        self.live.pubs["prior"].publish(msg)
+
+    def frame(self, image_msg=None, imu=True, quaternion=None, prior=None, index=None) -> int:
+        """One frame: prior, attitude, then the image; returns its stamp."""
+        rec = self.scene.frames[self.k % len(self.scene.frames) if index is None else index]
+        self.k += 1
+        stamp = self.next_stamp()
+        noisy = frame_from_record(rec, NOISE)
+        self.prior(stamp, noisy.prior_position if prior is None else prior)
+        if imu:
+            q = matrix_to_quaternion(camera_to_world(noisy.attitude)) if quaternion is None else quaternion
+            self.imu(stamp, q)
+        time.sleep(0.05)
+        msg = convert.rgb_image(self.header(stamp), noisy.image) if image_msg is None else image_msg
+        msg.header = self.header(stamp)
+        self.live.pubs["image"].publish(msg)
+        return stamp
+
+    def good(self) -> None:
+        index = self.good_ids[self.g % len(self.good_ids)]
+        self.g += 1
+        status = self.live.status(self.frame(index=index))
+        assert status.success, (status.status, status.reason)
+
+
+@pytest.fixture(scope="module")
+def live(scene):
+    node = LiveNode(scene)
+    yield node
+    node.close()
+
+
+@pytest.fixture(scope="module")
+def feeder(live, scene, offline):
+    good = [i for i, r in enumerate(offline) if r.success]
+    assert good, [r.reason for r in offline]
+    return Feeder(live, scene, good)
+
+
+def test_no_camera_info_yet_is_reported_then_frames_localize(live, feeder):
+    status = live.status(feeder.frame())
+    assert not status.success and status.status == Status.BAD_INPUT and "CameraInfo" in status.reason
+    live.diagnostic_value("last_input_error", "CameraInfo")
+    feeder.camera_info()
+    feeder.good()
+
+
+BAD_IMAGES = {
+    "wrong encoding": (lambda: Image(height=2, width=2, encoding="yuv422", step=4, data=bytes(8)), "yuv422"),
+    "data length": (lambda: Image(height=4, width=5, encoding="rgb8", step=15, data=bytes(53)), "53 bytes"),
+    "zero size": (lambda: Image(height=0, width=0, encoding="rgb8", step=0), "empty"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_IMAGES))
+def test_bad_image_is_reported_and_the_next_frame_localizes(live, feeder, case):
+    feeder.camera_info()
+    make, needle = BAD_IMAGES[case]
+    status = live.status(feeder.frame(image_msg=make()))
+    assert not status.success and status.status == Status.BAD_INPUT and needle in status.reason, status.reason
+    live.diagnostic_value("last_input_error", needle)
+    feeder.good()
+
+
+def test_nan_quaternion_is_rejected_with_reason(live, feeder):
+    feeder.camera_info()
+    status = live.status(feeder.frame(quaternion=[np.nan, 0.0, 0.0, 1.0]))
+    assert not status.success and status.status == Status.NO_PRIOR
+    assert "not finite" in status.reason, status.reason
+    live.diagnostic_value("last_imu_rejection", "not finite")
+    feeder.good()
+
+
+def test_missing_imu_times_out_with_reason(live, feeder):
+    feeder.camera_info()
+    status = live.status(feeder.frame(imu=False))
+    assert not status.success and status.status == Status.NO_PRIOR and "IMU missing or stale" in status.reason
+    live.diagnostic_value("last_failure", "IMU missing or stale")
+    feeder.good()
+
+
+def test_frame_outside_the_tile_is_reported(live, feeder):
+    feeder.camera_info()
+    status = live.status(feeder.frame(prior=[50_000.0, -40_000.0, 100.0]))
+    assert not status.success and status.status == Status.OUTSIDE_MAP, (status.status, status.reason)
+    live.diagnostic_value("last_failure", "OUTSIDE_MAP")
+    feeder.good()
+
+
+def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live):
+    with live.lock:
+        assert set(live.fixes) <= set(live.statuses)
+        assert all(live.statuses[s].success for s in live.fixes)
+
+
+# -- parameters --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name, value, needle", [
+    ("covis.top_k", 5, "covis.top_k"),
+    ("gates.min_inlier_ratio", 1.5, "gates.min_inlier_ratio"),
+    ("mode", "fast", "mode must be one of"),
+    ("camera_mount.rotation", [0.0, 0.0, 0.0, 2.0], "unit quaternion"),
+])
+def test_out_of_range_parameters_are_rejected_with_the_reason(scene, name, value, needle):
+    with pytest.raises(StartupError, match=needle.replace(".", r"\.")):
+        LiveNode(scene, **{name: value})
+
+
+def test_missing_map_file_exits_non_zero_with_a_clear_error(tmp_path):
+    missing = tmp_path / "nope.tif"
+    proc = subprocess.run([sys.executable, "-m", "deco_ros.node", "--ros-args", "-p", f"map.ortho:={missing}",
+                           "-p", f"map.dsm:={missing}"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "cannot start" in proc.stderr and str(missing) in proc.stderr
+    assert "Traceback" not in proc.stderr
