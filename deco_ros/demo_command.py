@@ -2,9 +2,12 @@
 
 1. Offline: baseline vs DECO on the cached demo scene, side-by-side table and the
    Figure-5 panel of one frame (deco_core.commands.demo).
-2. Live: the scene's bag (built once, cached by content) replayed at its real rate
-   through the running deco_node; the evaluation of its fixes is printed and the
-   output bag kept in ``--out``.
+2. Live: the scene's bag (built once, cached by content) replayed through the running
+   deco_node; the evaluation of its fixes is printed and the output bag kept in
+   ``--out``. By default each image is published once the node has reported the
+   previous one (lockstep: every frame is localized, as offline); ``--realtime`` plays
+   the bag at its recorded rate instead, where a node slower than the camera drops
+   frames by design (latest-frame queue).
 """
 
 from __future__ import annotations
@@ -54,8 +57,9 @@ def _main(args: argparse.Namespace) -> int:
     shutil.rmtree(out_bag, ignore_errors=True)
     for stale in (out / "replay.params.yaml", out / "replay.node.log"):
         stale.unlink(missing_ok=True)
-    print(f"\nreplaying {bag} through deco_node at {args.rate:g}x real time ...", file=sys.stderr)
-    run = replay(bag, out_bag, ReplayOptions(rate=args.rate, memory_at=(10, len_or_zero(bag))))
+    how = "at its recorded rate" if args.realtime else "in lockstep (each image after the previous fix)"
+    print(f"\nreplaying {bag} through deco_node {how} ...", file=sys.stderr)
+    run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, len_or_zero(bag))))
     report = evaluate(bag, run.out)
     print("\nlive node (deco_node on the replayed bag):")
     print(format_report(report))
@@ -81,7 +85,8 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("demo", help="baseline vs DECO on the embedded demo scene, then its bag through deco_node")
     p.add_argument("--out", default="out/demo", help="folder for bench.json, panel.png, the output bag and replay.json")
-    p.add_argument("--rate", type=float, default=1.0, help="replay rate (1 = the bag's real rate)")
+    p.add_argument("--realtime", action="store_true",
+                   help="replay at the bag's recorded rate (frames are dropped when the node is slower)")
     p.add_argument("--offline-only", action="store_true", help="skip the live-node replay")
     add_config_arguments(p, repeatable_depth=True)
     p.set_defaults(func=lambda a: run_guarded(_main, a))
