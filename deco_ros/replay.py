@@ -348,11 +348,11 @@ def _drain(recorder: _Recorder, clock, images: int, proc, options: ReplayOptions
     deadline = time.monotonic() + options.drain_timeout_s
     sim0, wall0 = recorder.sim_ns, time.monotonic()
     while time.monotonic() < deadline and proc.poll() is None:
+        _sample_memory(proc, recorder, options, memory)
         if _reported(recorder, images):
             time.sleep(0.5)  # the last frame's diagnostics and fix
             return
         _publish_clock(clock, recorder, sim0 + int((time.monotonic() - wall0) * options.rate * 1e9))
-        _sample_memory(proc, recorder, options, memory)
         time.sleep(0.01)
 
 
