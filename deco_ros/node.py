@@ -267,6 +267,8 @@ class DecoNode(Node):
 
     def _publish(self, result: LocalizationResult, prior_source: int) -> None:
         s = self.settings
+        if not self.context.ok():
+            return  # shutting down while the worker finished a frame: nothing to publish to
         header = self._header(result.stamp_ns, s.map_frame)
         if result.success:
             pose = convert.output_pose(result, s.R_bc, s.t_bc)

@@ -70,13 +70,19 @@ class ReplayOptions:
     """Parameters applied last (tests: gimbal mode, QoS)."""
     storage: str = "mcap"
     startup_timeout_s: float = 180.0
-    drain_timeout_s: float = 120.0
-    """After the last message: wait this long at most for the last frame's outputs."""
+    drain_timeout_s: float = 600.0
+    """After the last message (and per frame in lockstep): wait this long at most for
+    the outputs; generous, because a cold reference cache on a loaded CPU takes minutes."""
     memory_at: tuple[int, ...] = ()
     """Record the node's resident memory when this many statuses have arrived."""
     lockstep: bool = False
+    domain_id: int | None = None
+    """ROS_DOMAIN_ID of the player and the node (None: the environment's). A replay
+    publishes /clock: keep it off the domain of a live system."""
 
     def __post_init__(self) -> None:
+        if self.domain_id is not None and not 0 <= self.domain_id <= 232:
+            raise ValueError(f"domain_id must be in [0, 232], got {self.domain_id!r}")
         if not 0.001 <= self.rate <= 100.0:
             raise ValueError(f"rate must be in [0.001, 100], got {self.rate!r}")
         if self.storage not in ("mcap", "sqlite3"):
@@ -214,7 +220,10 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         inputs.add(values["topics.prior"])
     log_path = out.with_name(out.name + ".node.log")
     context = rclpy.context.Context()
-    rclpy.init(context=context, args=[])
+    rclpy.init(context=context, args=[], domain_id=options.domain_id)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
     node = rclpy.create_node("deco_replay", context=context)
     recorder = _Recorder()
     executor = SingleThreadedExecutor(context=context)
@@ -232,7 +241,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
             with open(log_path, "w") as log:
                 proc = subprocess.Popen([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file",
                                          str(params_path)], stdout=log, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                        env=env)
             _wait_for_node(node, proc, [pubs[t] for t in inputs if t in pubs], options.startup_timeout_s, log_path)
             _prime_inputs(reader, pubs, values, recorder, proc, log_path)
             image_types = {c.topic: msg_class(c.msgtype) for c in reader.connections if c.msgtype in IMAGE_TYPES}
@@ -376,7 +385,7 @@ def _stop(proc) -> int:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
-            proc.wait(timeout=30)
+            proc.wait(timeout=120)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()

@@ -15,7 +15,7 @@ def _main(args: argparse.Namespace) -> int:
 
     overrides = {"attitude.mode": "gimbal"} if args.gimbal else {}
     options = ReplayOptions(rate=args.rate, params=args.params, overrides=overrides, storage=args.storage,
-                            memory_at=tuple(args.memory_at), lockstep=args.lockstep)
+                            memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id)
     try:
         run = replay(args.bag, args.out, options)
     except ReplayError as exc:
@@ -56,5 +56,7 @@ def register(subparsers) -> None:
                    help="record the node's resident memory after this many frames (repeatable)")
     p.add_argument("--lockstep", action="store_true",
                    help="publish each image only after the node reported the previous one (no drops)")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: the "
+                   "environment's); the replay publishes /clock, so keep it off a live system's domain")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=lambda a: run_guarded(_main, a))
