@@ -10,6 +10,7 @@ import os
 import shutil
 from dataclasses import asdict
 from pathlib import Path
+from typing import Callable
 
 from deco_core.synth.options import SynthOptions
 
@@ -29,17 +30,23 @@ def scene_key(options: SynthOptions) -> str:
     return h.hexdigest()[:16]
 
 
-def cached_scene(options: SynthOptions, name: str = "scene") -> Path:
-    """Path of the generated scene, generating it (atomically) when missing."""
-    from deco_core.synth.generate import generate_scene
-
-    path = cache_root() / f"{name}-{scene_key(options)}"
+def cached_build(path: Path, build: Callable[[Path], None]) -> Path:
+    """``path`` once ``build(folder)`` has filled it; built in a temporary folder and
+    renamed, so an interrupted build never looks complete."""
     if (path / ".complete").exists():
         return path
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
-    generate_scene(options, tmp)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    build(tmp)
     (tmp / ".complete").write_text("ok\n")
     shutil.rmtree(path, ignore_errors=True)
     tmp.rename(path)
     return path
+
+
+def cached_scene(options: SynthOptions, name: str = "scene") -> Path:
+    """Path of the generated scene, generating it (atomically) when missing."""
+    from deco_core.synth.generate import generate_scene
+
+    return cached_build(cache_root() / f"{name}-{scene_key(options)}", lambda tmp: generate_scene(options, tmp))

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import shutil
 import sys
 from dataclasses import asdict
@@ -24,22 +23,13 @@ from pathlib import Path
 
 def cached_bag(scene_dir: Path, options) -> Path:
     """The scene's bag under the cache, keyed by the scene, the options and the bag writer."""
-    from deco_core.scene_cache import cache_root
+    from deco_core.scene_cache import cache_root, cached_build
     from deco_ros import bag as bag_module
 
     h = hashlib.sha256(json.dumps({"scene": scene_dir.name, **asdict(options)}, sort_keys=True, default=str).encode())
     h.update(Path(bag_module.__file__).read_bytes())
     path = cache_root().parent / "bags" / f"{scene_dir.name}-{h.hexdigest()[:16]}"
-    if (path / ".complete").exists():
-        return path
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    bag_module.build_bag(scene_dir, tmp / "bag", options)
-    (tmp / ".complete").write_text("ok\n")
-    shutil.rmtree(path, ignore_errors=True)
-    tmp.rename(path)
-    return path
+    return cached_build(path, lambda tmp: bag_module.build_bag(scene_dir, tmp / "bag", options))
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -59,7 +49,7 @@ def _main(args: argparse.Namespace) -> int:
         stale.unlink(missing_ok=True)
     how = "at its recorded rate" if args.realtime else "in lockstep (each image after the previous fix)"
     print(f"\nreplaying {bag} through deco_node {how} ...", file=sys.stderr)
-    run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, len_or_zero(bag))))
+    run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, image_count(bag))))
     report = evaluate(bag, run.out)
     print("\nlive node (deco_node on the replayed bag):")
     print(format_report(report))
@@ -70,8 +60,8 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-def len_or_zero(bag: Path) -> int:
-    """Number of camera frames in a bag built by deco bag build (0 if unknown)."""
+def image_count(bag: Path) -> int:
+    """Number of camera frames in a bag, from its metadata."""
     import yaml
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
