@@ -7,6 +7,7 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=["deco_core", "deco_core.*", "deco_ros", "deco_ros.*"]),
+    package_data={"deco_core.models": ["weights/deco-mde.onnx", "weights/deco-mde.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["deco_ros/resource/deco_ros"]),
         ("share/deco_ros", ["package.xml"]),

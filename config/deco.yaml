@@ -13,9 +13,9 @@ models:
   detector_max_edge: 1024   # longer images are downscaled before detection
 
 depth:
-  source: dsm_render        # onnx | dsm_render (DSM rendered at the prior pose) | oracle (benchmarks)
-  onnx_model: ""            # path of an ONNX monocular depth model (source: onnx)
-  onnx_preset: ""           # its pre/post-processing preset (docs/models.md)
+  source: onnx              # onnx | dsm_render (DSM rendered at the prior pose) | oracle (benchmarks)
+  onnx_model: ""            # path of an ONNX monocular depth model; empty: the shipped DECO-MDE
+  onnx_preset: deco-mde     # its pre/post-processing preset: deco-mde | depth-anything-v2 | depth-anything-3 | midas
 
 covis:                      # paper Sec. 3 and 4.1.3
   top_k: 1024               # K keypoints kept

@@ -29,8 +29,9 @@ deco_node:
     models.matcher: lightglue-aliked
     models.providers: [cpu]                  # cuda, tensorrt, cpu in priority order
     models.intra_op_threads: 0
-    depth.source: dsm_render
-    depth.onnx_model: ""
+    depth.source: onnx                       # onnx | dsm_render
+    depth.onnx_model: ""                     # empty: the shipped DECO-MDE
+    depth.onnx_preset: deco-mde
     covis.top_k: 1024                        # K
     covis.lam: 1.0                           # lambda
     gates.min_inliers: 12

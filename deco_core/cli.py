@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "deco_core.commands.viz",
     "deco_core.synth.command",
     "deco_core.models.command",
+    "deco_core.mde.command",
     "deco_ros.bag_command",
     "deco_ros.replay_command",
     "deco_ros.demo_command",

@@ -60,15 +60,29 @@ class ModelsConfig:
 
 @dataclass(frozen=True)
 class DepthConfig:
-    source: str = "dsm_render"
+    source: str = "onnx"
     onnx_model: str = ""
-    """Path of an ONNX monocular depth model (source: onnx)."""
-    onnx_preset: str = ""
+    """Path of an ONNX monocular depth model (source: onnx); empty: the shipped DECO-MDE."""
+    onnx_preset: str = "deco-mde"
     """Pre/post-processing preset of that model (see docs/models.md)."""
 
     def __post_init__(self) -> None:
+        from deco_core.models.depth import PRESETS, SHIPPED_PRESET
+
         if self.source not in DEPTH_SOURCES:
             raise ValueError(f"source must be one of {DEPTH_SOURCES}, got {self.source!r}")
+        if self.onnx_preset not in PRESETS:
+            raise ValueError(f"onnx_preset must be one of {sorted(PRESETS)}, got {self.onnx_preset!r}")
+        if self.source == "onnx" and not self.onnx_model and self.onnx_preset != SHIPPED_PRESET:
+            raise ValueError(f"onnx_model is empty, which means the shipped DECO-MDE, but onnx_preset is "
+                             f"{self.onnx_preset!r}: give the path of your {self.onnx_preset} model")
+
+    @property
+    def model_path(self) -> str:
+        """The ONNX file to load: onnx_model, or the shipped DECO-MDE when it is empty."""
+        from deco_core.models.depth import SHIPPED_MODEL
+
+        return self.onnx_model or str(SHIPPED_MODEL)
 
 
 @dataclass(frozen=True)

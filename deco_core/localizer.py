@@ -368,9 +368,7 @@ def create_depth_source(config: LocalizerConfig, refmap: ReferenceMap):
         return None
     if source == "dsm_render":
         return DsmRenderDepth(refmap)
-    if not config.depth.onnx_model:
-        raise ValueError("depth.source 'onnx' needs depth.onnx_model (path of an ONNX depth model)")
-    return OnnxDepthSource(config.depth.onnx_model, config.depth.onnx_preset, session_config(config))
+    return OnnxDepthSource(config.depth.model_path, config.depth.onnx_preset, session_config(config))
 
 
 def session_config(config: LocalizerConfig) -> SessionConfig:

@@ -18,6 +18,7 @@ from rclpy.parameter import Parameter
 
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig, load_config
+from deco_core.models.depth import PRESETS
 from deco_ros.convert import ConversionError, intrinsics_from_parameters, mount_rotation
 
 
@@ -69,8 +70,11 @@ SPECS: dict[str, Spec] = {
     "models.matcher": Spec("lightglue-aliked", "lightglue-aliked | lightglue-disk | mnn"),
     "models.providers": Spec(["cpu"], "onnxruntime providers in priority order: cuda, tensorrt, cpu"),
     "models.intra_op_threads": Spec(0, "onnxruntime threads (0: onnxruntime decides)", (0, 256)),
-    "depth.source": Spec("dsm_render", "onnx | dsm_render (DSM rendered at the prior pose)"),
-    "depth.onnx_model": Spec("", "ONNX monocular depth model (depth.source onnx)"),
+    "depth.source": Spec("onnx", "onnx (monocular depth network) | dsm_render (DSM rendered at the prior pose)",
+                         choices=("onnx", "dsm_render")),
+    "depth.onnx_model": Spec("", "ONNX monocular depth model (depth.source onnx); empty: the shipped DECO-MDE"),
+    "depth.onnx_preset": Spec("deco-mde", "pre/post-processing preset of that model (docs/models.md)",
+                              choices=tuple(PRESETS)),
     "covis.top_k": Spec(1024, "K keypoints kept (4K candidates detected)", (16, 8192)),
     "covis.lam": Spec(1.0, "lambda of w = a^lambda * rho", (0.0, 10.0)),
     "gates.min_inliers": Spec(12, "minimum PnP inliers for a fix", (4, 10000)),
@@ -224,7 +228,8 @@ def localizer_config(values: dict) -> LocalizerConfig:
         "models": {"detector": values["models.detector"], "matcher": values["models.matcher"],
                    "providers": list(values["models.providers"]),
                    "intra_op_threads": values["models.intra_op_threads"]},
-        "depth": {"source": values["depth.source"], "onnx_model": values["depth.onnx_model"]},
+        "depth": {"source": values["depth.source"], "onnx_model": values["depth.onnx_model"],
+                  "onnx_preset": values["depth.onnx_preset"]},
         "covis": {"top_k": values["covis.top_k"], "lam": values["covis.lam"]},
         "gates": {"min_inliers": values["gates.min_inliers"], "min_inlier_ratio": values["gates.min_inlier_ratio"],
                   "max_reprojection_rmse_px": values["gates.max_reprojection_rmse_px"],

@@ -109,8 +109,7 @@ def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
 
 
 def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene):
-    config = load_config()
-    assert config.depth.source == "dsm_render"
+    config = load_config(overrides={"depth": {"source": "dsm_render"}})
     loc = Localizer.from_config(config, scene_reference_map(scene, config))
     rec = scene.frames[2]
     frame = frame_from_record(rec, PriorNoise())

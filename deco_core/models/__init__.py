@@ -13,6 +13,8 @@ does not pull the runtime dependencies):
 - `depth`:     DepthSource interface, ONNX monocular depth presets, oracle depth
 - `bench`:     `deco models bench`
 - `command`:   the `deco models` subcommand
+- `weights/`:  DECO-MDE, the depth model we train and ship (`deco mde`, docs/models.md)
 
-torch is never imported here; `export/` is the only place that does.
+torch is never imported here; `export/` and `training/` (DECO-MDE's network and
+training loop) are the only places that do, and they run in the export environment.
 """

@@ -75,7 +75,17 @@ class DepthPreset:
     how_to_export: str
 
 
+SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "deco-mde.onnx"
+SHIPPED_PRESET = "deco-mde"
+
 PRESETS: dict[str, DepthPreset] = {
+    SHIPPED_PRESET: DepthPreset(
+        SHIPPED_PRESET, 288, 32, IMAGENET_MEAN, IMAGENET_STD, "depth", True,
+        "DECO-MDE, the compact model shipped with DECO-ROS (deco_core/models/weights/deco-mde.onnx, "
+        "trained on generated scenes; model card in docs/models.md). Retrain or fine-tune it with "
+        "`deco mde train`. Input RGB in [0, 1], ImageNet-normalised, shorter side 288, sides multiples of 32; "
+        "output (1, 1, H, W) relative depth, 0 where the network sees no surface (sky, haze).",
+    ),
     "depth-anything-v2": DepthPreset(
         "depth-anything-v2", 518, 14, IMAGENET_MEAN, IMAGENET_STD, "inverse_depth", True,
         "Depth Anything V2 (relative, affine-invariant inverse depth). From the official repository "
@@ -114,6 +124,13 @@ def _network_size(preset: DepthPreset, input_shape: list, height: int, width: in
         return max(preset.multiple, int(round(v / preset.multiple)) * preset.multiple)
 
     return snap(height * scale), snap(width * scale)
+
+
+def resize_for_network(image: np.ndarray, height: int, width: int) -> np.ndarray:
+    """The image at the network's input size; area averaging when shrinking, so that
+    fine texture does not alias (DECO-MDE was trained on images resized by this)."""
+    shrink = height * width < image.shape[0] * image.shape[1]
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
 
 
 def inverse_to_depth(inverse: np.ndarray, far_fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +186,7 @@ class OnnxDepthSource:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise ValueError(f"depth sources take (H, W, 3) uint8 RGB images, got {image.shape} {image.dtype}")
         h, w = _network_size(self.preset, self._input.shape, *image.shape[:2])
-        resized = cv2.resize(image, (w, h), interpolation=cv2.INTER_CUBIC).astype(np.float32) / 255.0
+        resized = resize_for_network(image, h, w).astype(np.float32) / 255.0
         normalised = (resized - np.array(self.preset.mean, np.float32)) / np.array(self.preset.std, np.float32)
         return np.ascontiguousarray(normalised.transpose(2, 0, 1)[None], dtype=np.float32)
 

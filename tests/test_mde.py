@@ -1,0 +1,151 @@
+"""DECO-MDE: the metrics, the training set, the shipped model and its training.
+
+The shipped model is judged on the small test scene (seed 11), which no training
+scene shares (training seeds start at 1000)."""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
+
+from deco_core import covis
+from deco_core.config import ConfigError, load_config
+from deco_core.dataset import load_scene
+from deco_core.evaluate import PriorNoise, scene_reference_map
+from deco_core.localizer import create_depth_source
+from deco_core.mde import evaluate, trainset
+from deco_core.models.depth import SHIPPED_MODEL, resize_for_network
+from deco_core.models.exporting import PACKAGE_ROOT, export_python
+from deco_core.scene_cache import cached_scene
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
+
+
+@pytest.fixture(scope="module")
+def shipped_errors(scene):
+    config = load_config()
+    source = create_depth_source(config, scene_reference_map(scene, config))
+    return [evaluate.frame_errors(evaluate.predict(source, r, PriorNoise()), r.load_depth(), r.load_classes(), r)
+            for r in scene.frames]
+
+
+def _errors(scene, depth_of):
+    return [evaluate.frame_errors(depth_of(r), r.load_depth(), r.load_classes(), r) for r in scene.frames]
+
+
+def test_metrics_are_blind_to_scale_and_see_the_true_split(scene):
+    m = evaluate.pool(_errors(scene, lambda r: 3.7 * r.load_depth()))
+    assert m.abs_rel < 1e-6 and m.delta1 == 1.0 and m.normal_median_deg < 0.01 and m.coverage == 1.0
+    # the true depth's prior splits top surfaces from walls almost perfectly
+    assert m.top_recall > 0.85 and m.wall_recall > 0.85
+
+
+def test_metrics_catch_a_depth_without_geometry(scene):
+    """A fronto-parallel plane at the median depth: every normal is the optical axis,
+    so the prior calls everything top surface on an oblique view."""
+    flat = evaluate.pool(_errors(scene, lambda r: np.full_like(r.load_depth(), np.nanmedian(r.load_depth()))))
+    assert flat.normal_median_deg > 20.0
+    assert flat.wall_recall < 0.05
+    assert flat.abs_rel > 0.1
+
+
+def test_shard_holds_the_network_view_of_a_scene(scene):
+    arrays = trainset.shard_from_scene(scene.info.root)
+    h, w = trainset.NETWORK_SIZE
+    n = len(scene.frames)
+    assert arrays["images"].shape == (n, h, w, 3) and arrays["depth"].shape == (n, h, w)
+    record = scene.frames[3]
+    np.testing.assert_array_equal(arrays["images"][3], resize_for_network(record.load_image(), h, w))
+    np.testing.assert_allclose(arrays["K"][3], record.intrinsics.scaled(w, h).K, rtol=1e-6)
+    normals = arrays["normals"][3].astype(np.float32)
+    ok = np.isfinite(normals).all(axis=2)
+    assert ok.mean() > 0.8
+    np.testing.assert_allclose(np.linalg.norm(normals[ok], axis=1), 1.0, atol=2e-3)
+    full, _ = covis.surface_normals(record.load_depth(), record.intrinsics)
+    r, c = h // 2, w // 3   # the shard samples the pixel whose centre is nearest its own
+    R, C = int((r + 0.5) * record.intrinsics.height / h), int((c + 0.5) * record.intrinsics.width / w)
+    np.testing.assert_allclose(normals[r, c], full[R, C], atol=2e-3)
+
+
+def test_training_specs_are_deterministic_and_never_held_out():
+    specs = trainset.training_specs(32)
+    assert specs == trainset.training_specs(32)
+    assert len({s.seed for s in specs}) == 32
+    held = {s.seed for s in trainset.HELD_OUT.values()} | {SMALL_OBLIQUE.seed}
+    assert not held & {s.seed for s in specs}
+    assert {s.preset for s in specs} == {"oblique", "nadir", "mixed"} and any(s.cross_domain for s in specs)
+
+
+def test_default_depth_is_the_shipped_model():
+    config = load_config()
+    assert config.depth.source == "onnx" and config.depth.onnx_preset == "deco-mde"
+    assert Path(config.depth.model_path) == SHIPPED_MODEL and SHIPPED_MODEL.is_file()
+    assert SHIPPED_MODEL.stat().st_size <= 8 * 1024 * 1024
+    card = json.loads(SHIPPED_MODEL.with_suffix(".json").read_text())
+    assert card["parameters"] <= 3_000_000
+    assert card["onnx_sha256"] == hashlib.sha256(SHIPPED_MODEL.read_bytes()).hexdigest()
+
+
+def test_a_user_preset_needs_a_model_path():
+    with pytest.raises(ConfigError, match="midas"):
+        load_config(overrides={"depth": {"onnx_preset": "midas"}})
+    with pytest.raises(ConfigError, match="onnx_preset"):
+        load_config(overrides={"depth": {"onnx_preset": "zoe"}})
+    assert load_config(overrides={"depth": {"source": "dsm_render", "onnx_preset": "midas"}}).depth.source == "dsm_render"
+
+
+@pytest.fixture(scope="module")
+def torch_python():
+    """The export environment (torch): training never runs in the runtime venv."""
+    return str(export_python())
+
+
+@pytest.fixture(scope="module")
+def shard_dir(scene, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("mde-shards")
+    np.savez(folder / f"scene-{SMALL_OBLIQUE.seed}.npz", **trainset.shard_from_scene(scene.info.root))
+    return folder
+
+
+def _in_torch_env(python: str, *args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([python, *args], cwd=str(PACKAGE_ROOT), env={**os.environ, "PYTHONPATH": str(PACKAGE_ROOT)},
+                          capture_output=True, text=True, timeout=timeout, check=True)
+
+
+def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
+    """The normal loss must compare like with like: its normals from the true depth
+    agree with the shard's (covis.surface_normals), signs included."""
+    code = ("import sys, numpy as np, torch; from deco_core.models.training.losses import normals_from_log_depth; "
+            "a = np.load(sys.argv[1]); d = a['depth']; "
+            "n, ok = normals_from_log_depth(torch.from_numpy(np.log(np.where(np.isfinite(d), d, 1.0)))[:, None], "
+            "torch.from_numpy(a['K'])); np.savez(sys.argv[2], n=n.numpy(), ok=ok.numpy())")
+    shard = shard_dir / f"scene-{SMALL_OBLIQUE.seed}.npz"
+    _in_torch_env(torch_python, "-c", code, str(shard), str(tmp_path / "n.npz"))
+    got = np.load(tmp_path / "n.npz")
+    truth = np.load(shard)["normals"].astype(np.float32)
+    ok = got["ok"][:, 0] & np.isfinite(truth).all(axis=3)
+    cos = np.sum(got["n"].transpose(0, 2, 3, 1)[ok] * truth[ok], axis=1)
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    assert ok.mean() > 0.8
+    assert np.median(angle) < 6.0 and np.mean(angle > 90.0) < 0.01
+
+
+def test_training_is_deterministic_given_its_seed(torch_python, shard_dir, tmp_path):
+    cards = []
+    for run in ("a", "b"):
+        out = tmp_path / run / "m.onnx"
+        _in_torch_env(torch_python, "-m", "deco_core.models.training", "--data", str(shard_dir), "--out", str(out),
+                      "--steps", "3", "--batch", "2", "--log-every", "1", "--seed", "5")
+        cards.append(json.loads(out.with_suffix(".json").read_text()))
+    assert cards[0]["history"] == cards[1]["history"]
+    assert cards[0]["onnx_sha256"] == cards[1]["onnx_sha256"]
+    assert cards[0]["parameters"] <= 3_000_000
