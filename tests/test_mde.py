@@ -15,14 +15,21 @@ import pytest
 from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 
 from deco_core import covis
+from deco_core.attitude import gravity_from_attitude
 from deco_core.config import ConfigError, load_config
 from deco_core.dataset import load_scene
-from deco_core.evaluate import PriorNoise, scene_reference_map
-from deco_core.localizer import create_depth_source
+from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
+from deco_core.localizer import Localizer, create_depth_source
 from deco_core.mde import evaluate, trainset
 from deco_core.models.depth import SHIPPED_MODEL, resize_for_network
 from deco_core.models.exporting import PACKAGE_ROOT, export_python
 from deco_core.scene_cache import cached_scene
+
+
+# the shipped model measured 0.169, 0.697, 42.7 deg, split 0.715 (top 0.750, wall 0.627)
+# on the test scene (`deco mde eval --scene <test-oblique>`); a flat depth gets wall 0
+ABS_REL_MAX, DELTA1_MIN, NORMAL_DEG_MAX = 0.22, 0.6, 50.0
+SPLIT_MIN, WALL_MIN, TOP_MIN = 0.65, 0.5, 0.65
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +65,26 @@ def test_metrics_catch_a_depth_without_geometry(scene):
     assert flat.abs_rel > 0.1
 
 
+def test_shipped_model_gives_decos_geometry_on_an_unseen_scene(scene, shipped_errors):
+    """Thresholds sit below what the shipped model measures here (docs/models.md) and
+    far above what a depth without geometry gets (the flat test above)."""
+    m = evaluate.pool(shipped_errors)
+    assert m.coverage > 0.95
+    assert m.abs_rel < ABS_REL_MAX and m.delta1 > DELTA1_MIN
+    assert m.normal_median_deg < NORMAL_DEG_MAX
+    assert m.split_accuracy > SPLIT_MIN and m.wall_recall > WALL_MIN and m.top_recall > TOP_MIN
+
+
+def test_deco_with_the_shipped_model_localizes_an_unseen_scene(scene):
+    config = load_config()
+    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+    noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)
+    results = [localizer.localize(frame_from_record(r, noise)) for r in scene.frames]
+    summary = summarize_results(results, scene)
+    assert summary.t3 >= 80.0, [r.reason for r in results if not r.success]
+    assert all(r.gravity_source == "attitude" for r in results if r.reached_pnp)
+
+
 def test_shard_holds_the_network_view_of_a_scene(scene):
     arrays = trainset.shard_from_scene(scene.info.root)
     h, w = trainset.NETWORK_SIZE
@@ -66,6 +93,7 @@ def test_shard_holds_the_network_view_of_a_scene(scene):
     record = scene.frames[3]
     np.testing.assert_array_equal(arrays["images"][3], resize_for_network(record.load_image(), h, w))
     np.testing.assert_allclose(arrays["K"][3], record.intrinsics.scaled(w, h).K, rtol=1e-6)
+    np.testing.assert_allclose(arrays["gravity"][3], gravity_from_attitude(record.attitude), atol=1e-6)
     normals = arrays["normals"][3].astype(np.float32)
     ok = np.isfinite(normals).all(axis=2)
     assert ok.mean() > 0.8

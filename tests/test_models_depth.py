@@ -13,7 +13,10 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from deco_core.models.depth import PRESETS, DepthPrediction, OnnxDepthSource, OracleDepthSource
+from deco_core.attitude import Attitude, extrinsic_from_pose, gravity_from_attitude
+from deco_core.models.depth import (
+    PRESETS, RAY_DOWN_CENTRE, RAY_DOWN_GAIN, DepthPrediction, OnnxDepthSource, OracleDepthSource, ray_down_map,
+)
 
 IMAGENET = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
 HALF = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
@@ -150,3 +153,60 @@ def test_oracle_rejects_non_float32_files(tmp_path):
     np.save(tmp_path / "d.npy", np.ones((3, 3)))
     with pytest.raises(ValueError, match="float64"):
         OracleDepthSource.from_file(tmp_path / "d.npy").estimate(np.zeros((3, 3, 3), np.uint8), INTRINSICS)
+
+
+def _ray_down_emulator(path) -> str:
+    """depth = 1 / cos(ray, down), read back from the ray_down input: the range
+    factor of level ground, so the output shows whether the attitude reached the model."""
+    inits = [
+        numpy_helper.from_array(np.array(1.0 / RAY_DOWN_GAIN, np.float32), "inv_gain"),
+        numpy_helper.from_array(np.array(RAY_DOWN_CENTRE, np.float32), "centre"),
+        numpy_helper.from_array(np.array(0.0, np.float32), "zero"),
+        numpy_helper.from_array(np.array([1], np.int64), "axes"),
+    ]
+    nodes = [
+        helper.make_node("Mul", ["ray_down", "inv_gain"], ["scaled"]),
+        helper.make_node("Add", ["scaled", "centre"], ["cos"]),
+        helper.make_node("Reciprocal", ["cos"], ["range"]),
+        helper.make_node("ReduceMean", ["image", "axes"], ["grey"]),   # the image is an input, unused
+        helper.make_node("Mul", ["grey", "zero"], ["nothing"]),
+        helper.make_node("Add", ["range", "nothing"], ["depth"]),
+    ]
+    graph = helper.make_graph(
+        nodes, "ray_down_emulator",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, "h", "w"]),
+         helper.make_tensor_value_info("ray_down", TensorProto.FLOAT, [1, 1, "h", "w"])],
+        [helper.make_tensor_value_info("depth", TensorProto.FLOAT, [1, 1, "h", "w"])],
+        initializer=inits,
+    )
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)]), str(path))
+    return str(path)
+
+
+def test_deco_mde_preset_feeds_the_attitude_as_ray_down(tmp_path):
+    """The ray_down input must be the cosine between each pixel's ray and gravity,
+    with gravity from the prior pose: checked against attitude.py's own rays."""
+    source = OnnxDepthSource(_ray_down_emulator(tmp_path / "m.onnx"), "deco-mde")
+    attitude = Attitude(yaw=30.0, pitch=50.0, roll=3.0)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    image = np.zeros((480, 640, 3), np.uint8)
+    assert source.preprocess(image).shape == (1, 3, 288, 384)
+    pred = source.estimate(image, K, extrinsic_from_pose(attitude, np.array([5.0, -3.0, 120.0])))
+    v, u = np.mgrid[0:480, 0:640]
+    rays = np.stack([(u - 319.5) / 500.0, (v - 239.5) / 500.0, np.ones_like(u, float)], axis=-1)
+    cos = rays @ gravity_from_attitude(attitude) / np.linalg.norm(rays, axis=-1)
+    inner = (slice(8, -8), slice(8, -8))
+    np.testing.assert_allclose(pred.values[inner], 1.0 / cos[inner], rtol=0.01)
+    with pytest.raises(ValueError, match="attitude"):
+        source.estimate(image, K)
+
+
+def test_ray_down_map_points_down_the_optical_axis_of_a_nadir_camera():
+    K = np.array([[100.0, 0, 50.0], [0, 100.0, 40.0], [0, 0, 1]])
+    nadir = ray_down_map(K, np.array([0.0, 0.0, 1.0]), 81, 101)[0, 0]
+    assert nadir[40, 50] == pytest.approx((1.0 - RAY_DOWN_CENTRE) * RAY_DOWN_GAIN)
+    level = ray_down_map(K, np.array([0.0, 1.0, 0.0]), 81, 101)[0, 0]   # looking at the horizon
+    assert level[40, 50] == pytest.approx(-RAY_DOWN_CENTRE * RAY_DOWN_GAIN)
+    assert level[80, 50] > level[40, 50] > level[0, 50]                 # rays below the horizon look down
+    with pytest.raises(ValueError, match="gravity"):
+        ray_down_map(K, np.zeros(3), 81, 101)

@@ -15,7 +15,7 @@ from pathlib import Path
 from deco_core.models.depth import SHIPPED_MODEL
 
 DEFAULT_SCENES = 32
-DEFAULT_STEPS = 3200
+DEFAULT_STEPS = 2800
 DEFAULT_SEED = 0
 
 

@@ -2,8 +2,8 @@
 
 A set is a list of `SceneSpec`s; each scene becomes one ``.npz`` shard with the
 frames at network resolution: RGB resized exactly as `OnnxDepthSource` resizes it,
-z-depth (NaN where nothing was hit) and the ground-truth normals of DECO's own
-definition (`covis.surface_normals`, computed at the rendered resolution and then
+z-depth (NaN where nothing was hit), gravity in the camera frame (from the recorded
+attitude) and the ground-truth normals of DECO's own definition (`covis.surface_normals`, computed at the rendered resolution and then
 sampled), so the network is taught the normals DECO will compute from it.
 Shards live in ``$XDG_CACHE_HOME/deco/mde/<set>-<key>``, keyed by the specs, the
 network size and the generator's and this module's source code.
@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from deco_core import covis, scene_cache
+from deco_core.attitude import gravity_from_attitude
 from deco_core.dataset import load_scene
 from deco_core.models.depth import resize_for_network
 from deco_core.synth.options import SynthOptions
@@ -99,7 +100,7 @@ def shard_from_scene(scene_dir: Path, size: tuple[int, int] = NETWORK_SIZE) -> d
     """Arrays of one scene at network resolution (see the module docstring)."""
     h, w = size
     scene = load_scene(scene_dir)
-    images, depths, normals, Ks = [], [], [], []
+    images, depths, normals, Ks, gravity = [], [], [], [], []
     rows = np.minimum(((np.arange(h) + 0.5) * scene.frames[0].intrinsics.height / h).astype(int),
                       scene.frames[0].intrinsics.height - 1)
     for record in scene.frames:
@@ -111,8 +112,9 @@ def shard_from_scene(scene_dir: Path, size: tuple[int, int] = NETWORK_SIZE) -> d
         depths.append(depth[rows][:, cols])
         normals.append(n[rows][:, cols].astype(np.float16))
         Ks.append(K.scaled(w, h).K.astype(np.float32))
+        gravity.append(gravity_from_attitude(record.attitude).astype(np.float32))
     return {"images": np.stack(images), "depth": np.stack(depths).astype(np.float32),
-            "normals": np.stack(normals), "K": np.stack(Ks)}
+            "normals": np.stack(normals), "K": np.stack(Ks), "gravity": np.stack(gravity)}
 
 
 def build_set(name: str, specs: list[SceneSpec], workers: int = 1) -> Path:

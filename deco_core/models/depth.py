@@ -18,6 +18,8 @@ from typing import Callable, Literal, Protocol
 import cv2
 import numpy as np
 
+from deco_core.attitude import gravity_in_camera
+
 from . import session
 
 DepthKind = Literal["depth", "inverse_depth"]
@@ -73,6 +75,9 @@ class DepthPreset:
     output: DepthKind
     relative: bool
     how_to_export: str
+    gravity_input: bool = False
+    """The model takes a second input, `ray_down` (see `ray_down_map`): it needs the
+    camera attitude, which DECO has anyway (prior_pose)."""
 
 
 SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "deco-mde.onnx"
@@ -84,7 +89,9 @@ PRESETS: dict[str, DepthPreset] = {
         "DECO-MDE, the compact model shipped with DECO-ROS (deco_core/models/weights/deco-mde.onnx, "
         "trained on generated scenes; model card in docs/models.md). Retrain or fine-tune it with "
         "`deco mde train`. Input RGB in [0, 1], ImageNet-normalised, shorter side 288, sides multiples of 32; "
-        "output (1, 1, H, W) relative depth, 0 where the network sees no surface (sky, haze).",
+        "Second input ray_down (1, 1, H, W): `ray_down_map` of the camera's gravity direction. "
+        "Output (1, 1, H, W) relative depth, 0 where the network sees no surface (sky, haze).",
+        gravity_input=True,
     ),
     "depth-anything-v2": DepthPreset(
         "depth-anything-v2", 518, 14, IMAGENET_MEAN, IMAGENET_STD, "inverse_depth", True,
@@ -133,6 +140,32 @@ def resize_for_network(image: np.ndarray, height: int, width: int) -> np.ndarray
     return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
 
 
+RAY_DOWN_CENTRE, RAY_DOWN_GAIN = 0.5, 4.0
+
+
+def ray_down_map(K: np.ndarray, gravity_cam: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(1, 1, H, W) float32: cosine between each pixel's viewing ray and the downward
+    vertical (gravity in the camera frame), centred and scaled to the range of the
+    normalised colour channels. K is the camera matrix at this H, W. It tells the
+    network where the horizon is and how steeply each ray meets level ground."""
+    g = np.asarray(gravity_cam, np.float64).reshape(3)
+    if not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-9:
+        raise ValueError(f"gravity direction must be a finite non-zero 3-vector, got {g.tolist()}")
+    g = g / np.linalg.norm(g)
+    u = (np.arange(width) - K[0, 2]) / K[0, 0]
+    v = (np.arange(height) - K[1, 2]) / K[1, 1]
+    cos = (u[None, :] * g[0] + v[:, None] * g[1] + g[2]) / np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
+    return ((cos - RAY_DOWN_CENTRE) * RAY_DOWN_GAIN).astype(np.float32)[None, None]
+
+
+def scaled_camera_matrix(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """K of an image resized from (H, W) to (H', W') (pixel centres at integers)."""
+    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    K = np.asarray(K, np.float64)
+    return np.array([[K[0, 0] * sx, 0.0, (K[0, 2] + 0.5) * sx - 0.5],
+                     [0.0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
+
+
 def inverse_to_depth(inverse: np.ndarray, far_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """Relative depth from relative inverse depth.
 
@@ -178,9 +211,12 @@ class OnnxDepthSource:
         self.convert_inverse = convert_inverse
         self.session = session.create_session(model_path, config)
         inputs = self.session.get_inputs()
-        if len(inputs) != 1 or len(inputs[0].shape) != 4:
-            raise ValueError(f"{model_path}: expected one (1, 3, H, W) input, got {[i.shape for i in inputs]}")
+        expected = 2 if preset.gravity_input else 1
+        if len(inputs) != expected or len(inputs[0].shape) != 4:
+            raise ValueError(f"{model_path}: preset {preset.name} expects {expected} input(s), the first "
+                             f"(1, 3, H, W); the model has {[(i.name, i.shape) for i in inputs]}")
         self._input = inputs[0]
+        self._ray_input = inputs[1] if preset.gravity_input else None
 
     def preprocess(self, image: np.ndarray) -> np.ndarray:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
@@ -210,7 +246,15 @@ class OnnxDepthSource:
         self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
     ) -> DepthPrediction:
         tensor = self.preprocess(image)
-        (raw, *_) = self.session.run(None, {self._input.name: tensor})
+        feeds = {self._input.name: tensor}
+        if self._ray_input is not None:
+            if prior_pose is None:
+                raise ValueError(f"{self.name} needs the camera attitude (prior_pose) for its ray_down input")
+            gravity_cam = gravity_in_camera(np.asarray(prior_pose, np.float64)[:3, :3].T)
+            size = tensor.shape[2:]
+            feeds[self._ray_input.name] = ray_down_map(scaled_camera_matrix(intrinsics, image.shape[:2], size),
+                                                       gravity_cam, *size)
+        (raw, *_) = self.session.run(None, feeds)
         return self.postprocess(raw, image.shape[0], image.shape[1])
 
 

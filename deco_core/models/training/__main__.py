@@ -23,7 +23,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from deco_core.models.depth import PRESETS, SHIPPED_PRESET
+from deco_core.models.depth import PRESETS, SHIPPED_PRESET, ray_down_map
 
 from . import losses
 from .mde_net import DecoMDE, DepthExport, parameter_count
@@ -47,6 +47,7 @@ class TrainingSet:
         self.depth = np.concatenate([p["depth"] for p in parts])
         self.normals = np.concatenate([p["normals"] for p in parts])
         self.K = np.concatenate([p["K"] for p in parts])
+        self.gravity = np.concatenate([p["gravity"] for p in parts])
         self.shards = [s.name for s in shards]
 
     def __len__(self) -> int:
@@ -58,11 +59,13 @@ class TrainingSet:
         depth = self.depth[index].copy()
         normals = self.normals[index].astype(np.float32)
         K = self.K[index].copy()
-        width = images.shape[2]
+        gravity = self.gravity[index].copy()
+        height, width = images.shape[1:3]
         for b in range(len(index)):
             if rng.random() < 0.5:
                 images[b], depth[b], normals[b] = images[b, :, ::-1], depth[b, :, ::-1], normals[b, :, ::-1]
                 normals[b, ..., 0] *= -1.0
+                gravity[b, 0] *= -1.0
                 K[b, 0, 2] = width - 1 - K[b, 0, 2]
             gain = rng.uniform(0.7, 1.3, size=3).astype(np.float32) * rng.uniform(0.8, 1.2)
             gamma = np.float32(rng.uniform(0.75, 1.35))
@@ -72,8 +75,10 @@ class TrainingSet:
         images = (np.clip(images, 0, 1) - MEAN) / STD
         hit = np.isfinite(depth)
         normals_ok = np.isfinite(normals).all(axis=3)
+        ray_down = np.concatenate([ray_down_map(K[b], gravity[b], height, width) for b in range(len(index))])
         return {
             "image": torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))),
+            "ray_down": torch.from_numpy(ray_down),
             "log_depth": torch.from_numpy(np.log(np.where(hit, depth, 1.0)))[:, None],
             "hit": torch.from_numpy(hit)[:, None],
             "normals": torch.from_numpy(np.ascontiguousarray(np.nan_to_num(normals).transpose(0, 3, 1, 2))),
@@ -84,7 +89,7 @@ class TrainingSet:
 
 def loss_terms(net: DecoMDE, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        log_depth, hit_logit = net(batch["image"])
+        log_depth, hit_logit = net(batch["image"], batch["ray_down"])
     log_depth, hit_logit = log_depth.float(), hit_logit.float()
     mask = batch["hit"]
     return {
@@ -166,15 +171,19 @@ def export(net: DecoMDE, out: Path, data_folder: Path) -> float:
     """ONNX export with a parity check against the PyTorch module on a training frame."""
     net = net.to(memory_format=torch.contiguous_format).eval()
     model = DepthExport(net).eval()
-    sample = np.load(sorted(data_folder.glob("scene-*.npz"))[0])["images"][:1].astype(np.float32) / 255.0
+    shard = np.load(sorted(data_folder.glob("scene-*.npz"))[0])
+    sample = shard["images"][:1].astype(np.float32) / 255.0
     x = torch.from_numpy(((sample - MEAN) / STD).transpose(0, 3, 1, 2).copy())
+    ray = torch.from_numpy(ray_down_map(shard["K"][0], shard["gravity"][0], *sample.shape[1:3]))
     tmp = out.with_suffix(".tmp.onnx")
     warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
-    torch.onnx.export(model, (x,), str(tmp), input_names=["image"], output_names=["depth"], opset_version=OPSET,
-                      dynamic_axes={"image": {2: "h", 3: "w"}, "depth": {2: "h", 3: "w"}}, dynamo=False)
+    torch.onnx.export(model, (x, ray), str(tmp), input_names=["image", "ray_down"], output_names=["depth"],
+                      opset_version=OPSET, dynamo=False,
+                      dynamic_axes={"image": {2: "h", 3: "w"}, "ray_down": {2: "h", 3: "w"}, "depth": {2: "h", 3: "w"}})
     with torch.no_grad():
-        log_ref, hit_ref = net(x)
-    got = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"]).run(None, {"image": x.numpy()})[0]
+        log_ref, hit_ref = net(x, ray)
+    session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+    got = session.run(None, {"image": x.numpy(), "ray_down": ray.numpy()})[0]
     both = (hit_ref.numpy() > 0) & (got > 0)
     err = float(np.abs(np.log(got[both]) - log_ref.numpy()[both]).max())
     if err > 1e-3 or both.mean() < 0.99 * (hit_ref.numpy() > 0).mean():
@@ -187,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m deco_core.models.training")
     p.add_argument("--data", type=Path, required=True)
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--steps", type=int, default=2400)
+    p.add_argument("--steps", type=int, default=2800)
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)

@@ -1,4 +1,10 @@
-"""DECO-MDE: a small U-Net that predicts relative log-depth and a hit/sky logit.
+"""DECO-MDE: a small U-Net that predicts relative log-depth and a hit/sky logit
+from an image and the direction of gravity.
+
+A monocular network cannot tell a 60-degree view from a 90-degree one by appearance
+alone, and a wrong guess tilts every normal; DECO has the IMU attitude anyway, so the
+network gets it as a fourth input plane: the cosine between each pixel's ray and
+the downward vertical (`ray_down_map`).
 
 Plain 3x3 convolutions with batch norm (folded into the convolutions by the ONNX
 export), five stride-2 encoder stages and a decoder with skip connections that ends
@@ -27,7 +33,7 @@ class DecoMDE(nn.Module):
     def __init__(self, encoder=ENCODER_WIDTHS, decoder=DECODER_WIDTHS) -> None:
         super().__init__()
         self.encoder = nn.ModuleList()
-        c_in = 3
+        c_in = 4
         for width in encoder:
             self.encoder.append(nn.Sequential(ConvBlock(c_in, width, 2), ConvBlock(width, width)))
             c_in = width
@@ -40,11 +46,12 @@ class DecoMDE(nn.Module):
         with torch.no_grad():
             self.head.bias[0] = INITIAL_LOG_DEPTH
 
-    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """image: (B, 3, H, W) normalised RGB, H and W multiples of 32.
+    def forward(self, image: torch.Tensor, ray_down: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """image: (B, 3, H, W) normalised RGB, H and W multiples of 32; ray_down:
+        (B, 1, H, W) from `deco_core.models.depth.ray_down_map`.
         Returns (log-depth, hit logit), each (B, 1, H, W)."""
         features = []
-        x = image
+        x = torch.cat([image, ray_down], dim=1)
         for stage in self.encoder:
             x = stage(x)
             features.append(x)
@@ -62,8 +69,8 @@ class DepthExport(nn.Module):
         super().__init__()
         self.net = net
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        log_depth, hit = self.net(image)
+    def forward(self, image: torch.Tensor, ray_down: torch.Tensor) -> torch.Tensor:
+        log_depth, hit = self.net(image, ray_down)
         return torch.exp(log_depth) * (hit > 0).to(log_depth.dtype)
 
 
