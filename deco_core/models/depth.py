@@ -49,8 +49,9 @@ class DepthPrediction:
 
 
 class DepthSource(Protocol):
-    """intrinsics: (3, 3) camera matrix of `image`; prior_pose: optional (4, 4)
-    world->camera transform (the DSM renderer needs it; the others ignore it)."""
+    """intrinsics: (3, 3) camera matrix of `image`; prior_pose: optional (3, 4) or
+    (4, 4) world->camera transform (the DSM renderer and gravity-conditioned models
+    such as DECO-MDE need it; the others ignore it)."""
 
     name: str
 
