@@ -64,16 +64,21 @@ def _eval(args: argparse.Namespace) -> int:
         scenes = [(name, trainset.held_out_scene(name)) for name in trainset.HELD_OUT]
     noise = prior_noise_from_args(args)
     rows = []
+    depths = args.depth or ["onnx", "dsm_render", "oracle"]
     for label, folder in scenes:
         scene = load_scene(folder)
         records = scene.frames[: args.frames] if args.frames else scene.frames
-        for depth in args.depth or ["onnx", "dsm_render", "oracle"]:
-            config = config_from_args(argparse.Namespace(**{**vars(args), "depth": depth}))
-            source = create_depth_source(config, scene_reference_map(scene, config))
-            errors = [evaluate.frame_errors(evaluate.predict(source, r, noise), r.load_depth(), r.load_classes(), r)
-                      for r in records]
-            name = f"onnx:{config.depth.onnx_preset}" if depth == "onnx" else depth
-            rows.append({"scene": label, "depth": name, **evaluate.pool(errors).to_dict()})
+        configs = {d: config_from_args(argparse.Namespace(**{**vars(args), "depth": d})) for d in depths}
+        refmap = scene_reference_map(scene, configs[depths[0]])   # the depth source does not change the map
+        sources = {d: create_depth_source(c, refmap) for d, c in configs.items()}
+        errors: dict[str, list] = {d: [] for d in depths}
+        for r in records:
+            truth, classes = r.load_depth(), r.load_classes()
+            for d, source in sources.items():
+                errors[d].append(evaluate.frame_errors(evaluate.predict(source, r, noise), truth, classes, r))
+        for d in depths:
+            name = f"onnx:{configs[d].depth.onnx_preset}" if d == "onnx" else d
+            rows.append({"scene": label, "depth": name, **evaluate.pool(errors[d]).to_dict()})
     if args.json:
         print(json.dumps({"rows": rows}, indent=1))
     else:

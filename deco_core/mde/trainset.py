@@ -100,10 +100,9 @@ def shard_from_scene(scene_dir: Path, size: tuple[int, int] = NETWORK_SIZE) -> d
     h, w = size
     scene = load_scene(scene_dir)
     images, depths, normals, Ks, gravity = [], [], [], [], []
-    rows = np.minimum(((np.arange(h) + 0.5) * scene.frames[0].intrinsics.height / h).astype(int),
-                      scene.frames[0].intrinsics.height - 1)
     for record in scene.frames:
         K = record.intrinsics
+        rows = np.minimum(((np.arange(h) + 0.5) * K.height / h).astype(int), K.height - 1)
         cols = np.minimum(((np.arange(w) + 0.5) * K.width / w).astype(int), K.width - 1)
         depth = record.load_depth()
         n, _ = covis.surface_normals(depth, K)

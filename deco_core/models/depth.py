@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from deco_core.attitude import gravity_in_camera
+from deco_core.camera import Intrinsics
 
 from . import session
 
@@ -159,14 +160,6 @@ def ray_down_map(K: np.ndarray, gravity_cam: np.ndarray, height: int, width: int
     return ((cos - RAY_DOWN_CENTRE) * RAY_DOWN_GAIN).astype(np.float32)[None, None]
 
 
-def scaled_camera_matrix(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """K of an image resized from (H, W) to (H', W') (pixel centres at integers)."""
-    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    K = np.asarray(K, np.float64)
-    return np.array([[K[0, 0] * sx, 0.0, (K[0, 2] + 0.5) * sx - 0.5],
-                     [0.0, K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
-
-
 def inverse_to_depth(inverse: np.ndarray, far_fraction: float) -> tuple[np.ndarray, np.ndarray]:
     """Relative depth from relative inverse depth.
 
@@ -253,8 +246,8 @@ class OnnxDepthSource:
                 raise ValueError(f"{self.name} needs the camera attitude (prior_pose) for its ray_down input")
             gravity_cam = gravity_in_camera(np.asarray(prior_pose, np.float64)[:3, :3].T)
             size = tensor.shape[2:]
-            feeds[self._ray_input.name] = ray_down_map(scaled_camera_matrix(intrinsics, image.shape[:2], size),
-                                                       gravity_cam, *size)
+            K_net = Intrinsics.from_matrix(intrinsics, image.shape[1], image.shape[0]).scaled(size[1], size[0]).K
+            feeds[self._ray_input.name] = ray_down_map(K_net, gravity_cam, *size)
         (raw, *_) = self.session.run(None, feeds)
         return self.postprocess(raw, image.shape[0], image.shape[1])
 
