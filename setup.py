@@ -1,4 +1,43 @@
+"""deco_ros: the ROS 2 node (deco_ros), its ROS-free runtime core (deco_core) and the
+offline tools (deco_tools) in one distribution.
+
+install_requires is exactly what the node's runtime imports (tests/test_layers.py
+checks it against the code); the tools' own dependencies are the `tools` extra, and
+the ROS 2 Jazzy wheels from the package index the `ros` extra (a ROS installation
+provides them through package.xml instead).
+"""
+
 from setuptools import find_packages, setup
+
+RUNTIME_REQUIRES = [
+    "numpy",
+    "opencv-python-headless",
+    "onnxruntime",
+    "rasterio",
+    "affine",
+    "pyproj",
+    "PyYAML",
+]
+
+EXTRAS = {
+    "tools": ["numba", "tqdm", "scikit-image", "rosbags"],
+    "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+}
+
+COMMANDS = {
+    "deco_tools": ["localize", "bench", "bench-covis:bench_covis", "viz", "synth", "models", "mde", "config"],
+    "deco_ros": ["bag", "replay", "demo"],
+}
+
+
+def _command_entry_points() -> list[str]:
+    out = []
+    for package, names in COMMANDS.items():
+        for item in names:
+            name, _, module = item.partition(":")
+            out.append(f"{name} = {package}.commands.{module or name}")
+    return out
+
 
 setup(
     name="deco_ros",
@@ -6,7 +45,8 @@ setup(
     description="DECO depth-guided co-visibility visual localization for low-altitude UAVs (ROS 2 Jazzy)",
     license="Apache-2.0",
     python_requires=">=3.10",
-    packages=find_packages(include=["deco_core", "deco_core.*", "deco_ros", "deco_ros.*"]),
+    packages=find_packages(include=["deco_core", "deco_core.*", "deco_tools", "deco_tools.*",
+                                    "deco_ros", "deco_ros.*"]),
     package_data={"deco_core.models": ["weights/deco-mde.onnx", "weights/deco-mde.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["deco_ros/resource/deco_ros"]),
@@ -15,15 +55,10 @@ setup(
         ("share/deco_ros/launch", ["deco_ros/launch/deco_node.launch.py"]),
         ("lib/deco_ros", ["deco_ros/scripts/deco_node"]),
     ],
-    install_requires=[
-        "numpy",
-        "opencv-python-headless",
-        "onnxruntime",
-        "rasterio",
-        "pyproj",
-        "rosbags",
-        "PyYAML",
-        "tqdm",
-    ],
-    entry_points={"console_scripts": ["deco = deco_core.cli:main", "deco_node = deco_ros.node:main"]},
+    install_requires=RUNTIME_REQUIRES,
+    extras_require=EXTRAS,
+    entry_points={
+        "console_scripts": ["deco = deco_tools.cli:main", "deco_node = deco_ros.node:main"],
+        "deco.commands": _command_entry_points(),
+    },
 )

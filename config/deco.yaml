@@ -1,63 +1,57 @@
-# DECO localizer: the documented default configuration.
-# A user file passed with --config overrides any subset of these keys.
-# Every value is validated at load: unknown keys and out-of-range values are errors.
+# DECO localizer configuration: every option at its built-in default.
+# Generated from deco_core/config.py (python -m deco_core.config > config/deco.yaml);
+# a test keeps the two equal. A user file (--config, or the node's config_file)
+# overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: deco                  # deco | baseline (top-K by detector score, same K)
-
+mode: deco  # deco: DECO co-visibility selection; baseline: top-K by detector score (deco | baseline)
 models:
-  detector: aliked-n16      # aliked-n16 | disk | sift (OpenCV, no weights needed)
-  matcher: lightglue-aliked # lightglue-aliked | lightglue-disk | mnn
-  match_threshold: 0.1      # LightGlue match confidence threshold, [0, 1]
-  providers: [cpu]          # onnxruntime providers in priority order: cuda, tensorrt, cpu
-  intra_op_threads: 0       # 0 = onnxruntime decides
-  detector_max_edge: 1024   # longer images are downscaled before detection
-
+  pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
+  detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
+  matcher: ''  # matcher replacing the pipeline's own (checked against the detector); empty: the pipeline's ("" | lightglue-aliked | lightglue-disk | lighterglue-xfeat | mnn)
+  match_threshold: 0.1  # LightGlue match confidence threshold [0, 0.999]
+  providers: [cpu]  # onnxruntime providers in priority order (cuda, tensorrt, cpu); unavailable ones fall back to the next with a warning (cpu | cuda | tensorrt)
+  intra_op_threads: 0  # onnxruntime intra-op threads (0: onnxruntime decides) [0, 256]
+  detector_max_edge: 1024  # images with a longer side are downscaled before detection, pixels [64, 8192]
 depth:
-  source: onnx              # onnx | dsm_render (DSM rendered at the prior pose) | oracle (benchmarks)
-  onnx_model: ""            # path of an ONNX monocular depth model; empty: the shipped DECO-MDE
-  onnx_preset: deco-mde     # its pre/post-processing preset: deco-mde | depth-anything-v2 | depth-anything-3 | midas
-
-covis:                      # paper Sec. 3 and 4.1.3
-  top_k: 1024               # K keypoints kept
-  candidate_multiplier: 4   # 4K detector candidates
-  lam: 1.0                  # lambda of w = a^lambda * rho
-  delta: 2                  # finite-difference step, px
-  kernel_size: 5            # elliptical opening + closing
-  discontinuity_ratio: 3.0  # forward/backward depth step ratio that marks a depth edge
-  discontinuity_floor: 0.01 # relative depth step always accepted (per px of step)
-
+  source: onnx  # onnx: monocular depth network; dsm_render: the DSM rendered at the prior pose; oracle: ground-truth depth (benchmarks) (onnx | dsm_render | oracle)
+  onnx_model: ''  # ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE
+  onnx_preset: deco-mde  # pre/post-processing preset of that model (docs/models.md) (deco-mde | depth-anything-v2 | depth-anything-3 | midas)
+covis:
+  top_k: 1024  # K keypoints kept; the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4) [1, 4096]
+  candidate_multiplier: 4  # detector candidates = multiplier x K (paper: 4) [1, 16]
+  lam: 1.0  # lambda of the GS-CoVis score w = a^lambda * rho (eq. 9) [0, 10]
+  delta: 2  # finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
+  kernel_size: 5  # elliptical structuring element of the opening then closing (eq. 7), odd pixels [1, 31]
+  discontinuity_ratio: 3.0  # a pixel lies across a depth edge when its forward and backward depth steps differ by more than this factor [1.001, 1000]
+  discontinuity_floor: 0.01  # depth-step tolerance relative to the pixel's depth, per pixel of step: tiny steps on surfaces facing the camera are not edges [0, 1]
 gravity:
-  source: attitude          # attitude (IMU roll/pitch, paper default) | plane (dominant-plane fallback)
-  plane_min_confidence: 0.15
-
+  source: attitude  # attitude: gravity from the IMU / attitude prior (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
+  plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]
+map:
+  crs_override: ''  # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
+  geoid_height_m: 0.0  # geoid undulation N: ellipsoidal h = DSM height + N, metres [-150, 150]
+  memory_budget_mb: 1024.0  # rasters larger than this are read in windows, MiB [16, 65536]
 reference:
-  yaw_bin_deg: 15.0         # reference features are detected once per yaw bin and cached
-  cache_features: true
-  memory_budget_mb: 1024.0  # larger rasters are read in windows
-  crs_override: ""          # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
-  geoid_height_m: 0.0       # geoid undulation N: ellipsoidal h = DSM height + N
-
+  yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
+  cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)
 patch:
-  footprint_scale: 1.5      # reference patch = footprint x 1.5 (paper protocol)
-  max_range_m: 600.0        # ground footprint rays clipped at this horizontal range
-  max_range_heights: 3.0    # ... and at this many heights above ground
-  uncertainty_sigmas: 2.0   # patch grows by this many prior sigmas on each side
-  max_patch_px: 1024
-
-pnp:                        # OpenCV solvePnPRansac, P3P (paper Sec. 4.1.3)
-  reprojection_error_px: 4.0
-  iterations: 2000
-  confidence: 0.999
-  refine: true
-  seed: 0
-
+  footprint_scale: 1.5  # reference patch extent = camera footprint extent x this (paper: 1.5) [1, 10]
+  max_range_m: 600.0  # footprint rays are clipped at this horizontal distance (near-horizontal views, sky) [10, 20000]
+  max_range_heights: 3.0  # ... and at this many heights above ground: farther ground is seen too coarsely and hazily to match [0.5, 100]
+  uncertainty_sigmas: 2.0  # the patch grows by this many prior sigmas on every side [0, 10]
+  max_patch_px: 1024  # longest reference patch side, pixels; the patch GSD coarsens to respect it [64, 8192]
+pnp:
+  reprojection_error_px: 4.0  # RANSAC inlier threshold, pixels [0.1, 50]
+  iterations: 2000  # RANSAC iterations [1, 100000]
+  confidence: 0.999  # RANSAC confidence [0.5, 0.999999]
+  refine: true  # Levenberg-Marquardt refinement on the inliers
+  seed: 0  # seed of OpenCV's RANSAC (cv::theRNG, seeded per call for repeatability) [0, 2.14748e+09]
 gates:
-  min_inliers: 12
-  min_inlier_ratio: 0.08
-  max_prior_distance_m: 150.0
-  max_height_error_m: 150.0
-  max_reprojection_rmse_px: 3.0
-
-covariance:                 # calibrated on the demo scene (docs/benchmark.md)
-  scale: 2.2                # inflation of the PnP (Gauss-Newton) standard deviations
-  floor_ref_px: 0.5         # horizontal position floor, in reference-patch pixels
+  min_inliers: 12  # minimum PnP inliers for a fix [4, 100000]
+  min_inlier_ratio: 0.08  # minimum PnP inlier ratio for a fix [0, 1]
+  max_prior_distance_m: 150.0  # a fix farther than this (horizontally, or 3 prior sigmas if more) from the prior is implausible [1, 100000]
+  max_height_error_m: 150.0  # ... or whose height differs from the prior's by more than this [1, 100000]
+  max_reprojection_rmse_px: 3.0  # maximum inlier reprojection RMSE, pixels [0.1, 50]
+covariance:
+  scale: 2.2  # inflation of the PnP (Gauss-Newton) standard deviations (the PnP covariance is a lower bound) [1, 100]
+  floor_ref_px: 0.5  # horizontal position floor, in reference-patch pixels [0, 100]

@@ -1,9 +1,16 @@
 # deco_node parameters (ros2 run deco_ros deco_node --ros-args --params-file config/deco_node.yaml).
-# Every parameter is read-only and range-checked at start-up; `ros2 param describe
-# /deco_node <name>` prints its description and range. Unset optional arrays
-# (map.origin, camera.intrinsics, camera.distortion, prior.initial_position) are
-# left commented out: an empty YAML list has no type.
-deco_node:
+# Keyed /** so the file applies under any node name and namespace. Every parameter is
+# read-only and range-checked at start-up; `ros2 param describe /deco_node <name>`
+# prints its description and range. Unset optional arrays (map.origin,
+# camera.intrinsics, camera.distortion, prior.initial_position) are left commented
+# out: an empty YAML list has no type.
+#
+# Localizer options (mode, models.*, depth.*, covis.*, gates.*, ...: every key of
+# config/deco.yaml, as a dotted parameter name) are parameters too. Precedence:
+# built-in defaults < config_file < parameters set here or on the command line, so
+# the ones below are commented out: uncomment one only to override config_file.
+# `deco config show --params this.yaml` prints what the node will run with.
+/**:
   ros__parameters:
     use_sim_time: false
 
@@ -19,25 +26,24 @@ deco_node:
     map.ortho: ""                            # required: orthophoto GeoTIFF
     map.dsm: ""                              # required: DSM GeoTIFF
     # map.origin: [691350.0, 5334720.0, 560.0]   # local map frame origin E0, N0, h0 in the map CRS
-    map.crs_override: ""
-    map.geoid_height_m: 0.0
-    map.memory_budget_mb: 1024.0
+    # map.crs_override: ""
+    # map.geoid_height_m: 0.0
+    # map.memory_budget_mb: 1024.0
 
     config_file: ""                          # optional localizer YAML (config/deco.yaml format)
-    mode: deco                               # deco | baseline
-    models.detector: aliked-n16
-    models.matcher: lightglue-aliked
-    models.providers: [cpu]                  # cuda, tensorrt, cpu in priority order
-    models.intra_op_threads: 0
-    depth.source: onnx                       # onnx | dsm_render
-    depth.onnx_model: ""                     # empty: the shipped DECO-MDE
-    depth.onnx_preset: deco-mde
-    covis.top_k: 1024                        # K
-    covis.lam: 1.0                           # lambda
-    gates.min_inliers: 12
-    gates.min_inlier_ratio: 0.08
-    gates.max_reprojection_rmse_px: 3.0
-    gates.max_prior_distance_m: 150.0
+    # mode: deco                               # deco | baseline
+    # models.pipeline: aliked+lightglue       # or models.detector + models.matcher, checked as a pair
+    # models.providers: [cpu]                  # cuda, tensorrt, cpu in priority order
+    # models.intra_op_threads: 0
+    # depth.source: onnx                       # onnx | dsm_render
+    # depth.onnx_model: ""                     # empty: the shipped DECO-MDE
+    # depth.onnx_preset: deco-mde
+    # covis.top_k: 1024                        # K
+    # covis.lam: 1.0                           # lambda
+    # gates.min_inliers: 12
+    # gates.min_inlier_ratio: 0.08
+    # gates.max_reprojection_rmse_px: 3.0
+    # gates.max_prior_distance_m: 150.0
 
     camera.use_camera_info: true
     # camera.intrinsics: [768.0, 768.0, 319.5, 239.5]   # fx, fy, cx, cy when use_camera_info is false

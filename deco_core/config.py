@@ -1,8 +1,11 @@
-"""One typed configuration for the localizer, validated at load.
+"""The localizer configuration: one typed schema that owns every default, type,
+range, choice and description.
 
-``config/deco.yaml`` is the documented default; a user file overrides any subset of
-it. Unknown keys, wrong types and out-of-range values raise ConfigError naming the
-key path and the offending value.
+Precedence (deco_node and `deco config show` alike): built-in defaults < the
+``config_file`` < parameters the user set. ``config/deco.yaml`` is generated from this
+schema (``python -m deco_core.config > config/deco.yaml``; a test keeps it equal),
+and the node declares one ROS parameter per option (``options()``). Unknown keys,
+wrong types and out-of-range values raise ConfigError naming the key and the value.
 """
 
 from __future__ import annotations
@@ -16,12 +19,16 @@ from pathlib import Path
 import yaml
 
 from deco_core.covis import CovisParams
+from deco_core.models import pipelines
+from deco_core.models.depth import PRESETS, SHIPPED_MODEL, SHIPPED_PRESET
+from deco_core.options import OptionMeta, check_options, meta_of, option
 from deco_core.pose import PnPParams
 from deco_core.refpatch import PatchParams
 
 MODES = ("deco", "baseline")
 DEPTH_SOURCES = ("onnx", "dsm_render", "oracle")
 GRAVITY_SOURCES = ("attitude", "plane")
+PROVIDERS = ("cpu", "cuda", "tensorrt")
 
 
 def _default_config_path() -> Path:
@@ -41,38 +48,49 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ModelsConfig:
-    detector: str = "aliked-n16"
-    """aliked-n16 | disk | sift (OpenCV, needs no weights)."""
-    matcher: str = "lightglue-aliked"
-    """lightglue-aliked | lightglue-disk | mnn."""
-    match_threshold: float = 0.1
-    providers: tuple[str, ...] = ("cpu",)
-    intra_op_threads: int = 0
-    detector_max_edge: int = 1024
-    """Images with a longer side are downscaled before detection."""
+    pipeline: str = option("aliked+lightglue", "named detector + matcher pair (docs/models.md)",
+                           choices=("",) + tuple(pipelines.PIPELINES))
+    detector: str = option("", "detector replacing the pipeline's own (checked against the matcher); "
+                               "empty: the pipeline's", choices=("",) + tuple(pipelines.DETECTORS))
+    matcher: str = option("", "matcher replacing the pipeline's own (checked against the detector); "
+                              "empty: the pipeline's", choices=("",) + tuple(pipelines.MATCHERS))
+    match_threshold: float = option(0.1, "LightGlue match confidence threshold", range=(0.0, 0.999))
+    providers: tuple[str, ...] = option(("cpu",), "onnxruntime providers in priority order (cuda, tensorrt, "
+                                                  "cpu); unavailable ones fall back to the next with a warning",
+                                        choices=PROVIDERS)
+    intra_op_threads: int = option(0, "onnxruntime intra-op threads (0: onnxruntime decides)", range=(0, 256))
+    detector_max_edge: int = option(1024, "images with a longer side are downscaled before detection, pixels",
+                                    range=(64, 8192))
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.match_threshold <= 1.0:
-            raise ValueError(f"match_threshold must be in [0, 1], got {self.match_threshold!r}")
-        if self.detector_max_edge < 64:
-            raise ValueError(f"detector_max_edge must be >= 64, got {self.detector_max_edge!r}")
+        check_options(self)
+        if not self.providers:
+            raise ValueError("providers must name at least one provider, e.g. [cpu]")
+        try:
+            pipelines.resolve(self.pipeline, self.detector, self.matcher)
+        except pipelines.PipelineError as exc:
+            raise ValueError(str(exc)) from None
+
+    @property
+    def detector_name(self) -> str:
+        """The detector that runs: ``detector``, or the pipeline's."""
+        return pipelines.resolve(self.pipeline, self.detector, self.matcher)[0]
+
+    @property
+    def matcher_name(self) -> str:
+        return pipelines.resolve(self.pipeline, self.detector, self.matcher)[1]
 
 
 @dataclass(frozen=True)
 class DepthConfig:
-    source: str = "onnx"
-    onnx_model: str = ""
-    """Path of an ONNX monocular depth model (source: onnx); empty: the shipped DECO-MDE."""
-    onnx_preset: str = "deco-mde"
-    """Pre/post-processing preset of that model (see docs/models.md)."""
+    source: str = option("onnx", "onnx: monocular depth network; dsm_render: the DSM rendered at the prior pose; "
+                                 "oracle: ground-truth depth (benchmarks)", choices=DEPTH_SOURCES)
+    onnx_model: str = option("", "ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE")
+    onnx_preset: str = option(SHIPPED_PRESET, "pre/post-processing preset of that model (docs/models.md)",
+                              choices=tuple(PRESETS))
 
     def __post_init__(self) -> None:
-        from deco_core.models.depth import PRESETS, SHIPPED_PRESET
-
-        if self.source not in DEPTH_SOURCES:
-            raise ValueError(f"source must be one of {DEPTH_SOURCES}, got {self.source!r}")
-        if self.onnx_preset not in PRESETS:
-            raise ValueError(f"onnx_preset must be one of {sorted(PRESETS)}, got {self.onnx_preset!r}")
+        check_options(self)
         if self.source == "onnx" and not self.onnx_model and self.onnx_preset != SHIPPED_PRESET:
             raise ValueError(f"onnx_model is empty, which means the shipped DECO-MDE, but onnx_preset is "
                              f"{self.onnx_preset!r}: give the path of your {self.onnx_preset} model")
@@ -80,88 +98,81 @@ class DepthConfig:
     @property
     def model_path(self) -> str:
         """The ONNX file to load: onnx_model, or the shipped DECO-MDE when it is empty."""
-        from deco_core.models.depth import SHIPPED_MODEL
-
         return self.onnx_model or str(SHIPPED_MODEL)
 
 
 @dataclass(frozen=True)
 class GravityConfig:
-    source: str = "attitude"
-    """attitude: from the IMU / attitude prior (paper default); plane: dominant-plane
-    fallback (Sec. 5.3). The fallback is also used when a frame has no attitude."""
-    plane_min_confidence: float = 0.15
-    """Below this the plane estimate is not trusted and DECO falls back to the baseline ranking."""
+    source: str = option("attitude", "attitude: gravity from the IMU / attitude prior (paper default); plane: "
+                                     "dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude",
+                         choices=GRAVITY_SOURCES)
+    plane_min_confidence: float = option(0.15, "below this the plane estimate is not trusted and DECO falls back "
+                                               "to the baseline ranking", range=(0.0, 1.0))
 
     def __post_init__(self) -> None:
-        if self.source not in GRAVITY_SOURCES:
-            raise ValueError(f"source must be one of {GRAVITY_SOURCES}, got {self.source!r}")
-        if not 0.0 <= self.plane_min_confidence <= 1.0:
-            raise ValueError(f"plane_min_confidence must be in [0, 1], got {self.plane_min_confidence!r}")
+        check_options(self)
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    crs_override: str = option("", "CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632")
+    geoid_height_m: float = option(0.0, "geoid undulation N: ellipsoidal h = DSM height + N, metres",
+                                   range=(-150.0, 150.0))
+    memory_budget_mb: float = option(1024.0, "rasters larger than this are read in windows, MiB",
+                                     range=(16.0, 65536.0))
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    yaw_bin_deg: float = 15.0
-    """Reference features are detected once per yaw bin and cached."""
-    cache_features: bool = True
-    memory_budget_mb: float = 1024.0
-    crs_override: str = ""
-    geoid_height_m: float = 0.0
+    yaw_bin_deg: float = option(15.0, "reference features are detected once per yaw bin of this width and cached",
+                                range=(0.5, 90.0))
+    cache_features: bool = option(True, "keep reference features per tile and yaw bin (off: detect every frame)")
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.yaw_bin_deg <= 90.0:
-            raise ValueError(f"yaw_bin_deg must be in (0, 90], got {self.yaw_bin_deg!r}")
-        if not self.memory_budget_mb > 0:
-            raise ValueError(f"memory_budget_mb must be > 0, got {self.memory_budget_mb!r}")
+        check_options(self)
 
 
 @dataclass(frozen=True)
 class GateParams:
-    min_inliers: int = 12
-    min_inlier_ratio: float = 0.08
-    max_prior_distance_m: float = 150.0
-    """A fix farther than this (horizontally) from the prior is implausible."""
-    max_height_error_m: float = 150.0
-    """... or whose height differs from the prior's by more than this."""
-    max_reprojection_rmse_px: float = 3.0
+    min_inliers: int = option(12, "minimum PnP inliers for a fix", range=(4, 100000))
+    min_inlier_ratio: float = option(0.08, "minimum PnP inlier ratio for a fix", range=(0.0, 1.0))
+    max_prior_distance_m: float = option(150.0, "a fix farther than this (horizontally, or 3 prior sigmas if more) "
+                                                "from the prior is implausible", range=(1.0, 100000.0))
+    max_height_error_m: float = option(150.0, "... or whose height differs from the prior's by more than this",
+                                       range=(1.0, 100000.0))
+    max_reprojection_rmse_px: float = option(3.0, "maximum inlier reprojection RMSE, pixels", range=(0.1, 50.0))
 
     def __post_init__(self) -> None:
-        if self.min_inliers < 4:
-            raise ValueError(f"min_inliers must be >= 4 (P3P + 1), got {self.min_inliers!r}")
-        if not 0.0 <= self.min_inlier_ratio <= 1.0:
-            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio!r}")
-        for name in ("max_prior_distance_m", "max_height_error_m", "max_reprojection_rmse_px"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        check_options(self)
 
 
 @dataclass(frozen=True)
 class CovarianceConfig:
     """The PnP covariance assumes independent pixel noise; the real error also has
     parts shared by all correspondences (map registration, DSM sampling at building
-    edges). ``scale`` inflates its standard deviations and ``floor_ref_px`` adds a
-    horizontal position floor of that many reference-patch pixels. The defaults were
-    calibrated on the demo scene (seed 7), not on the benchmark scenes they are
-    reported on (docs/benchmark.md)."""
+    edges). The defaults were calibrated on the demo scene (seed 7), not on the
+    benchmark scenes they are reported on (docs/benchmark.md)."""
 
-    scale: float = 2.2
-    floor_ref_px: float = 0.5
+    scale: float = option(2.2, "inflation of the PnP (Gauss-Newton) standard deviations (the PnP covariance is "
+                               "a lower bound)", range=(1.0, 100.0))
+    floor_ref_px: float = option(0.5, "horizontal position floor, in reference-patch pixels", range=(0.0, 100.0))
 
     def __post_init__(self) -> None:
-        if not self.scale >= 1.0:
-            raise ValueError(f"scale must be >= 1 (the PnP covariance is a lower bound), got {self.scale!r}")
-        if not self.floor_ref_px >= 0.0:
-            raise ValueError(f"floor_ref_px must be >= 0, got {self.floor_ref_px!r}")
+        check_options(self)
 
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    mode: str = "deco"
+    mode: str = option("deco", "deco: DECO co-visibility selection; baseline: top-K by detector score",
+                       choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)
     gravity: GravityConfig = field(default_factory=GravityConfig)
+    map: MapConfig = field(default_factory=MapConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     patch: PatchParams = field(default_factory=PatchParams)
     pnp: PnPParams = field(default_factory=PnPParams)
@@ -169,11 +180,45 @@ class LocalizerConfig:
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
 
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        check_options(self)
+        detector = pipelines.detector(self.models.detector_name)
+        if self.covis.num_candidates > detector.max_candidates:
+            raise ValueError(
+                f"covis.top_k x covis.candidate_multiplier = {self.covis.num_candidates} candidates, but detector "
+                f"{detector.name!r} gives at most {detector.max_candidates} (top_k <= "
+                f"{detector.max_candidates // self.covis.candidate_multiplier})")
 
     def with_mode(self, mode: str) -> "LocalizerConfig":
         return from_dict({**to_dict(self), "mode": mode})
+
+
+@dataclass(frozen=True)
+class Option:
+    """One leaf of the schema, by its dotted key (as the node's parameter is named)."""
+
+    key: str
+    type: type
+    default: object
+    meta: OptionMeta
+
+
+def options(cls=LocalizerConfig, prefix: str = "", instance=None) -> list[Option]:
+    """Every leaf option, depth first in declaration order; ``instance`` supplies the
+    values reported as defaults (the effective file configuration, for the node)."""
+    instance = instance if instance is not None else cls()
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        value = getattr(instance, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(hints[f.name]):
+            out += options(hints[f.name], key + ".", value)
+        else:
+            meta = meta_of(f)
+            if meta is None:
+                raise TypeError(f"{cls.__name__}.{f.name} is not declared with deco_core.options.option()")
+            out.append(Option(key, hints[f.name], value, meta))
+    return out
 
 
 def to_dict(config) -> dict:
@@ -204,7 +249,10 @@ def from_dict(data: dict, cls=LocalizerConfig, path: str = ""):
     try:
         return cls(**kwargs)
     except ValueError as exc:
-        raise ConfigError(f"{path or 'config'}: {exc}") from None
+        message = str(exc)
+        if path and message.split(" ", 1)[0] in names:
+            raise ConfigError(f"{path}.{message}") from None
+        raise ConfigError(f"{path}: {message}" if path else message) from None
 
 
 def _coerce(value, hint, key: str):
@@ -238,13 +286,83 @@ def _coerce(value, hint, key: str):
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> LocalizerConfig:
-    """The default config file, updated by ``path`` (if any) and then ``overrides``."""
-    merged = _read_yaml(DEFAULT_CONFIG_PATH) if DEFAULT_CONFIG_PATH.exists() else {}
-    if path is not None:
-        merged = _merge(merged, _read_yaml(Path(path)))
+    """The built-in defaults, updated by the file ``path`` (if any) and then by the
+    nested mapping ``overrides``."""
+    merged = _read_yaml(Path(path)) if path is not None else {}
     if overrides:
         merged = _merge(merged, overrides)
     return from_dict(merged)
+
+
+def nested(flat: dict[str, object]) -> dict:
+    """{"covis.top_k": 512} -> {"covis": {"top_k": 512}}."""
+    out: dict = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def effective_config(config_file: str | Path | None, set_parameters: dict[str, object]) -> LocalizerConfig:
+    """What the node runs with: defaults < ``config_file`` < the parameters the user
+    set (dotted keys; a key that is not an option is an error naming it)."""
+    keys = {o.key for o in options()}
+    unknown = sorted(set(set_parameters) - keys)
+    if unknown:
+        raise ConfigError(f"unknown localizer parameter(s) {unknown}")
+    return load_config(config_file, nested(set_parameters))
+
+
+NODE_ONLY_PREFIXES = ("topics.", "image.", "camera.", "camera_mount.", "attitude.", "pairing.", "prior.", "frames.",
+                      "debug.", "diagnostics.")
+
+
+def node_parameter_overrides(params_file: str | Path) -> tuple[str | None, dict[str, object]]:
+    """(config_file, the localizer options set) of a deco_node parameter file: the
+    ``ros__parameters`` of its one node entry (``/**``, ``deco_node`` or a namespaced
+    name); node-only parameters are left to the node."""
+    data = _read_yaml(Path(params_file))
+    sections = [v["ros__parameters"] for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
+    if len(sections) != 1 or not isinstance(sections[0], dict):
+        raise ConfigError(f"parameter file {params_file}: expected one node entry with ros__parameters, "
+                          f"found {len(sections)}")
+    params = sections[0]
+    keys = {o.key for o in options()}
+    config_file = params.get("config_file") or None
+    overrides = {k: v for k, v in params.items() if k in keys}
+    unknown = sorted(k for k in params if k not in keys and k != "config_file" and k != "use_sim_time"
+                     and not k.startswith(NODE_ONLY_PREFIXES) and not k.startswith("map."))
+    if unknown:
+        raise ConfigError(f"parameter file {params_file}: unknown parameter(s) {unknown}")
+    return config_file, overrides
+
+
+def schema_yaml() -> str:
+    """config/deco.yaml: every option at its default, with its description."""
+    lines = ["# DECO localizer configuration: every option at its built-in default.",
+             "# Generated from deco_core/config.py (python -m deco_core.config > config/deco.yaml);",
+             "# a test keeps the two equal. A user file (--config, or the node's config_file)",
+             "# overrides any subset; unknown keys and out-of-range values are errors.", ""]
+    section = None
+    for o in options():
+        head, _, leaf = o.key.rpartition(".")
+        if head != section:
+            if head:
+                lines.append(f"{head}:")
+            section = head
+        indent = "  " if head else ""
+        value = yaml.safe_dump({leaf: list(o.default) if isinstance(o.default, tuple) else o.default},
+                               default_flow_style=True, width=1000).strip()[1:-1]
+        note = o.meta.help
+        if o.meta.range is not None:
+            note += f" [{o.meta.range[0]:g}, {o.meta.range[1]:g}]"
+        if o.meta.choices is not None:
+            note += " (" + " | ".join(c or '""' for c in o.meta.choices) + ")"
+        lines.append(f"{indent}{value}  # {note}")
+    return "\n".join(lines) + "\n"
 
 
 def _read_yaml(path: Path) -> dict:
@@ -264,3 +382,7 @@ def _merge(base: dict, update: dict) -> dict:
     for k, v in update.items():
         out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+if __name__ == "__main__":
+    sys.stdout.write(schema_yaml())

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from deco_core.camera import Intrinsics
+from deco_core.options import check_options, option
 
 
 @dataclass(frozen=True)
@@ -21,40 +22,27 @@ class CovisParams:
     """Knobs of the prior and the score; defaults are the paper's (Sec. 4.1.3)
     except ``delta`` and the discontinuity test, which the paper leaves open."""
 
-    delta: int = 2
-    """Finite-difference step in pixels (eq. 3). 2 averages MDE noise over a 5 px
-    stencil while keeping the invalid band at depth edges narrow enough for the
-    5x5 closing to bridge."""
-    kernel_size: int = 5
-    """Elliptical structuring element of the opening and closing."""
-    discontinuity_ratio: float = 3.0
-    """A pixel lies across a depth edge when its forward and backward depth steps
-    differ by more than this factor (plus ``discontinuity_floor``)."""
-    discontinuity_floor: float = 0.01
-    """Tolerance relative to the pixel's depth, per pixel of step, so that tiny steps
-    on surfaces facing the camera do not count as edges."""
-    lam: float = 1.0
-    """GS-CoVis exponent lambda (eq. 9)."""
-    top_k: int = 1024
-    """Keypoints kept (K)."""
-    candidate_multiplier: int = 4
-    """Detector candidates = multiplier x K."""
+    top_k: int = option(1024, "K keypoints kept; the detector gives candidate_multiplier x K candidates, at "
+                              "most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4)",
+                        range=(1, 4096))
+    candidate_multiplier: int = option(4, "detector candidates = multiplier x K (paper: 4)", range=(1, 16))
+    lam: float = option(1.0, "lambda of the GS-CoVis score w = a^lambda * rho (eq. 9)", range=(0.0, 10.0))
+    delta: int = option(2, "finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil "
+                           "while keeping the invalid band at depth edges narrow enough for the closing to bridge",
+                        range=(1, 16))
+    kernel_size: int = option(5, "elliptical structuring element of the opening then closing (eq. 7), odd pixels",
+                              range=(1, 31), odd=True)
+    discontinuity_ratio: float = option(3.0, "a pixel lies across a depth edge when its forward and backward depth "
+                                             "steps differ by more than this factor", range=(1.001, 1000.0))
+    discontinuity_floor: float = option(0.01, "depth-step tolerance relative to the pixel's depth, per pixel of "
+                                              "step: tiny steps on surfaces facing the camera are not edges",
+                                        range=(0.0, 1.0))
 
     def __post_init__(self) -> None:
-        if not isinstance(self.delta, (int, np.integer)) or self.delta < 1:
-            raise ValueError(f"delta must be an integer >= 1 pixel, got {self.delta!r}")
-        if self.kernel_size < 1 or self.kernel_size % 2 == 0:
-            raise ValueError(f"kernel_size must be a positive odd integer, got {self.kernel_size!r}")
-        if not self.discontinuity_ratio > 1.0:
-            raise ValueError(f"discontinuity_ratio must be > 1, got {self.discontinuity_ratio!r}")
-        if not self.discontinuity_floor >= 0.0:
-            raise ValueError(f"discontinuity_floor must be >= 0, got {self.discontinuity_floor!r}")
-        if not self.lam >= 0.0:
-            raise ValueError(f"lambda must be >= 0, got {self.lam!r}")
-        if self.top_k < 1:
-            raise ValueError(f"top_k must be >= 1, got {self.top_k!r}")
-        if self.candidate_multiplier < 1:
-            raise ValueError(f"candidate_multiplier must be >= 1, got {self.candidate_multiplier!r}")
+        for name in ("top_k", "candidate_multiplier", "delta", "kernel_size"):
+            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {getattr(self, name)!r}")
+        check_options(self)
 
     @property
     def num_candidates(self) -> int:

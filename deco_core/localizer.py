@@ -18,13 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose, gravity_from_attitude
+from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.covis import CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, select_baseline, select_deco
-from deco_core.models.depth import OnnxDepthSource
+from deco_core.models import pipelines
+from deco_core.models.depth import DepthQuery, DepthSource
+from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector
-from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.features import Features, Matches
 from deco_core.models.matchers import Matcher, create_matcher
 from deco_core.models.session import SessionConfig
@@ -69,7 +70,7 @@ class Frame:
     prior_sigma_m: float = 10.0
     """1-sigma horizontal uncertainty of the prior position."""
     depth: np.ndarray | None = None
-    """Ground-truth z-depth, only for the ``oracle`` depth source."""
+    """Ground-truth z-depth, read only by the ``oracle`` depth source (benchmarks)."""
 
 
 @dataclass
@@ -148,12 +149,11 @@ class Localizer:
         refmap: ReferenceMap,
         detector: Detector,
         matcher: Matcher,
-        depth_source=None,
+        depth_source: DepthSource | None = None,
         reference: ReferenceFeatureCache | None = None,
     ):
-        """``depth_source`` follows the DepthSource protocol of deco_core.models.depth;
-        by default it is made from ``config.depth``. ``reference`` shares a feature
-        cache between localizers over the same map and detector."""
+        """``depth_source``: by default the one ``config.depth`` names. ``reference``
+        shares a feature cache between localizers over the same map and detector."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
@@ -161,19 +161,19 @@ class Localizer:
         self.reference = reference or ReferenceFeatureCache(
             refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features
         )
-        self.depth_source = depth_source if depth_source is not None else create_depth_source(config, refmap)
+        self.depth_source = depth_source or create_depth_source(config.depth, refmap, session_config(config))
 
     @classmethod
     def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
         """Models and depth source as configured (ONNX models from the export cache)."""
         sessions = session_config(config)
         n = config.covis.num_candidates
-        if config.models.detector == "sift":
+        name = config.models.detector_name
+        if pipelines.detector(name).backend == "opencv":
             detector = SiftDetector(n)
         else:
-            detector = OnnxDetector.from_registry(config.models.detector, n, sessions,
-                                                  max_edge=config.models.detector_max_edge)
-        matcher = create_matcher(config.models.matcher, config.models.match_threshold, sessions)
+            detector = OnnxDetector.from_registry(name, n, sessions, max_edge=config.models.detector_max_edge)
+        matcher = create_matcher(config.models.matcher_name, config.models.match_threshold, sessions)
         return cls(config, refmap, detector, matcher)
 
     # -- the pipeline ----------------------------------------------------------
@@ -298,18 +298,13 @@ class Localizer:
         return float(np.nanmedian(heights))
 
     def _depth(self, frame: Frame, image: np.ndarray, prior: np.ndarray) -> np.ndarray:
-        if self.depth_source is None:
-            if frame.depth is None:
-                raise FrameError(Status.DEPTH_FAILED, "depth source 'oracle' needs a ground-truth depth with the frame")
-            depth = np.asarray(frame.depth, np.float32)
-        else:
-            rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
-            w2c = extrinsic_from_pose(frame.attitude, prior)
-            try:
-                pred = self.depth_source.estimate(rgb, frame.intrinsics.K, w2c)
-            except ValueError as exc:
-                raise FrameError(Status.DEPTH_FAILED, f"depth source {self.depth_source.name}: {exc}") from None
-            depth = np.where(pred.valid, pred.values, np.nan).astype(np.float32)
+        rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
+        query = DepthQuery(rgb, frame.intrinsics, frame.attitude, prior, frame.depth)
+        try:
+            pred = self.depth_source.estimate(query)
+        except ValueError as exc:
+            raise FrameError(Status.DEPTH_FAILED, f"depth source {self.depth_source.name}: {exc}") from None
+        depth = np.where(pred.valid, pred.values, np.nan).astype(np.float32)
         expected = (frame.intrinsics.height, frame.intrinsics.width)
         if depth.shape != expected:
             raise FrameError(Status.DEPTH_FAILED, f"depth map shape {depth.shape} != image {expected}")
@@ -359,16 +354,6 @@ class Localizer:
         if np.isfinite(ground) and c[2] < ground + 1.0:
             raise FrameError(Status.REJECTED_IMPLAUSIBLE,
                              f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
-
-
-def create_depth_source(config: LocalizerConfig, refmap: ReferenceMap):
-    """The configured depth source (``oracle`` reads the frame's own depth: None here)."""
-    source = config.depth.source
-    if source == "oracle":
-        return None
-    if source == "dsm_render":
-        return DsmRenderDepth(refmap)
-    return OnnxDepthSource(config.depth.model_path, config.depth.onnx_preset, session_config(config))
 
 
 def session_config(config: LocalizerConfig) -> SessionConfig:

@@ -14,26 +14,22 @@ import cv2
 import numpy as np
 
 from deco_core.camera import Intrinsics
+from deco_core.options import check_options, option
 
 
 @dataclass(frozen=True)
 class PnPParams:
     """Defaults are the paper's (Sec. 4.1.3)."""
 
-    reprojection_error_px: float = 4.0
-    iterations: int = 2000
-    confidence: float = 0.999
-    refine: bool = True
-    seed: int = 0
-    """OpenCV's RANSAC draws from cv::theRNG(); it is seeded per call for repeatability."""
+    reprojection_error_px: float = option(4.0, "RANSAC inlier threshold, pixels", range=(0.1, 50.0))
+    iterations: int = option(2000, "RANSAC iterations", range=(1, 100000))
+    confidence: float = option(0.999, "RANSAC confidence", range=(0.5, 0.999999))
+    refine: bool = option(True, "Levenberg-Marquardt refinement on the inliers")
+    seed: int = option(0, "seed of OpenCV's RANSAC (cv::theRNG, seeded per call for repeatability)",
+                       range=(0, 2**31 - 1))
 
     def __post_init__(self) -> None:
-        if not self.reprojection_error_px > 0:
-            raise ValueError(f"reprojection_error_px must be > 0, got {self.reprojection_error_px!r}")
-        if not isinstance(self.iterations, (int, np.integer)) or self.iterations < 1:
-            raise ValueError(f"iterations must be an integer >= 1, got {self.iterations!r}")
-        if not 0.0 < self.confidence < 1.0:
-            raise ValueError(f"confidence must be in (0, 1), got {self.confidence!r}")
+        check_options(self)
 
 
 @dataclass(frozen=True)

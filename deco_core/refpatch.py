@@ -10,34 +10,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from deco_core.camera import Intrinsics
+from deco_core.options import check_options, option
 from deco_core.refmap import grid_affine
 
 
 @dataclass(frozen=True)
 class PatchParams:
-    footprint_scale: float = 1.5
-    """Patch extent = footprint extent x this (paper: 1.5)."""
-    max_range_m: float = 600.0
-    """Rays are clipped at this horizontal distance (near-horizontal views, sky)..."""
-    max_range_heights: float = 3.0
-    """... and at this many heights above ground: farther ground is seen too coarsely
-    and too hazily to match, and would only blow up the patch."""
-    uncertainty_sigmas: float = 2.0
-    """The patch grows by this many prior sigmas on every side."""
-    max_patch_px: int = 1024
-    """Longest patch side; the patch GSD coarsens to respect it."""
+    footprint_scale: float = option(1.5, "reference patch extent = camera footprint extent x this (paper: 1.5)",
+                                    range=(1.0, 10.0))
+    max_range_m: float = option(600.0, "footprint rays are clipped at this horizontal distance (near-horizontal "
+                                       "views, sky)", range=(10.0, 20000.0))
+    max_range_heights: float = option(3.0, "... and at this many heights above ground: farther ground is seen too "
+                                           "coarsely and hazily to match", range=(0.5, 100.0))
+    uncertainty_sigmas: float = option(2.0, "the patch grows by this many prior sigmas on every side",
+                                       range=(0.0, 10.0))
+    max_patch_px: int = option(1024, "longest reference patch side, pixels; the patch GSD coarsens to respect it",
+                               range=(64, 8192))
 
     def __post_init__(self) -> None:
-        if not self.footprint_scale >= 1.0:
-            raise ValueError(f"footprint_scale must be >= 1, got {self.footprint_scale!r}")
-        if not self.max_range_m > 0:
-            raise ValueError(f"max_range_m must be > 0, got {self.max_range_m!r}")
-        if not self.max_range_heights > 0:
-            raise ValueError(f"max_range_heights must be > 0, got {self.max_range_heights!r}")
-        if not self.uncertainty_sigmas >= 0:
-            raise ValueError(f"uncertainty_sigmas must be >= 0, got {self.uncertainty_sigmas!r}")
-        if not self.max_patch_px >= 64:
-            raise ValueError(f"max_patch_px must be >= 64, got {self.max_patch_px!r}")
+        check_options(self)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ at the same rate, an estimator prior (nav_msgs/Odometry in the map frame) and th
 ground truth (PoseStamped of the body in the map frame, NavSatFix of the camera centre).
 
 The prior simulates an estimator exactly as ``deco localize`` does
-(deco_core.evaluate.frame_from_record with the same PriorNoise): the position is the
+(deco_tools.evaluate.frame_from_record with the same PriorNoise): the position is the
 truth displaced by ``offset_m`` in a seeded direction, and the yaw error is applied to
 both orientation topics around the frame's stamp, so replay and the offline benchmark
 see the same inputs. Everything the node needs to run on the bag (map paths, local
@@ -35,8 +35,8 @@ from std_msgs.msg import Header
 import cv2
 
 from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
-from deco_core.dataset import FrameRecord, load_scene
-from deco_core.evaluate import PriorNoise, frame_from_record
+from deco_tools.dataset import FrameRecord, load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record
 from deco_ros import convert
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}

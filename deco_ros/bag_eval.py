@@ -1,5 +1,5 @@
 """Evaluation of a replay from the files alone: the node's outputs (OUTBAG) against the
-ground-truth topics of the input bag, with the metrics of deco_core.metrics.
+ground-truth topics of the input bag, with the metrics of deco_tools.metrics.
 
 Latency is the wall time from the image's publication by the player (OUTBAG metadata
 ``deco.replay.image_wall_ns``) to the fix's reception (its log time in OUTBAG): the
@@ -17,7 +17,7 @@ import yaml
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
-from deco_core.metrics import FrameOutcome, summarize
+from deco_tools.metrics import FrameOutcome, summarize
 from deco_ros import convert
 from deco_ros.bag import BagTopics
 from deco_ros.node import NODE_NAME

@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterValueException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -34,7 +34,7 @@ from deco_core.camera import Intrinsics
 from deco_core.config import ConfigError
 from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
 from deco_core.refmap import MapError, ReferenceMap
-from deco_core.viz import covis_heatmap
+from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params
 from deco_ros.convert import ConversionError, PriorPosition
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
@@ -70,17 +70,17 @@ class DecoNode(Node):
             self.settings = params.settings(values)
             config = params.localizer_config(values)
             s = self.settings
-            self.refmap = ReferenceMap(s.ortho, s.dsm, config.reference.memory_budget_mb,
-                                       config.reference.crs_override or None, config.reference.geoid_height_m,
+            self.refmap = ReferenceMap(s.ortho, s.dsm, config.map.memory_budget_mb,
+                                       config.map.crs_override or None, config.map.geoid_height_m,
                                        origin=s.origin)
             self.localizer = Localizer.from_config(config, self.refmap)
             self._initial = self._initial_prior()
-        except (InvalidParameterValueException, params.ParameterError, ConfigError, MapError,
+        except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError, ConfigError, MapError,
                 FileNotFoundError, ValueError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
         s = self.settings
         self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}), models "
-                               f"{config.models.detector} + {config.models.matcher}, mode {config.mode}")
+                               f"{config.models.detector_name} + {config.models.matcher_name}, mode {config.mode}")
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads

@@ -1,6 +1,12 @@
 """The node's parameters: declared with descriptions and ranges, read into one typed
 settings object, and the localizer configuration built from them.
 
+Two kinds: the node's own (topics, camera, pairing, priors, frames; SPECS below) and
+one parameter per localizer option, generated from the schema in deco_core.config.
+Precedence: built-in defaults < ``config_file`` < parameters the user set. The
+localizer parameters are declared with the ``config_file`` value as their default, so
+one the user left alone reports, and runs with, what the file says.
+
 Every parameter is read-only: the map, the models and the reference cache are built
 once at start-up from them. Out-of-range values are rejected by rclpy with the range
 in the reason; values that rclpy cannot range-check (choices, array lengths) are
@@ -17,8 +23,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from deco_core.camera import Intrinsics
-from deco_core.config import LocalizerConfig, load_config
-from deco_core.models.depth import PRESETS
+from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, intrinsics_from_parameters, mount_rotation
 
 
@@ -29,7 +34,6 @@ class ParameterError(ValueError):
 ATTITUDE_MODES = ("imu", "gimbal")
 PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix")
 INITIAL_FRAMES = ("wgs84", "local")
-MODES = ("deco", "baseline")
 
 # Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
 # optical y = body -x (image bottom towards the tail).
@@ -59,28 +63,9 @@ SPECS: dict[str, Spec] = {
     "map.dsm": Spec("", "DSM GeoTIFF (required)"),
     "map.origin": Spec(Parameter.Type.DOUBLE_ARRAY, "local map frame origin [E0, N0, h0] in the map CRS; "
                        "unset: the orthophoto centre at height 0"),
-    "map.crs_override": Spec("", "CRS of rasters without one (or mislabelled), e.g. EPSG:32632"),
-    "map.geoid_height_m": Spec(0.0, "geoid undulation N: ellipsoidal h = DSM height + N", (-150.0, 150.0)),
-    "map.memory_budget_mb": Spec(1024.0, "larger rasters are read in windows", (16.0, 65536.0)),
-    # localizer
-    "config_file": Spec("", "optional deco localizer YAML (config/deco.yaml format); the parameters below "
-                        "override it"),
-    "mode": Spec("deco", "deco | baseline (top-K by detector score)", choices=MODES),
-    "models.detector": Spec("aliked-n16", "aliked-n16 | disk | sift"),
-    "models.matcher": Spec("lightglue-aliked", "lightglue-aliked | lightglue-disk | mnn"),
-    "models.providers": Spec(["cpu"], "onnxruntime providers in priority order: cuda, tensorrt, cpu"),
-    "models.intra_op_threads": Spec(0, "onnxruntime threads (0: onnxruntime decides)", (0, 256)),
-    "depth.source": Spec("onnx", "onnx (monocular depth network) | dsm_render (DSM rendered at the prior pose)",
-                         choices=("onnx", "dsm_render")),
-    "depth.onnx_model": Spec("", "ONNX monocular depth model (depth.source onnx); empty: the shipped DECO-MDE"),
-    "depth.onnx_preset": Spec("deco-mde", "pre/post-processing preset of that model (docs/models.md)",
-                              choices=tuple(PRESETS)),
-    "covis.top_k": Spec(1024, "K keypoints kept (4K candidates detected)", (16, 8192)),
-    "covis.lam": Spec(1.0, "lambda of w = a^lambda * rho", (0.0, 10.0)),
-    "gates.min_inliers": Spec(12, "minimum PnP inliers for a fix", (4, 10000)),
-    "gates.min_inlier_ratio": Spec(0.08, "minimum PnP inlier ratio for a fix", (0.0, 1.0)),
-    "gates.max_reprojection_rmse_px": Spec(3.0, "maximum inlier reprojection RMSE", (0.1, 50.0)),
-    "gates.max_prior_distance_m": Spec(150.0, "maximum horizontal distance of a fix from its prior", (1.0, 10000.0)),
+    # localizer: one parameter per option of deco_core.config (declared in declare())
+    "config_file": Spec("", "optional deco localizer YAML (config/deco.yaml format); localizer parameters the "
+                        "user sets override it"),
     # camera
     "camera.use_camera_info": Spec(True, "intrinsics from the camera_info topic; false: from camera.intrinsics"),
     "camera.intrinsics": Spec(Parameter.Type.DOUBLE_ARRAY, "[fx, fy, cx, cy] in pixels (camera.use_camera_info false)"),
@@ -116,19 +101,24 @@ SPECS: dict[str, Spec] = {
 }
 
 
-def _descriptor(name: str, spec: Spec) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, description=spec.description, read_only=True)
-    if spec.choices:
-        d.additional_constraints = "one of: " + ", ".join(spec.choices)
-    if spec.range is not None:
-        lo, hi = spec.range
-        if isinstance(spec.default, bool) or not isinstance(spec.default, (int, float)):
+def _descriptor(name: str, description: str, default: object, range: tuple[float, float] | None,
+                choices: tuple[str, ...] | None) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=name, description=description, read_only=True)
+    if choices:
+        d.additional_constraints = "one of: " + ", ".join(c or '""' for c in choices)
+    if range is not None:
+        lo, hi = range
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
             raise TypeError(f"range on non-numeric parameter {name}")
-        if isinstance(spec.default, int):
+        if isinstance(default, int):
             d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
         else:
             d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
     return d
+
+
+def _ros_value(value: object) -> object:
+    return list(value) if isinstance(value, tuple) else value
 
 
 def declare(node: Node) -> dict[str, object]:
@@ -136,10 +126,21 @@ def declare(node: Node) -> dict[str, object]:
     out-of-range override. Returns name -> value (None for unset optional arrays)."""
     values = {}
     for name, spec in SPECS.items():
-        values[name] = node.declare_parameter(name, spec.default, _descriptor(name, spec)).value
+        descriptor = _descriptor(name, spec.description, spec.default, spec.range, spec.choices)
+        values[name] = node.declare_parameter(name, spec.default, descriptor).value
         if spec.choices and values[name] not in spec.choices:
             raise ParameterError(f"parameter {name} must be one of {list(spec.choices)}, got {values[name]!r}")
+    try:
+        from_file = load_config(values["config_file"] or None)
+    except ConfigError as exc:
+        raise ParameterError(f"config_file: {exc}") from None
+    for o in options(instance=from_file):
+        values[o.key] = node.declare_parameter(o.key, _ros_value(o.default), _option_descriptor(o)).value
     return values
+
+
+def _option_descriptor(o: Option) -> ParameterDescriptor:
+    return _descriptor(o.key, o.meta.help, o.default, o.meta.range, o.meta.choices)
 
 
 @dataclass(frozen=True)
@@ -222,19 +223,10 @@ def settings(values: dict) -> NodeSettings:
 
 
 def localizer_config(values: dict) -> LocalizerConfig:
-    """config_file (or config/deco.yaml) with the parameter overrides; raises ConfigError."""
-    overrides = {
-        "mode": values["mode"],
-        "models": {"detector": values["models.detector"], "matcher": values["models.matcher"],
-                   "providers": list(values["models.providers"]),
-                   "intra_op_threads": values["models.intra_op_threads"]},
-        "depth": {"source": values["depth.source"], "onnx_model": values["depth.onnx_model"],
-                  "onnx_preset": values["depth.onnx_preset"]},
-        "covis": {"top_k": values["covis.top_k"], "lam": values["covis.lam"]},
-        "gates": {"min_inliers": values["gates.min_inliers"], "min_inlier_ratio": values["gates.min_inlier_ratio"],
-                  "max_reprojection_rmse_px": values["gates.max_reprojection_rmse_px"],
-                  "max_prior_distance_m": values["gates.max_prior_distance_m"]},
-        "reference": {"memory_budget_mb": values["map.memory_budget_mb"],
-                      "crs_override": values["map.crs_override"], "geoid_height_m": values["map.geoid_height_m"]},
-    }
-    return load_config(values["config_file"] or None, overrides)
+    """The localizer configuration of the declared values (each already the user's
+    parameter, else the config_file's value, else the default); raises ConfigError."""
+    config = from_dict(nested({o.key: values[o.key] for o in options()}))
+    if config.depth.source == "oracle":
+        raise ConfigError("depth.source 'oracle' reads ground-truth depth, which only benchmark scenes carry; "
+                          "use onnx or dsm_render in the node")
+    return config

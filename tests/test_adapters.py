@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import rasterio
 
-from deco_core.adapters import AdapterError, convert_anyvisloc, convert_ortholoc
+from deco_tools.adapters import AdapterError, convert_anyvisloc, convert_ortholoc
 from deco_core.attitude import extrinsic_from_pose
 from deco_core.config import LocalizerConfig
-from deco_core.dataset import load_scene
-from deco_core.evaluate import scene_reference_map
-from deco_core.scene_cache import cached_scene
-from deco_core.synth.options import SynthOptions
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import scene_reference_map
+from deco_tools.scene_cache import cached_scene
+from deco_tools.synth.options import SynthOptions
 
 TINY = SynthOptions(preset="oblique", frames=2, seed=5, tile_m=200.0, altitude_min_m=80.0, altitude_max_m=120.0)
 

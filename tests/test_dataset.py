@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from deco_core.attitude import camera_to_world
-from deco_core.dataset import load_scene
-from deco_core.synth.generate import generate_scene
-from deco_core.synth.options import SynthOptions
+from deco_tools.dataset import load_scene
+from deco_tools.synth.generate import generate_scene
+from deco_tools.synth.options import SynthOptions
 
 
 @pytest.fixture(scope="module")

@@ -10,10 +10,10 @@ import pytest
 from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 
 from deco_core.config import load_config
-from deco_core.dataset import load_scene
-from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
 from deco_core.localizer import Frame, Localizer, Status
-from deco_core.scene_cache import cached_scene
+from deco_tools.scene_cache import cached_scene
 
 
 
@@ -113,9 +113,7 @@ def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene):
     loc = Localizer.from_config(config, scene_reference_map(scene, config))
     rec = scene.frames[2]
     frame = frame_from_record(rec, PriorNoise())
-    from deco_core.attitude import extrinsic_from_pose
-
-    pred = loc.depth_source.estimate(frame.image, rec.intrinsics.K, extrinsic_from_pose(rec.attitude, rec.position_enu))
+    pred = loc.depth_source.estimate(DepthQuery(frame.image, rec.intrinsics, rec.attitude, rec.position_enu))
     oracle = rec.load_depth()
     top = (rec.load_classes() == 1) & pred.valid & np.isfinite(oracle)
     rel = np.abs(pred.values[top] - oracle[top]) / oracle[top]
@@ -125,7 +123,7 @@ def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene):
 
 def test_bench_json_schema(scene):
     out = subprocess.run(
-        [sys.executable, "-m", "deco_core.cli", "bench", "--scene", str(scene.info.root), "--depth", "oracle",
+        [sys.executable, "-m", "deco_tools.cli", "bench", "--scene", str(scene.info.root), "--depth", "oracle",
          "--frames", "2", "--json"], capture_output=True, text=True, check=True)
     data = json.loads(out.stdout)
     assert set(data) == {"runs"} and len(data["runs"]) == 2
@@ -143,18 +141,18 @@ def test_bench_json_schema(scene):
 def test_cli_reports_bad_config_without_traceback(scene, tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("covis:\n  top_k: -5\n")
-    out = subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(scene.info.root),
+    out = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
                           "--config", str(bad), "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
     assert out.returncode == 2
     assert "top_k must be >= 1, got -5" in out.stderr and "Traceback" not in out.stderr
-    out = subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(tmp_path / "nope"),
+    out = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(tmp_path / "nope"),
                           "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
     assert out.returncode == 2 and "does not exist" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_localize_cli_writes_one_line_per_frame(scene, tmp_path):
     out_file = tmp_path / "results.jsonl"
-    subprocess.run([sys.executable, "-m", "deco_core.cli", "localize", "--scene", str(scene.info.root), "--mode",
+    subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root), "--mode",
                     "baseline", "--frames", "2", "--out", str(out_file)], capture_output=True, text=True, check=True)
     rows = [json.loads(line) for line in out_file.read_text().splitlines()]
     assert [r["frame_id"] for r in rows] == [f.id for f in scene.frames[:2]]

@@ -16,13 +16,14 @@ from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 from deco_core import covis
 from deco_core.attitude import gravity_from_attitude
 from deco_core.config import ConfigError, load_config
-from deco_core.dataset import load_scene
-from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
-from deco_core.localizer import Localizer, create_depth_source
-from deco_core.mde import evaluate, trainset
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
+from deco_core.localizer import Localizer, session_config
+from deco_core.models.depth_factory import create_depth_source
+from deco_tools.mde import evaluate, trainset
 from deco_core.models.depth import SHIPPED_MODEL, resize_for_network
-from deco_core.models.exporting import PACKAGE_ROOT, export_python
-from deco_core.scene_cache import cached_scene
+from deco_tools.model_export import PACKAGE_ROOT, export_python
+from deco_tools.scene_cache import cached_scene
 
 
 # the shipped model measured 0.169, 0.697, 42.7 deg, split 0.715 (top 0.750, wall 0.627)
@@ -39,7 +40,7 @@ def scene():
 @pytest.fixture(scope="module")
 def shipped_errors(scene):
     config = load_config()
-    source = create_depth_source(config, scene_reference_map(scene, config))
+    source = create_depth_source(config.depth, scene_reference_map(scene, config), session_config(config))
     return [evaluate.frame_errors(evaluate.predict(source, r, PriorNoise()), r.load_depth(), r.load_classes(), r)
             for r in scene.frames]
 
@@ -151,7 +152,7 @@ def _in_torch_env(python: str, *args: str, timeout: float = 900) -> subprocess.C
 def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
     """The normal loss must compare like with like: its normals from the true depth
     agree with the shard's (covis.surface_normals), signs included."""
-    code = ("import sys, numpy as np, torch; from deco_core.models.training.losses import normals_from_log_depth; "
+    code = ("import sys, numpy as np, torch; from deco_tools.mde.training.losses import normals_from_log_depth; "
             "a = np.load(sys.argv[1]); d = a['depth']; "
             "n, ok = normals_from_log_depth(torch.from_numpy(np.log(np.where(np.isfinite(d), d, 1.0)))[:, None], "
             "torch.from_numpy(a['K'])); np.savez(sys.argv[2], n=n.numpy(), ok=ok.numpy())")
@@ -170,7 +171,7 @@ def test_training_is_deterministic_given_its_seed(torch_python, shard_dir, tmp_p
     cards = []
     for run in ("a", "b"):
         out = tmp_path / run / "m.onnx"
-        _in_torch_env(torch_python, "-m", "deco_core.models.training", "--data", str(shard_dir), "--out", str(out),
+        _in_torch_env(torch_python, "-m", "deco_tools.mde.training", "--data", str(shard_dir), "--out", str(out),
                       "--steps", "3", "--batch", "2", "--log-every", "1", "--seed", "5")
         cards.append(json.loads(out.with_suffix(".json").read_text()))
     assert cards[0]["history"] == cards[1]["history"]

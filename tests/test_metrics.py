@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from deco_core.metrics import FrameOutcome, horizontal_error, summarize
+from deco_tools.metrics import FrameOutcome, horizontal_error, summarize
 
 
 def test_summary_counts_failures_in_denominator():

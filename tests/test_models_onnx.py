@@ -12,9 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
-from deco_core.models import exporting, registry
+from deco_core.models import registry
+from deco_tools import model_export as exporting
 from deco_core.models.detectors import OnnxDetector
-from deco_core.models.export.parity import compare_detector
+from deco_tools.export.parity import compare_detector
 from deco_core.models.features import Features
 from deco_core.models.matchers import LightGlueMatcher
 from deco_core.models.session import SessionConfig
@@ -44,7 +45,7 @@ def _reference(tmp_path, model: str, **arrays) -> dict[str, np.ndarray]:
     """Run the wheel's PyTorch module on `arrays` in the export environment."""
     src, dst = tmp_path / f"{model}-in.npz", tmp_path / f"{model}-out.npz"
     np.savez(src, **arrays)
-    cmd = [str(exporting.export_python()), "-m", "deco_core.models.export", "reference",
+    cmd = [str(exporting.export_python()), "-m", "deco_tools.export", "reference",
            "--model", model, "--input", str(src), "--output", str(dst)]
     env = {**os.environ, "PYTHONPATH": str(exporting.PACKAGE_ROOT)}
     subprocess.run(cmd, check=True, env=env, cwd=str(exporting.PACKAGE_ROOT), capture_output=True)

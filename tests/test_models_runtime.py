@@ -12,6 +12,7 @@ import pytest
 from onnx import TensorProto, helper
 
 from deco_core.models import registry
+from deco_tools import model_export as exporting
 from deco_core.models.detectors import SiftDetector
 from deco_core.models.features import Features, Matches
 from deco_core.models.matchers import MutualNearestNeighbourMatcher
@@ -59,9 +60,21 @@ def test_missing_model_tells_the_user_to_export(tmp_path):
 
 
 def test_cache_key_changes_with_options_only_for_detectors():
-    assert registry.file_name("aliked-n16", 4096) != registry.file_name("aliked-n16", 2048)
-    assert registry.file_name("lightglue-aliked", 4096) == registry.file_name("lightglue-aliked", 2048)
-    assert registry.file_name("disk").startswith("disk-k4096-")
+    assert exporting.file_name("aliked-n16", 4096) != exporting.file_name("aliked-n16", 2048)
+    assert exporting.file_name("lightglue-aliked", 4096) == exporting.file_name("lightglue-aliked", 2048)
+    assert exporting.file_name("disk").startswith("disk-k4096-")
+
+
+def test_runtime_finds_a_model_by_name_and_options_at_its_recorded_size(tmp_path):
+    reg = registry.ModelRegistry(tmp_path)
+    for fname, k in (("aliked-n16-k4096-00000000000000aa.onnx", 4096), ("aliked-n16-k2048-00000000000000bb.onnx", 2048)):
+        (tmp_path / fname).write_bytes(b"xy")
+        exporting.record(reg, {"file": fname, "name": "aliked-n16", "options": {"num_keypoints": k}, "size_bytes": 2})
+    assert reg.find("aliked-n16", 2048).path.name == "aliked-n16-k2048-00000000000000bb.onnx"
+    assert reg.find("aliked-n16", 4096).path.name == "aliked-n16-k4096-00000000000000aa.onnx"
+    assert reg.find("aliked-n16", 1024) is None and reg.find("disk") is None
+    (tmp_path / "aliked-n16-k2048-00000000000000bb.onnx").write_bytes(b"x")  # truncated: not that file any more
+    assert reg.find("aliked-n16", 2048) is None
 
 
 def test_default_cache_dir_follows_xdg(monkeypatch, tmp_path):
@@ -118,8 +131,8 @@ def test_runtime_modules_never_import_torch():
     code = (
         "import sys\n"
         "import deco_core.models.detectors, deco_core.models.matchers, deco_core.models.depth\n"
-        "import deco_core.models.registry, deco_core.models.exporting, deco_core.models.command\n"
-        "import deco_core.models.bench, deco_core.models.export.parity\n"
+        "import deco_core.models.registry, deco_tools.model_export, deco_tools.commands.models\n"
+        "import deco_tools.model_bench, deco_tools.export.parity\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
@@ -129,9 +142,9 @@ def test_record_replaces_superseded_files_only(tmp_path):
     reg = registry.ModelRegistry(tmp_path)
     for name in ("aliked-n16-k4096-00000000000000aa.onnx", "aliked-n16-k2048-00000000000000bb.onnx", "aliked-n16-k4096-00000000000000cc.onnx"):
         (tmp_path / name).write_bytes(b"x")  # as an export writes the file, then records it
-        reg.record({"file": name, "size_bytes": 1})
+        exporting.record(reg, {"file": name, "size_bytes": 1})
     (tmp_path / "aliked-n16-k4096-00000000000000dd.partial.onnx").write_bytes(b"x")  # another export's
-    reg.record({"file": "aliked-n16-k4096-00000000000000cc.onnx", "size_bytes": 1})
+    exporting.record(reg, {"file": "aliked-n16-k4096-00000000000000cc.onnx", "size_bytes": 1})
     kept = ["aliked-n16-k2048-00000000000000bb.onnx", "aliked-n16-k4096-00000000000000cc.onnx"]
     assert sorted(p.name for p in tmp_path.glob("*.onnx")) == sorted(kept + ["aliked-n16-k4096-00000000000000dd.partial.onnx"])
     assert sorted(reg.manifest()["models"]) == kept

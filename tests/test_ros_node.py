@@ -22,10 +22,10 @@ from std_msgs.msg import Header
 import rclpy
 from deco_core.attitude import camera_to_world, matrix_to_quaternion
 from deco_core.config import load_config
-from deco_core.dataset import load_scene
-from deco_core.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
 from deco_core.localizer import Localizer, Status
-from deco_core.scene_cache import cached_scene
+from deco_tools.scene_cache import cached_scene
 from deco_ros import convert
 from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag
 from deco_ros.bag_eval import evaluate, read_outputs

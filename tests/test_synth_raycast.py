@@ -5,7 +5,7 @@ import pytest
 
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
-from deco_core.synth.raycast import (SURFACE_HORIZONTAL, SURFACE_SKY, SURFACE_VERTICAL, HeightfieldTracer,
+from deco_core.heightfield import (SURFACE_HORIZONTAL, SURFACE_SKY, SURFACE_VERTICAL, HeightfieldTracer,
                                      HeightRaster, raycast_heightfield)
 
 K = Intrinsics(100.0, 100.0, 49.5, 37.5, 100, 75)

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import rasterio
 
-from deco_core.dataset import load_scene
-from deco_core.synth.generate import build_scene, generate_scene
-from deco_core.synth.imu import R_BODY_CAMERA
-from deco_core.synth.options import SynthOptions
-from deco_core.synth.raycast import SURFACE_HORIZONTAL, SURFACE_VERTICAL
+from deco_tools.dataset import load_scene
+from deco_tools.synth.generate import build_scene, generate_scene
+from deco_tools.synth.imu import R_BODY_CAMERA
+from deco_tools.synth.options import SynthOptions
+from deco_core.heightfield import SURFACE_HORIZONTAL, SURFACE_VERTICAL
 
 # Small but realistic: a 600 m tile (the footprint constraint needs room for oblique
 # views), 0.25 m cells, fx = 1.2 width. Oblique frames at the full 640x480 for the

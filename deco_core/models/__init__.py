@@ -1,7 +1,7 @@
 """Models on onnxruntime: detectors, matchers and depth sources.
 
 One module per concept; import from them directly (this package imports nothing
-so that `deco_core.models.export`, which runs in the torch export environment,
+so that `deco_tools.export`, which runs in the torch export environment,
 does not pull the runtime dependencies):
 
 - `features`:  Features and Matches, the values that cross module boundaries

@@ -1,9 +1,11 @@
 """Depth sources: per-pixel depth (or declared inverse depth) plus a validity mask.
 
-Every source answers `estimate(image, intrinsics, prior_pose)` so that the
-localizer can swap a monocular network (`OnnxDepthSource`), depth rendered from the
-reference DSM at the prior pose (`dsm_render`, elsewhere), or ground truth
-(`OracleDepthSource`, benchmarks only) without changing its code.
+Every source answers `estimate(DepthQuery)`: the image with its typed intrinsics, the
+camera attitude and the prior camera position, so that the localizer can swap a
+monocular network (`OnnxDepthSource`), depth rendered from the reference DSM at the
+prior pose (`deco_core.models.dsm_render`), or ground truth (`OracleDepthSource`,
+benchmarks only) without changing its code. `deco_core.models.depth_factory` makes
+the configured one.
 
 Relative depth is enough for DECO: normals and the co-visibility prior do not
 change with a global scale.
@@ -18,7 +20,7 @@ from typing import Callable, Literal, Protocol
 import cv2
 import numpy as np
 
-from deco_core.attitude import gravity_in_camera
+from deco_core.attitude import Attitude, camera_to_world, gravity_in_camera
 from deco_core.camera import Intrinsics
 
 from . import session
@@ -49,16 +51,39 @@ class DepthPrediction:
             raise ValueError(f"kind must be 'depth' or 'inverse_depth', got {self.kind!r}")
 
 
-class DepthSource(Protocol):
-    """intrinsics: (3, 3) camera matrix of `image`; prior_pose: optional (3, 4) or
-    (4, 4) world->camera transform (the DSM renderer and gravity-conditioned models
-    such as DECO-MDE need it; the others ignore it)."""
+@dataclass(frozen=True)
+class DepthQuery:
+    """What a depth source may use for one frame."""
 
+    image: np.ndarray
+    """(H, W, 3) uint8 RGB."""
+    intrinsics: Intrinsics
+    attitude: Attitude | None = None
+    """Camera attitude prior (DSM rendering and gravity-conditioned networks need it)."""
+    position: np.ndarray | None = None
+    """(3,) prior camera centre in the map's local ENU frame (DSM rendering needs it)."""
+    truth: np.ndarray | None = None
+    """(H, W) ground-truth z-depth carried by benchmark frames: the oracle's input."""
+
+    def __post_init__(self) -> None:
+        img = self.image
+        if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+            raise ValueError(f"depth sources take (H, W, 3) uint8 RGB images, got "
+                             f"{getattr(img, 'shape', type(img))} {getattr(img, 'dtype', '')}")
+        if img.shape[:2] != (self.intrinsics.height, self.intrinsics.width):
+            raise ValueError(f"image is {img.shape[1]}x{img.shape[0]} but the intrinsics are "
+                             f"{self.intrinsics.width}x{self.intrinsics.height}")
+
+    def camera_to_world(self) -> np.ndarray:
+        if self.attitude is None:
+            raise ValueError("the camera attitude is needed")
+        return camera_to_world(self.attitude)
+
+
+class DepthSource(Protocol):
     name: str
 
-    def estimate(
-        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
-    ) -> DepthPrediction: ...
+    def estimate(self, query: DepthQuery) -> DepthPrediction: ...
 
 
 @dataclass(frozen=True)
@@ -79,7 +104,7 @@ class DepthPreset:
     how_to_export: str
     gravity_input: bool = False
     """The model takes a second input, `ray_down` (see `ray_down_map`): it needs the
-    camera attitude, which DECO has anyway (prior_pose)."""
+    camera attitude, which DECO has anyway."""
 
 
 SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "deco-mde.onnx"
@@ -213,8 +238,6 @@ class OnnxDepthSource:
         self._ray_input = inputs[1] if preset.gravity_input else None
 
     def preprocess(self, image: np.ndarray) -> np.ndarray:
-        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
-            raise ValueError(f"depth sources take (H, W, 3) uint8 RGB images, got {image.shape} {image.dtype}")
         h, w = _network_size(self.preset, self._input.shape, *image.shape[:2])
         resized = resize_for_network(image, h, w).astype(np.float32) / 255.0
         normalised = (resized - np.array(self.preset.mean, np.float32)) / np.array(self.preset.std, np.float32)
@@ -236,18 +259,16 @@ class OnnxDepthSource:
         depth, valid = inverse_to_depth(values, self.far_fraction)
         return DepthPrediction(depth, "depth", valid, True, converted_from="inverse_depth")
 
-    def estimate(
-        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
-    ) -> DepthPrediction:
+    def estimate(self, query: DepthQuery) -> DepthPrediction:
+        image = query.image
         tensor = self.preprocess(image)
         feeds = {self._input.name: tensor}
         if self._ray_input is not None:
-            if prior_pose is None:
-                raise ValueError(f"{self.name} needs the camera attitude (prior_pose) for its ray_down input")
-            gravity_cam = gravity_in_camera(np.asarray(prior_pose, np.float64)[:3, :3].T)
+            if query.attitude is None:
+                raise ValueError(f"{self.name} needs the camera attitude for its ray_down input")
             size = tensor.shape[2:]
-            K_net = Intrinsics.from_matrix(intrinsics, image.shape[1], image.shape[0]).scaled(size[1], size[0]).K
-            feeds[self._ray_input.name] = ray_down_map(K_net, gravity_cam, *size)
+            K_net = query.intrinsics.scaled(size[1], size[0]).K
+            feeds[self._ray_input.name] = ray_down_map(K_net, gravity_in_camera(query.camera_to_world()), *size)
         (raw, *_) = self.session.run(None, feeds)
         return self.postprocess(raw, image.shape[0], image.shape[1])
 
@@ -269,12 +290,12 @@ def load_depth_file(path: str | Path) -> np.ndarray:
 
 
 class OracleDepthSource:
-    """Ground-truth depth, for benchmarks only. `provider` returns the depth for
-    the frame being estimated (a scene loader passes one per frame); see `from_file`."""
+    """Ground-truth depth, for benchmarks only: the query's own ``truth`` (benchmark
+    frames carry it), or a fixed ``provider`` (see `from_file`, `from_array`)."""
 
     name = "oracle"
 
-    def __init__(self, provider: Callable[[], np.ndarray]) -> None:
+    def __init__(self, provider: Callable[[], np.ndarray] | None = None) -> None:
         self._provider = provider
 
     @classmethod
@@ -285,12 +306,15 @@ class OracleDepthSource:
     def from_array(cls, depth: np.ndarray) -> OracleDepthSource:
         return cls(lambda: depth)
 
-    def estimate(
-        self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None
-    ) -> DepthPrediction:
-        depth = np.asarray(self._provider())
-        if depth.shape != image.shape[:2]:
-            raise ValueError(f"oracle depth is {depth.shape}, image is {image.shape[:2]}")
+    def estimate(self, query: DepthQuery) -> DepthPrediction:
+        if self._provider is not None:
+            depth = np.asarray(self._provider())
+        elif query.truth is not None:
+            depth = np.asarray(query.truth)
+        else:
+            raise ValueError("the oracle needs a ground-truth depth with the frame (benchmark scenes carry one)")
+        if depth.shape != query.image.shape[:2]:
+            raise ValueError(f"oracle depth is {depth.shape}, image is {query.image.shape[:2]}")
         depth = depth.astype(np.float32, copy=False)
         valid = np.isfinite(depth) & (depth > 0)
         return DepthPrediction(np.where(valid, depth, 0).astype(np.float32), "depth", valid, relative=False)

@@ -37,6 +37,8 @@ class OnnxDetector:
 
     num_candidates: the K fixed at export, when known (from_registry reads it
     from the manifest), to reject images smaller than K pixels with a clear error.
+    keep: return only the best ``keep`` keypoints by score; NMS does not depend on K,
+    so these are the keypoints an export with K = keep would give.
 
     max_edge: if set, images whose longer side exceeds it are downscaled (area
     interpolation) before the network, and keypoints are mapped back.
@@ -49,14 +51,18 @@ class OnnxDetector:
         config: session.SessionConfig = session.SessionConfig(),
         max_edge: int | None = None,
         num_candidates: int | None = None,
+        keep: int | None = None,
     ) -> None:
         if max_edge is not None and max_edge < 32:
             raise ValueError(f"max_edge must be >= 32 pixels, got {max_edge}")
+        if keep is not None and (keep < 1 or (num_candidates is not None and keep > num_candidates)):
+            raise ValueError(f"keep must be in [1, {num_candidates}], got {keep}")
         self.name = name
         self.max_edge = max_edge
         self.session = session.create_session(model_path, config)
         # the export fixes K (recorded in the manifest); top-K needs at least K pixels
         self.num_candidates = num_candidates
+        self.keep = keep
 
     @classmethod
     def from_registry(
@@ -67,10 +73,18 @@ class OnnxDetector:
         reg: registry.ModelRegistry | None = None,
         max_edge: int | None = None,
     ) -> OnnxDetector:
+        """The export with exactly ``num_keypoints`` candidates when there is one, else
+        the default export truncated to the best ``num_keypoints``."""
         if registry.spec(name).kind != "detector":
             raise ValueError(f"{name!r} is a {registry.spec(name).kind}, not a detector")
-        entry = (reg or registry.ModelRegistry()).resolve(name, num_keypoints)
-        return cls(str(entry.path), name, config, max_edge, entry.manifest["options"]["num_keypoints"])
+        reg = reg or registry.ModelRegistry()
+        entry = reg.find(name, num_keypoints)
+        if entry is None and num_keypoints <= registry.DEFAULT_NUM_KEYPOINTS:
+            entry = reg.resolve(name, registry.DEFAULT_NUM_KEYPOINTS)
+        elif entry is None:
+            entry = reg.resolve(name, num_keypoints)
+        exported = entry.manifest["options"]["num_keypoints"]
+        return cls(str(entry.path), name, config, max_edge, exported, num_keypoints if num_keypoints < exported else None)
 
     def _network_input(self, image: np.ndarray) -> tuple[np.ndarray, float, float]:
         rgb = _as_rgb_u8(image)
@@ -93,7 +107,7 @@ class OnnxDetector:
         tensor, sx, sy = self._network_input(image)
         kpts, scores, desc, valid = self.session.run(None, {"image": tensor})
         kpts, scores, desc = kpts[valid], scores[valid], desc[valid]
-        order = np.argsort(-scores, kind="stable")
+        order = np.argsort(-scores, kind="stable")[: self.keep]
         kpts = kpts[order]
         # pixel centres stay at integer coordinates through the resize
         kpts = (kpts + 0.5) / np.array([sx, sy], np.float32) - 0.5

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from deco_core.camera import Intrinsics
-from deco_core.models.depth import DepthPrediction
+from deco_core.heightfield import HeightfieldTracer, HeightRaster
+from deco_core.models.depth import DepthPrediction, DepthQuery
 from deco_core.refmap import ReferenceMap
-from deco_core.synth.raycast import HeightfieldTracer, HeightRaster
 
 
 class DsmRenderDepth:
@@ -25,15 +24,11 @@ class DsmRenderDepth:
         self._tracer = HeightfieldTracer(HeightRaster(heights, west, north, gsd))
         self.max_range_m = float(max_range_m)
 
-    def estimate(self, image: np.ndarray, intrinsics: np.ndarray, prior_pose: np.ndarray | None = None) -> DepthPrediction:
-        """Depth at the image's resolution; ``prior_pose`` (4x4 or 3x4 world->camera in
-        the map's local frame) is required."""
-        if prior_pose is None:
-            raise ValueError("dsm_render needs a prior pose (world->camera) to render the DSM from")
-        M = np.asarray(prior_pose, float)
-        R_cw, t = M[:3, :3], M[:3, 3]
-        h, w = image.shape[:2]
-        intr = Intrinsics.from_matrix(intrinsics, w, h)
-        depth = self._tracer.cast(R_cw.T, -R_cw.T @ t, intr, self.max_range_m).depth
+    def estimate(self, query: DepthQuery) -> DepthPrediction:
+        """Depth at the image's resolution, rendered at the query's attitude and position."""
+        if query.attitude is None or query.position is None:
+            raise ValueError("dsm_render needs a prior camera attitude and position to render the DSM from")
+        centre = np.asarray(query.position, float).reshape(3)
+        depth = self._tracer.cast(query.camera_to_world(), centre, query.intrinsics, self.max_range_m).depth
         valid = np.isfinite(depth) & (depth > 0)
         return DepthPrediction(np.where(valid, depth, 0).astype(np.float32), "depth", valid, relative=False)

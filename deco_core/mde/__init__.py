@@ -1,6 +1,0 @@
-"""DECO-MDE: the compact monocular depth model trained on generated scenes.
-
-This package (numpy only) renders the training set and evaluates models; the
-network and its training loop live in `deco_core.models.training` and run in the
-export environment, because they need torch.
-"""

@@ -1,0 +1,62 @@
+"""`deco replay --bag BAG [--params F] --out OUTBAG [--rate R] [--json]`"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+
+def _main(args: argparse.Namespace) -> int:
+    # ROS imports only when the command runs: `deco` itself must work without rclpy.
+    from deco_ros.bag_eval import evaluate, format_report
+    from deco_ros.replay import ReplayError, ReplayOptions, replay
+
+    overrides = {"attitude.mode": "gimbal"} if args.gimbal else {}
+    options = ReplayOptions(rate=args.rate, params=args.params, overrides=overrides, storage=args.storage,
+                            memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id)
+    try:
+        run = replay(args.bag, args.out, options)
+    except ReplayError as exc:
+        print(f"deco replay: error: {exc}", file=sys.stderr)
+        return 1
+    report = evaluate(args.bag, run.out)
+    if args.json:
+        out = report.to_json()
+        if run.memory_mb:
+            out["memory_mb"] = {str(k): v for k, v in sorted(run.memory_mb.items())}
+        print(json.dumps(_finite(out)))
+    else:
+        print(format_report(report))
+        for at, mb in sorted(run.memory_mb.items()):
+            print(f"node memory after {at} frames: {mb:.0f} MB")
+        print(f"outputs: {run.out} (node log {run.log})")
+    return 0
+
+
+def _finite(d):
+    """NaN is not JSON: report it as null."""
+    if isinstance(d, dict):
+        return {k: _finite(v) for k, v in d.items()}
+    return None if isinstance(d, float) and not math.isfinite(d) else d
+
+
+def register(subparsers) -> None:
+    from deco_tools.commands.common import run_guarded
+
+    p = subparsers.add_parser("replay", help="replay a bag through the live deco_node, record and evaluate")
+    p.add_argument("--bag", required=True, help="input rosbag2 (from `deco bag build`, or any bag with the topics)")
+    p.add_argument("--out", required=True, help="output bag with every node output (must not exist)")
+    p.add_argument("--params", help="deco_node parameter file applied over the bag's defaults")
+    p.add_argument("--rate", type=float, default=1.0, help="playback rate (1 = real time)")
+    p.add_argument("--gimbal", action="store_true", help="gimbal mode: attitude from the camera orientation topic")
+    p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="format of the output bag")
+    p.add_argument("--memory-at", type=int, action="append", default=[],
+                   help="record the node's resident memory after this many frames (repeatable)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="publish each image only after the node reported the previous one (no drops)")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: the "
+                   "environment's); the replay publishes /clock, so keep it off a live system's domain")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=lambda a: run_guarded(_main, a))

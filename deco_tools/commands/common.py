@@ -1,0 +1,65 @@
+"""Pieces shared by the scene-level commands (localize, bench, viz)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from deco_core.config import DEPTH_SOURCES, ConfigError, LocalizerConfig, load_config
+from deco_core.models import pipelines
+from deco_tools.evaluate import PriorNoise
+
+
+def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = False) -> None:
+    p.add_argument("--config", help="localizer YAML overriding the built-in defaults (config/deco.yaml lists them)")
+    if repeatable_depth:
+        p.add_argument("--depth", action="append", choices=DEPTH_SOURCES,
+                       help="depth source for DECO (repeatable: one DECO row per source)")
+    else:
+        p.add_argument("--depth", choices=DEPTH_SOURCES, help="override depth.source")
+    p.add_argument("--pipeline", choices=tuple(pipelines.PIPELINES), help="override models.pipeline")
+    p.add_argument("--detector", choices=tuple(pipelines.DETECTORS),
+                   help="override the pipeline's detector (checked against the matcher)")
+    p.add_argument("--matcher", choices=tuple(pipelines.MATCHERS),
+                   help="override the pipeline's matcher (checked against the detector)")
+    p.add_argument("--no-cache", action="store_true", help="detect the reference patch every frame")
+    p.add_argument("--prior-offset-m", type=float, default=0.0, help="horizontal error of the position prior")
+    p.add_argument("--prior-yaw-deg", type=float, default=0.0, help="yaw error of the attitude prior")
+    p.add_argument("--prior-sigma-m", type=float, default=10.0, help="uncertainty the prior claims")
+    p.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all)")
+    p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
+
+
+def config_from_args(args: argparse.Namespace) -> LocalizerConfig:
+    overrides: dict = {}
+    if args.depth:
+        depth = args.depth[0] if isinstance(args.depth, list) else args.depth
+        overrides.setdefault("depth", {})["source"] = depth
+    if args.pipeline:
+        overrides.setdefault("models", {})["pipeline"] = args.pipeline
+    if args.detector:
+        overrides.setdefault("models", {})["detector"] = args.detector
+    if args.matcher:
+        overrides.setdefault("models", {})["matcher"] = args.matcher
+    if args.no_cache:
+        overrides.setdefault("reference", {})["cache_features"] = False
+    return load_config(args.config, overrides)
+
+
+def prior_noise_from_args(args: argparse.Namespace) -> PriorNoise:
+    return PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m)
+
+
+def setup_logging(args: argparse.Namespace) -> None:
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+
+
+def run_guarded(func, args: argparse.Namespace) -> int:
+    """Configuration and input errors end the command with a message, not a traceback."""
+    try:
+        return func(args)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"deco {args.command}: error: {exc}", file=sys.stderr)
+        return 2

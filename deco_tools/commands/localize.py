@@ -1,0 +1,45 @@
+"""`deco localize --scene DIR --mode deco|baseline --out results.jsonl`"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from tqdm import tqdm
+
+from deco_tools.commands.common import add_config_arguments, config_from_args, prior_noise_from_args, run_guarded, setup_logging
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import frame_from_record, horizontal_error, scene_reference_map, summarize_results
+from deco_core.localizer import Localizer
+
+
+def _main(args: argparse.Namespace) -> int:
+    setup_logging(args)
+    config = config_from_args(args).with_mode(args.mode)
+    scene = load_scene(args.scene)
+    records = scene.frames[: args.frames] if args.frames else scene.frames
+    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+    noise = prior_noise_from_args(args)
+    oracle = config.depth.source == "oracle"
+    results = []
+    with open(args.out, "w") as out:
+        for record in tqdm(records, desc=f"localize {args.mode}", unit="frame"):
+            result = localizer.localize(frame_from_record(record, noise, with_depth=oracle))
+            results.append(result)
+            row = result.to_json()
+            row["frame_id"] = record.id
+            row["error_m"] = horizontal_error(result, record)
+            out.write(json.dumps(row) + "\n")
+    s = summarize_results(results, scene)
+    print(f"{args.mode}: {s.localized}/{s.frames} localized, T@1 {s.t1:.1f}%, T@3 {s.t3:.1f}%, "
+          f"inlier ratio {s.inlier_ratio:.1f}%, median error {s.median_error_m:.2f} m -> {args.out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("localize", help="localize every frame of a scene folder, write JSON lines")
+    p.add_argument("--scene", required=True, help="scene folder (ARCHITECTURE.md format)")
+    p.add_argument("--mode", choices=("deco", "baseline"), default="deco")
+    p.add_argument("--out", required=True, help="results file (JSON lines, one per frame)")
+    add_config_arguments(p)
+    p.set_defaults(func=lambda a: run_guarded(_main, a))

@@ -1,0 +1,68 @@
+"""`deco models export | bench`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from deco_core.models import registry
+
+
+def _export(args: argparse.Namespace) -> int:
+    from deco_tools import model_export as exporting
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    reg = registry.ModelRegistry(args.cache_dir)
+    try:
+        entries = exporting.ensure_exported(args.models or None, args.num_keypoints, reg, Path(args.venv), args.force)
+    except (KeyError, exporting.ExportError) as error:
+        logging.getLogger(__name__).error("%s", error.args[0] if isinstance(error, KeyError) else error)
+        return 2
+    if args.json:
+        print(json.dumps({e.name: str(e.path) for e in entries}, indent=2))
+    else:
+        for e in entries:
+            print(f"{e.name:18s} {e.path}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from deco_tools import model_bench as bench
+
+    reg = registry.ModelRegistry(args.cache_dir)
+    try:
+        rows = bench.run(reg, args.num_keypoints, args.repeats, args.threads, args.models or None)
+    except (KeyError, registry.ModelNotFoundError) as error:
+        logging.getLogger(__name__).error("%s", error.args[0])
+        return 2
+    print(json.dumps(rows, indent=2) if args.json else bench.format_table(rows))
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from deco_tools.model_export import DEFAULT_EXPORT_VENV
+
+    parser = subparsers.add_parser("models", help="export ONNX models from the weight wheels; benchmark them")
+    sub = parser.add_subparsers(dest="models_command", required=True)
+
+    export = sub.add_parser("export", help="export missing models into the cache (no-op when current)")
+    export.add_argument("models", nargs="*", metavar="MODEL",
+                        help=f"models to export (default: all of {', '.join(registry.MODELS)})")
+    export.add_argument("--num-keypoints", type=int, default=registry.DEFAULT_NUM_KEYPOINTS,
+                        help="detector candidate count fixed at export (default %(default)s)")
+    export.add_argument("--cache-dir", type=Path, default=None, help="default: $XDG_CACHE_HOME/deco/models")
+    export.add_argument("--venv", default=str(DEFAULT_EXPORT_VENV), help="export environment (default %(default)s)")
+    export.add_argument("--force", action="store_true", help="re-export even when cached")
+    export.add_argument("--json", action="store_true")
+    export.set_defaults(func=_export)
+
+    bench = sub.add_parser("bench", help="onnxruntime CPU timings, median of N runs")
+    bench.add_argument("models", nargs="*", metavar="MODEL", help="models to time (default: all)")
+    bench.add_argument("--num-keypoints", type=int, default=registry.DEFAULT_NUM_KEYPOINTS)
+    bench.add_argument("--repeats", type=int, default=5)
+    bench.add_argument("--threads", type=int, default=0, help="intra-op threads (0: onnxruntime default)")
+    bench.add_argument("--cache-dir", type=Path, default=None)
+    bench.add_argument("--json", action="store_true")
+    bench.set_defaults(func=_bench)

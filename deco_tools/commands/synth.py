@@ -1,0 +1,96 @@
+"""`deco synth`: generate a synthetic scene folder, or benchmark the renderer."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from deco_tools.synth.options import CAMERA_PRESETS, PITCH_PRESETS, TRAJECTORIES, SynthOptions
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("synth", help="generate a synthetic low-altitude scene (or --bench the renderer)",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    d = SynthOptions()
+    p.add_argument("--out", type=Path, help="scene folder to write (required unless --bench)")
+    p.add_argument("--preset", choices=sorted(PITCH_PRESETS), default=d.preset)
+    p.add_argument("--frames", type=int, default=d.frames)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default=d.trajectory)
+    p.add_argument("--cross-domain", action="store_true", help="reference from another epoch and source")
+    p.add_argument("--tile-m", type=float, default=d.tile_m)
+    p.add_argument("--cell-m", type=float, default=d.cell_m)
+    p.add_argument("--tex-factor", type=int, default=d.tex_factor)
+    p.add_argument("--ortho-gsd", type=float, default=d.ortho_gsd_m)
+    p.add_argument("--dsm-gsd", type=float, default=d.dsm_gsd_m)
+    p.add_argument("--dsm-holes", type=int, default=d.dsm_holes)
+    p.add_argument("--camera", default=d.camera, help=f"{sorted(CAMERA_PRESETS)} or WIDTHxHEIGHT")
+    p.add_argument("--fx-factor", type=float, default=d.fx_factor, help="fx = factor * width")
+    p.add_argument("--distortion", type=float, nargs="*", default=list(d.distortion), help="k1 k2 p1 p2 [k3]")
+    p.add_argument("--altitude", type=float, nargs=2, default=[d.altitude_min_m, d.altitude_max_m],
+                   metavar=("MIN", "MAX"))
+    p.add_argument("--max-range", type=float, default=d.max_range_m)
+    p.add_argument("--supersample", type=int, default=d.supersample)
+    p.add_argument("--frame-rate", type=float, default=d.frame_rate_hz)
+    p.add_argument("--imu-rate", type=float, default=d.imu_rate_hz)
+    p.add_argument("--bench", action="store_true", help="time the generator and print per-frame render times")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def options_from_args(args) -> SynthOptions:
+    return SynthOptions(
+        preset=args.preset, frames=args.frames, seed=args.seed, trajectory=args.trajectory,
+        cross_domain=args.cross_domain, tile_m=args.tile_m, cell_m=args.cell_m, tex_factor=args.tex_factor,
+        ortho_gsd_m=args.ortho_gsd, dsm_gsd_m=args.dsm_gsd, dsm_holes=args.dsm_holes, camera=args.camera,
+        fx_factor=args.fx_factor, distortion=tuple(args.distortion), altitude_min_m=args.altitude[0],
+        altitude_max_m=args.altitude[1], max_range_m=args.max_range, supersample=args.supersample,
+        frame_rate_hz=args.frame_rate, imu_rate_hz=args.imu_rate,
+    )
+
+
+def run(args) -> int:
+    from deco_tools.synth.generate import generate_scene
+
+    try:
+        options = options_from_args(args)
+    except ValueError as exc:
+        print(f"deco synth: {exc}", file=sys.stderr)
+        return 2
+    if not args.bench and args.out is None:
+        print("deco synth: --out DIR is required (or use --bench)", file=sys.stderr)
+        return 2
+    if args.bench:
+        with tempfile.TemporaryDirectory(prefix="deco-synth-bench-") as tmp:
+            t0 = time.perf_counter()
+            summary = generate_scene(options, args.out or Path(tmp), progress=not args.json)
+            wall = time.perf_counter() - t0
+    else:
+        summary = generate_scene(options, args.out, progress=not args.json)
+        wall = summary.total_s
+    times = summary.frame_render_s
+    report = {
+        "out": str(args.out) if args.out else None,
+        "frames": summary.n_frames,
+        "image": options.camera,
+        "render_s_per_frame_median": statistics.median(times),
+        "render_s_per_frame_max": max(times),
+        "world_s": summary.world_s,
+        "reference_s": summary.reference_s,
+        "total_s": wall,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        if args.bench:
+            for i, t in enumerate(times):
+                print(f"frame {i:4d}  render {t:.3f} s")
+        print(f"{summary.n_frames} frames {options.camera}: median render {report['render_s_per_frame_median']:.3f} s/frame "
+              f"(max {report['render_s_per_frame_max']:.3f}); world {summary.world_s:.1f} s, reference rasters "
+              f"{summary.reference_s:.1f} s, total {wall:.1f} s")
+    return 0

@@ -1,0 +1,114 @@
+"""Running the localizer over a scene folder: frames with priors, results, metrics.
+
+Priors are the ground truth perturbed deterministically per frame (a horizontal
+offset of fixed length in a seeded random direction, and a yaw error of fixed size
+and seeded sign), so baseline and DECO see exactly the same inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from deco_core.attitude import Attitude
+from deco_core.config import LocalizerConfig
+from deco_tools.dataset import FrameRecord, Scene
+from deco_core.localizer import Frame, LocalizationResult
+from deco_tools.metrics import FrameOutcome, Summary, summarize
+from deco_core.refmap import ReferenceMap
+
+
+def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
+    """The scene's map in the scene's own local frame, so ground truth and fixes compare directly."""
+    info = scene.info
+    return ReferenceMap(
+        scene.ortho_path, scene.dsm_path,
+        memory_budget_mb=config.map.memory_budget_mb,
+        crs_override=config.map.crs_override or None,
+        geoid_height_m=config.map.geoid_height_m,
+        origin=(info.origin_easting, info.origin_northing, info.origin_height),
+    )
+
+
+@dataclass(frozen=True)
+class PriorNoise:
+    offset_m: float = 0.0
+    """Horizontal distance of the prior from the true camera centre."""
+    yaw_deg: float = 0.0
+    """Yaw error of the attitude prior (pitch and roll come from the IMU: exact)."""
+    sigma_m: float = 10.0
+    """The uncertainty the prior claims (sizes the reference patch)."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.offset_m < 0 or self.yaw_deg < 0 or self.sigma_m <= 0:
+            raise ValueError(f"prior offset and yaw error must be >= 0 and sigma > 0, got {self}")
+
+
+class SharedFrameDetector:
+    """Reuses the detections of the last image when the very same array comes again,
+    so the baseline and DECO runs of one frame in a benchmark detect it once (the
+    detector is deterministic; only the selection differs between modes)."""
+
+    def __init__(self, detector):
+        self.detector = detector
+        self.name = detector.name
+        self._last = None
+
+    def detect(self, image):
+        if self._last is not None and self._last[0] is image:
+            return self._last[1]
+        features = self.detector.detect(image)
+        self._last = (image, features)
+        return features
+
+
+def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), with_depth: bool = False) -> Frame:
+    rng = np.random.default_rng([noise.seed, record.id])
+    angle = rng.uniform(0.0, 2.0 * np.pi)
+    sign = rng.choice([-1.0, 1.0])
+    prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+    att = record.attitude
+    attitude = Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)
+    return Frame(
+        image=record.load_image(),
+        intrinsics=record.intrinsics,
+        stamp_ns=record.stamp_ns,
+        attitude=attitude,
+        prior_position=prior,
+        prior_sigma_m=noise.sigma_m,
+        depth=record.load_depth() if with_depth else None,
+    )
+
+
+def outcome(result: LocalizationResult, record: FrameRecord) -> FrameOutcome:
+    cov_xy = None if result.covariance is None else np.asarray(result.covariance)[:2, :2]
+    est = None if result.position_enu is None else tuple(result.position_enu[:2])
+    return FrameOutcome(
+        success=result.success,
+        estimate_xy=est,
+        truth_xy=tuple(record.position_enu[:2]),
+        reached_pnp=result.reached_pnp,
+        inlier_ratio=result.inlier_ratio,
+        covariance_xy=cov_xy,
+    )
+
+
+def horizontal_error(result: LocalizationResult, record: FrameRecord) -> float | None:
+    if result.position_enu is None:
+        return None
+    return float(np.hypot(*(result.position_enu[:2] - record.position_enu[:2])))
+
+
+def summarize_results(results: list[LocalizationResult], scene: Scene) -> Summary:
+    by_stamp = {r.stamp_ns: r for r in scene.frames}
+    return summarize([outcome(res, by_stamp[res.stamp_ns]) for res in results])
+
+
+def stage_medians(results: list[LocalizationResult]) -> dict[str, float]:
+    stages: dict[str, list[float]] = {}
+    for r in results:
+        for k, v in r.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    return {k: float(np.median(v)) for k, v in stages.items()}

@@ -1,0 +1,98 @@
+"""`deco models bench`: onnxruntime timings, median of N runs after one warm-up."""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import statistics
+import time
+
+import numpy as np
+
+from deco_core.models import registry
+from deco_core.models.detectors import OnnxDetector
+from deco_core.models.features import Features
+from deco_core.models.matchers import LightGlueMatcher
+from deco_core.models.session import SessionConfig
+
+IMAGE_SIZES = ((640, 480), (1024, 768))
+POINT_COUNTS = ((1024, 1024), (1024, 2048))
+
+
+def _cpu_seconds() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _median_seconds(fn, repeats: int) -> tuple[float, float]:
+    """Median wall and process CPU seconds; CPU time shows the work when other
+    processes share the cores (it includes onnxruntime's spin-waiting)."""
+    fn()  # warm-up
+    wall, cpu = [], []
+    for _ in range(repeats):
+        start, start_cpu = time.perf_counter(), _cpu_seconds()
+        fn()
+        wall.append(time.perf_counter() - start)
+        cpu.append(_cpu_seconds() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def _textured_image(width: int, height: int, rng: np.random.Generator) -> np.ndarray:
+    # smooth noise at several scales: a realistic keypoint density, no data needed
+    import cv2
+
+    image = np.zeros((height, width), np.float32)
+    for cell in (4, 16, 64):
+        small = rng.random((height // cell + 1, width // cell + 1)).astype(np.float32)
+        image += cv2.resize(small, (width, height), interpolation=cv2.INTER_CUBIC)
+    image = (image - image.min()) / (image.max() - image.min()) * 255
+    return np.repeat(image.astype(np.uint8)[:, :, None], 3, axis=2)
+
+
+def _random_features(n: int, size: tuple[int, int], dim: int, rng: np.random.Generator) -> Features:
+    desc = rng.standard_normal((n, dim)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    xy = (rng.random((n, 2)) * np.array(size)).astype(np.float32)
+    return Features(xy, rng.random(n).astype(np.float32), desc, size)
+
+
+def run(
+    reg: registry.ModelRegistry, num_keypoints: int, repeats: int, threads: int, names: list[str] | None = None
+) -> list[dict]:
+    """Time `names` (default: every exported model) on the CPU provider."""
+    for name in names or ():
+        registry.spec(name)
+    names = list(names or registry.MODELS)
+    config = SessionConfig(("cpu",), intra_op_threads=threads)
+    rng = np.random.default_rng(0)
+    rows = []
+    for name in (n for n in names if registry.spec(n).kind == "detector"):
+        detector = OnnxDetector.from_registry(name, num_keypoints, config, reg)
+        for w, h in IMAGE_SIZES:
+            image = _textured_image(w, h, rng)
+            wall, cpu = _median_seconds(lambda: detector.detect(image), repeats)
+            rows.append({"model": name, "input": f"{w}x{h} image, K={num_keypoints}", "median_s": round(wall, 3),
+                         "median_cpu_s": round(cpu, 3)})
+    for name in (n for n in names if registry.spec(n).kind == "matcher"):
+        matcher = LightGlueMatcher.from_registry(name, config=config, reg=reg)
+        for n0, n1 in POINT_COUNTS:
+            dim = matcher.descriptor_dim
+            f0, f1 = (_random_features(n, (1024, 768), dim, rng) for n in (n0, n1))
+            wall, cpu = _median_seconds(lambda: matcher.match(f0, f1), repeats)
+            rows.append({"model": name, "input": f"{n0}x{n1} points", "median_s": round(wall, 3),
+                         "median_cpu_s": round(cpu, 3)})
+    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+    for row in rows:
+        row.update({"repeats": repeats, "threads": threads or "default", "machine": machine, "load_average": load})
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'model':18s} {'input':28s} {'wall (s)':>9s} {'cpu (s)':>8s}"]
+    lines += [f"{r['model']:18s} {r['input']:28s} {r['median_s']:9.3f} {r['median_cpu_s']:8.3f}" for r in rows]
+    if rows:
+        lines.append(f"medians of {rows[0]['repeats']} after one warm-up; {rows[0]['machine']}; "
+                     f"load average at the end {rows[0]['load_average']}")
+    return "\n".join(lines)

@@ -1,0 +1,52 @@
+"""Generated scenes cached by content: ``$XDG_CACHE_HOME/deco/scenes/<key>``, where
+the key hashes the generator options and the generator's source code, so a change of
+either produces a new scene and an unchanged one is never rendered twice."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+from deco_tools.synth.options import SynthOptions
+
+_SYNTH_DIR = Path(__file__).resolve().parent / "synth"
+
+
+def cache_root() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "deco" / "scenes"
+
+
+def scene_key(options: SynthOptions) -> str:
+    h = hashlib.sha256(json.dumps(asdict(options), sort_keys=True).encode())
+    for source in sorted(_SYNTH_DIR.glob("*.py")):
+        h.update(source.name.encode())
+        h.update(source.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cached_build(path: Path, build: Callable[[Path], None]) -> Path:
+    """``path`` once ``build(folder)`` has filled it; built in a temporary folder and
+    renamed, so an interrupted build never looks complete."""
+    if (path / ".complete").exists():
+        return path
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    build(tmp)
+    (tmp / ".complete").write_text("ok\n")
+    shutil.rmtree(path, ignore_errors=True)
+    tmp.rename(path)
+    return path
+
+
+def cached_scene(options: SynthOptions, name: str = "scene") -> Path:
+    """Path of the generated scene, generating it (atomically) when missing."""
+    from deco_tools.synth.generate import generate_scene
+
+    return cached_build(cache_root() / f"{name}-{scene_key(options)}", lambda tmp: generate_scene(options, tmp))

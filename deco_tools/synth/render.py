@@ -1,0 +1,204 @@
+"""Perspective renderer of a synthetic scene: the heightfield ray caster of
+:mod:`raycast` plus facade shading, the sunlit top texture (mip-mapped by the ray
+footprint), sun/shadow on walls, haze and sky, with supersampling."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit, prange
+
+from deco_core.camera import Intrinsics
+from deco_core.heightfield import HeightfieldTracer, RaycastResult, pixel_rays, trace_ray
+from deco_tools.synth.textures import F_BASE, F_X0, F_Y0, facade_colour
+
+ZENITH = np.array([0.33, 0.52, 0.85])
+
+
+@dataclass(frozen=True)
+class Shading:
+    sun_direction: np.ndarray   # unit vector towards the sun (ENU)
+    sun_intensity: float
+    ambient: float
+    haze_rgb: np.ndarray        # colour of distant air (RGB in [0, 1])
+    haze_distance_m: float      # e-folding distance of the haze
+    max_range_m: float          # surfaces fade into haze towards this range and vanish beyond
+
+
+@dataclass(frozen=True)
+class Frame:
+    rgb: np.ndarray             # (H, W, 3) uint8
+    geometry: RaycastResult     # depth, surface class, normals of the pixel-centre rays
+
+
+class SceneRenderer:
+    """Renders frames of one scene; keeps the traversal index and texture pyramid."""
+
+    def __init__(self, tracer: HeightfieldTracer, building_id: np.ndarray, facades: np.ndarray,
+                 lit_texture: np.ndarray, tex_gsd: float, shadow: np.ndarray, shading: Shading,
+                 supersample: int = 2) -> None:
+        if supersample < 1 or supersample > 4:
+            raise ValueError(f"supersample must be 1..4, got {supersample!r}")
+        if building_id.shape != tracer.raster.shape or shadow.shape != tracer.raster.shape:
+            raise ValueError(f"building_id {building_id.shape} / shadow {shadow.shape} do not match the "
+                             f"heightfield {tracer.raster.shape}")
+        self.tracer = tracer
+        self.building_id = np.ascontiguousarray(building_id, np.int32)
+        self.facades = np.ascontiguousarray(facades, np.float64)
+        self.shadow = np.ascontiguousarray(shadow, np.float32)
+        self.shading = shading
+        self.supersample = int(supersample)
+        self.tex_gsd = float(tex_gsd)
+        self.lit_texture = np.ascontiguousarray(lit_texture, np.float32)
+        levels = [self.lit_texture]
+        while min(levels[-1].shape[:2]) > 8 and len(levels) < 10:
+            lv = levels[-1]
+            levels.append(cv2.resize(lv, (lv.shape[1] // 2, lv.shape[0] // 2), interpolation=cv2.INTER_AREA))
+        self.tex_shape = np.array([lv.shape[:2] for lv in levels], np.int64)
+        sizes = np.array([lv.size for lv in levels], np.int64)
+        self.tex_offset = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self.tex_flat = np.concatenate([lv.ravel() for lv in levels]).astype(np.float32)
+        self._rays: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
+
+    def render(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics) -> Frame:
+        R_wc = np.asarray(R_wc, np.float64)
+        centre = np.asarray(centre, np.float64).reshape(3)
+        if intrinsics not in self._rays:
+            self._rays[intrinsics] = (pixel_rays(intrinsics, self.supersample), pixel_rays(intrinsics, 1))
+        rays_ss, rays_c = self._rays[intrinsics]
+        H, W = intrinsics.height, intrinsics.width
+        rgb = np.empty((H * W, 3), np.float32)
+        r = self.tracer.raster
+        sh = self.shading
+        _render(centre, R_wc, rays_ss, self.supersample ** 2, 0.5 * (intrinsics.fx + intrinsics.fy) * self.supersample,
+                r.west, r.north, r.gsd, self.tracer.mip_flat, self.tracer.mip_offset, self.tracer.mip_shape,
+                self.tracer.zmax, sh.max_range_m, self.tracer.slope_step_m, self.building_id, self.facades,
+                self.tex_flat, self.tex_offset, self.tex_shape, self.tex_gsd, self.shadow,
+                np.asarray(sh.sun_direction, np.float64), sh.sun_intensity, sh.ambient,
+                np.asarray(sh.haze_rgb, np.float64), sh.haze_distance_m, ZENITH, rgb)
+        hits = self.tracer.trace(centre, rays_c @ R_wc.T, sh.max_range_m)
+        img = np.clip(rgb.reshape(H, W, 3) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        return Frame(rgb=img, geometry=self.tracer.images(hits, H, W))
+
+
+@njit(cache=True, inline="always")
+def _tex_level(tex_flat, off, shape, level, u, v, out, wgt):
+    """Bilinear lookup at pyramid level ``level``; u, v in level-0 texel units."""
+    s = 1 << level
+    uu = (u + 0.5) / s - 0.5
+    vv = (v + 0.5) / s - 0.5
+    h = shape[level, 0]
+    w = shape[level, 1]
+    x0 = int(np.floor(uu))
+    y0 = int(np.floor(vv))
+    fx = uu - x0
+    fy = vv - y0
+    base = off[level]
+    for dy in range(2):
+        yy = min(max(y0 + dy, 0), h - 1)
+        wy = fy if dy == 1 else 1.0 - fy
+        for dx in range(2):
+            xx = min(max(x0 + dx, 0), w - 1)
+            wx = fx if dx == 1 else 1.0 - fx
+            k = base + (yy * w + xx) * 3
+            ww = wgt * wx * wy
+            out[0] += ww * tex_flat[k]
+            out[1] += ww * tex_flat[k + 1]
+            out[2] += ww * tex_flat[k + 2]
+
+
+@njit(cache=True, inline="always")
+def _tex(tex_flat, off, shape, tex_gsd, west, north, x, y, footprint, out):
+    """Trilinear (mip-mapped) lookup of the top texture at local (x, y)."""
+    out[0] = 0.0
+    out[1] = 0.0
+    out[2] = 0.0
+    n_levels = shape.shape[0]
+    lod = np.log2(max(footprint / tex_gsd, 1.0))
+    l0 = min(int(np.floor(lod)), n_levels - 1)
+    l1 = min(l0 + 1, n_levels - 1)
+    f = min(lod - l0, 1.0) if l1 != l0 else 0.0
+    u = (x - west) / tex_gsd - 0.5
+    v = (north - y) / tex_gsd - 0.5
+    _tex_level(tex_flat, off, shape, l0, u, v, out, 1.0 - f)
+    if f > 0.0:
+        _tex_level(tex_flat, off, shape, l1, u, v, out, f)
+
+
+@njit(cache=True, parallel=True)
+def _render(origin, R, rays, n_sub, f_px, west, north, gsd, mip_flat, mip_offset, mip_shape, zmax, max_range,
+            slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun, sun_int, ambient,
+            haze, haze_d, zenith, rgb):
+    n_pix = rgb.shape[0]
+    H = bid.shape[0]
+    W = bid.shape[1]
+    for p in prange(n_pix):
+        acc0 = 0.0
+        acc1 = 0.0
+        acc2 = 0.0
+        c = np.empty(3)
+        for k in range(n_sub):
+            i = p * n_sub + k
+            rx, ry, rz = rays[i, 0], rays[i, 1], rays[i, 2]
+            dx = R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz
+            dy = R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz
+            dz = R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz
+            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+            t, kind, row, col, axis, step = trace_ray(origin[0], origin[1], origin[2], dx, dy, dz, west, north,
+                                                      gsd, mip_flat, mip_offset, mip_shape, zmax, max_range / norm)
+            if kind == 0:
+                e = min(max(2.5 * dz / norm, 0.0), 1.0)  # sky gradient with the ray elevation
+                for j in range(3):
+                    c[j] = haze[j] * (1.0 - e) + zenith[j] * e
+            else:
+                x = origin[0] + t * dx
+                y = origin[1] + t * dy
+                z = origin[2] + t * dz
+                dist = t * norm
+                fp = dist / f_px
+                if kind == 2 and step > slope_step:
+                    nx = -np.sign(dx) if axis == 0 else 0.0
+                    ny = -np.sign(dy) if axis == 1 else 0.0
+                    if axis == 0:
+                        pr = row
+                        pc = col - 1 if dx > 0 else col + 1
+                    else:
+                        pc = col
+                        pr = row - 1 if dy < 0 else row + 1
+                    pr = min(max(pr, 0), H - 1)
+                    pc = min(max(pc, 0), W - 1)
+                    lam = max(nx * sun[0] + ny * sun[1], 0.0)
+                    lit = 1.0 if z >= shadow[pr, pc] - 0.05 else 0.0
+                    b = bid[row, col]
+                    cos_inc = abs(dx if axis == 0 else dy) / norm
+                    fpw = fp / max(cos_inc, 0.2)
+                    if b > 0 and bid[pr, pc] != b:
+                        s = (y - facades[b, F_Y0]) if axis == 0 else (x - facades[b, F_X0])
+                        hz = z - facades[b, F_BASE]
+                        facade_colour(facades[b], s, hz, fpw, c)
+                        occl = 0.72 + 0.28 * min(hz / 4.0, 1.0)
+                        light = (ambient * 0.9 + sun_int * lam * lit) * occl
+                    else:
+                        # small structures (parapet inside, vents, cars, canopy edges): their top colour
+                        _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x - 0.5 * gsd * nx,
+                             y - 0.5 * gsd * ny, fpw, c)
+                        light = (0.55 + 0.7 * lam * lit)
+                    for j in range(3):
+                        c[j] *= light
+                else:
+                    cos_inc = max(-dz / norm, 0.2)
+                    _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x, y, fp / cos_inc, c)
+                # haze, fading completely at the far clip so the cut-off is invisible
+                tr = np.exp(-dist / haze_d)
+                q = min(max((dist - 0.75 * max_range) / (0.25 * max_range), 0.0), 1.0)
+                tr *= 1.0 - q * q * (3.0 - 2.0 * q)
+                for j in range(3):
+                    c[j] = c[j] * tr + haze[j] * (1.0 - tr)
+            acc0 += c[0]
+            acc1 += c[1]
+            acc2 += c[2]
+        rgb[p, 0] = acc0 / n_sub
+        rgb[p, 1] = acc1 / n_sub
+        rgb[p, 2] = acc2 / n_sub

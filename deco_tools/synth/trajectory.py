@@ -1,0 +1,237 @@
+"""Camera trajectories (random viewpoints, lawnmower, orbit) in the project's
+attitude convention, continuous in time so that IMU samples can be drawn from them.
+
+Every frame must see only the mapped tile: the border rays of the image, clipped at
+the far range, have to end inside the map (see :func:`footprint_inside`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from deco_core.attitude import Attitude, camera_to_world
+from deco_core.camera import Intrinsics
+from deco_core.heightfield import HeightfieldTracer
+
+_MARGIN_M = 5.0
+
+
+@dataclass(frozen=True)
+class TrajectoryPlan:
+    kind: str
+    key_times: np.ndarray       # (K,) s
+    key_positions: np.ndarray   # (K, 3) local ENU
+    key_attitudes: np.ndarray   # (K, 3) yaw, pitch, roll degrees
+    smooth_stops: bool          # random viewpoints: ease in/out between keys (stop at each)
+
+    def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, 3) and attitudes (N, 3: yaw, pitch, roll) at ``times``."""
+        times = np.asarray(times, float)
+        k = np.clip(np.searchsorted(self.key_times, times, side="right") - 1, 0, len(self.key_times) - 2)
+        t0, t1 = self.key_times[k], self.key_times[k + 1]
+        a = np.clip((times - t0) / (t1 - t0), 0.0, 1.0)
+        if self.smooth_stops:
+            a = a * a * a * (a * (6 * a - 15) + 10)  # quintic ease: zero velocity and acceleration at keys
+        pos = self.key_positions[k] + a[:, None] * (self.key_positions[k + 1] - self.key_positions[k])
+        att0, att1 = self.key_attitudes[k], self.key_attitudes[k + 1]
+        d = att1 - att0
+        d[:, 0] = (d[:, 0] + 180.0) % 360.0 - 180.0  # shortest yaw arc
+        att = att0 + a[:, None] * d
+        att[:, 0] = (att[:, 0] + 180.0) % 360.0 - 180.0
+        return pos, att
+
+
+def plan_trajectory(kind: str, rng: np.random.Generator, n_frames: int, frame_rate_hz: float,
+                    tracer: HeightfieldTracer, terrain_at, intrinsics: Intrinsics, pitch_range: tuple[float, float],
+                    altitude_range: tuple[float, float], roll_max: float, max_range: float,
+                    speed_mps: float) -> TrajectoryPlan:
+    """Plan a trajectory whose frames (at ``k / frame_rate_hz``) all keep their
+    footprint inside the map."""
+    dt = 1.0 / frame_rate_hz
+    if kind == "random":
+        return _random(rng, n_frames, dt, tracer, terrain_at, intrinsics, pitch_range, altitude_range, roll_max, max_range)
+    if kind in ("lawnmower", "orbit"):
+        return _structured(kind, rng, n_frames, dt, tracer, terrain_at, intrinsics, pitch_range, altitude_range,
+                           roll_max, max_range, speed_mps)
+    raise ValueError(f"unknown trajectory kind {kind!r}; expected random, lawnmower or orbit")
+
+
+def footprint_inside(tracer: HeightfieldTracer, position: np.ndarray, attitude: Attitude,
+                     intrinsics: Intrinsics, max_range: float, margin: float = _MARGIN_M) -> bool:
+    """True when every image-border ray, clipped at ``max_range``, ends inside the map."""
+    r = tracer.raster
+    R = camera_to_world(attitude)
+    uv = _border_pixels(intrinsics)
+    d = intrinsics.rays(uv) @ R.T
+    hits = tracer.trace(position, d, max_range)
+    t = np.where(np.isfinite(hits.t), hits.t, max_range / np.linalg.norm(d, axis=1))
+    end = position + t[:, None] * d
+    x, y = end[:, 0], end[:, 1]
+    px, py = position[0], position[1]
+    return bool(np.all((x > r.west + margin) & (x < r.east - margin) & (y > r.south + margin) & (y < r.north - margin))
+                and r.west + margin < px < r.east - margin and r.south + margin < py < r.north - margin)
+
+
+def _border_pixels(K: Intrinsics, n: int = 12) -> np.ndarray:
+    us = np.linspace(0, K.width - 1, n)
+    vs = np.linspace(0, K.height - 1, n)
+    return np.concatenate([np.column_stack([us, np.zeros(n)]), np.column_stack([us, np.full(n, K.height - 1.0)]),
+                           np.column_stack([np.zeros(n), vs]), np.column_stack([np.full(n, K.width - 1.0), vs])])
+
+
+def _clearance_ok(tracer, position, clearance=15.0) -> bool:
+    """The camera must fly above every surface within 30 m."""
+    r = tracer.raster
+    row, col = r.cell_of(position[0], position[1])
+    k = int(30.0 / r.gsd)
+    win = r.heights[max(row - k, 0):row + k, max(col - k, 0):col + k]
+    return win.size > 0 and position[2] > float(np.nanmax(win)) + clearance
+
+
+def _draw_pitch(rng, pitch_range) -> float:
+    """Uniform in the range, except that a range reaching nadir (the nadir preset)
+    concentrates near 90 degrees as survey flights do (density rising towards nadir)."""
+    lo, hi = pitch_range
+    if hi >= 90.0 and lo >= 45.0:
+        return float(hi - (hi - lo) * rng.random() ** 3)
+    return float(rng.uniform(lo, hi))
+
+
+def _draw_altitude(rng, pitch_range, lo, hi) -> float:
+    """Survey-style nadir flights (a range reaching nadir) use the upper half of the
+    altitude band, low-altitude oblique flights (a range ending above 70 degrees) the
+    lower half, mixed flights all of it."""
+    mid = 0.5 * (lo + hi)
+    if pitch_range[0] >= 45.0 and pitch_range[1] >= 90.0:
+        return float(rng.uniform(mid, hi))
+    if pitch_range[1] <= 70.0:
+        return float(rng.uniform(lo, mid))
+    return float(rng.uniform(lo, hi))
+
+
+def _random(rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range, roll_max, max_range) -> TrajectoryPlan:
+    r = tracer.raster
+    half = 0.5 * (r.east - r.west)
+    cx, cy = 0.5 * (r.east + r.west), 0.5 * (r.north + r.south)
+    pos, att = [], []
+    for i in range(n):
+        for _ in range(2000):
+            pitch = _draw_pitch(rng, pitch_range)
+            yaw = rng.uniform(-180.0, 180.0)
+            roll = rng.uniform(-roll_max, roll_max)
+            # keep the optical-axis range within 60% of the far clip so the view is mostly scene, not haze
+            cap = float(np.clip(0.6 * max_range * np.sin(np.radians(pitch)), alt_range[0], alt_range[1]))
+            alt = _draw_altitude(rng, pitch_range, alt_range[0], cap)
+            gx, gy = cx + rng.uniform(-0.8, 0.8) * half, cy + rng.uniform(-0.8, 0.8) * half
+            back = alt / np.tan(np.radians(max(pitch, 1e-3)))
+            psi = np.radians(yaw)
+            x, y = gx - back * np.sin(psi), gy - back * np.cos(psi)
+            if not (r.west < x < r.east and r.south < y < r.north):
+                continue
+            p = np.array([x, y, terrain_at(x, y) + alt])
+            a = Attitude(yaw, pitch, roll)
+            if _clearance_ok(tracer, p) and footprint_inside(tracer, p, a, K, max_range):
+                pos.append(p)
+                att.append(a.as_tuple())
+                break
+        else:
+            raise ValueError(f"could not place random viewpoint {i} with its footprint inside the {2 * half:.0f} m "
+                             f"map (pitch {pitch_range}, altitude {alt_range}, max_range {max_range}); "
+                             f"use a larger tile_m or a smaller max_range_m")
+    pos, att = np.array(pos), np.array(att)
+    times = np.arange(n) * dt
+    if n == 1:
+        times, pos, att = np.array([0.0, dt]), np.repeat(pos, 2, 0), np.repeat(att, 2, 0)
+    return TrajectoryPlan("random", times, pos, att, smooth_stops=True)
+
+
+def _structured(kind, rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range, roll_max, max_range, speed):
+    r = tracer.raster
+    half = 0.5 * (r.east - r.west)
+    cx, cy = 0.5 * (r.east + r.west), 0.5 * (r.north + r.south)
+    lo, hi = pitch_range
+    for pitch in np.linspace(0.5 * (lo + hi), hi, 9):
+        # oscillations of pitch and roll stay inside the preset
+        amp = min(4.0, pitch - lo, hi - pitch)
+        alt = alt_range[0] if kind == "lawnmower" else float(np.clip(120.0, *alt_range))
+        reach = _reach(K, Attitude(0.0, pitch - amp, roll_max), alt, max_range)
+        if kind == "lawnmower":
+            inner = half - reach - 3 * _MARGIN_M
+            if inner >= 0.25 * half:
+                plan = _lawnmower(rng, n, dt, inner, cx, cy, alt, pitch, amp, roll_max, speed, terrain_at)
+            else:
+                continue
+        else:
+            radius = alt / np.tan(np.radians(pitch))
+            if radius + _MARGIN_M * 3 > half or reach - radius > half - 3 * _MARGIN_M:
+                continue
+            plan = _orbit(rng, n, dt, radius, cx, cy, alt, pitch, amp, roll_max, speed, terrain_at)
+        ok = all(footprint_inside(tracer, p, Attitude(*a), K, max_range) and _clearance_ok(tracer, p)
+                 for p, a in zip(*plan.sample(np.arange(n) * dt)))
+        if ok:
+            return plan
+    raise ValueError(f"no {kind} trajectory fits the {2 * half:.0f} m map with pitch {pitch_range} and altitude "
+                     f"{alt_range} at max_range {max_range} m; use a larger tile_m or a smaller max_range_m")
+
+
+def _reach(K, attitude, alt, max_range) -> float:
+    """Largest horizontal distance from the camera of the clipped border rays over flat ground."""
+    d = K.rays(_border_pixels(K)) @ camera_to_world(attitude).T
+    norm = np.linalg.norm(d, axis=1)
+    t = np.where(d[:, 2] < 0, alt / np.maximum(-d[:, 2], 1e-9), np.inf)
+    t = np.minimum(t, max_range / norm)
+    return float(np.max(np.hypot(d[:, 0], d[:, 1]) * t))
+
+
+def _oscillation(rng, times, amp, period):
+    phase = rng.uniform(0, 2 * np.pi)
+    return amp * np.sin(2 * np.pi * times / period + phase)
+
+
+def _lawnmower(rng, n, dt, inner, cx, cy, alt, pitch, amp, roll_max, speed, terrain_at) -> TrajectoryPlan:
+    spacing = min(60.0, inner)
+    turn = 0.5 * spacing
+    strip = 2 * inner - 2 * turn
+    times = np.arange(0.0, (n - 1) * dt + 1e-9 + dt, min(dt, 0.25))
+    s = times * speed
+    n_strips = max(1, int(np.floor(2 * inner / spacing)))
+    pos = np.zeros((len(s), 3))
+    yaw = np.zeros(len(s))
+    for i, si in enumerate(s):
+        lap = int(si // (strip + np.pi * turn))
+        u = si - lap * (strip + np.pi * turn)
+        row = lap % n_strips
+        direction = 1.0 if (lap % 2 == 0) else -1.0
+        y0 = cy - inner + turn + row * spacing
+        if u < strip:
+            x = cx + direction * (u - 0.5 * strip)
+            y = y0
+            heading = 90.0 if direction > 0 else -90.0
+        else:
+            ang = (u - strip) / turn  # semicircle towards the next strip
+            x = cx + direction * (0.5 * strip + turn * np.sin(ang))
+            y = y0 + turn * (1 - np.cos(ang))
+            heading = (90.0 if direction > 0 else -90.0) - direction * np.degrees(ang)
+        if (lap // n_strips) % 2 == 1:  # fly back over the same strips
+            y = 2 * cy - y
+            heading = 180.0 - heading
+        pos[i] = (x, y, terrain_at(x, y) + alt)
+        yaw[i] = heading
+    att = np.column_stack([(yaw + 180.0) % 360.0 - 180.0, pitch + _oscillation(rng, times, amp, 23.0),
+                           _oscillation(rng, times, roll_max, 17.0)])
+    return TrajectoryPlan("lawnmower", times, pos, att, smooth_stops=False)
+
+
+def _orbit(rng, n, dt, radius, cx, cy, alt, pitch, amp, roll_max, speed, terrain_at) -> TrajectoryPlan:
+    times = np.arange(0.0, (n - 1) * dt + 1e-9 + dt, min(dt, 0.25))
+    omega = speed / radius
+    theta0 = rng.uniform(0, 2 * np.pi)
+    ang = theta0 + omega * times
+    x, y = cx + radius * np.sin(ang), cy + radius * np.cos(ang)
+    pos = np.column_stack([x, y, [terrain_at(a, b) + alt for a, b in zip(x, y)]])
+    yaw = np.degrees(ang) + 180.0  # towards the centre
+    att = np.column_stack([(yaw + 180.0) % 360.0 - 180.0, pitch + _oscillation(rng, times, amp, 31.0),
+                           _oscillation(rng, times, roll_max, 19.0)])
+    return TrajectoryPlan("orbit", times, pos, att, smooth_stops=False)
