@@ -15,7 +15,14 @@ MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | 
 MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/build.sh $(wildcard msg_defs/msg/*.msg) requirements-build.txt
 MSGS_STAMP := $(VENV)/.deco-msgs-$(shell cat $(MSG_SOURCES) | sha256sum | cut -c1-16)
 
-.PHONY: test demo venv models msgs bench-covis clean
+.PHONY: test test-fast demo venv models msgs bench-covis clean
+
+# pytest's exit code 5 ("no tests collected") is a failure, never a pass.
+define run_pytest
+	@set +e; $(PY) -m pytest -q $(1) tests; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose" >&2; exit 1; fi; \
+	exit $$rc
+endef
 
 venv: $(STAMP)
 
@@ -43,9 +50,12 @@ $(MSGS_STAMP): $(STAMP) $(MSG_SOURCES)
 	@touch $@
 
 test: venv models msgs
-	@set +e; $(PY) -m pytest -q tests; rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose" >&2; exit 1; fi; \
-	exit $$rc
+	$(call run_pytest,)
+
+# The tier that needs no model export, no ROS process and no scene beyond the small
+# cached one (markers in pytest.ini); under 3 minutes on the 2-core machine.
+test-fast: venv
+	$(call run_pytest,-m "not models and not ros and not slow")
 
 demo: venv models msgs
 	$(VENV)/bin/deco demo --out out/demo

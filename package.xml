@@ -11,19 +11,30 @@
 
   <buildtool_depend>ament_python</buildtool_depend>
 
+  <!-- Exactly what the node's runtime imports (deco_core, deco_ros, the launch file);
+       tests/test_layers.py checks this list against the code. The offline tools'
+       dependencies (numba, tqdm, scikit-image, rosbags) are the `tools` extra of setup.py. -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>deco_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-rasterio</exec_depend>
+  <exec_depend>python3-affine</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-pyproj</exec_depend>
+  <!-- onnxruntime has no Debian package: this key installs it with pip where the
+       rosdep sources define it (not verified here); `pip install .` installs it too. -->
+  <exec_depend>python3-onnxruntime-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

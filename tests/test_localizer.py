@@ -7,25 +7,20 @@ import sys
 
 import numpy as np
 import pytest
-from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 
+from deco_core.attitude import angle_between_deg, gravity_from_attitude
 from deco_core.config import load_config
-from deco_tools.dataset import load_scene
-from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
-from deco_core.localizer import Frame, Localizer, Status
-from deco_tools.scene_cache import cached_scene
+from deco_core.covis import dominant_plane_gravity
+from deco_core.localizer import Frame, Status
+from deco_core.models.depth import DepthQuery
+from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
 
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
+pytestmark = pytest.mark.models
 
 
 @pytest.fixture(scope="module")
-def localizer(scene):
-    config = load_config(overrides={"depth": {"source": "oracle"}})
-    return Localizer.from_config(config, scene_reference_map(scene, config))
+def localizer(localizers):
+    return localizers(load_config(overrides={"depth": {"source": "oracle"}}))
 
 
 @pytest.fixture(scope="module")
@@ -56,13 +51,25 @@ def test_baseline_uses_no_depth_and_same_k(scene, localizer):
     assert res.num_selected == min(1024, res.num_candidates)
 
 
-def test_plane_gravity_fallback_when_attitude_is_missing(scene):
+def test_plane_gravity_fallback_is_used_and_finds_the_vertical(scene, localizers):
     config = load_config(overrides={"depth": {"source": "oracle"}, "gravity": {"source": "plane"}})
-    loc = Localizer.from_config(config, scene_reference_map(scene, config))
     rec = scene.frames[1]
-    res = loc.localize(frame_from_record(rec, PriorNoise(), with_depth=True))
-    assert res.gravity_source in ("plane", "none")
+    frame = frame_from_record(rec, PriorNoise(), with_depth=True)
+    res = localizers(config).localize(frame)
+    assert res.gravity_source == "plane", res.gravity_source
     assert res.success, res.reason
+    assert np.isfinite(res.mean_covis_selected) and res.mean_covis_selected > res.mean_covis_all
+    plane = dominant_plane_gravity(frame.depth, rec.intrinsics)
+    angle = angle_between_deg(plane.gravity_cam, gravity_from_attitude(rec.attitude))
+    assert min(angle, 180.0 - angle) < 5.0, angle  # the prior uses |cos|: the sign is irrelevant
+
+
+def test_untrusted_plane_falls_back_to_the_baseline_ranking(scene, localizers):
+    config = load_config(overrides={"depth": {"source": "oracle"},
+                                    "gravity": {"source": "plane", "plane_min_confidence": 1.0}})
+    res = localizers(config).localize(frame_from_record(scene.frames[1], PriorNoise(), with_depth=True))
+    assert res.gravity_source == "none" and np.isnan(res.mean_covis_selected)
+    assert res.num_selected == min(1024, res.num_candidates)
 
 
 def _frame(scene, **changes):
@@ -108,9 +115,8 @@ def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
     assert res.status == Status.DEPTH_FAILED and "oracle" in res.reason
 
 
-def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene):
-    config = load_config(overrides={"depth": {"source": "dsm_render"}})
-    loc = Localizer.from_config(config, scene_reference_map(scene, config))
+def test_dsm_render_depth_matches_oracle_on_top_surfaces(scene, localizers):
+    loc = localizers(load_config(overrides={"depth": {"source": "dsm_render"}}))
     rec = scene.frames[2]
     frame = frame_from_record(rec, PriorNoise())
     pred = loc.depth_source.estimate(DepthQuery(frame.image, rec.intrinsics, rec.attitude, rec.position_enu))
@@ -144,7 +150,7 @@ def test_cli_reports_bad_config_without_traceback(scene, tmp_path):
     out = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
                           "--config", str(bad), "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
     assert out.returncode == 2
-    assert "top_k must be >= 1, got -5" in out.stderr and "Traceback" not in out.stderr
+    assert "covis.top_k must be in [1, 4096], got -5" in out.stderr and "Traceback" not in out.stderr
     out = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(tmp_path / "nope"),
                           "--out", str(tmp_path / "r.jsonl")], capture_output=True, text=True)
     assert out.returncode == 2 and "does not exist" in out.stderr and "Traceback" not in out.stderr

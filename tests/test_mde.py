@@ -11,19 +11,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
+from scenes import SMALL_OBLIQUE
 
 from deco_core import covis
 from deco_core.attitude import gravity_from_attitude
 from deco_core.config import ConfigError, load_config
-from deco_tools.dataset import load_scene
-from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
-from deco_core.localizer import Localizer, session_config
+from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
+from deco_core.localizer import session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_tools.mde import evaluate, trainset
 from deco_core.models.depth import SHIPPED_MODEL, resize_for_network
 from deco_tools.model_export import PACKAGE_ROOT, export_python
-from deco_tools.scene_cache import cached_scene
 
 
 # the shipped model measured 0.169, 0.697, 42.7 deg, split 0.715 (top 0.750, wall 0.627)
@@ -33,14 +31,9 @@ SPLIT_MIN, WALL_MIN, TOP_MIN = 0.65, 0.5, 0.65
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
-
-
-@pytest.fixture(scope="module")
-def shipped_errors(scene):
+def shipped_errors(scene, refmap):
     config = load_config()
-    source = create_depth_source(config.depth, scene_reference_map(scene, config), session_config(config))
+    source = create_depth_source(config.depth, refmap, session_config(config))
     return [evaluate.frame_errors(evaluate.predict(source, r, PriorNoise()), r.load_depth(), r.load_classes(), r)
             for r in scene.frames]
 
@@ -75,9 +68,9 @@ def test_shipped_model_gives_decos_geometry_on_an_unseen_scene(scene, shipped_er
     assert m.split_accuracy > SPLIT_MIN and m.wall_recall > WALL_MIN and m.top_recall > TOP_MIN
 
 
-def test_deco_with_the_shipped_model_localizes_an_unseen_scene(scene):
-    config = load_config()
-    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+@pytest.mark.models
+def test_deco_with_the_shipped_model_localizes_an_unseen_scene(scene, localizers):
+    localizer = localizers(load_config())
     noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)
     results = [localizer.localize(frame_from_record(r, noise)) for r in scene.frames]
     summary = summarize_results(results, scene)
@@ -149,6 +142,7 @@ def _in_torch_env(python: str, *args: str, timeout: float = 900) -> subprocess.C
                           capture_output=True, text=True, timeout=timeout, check=True)
 
 
+@pytest.mark.slow
 def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
     """The normal loss must compare like with like: its normals from the true depth
     agree with the shard's (covis.surface_normals), signs included."""
@@ -167,6 +161,7 @@ def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
     assert np.median(angle) < 6.0 and np.mean(angle > 90.0) < 0.01
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_given_its_seed(torch_python, shard_dir, tmp_path):
     cards = []
     for run in ("a", "b"):

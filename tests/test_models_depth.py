@@ -13,14 +13,20 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from deco_core.attitude import Attitude, extrinsic_from_pose, gravity_from_attitude
+from deco_core.attitude import Attitude, gravity_from_attitude
+from deco_core.camera import Intrinsics
 from deco_core.models.depth import (
-    PRESETS, RAY_DOWN_CENTRE, RAY_DOWN_GAIN, DepthPrediction, OnnxDepthSource, OracleDepthSource, ray_down_map,
+    PRESETS, RAY_DOWN_CENTRE, RAY_DOWN_GAIN, DepthPrediction, DepthQuery, OnnxDepthSource, OracleDepthSource,
+    ray_down_map,
 )
 
 IMAGENET = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
 HALF = ((0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 INTRINSICS = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+
+
+def _query(image, K=INTRINSICS, **kwargs) -> DepthQuery:
+    return DepthQuery(image, Intrinsics.from_matrix(K, image.shape[1], image.shape[0]), **kwargs)
 
 
 def _emulator(path, mean, std, output: str, fixed: tuple[int, int] | None = None, keep_channel_axis=False) -> str:
@@ -72,7 +78,7 @@ def _ramp_image(height=240, width=320, sky_rows=40) -> tuple[np.ndarray, np.ndar
 def test_inverse_depth_presets_convert_to_relative_depth_and_mask_sky(tmp_path, preset, normalisation):
     source = OnnxDepthSource(_emulator(tmp_path / "m.onnx", *normalisation, "inverse"), preset)
     image, red = _ramp_image()
-    pred = source.estimate(image, INTRINSICS)
+    pred = source.estimate(_query(image))
     assert pred.kind == "depth" and pred.converted_from == "inverse_depth" and pred.relative
     assert pred.values.shape == image.shape[:2]
     assert not pred.valid[:35].any()  # sky (zero inverse depth) is masked
@@ -98,7 +104,7 @@ def test_depth_anything_3_outputs_depth_with_a_channel_axis(tmp_path):
     path = _emulator(tmp_path / "m.onnx", *IMAGENET, "depth", keep_channel_axis=True)
     source = OnnxDepthSource(path, "depth-anything-3")
     image, red = _ramp_image(sky_rows=0)
-    pred = source.estimate(image, INTRINSICS)
+    pred = source.estimate(_query(image))
     assert pred.kind == "depth" and pred.converted_from is None
     assert pred.valid.all()
     assert np.allclose(pred.values[5:-5, 5:-5], 1.0 + 9.0 * red[5:-5, 5:-5], atol=0.05)
@@ -109,7 +115,7 @@ def test_fixed_size_model_input_is_used_as_declared(tmp_path):
     source = OnnxDepthSource(path, PRESETS["midas"])
     image, red = _ramp_image()
     assert source.preprocess(image).shape == (1, 3, 384, 384)
-    pred = source.estimate(image, INTRINSICS)
+    pred = source.estimate(_query(image))
     assert pred.values.shape == (240, 320)
     assert np.allclose(pred.values[60:-5, 5:-5] * 10 * red[60:-5, 5:-5], 1.0, rtol=0.03)
 
@@ -117,7 +123,7 @@ def test_fixed_size_model_input_is_used_as_declared(tmp_path):
 def test_inverse_depth_can_be_kept(tmp_path):
     source = OnnxDepthSource(_emulator(tmp_path / "m.onnx", *HALF, "inverse"), "midas", convert_inverse=False)
     image, red = _ramp_image()
-    pred = source.estimate(image, INTRINSICS)
+    pred = source.estimate(_query(image))
     assert pred.kind == "inverse_depth" and pred.converted_from is None
     assert np.allclose(pred.values[60:-5, 5:-5], 10 * red[60:-5, 5:-5], atol=0.05)
 
@@ -127,7 +133,7 @@ def test_unknown_preset_and_bad_image_are_named(tmp_path):
     with pytest.raises(KeyError, match="'zoedepth'"):
         OnnxDepthSource(path, "zoedepth")
     with pytest.raises(ValueError, match="float32"):
-        OnnxDepthSource(path, "midas").estimate(np.zeros((8, 8, 3), np.float32), INTRINSICS)
+        OnnxDepthSource(path, "midas").estimate(_query(np.zeros((8, 8, 3), np.float32)))
 
 
 def test_oracle_reads_npy_and_tiff_and_masks_invalid(tmp_path):
@@ -137,7 +143,7 @@ def test_oracle_reads_npy_and_tiff_and_masks_invalid(tmp_path):
     cv2.imwrite(str(tmp_path / "d.tif"), depth)
     image = np.zeros((6, 8, 3), np.uint8)
     for name in ("d.npy", "d.tif"):
-        pred = OracleDepthSource.from_file(tmp_path / name).estimate(image, INTRINSICS)
+        pred = OracleDepthSource.from_file(tmp_path / name).estimate(_query(image))
         assert isinstance(pred, DepthPrediction) and not pred.relative
         assert pred.valid.sum() == 46 and not pred.valid[0, 0] and not pred.valid[1, 1]
         assert np.all(pred.values[pred.valid] == 12.5)
@@ -146,13 +152,26 @@ def test_oracle_reads_npy_and_tiff_and_masks_invalid(tmp_path):
 def test_oracle_rejects_a_depth_of_another_size():
     source = OracleDepthSource.from_array(np.ones((4, 4), np.float32))
     with pytest.raises(ValueError, match=r"\(4, 4\).*\(6, 8\)"):
-        source.estimate(np.zeros((6, 8, 3), np.uint8), INTRINSICS)
+        source.estimate(_query(np.zeros((6, 8, 3), np.uint8)))
 
 
 def test_oracle_rejects_non_float32_files(tmp_path):
     np.save(tmp_path / "d.npy", np.ones((3, 3)))
     with pytest.raises(ValueError, match="float64"):
-        OracleDepthSource.from_file(tmp_path / "d.npy").estimate(np.zeros((3, 3, 3), np.uint8), INTRINSICS)
+        OracleDepthSource.from_file(tmp_path / "d.npy").estimate(_query(np.zeros((3, 3, 3), np.uint8)))
+
+
+def test_oracle_reads_the_frames_own_truth_and_names_a_missing_one():
+    truth = np.full((6, 8), 7.0, np.float32)
+    pred = OracleDepthSource().estimate(_query(np.zeros((6, 8, 3), np.uint8), truth=truth))
+    assert pred.valid.all() and np.all(pred.values == 7.0)
+    with pytest.raises(ValueError, match="ground-truth depth"):
+        OracleDepthSource().estimate(_query(np.zeros((6, 8, 3), np.uint8)))
+
+
+def test_a_query_names_an_image_that_disagrees_with_its_intrinsics():
+    with pytest.raises(ValueError, match="image is 8x6 but the intrinsics are 10x6"):
+        DepthQuery(np.zeros((6, 8, 3), np.uint8), Intrinsics.from_matrix(INTRINSICS, 10, 6))
 
 
 def _ray_down_emulator(path) -> str:
@@ -191,14 +210,14 @@ def test_deco_mde_preset_feeds_the_attitude_as_ray_down(tmp_path):
     K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
     image = np.zeros((480, 640, 3), np.uint8)
     assert source.preprocess(image).shape == (1, 3, 288, 384)
-    pred = source.estimate(image, K, extrinsic_from_pose(attitude, np.array([5.0, -3.0, 120.0])))
+    pred = source.estimate(_query(image, K, attitude=attitude, position=np.array([5.0, -3.0, 120.0])))
     v, u = np.mgrid[0:480, 0:640]
     rays = np.stack([(u - 319.5) / 500.0, (v - 239.5) / 500.0, np.ones_like(u, float)], axis=-1)
     cos = rays @ gravity_from_attitude(attitude) / np.linalg.norm(rays, axis=-1)
     inner = (slice(8, -8), slice(8, -8))
     np.testing.assert_allclose(pred.values[inner], 1.0 / cos[inner], rtol=0.01)
     with pytest.raises(ValueError, match="attitude"):
-        source.estimate(image, K)
+        source.estimate(_query(image, K))
 
 
 def test_ray_down_map_points_down_the_optical_axis_of_a_nadir_camera():

@@ -4,10 +4,13 @@ message between a publisher and a subscriber in the test venv."""
 import threading
 import time
 
+import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
+
+pytestmark = pytest.mark.ros
 
 
 def test_rclpy_publisher_and_subscriber_exchange_a_message():

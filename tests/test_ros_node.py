@@ -15,41 +15,30 @@ from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
 import rclpy
 from deco_core.attitude import camera_to_world, matrix_to_quaternion
 from deco_core.config import load_config
-from deco_tools.dataset import load_scene
-from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map, summarize_results
-from deco_core.localizer import Localizer, Status
-from deco_tools.scene_cache import cached_scene
+from deco_core.localizer import Status
 from deco_ros import convert
 from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag
 from deco_ros.bag_eval import evaluate, read_outputs
 from deco_ros.node import DecoNode, StartupError
 from deco_ros.replay import ReplayOptions, replay
+from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
+
+pytestmark = [pytest.mark.ros, pytest.mark.models]
 
 NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
 @pytest.fixture(scope="module")
-def scene():
-    return load_scene(cached_scene(SMALL_OBLIQUE, SMALL_OBLIQUE_NAME))
-
-
-@pytest.fixture(scope="module")
-def refmap(scene):
-    return scene_reference_map(scene, load_config())
-
-
-@pytest.fixture(scope="module")
-def offline(scene, refmap):
+def offline(scene, localizers):
     """`deco localize` on the same frames with the same prior noise and the node's defaults."""
-    localizer = Localizer.from_config(load_config(), refmap)
+    localizer = localizers(load_config())
     return [localizer.localize(frame_from_record(r, NOISE)) for r in scene.frames]
 
 
@@ -187,6 +176,19 @@ class LiveNode:
             time.sleep(0.02)
         raise AssertionError(f"no status for stamp {stamp_ns}")
 
+    def received(self) -> tuple[int, int, int, bool]:
+        """(priors, IMU accepted + rejected, images, CameraInfo seen) as the node counted them."""
+        with self.node._diag_lock:
+            d = self.node.diag
+            return d.received["priors"], d.received["imu"] + d.imu_rejected, d.received["images"], d.camera_info_seen
+
+    def wait_received(self, done, timeout_s: float = 30.0) -> None:
+        """Wait until ``done(received())`` holds: inputs are delivered before what depends on them."""
+        deadline = time.monotonic() + timeout_s
+        while not done(self.received()):
+            assert time.monotonic() < deadline, f"deco_node did not receive the inputs: {self.received()}"
+            time.sleep(0.01)
+
     def diagnostic_value(self, key: str, contains: str, timeout_s: float = 10.0) -> str:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -228,7 +230,7 @@ class Feeder:
     def camera_info(self):
         rec = self.scene.frames[0]
         self.live.pubs["info"].publish(convert.camera_info(self.header(self.stamp), rec.intrinsics))
-        time.sleep(0.2)
+        self.live.wait_received(lambda r: r[3])
 
     def imu(self, stamp: int, q_xyzw):
         msg = Imu(header=self.header(stamp))
@@ -247,11 +249,12 @@ class Feeder:
         self.k += 1
         stamp = self.next_stamp()
         noisy = frame_from_record(rec, NOISE)
+        priors, imus, _, _ = self.live.received()
         self.prior(stamp, noisy.prior_position if prior is None else prior)
         if imu:
             q = matrix_to_quaternion(camera_to_world(noisy.attitude)) if quaternion is None else quaternion
             self.imu(stamp, q)
-        time.sleep(0.05)
+        self.live.wait_received(lambda r: r[0] > priors and r[1] >= imus + int(imu))
         msg = convert.rgb_image(self.header(stamp), noisy.image) if image_msg is None else image_msg
         msg.header = self.header(stamp)
         self.live.pubs["image"].publish(msg)
@@ -272,18 +275,32 @@ def live(scene):
 
 
 @pytest.fixture(scope="module")
-def feeder(live, scene, offline):
+def good_ids(offline):
     good = [i for i, r in enumerate(offline) if r.success]
     assert good, [r.reason for r in offline]
-    return Feeder(live, scene, good)
+    return good
 
 
-def test_no_camera_info_yet_is_reported_then_frames_localize(live, feeder):
-    status = live.status(feeder.frame())
-    assert not status.success and status.status == Status.BAD_INPUT and "CameraInfo" in status.reason
-    live.diagnostic_value("last_input_error", "CameraInfo")
+@pytest.fixture
+def feeder(live, scene, good_ids):
+    """A feeder on the shared node, after its CameraInfo: each test starts from a node
+    that has one, whatever ran before."""
+    feeder = Feeder(live, scene, good_ids)
     feeder.camera_info()
-    feeder.good()
+    return feeder
+
+
+def test_no_camera_info_yet_is_reported_then_frames_localize(scene, good_ids):
+    fresh = LiveNode(scene)
+    try:
+        feeder = Feeder(fresh, scene, good_ids)
+        status = fresh.status(feeder.frame())
+        assert not status.success and status.status == Status.BAD_INPUT and "CameraInfo" in status.reason
+        fresh.diagnostic_value("last_input_error", "CameraInfo")
+        feeder.camera_info()
+        feeder.good()
+    finally:
+        fresh.close()
 
 
 BAD_IMAGES = {
@@ -295,7 +312,6 @@ BAD_IMAGES = {
 
 @pytest.mark.parametrize("case", sorted(BAD_IMAGES))
 def test_bad_image_is_reported_and_the_next_frame_localizes(live, feeder, case):
-    feeder.camera_info()
     make, needle = BAD_IMAGES[case]
     status = live.status(feeder.frame(image_msg=make()))
     assert not status.success and status.status == Status.BAD_INPUT and needle in status.reason, status.reason
@@ -304,7 +320,6 @@ def test_bad_image_is_reported_and_the_next_frame_localizes(live, feeder, case):
 
 
 def test_nan_quaternion_is_rejected_with_reason(live, feeder):
-    feeder.camera_info()
     status = live.status(feeder.frame(quaternion=[np.nan, 0.0, 0.0, 1.0]))
     assert not status.success and status.status == Status.NO_PRIOR
     assert "not finite" in status.reason, status.reason
@@ -313,7 +328,6 @@ def test_nan_quaternion_is_rejected_with_reason(live, feeder):
 
 
 def test_missing_imu_times_out_with_reason(live, feeder):
-    feeder.camera_info()
     status = live.status(feeder.frame(imu=False))
     assert not status.success and status.status == Status.NO_PRIOR and "IMU missing or stale" in status.reason
     live.diagnostic_value("last_failure", "IMU missing or stale")
@@ -321,15 +335,27 @@ def test_missing_imu_times_out_with_reason(live, feeder):
 
 
 def test_frame_outside_the_tile_is_reported(live, feeder):
-    feeder.camera_info()
     status = live.status(feeder.frame(prior=[50_000.0, -40_000.0, 100.0]))
     assert not status.success and status.status == Status.OUTSIDE_MAP, (status.status, status.reason)
     live.diagnostic_value("last_failure", "OUTSIDE_MAP")
     feeder.good()
 
 
-def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live):
+def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder):
+    stamps = [feeder.frame(index=feeder.good_ids[0]), feeder.frame(imu=False), feeder.frame(index=feeder.good_ids[-1])]
+    statuses = [live.status(s) for s in stamps]
+    assert [s.success for s in statuses] == [True, False, True], [(s.status, s.reason) for s in statuses]
+    deadline = time.monotonic() + 30
+    while True:
+        with live.lock:
+            fixes = {s for s in stamps if s in live.fixes}
+        if fixes == {stamps[0], stamps[2]} or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    assert fixes == {stamps[0], stamps[2]}, "a fix for each localized frame, stamped with its image, none other"
     with live.lock:
+        for s in stamps:
+            assert convert.stamp_to_ns(live.statuses[s].header.stamp) == s
         assert set(live.fixes) <= set(live.statuses)
         assert all(live.statuses[s].success for s in live.fixes)
 
@@ -338,7 +364,7 @@ def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live):
 
 
 @pytest.mark.parametrize("name, value, needle", [
-    ("covis.top_k", 5, "covis.top_k"),
+    ("covis.top_k", 5000, "covis.top_k"),
     ("gates.min_inlier_ratio", 1.5, "gates.min_inlier_ratio"),
     ("mode", "fast", "mode must be one of"),
     ("camera_mount.rotation", [0.0, 0.0, 0.0, 2.0], "unit quaternion"),

@@ -33,13 +33,15 @@ def cached_bag(scene_dir: Path, options) -> Path:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from deco_tools.commands.common import config_from_args, setup_logging
     from deco_tools.commands.demo import DEMO_PRIOR, run_offline_demo
     from deco_ros.bag import BagOptions
     from deco_ros.bag_eval import evaluate, format_report
     from deco_ros.replay import ReplayOptions, replay
 
     out = Path(args.out)
-    scene_dir = run_offline_demo(args, out)
+    setup_logging(args)
+    scene_dir = run_offline_demo(config_from_args(args), tuple(args.depth or ()), out, args.frames)
     if args.offline_only:
         return 0
     bag = cached_bag(scene_dir, BagOptions(noise=DEMO_PRIOR)) / "bag"

@@ -9,16 +9,14 @@ one frame.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 import cv2
 
-from deco_tools.commands.bench import format_table, run_scene
-from deco_tools.commands.common import setup_logging
-from deco_core.config import load_config
+from deco_core.config import LocalizerConfig
+from deco_tools.bench import BenchRun, format_table, run_scene
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_core.localizer import Localizer
@@ -31,18 +29,15 @@ DEMO_SCENE = SynthOptions(preset="oblique", frames=30, seed=7, trajectory="lawnm
 DEMO_PRIOR = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
 
 
-def run_offline_demo(args: argparse.Namespace, out: Path) -> Path:
-    """Table and panel into ``out``; returns the demo scene folder."""
-    setup_logging(args)
+def run_offline_demo(config: LocalizerConfig, depths: tuple[str, ...], out: Path, frames: int = 0) -> Path:
+    """Table and panel into ``out`` (the first ``frames`` frames; 0: all); returns the
+    demo scene folder."""
     out.mkdir(parents=True, exist_ok=True)
     print("demo scene: oblique, 30 frames, lawnmower (generated once, then cached) ...", file=sys.stderr)
     scene_dir = cached_scene(DEMO_SCENE, "demo-oblique")
-    args.scene = [str(scene_dir)]
-    args.prior_offset_m, args.prior_yaw_deg, args.prior_sigma_m = DEMO_PRIOR.offset_m, DEMO_PRIOR.yaw_deg, DEMO_PRIOR.sigma_m
-    rows = run_scene(str(scene_dir), args)
+    rows = run_scene(scene_dir, BenchRun(config, depths, DEMO_PRIOR, frames))
     print(format_table(rows))
     (out / "bench.json").write_text(json.dumps({"runs": rows}, indent=2))
-    config = load_config(args.config)
     scene = load_scene(scene_dir)
     record = scene.frames[len(scene.frames) // 2]
     localizer = Localizer.from_config(config, scene_reference_map(scene, config))

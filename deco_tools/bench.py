@@ -1,0 +1,92 @@
+"""The benchmark harness behind `deco bench` and `deco demo`: baseline and DECO on the
+same frames in one run, side by side.
+
+Every frame is localized by the baseline first and then by DECO with each requested
+depth source; all share one reference-feature cache and the frame's detections, so
+reference tiles and the image are detected once, in the baseline row: compare the
+other stages across modes, and read "reference" and "detect" from the baseline row.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_core.localizer import Localizer, session_config
+from deco_core.models.depth_factory import create_depth_source
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, scene_reference_map, stage_medians,
+                                 summarize_results)
+
+
+@dataclass(frozen=True)
+class BenchRun:
+    """One comparison: the baseline and DECO with each depth source, same frames."""
+
+    config: LocalizerConfig
+    depths: tuple[str, ...] = ()
+    """Depth sources of the DECO rows; empty: the configuration's own."""
+    noise: PriorNoise = PriorNoise()
+    frames: int = 0
+    """Use only the first N frames (0: all)."""
+
+
+def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
+    base_config = run.config
+    depths = list(run.depths) or [base_config.depth.source]
+    scene = load_scene(scene_dir)
+    records = scene.frames[: run.frames] if run.frames else scene.frames
+    refmap = scene_reference_map(scene, base_config)
+    baseline = Localizer.from_config(base_config.with_mode("baseline"), refmap)
+    baseline.detector = SharedFrameDetector(baseline.detector)
+    decos = {}
+    for depth in depths:
+        cfg = from_dict({**to_dict(base_config), "mode": "deco", "depth": {**to_dict(base_config.depth), "source": depth}})
+        decos[depth] = Localizer(cfg, refmap, baseline.detector, baseline.matcher,
+                                 depth_source=create_depth_source(cfg.depth, refmap, session_config(cfg)), reference=baseline.reference)
+    noise = run.noise
+    results: dict[tuple[str, str], list] = {("baseline", "none"): []}
+    results.update({("deco", d): [] for d in depths})
+    for record in tqdm(records, desc=f"bench {scene_dir}", unit="frame", file=sys.stderr):
+        frame = frame_from_record(record, noise, with_depth="oracle" in depths)
+        results[("baseline", "none")].append(baseline.localize(frame))
+        for depth, loc in decos.items():
+            results[("deco", depth)].append(loc.localize(frame))
+    rows = []
+    for (mode, depth), res in results.items():
+        s = summarize_results(res, scene)
+        rows.append({
+            "scene": str(scene_dir), "mode": mode, "depth": depth, "frames": s.frames, "localized": s.localized,
+            "t1": s.t1, "t3": s.t3, "inlier_ratio": _nan_to_none(s.inlier_ratio),
+            "median_error_m": _nan_to_none(s.median_error_m), "stage_ms": stage_medians(res),
+            "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
+        })
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    head = f"{'scene':28s} {'mode':9s} {'depth':11s} {'frames':>6s} {'loc':>4s} {'T@1':>6s} {'T@3':>6s} " \
+           f"{'IR %':>6s} {'med m':>6s} {'1sig':>5s} {'2sig':>5s} {'ms/frame':>8s}"
+    lines = [head, "-" * len(head)]
+    fmt = lambda v, spec: "   n/a" if v is None else format(v, spec)
+    for r in rows:
+        lines.append(
+            f"{r['scene'][-28:]:28s} {r['mode']:9s} {r['depth']:11s} {r['frames']:6d} {r['localized']:4d} "
+            f"{r['t1']:6.1f} {r['t3']:6.1f} {fmt(r['inlier_ratio'], '6.1f')} {fmt(r['median_error_m'], '6.2f')} "
+            f"{fmt(r['within_1sigma'], '5.0f')} {fmt(r['within_2sigma'], '5.0f')} {r['stage_ms'].get('total', 0):8.0f}"
+        )
+    stages = sorted({k for r in rows for k in r["stage_ms"]} - {"total"})
+    lines.append("")
+    lines.append("median stage times (ms): " + ", ".join(stages))
+    for r in rows:
+        lines.append(f"  {r['mode']:9s} {r['depth']:11s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
+    return "\n".join(lines)
+
+
+def _nan_to_none(x: float):
+    return None if x is None or (isinstance(x, float) and math.isnan(x)) else x

@@ -1,0 +1,104 @@
+"""The layer rules of docs/architecture.md, read from the code itself (ast), and the
+declared dependencies compared with what the runtime imports.
+
+- deco_core (the onboard runtime) imports neither deco_tools, deco_ros, ROS, numba,
+  torch nor any other tools-only package;
+- deco_tools may import deco_core, never deco_ros (the ROS commands register through
+  entry points);
+- deco_ros's node modules import deco_core only; its bag / replay tools and commands
+  may use deco_tools.
+"""
+
+import ast
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+NODE_MODULES = ("node", "params", "convert", "pairing", "worker", "diagnostics")
+LAUNCH_FILE = ROOT / "deco_ros" / "launch" / "deco_node.launch.py"
+TOOLS_ONLY = {"numba", "torch", "tqdm", "skimage", "rosbags", "onnx", "onnxscript", "kornia", "scipy"}
+ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
+                "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "deco_msgs", "launch", "launch_ros",
+                "ament_index_python"}
+# import name -> (pip distribution, rosdep key)
+THIRD_PARTY = {
+    "numpy": ("numpy", "python3-numpy"),
+    "cv2": ("opencv-python-headless", "python3-opencv"),
+    "onnxruntime": ("onnxruntime", "python3-onnxruntime-pip"),
+    "rasterio": ("rasterio", "python3-rasterio"),
+    "affine": ("affine", "python3-affine"),
+    "pyproj": ("pyproj", "python3-pyproj"),
+    "yaml": ("PyYAML", "python3-yaml"),
+}
+
+
+def _imports(path: Path) -> set[str]:
+    """Top-level names of every import in the file, at any depth (lazy imports count)."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def _files(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+def _runtime_files() -> list[Path]:
+    return _files("deco_core") + [ROOT / "deco_ros" / f"{m}.py" for m in NODE_MODULES]
+
+
+@pytest.mark.parametrize("path", _files("deco_core"), ids=lambda p: str(p.relative_to(ROOT)))
+def test_core_imports_nothing_above_it(path):
+    bad = _imports(path) & ({"deco_tools", "deco_ros"} | TOOLS_ONLY | ROS_PACKAGES)
+    assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+@pytest.mark.parametrize("path", _files("deco_tools"), ids=lambda p: str(p.relative_to(ROOT)))
+def test_tools_never_import_the_ros_layer(path):
+    assert "deco_ros" not in _imports(path) and "rclpy" not in _imports(path), path.relative_to(ROOT)
+
+
+@pytest.mark.parametrize("module", NODE_MODULES)
+def test_node_modules_use_the_core_only(module):
+    bad = _imports(ROOT / "deco_ros" / f"{module}.py") & ({"deco_tools"} | TOOLS_ONLY)
+    assert not bad, f"deco_ros/{module}.py imports {sorted(bad)}"
+
+
+def test_importing_the_node_loads_neither_numba_torch_nor_the_tools():
+    code = ("import sys, deco_ros.node\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in {'numba', 'torch', 'deco_tools', 'tqdm', "
+            "'rosbags', 'skimage'}))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert run.stdout.strip() == "[]", run.stdout
+
+
+def _third_party(files: list[Path]) -> set[str]:
+    stdlib = set(sys.stdlib_module_names) | {"__future__"}
+    names = set().union(*(_imports(f) for f in files))
+    return names - stdlib - {"deco_core", "deco_ros", "deco_tools"}
+
+
+def test_install_requires_is_exactly_the_runtime_imports():
+    setup_py = ast.parse((ROOT / "setup.py").read_text())
+    declared = next(ast.literal_eval(n.value) for n in ast.walk(setup_py)
+                    if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", "") == "RUNTIME_REQUIRES")
+    used = _third_party(_runtime_files()) - ROS_PACKAGES
+    unknown = used - set(THIRD_PARTY)
+    assert not unknown, f"runtime imports {sorted(unknown)}: add them to setup.py, package.xml and this map"
+    assert sorted(declared) == sorted(THIRD_PARTY[name][0] for name in used)
+
+
+def test_package_xml_exec_depends_are_exactly_the_runtime_imports():
+    tree = ET.parse(ROOT / "package.xml")
+    declared = {e.text for e in tree.getroot().iter("exec_depend")}
+    used = _third_party(_runtime_files() + [LAUNCH_FILE])
+    expected = {n for n in used if n in ROS_PACKAGES} | {THIRD_PARTY[n][1] for n in used if n in THIRD_PARTY}
+    assert declared == expected
