@@ -16,7 +16,7 @@ from deco_tools.synth import ortho
 from deco_tools.synth.city import CityLayout, draw_cars, generate_layout
 from deco_tools.synth.imu import R_BODY_CAMERA, ImuNoise, simulate_imu, write_imu_csv
 from deco_tools.synth.options import SynthOptions
-from deco_core.heightfield import HeightfieldTracer, HeightRaster
+from deco_tools.synth.raycast import FastHeightfieldTracer, HeightRaster
 from deco_tools.synth.render import SceneRenderer, Shading
 from deco_tools.synth.surface import Sun, bake_lighting, rasterize
 from deco_tools.synth.textures import facade_table, value_noise
@@ -39,7 +39,7 @@ class SceneModel:
 
     options: SynthOptions
     layout: CityLayout
-    tracer: HeightfieldTracer
+    tracer: FastHeightfieldTracer
     renderer: SceneRenderer
     intrinsics: Intrinsics
     geo: ortho.GeoFrame
@@ -77,7 +77,7 @@ def build_scene(options: SynthOptions) -> SceneModel:
     sun = Sun(o.sun_azimuth_deg, o.sun_elevation_deg)
     lit, shadow = bake_lighting(surface, o.cell_m, sun)
     facades = facade_table(rng_for(o.seed, "facades"), layout.buildings, o.cell_m, west, north)
-    tracer = HeightfieldTracer(HeightRaster(surface.heights, west, north, o.cell_m))
+    tracer = FastHeightfieldTracer(HeightRaster(surface.heights, west, north, o.cell_m))
     shading = Shading(sun.direction, sun.intensity, sun.ambient, HAZE_RGB, HAZE_DISTANCE_M, o.max_range_m)
     renderer = SceneRenderer(tracer, surface.building_id, facades, lit, o.cell_m / o.tex_factor, shadow, shading,
                              o.supersample)

@@ -1,5 +1,5 @@
-"""Perspective renderer of a synthetic scene: the heightfield ray caster of
-:mod:`raycast` plus facade shading, the sunlit top texture (mip-mapped by the ray
+"""Perspective renderer of a synthetic scene: the numba heightfield ray caster of
+:mod:`.raycast` plus facade shading, the sunlit top texture (mip-mapped by the ray
 footprint), sun/shadow on walls, haze and sky, with supersampling."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from deco_core.camera import Intrinsics
-from deco_core.heightfield import HeightfieldTracer, RaycastResult, pixel_rays, trace_ray
+from deco_tools.synth.raycast import FastHeightfieldTracer, RaycastResult, pixel_rays, trace_ray
 from deco_tools.synth.textures import F_BASE, F_X0, F_Y0, facade_colour
 
 ZENITH = np.array([0.33, 0.52, 0.85])
@@ -36,7 +36,7 @@ class Frame:
 class SceneRenderer:
     """Renders frames of one scene; keeps the traversal index and texture pyramid."""
 
-    def __init__(self, tracer: HeightfieldTracer, building_id: np.ndarray, facades: np.ndarray,
+    def __init__(self, tracer: FastHeightfieldTracer, building_id: np.ndarray, facades: np.ndarray,
                  lit_texture: np.ndarray, tex_gsd: float, shadow: np.ndarray, shading: Shading,
                  supersample: int = 2) -> None:
         if supersample < 1 or supersample > 4:

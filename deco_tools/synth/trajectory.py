@@ -13,7 +13,7 @@ import numpy as np
 
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
-from deco_core.heightfield import HeightfieldTracer
+from deco_tools.synth.raycast import FastHeightfieldTracer
 
 _MARGIN_M = 5.0
 
@@ -44,7 +44,7 @@ class TrajectoryPlan:
 
 
 def plan_trajectory(kind: str, rng: np.random.Generator, n_frames: int, frame_rate_hz: float,
-                    tracer: HeightfieldTracer, terrain_at, intrinsics: Intrinsics, pitch_range: tuple[float, float],
+                    tracer: FastHeightfieldTracer, terrain_at, intrinsics: Intrinsics, pitch_range: tuple[float, float],
                     altitude_range: tuple[float, float], roll_max: float, max_range: float,
                     speed_mps: float) -> TrajectoryPlan:
     """Plan a trajectory whose frames (at ``k / frame_rate_hz``) all keep their
@@ -58,7 +58,7 @@ def plan_trajectory(kind: str, rng: np.random.Generator, n_frames: int, frame_ra
     raise ValueError(f"unknown trajectory kind {kind!r}; expected random, lawnmower or orbit")
 
 
-def footprint_inside(tracer: HeightfieldTracer, position: np.ndarray, attitude: Attitude,
+def footprint_inside(tracer: FastHeightfieldTracer, position: np.ndarray, attitude: Attitude,
                      intrinsics: Intrinsics, max_range: float, margin: float = _MARGIN_M) -> bool:
     """True when every image-border ray, clipped at ``max_range``, ends inside the map."""
     r = tracer.raster
