@@ -16,6 +16,8 @@ from deco_tools.evaluate import scene_reference_map
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
 
+pytestmark = pytest.mark.slow
+
 TINY = SynthOptions(preset="oblique", frames=2, seed=5, tile_m=200.0, altitude_min_m=80.0, altitude_max_m=120.0)
 
 

@@ -13,6 +13,8 @@ from deco_tools.dataset import load_scene
 from deco_tools.synth.generate import generate_scene
 from deco_tools.synth.options import SynthOptions
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def tiny_scene(tmp_path_factory):

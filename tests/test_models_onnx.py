@@ -20,6 +20,8 @@ from deco_core.models.features import Features
 from deco_core.models.matchers import LightGlueMatcher
 from deco_core.models.session import SessionConfig
 
+pytestmark = pytest.mark.models
+
 PAIRS = [("aliked-n16", "lightglue-aliked"), ("disk", "lightglue-disk"), ("xfeat", "lighterglue-xfeat")]
 HOMOGRAPHY = np.array([[0.92, 0.10, 30.0], [-0.08, 0.97, 25.0], [1.5e-4, -5e-5, 1.0]])
 CONFIG = SessionConfig(("cpu",))

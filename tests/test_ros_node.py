@@ -3,6 +3,8 @@ and CompressedImage, IMU and gimbal attitude), bad input on a running node, and
 parameter validation at start-up. No mocks: the node, the executor and the bags are
 the real ones."""
 
+import itertools
+import os
 import subprocess
 import sys
 import threading
@@ -110,10 +112,20 @@ def test_gimbal_mode_uses_the_camera_orientation_topic(scene, refmap, tmp_path):
 # -- a live node fed message by message ------------------------------------------------
 
 
-class LiveNode:
-    """deco_node in this process beside a tester node, both on one executor thread."""
+_live_domains = itertools.count()
 
-    def __init__(self, scene, **parameters):
+
+def _private_domain() -> int:
+    """A ROS domain of one LiveNode's own (200-232; the session's other ROS traffic is
+    on 100-199, conftest.py): a replayed bag or another LiveNode never reaches it."""
+    return 200 + (os.getpid() * 7 + next(_live_domains)) % 33
+
+
+class LiveNode:
+    """deco_node in this process beside a tester node, both on one executor thread, on
+    a ROS domain of their own."""
+
+    def __init__(self, scene, params_file=None, namespace="", **parameters):
         info = scene.info
         values = {
             "map.ortho": str(scene.ortho_path), "map.dsm": str(scene.dsm_path),
@@ -124,10 +136,12 @@ class LiveNode:
         for topic in ("/camera/image_raw", "/camera/camera_info", "/imu/data", "/estimator/odom"):
             values[f"qos_overrides.{topic}.subscription.reliability"] = "reliable"
             values[f"qos_overrides.{topic}.subscription.depth"] = 200
+        self.stamp = 1_700_000_000 * 10**9
         self.context = rclpy.context.Context()
-        rclpy.init(context=self.context, args=[])
+        rclpy.init(context=self.context, domain_id=_private_domain(),
+                   args=["--ros-args", "--params-file", str(params_file)] if params_file else [])
         try:
-            self.node = DecoNode(context=self.context,
+            self.node = DecoNode(context=self.context, namespace=namespace,
                                  parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
         except BaseException:
             rclpy.shutdown(context=self.context)
@@ -215,14 +229,18 @@ class Feeder:
 
     def __init__(self, live: LiveNode, scene, good_ids: list[int]):
         self.live, self.scene = live, scene
-        self.stamp = 1_700_000_000 * 10**9
         self.k = 0
         self.good_ids = good_ids
         self.g = 0
 
+    @property
+    def stamp(self) -> int:
+        return self.live.stamp
+
     def next_stamp(self) -> int:
-        self.stamp += 10**9
-        return self.stamp
+        """Stamps one second apart, never reused on this node (feeders come and go)."""
+        self.live.stamp += 10**9
+        return self.live.stamp
 
     def header(self, stamp: int, frame_id: str = "camera_optical") -> Header:
         return Header(stamp=convert.ns_to_stamp(stamp), frame_id=frame_id)
@@ -372,6 +390,46 @@ def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder)
 def test_out_of_range_parameters_are_rejected_with_the_reason(scene, name, value, needle):
     with pytest.raises(StartupError, match=needle.replace(".", r"\.")):
         LiveNode(scene, **{name: value})
+
+
+USER_CONFIG = "mode: baseline\nmodels:\n  pipeline: sift+mnn\ncovis:\n  top_k: 512\ngates:\n  min_inliers: 30\n"
+
+
+def test_the_config_file_configures_the_running_node(scene, tmp_path):
+    user = tmp_path / "user.yaml"
+    user.write_text(USER_CONFIG)
+    live = LiveNode(scene, config_file=str(user))
+    try:
+        loc = live.node.localizer
+        assert loc.config.mode == "baseline" and loc.config.covis.top_k == 512 and loc.config.gates.min_inliers == 30
+        assert loc.detector.name == "sift" and loc.matcher.name == "mnn" and loc.detector.num_features == 2048
+        # a parameter left alone reports what runs: the file's value
+        assert live.node.get_parameter("covis.top_k").value == 512
+        assert live.node.get_parameter("gates.min_inliers").value == 30
+    finally:
+        live.close()
+
+
+def test_a_parameter_the_user_sets_overrides_the_config_file_from_a_namespaced_params_file(scene, tmp_path):
+    user = tmp_path / "user.yaml"
+    user.write_text(USER_CONFIG)
+    params = tmp_path / "node.yaml"
+    params.write_text(f"/**:\n  ros__parameters:\n    config_file: {user}\n    covis.top_k: 256\n")
+    live = LiveNode(scene, params_file=params, namespace="uav1")
+    try:
+        assert live.node.get_fully_qualified_name() == "/uav1/deco_node"
+        cfg = live.node.localizer.config
+        assert cfg.covis.top_k == 256 and cfg.mode == "baseline" and cfg.gates.min_inliers == 30
+        assert live.node.get_parameter("covis.top_k").value == 256
+    finally:
+        live.close()
+
+
+def test_a_bad_config_file_value_is_a_one_line_startup_error(scene, tmp_path):
+    user = tmp_path / "user.yaml"
+    user.write_text("models:\n  detector: disk\n")
+    with pytest.raises(StartupError, match="matcher 'lightglue-aliked' was trained for 'aliked-n16' features"):
+        LiveNode(scene, config_file=str(user))
 
 
 def test_missing_map_file_exits_non_zero_with_a_clear_error(tmp_path):

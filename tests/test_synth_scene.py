@@ -16,6 +16,8 @@ from deco_tools.synth.imu import R_BODY_CAMERA
 from deco_tools.synth.options import SynthOptions
 from deco_core.heightfield import SURFACE_HORIZONTAL, SURFACE_VERTICAL
 
+pytestmark = pytest.mark.slow
+
 # Small but realistic: a 600 m tile (the footprint constraint needs room for oblique
 # views), 0.25 m cells, fx = 1.2 width. Oblique frames at the full 640x480 for the
 # keypoint test; nadir and mixed at 320x240 with more frames to average over.
