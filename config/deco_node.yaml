@@ -54,6 +54,8 @@
 
     pairing.max_age_s: 0.05
     pairing.timeout_s: 0.5
+    pairing.jump_reset_s: 1.0                # a stamp this far behind the newest = clock jump: buffers reset
+    pairing.max_future_s: 10.0               # IMU / prior stamps this far ahead of the clock are discarded
 
     prior.max_age_s: 2.0
     prior.default_sigma_m: 10.0

@@ -59,6 +59,9 @@ class DiagnosticsAggregator:
     last_imu_rejection: str = ""
     input_errors: int = 0
     last_input_error: str = ""
+    time_faults: int = 0
+    last_time_fault: str = ""
+    """Clock jumps (buffers reset) and far-future stamps (discarded)."""
 
     def input_error(self, reason: str) -> None:
         self.input_errors += 1
@@ -74,6 +77,10 @@ class DiagnosticsAggregator:
 
     def prior(self) -> None:
         self.received["priors"] += 1
+
+    def time_fault(self, reason: str) -> None:
+        self.time_faults += 1
+        self.last_time_fault = reason
 
     def imu_rejection(self, reason: str) -> None:
         self.imu_rejected += 1
@@ -115,7 +122,8 @@ class DiagnosticsAggregator:
         values = {"image_rate_hz": f"{image_hz:.2f}", "imu_rate_hz": f"{imu_hz:.1f}",
                   "camera_info_received": str(self.camera_info_seen), "imu_rejected": str(self.imu_rejected),
                   "last_imu_rejection": self.last_imu_rejection, "input_errors": str(self.input_errors),
-                  "last_input_error": self.last_input_error,
+                  "last_input_error": self.last_input_error, "time_faults": str(self.time_faults),
+                  "last_time_fault": self.last_time_fault,
                   **{f"{k}_received": str(v) for k, v in self.received.items()}}
         if not self.images or now - self.images[-1] > t.stale_s:
             return Entry("inputs", WARN if self.frames_total == 0 else ERROR,

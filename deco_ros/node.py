@@ -38,7 +38,7 @@ from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params
 from deco_ros.convert import ConversionError, PriorPosition
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
-from deco_ros.pairing import ImageAttitudePairer, Paired, StampedBuffer
+from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
 from deco_ros.worker import Worker
 
 NODE_NAME = "deco_node"
@@ -84,13 +84,14 @@ class DecoNode(Node):
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
-        self._priors = StampedBuffer(capacity=200)
+        self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
         self._last_fix: PriorPosition | None = None
         self._intrinsics: Intrinsics | None = s.intrinsics
         # Frames paired before the first CameraInfo: a driver may publish it just after
         # the image. Held for pairing.timeout_s; touched by executor callbacks only.
         self._held: deque[tuple[float, Paired[np.ndarray]]] = deque()
-        self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(s.max_age_s, s.timeout_s)
+        self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(
+            s.max_age_s, s.timeout_s, jump_reset_s=s.jump_reset_s, max_future_s=s.max_future_s)
         self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate),
                                           needs_camera_info=s.use_camera_info)
         self._diag_lock = threading.Lock()
@@ -151,7 +152,9 @@ class DecoNode(Node):
         except ConversionError as exc:
             self._input_failure(stamp, Status.BAD_INPUT, str(exc))
             return
-        self._dispatch(self.pairer.add_image(stamp, image, now))
+        ready = self.pairer.add_image(stamp, image, now)
+        self._report_time_faults()
+        self._dispatch(ready)
 
     def _on_attitude(self, msg: Imu) -> None:
         now = self._now()
@@ -164,7 +167,18 @@ class DecoNode(Node):
             return
         with self._diag_lock:
             self.diag.imu(now)
-        self._dispatch(self.pairer.add_attitude(convert.stamp_to_ns(msg.header.stamp), q, now))
+        ready = self.pairer.add_attitude(convert.stamp_to_ns(msg.header.stamp), q, now,
+                                         self.get_clock().now().nanoseconds)
+        self._report_time_faults()
+        self._dispatch(ready)
+
+    def _report_time_faults(self) -> None:
+        """Clock jumps and far-future stamps: logged (/rosout) and counted in /diagnostics."""
+        faults, self.pairer.time_faults = self.pairer.time_faults, []
+        for fault in faults:
+            self.get_logger().warning(fault)
+            with self._diag_lock:
+                self.diag.time_fault(fault)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
@@ -191,7 +205,15 @@ class DecoNode(Node):
                 self.diag.input_error(str(exc))
             return
         with self._lock:
-            self._priors.add(prior.stamp_ns, prior)
+            added = self._priors.add(prior.stamp_ns, prior, self.get_clock().now().nanoseconds)
+        if added is not Added.KEPT:
+            fault = (f"prior stamp {prior.stamp_ns / 1e9:.3f} s " +
+                     ("jumped back: prior buffer reset" if added is Added.RESET else "is ahead of the clock: discarded"))
+            self.get_logger().warning(fault)
+            with self._diag_lock:
+                self.diag.time_fault(fault)
+            if added is Added.FUTURE:
+                return
         with self._diag_lock:
             self.diag.prior()
 

@@ -6,11 +6,19 @@ nearest sample is final), or when it has waited ``timeout_s`` (then the newest o
 sample is used). The chosen sample must lie within ``max_age_s`` of the image stamp,
 else the image is released without attitude and with the reason.
 Pairing an image only in its own callback would lose frames when the IMU lags.
+
+Time faults: buffers are bounded by count and evict the oldest *arrival*, so samples
+that arrive after a backwards clock jump (a looped bag, a sim-time reset) are kept; a
+stamp more than ``jump_reset_s`` behind the newest resets the buffers (the fault is
+reported, pairing goes on with the new time line at once), and a stamp more than
+``max_future_s`` ahead of the clock is discarded with a reason instead of making every
+image look bracketed.
 """
 
 from __future__ import annotations
 
 import bisect
+import enum
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
@@ -39,20 +47,52 @@ class _Pending(Generic[T]):
     arrived_s: float
 
 
+class Added(enum.Enum):
+    """What :meth:`StampedBuffer.add` did with a sample."""
+
+    KEPT = "kept"
+    RESET = "reset"
+    """The stamp jumped backwards: the buffer was emptied and holds only this sample."""
+    FUTURE = "future"
+    """The stamp is too far ahead of the clock: discarded."""
+
+
 @dataclass
 class StampedBuffer:
-    """Samples ordered by stamp, bounded in count; out-of-order inserts are placed."""
+    """Samples ordered by stamp, bounded in count (the oldest arrival goes first);
+    out-of-order inserts are placed. ``jump_reset_s`` and ``max_future_s`` of 0 turn
+    the jump and future checks off."""
 
     capacity: int = 2000
+    jump_reset_s: float = 0.0
+    max_future_s: float = 0.0
     stamps: list[int] = field(default_factory=list)
     values: list = field(default_factory=list)
+    _arrivals: deque = field(default_factory=deque, repr=False)
 
-    def add(self, stamp_ns: int, value) -> None:
+    def add(self, stamp_ns: int, value, clock_ns: int = 0) -> Added:
+        """Insert a sample; ``clock_ns`` is the receiver's clock (0: unknown, e.g. sim
+        time before the first /clock), against which far-future stamps are judged."""
+        if self.max_future_s > 0 and clock_ns > 0 and stamp_ns > clock_ns + self.max_future_s * 1e9:
+            return Added.FUTURE
+        outcome = Added.KEPT
+        if self.jump_reset_s > 0 and self.stamps and stamp_ns < self.stamps[-1] - self.jump_reset_s * 1e9:
+            self.clear()
+            outcome = Added.RESET
         i = bisect.bisect_right(self.stamps, stamp_ns)
         self.stamps.insert(i, stamp_ns)
         self.values.insert(i, value)
+        self._arrivals.append(stamp_ns)
         if len(self.stamps) > self.capacity:
-            del self.stamps[0], self.values[0]
+            oldest = self._arrivals.popleft()
+            j = bisect.bisect_left(self.stamps, oldest)
+            del self.stamps[j], self.values[j]
+        return outcome
+
+    def clear(self) -> None:
+        self.stamps.clear()
+        self.values.clear()
+        self._arrivals.clear()
 
     def nearest(self, stamp_ns: int, newest_allowed_ns: int | None = None):
         """(stamp, value) nearest to ``stamp_ns`` among samples not newer than
@@ -75,19 +115,34 @@ class StampedBuffer:
 
 
 class ImageAttitudePairer(Generic[T]):
-    def __init__(self, max_age_s: float, timeout_s: float, max_pending: int = 8, capacity: int = 2000):
+    def __init__(self, max_age_s: float, timeout_s: float, max_pending: int = 8, capacity: int = 2000,
+                 jump_reset_s: float = 1.0, max_future_s: float = 10.0):
         if max_age_s <= 0 or timeout_s < 0:
             raise ValueError(f"max_age_s must be > 0 and timeout_s >= 0, got {max_age_s!r}, {timeout_s!r}")
         self.max_age_ns = int(max_age_s * 1e9)
         self.timeout_s = timeout_s
         self.max_pending = max_pending
-        self.attitudes = StampedBuffer(capacity)
+        self.jump_reset_ns = int(jump_reset_s * 1e9)
+        self.attitudes = StampedBuffer(capacity, jump_reset_s, max_future_s)
         self._pending: deque[_Pending[T]] = deque()
         self.last_rejection = ""
         """Why the latest attitude message was not usable (empty after a good one)."""
+        self.time_faults: list[str] = []
+        """Clock jumps and far-future stamps seen since the caller last drained this list."""
 
-    def add_attitude(self, stamp_ns: int, q_xyzw: np.ndarray, now_s: float) -> list[Paired[T]]:
-        self.attitudes.add(stamp_ns, np.asarray(q_xyzw, float))
+    def add_attitude(self, stamp_ns: int, q_xyzw: np.ndarray, now_s: float, clock_ns: int = 0) -> list[Paired[T]]:
+        newest = self.attitudes.newest_ns
+        added = self.attitudes.add(stamp_ns, np.asarray(q_xyzw, float), clock_ns)
+        if added is Added.FUTURE:
+            reason = (f"attitude stamp {stamp_ns / 1e9:.3f} s is {(stamp_ns - clock_ns) / 1e9:.1f} s ahead of the "
+                      f"clock: discarded")
+            self.last_rejection = reason
+            self.time_faults.append(reason)
+            return self.poll(now_s)
+        if added is Added.RESET:
+            self.time_faults.append(f"attitude stamps jumped back from {newest / 1e9:.3f} s to {stamp_ns / 1e9:.3f} s: "
+                                    "pairing buffers reset")
+            self._expire_pending_after(stamp_ns)
         self.last_rejection = ""
         return self.poll(now_s)
 
@@ -97,11 +152,26 @@ class ImageAttitudePairer(Generic[T]):
     def add_image(self, stamp_ns: int, image: T, now_s: float) -> list[Paired[T]]:
         """Queue an image; returns what is ready (oldest first). When more than
         ``max_pending`` wait, the oldest is released unpaired-or-best-effort."""
+        newest = self.attitudes.newest_ns
+        if (newest is not None and self.jump_reset_ns > 0 and stamp_ns < newest - self.jump_reset_ns
+                and stamp_ns < self.attitudes.stamps[0] - self.max_age_ns):
+            # The images' clock went back before the IMU's: nothing buffered can pair it,
+            # and the samples of its time line are about to come.
+            self.time_faults.append(f"image stamp {stamp_ns / 1e9:.3f} s is behind the attitude stamps "
+                                    f"({newest / 1e9:.3f} s): pairing buffers reset")
+            self.attitudes.clear()
         self._pending.append(_Pending(stamp_ns, image, now_s))
         ready = self.poll(now_s)
         while len(self._pending) > self.max_pending:
             ready.append(self._resolve(self._pending.popleft()))
         return ready
+
+    def _expire_pending_after(self, stamp_ns: int) -> None:
+        """After a backwards jump, images stamped on the old time line can no longer be
+        bracketed; they are released by the timeout as usual."""
+        for p in self._pending:
+            if p.stamp_ns > stamp_ns + self.jump_reset_ns:
+                p.arrived_s = float("-inf")
 
     def poll(self, now_s: float) -> list[Paired[T]]:
         """Release images whose bracket is complete or whose wait timed out."""

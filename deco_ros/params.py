@@ -80,6 +80,10 @@ SPECS: dict[str, Spec] = {
     # pairing
     "pairing.max_age_s": Spec(0.05, "largest |IMU stamp - image stamp| accepted", (0.001, 5.0)),
     "pairing.timeout_s": Spec(0.5, "how long an image waits for an IMU sample after its stamp", (0.0, 10.0)),
+    "pairing.jump_reset_s": Spec(1.0, "an IMU or prior stamp this far behind the newest is a clock jump (looped bag, "
+                                 "sim-time reset): the buffers are reset and pairing goes on", (0.01, 3600.0)),
+    "pairing.max_future_s": Spec(10.0, "IMU and prior stamps this far ahead of the node's clock are discarded",
+                                 (0.01, 86400.0)),
     # prior
     "prior.type": Spec("odometry", "message type of topics.prior: none | odometry | pose (PoseWithCovarianceStamped) "
                        "| navsatfix", choices=PRIOR_TYPES),
@@ -163,6 +167,8 @@ class NodeSettings:
     t_bc: np.ndarray
     max_age_s: float
     timeout_s: float
+    jump_reset_s: float
+    max_future_s: float
     prior_max_age_s: float
     prior_default_sigma_m: float
     last_fix_sigma_m: float
@@ -212,6 +218,7 @@ def settings(values: dict) -> NodeSettings:
         ortho=values["map.ortho"], dsm=values["map.dsm"], origin=_triple(values, "map.origin"),
         use_camera_info=values["camera.use_camera_info"], intrinsics=intrinsics, gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,
         max_age_s=values["pairing.max_age_s"], timeout_s=values["pairing.timeout_s"],
+        jump_reset_s=values["pairing.jump_reset_s"], max_future_s=values["pairing.max_future_s"],
         prior_max_age_s=values["prior.max_age_s"], prior_default_sigma_m=values["prior.default_sigma_m"],
         last_fix_sigma_m=values["prior.last_fix_sigma_m"], last_fix_max_age_s=values["prior.last_fix_max_age_s"],
         initial_position=_triple(values, "prior.initial_position"), initial_frame=values["prior.initial_frame"],

@@ -16,7 +16,7 @@ from deco_core.localizer import LocalizationResult, Status
 from deco_ros import convert
 from deco_ros.convert import ConversionError
 from deco_ros.diagnostics import ERROR, OK, WARN, DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
-from deco_ros.pairing import ImageAttitudePairer, StampedBuffer
+from deco_ros.pairing import Added, ImageAttitudePairer, StampedBuffer
 from deco_ros.params import NADIR_MOUNT_XYZW
 from deco_ros.worker import LatestSlot, Worker
 
@@ -229,12 +229,63 @@ def test_stale_or_missing_imu_is_released_with_a_reason_after_the_timeout():
     assert stale.orientation is None and "-2.000 s" in stale.reason and "not finite" in stale.reason
 
 
-def test_stamped_buffer_keeps_order_and_capacity():
+def test_stamped_buffer_keeps_stamp_order_and_evicts_the_oldest_arrival():
     b = StampedBuffer(capacity=3)
     for s in (30, 10, 20, 40):
         b.add(s, s)
-    assert b.stamps == [20, 30, 40]
-    assert b.latest_at(35) == (30, 30) and b.latest_at(5) is None and b.nearest(36) == (40, 40)
+    assert b.stamps == [10, 20, 40]  # 30 arrived first, so it went first
+    assert b.latest_at(35) == (20, 20) and b.latest_at(5) is None and b.nearest(36) == (40, 40)
+
+
+def _imu_then_images(p, imu_stamps_ns, image_stamps_ns, clock_ns=0):
+    """Feed IMU samples and images in stamp order, as a player would; returns the released frames."""
+    events = sorted([(t, 0) for t in imu_stamps_ns] + [(t, 1) for t in image_stamps_ns])
+    released, now = [], 0.0
+    for t, kind in events:
+        now += 0.001
+        if kind == 0:
+            released += p.add_attitude(t, Q, now, clock_ns or t)
+        else:
+            released += p.add_image(t, "img", now)
+    return released + p.poll(now + 10.0)
+
+
+def test_pairing_recovers_at_once_after_a_backwards_clock_jump():
+    """2000 IMU samples at 100-110 s, then the clock restarts at 10 s for 20 s."""
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    first = [100 * S + k * S // 200 for k in range(2000)]
+    _imu_then_images(p, first, [])
+    second = [10 * S + k * S // 100 for k in range(2000)]
+    images = [10 * S + k * S + S // 2 for k in range(20)]
+    released = _imu_then_images(p, second, images)
+    assert len(released) == 20 and sum(r.orientation is not None for r in released) >= 19
+    assert any("jumped back" in f for f in p.time_faults)
+
+
+def test_a_far_future_stamp_is_discarded_and_pairing_goes_on():
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    p.add_attitude(10_000 * S, Q, now_s=0.0, clock_ns=10 * S)   # one sample 2.8 hours ahead
+    assert p.time_faults and "ahead of the clock" in p.time_faults[0]
+    imu = [10 * S + k * S // 100 for k in range(2000)]
+    released = _imu_then_images(p, imu, [10 * S + k * S + S // 2 for k in range(19)])
+    assert len(released) == 19 and all(r.orientation is not None for r in released)
+    assert all(abs(r.attitude_dt_s) <= 0.01 for r in released)
+
+
+def test_images_from_before_a_jump_are_released_with_a_reason():
+    p = ImageAttitudePairer(max_age_s=0.05, timeout_s=0.5)
+    _imu_then_images(p, [100 * S + k * S // 200 for k in range(400)], [])
+    assert p.add_image(103 * S, "late", now_s=0.0) == []           # waits for its bracket
+    (late,) = p.add_attitude(10 * S, Q, now_s=0.01, clock_ns=10 * S)   # the clock restarts: released at once
+    assert late.image == "late" and late.orientation is None and "IMU missing or stale" in late.reason
+
+
+def test_prior_buffer_resets_on_a_jump_and_refuses_far_future_stamps():
+    b = StampedBuffer(capacity=200, jump_reset_s=1.0, max_future_s=10.0)
+    assert all(b.add(100 * S + k * S, k, clock_ns=100 * S + k * S) is Added.KEPT for k in range(5))
+    assert b.add(10 * S, "after", clock_ns=10 * S) is Added.RESET and b.stamps == [10 * S]
+    assert b.add(10 * S + 3600 * S, "far", clock_ns=10 * S) is Added.FUTURE and b.stamps == [10 * S]
+    assert b.add(10 * S + 3600 * S, "far", clock_ns=0) is Added.KEPT  # no clock yet (sim time): kept
 
 
 # -- worker ----------------------------------------------------------------------
