@@ -63,9 +63,15 @@ def file_name(name: str, num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS) ->
 
 
 def current_export(reg: registry.ModelRegistry, name: str, num_keypoints: int) -> registry.ModelEntry | None:
-    """The cached export of `name` if it came from today's exporter, else None."""
+    """The cached export of `name` if it came from today's exporter and its bytes are
+    the recorded ones, else None (it is then exported again)."""
     entry = reg.find(name, num_keypoints)
-    return entry if entry is not None and entry.path.name == file_name(name, num_keypoints) else None
+    if entry is None or entry.path.name != file_name(name, num_keypoints):
+        return None
+    if registry.file_sha256(entry.path) != entry.manifest.get("sha256_onnx"):
+        LOG.warning("%s: %s differs from its manifest sha256: exporting it again", name, entry.path)
+        return None
+    return entry
 
 
 def record(reg: registry.ModelRegistry, entry: dict) -> None:

@@ -77,6 +77,40 @@ def test_runtime_finds_a_model_by_name_and_options_at_its_recorded_size(tmp_path
     assert reg.find("aliked-n16", 2048) is None
 
 
+def test_a_model_changed_in_place_at_the_same_size_is_refused_naming_it(tmp_path):
+    reg = registry.ModelRegistry(tmp_path)
+    path = tmp_path / "aliked-n16-k4096-00000000000000aa.onnx"
+    path.write_bytes(b"a" * 8192)
+    exporting.record(reg, {"file": path.name, "name": "aliked-n16", "options": {"num_keypoints": 4096},
+                           "size_bytes": 8192, "sha256_onnx": registry.file_sha256(path)})
+    assert reg.resolve("aliked-n16").path == path
+    data = bytearray(path.read_bytes())
+    data[100:4196] = b"b" * 4096                                  # 4 KiB flipped, same size
+    path.write_bytes(bytes(data))
+    with pytest.raises(registry.ModelNotFoundError, match=f"{path.name} has sha256 .*deco models export --force"):
+        reg.resolve("aliked-n16")
+
+
+@pytest.mark.parametrize("text, needle", [('{"models": {', "is not valid JSON"), ("[]", "does not hold")])
+def test_a_broken_manifest_is_named_in_one_line(tmp_path, text, needle):
+    (tmp_path / "manifest.json").write_text(text)
+    with pytest.raises(registry.ModelNotFoundError, match=f"manifest.json {needle}"):
+        registry.ModelRegistry(tmp_path).resolve("aliked-n16")
+
+
+def test_the_shipped_depth_model_is_checked_against_its_card(tmp_path, monkeypatch):
+    from deco_core.models import depth
+
+    depth.check_shipped_model()
+    damaged = tmp_path / "deco-mde.onnx"
+    data = bytearray(depth.SHIPPED_MODEL.read_bytes())
+    data[-10:] = b"0123456789"
+    damaged.write_bytes(bytes(data))
+    monkeypatch.setattr(depth, "SHIPPED_MODEL", damaged)
+    with pytest.raises(ValueError, match="deco-mde.onnx has sha256 .* the shipped model is damaged"):
+        depth.check_shipped_model()
+
+
 def test_default_cache_dir_follows_xdg(monkeypatch, tmp_path):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     assert registry.default_cache_dir() == tmp_path / "deco" / "models"

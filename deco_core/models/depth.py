@@ -13,6 +13,7 @@ change with a global scale.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Literal, Protocol
@@ -24,6 +25,7 @@ from deco_core.attitude import Attitude, camera_to_world, gravity_in_camera
 from deco_core.camera import Intrinsics
 
 from . import session
+from .registry import file_sha256
 
 DepthKind = Literal["depth", "inverse_depth"]
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -108,6 +110,7 @@ class DepthPreset:
 
 
 SHIPPED_MODEL = Path(__file__).resolve().parent / "weights" / "deco-mde.onnx"
+SHIPPED_CARD = SHIPPED_MODEL.with_suffix(".json")
 SHIPPED_PRESET = "deco-mde"
 
 PRESETS: dict[str, DepthPreset] = {
@@ -228,6 +231,8 @@ class OnnxDepthSource:
         self.name = f"onnx:{preset.name}"
         self.far_fraction = far_fraction
         self.convert_inverse = convert_inverse
+        if Path(model_path).resolve() == SHIPPED_MODEL:
+            check_shipped_model()
         self.session = session.create_session(model_path, config)
         inputs = self.session.get_inputs()
         expected = 2 if preset.gravity_input else 1
@@ -271,6 +276,15 @@ class OnnxDepthSource:
             feeds[self._ray_input.name] = ray_down_map(K_net, gravity_in_camera(query.camera_to_world()), *size)
         (raw, *_) = self.session.run(None, feeds)
         return self.postprocess(raw, image.shape[0], image.shape[1])
+
+
+def check_shipped_model() -> None:
+    """The shipped DECO-MDE must be the file its model card describes."""
+    card = json.loads(SHIPPED_CARD.read_text())
+    actual = file_sha256(SHIPPED_MODEL)
+    if actual != card.get("onnx_sha256"):
+        raise ValueError(f"{SHIPPED_MODEL} has sha256 {actual}, its card {SHIPPED_CARD.name} says "
+                         f"{card.get('onnx_sha256')}: the shipped model is damaged; reinstall the package")
 
 
 def load_depth_file(path: str | Path) -> np.ndarray:

@@ -63,6 +63,14 @@ def export_options(name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS) -> dic
     return {"num_keypoints": int(num_keypoints)} if spec(name).kind == "detector" else {}
 
 
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 class ModelRegistry:
     """Resolves model names to files in one cache folder."""
 
@@ -76,7 +84,15 @@ class ModelRegistry:
     def manifest(self) -> dict:
         if not self.manifest_path.is_file():
             return {"models": {}}
-        return json.loads(self.manifest_path.read_text())
+        try:
+            data = json.loads(self.manifest_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ModelNotFoundError(f"{self.manifest_path} is not valid JSON ({exc}); "
+                                     "run `deco models export --force`") from None
+        if not isinstance(data, dict) or not isinstance(data.get("models"), dict):
+            raise ModelNotFoundError(f"{self.manifest_path} does not hold a {{\"models\": {{...}}}} mapping; "
+                                     "run `deco models export --force`")
+        return data
 
     def write_manifest(self, manifest: dict) -> None:
         """Atomic, so a reader never sees half a manifest."""
@@ -97,8 +113,9 @@ class ModelRegistry:
                 return ModelEntry(name, path, entry)
         return None
 
-    def resolve(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, verify: bool = False) -> ModelEntry:
-        """The cached model `name`; `verify` also re-checks the ONNX file's sha256."""
+    def resolve(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, verify: bool = True) -> ModelEntry:
+        """The cached model `name`, its sha256 checked against the manifest (a file
+        changed in place at the same size is refused, naming it)."""
         entry = self.find(name, num_keypoints)
         if entry is None:
             options = f" --num-keypoints {num_keypoints}" if spec(name).kind == "detector" else ""
@@ -107,8 +124,8 @@ class ModelRegistry:
                 f"run `deco models export{options}` first"
             )
         if verify:
-            actual = hashlib.sha256(entry.path.read_bytes()).hexdigest()
-            if actual != entry.manifest["sha256_onnx"]:
+            actual = file_sha256(entry.path)
+            if actual != entry.manifest.get("sha256_onnx"):
                 raise ModelNotFoundError(
                     f"{entry.path} has sha256 {actual}, manifest says {entry.manifest['sha256_onnx']}; "
                     "run `deco models export --force`"
