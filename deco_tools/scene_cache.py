@@ -4,6 +4,7 @@ either produces a new scene and an unchanged one is never rendered twice."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import os
@@ -22,9 +23,22 @@ def cache_root() -> Path:
     return Path(base) / "deco" / "scenes"
 
 
+def _generator_sources() -> list[Path]:
+    """The generator's files and the deco_core modules they import (the ray caster,
+    the camera model, ...): a change in any of them can change the rendered scene."""
+    sources = sorted(_SYNTH_DIR.glob("*.py"))
+    core = set()
+    for source in sources:
+        for node in ast.walk(ast.parse(source.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("deco_core."):
+                core.add(node.module)
+    root = _SYNTH_DIR.parent.parent
+    return sources + sorted(root / (m.replace(".", "/") + ".py") for m in core)
+
+
 def scene_key(options: SynthOptions) -> str:
     h = hashlib.sha256(json.dumps(asdict(options), sort_keys=True).encode())
-    for source in sorted(_SYNTH_DIR.glob("*.py")):
+    for source in _generator_sources():
         h.update(source.name.encode())
         h.update(source.read_bytes())
     return h.hexdigest()[:16]
