@@ -85,15 +85,18 @@ class BagSummary:
     duration_s: float
 
 
-def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagOptions()) -> BagSummary:
+def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagOptions(),
+              force: bool = False) -> BagSummary:
+    """Write the scene as a rosbag2 at ``out``. An existing ``out`` is replaced only when
+    it is empty, or with ``force`` when it is a bag this function wrote: never a scene
+    folder or anything else."""
+    out = Path(out)
+    _clear_output(out, force)
     scene = load_scene(scene_dir)
     if scene.info.imu_path is None or scene.info.R_body_camera is None:
         raise ValueError(f"{scene.info.root}: the scene has no IMU (imu section of scene.yaml): cannot build a bag")
     records = scene.frames[: options.frames] if options.frames else scene.frames
     imu = scene.load_imu()
-    out = Path(out)
-    if out.exists():
-        shutil.rmtree(out)
     topics = BagTopics()
     R_bc = np.asarray(scene.info.R_body_camera, float)
     frames = [frame_from_record(r, options.noise) for r in records]
@@ -171,6 +174,19 @@ def bag_metadata(bag: Path | str) -> dict[str, str]:
         raise ValueError(f"{bag}: not a rosbag2 folder (metadata.yaml is missing)")
     info = yaml.safe_load(path.read_text()).get("rosbag2_bagfile_information", {})
     return {k: v for k, v in (info.get("custom_data") or {}).items() if k.startswith("deco.")}
+
+
+def _clear_output(out: Path, force: bool) -> None:
+    if not out.exists():
+        return
+    if out.is_dir() and not any(out.iterdir()):
+        out.rmdir()
+        return
+    if not force:
+        raise ValueError(f"{out} exists and is not empty; pass --force to replace a bag that deco bag build wrote")
+    if not out.is_dir() or not (out / "metadata.yaml").is_file() or not bag_metadata(out):
+        raise ValueError(f"{out} is not a bag written by deco bag build: refusing to replace it, choose another --out")
+    shutil.rmtree(out)
 
 
 def _wrap180(deg: float) -> float:

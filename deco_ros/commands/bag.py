@@ -13,7 +13,7 @@ def _main(args: argparse.Namespace) -> int:
     noise = PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m,
                        seed=args.prior_seed)
     summary = build_bag(args.scene, args.out, BagOptions(storage=args.storage, compressed=args.compressed,
-                                                         noise=noise, frames=args.frames))
+                                                         noise=noise, frames=args.frames), force=args.force)
     print(f"wrote {summary.path} ({args.storage}): {summary.frames} frames, {summary.imu_samples} IMU samples, "
           f"{summary.duration_s:.1f} s")
     return 0
@@ -26,7 +26,8 @@ def register(subparsers) -> None:
     sub = bag.add_subparsers(dest="bag_command", required=True)
     p = sub.add_parser("build", help="write a scene folder as a rosbag2 (images, CameraInfo, IMU, prior, truth)")
     p.add_argument("--scene", required=True, help="scene folder")
-    p.add_argument("--out", required=True, help="bag folder to write (replaced if it exists)")
+    p.add_argument("--out", required=True, help="bag folder to write (must not exist or be empty, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace --out when it is a bag deco bag build wrote")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     p.add_argument("--compressed", action="store_true", help="sensor_msgs/CompressedImage (png) instead of Image")
     p.add_argument("--prior-offset-m", type=float, default=10.0, help="horizontal error of the estimator prior")
