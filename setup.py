@@ -25,7 +25,8 @@ EXTRAS = {
 }
 
 COMMANDS = {
-    "deco_tools": ["localize", "bench", "bench-covis:bench_covis", "viz", "synth", "models", "mde", "config"],
+    "deco_tools": ["localize", "bench", "bench-covis:bench_covis", "viz", "synth", "models", "mde", "config",
+                   "map"],
     "deco_ros": ["bag", "replay", "demo"],
 }
 

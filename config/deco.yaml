@@ -31,6 +31,7 @@ map:
   crs_override: ''  # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
   geoid_height_m: 0.0  # geoid undulation N: ellipsoidal h = DSM height + N, metres [-150, 150]
   memory_budget_mb: 1024.0  # rasters larger than this are read in windows, MiB [16, 65536]
+  features: ''  # map feature database folder from `deco map build` (reference tiles detected before the flight); empty: tiles are detected in flight as first needed
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)

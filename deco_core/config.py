@@ -120,6 +120,8 @@ class MapConfig:
                                    range=(-150.0, 150.0))
     memory_budget_mb: float = option(1024.0, "rasters larger than this are read in windows, MiB",
                                      range=(16.0, 65536.0))
+    features: str = option("", "map feature database folder from `deco map build` (reference tiles detected "
+                               "before the flight); empty: tiles are detected in flight as first needed")
 
     def __post_init__(self) -> None:
         check_options(self)

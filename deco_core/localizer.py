@@ -22,6 +22,7 @@ from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.covis import CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, select_baseline, select_deco
+from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
 from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.depth_factory import create_depth_source
@@ -165,16 +166,20 @@ class Localizer:
 
     @classmethod
     def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
-        """Models and depth source as configured (ONNX models from the export cache)."""
-        sessions = session_config(config)
-        n = config.covis.num_candidates
-        name = config.models.detector_name
-        if pipelines.detector(name).backend == "opencv":
-            detector = SiftDetector(n)
-        else:
-            detector = OnnxDetector.from_registry(name, n, sessions, max_edge=config.models.detector_max_edge)
-        matcher = create_matcher(config.models.matcher_name, config.models.match_threshold, sessions)
-        return cls(config, refmap, detector, matcher)
+        """Models and depth source as configured (ONNX models from the export cache),
+        and the map feature database ``map.features`` when it is set."""
+        detector = configured_detector(config)
+        matcher = create_matcher(config.models.matcher_name, config.models.match_threshold, session_config(config))
+        database = None
+        if config.map.features:
+            if not config.reference.cache_features:
+                raise ValueError(f"map.features={config.map.features!r} needs reference.cache_features: true "
+                                 "(the database holds the cache's tiles)")
+            database = MapDatabase.open(config.map.features, refmap,
+                                        detector_identity(config.models, config.covis.num_candidates))
+        reference = ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
+                                          enabled=config.reference.cache_features, database=database)
+        return cls(config, refmap, detector, matcher, reference=reference)
 
     # -- the pipeline ----------------------------------------------------------
 
@@ -358,6 +363,15 @@ class Localizer:
 
 def session_config(config: LocalizerConfig) -> SessionConfig:
     return SessionConfig(providers=config.models.providers, intra_op_threads=config.models.intra_op_threads)
+
+
+def configured_detector(config: LocalizerConfig) -> Detector:
+    """The detector ``config.models`` names, with the configured candidates and max edge."""
+    n = config.covis.num_candidates
+    name = config.models.detector_name
+    if pipelines.detector(name).backend == "opencv":
+        return SiftDetector(n)
+    return OnnxDetector.from_registry(name, n, session_config(config), max_edge=config.models.detector_max_edge)
 
 
 def _check_image(frame: Frame) -> np.ndarray:

@@ -5,8 +5,11 @@ For each key the map is seen as a "sheet" rotated to the bin's yaw at the level'
 GSD, cut into overlapping tiles that are resampled and detected the first time a
 frame's patch touches them; a patch is a rectangle of its sheet, and its features
 are the cached tile features inside it. Consecutive frames of a flight share most
-tiles, so only the leading edge is detected. The uncached path
-(``cache_features: false``) renders and detects the exact patch every frame.
+tiles, so only the leading edge is detected. With a map feature database
+(deco_core.mapdb, built before the flight by ``deco map build``) the tiles are read
+from it instead; a tile or sheet it lacks is detected lazily as without one. The
+uncached path (``cache_features: false``) renders and detects the exact patch every
+frame.
 """
 
 from __future__ import annotations
@@ -14,11 +17,12 @@ from __future__ import annotations
 import logging
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
 
+from deco_core.mapdb import MapDatabase, MapDatabaseError, TileFeatures, Tiling
 from deco_core.models.detectors import Detector
 from deco_core.models.features import Features
 from deco_core.refmap import MapRegion, ReferenceMap, grid_affine, pixel_from_local
@@ -49,21 +53,13 @@ class ReferencePatch:
 
 
 @dataclass
-class _Sheet:
+class Sheet:
     """The map rotated to one yaw bin at one GSD level, detected lazily tile by tile."""
 
     local_from_pixel: np.ndarray
     width: int
     height: int
     yaw: float
-
-
-@dataclass(frozen=True)
-class _Tile:
-    keypoints_xy: np.ndarray
-    """In sheet pixels."""
-    scores: np.ndarray
-    descriptors: np.ndarray
 
 
 class ReferenceFeatureCache:
@@ -77,7 +73,10 @@ class ReferenceFeatureCache:
         overlap_px: int = 32,
         max_features: int = 2048,
         max_tiles: int = 256,
+        database: MapDatabase | None = None,
     ):
+        """``database``: tiles detected before the flight, for exactly this map,
+        detector and tiling (checked here: MapDatabaseError otherwise)."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
@@ -90,23 +89,47 @@ class ReferenceFeatureCache:
         self.overlap_px = int(overlap_px)
         self.max_features = int(max_features)
         self.max_tiles = int(max_tiles)
-        self._sheets: dict[tuple[int, int], _Sheet] = {}
-        self._tiles: OrderedDict[tuple[int, int, int, int], _Tile | None] = OrderedDict()
+        self._sheets: dict[tuple[int, int], Sheet] = {}
+        self._tiles: OrderedDict[tuple[int, int, int, int], TileFeatures | None] = OrderedDict()
         self.tiles_detected = 0
         self.detect_seconds = 0.0
+        self.database = database
+        self.tiles_not_in_database = 0
+        self._reported_missing: set[tuple[int, int]] = set()
+        if database is not None:
+            self._check_database(database)
 
-    # -- keys ------------------------------------------------------------------
+    # -- keys and tiling -------------------------------------------------------
 
     def yaw_bin(self, yaw_deg: float) -> tuple[int, float]:
-        n_bins = int(round(360.0 / self.yaw_bin_deg))
-        index = int(round((yaw_deg % 360.0) / self.yaw_bin_deg)) % n_bins
+        index = int(round((yaw_deg % 360.0) / self.yaw_bin_deg)) % self.num_yaw_bins
         return index, index * self.yaw_bin_deg
 
     def gsd_level(self, gsd: float) -> tuple[int, float]:
         """GSD quantised to half-octaves of the map GSD (never finer than the map)."""
         base = self.refmap.gsd
         level = max(0, int(round(2.0 * np.log2(max(gsd, base) / base))))
-        return level, base * 2.0 ** (level / 2.0)
+        return level, self.level_gsd(level)
+
+    def level_gsd(self, level: int) -> float:
+        return self.refmap.gsd * 2.0 ** (level / 2.0)
+
+    @property
+    def num_yaw_bins(self) -> int:
+        return int(round(360.0 / self.yaw_bin_deg))
+
+    @property
+    def tiling(self) -> Tiling:
+        return Tiling(self.tile_px, self.overlap_px, self.max_features, self.yaw_bin_deg)
+
+    @property
+    def tile_step(self) -> int:
+        """Tile cores are this many pixels apart (tiles overlap by overlap_px each side)."""
+        return self.tile_px - 2 * self.overlap_px
+
+    def tile_grid(self, sheet: Sheet) -> tuple[int, int]:
+        """(rows, cols) of tiles that cut a sheet."""
+        return (sheet.height - 1) // self.tile_step + 1, (sheet.width - 1) // self.tile_step + 1
 
     # -- public ----------------------------------------------------------------
 
@@ -115,7 +138,7 @@ class ReferenceFeatureCache:
             return self._detect_patch(plan)
         yaw_index, yaw = self.yaw_bin(plan.yaw_deg)
         level, gsd = self.gsd_level(plan.gsd)
-        sheet = self._sheet(yaw_index, yaw, level, gsd)
+        sheet = self.sheet(yaw_index, level)
         width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
         height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
         A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
@@ -134,7 +157,8 @@ class ReferenceFeatureCache:
             return ReferencePatch(empty, A, width, height, gsd, yaw, True)
         kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
         keep = np.argsort(-sc, kind="stable")[: self.max_features]
-        feats = Features(kp[keep], sc[keep], de[keep], (width, height))
+        # A database may store fp16 descriptors; matchers take float32.
+        feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32), (width, height))
         return ReferencePatch(feats, A, width, height, gsd, yaw, True)
 
     def render(self, patch: ReferencePatch) -> MapRegion:
@@ -150,9 +174,13 @@ class ReferenceFeatureCache:
         order = np.argsort(-feats.scores, kind="stable")[: self.max_features]
         return ReferencePatch(feats.subset(order), A, plan.width_px, plan.height_px, plan.gsd, plan.yaw_deg, False)
 
-    def _sheet(self, yaw_index: int, yaw: float, level: int, gsd: float) -> _Sheet:
+    # -- sheets and tiles (deco map build detects through these too) -----------
+
+    def sheet(self, yaw_index: int, level: int) -> Sheet:
+        """The sheet of one (yaw bin, GSD level): the whole map rotated to the bin's yaw."""
         key = (yaw_index, level)
         if key not in self._sheets:
+            yaw, gsd = yaw_index * self.yaw_bin_deg, self.level_gsd(level)
             x0, x1, y0, y1 = self.refmap.bounds_local
             psi = np.radians(yaw)
             right = np.array([np.cos(psi), -np.sin(psi)])
@@ -162,30 +190,59 @@ class ReferenceFeatureCache:
             width = int(np.ceil((a.max() - a.min()) / gsd)) + 1
             height = int(np.ceil((b.max() - b.min()) / gsd)) + 1
             centre = right * (a.max() + a.min()) / 2 + up * (b.max() + b.min()) / 2
-            self._sheets[key] = _Sheet(grid_affine(centre, yaw, gsd, width, height), width, height, yaw)
+            self._sheets[key] = Sheet(grid_affine(centre, yaw, gsd, width, height), width, height, yaw)
         return self._sheets[key]
 
-    def _tiles_under(self, yaw_index: int, level: int, sheet: _Sheet, offset: np.ndarray, width: int, height: int):
-        step = self.tile_px - 2 * self.overlap_px
+    def _tiles_under(self, yaw_index: int, level: int, sheet: Sheet, offset: np.ndarray, width: int, height: int):
+        step = self.tile_step
+        rows, cols = self.tile_grid(sheet)
         c0 = max(0, int(np.floor(offset[0] / step)))
         r0 = max(0, int(np.floor(offset[1] / step)))
-        c1 = min(int(np.floor((offset[0] + width) / step)), (sheet.width - 1) // step)
-        r1 = min(int(np.floor((offset[1] + height) / step)), (sheet.height - 1) // step)
+        c1 = min(int(np.floor((offset[0] + width) / step)), cols - 1)
+        r1 = min(int(np.floor((offset[1] + height) / step)), rows - 1)
         for tr in range(r0, r1 + 1):
             for tc in range(c0, c1 + 1):
-                key = (yaw_index, level, tr, tc)
-                if key in self._tiles:
-                    self._tiles.move_to_end(key)
-                else:
-                    self._tiles[key] = self._detect_tile(sheet, tr, tc, step)
-                    while len(self._tiles) > self.max_tiles:
-                        self._tiles.popitem(last=False)
-                if self._tiles[key] is not None:
-                    yield self._tiles[key]
+                tile = self._tile(yaw_index, level, sheet, tr, tc)
+                if tile is not None:
+                    yield tile
 
-    def _detect_tile(self, sheet: _Sheet, tr: int, tc: int, step: int) -> _Tile | None:
+    def _tile(self, yaw_index: int, level: int, sheet: Sheet, tr: int, tc: int) -> TileFeatures | None:
+        db = self.database
+        if db is not None and db.covers(yaw_index, level, tr, tc):
+            return db.tile(yaw_index, level, tr, tc)
+        key = (yaw_index, level, tr, tc)
+        if key in self._tiles:
+            self._tiles.move_to_end(key)
+            return self._tiles[key]
+        if db is not None:
+            self.tiles_not_in_database += 1
+            if (yaw_index, level) not in self._reported_missing:
+                self._reported_missing.add((yaw_index, level))
+                log.warning("map feature database %s lacks tiles of yaw bin %.0f deg, %.2f m/px: detecting them "
+                            "in flight", db.path, sheet.yaw, self.level_gsd(level))
+        self._tiles[key] = self.detect_tile(sheet, tr, tc)
+        while len(self._tiles) > self.max_tiles:
+            self._tiles.popitem(last=False)
+        return self._tiles[key]
+
+    def _check_database(self, db: MapDatabase) -> None:
+        """The database's tiles must be the ones this cache would detect."""
+        for field, value in asdict(self.tiling).items():
+            if getattr(db.tiling, field) != value:
+                raise MapDatabaseError(f"map feature database {db.path} does not match: pipeline.{field} is "
+                                       f"{getattr(db.tiling, field)!r} in the database, {value!r} here")
+        for (yaw_index, level), stored in db.sheets.items():
+            sheet = self.sheet(yaw_index, level)
+            if (stored.width, stored.height) != (sheet.width, sheet.height) or not np.allclose(
+                    stored.local_from_pixel, sheet.local_from_pixel, rtol=0.0, atol=1e-6):
+                raise MapDatabaseError(f"map feature database {db.path}: sheet {stored.name} is {stored.width}x"
+                                       f"{stored.height} px, {stored.local_from_pixel.tolist()}; this cache cuts it "
+                                       f"{sheet.width}x{sheet.height} px, {sheet.local_from_pixel.tolist()}")
+
+    def detect_tile(self, sheet: Sheet, tr: int, tc: int) -> TileFeatures | None:
         """Features of one tile, None where the tile holds no map pixel."""
         t0 = time.perf_counter()
+        step = self.tile_step
         core_c, core_r = tc * step, tr * step
         oc, orow = core_c - self.overlap_px, core_r - self.overlap_px
         A = sheet.local_from_pixel.copy()
@@ -196,7 +253,7 @@ class ReferenceFeatureCache:
             kp = f.keypoints_xy + np.array([oc, orow], np.float32)
             # Each keypoint belongs to the tile whose core holds it: no duplicates.
             own = (kp[:, 0] >= core_c) & (kp[:, 0] < core_c + step) & (kp[:, 1] >= core_r) & (kp[:, 1] < core_r + step)
-            tile = _Tile(kp[own], f.scores[own], f.descriptors[own])
+            tile = TileFeatures(kp[own], f.scores[own], f.descriptors[own])
         else:
             tile = None
         self.tiles_detected += 1

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -14,6 +15,9 @@ def _main(args: argparse.Namespace) -> int:
     from deco_ros.replay import ReplayError, ReplayOptions, replay
 
     overrides = {"attitude.mode": "gimbal"} if args.gimbal else {}
+    if args.map_features:
+        # The node runs in its own process and working directory.
+        overrides["map.features"] = str(Path(args.map_features).resolve())
     options = ReplayOptions(rate=args.rate, params=args.params, overrides=overrides, storage=args.storage,
                             memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id)
     try:
@@ -51,6 +55,8 @@ def register(subparsers) -> None:
     p.add_argument("--params", help="deco_node parameter file applied over the bag's defaults")
     p.add_argument("--rate", type=float, default=1.0, help="playback rate (1 = real time)")
     p.add_argument("--gimbal", action="store_true", help="gimbal mode: attitude from the camera orientation topic")
+    p.add_argument("--map-features", metavar="MAPDIR", help="map feature database from `deco map build` (the "
+                   "node's map.features)")
     p.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="format of the output bag")
     p.add_argument("--memory-at", type=int, action="append", default=[],
                    help="record the node's resident memory after this many frames (repeatable)")

@@ -24,6 +24,8 @@ def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = Fa
     p.add_argument("--matcher", choices=tuple(pipelines.MATCHERS),
                    help="override the pipeline's matcher (checked against the detector)")
     p.add_argument("--no-cache", action="store_true", help="detect the reference patch every frame")
+    p.add_argument("--map-features", metavar="MAPDIR", help="map feature database from `deco map build` (sets "
+                   "map.features); without it reference tiles are detected as first needed")
     p.add_argument("--prior-offset-m", type=float, default=0.0, help="horizontal error of the position prior")
     p.add_argument("--prior-yaw-deg", type=float, default=0.0, help="yaw error of the attitude prior")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="uncertainty the prior claims")
@@ -44,6 +46,8 @@ def config_from_args(args: argparse.Namespace) -> LocalizerConfig:
         overrides.setdefault("models", {})["matcher"] = args.matcher
     if args.no_cache:
         overrides.setdefault("reference", {})["cache_features"] = False
+    if args.map_features:
+        overrides.setdefault("map", {})["features"] = args.map_features
     return load_config(args.config, overrides)
 
 

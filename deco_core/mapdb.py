@@ -1,0 +1,234 @@
+"""Map feature database: the reference cache's tiles detected before the flight
+(``deco map build``) and read here, memory-mapped, so that no tile is detected in
+flight.
+
+A database is a folder::
+
+    manifest.json                   format, map and pipeline identity, sheets, build
+    sheets/y<yaw bin>-l<level>/     one sheet of the reference cache (refcache.py)
+        keypoints.npy    (N, 2) float32, sheet pixels
+        scores.npy       (N,) float32
+        descriptors.npy  (N, D) float16 (or float32 where fp16 matching parity failed)
+        tiles.npy        (rows, cols, 2) int64: start, count of each tile's features;
+                         count NO_MAP: the tile holds no map pixel; NOT_BUILT: outside
+                         the build's bounds (detected lazily when a patch needs it)
+
+A database answers for one map (sha256 and size of both rasters, CRS, local origin)
+and one pipeline (detector, its exported model, candidates, max edge, tiling); opening
+it against anything else raises MapDatabaseError naming the field and both values, as
+does any array whose size, shape or dtype differs from the manifest (truncated copy).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from deco_core.config import ModelsConfig
+from deco_core.models import pipelines, registry
+from deco_core.models.registry import file_sha256
+from deco_core.refmap import ReferenceMap
+
+FORMAT = "deco-map-features"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+ARRAYS = ("keypoints", "scores", "descriptors", "tiles")
+NO_MAP = -1
+NOT_BUILT = -2
+
+
+class MapDatabaseError(ValueError):
+    """A map feature database that cannot be used with this map or pipeline."""
+
+
+@dataclass(frozen=True)
+class TileFeatures:
+    """Features of one reference tile, in sheet pixels (owned by the tile whose core holds them)."""
+
+    keypoints_xy: np.ndarray
+    scores: np.ndarray
+    descriptors: np.ndarray
+
+
+@dataclass(frozen=True)
+class MapIdentity:
+    ortho_bytes: int
+    dsm_bytes: int
+    crs: str
+    origin: tuple[float, float, float]
+    ortho_sha256: str
+    dsm_sha256: str
+
+
+@dataclass(frozen=True)
+class DetectorIdentity:
+    detector: str
+    detector_model: str
+    """sha256 of the exported ONNX file, or the OpenCV version of a built-in detector."""
+    num_candidates: int
+    detector_max_edge: int
+
+
+@dataclass(frozen=True)
+class Tiling:
+    """How the reference cache cuts a sheet: a database holds tiles of exactly this."""
+
+    tile_px: int
+    overlap_px: int
+    max_features: int
+    yaw_bin_deg: float
+
+
+@dataclass(frozen=True)
+class StoredSheet:
+    name: str
+    yaw_index: int
+    level: int
+    width: int
+    height: int
+    local_from_pixel: np.ndarray
+    tiles: np.ndarray
+    keypoints: np.ndarray
+    scores: np.ndarray
+    descriptors: np.ndarray
+
+
+def sheet_name(yaw_index: int, level: int) -> str:
+    return f"y{yaw_index:03d}-l{level}"
+
+
+def map_identity(refmap: ReferenceMap) -> MapIdentity:
+    """The map a database answers for (hashes both rasters)."""
+    f = refmap.frame
+    return MapIdentity(refmap.ortho.path.stat().st_size, refmap.dsm.path.stat().st_size, f.crs.to_string(),
+                       (f.origin_e, f.origin_n, f.origin_h), file_sha256(refmap.ortho.path),
+                       file_sha256(refmap.dsm.path))
+
+
+def detector_identity(models: ModelsConfig, num_candidates: int,
+                      reg: registry.ModelRegistry | None = None) -> DetectorIdentity:
+    """The detector ``models`` runs with ``num_candidates``: for ONNX, the sha256 of
+    the export OnnxDetector.from_registry loads (that export, else the default one)."""
+    name = models.detector_name
+    if pipelines.detector(name).backend == "opencv":
+        model = f"opencv-{cv2.__version__}"
+    else:
+        reg = reg or registry.ModelRegistry()
+        entry = reg.find(name, num_candidates) or reg.resolve(name, max(num_candidates, registry.DEFAULT_NUM_KEYPOINTS))
+        model = entry.manifest["sha256_onnx"]
+    return DetectorIdentity(name, model, int(num_candidates), int(models.detector_max_edge))
+
+
+class MapDatabase:
+    """An opened, checked database; tiles are views of memory-mapped arrays."""
+
+    def __init__(self, path: Path, manifest: dict, sheets: dict[tuple[int, int], StoredSheet]):
+        self.path = path
+        self.manifest = manifest
+        self.sheets = sheets
+        p = manifest["pipeline"]
+        self.tiling = Tiling(p["tile_px"], p["overlap_px"], p["max_features"], p["yaw_bin_deg"])
+
+    @classmethod
+    def open(cls, path: str | Path, refmap: ReferenceMap, detector: DetectorIdentity) -> "MapDatabase":
+        """Open ``path`` for this map and detector, or raise MapDatabaseError."""
+        path = Path(path)
+        manifest = read_manifest(path)
+        _check_map(path, manifest, refmap)
+        _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
+        sheets = {}
+        for entry in manifest["sheets"]:
+            sheet = _open_sheet(path, entry)
+            sheets[(sheet.yaw_index, sheet.level)] = sheet
+        return cls(path, manifest, sheets)
+
+    def has_sheet(self, yaw_index: int, level: int) -> bool:
+        return (yaw_index, level) in self.sheets
+
+    def covers(self, yaw_index: int, level: int, row: int, col: int) -> bool:
+        """The database holds this tile's result (features, or no map under it)."""
+        sheet = self.sheets.get((yaw_index, level))
+        return sheet is not None and int(sheet.tiles[row, col, 1]) != NOT_BUILT
+
+    def tile(self, yaw_index: int, level: int, row: int, col: int) -> TileFeatures | None:
+        """The stored features of a covered tile; None where it holds no map pixel."""
+        sheet = self.sheets[(yaw_index, level)]
+        start, count = (int(v) for v in sheet.tiles[row, col])
+        if count == NO_MAP:
+            return None
+        end = start + count
+        return TileFeatures(sheet.keypoints[start:end], sheet.scores[start:end], sheet.descriptors[start:end])
+
+
+def read_manifest(path: Path) -> dict:
+    """The manifest of a database folder, checked for format and version."""
+    file = path / MANIFEST
+    if not file.is_file():
+        raise MapDatabaseError(f"map feature database {path}: no {MANIFEST} (not a database, or an unfinished build)")
+    try:
+        manifest = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is not a {FORMAT} manifest")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise MapDatabaseError(f"map feature database {path}: format_version is {manifest.get('format_version')!r} "
+                               f"in the database, {FORMAT_VERSION} in this reader; rebuild it with `deco map build`")
+    return manifest
+
+
+def _check_map(path: Path, manifest: dict, refmap: ReferenceMap) -> None:
+    stored, f = manifest["map"], refmap.frame
+    # Sizes, CRS and origin first: a different map is then refused without hashing it.
+    _check_fields(path, "map", stored, {"ortho_bytes": refmap.ortho.path.stat().st_size,
+                                        "dsm_bytes": refmap.dsm.path.stat().st_size, "crs": f.crs.to_string(),
+                                        "origin": [f.origin_e, f.origin_n, f.origin_h]})
+    _check_fields(path, "map", stored, {"ortho_sha256": file_sha256(refmap.ortho.path),
+                                        "dsm_sha256": file_sha256(refmap.dsm.path)})
+
+
+def _check_fields(path: Path, section: str, stored: dict, actual: dict) -> None:
+    for key, value in actual.items():
+        if stored.get(key) != json.loads(json.dumps(value)):
+            raise MapDatabaseError(f"map feature database {path} does not match: {section}.{key} is "
+                                   f"{stored.get(key)!r} in the database, {value!r} here")
+
+
+def _open_sheet(path: Path, entry: dict) -> StoredSheet:
+    folder = path / "sheets" / entry["name"]
+    arrays = {name: _open_array(folder / f"{name}.npy", entry["arrays"][name]) for name in ARRAYS}
+    rows, cols = entry["tile_rows"], entry["tile_cols"]
+    if arrays["tiles"].shape != (rows, cols, 2):
+        raise MapDatabaseError(f"map feature database {path}: {folder / 'tiles.npy'} is {arrays['tiles'].shape}, "
+                               f"the sheet has {rows} x {cols} tiles")
+    return StoredSheet(entry["name"], entry["yaw_index"], entry["level"], entry["width"], entry["height"],
+                       np.asarray(entry["local_from_pixel"], float), arrays["tiles"], arrays["keypoints"],
+                       arrays["scores"], arrays["descriptors"])
+
+
+def _open_array(file: Path, expected: dict) -> np.ndarray:
+    """Memory-map one array after checking its header and its size against the manifest."""
+    shape, dtype = tuple(expected["shape"]), np.dtype(expected["dtype"])
+    if not file.is_file():
+        raise MapDatabaseError(f"map feature database: {file} is missing")
+    try:
+        with open(file, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                np.lib.format.read_array_header_2_0
+            header = read_header(f)
+            offset = f.tell()
+    except (ValueError, OSError) as exc:
+        raise MapDatabaseError(f"map feature database: {file} has no valid .npy header ({exc})") from None
+    if header[0] != shape or np.dtype(header[2]) != dtype or header[1]:
+        raise MapDatabaseError(f"map feature database: {file} holds {header[0]} {np.dtype(header[2])}, "
+                               f"the manifest says {shape} {dtype}")
+    size = offset + int(np.prod(shape)) * dtype.itemsize
+    if file.stat().st_size != size:
+        raise MapDatabaseError(f"map feature database: {file} is {file.stat().st_size} bytes, {size} expected "
+                               "(truncated or damaged copy)")
+    return np.load(file, mmap_mode="r")

@@ -1,0 +1,95 @@
+"""`deco map build (--ortho O --dsm D [--origin E N H] | --scene DIR) --out MAPDIR
+[--altitude-range MIN MAX] [--pitch-range MIN MAX] [--bounds W S E N] [--pipeline P]
+[--config F] [--force] [--json]`: the map feature database (deco_tools.mapbuild)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from deco_tools.commands.common import run_guarded, setup_logging
+
+
+def _build(args: argparse.Namespace) -> int:
+    from deco_core.config import load_config
+    from deco_tools.dataset import load_scene
+    from deco_tools.mapbuild import BuildRequest, FlightEnvelope, MapBuildError, build_database
+
+    setup_logging(args)
+    if args.scene:
+        if args.ortho or args.dsm or args.origin:
+            raise MapBuildError("--scene gives the rasters and the origin: do not combine it with --ortho, --dsm "
+                                "or --origin")
+        scene = load_scene(args.scene)
+        ortho, dsm = scene.ortho_path, scene.dsm_path
+        info = scene.info
+        origin = (info.origin_easting, info.origin_northing, info.origin_height)
+    elif args.ortho and args.dsm:
+        ortho, dsm, origin = Path(args.ortho), Path(args.dsm), tuple(args.origin) if args.origin else None
+    else:
+        raise MapBuildError("give --ortho and --dsm, or --scene")
+    overrides = {"models": {"pipeline": args.pipeline}} if args.pipeline else {}
+    config = load_config(args.config, overrides)
+    width, height = _image_size(args.camera)
+    envelope = FlightEnvelope(tuple(args.altitude_range), tuple(args.pitch_range), (width, height), args.fx,
+                              args.prior_sigma_m)
+    request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
+                           tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force)
+    report = build_database(request)
+    if args.json:
+        print(json.dumps(report.to_json()))
+    else:
+        p = report.parity
+        print(f"{report.path}: {report.sheets} sheets ({report.sheets_resumed} resumed), levels "
+              f"{list(report.levels)}, {len(report.yaw_bins)} yaw bins, {report.tiles} tiles "
+              f"({report.tiles_detected} detected now), {report.features} features, {report.bytes / 2**20:.1f} MiB, "
+              f"{report.seconds:.1f} s ({report.work_seconds:.1f} s of detection over all runs); descriptors "
+              f"{report.descriptor_dtype} (fp16 parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
+              f"equal{'' if p.holds else ', not held'})")
+    return 0
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    from deco_tools.mapbuild import MapBuildError
+
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+        raise MapBuildError(f"--camera must be WIDTHxHEIGHT, got {text!r}")
+    return int(parts[0]), int(parts[1])
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("map", help="pre-flight map preparation: the map feature database")
+    sub = parser.add_subparsers(dest="map_command", required=True)
+    p = sub.add_parser("build", help="detect the reference features of the whole map for the flights' yaw bins and "
+                                     "ground resolutions; write MAPDIR (localizer option map.features)")
+    p.add_argument("--ortho", help="orthophoto GeoTIFF")
+    p.add_argument("--dsm", help="DSM GeoTIFF")
+    p.add_argument("--origin", type=float, nargs=3, metavar=("E0", "N0", "H0"),
+                   help="local frame origin the localizer uses (the node's map.origin); default: the orthophoto "
+                        "centre")
+    p.add_argument("--scene", help="scene folder: its rasters and local origin (instead of --ortho/--dsm/--origin)")
+    p.add_argument("--out", required=True, help="database folder to write (appears only when complete)")
+    p.add_argument("--altitude-range", type=float, nargs=2, metavar=("MIN", "MAX"), default=(80.0, 300.0),
+                   help="camera height above ground of the flights, metres (default %(default)s)")
+    p.add_argument("--pitch-range", type=float, nargs=2, metavar=("MIN", "MAX"), default=(20.0, 90.0),
+                   help="camera depression, degrees, 90 = nadir (default %(default)s)")
+    p.add_argument("--camera", default="640x480", help="flight camera WIDTHxHEIGHT (default %(default)s)")
+    p.add_argument("--fx", type=float, default=0.0, help="flight camera focal length, pixels (default: the width)")
+    p.add_argument("--prior-sigma-m", type=float, default=10.0, help="position prior uncertainty of the flights "
+                   "(it grows the patch; default %(default)s)")
+    p.add_argument("--bounds", type=float, nargs=4, metavar=("WEST", "SOUTH", "EAST", "NORTH"),
+                   help="only the area the reference patches cover, in the orthophoto's CRS; tiles outside are "
+                        "detected in flight")
+    p.add_argument("--levels", type=int, nargs="+", metavar="L",
+                   help="GSD levels to build (map GSD x 2^(L/2)) instead of those the ranges need")
+    p.add_argument("--yaw-bins", type=int, nargs="+", metavar="I",
+                   help="yaw bin indices to build (bin I is I x reference.yaw_bin_deg); default: all")
+    p.add_argument("--config", help="localizer YAML (its models, covis, reference, patch and map options count)")
+    p.add_argument("--pipeline", help="override models.pipeline")
+    p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
+                   "partial build of another map or pipeline")
+    p.add_argument("--json", action="store_true", help="print one JSON summary")
+    p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
+    p.set_defaults(func=lambda a: run_guarded(_build, a))

@@ -1,0 +1,426 @@
+"""Pre-flight map preparation: the map feature database (deco_core.mapdb) that
+``deco map build`` writes.
+
+For every (yaw bin, GSD level) a flight in the given altitude and pitch ranges needs,
+the reference cache's sheet is cut into its tiles and every tile is detected with the
+configured detector, exactly as the cache does in flight; the database then replaces
+in-flight detection. Levels follow from the ranges through the localizer's own patch
+planning (refpatch.plan_patch), plus one level of margin on each side.
+
+Descriptors are stored as float16 when the configured matcher gives the same matches
+from fp16-rounded reference descriptors as from float32 ones on real tiles of this
+map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
+manifest), else as float32.
+
+Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
+in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
+finished sheets, and MAPDIR appears only when the finished folder is renamed to it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+from pyproj import Transformer
+from tqdm import tqdm
+
+from deco_core.attitude import Attitude, camera_to_world
+from deco_core.camera import Intrinsics
+from deco_core.config import LocalizerConfig
+from deco_core.localizer import configured_detector, session_config
+from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity,
+                             detector_identity, map_identity, sheet_name)
+from deco_core.models import pipelines
+from deco_core.models.features import Features
+from deco_core.models.matchers import Matcher, create_matcher
+from deco_core.refcache import ReferenceFeatureCache, Sheet
+from deco_core.refmap import ReferenceMap, pixel_from_local
+from deco_core.refpatch import PatchParams, plan_patch
+
+log = logging.getLogger(__name__)
+
+BUILD_STATE = "build.json"
+# fp16 rounding (~5e-4 relative) moves match confidences by ~1e-3: a match at the
+# threshold or a near tie can flip (measured: 1 of 969 on the demo map, 0 of ~3500
+# elsewhere), which PnP RANSAC over hundreds of inliers does not feel.
+PARITY_AGREEMENT = 0.995
+SHEET_DONE = "sheet.json"
+
+
+class MapBuildError(ValueError):
+    """A build that cannot start: bad ranges, an output that is in the way, a foreign partial build."""
+
+
+@dataclass(frozen=True)
+class FlightEnvelope:
+    """The flights the database serves: they decide which GSD levels are needed."""
+
+    altitude_m: tuple[float, float] = (80.0, 300.0)
+    """Camera height above the ground, metres."""
+    pitch_deg: tuple[float, float] = (20.0, 90.0)
+    """Camera depression below the horizon (90 = nadir)."""
+    image_size: tuple[int, int] = (640, 480)
+    fx: float = 0.0
+    """Focal length in pixels; 0: the image width."""
+    prior_sigma_m: float = 10.0
+    """Position prior uncertainty (it grows the patch, which can coarsen its GSD)."""
+
+    def __post_init__(self) -> None:
+        lo, hi = self.altitude_m
+        if not (np.isfinite(lo) and np.isfinite(hi) and 5.0 <= lo <= hi <= 20000.0):
+            raise MapBuildError(f"altitude range must satisfy 5 <= MIN <= MAX <= 20000 m, got {lo!r} {hi!r}")
+        lo, hi = self.pitch_deg
+        if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi <= 90.0):
+            raise MapBuildError(f"pitch range must satisfy 0 <= MIN <= MAX <= 90 degrees, got {lo!r} {hi!r}")
+        if min(self.image_size) < 16 or not 0.0 <= self.fx <= 1e5 or not 0.0 < self.prior_sigma_m <= 1e4:
+            raise MapBuildError(f"camera {self.image_size[0]}x{self.image_size[1]} px, fx {self.fx!r} and prior sigma "
+                                f"{self.prior_sigma_m!r} m must be positive (images of 16 px or more)")
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        w, h = self.image_size
+        f = self.fx or float(w)
+        return Intrinsics(f, f, (w - 1) / 2.0, (h - 1) / 2.0, w, h)
+
+
+@dataclass(frozen=True)
+class BuildRequest:
+    ortho: Path
+    dsm: Path
+    out: Path
+    config: LocalizerConfig = LocalizerConfig()
+    origin: tuple[float, float, float] | None = None
+    """Local frame origin (E0, N0, h0) the localizer will use; None: ReferenceMap's default."""
+    envelope: FlightEnvelope = FlightEnvelope()
+    levels: tuple[int, ...] = ()
+    """Explicit GSD levels instead of the envelope's."""
+    yaw_bins: tuple[int, ...] = ()
+    """Yaw bin indices to build; empty: all."""
+    bounds: tuple[float, float, float, float] | None = None
+    """(west, south, east, north) in the orthophoto's CRS: only tiles that cut it are
+    detected (the area the flights' reference patches cover); others are left to the
+    in-flight cache."""
+    force: bool = False
+    """Replace an existing database and discard a partial build of another map or pipeline."""
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class Fp16Parity:
+    """fp16-rounded vs float32 reference descriptors, matched by the configured matcher."""
+
+    matcher: str
+    pairs: int
+    matches_fp32: int
+    matches_fp16: int
+    common: int
+    max_score_change: float
+    """Largest confidence change of a match found both ways."""
+    holds: bool
+    """At least PARITY_AGREEMENT of the matches are the same pairs both ways."""
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    path: Path
+    levels: tuple[int, ...]
+    yaw_bins: tuple[int, ...]
+    sheets: int
+    sheets_resumed: int
+    tiles: int
+    tiles_detected: int
+    features: int
+    bytes: int
+    seconds: float
+    """Wall time of this run."""
+    work_seconds: float
+    """Parity check and sheet detection, summed over the runs that built the database."""
+    descriptor_dtype: str
+    parity: Fp16Parity
+
+    def to_json(self) -> dict:
+        out = asdict(self)
+        out["path"] = str(self.path)
+        return out
+
+
+def needed_levels(cache: ReferenceFeatureCache, envelope: FlightEnvelope, patch: PatchParams) -> tuple[int, ...]:
+    """The cache's GSD levels of patches planned over the envelope, one level of margin each side."""
+    levels = set()
+    for altitude in np.linspace(*envelope.altitude_m, 8):
+        for pitch in np.linspace(*envelope.pitch_deg, 10):
+            R = camera_to_world(Attitude(0.0, float(pitch), 0.0))
+            plan = plan_patch(np.array([0.0, 0.0, altitude]), envelope.prior_sigma_m, R, 0.0, envelope.intrinsics,
+                              0.0, cache.refmap.gsd, patch)
+            levels.add(cache.gsd_level(plan.gsd)[0])
+    return tuple(range(max(0, min(levels) - 1), max(levels) + 2))
+
+
+def build_database(request: BuildRequest) -> BuildReport:
+    """Write the database ``request.out`` (resuming a partial build of the same map and pipeline)."""
+    t0 = time.perf_counter()
+    cfg = request.config
+    refmap = ReferenceMap(request.ortho, request.dsm, cfg.map.memory_budget_mb, cfg.map.crs_override or None,
+                          cfg.map.geoid_height_m, origin=request.origin)
+    _check_output(request.out, request.force)
+    detector = configured_detector(cfg)
+    cache = ReferenceFeatureCache(refmap, detector, cfg.reference.yaw_bin_deg)
+    levels = request.levels or needed_levels(cache, request.envelope, cfg.patch)
+    yaw_bins = request.yaw_bins or tuple(range(cache.num_yaw_bins))
+    bad = [y for y in yaw_bins if not 0 <= y < cache.num_yaw_bins] + [lv for lv in levels if not 0 <= lv <= 40]
+    if bad:
+        raise MapBuildError(f"yaw bins must be in [0, {cache.num_yaw_bins - 1}] and levels in [0, 40], got {bad}")
+    keys = [(y, lv) for lv in sorted(set(levels)) for y in sorted(set(yaw_bins))]
+    bounds_local = _bounds_local(refmap, request.bounds) if request.bounds else None
+    identity = {"map": _map_json(map_identity(refmap), refmap),
+                "pipeline": {**asdict(detector_identity(cfg.models, cfg.covis.num_candidates)), **asdict(cache.tiling)},
+                "keys": [list(k) for k in keys], "bounds": list(request.bounds) if request.bounds else None}
+
+    partial = request.out.with_name(request.out.name + ".partial")
+    state = _open_partial(partial, identity, request.force)
+    if "descriptors" not in state:
+        t_parity = time.perf_counter()
+        matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
+        parity = fp16_parity(cache, matcher, keys[0], cfg.covis.top_k)
+        state["descriptors"] = {"dtype": "float16" if parity.holds else "float32", "parity": asdict(parity),
+                                "parity_seconds": round(time.perf_counter() - t_parity, 2)}
+        _write_json(partial / BUILD_STATE, state)
+        log.info("fp16 descriptor parity: %s", parity)
+    dtype = np.dtype(state["descriptors"]["dtype"])
+
+    done = {k for k in keys if (partial / "sheets" / sheet_name(*k) / SHEET_DONE).is_file()}
+    todo = [k for k in keys if k not in done]
+    plans = {k: _tiles_to_detect(cache, cache.sheet(*k), bounds_local) for k in todo}
+    detected_before = cache.tiles_detected
+    with tqdm(total=sum(int(m.sum()) for m in plans.values()), desc="map features", unit="tile", file=sys.stderr,
+              disable=not request.progress) as bar:
+        for key in todo:
+            bar.set_postfix_str(f"yaw {key[0] * cache.yaw_bin_deg:.0f} deg, {cache.level_gsd(key[1]):.2f} m/px")
+            _build_sheet(cache, key, plans[key], dtype, partial / "sheets", bar)
+    entries = [json.loads((partial / "sheets" / sheet_name(*k) / SHEET_DONE).read_text()) for k in keys]
+    work_seconds = state["descriptors"]["parity_seconds"] + sum(e["seconds"] for e in entries)
+    size = _finish(partial, request.out, identity, state, entries, work_seconds, time.perf_counter() - t0)
+    return BuildReport(request.out, tuple(sorted(set(levels))), tuple(sorted(set(yaw_bins))), len(keys), len(done),
+                       sum(e["tile_rows"] * e["tile_cols"] for e in entries), cache.tiles_detected - detected_before,
+                       sum(e["features"] for e in entries), size, time.perf_counter() - t0, work_seconds,
+                       dtype.name, Fp16Parity(**state["descriptors"]["parity"]))
+
+
+def fp16_parity(cache: ReferenceFeatureCache, matcher: Matcher, key: tuple[int, int], query_size: int) -> Fp16Parity:
+    """Match the map-centre tile of ``key``'s sheet (its best ``query_size`` features,
+    as a frame's selection) against the same ground in the next yaw bin and in the next
+    level (their best max_features, as a patch), with float32 and with fp16-rounded
+    descriptors on that second, database side."""
+    yaw_index, level = key
+    x0, x1, y0, y1 = cache.refmap.bounds_local
+    centre = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
+    first = _tile_at(cache, key, centre, query_size)
+    counts = np.zeros(3, int)
+    max_change = 0.0
+    pairs = 0
+    for other in ((yaw_index + 1) % cache.num_yaw_bins, level), (yaw_index, level + 1):
+        second = _tile_at(cache, other, centre, cache.max_features)
+        if first is None or second is None:
+            continue
+        rounded = Features(second.keypoints_xy, second.scores, second.descriptors.astype(np.float16).astype(np.float32),
+                           second.image_size)
+        a, b = matcher.match(first, second), matcher.match(first, rounded)
+        pa, pb = set(map(tuple, a.indices.tolist())), set(map(tuple, b.indices.tolist()))
+        counts += (len(pa), len(pb), len(pa & pb))
+        score_a = dict(zip(map(tuple, a.indices.tolist()), a.scores.tolist()))
+        score_b = dict(zip(map(tuple, b.indices.tolist()), b.scores.tolist()))
+        max_change = max([max_change] + [abs(score_a[k] - score_b[k]) for k in pa & pb])
+        pairs += 1
+    holds = bool(pairs > 0 and counts[2] >= PARITY_AGREEMENT * max(counts[0], counts[1], 1) and counts[0] > 0)
+    return Fp16Parity(matcher.name, pairs, *map(int, counts), max_change, holds)
+
+
+def _tile_at(cache: ReferenceFeatureCache, key: tuple[int, int], xy: np.ndarray, keep: int) -> Features | None:
+    """The best ``keep`` features of the tile whose core holds local point ``xy``, in tile pixels."""
+    sheet = cache.sheet(*key)
+    u, v = pixel_from_local(sheet.local_from_pixel, xy)[0]
+    step = cache.tile_step
+    row, col = int(v // step), int(u // step)
+    tile = cache.detect_tile(sheet, row, col)
+    if tile is None or len(tile.scores) < 2:
+        return None
+    origin = np.array([col * step - cache.overlap_px, row * step - cache.overlap_px], np.float32)
+    best = np.argsort(-tile.scores, kind="stable")[:keep]
+    return Features(tile.keypoints_xy[best] - origin, tile.scores[best], tile.descriptors[best],
+                    (cache.tile_px, cache.tile_px))
+
+
+def _map_json(identity: MapIdentity, refmap: ReferenceMap) -> dict:
+    return {**asdict(identity), "origin": list(identity.origin), "ortho_path": str(refmap.ortho.path.resolve()),
+            "dsm_path": str(refmap.dsm.path.resolve())}
+
+
+def _bounds_local(refmap: ReferenceMap, bounds: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    west, south, east, north = bounds
+    if not (west < east and south < north):
+        raise MapBuildError(f"bounds must be WEST SOUTH EAST NORTH with west < east and south < north, got {bounds}")
+    to_frame = Transformer.from_crs(refmap.ortho.crs, refmap.frame.crs, always_xy=True)
+    e, n = to_frame.transform([west, east, west, east], [south, south, north, north])
+    x = np.asarray(e) - refmap.frame.origin_e
+    y = np.asarray(n) - refmap.frame.origin_n
+    mx0, mx1, my0, my1 = refmap.bounds_local
+    if x.max() < mx0 or x.min() > mx1 or y.max() < my0 or y.min() > my1:
+        raise MapBuildError(f"bounds {bounds} ({refmap.ortho.crs.to_string()}) do not cut the map")
+    return float(x.min()), float(x.max()), float(y.min()), float(y.max())
+
+
+def _tiles_to_detect(cache: ReferenceFeatureCache, sheet: Sheet, bounds_local) -> np.ndarray:
+    """(rows, cols) bool: tiles whose core cuts the bounds (all without bounds)."""
+    rows, cols = cache.tile_grid(sheet)
+    if bounds_local is None:
+        return np.ones((rows, cols), bool)
+    step = cache.tile_step
+    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    corners = np.stack([np.stack([(c + dc) * step - 0.5, (r + dr) * step - 0.5], -1) for dc in (0, 1) for dr in (0, 1)])
+    xy = corners @ sheet.local_from_pixel[:, :2].T + sheet.local_from_pixel[:, 2]
+    x0, x1, y0, y1 = bounds_local
+    return (xy[..., 0].max(0) >= x0) & (xy[..., 0].min(0) <= x1) & (xy[..., 1].max(0) >= y0) & (xy[..., 1].min(0) <= y1)
+
+
+def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.ndarray, dtype: np.dtype,
+                 sheets_dir: Path, bar: tqdm) -> None:
+    t0 = time.perf_counter()
+    sheet = cache.sheet(*key)
+    rows, cols = wanted.shape
+    tiles = np.empty((rows, cols, 2), np.int64)
+    kps, scores, descs = [], [], []
+    n = 0
+    for r in range(rows):
+        for c in range(cols):
+            if not wanted[r, c]:
+                tiles[r, c] = (n, NOT_BUILT)
+                continue
+            tile = cache.detect_tile(sheet, r, c)
+            bar.update(1)
+            if tile is None:
+                tiles[r, c] = (n, NO_MAP)
+                continue
+            tiles[r, c] = (n, len(tile.scores))
+            n += len(tile.scores)
+            kps.append(tile.keypoints_xy)
+            scores.append(tile.scores)
+            descs.append(tile.descriptors.astype(dtype))
+    dim = pipelines.detector(cache.detector.name).descriptor_dim
+    arrays = {
+        "keypoints": np.concatenate(kps) if kps else np.zeros((0, 2), np.float32),
+        "scores": np.concatenate(scores) if scores else np.zeros(0, np.float32),
+        "descriptors": np.concatenate(descs) if descs else np.zeros((0, dim), dtype),
+        "tiles": tiles,
+    }
+    name = sheet_name(*key)
+    tmp = sheets_dir / (name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for array_name in ARRAYS:
+        with open(tmp / f"{array_name}.npy", "wb") as f:
+            np.save(f, arrays[array_name])
+            f.flush()
+            os.fsync(f.fileno())
+    entry = {"name": name, "yaw_index": key[0], "yaw_deg": sheet.yaw, "level": key[1],
+             "gsd": cache.level_gsd(key[1]), "width": sheet.width, "height": sheet.height,
+             "local_from_pixel": sheet.local_from_pixel.tolist(), "tile_rows": rows, "tile_cols": cols,
+             "features": n, "tiles_built": int(wanted.sum()), "seconds": round(time.perf_counter() - t0, 2),
+             "arrays": {k: {"shape": list(v.shape), "dtype": v.dtype.name} for k, v in arrays.items()}}
+    _write_json(tmp / SHEET_DONE, entry)
+    os.rename(tmp, sheets_dir / name)
+    _fsync_dir(sheets_dir)
+
+
+def _check_output(out: Path, force: bool) -> None:
+    if not out.exists():
+        return
+    if not force:
+        raise MapBuildError(f"{out} exists; pass --force to replace it")
+    if not _is_database(out):
+        raise MapBuildError(f"{out} exists and is not a map feature database (no {FORMAT} {MANIFEST}): "
+                            "not replacing it")
+
+
+def _is_database(path: Path) -> bool:
+    try:
+        return json.loads((path / MANIFEST).read_text()).get("format") == FORMAT
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _open_partial(partial: Path, identity: dict, force: bool) -> dict:
+    """The partial build's state: resumed when it is for the same map, pipeline and
+    sheets, discarded with ``force``, else an error naming what differs."""
+    state_file = partial / BUILD_STATE
+    if partial.exists():
+        try:
+            state = json.loads(state_file.read_text())
+        except (OSError, ValueError):
+            raise MapBuildError(f"{partial} exists but is not a partial map build (no readable {BUILD_STATE}): "
+                                "remove it") from None
+        differs = next((k for k in identity if state.get(k) != identity[k]), None)
+        if differs is None:
+            log.info("resuming the partial build %s", partial)
+            return state
+        if not force:
+            field = differs
+            if isinstance(identity[differs], dict):
+                field += "." + next(k for k in identity[differs] if state[differs].get(k) != identity[differs][k])
+            raise MapBuildError(f"{partial} is a partial build for another {differs} ({field} differs); pass --force "
+                                "to discard it")
+        shutil.rmtree(partial)
+    (partial / "sheets").mkdir(parents=True)
+    state = dict(identity)
+    _write_json(state_file, state)
+    return state
+
+
+def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list[dict], work_seconds: float,
+            run_seconds: float) -> int:
+    """Write the manifest and move the finished folder to ``out``; returns its size in bytes."""
+    (partial / BUILD_STATE).unlink()
+    size = sum(f.stat().st_size for f in partial.rglob("*") if f.is_file())
+    manifest = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "map": identity["map"], "pipeline": identity["pipeline"],
+        "descriptors": state["descriptors"], "bounds": identity["bounds"], "sheets": entries,
+        "build": {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                  "work_seconds": round(work_seconds, 1), "last_run_seconds": round(run_seconds, 1), "bytes": size,
+                  "features": sum(e["features"] for e in entries)},
+    }
+    _write_json(partial / MANIFEST, manifest)
+    _fsync_dir(partial)
+    if out.exists():
+        old = out.with_name(f"{out.name}.old{os.getpid()}")
+        os.rename(out, old)
+        os.rename(partial, out)
+        shutil.rmtree(old)
+    else:
+        os.rename(partial, out)
+    _fsync_dir(out.parent)
+    return size + (out / MANIFEST).stat().st_size
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

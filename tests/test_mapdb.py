@@ -1,0 +1,258 @@
+"""The map feature database: build, load, refusals (another map, another pipeline, a
+truncated or unfinished database), resume after a crash, and the localizer with a
+database against the lazy cache. OpenCV SIFT keeps the round-trip tests weight-free;
+the localizer comparison runs the default ALIKED + LightGlue."""
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import rasterio
+
+from deco_core import mapdb
+from deco_core.config import load_config
+from deco_core.localizer import Localizer
+from deco_core.mapdb import MapDatabase, MapDatabaseError, detector_identity
+from deco_core.models.detectors import SiftDetector
+from deco_core.refcache import ReferenceFeatureCache
+from deco_core.refmap import ReferenceMap
+from deco_core.refpatch import PatchPlan
+from deco_tools.evaluate import PriorNoise, frame_from_record
+from deco_tools import mapbuild
+from deco_tools.mapbuild import BuildRequest, MapBuildError, build_database
+
+SIFT = load_config(overrides={"models": {"pipeline": "sift+mnn"}})
+LEVEL, YAW_BINS = 3, (0, 1)
+
+
+def _origin(scene):
+    i = scene.info
+    return (i.origin_easting, i.origin_northing, i.origin_height)
+
+
+def _copy_uncompressed(src, dst):
+    """A copy whose pixels can change without changing the file size."""
+    with rasterio.open(src) as ds:
+        profile = {**ds.profile, "compress": None}
+        data = ds.read()
+    with rasterio.open(dst, "w", **profile) as out:
+        out.write(data)
+    return dst
+
+
+@pytest.fixture(scope="module")
+def rasters(scene, tmp_path_factory):
+    d = tmp_path_factory.mktemp("rasters")
+    return _copy_uncompressed(scene.ortho_path, d / "ortho.tif"), _copy_uncompressed(scene.dsm_path, d / "dsm.tif")
+
+
+@pytest.fixture(scope="module")
+def sift_db(scene, rasters, tmp_path_factory):
+    out = tmp_path_factory.mktemp("db") / "sift"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+                                         progress=False))
+    return out, report
+
+
+def _map(scene, rasters):
+    return ReferenceMap(*rasters, origin=_origin(scene))
+
+
+def _open(path, refmap, config=SIFT):
+    return MapDatabase.open(path, refmap, detector_identity(config.models, config.covis.num_candidates))
+
+
+def _plan(cache, yaw_deg, level):
+    return PatchPlan(centre_xy=np.array([12.0, -30.0]), yaw_deg=yaw_deg, gsd=cache.level_gsd(level), width_px=300,
+                     height_px=220, footprint_xy=np.zeros((4, 2)))
+
+
+def test_round_trip_gives_the_lazy_cache_patch(scene, rasters, sift_db):
+    path, report = sift_db
+    assert report.sheets == 2 and report.sheets_resumed == 0 and report.features > 1000
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["format_version"] == 1 and manifest["descriptors"]["dtype"] == "float16"
+    assert manifest["descriptors"]["parity"]["holds"] and manifest["pipeline"]["detector"] == "sift"
+    assert not path.with_name(path.name + ".partial").exists()
+    refmap = _map(scene, rasters)
+    db = _open(path, refmap)
+    assert isinstance(db.sheets[(0, LEVEL)].descriptors, np.memmap)
+    with_db = ReferenceFeatureCache(refmap, SiftDetector(4096), database=db)
+    lazy = ReferenceFeatureCache(refmap, SiftDetector(4096))
+    for yaw in (3.0, 16.0):  # bins 0 and 1
+        a, b = with_db.patch(_plan(with_db, yaw, LEVEL)), lazy.patch(_plan(lazy, yaw, LEVEL))
+        assert len(a.features) > 100
+        np.testing.assert_array_equal(a.features.keypoints_xy, b.features.keypoints_xy)
+        np.testing.assert_array_equal(a.features.scores, b.features.scores)
+        fp16 = b.features.descriptors.astype(np.float16).astype(np.float32)
+        np.testing.assert_array_equal(a.features.descriptors, fp16)
+        assert a.features.descriptors.dtype == np.float32
+        np.testing.assert_array_equal(a.local_from_pixel, b.local_from_pixel)
+    assert with_db.tiles_detected == 0 and lazy.tiles_detected > 0
+    # A sheet the database lacks is detected in flight, as without a database.
+    a, b = with_db.patch(_plan(with_db, 45.0, LEVEL)), lazy.patch(_plan(lazy, 45.0, LEVEL))
+    assert with_db.tiles_not_in_database == with_db.tiles_detected > 0
+    np.testing.assert_array_equal(a.features.keypoints_xy, b.features.keypoints_xy)
+
+
+def test_bounds_build_only_the_tiles_that_cut_them(scene, rasters, tmp_path):
+    e, n, _ = _origin(scene)
+    out = tmp_path / "db"
+    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
+                                bounds=(e - 200.0, n - 200.0, e - 100.0, n - 100.0)))
+    tiles = np.load(out / "sheets" / "y000-l3" / "tiles.npy")
+    assert tiles.shape == (2, 2, 2) and (tiles[..., 1] == mapdb.NOT_BUILT).sum() == 3 and tiles[1, 0, 1] > 0
+    refmap = _map(scene, rasters)
+    cache = ReferenceFeatureCache(refmap, SiftDetector(4096), database=_open(out, refmap))
+    inside = PatchPlan(np.array([-150.0, -150.0]), 0.0, cache.level_gsd(LEVEL), 100, 100, np.zeros((4, 2)))
+    assert len(cache.patch(inside).features) > 50 and cache.tiles_detected == 0
+    outside = PatchPlan(np.array([100.0, 100.0]), 0.0, cache.level_gsd(LEVEL), 100, 100, np.zeros((4, 2)))
+    assert len(cache.patch(outside).features) > 50 and cache.tiles_not_in_database == cache.tiles_detected == 1
+
+
+def test_a_changed_map_is_refused(scene, rasters, sift_db, tmp_path):
+    ortho = tmp_path / "ortho.tif"
+    shutil.copy(rasters[0], ortho)
+    with rasterio.open(ortho, "r+") as ds:
+        pixel = ds.read(window=((100, 101), (200, 201)))
+        ds.write(255 - pixel, window=((100, 101), (200, 201)))
+    assert ortho.stat().st_size == rasters[0].stat().st_size
+    with pytest.raises(MapDatabaseError, match=r"map\.ortho_sha256 is '[0-9a-f]{64}' in the database") as exc:
+        _open(sift_db[0], ReferenceMap(ortho, rasters[1], origin=_origin(scene)))
+    assert "\n" not in str(exc.value)
+    with pytest.raises(MapDatabaseError, match=r"map\.origin is \[691350.0"):
+        _open(sift_db[0], ReferenceMap(*rasters))
+
+
+def test_another_pipeline_is_refused(scene, rasters, sift_db):
+    refmap = _map(scene, rasters)
+    fewer = load_config(overrides={"models": {"pipeline": "sift+mnn"}, "covis": {"top_k": 512}})
+    with pytest.raises(MapDatabaseError, match="pipeline.num_candidates is 4096 in the database, 2048 here"):
+        _open(sift_db[0], refmap, fewer)
+    db = _open(sift_db[0], refmap)
+    with pytest.raises(MapDatabaseError, match="pipeline.yaw_bin_deg is 15.0 in the database, 10.0 here"):
+        ReferenceFeatureCache(refmap, SiftDetector(4096), yaw_bin_deg=10.0, database=db)
+    with pytest.raises(MapDatabaseError, match="pipeline.tile_px is 512 in the database, 256 here"):
+        ReferenceFeatureCache(refmap, SiftDetector(4096), tile_px=256, database=db)
+
+
+def test_truncated_or_unfinished_database_is_refused(scene, rasters, sift_db, tmp_path):
+    refmap = _map(scene, rasters)
+    copy = tmp_path / "db"
+    shutil.copytree(sift_db[0], copy)
+    victim = copy / "sheets" / "y001-l3" / "descriptors.npy"
+    with open(victim, "r+b") as f:
+        f.truncate(victim.stat().st_size - 256)
+    with pytest.raises(MapDatabaseError, match=re.escape(str(victim)) + " is .* bytes, .* expected"):
+        _open(copy, refmap)
+    (copy / "manifest.json").unlink()
+    with pytest.raises(MapDatabaseError, match="no manifest.json"):
+        _open(copy, refmap)
+
+
+def test_interrupted_build_resumes_and_never_leaves_a_database(scene, rasters, sift_db, tmp_path, monkeypatch):
+    out = tmp_path / "db"
+    request = BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS, progress=False)
+    build_sheet = mapbuild._build_sheet
+
+    def crash_in_the_second_sheet(cache, key, wanted, dtype, sheets_dir, bar):
+        if any(sheets_dir.iterdir()):
+            (sheets_dir / "y001-l3.tmp").mkdir()  # half written when the power went
+            raise KeyboardInterrupt
+        build_sheet(cache, key, wanted, dtype, sheets_dir, bar)
+
+    monkeypatch.setattr(mapbuild, "_build_sheet", crash_in_the_second_sheet)
+    with pytest.raises(KeyboardInterrupt):
+        build_database(request)
+    assert not out.exists()
+    done = [p.name for p in (tmp_path / "db.partial" / "sheets").iterdir() if (p / "sheet.json").exists()]
+    assert done == ["y000-l3"]
+    monkeypatch.setattr(mapbuild, "_build_sheet", build_sheet)
+    report = build_database(request)
+    assert report.sheets_resumed == 1 and report.features == sift_db[1].features
+    for name in ("y000-l3", "y001-l3"):
+        for array in ("keypoints", "descriptors", "tiles"):
+            np.testing.assert_array_equal(np.load(out / "sheets" / name / f"{array}.npy"),
+                                          np.load(sift_db[0] / "sheets" / name / f"{array}.npy"))
+    with pytest.raises(MapBuildError, match="exists; pass --force"):
+        build_database(request)
+    stranger = tmp_path / "photos"
+    stranger.mkdir()
+    with pytest.raises(MapBuildError, match="not a map feature database"):
+        build_database(BuildRequest(*rasters, stranger, SIFT, levels=(LEVEL,), yaw_bins=(0,), force=True,
+                                    progress=False))
+    assert stranger.is_dir()
+
+
+def test_cli_builds_and_localize_takes_the_database(scene, tmp_path):
+    out = tmp_path / "db"
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "map", "build", "--scene", str(scene.info.root),
+                          "--out", str(out), "--pipeline", "sift+mnn", "--levels", "4", "--yaw-bins", "0", "--json"],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["sheets"] == 1 and summary["descriptor_dtype"] == "float16"
+    results = tmp_path / "r.jsonl"
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
+                          "--pipeline", "sift+mnn", "--depth", "oracle", "--frames", "1", "--map-features", str(out),
+                          "--out", str(results)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
+                          "--frames", "1", "--map-features", str(out), "--out", str(results), "--pipeline",
+                          "sift+mnn", "--config", str(_write(tmp_path / "c.yaml", "covis:\n  top_k: 512\n"))],
+                         capture_output=True, text=True)
+    assert run.returncode == 2 and "pipeline.num_candidates is 4096 in the database, 2048 here" in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--ortho", "missing.tif", "--dsm", "missing.tif"], "orthophoto missing.tif does not exist"),
+    (["--altitude-range", "100", "50"], "altitude range must satisfy"),
+    (["--pipeline", "nope"], "models.pipeline must be one of"),
+])
+def test_cli_bad_input_is_one_line_and_exit_code_2(scene, tmp_path, args, message):
+    if "--ortho" not in args:
+        args = ["--scene", str(scene.info.root)] + args
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "map", "build", "--out", str(tmp_path / "db")] + args,
+                         capture_output=True, text=True)
+    assert run.returncode == 2 and message in run.stderr and len(run.stderr.strip().splitlines()) == 1, run.stderr
+    assert not (tmp_path / "db").exists()
+
+
+@pytest.mark.models
+def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, localizers, tmp_path):
+    config = load_config(overrides={"depth": {"source": "oracle"}})
+    lazy = localizers(config)
+    noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)  # as test_localizer: its tiles are cached already
+    frames = [frame_from_record(scene.frames[i], noise, with_depth=True) for i in (0, 3, 6, 7)]
+    expected = [lazy.localize(f, debug=True) for f in frames]
+    cache = lazy.reference
+    patches = [r.debug.reference for r in expected]
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(
+        scene.ortho_path, scene.dsm_path, out, config, _origin(scene), progress=False,
+        levels=tuple({cache.gsd_level(p.gsd)[0] for p in patches}),
+        yaw_bins=tuple({cache.yaw_bin(p.yaw_deg)[0] for p in patches})))
+    assert report.descriptor_dtype == "float16" and report.parity.holds, report.parity
+    db = _open(out, refmap, config)
+    reference = ReferenceFeatureCache(refmap, lazy.detector, config.reference.yaw_bin_deg, database=db)
+    with_db = Localizer(config, refmap, lazy.detector, lazy.matcher, lazy.depth_source, reference)
+    got = [with_db.localize(f) for f in frames]
+    assert reference.tiles_detected == 0
+    assert sum(r.success for r in expected) >= 3
+    for a, b in zip(got, expected):
+        assert a.status == b.status
+        if b.success:
+            assert np.linalg.norm(a.position_enu - b.position_enu) < 0.1
+    disk = load_config(overrides={"models": {"pipeline": "disk+lightglue"}})
+    with pytest.raises(MapDatabaseError, match="pipeline.detector is 'aliked-n16' in the database, 'disk' here"):
+        _open(out, refmap, disk)
