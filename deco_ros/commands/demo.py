@@ -51,7 +51,10 @@ def _main(args: argparse.Namespace) -> int:
         stale.unlink(missing_ok=True)
     how = "at its recorded rate" if args.realtime else "in lockstep (each image after the previous fix)"
     print(f"\nreplaying {bag} through deco_node {how} ...", file=sys.stderr)
-    run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, image_count(bag))))
+    # the node gets the same map database as the offline half
+    overrides = {"map.features": str(Path(args.map_features).resolve())} if args.map_features else {}
+    run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, image_count(bag)),
+                                             overrides=overrides))
     report = evaluate(bag, run.out)
     print("\nlive node (deco_node on the replayed bag):")
     print(format_report(report))
