@@ -54,7 +54,7 @@ test: venv models msgs
 
 # The tier that needs no model export, no ROS process and no scene beyond the small
 # cached one (markers in pytest.ini); under 3 minutes on the 2-core machine.
-test-fast: venv
+test-fast: venv msgs
 	$(call run_pytest,-m "not models and not ros and not slow")
 
 demo: venv models msgs
