@@ -158,7 +158,7 @@ class ReferenceFeatureCache:
         kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
         keep = np.argsort(-sc, kind="stable")[: self.max_features]
         # A database may store fp16 descriptors; matchers take float32.
-        feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32), (width, height))
+        feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32, copy=False), (width, height))
         return ReferencePatch(feats, A, width, height, gsd, yaw, True)
 
     def render(self, patch: ReferencePatch) -> MapRegion:

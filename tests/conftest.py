@@ -46,10 +46,8 @@ class LocalizerFactory:
         self._detectors, self._matchers, self._depth, self._reference = {}, {}, {}, {}
 
     def __call__(self, config):
-        from deco_core.localizer import Localizer, session_config
-        from deco_core.models import pipelines
+        from deco_core.localizer import Localizer, configured_detector, session_config
         from deco_core.models.depth_factory import create_depth_source
-        from deco_core.models.detectors import OnnxDetector, SiftDetector
         from deco_core.models.matchers import create_matcher
         from deco_core.refcache import ReferenceFeatureCache
 
@@ -57,9 +55,7 @@ class LocalizerFactory:
         n = config.covis.num_candidates
         det_key = (m.detector_name, n, m.detector_max_edge, sessions)
         if det_key not in self._detectors:
-            self._detectors[det_key] = (SiftDetector(n) if pipelines.detector(m.detector_name).backend == "opencv"
-                                        else OnnxDetector.from_registry(m.detector_name, n, sessions,
-                                                                        max_edge=m.detector_max_edge))
+            self._detectors[det_key] = configured_detector(config)
         mat_key = (m.matcher_name, m.match_threshold, sessions)
         if mat_key not in self._matchers:
             self._matchers[mat_key] = create_matcher(m.matcher_name, m.match_threshold, sessions)
