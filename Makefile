@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.deco-stamp-$(shell cat requirements.txt setup.py | sha256sum | cut -c1-16)
 # ONNX models live in the user cache ($$XDG_CACHE_HOME/deco/models), keyed by content;
 # `deco models export` is itself a no-op when they are current.
-MODEL_SOURCES := $(wildcard deco_tools/export/*.py) deco_tools/model_export.py deco_core/models/registry.py deco_core/models/pipelines.py
+MODEL_SOURCES := $(wildcard deco_tools/export/*.py) deco_tools/model_export.py deco_tools/model_quantize.py deco_core/models/registry.py deco_core/models/pipelines.py
 MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | cut -c1-16)
 # deco_msgs (msg_defs/, ament_cmake) is built into the venv, keyed on its sources.
 MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/build.sh $(wildcard msg_defs/msg/*.msg) requirements-build.txt
@@ -36,8 +36,9 @@ $(STAMP): requirements.txt setup.py
 
 models: $(MODELS_STAMP)
 
-$(MODELS_STAMP): $(STAMP) $(MODEL_SOURCES)
+$(MODELS_STAMP): $(STAMP) $(MODEL_SOURCES) config/deco.yaml
 	$(VENV)/bin/deco models export
+	$(VENV)/bin/deco models export --for-config config/deco.yaml
 	@rm -f $(VENV)/.deco-models-*
 	@touch $@
 

@@ -3,7 +3,7 @@
 # a test keeps the two equal. A user file (--config, or the node's config_file)
 # overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: deco  # deco: DECO co-visibility selection; baseline: top-K by detector score (deco | baseline)
+mode: baseline  # deco: DECO co-visibility selection (config/paper.yaml); baseline: top-K by detector score, the default until the depth prior does no harm on real imagery (docs/performance.md) (deco | baseline)
 models:
   pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
   detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
@@ -12,12 +12,21 @@ models:
   providers: [cpu]  # onnxruntime providers in priority order (cuda, tensorrt, cpu); unavailable ones fall back to the next with a warning (cpu | cuda | tensorrt)
   intra_op_threads: 0  # onnxruntime intra-op threads (0: onnxruntime decides) [0, 256]
   detector_max_edge: 1024  # images with a longer side are downscaled before detection, pixels [64, 8192]
+  query_edge: 512  # the camera image is resized (up or down) so its longer side is this many pixels before detection, keypoints mapped back; 0: native size (paper) [0, 8192]
+  matcher_layers: 3  # LightGlue layers run (a truncated export, its own ONNX graph: `deco models export --layers N`); 0: all (paper). 3 meets the 1 s budget on 2 cores; mnn has no layers and ignores it [0, 9]
+  detector_precision: fp32  # int8: the dynamically quantised export of the detector (`deco models export --quantize int8`) (fp32 | int8)
+  matcher_precision: fp32  # int8: the dynamically quantised export of the matcher (mnn ignores it) (fp32 | int8)
+  graph_optimization: all  # onnxruntime graph optimisation level (all | extended | basic | disabled)
+  memory_arena: true  # onnxruntime keeps freed tensors for the next run (off: memory goes back between frames, a lower resident size)
+  thread_spinning: true  # onnxruntime threads busy-wait after each run (faster back-to-back runs of one model; steals cores from the next model's session)
+  gpu_fp16: true  # TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 graph)
+  engine_cache_dir: ''  # TensorRT engine cache folder (engines are built once per model and GPU); empty: $XDG_CACHE_HOME/deco/trt
 depth:
   source: onnx  # onnx: monocular depth network; dsm_render: the DSM rendered at the prior pose; oracle: ground-truth depth (benchmarks) (onnx | dsm_render | oracle)
   onnx_model: ''  # ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE
   onnx_preset: deco-mde  # pre/post-processing preset of that model (docs/models.md) (deco-mde | depth-anything-v2 | depth-anything-3 | midas)
 covis:
-  top_k: 1024  # K keypoints kept; the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4) [1, 4096]
+  top_k: 768  # K keypoints kept (paper: 1024; 768 meets the 1 s budget on 2 cores, docs/performance.md); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4) [1, 4096]
   candidate_multiplier: 4  # detector candidates = multiplier x K (paper: 4) [1, 16]
   lam: 1.0  # lambda of the GS-CoVis score w = a^lambda * rho (eq. 9) [0, 10]
   delta: 2  # finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
@@ -35,6 +44,7 @@ map:
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)
+  max_keypoints: 1536  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them [16, 16384]
 patch:
   footprint_scale: 1.5  # reference patch extent = camera footprint extent x this (paper: 1.5) [1, 10]
   max_range_m: 600.0  # footprint rays are clipped at this horizontal distance (near-horizontal views, sky) [10, 20000]

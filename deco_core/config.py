@@ -20,6 +20,8 @@ import yaml
 
 from deco_core.covis import CovisParams
 from deco_core.models import pipelines
+from deco_core.models.registry import PRECISIONS
+from deco_core.models.session import GRAPH_OPTIMIZATIONS
 from deco_core.models.depth import PRESETS, SHIPPED_MODEL, SHIPPED_PRESET
 from deco_core.options import OptionMeta, check_options, meta_of, option
 from deco_core.pose import PnPParams
@@ -61,15 +63,39 @@ class ModelsConfig:
     intra_op_threads: int = option(0, "onnxruntime intra-op threads (0: onnxruntime decides)", range=(0, 256))
     detector_max_edge: int = option(1024, "images with a longer side are downscaled before detection, pixels",
                                     range=(64, 8192))
+    query_edge: int = option(512, "the camera image is resized (up or down) so its longer side is this many "
+                                  "pixels before detection, keypoints mapped back; 0: native size (paper)",
+                             range=(0, 8192))
+    matcher_layers: int = option(3, "LightGlue layers run (a truncated export, its own ONNX graph: `deco models "
+                                    "export --layers N`); 0: all (paper). 3 meets the 1 s budget on 2 cores; "
+                                    "mnn has no layers and ignores it",
+                                 range=(0, 9))
+    detector_precision: str = option("fp32", "int8: the dynamically quantised export of the detector (`deco models "
+                                             "export --quantize int8`)", choices=PRECISIONS)
+    matcher_precision: str = option("fp32", "int8: the dynamically quantised export of the matcher (mnn ignores it)",
+                                    choices=PRECISIONS)
+    graph_optimization: str = option("all", "onnxruntime graph optimisation level", choices=GRAPH_OPTIMIZATIONS)
+    memory_arena: bool = option(True, "onnxruntime keeps freed tensors for the next run (off: memory goes back "
+                                      "between frames, a lower resident size)")
+    thread_spinning: bool = option(True, "onnxruntime threads busy-wait after each run (faster back-to-back runs of "
+                                         "one model; steals cores from the next model's session)")
+    gpu_fp16: bool = option(True, "TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 "
+                                  "graph)")
+    engine_cache_dir: str = option("", "TensorRT engine cache folder (engines are built once per model and GPU); "
+                                       "empty: $XDG_CACHE_HOME/deco/trt")
 
     def __post_init__(self) -> None:
         check_options(self)
         if not self.providers:
             raise ValueError("providers must name at least one provider, e.g. [cpu]")
+        if 0 < self.query_edge < 64:
+            raise ValueError(f"query_edge must be 0 (native) or at least 64 pixels, got {self.query_edge}")
         try:
-            pipelines.resolve(self.pipeline, self.detector, self.matcher)
+            detector, matcher = pipelines.resolve(self.pipeline, self.detector, self.matcher)
         except pipelines.PipelineError as exc:
             raise ValueError(str(exc)) from None
+        if pipelines.detector(detector).backend != "onnx" and self.detector_precision != "fp32":
+            raise ValueError(f"detector_precision applies to the ONNX detectors, not to {detector!r}")
 
     @property
     def detector_name(self) -> str:
@@ -132,6 +158,8 @@ class ReferenceConfig:
     yaw_bin_deg: float = option(15.0, "reference features are detected once per yaw bin of this width and cached",
                                 range=(0.5, 90.0))
     cache_features: bool = option(True, "keep reference features per tile and yaw bin (off: detect every frame)")
+    max_keypoints: int = option(1536, "reference keypoints per map patch, the best by detector score: the "
+                                      "matcher's cost grows with them", range=(16, 16384))
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -168,8 +196,9 @@ class CovarianceConfig:
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    mode: str = option("deco", "deco: DECO co-visibility selection; baseline: top-K by detector score",
-                       choices=MODES)
+    mode: str = option("baseline", "deco: DECO co-visibility selection (config/paper.yaml); baseline: top-K by "
+                                   "detector score, the default until the depth prior does no harm on real "
+                                   "imagery (docs/performance.md)", choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)

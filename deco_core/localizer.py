@@ -16,6 +16,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude
@@ -160,16 +161,28 @@ class Localizer:
         self.detector = detector
         self.matcher = matcher
         self.reference = reference or ReferenceFeatureCache(
-            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features
+            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features,
+            max_features=config.reference.max_keypoints,
         )
-        self.depth_source = depth_source or create_depth_source(config.depth, refmap, session_config(config))
+        # deco mode loads the depth source now (a bad model fails at start-up); a baseline
+        # localizer loads it only if asked for a DECO frame, so the node never holds it
+        self._depth_source = depth_source or (self._create_depth_source() if config.mode == "deco" else None)
+
+    def _create_depth_source(self) -> DepthSource:
+        return create_depth_source(self.config.depth, self.refmap, session_config(self.config))
+
+    @property
+    def depth_source(self) -> DepthSource:
+        if self._depth_source is None:
+            self._depth_source = self._create_depth_source()
+        return self._depth_source
 
     @classmethod
     def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
         """Models and depth source as configured (ONNX models from the export cache),
         and the map feature database ``map.features`` when it is set."""
         detector = configured_detector(config)
-        matcher = create_matcher(config.models.matcher_name, config.models.match_threshold, session_config(config))
+        matcher = configured_matcher(config)
         database = None
         if config.map.features:
             if not config.reference.cache_features:
@@ -178,7 +191,8 @@ class Localizer:
             database = MapDatabase.open(config.map.features, refmap,
                                         detector_identity(config.models, config.covis.num_candidates))
         reference = ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
-                                          enabled=config.reference.cache_features, database=database)
+                                          enabled=config.reference.cache_features, database=database,
+                                          max_features=config.reference.max_keypoints)
         return cls(config, refmap, detector, matcher, reference=reference)
 
     # -- the pipeline ----------------------------------------------------------
@@ -215,13 +229,13 @@ class Localizer:
         R_prior = camera_to_world(frame.attitude)
 
         with _timed(timings, "reference"):
-            ground = self._ground_height(prior)
+            ground = self.refmap.ground_height(prior[:2])
             try:
                 plan = plan_patch(prior, frame.prior_sigma_m, R_prior, frame.attitude.yaw, frame.intrinsics,
                                   ground, self.refmap.gsd, cfg.patch)
             except ValueError as exc:
                 raise FrameError(Status.BAD_INPUT, str(exc)) from None
-            reference = self.reference.patch(plan)
+            reference = self.reference.patch(plan, cfg.reference.max_keypoints)
         result.num_reference = len(reference.features)
         if len(reference.features) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS,
@@ -236,7 +250,7 @@ class Localizer:
                 prior_map, result.gravity_source = self._prior(frame, depth)
 
         with _timed(timings, "detect"):
-            candidates = self.detector.detect(image)
+            candidates = self._detect_query(image)
         result.num_candidates = len(candidates)
         if len(candidates) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
@@ -289,18 +303,36 @@ class Localizer:
         result.covariance = self._reported_covariance(pnp.covariance, reference.gsd)
         result.success, result.status, result.reason = True, Status.OK, ""
 
+    def prefetch(self, position: np.ndarray, attitude: Attitude, intrinsics: Intrinsics, sigma_m: float,
+                 max_tiles: int = 1) -> int:
+        """Detect up to ``max_tiles`` missing reference tiles of the patch a frame at
+        ``position`` would use (deco_core.prefetch); the number detected."""
+        position = np.asarray(position, float).reshape(3)
+        if not np.all(np.isfinite(position)) or not self.refmap.contains(position[:2])[0]:
+            return 0
+        try:
+            plan = plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
+                              self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
+        except ValueError:
+            return 0
+        return self.reference.prefetch(plan, max_tiles)
+
     # -- stages ----------------------------------------------------------------
 
-    def _ground_height(self, prior: np.ndarray) -> float:
-        """Ground under the prior: the lowest DSM height nearby (roofs would shrink
-        the footprint), falling back to the map's median height on nodata."""
-        offsets = np.array([[dx, dy] for dx in (-20, 0, 20) for dy in (-20, 0, 20)], float)
-        h = self.refmap.dsm_height(prior[:2] + offsets)
-        h = h[np.isfinite(h)]
-        if h.size:
-            return float(h.min())
-        heights = self.refmap.dsm_heightfield(max_cells=250_000)[0]
-        return float(np.nanmedian(heights))
+    def _detect_query(self, image: np.ndarray) -> Features:
+        """The camera image's candidates, detected at ``models.query_edge`` when set
+        (the reference tiles keep their own scale), in the image's own pixels."""
+        edge = self.config.models.query_edge
+        h, w = image.shape[:2]
+        if not edge or edge == max(h, w):
+            return self.detector.detect(image)
+        scale = edge / max(h, w)
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        resized = cv2.resize(image, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+        f = self.detector.detect(resized)
+        # pixel centres stay at integer coordinates through the resize
+        xy = (f.keypoints_xy + 0.5) * np.array([w / size[0], h / size[1]], np.float32) - 0.5
+        return Features(xy.astype(np.float32), f.scores, f.descriptors, (w, h))
 
     def _depth(self, frame: Frame, image: np.ndarray, prior: np.ndarray) -> np.ndarray:
         rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
@@ -362,7 +394,19 @@ class Localizer:
 
 
 def session_config(config: LocalizerConfig) -> SessionConfig:
-    return SessionConfig(providers=config.models.providers, intra_op_threads=config.models.intra_op_threads)
+    m = config.models
+    return SessionConfig(providers=m.providers, intra_op_threads=m.intra_op_threads,
+                         graph_optimization=m.graph_optimization, gpu_fp16=m.gpu_fp16,
+                         engine_cache_dir=m.engine_cache_dir, spinning=m.thread_spinning,
+                         memory_arena=m.memory_arena)
+
+
+def configured_matcher(config: LocalizerConfig) -> Matcher:
+    """The matcher ``config.models`` names, truncated and quantised as configured
+    (create_matcher ignores both for mnn)."""
+    m = config.models
+    return create_matcher(m.matcher_name, m.match_threshold, session_config(config), layers=m.matcher_layers,
+                          precision=m.matcher_precision)
 
 
 def configured_detector(config: LocalizerConfig) -> Detector:
@@ -371,7 +415,8 @@ def configured_detector(config: LocalizerConfig) -> Detector:
     name = config.models.detector_name
     if pipelines.detector(name).backend == "opencv":
         return SiftDetector(n)
-    return OnnxDetector.from_registry(name, n, session_config(config), max_edge=config.models.detector_max_edge)
+    return OnnxDetector.from_registry(name, n, session_config(config), max_edge=config.models.detector_max_edge,
+                                      precision=config.models.detector_precision)
 
 
 def _check_image(frame: Frame) -> np.ndarray:

@@ -112,13 +112,12 @@ def map_identity(refmap: ReferenceMap) -> MapIdentity:
 def detector_identity(models: ModelsConfig, num_candidates: int,
                       reg: registry.ModelRegistry | None = None) -> DetectorIdentity:
     """The detector ``models`` runs with ``num_candidates``: for ONNX, the sha256 of
-    the export OnnxDetector.from_registry loads (that export, else the default one)."""
+    the export OnnxDetector.from_registry loads."""
     name = models.detector_name
     if pipelines.detector(name).backend == "opencv":
         model = f"opencv-{cv2.__version__}"
     else:
-        reg = reg or registry.ModelRegistry()
-        entry = reg.find(name, num_candidates) or reg.resolve(name, max(num_candidates, registry.DEFAULT_NUM_KEYPOINTS))
+        entry = (reg or registry.ModelRegistry()).detector_export(name, num_candidates, models.detector_precision)
         model = entry.manifest["sha256_onnx"]
     return DetectorIdentity(name, model, int(num_candidates), int(models.detector_max_edge))
 

@@ -133,17 +133,13 @@ class ReferenceFeatureCache:
 
     # -- public ----------------------------------------------------------------
 
-    def patch(self, plan: PatchPlan) -> ReferencePatch:
+    def patch(self, plan: PatchPlan, max_features: int | None = None) -> ReferencePatch:
+        """The best ``max_features`` (default: the cache's) keypoints under the plan."""
+        limit = self.max_features if max_features is None else int(max_features)
         if not self.enabled:
-            return self._detect_patch(plan)
-        yaw_index, yaw = self.yaw_bin(plan.yaw_deg)
-        level, gsd = self.gsd_level(plan.gsd)
-        sheet = self.sheet(yaw_index, level)
-        width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
-        height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
-        A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
-        # Same yaw and GSD: patch px = sheet px - offset (sub-pixel).
-        offset = pixel_from_local(sheet.local_from_pixel, A[:, 2])[0]
+            return self._detect_patch(plan, limit)
+        yaw_index, level, sheet, A, offset, width, height = self._layout(plan)
+        gsd, yaw = self.level_gsd(level), sheet.yaw
         kps, scores, descs = [], [], []
         for tile in self._tiles_under(yaw_index, level, sheet, offset, width, height):
             kp = tile.keypoints_xy - offset.astype(np.float32)
@@ -156,10 +152,46 @@ class ReferenceFeatureCache:
                              (width, height))
             return ReferencePatch(empty, A, width, height, gsd, yaw, True)
         kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
-        keep = np.argsort(-sc, kind="stable")[: self.max_features]
+        keep = np.argsort(-sc, kind="stable")[:limit]
         # A database may store fp16 descriptors; matchers take float32.
         feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32, copy=False), (width, height))
         return ReferencePatch(feats, A, width, height, gsd, yaw, True)
+
+    def prefetch(self, plan: PatchPlan, max_tiles: int = 1) -> int:
+        """Detect up to ``max_tiles`` tiles under ``plan`` that are neither cached nor
+        in the database (a frame expected there will then find them); the number
+        detected. Small steps keep a frame that arrives meanwhile from waiting long."""
+        if not self.enabled:
+            return 0
+        (yaw_index, level), tiles = self.tiles_for(plan)
+        sheet = self.sheet(yaw_index, level)
+        done = 0
+        for tr, tc in tiles:
+            if done >= max_tiles:
+                break
+            key = (yaw_index, level, tr, tc)
+            if key in self._tiles or (self.database is not None and self.database.covers(*key)):
+                continue
+            self._tile(yaw_index, level, sheet, tr, tc)
+            done += 1
+        return done
+
+    def tiles_for(self, plan: PatchPlan) -> tuple[tuple[int, int], list[tuple[int, int]]]:
+        """((yaw bin, level), [(row, col), ...]): the sheet and tiles a plan's patch reads."""
+        yaw_index, level, sheet, _, offset, width, height = self._layout(plan)
+        return (yaw_index, level), self._tile_indices(sheet, offset, width, height)
+
+    def _layout(self, plan: PatchPlan):
+        """(yaw bin, level, sheet, patch affine, patch offset in the sheet, width, height)."""
+        yaw_index, yaw = self.yaw_bin(plan.yaw_deg)
+        level, gsd = self.gsd_level(plan.gsd)
+        sheet = self.sheet(yaw_index, level)
+        width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
+        height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
+        A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
+        # Same yaw and GSD: patch px = sheet px - offset (sub-pixel).
+        offset = pixel_from_local(sheet.local_from_pixel, A[:, 2])[0]
+        return yaw_index, level, sheet, A, offset, width, height
 
     def render(self, patch: ReferencePatch) -> MapRegion:
         """The map image under a patch (for visualisation)."""
@@ -167,11 +199,11 @@ class ReferenceFeatureCache:
 
     # -- internals -------------------------------------------------------------
 
-    def _detect_patch(self, plan: PatchPlan) -> ReferencePatch:
+    def _detect_patch(self, plan: PatchPlan, limit: int) -> ReferencePatch:
         A = plan.local_from_pixel
         region = self.refmap.render_region(A, plan.width_px, plan.height_px, plan.yaw_deg)
         feats = _detect_valid(self.detector, region)
-        order = np.argsort(-feats.scores, kind="stable")[: self.max_features]
+        order = np.argsort(-feats.scores, kind="stable")[:limit]
         return ReferencePatch(feats.subset(order), A, plan.width_px, plan.height_px, plan.gsd, plan.yaw_deg, False)
 
     # -- sheets and tiles (deco map build detects through these too) -----------
@@ -193,18 +225,20 @@ class ReferenceFeatureCache:
             self._sheets[key] = Sheet(grid_affine(centre, yaw, gsd, width, height), width, height, yaw)
         return self._sheets[key]
 
-    def _tiles_under(self, yaw_index: int, level: int, sheet: Sheet, offset: np.ndarray, width: int, height: int):
+    def _tile_indices(self, sheet: Sheet, offset: np.ndarray, width: int, height: int):
         step = self.tile_step
         rows, cols = self.tile_grid(sheet)
         c0 = max(0, int(np.floor(offset[0] / step)))
         r0 = max(0, int(np.floor(offset[1] / step)))
         c1 = min(int(np.floor((offset[0] + width) / step)), cols - 1)
         r1 = min(int(np.floor((offset[1] + height) / step)), rows - 1)
-        for tr in range(r0, r1 + 1):
-            for tc in range(c0, c1 + 1):
-                tile = self._tile(yaw_index, level, sheet, tr, tc)
-                if tile is not None:
-                    yield tile
+        return [(tr, tc) for tr in range(r0, r1 + 1) for tc in range(c0, c1 + 1)]
+
+    def _tiles_under(self, yaw_index: int, level: int, sheet: Sheet, offset: np.ndarray, width: int, height: int):
+        for tr, tc in self._tile_indices(sheet, offset, width, height):
+            tile = self._tile(yaw_index, level, sheet, tr, tc)
+            if tile is not None:
+                yield tile
 
     def _tile(self, yaw_index: int, level: int, sheet: Sheet, tr: int, tc: int) -> TileFeatures | None:
         db = self.database
@@ -228,7 +262,8 @@ class ReferenceFeatureCache:
     def _check_database(self, db: MapDatabase) -> None:
         """The database's tiles must be the ones this cache would detect."""
         for field, value in asdict(self.tiling).items():
-            if getattr(db.tiling, field) != value:
+            # the per-patch cap picks from the stored tiles, it does not change them
+            if field != "max_features" and getattr(db.tiling, field) != value:
                 raise MapDatabaseError(f"map feature database {db.path} does not match: pipeline.{field} is "
                                        f"{getattr(db.tiling, field)!r} in the database, {value!r} here")
         for (yaw_index, level), stored in db.sheets.items():

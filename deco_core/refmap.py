@@ -358,6 +358,16 @@ class ReferenceMap:
         out[inside] = top * (1 - fy) + bottom * fy
         return out
 
+    def ground_height(self, xy: np.ndarray, radius_m: float = 20.0) -> float:
+        """Ground under a point: the lowest DSM height within ``radius_m`` (a roof
+        would shrink a footprint planned on it), or the map's median height on nodata."""
+        offsets = np.array([[dx, dy] for dx in (-radius_m, 0, radius_m) for dy in (-radius_m, 0, radius_m)], float)
+        h = self.dsm_height(np.asarray(xy, float).reshape(2) + offsets)
+        h = h[np.isfinite(h)]
+        if h.size:
+            return float(h.min())
+        return float(np.nanmedian(self.dsm_heightfield(max_cells=250_000)[0]))
+
     def dsm_region(self, local_from_pixel: np.ndarray, width: int, height: int) -> np.ndarray:
         """DSM heights resampled (bilinear, NaN on nodata) onto a patch grid."""
         u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))

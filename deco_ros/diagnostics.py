@@ -26,8 +26,8 @@ class DiagnosticsThresholds:
     """Below this share of successful frames in the window: WARN."""
     error_after_failures: int = 5
     """This many consecutive failed frames: ERROR."""
-    max_latency_ms: float = 10_000.0
-    """Median latency above this: WARN."""
+    max_latency_ms: float = 1000.0
+    """Median latency above this: WARN (PX4 fuses an absolute fix up to 1000 ms old)."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,15 @@ class DiagnosticsAggregator:
     time_faults: int = 0
     last_time_fault: str = ""
     """Clock jumps (buffers reset) and far-future stamps (discarded)."""
+    worker_errors: int = 0
+    last_worker_error: str = ""
+    worker_error_times: deque = field(default_factory=deque)
+
+    def worker_error(self, now: float, reason: str) -> None:
+        """An exception in the frame worker (a bug): ERROR while within the window."""
+        self.worker_errors += 1
+        self.last_worker_error = reason
+        self.worker_error_times.append(now)
 
     def input_error(self, reason: str) -> None:
         self.input_errors += 1
@@ -105,7 +114,7 @@ class DiagnosticsAggregator:
 
     def _trim(self, now: float) -> None:
         start = now - self.thresholds.window_s
-        for q in (self.images, self.imus, self.drops):
+        for q in (self.images, self.imus, self.drops, self.worker_error_times):
             while q and q[0] < start:
                 q.popleft()
         while self.frames and self.frames[0][0] < start:
@@ -147,7 +156,11 @@ class DiagnosticsAggregator:
         values = {"frames": str(self.frames_total), "fixes": str(self.fixes_total),
                   "success_rate": f"{rate:.2f}", "latency_median_ms": f"{med:.0f}", "latency_p95_ms": f"{p95:.0f}",
                   "dropped_total": str(self.dropped_total), "dropped_in_window": str(len(self.drops)),
-                  "last_failure": self.last_failure}
+                  "last_failure": self.last_failure, "worker_errors": str(self.worker_errors),
+                  "last_worker_error": self.last_worker_error}
+        if self.worker_error_times:
+            return Entry("localization", ERROR, f"{len(self.worker_error_times)} worker errors in {t.window_s:g} s: "
+                                                f"{self.last_worker_error}", values)
         if self.consecutive_failures >= t.error_after_failures:
             return Entry("localization", ERROR, f"{self.consecutive_failures} frames failed in a row: "
                                                 f"{self.last_failure}", values)

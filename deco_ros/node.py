@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ from deco_core.camera import Intrinsics
 from deco_core.config import ConfigError
 from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
 from deco_core.refmap import MapError, ReferenceMap
+from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params
 from deco_ros.convert import ConversionError, PriorPosition
@@ -92,8 +94,10 @@ class DecoNode(Node):
         self._held: deque[tuple[float, Paired[np.ndarray]]] = deque()
         self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(
             s.max_age_s, s.timeout_s, jump_reset_s=s.jump_reset_s, max_future_s=s.max_future_s)
-        self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate),
+        self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate,
+                                                                max_latency_ms=s.max_latency_ms),
                                           needs_camera_info=s.use_camera_info)
+        self.prefetcher = Prefetcher(self.localizer) if s.prefetch else None
         self._diag_lock = threading.Lock()
 
         sensor = dict(qos_profile=qos_profile_sensor_data,
@@ -120,7 +124,8 @@ class DecoNode(Node):
         # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
         self.create_timer(0.05, self._poll_pairing, clock=self._steady)
         self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
-        self.worker: Worker[Job] = Worker(self._process)
+        self.worker: Worker[Job] = Worker(self._process, idle=self.prefetcher.step if self.prefetcher else None,
+                                          on_error=self._worker_failed)
         self.worker.start()
 
     # -- start-up helpers ------------------------------------------------------
@@ -265,10 +270,23 @@ class DecoNode(Node):
         frame = Frame(job.image, job.intrinsics, job.stamp_ns, attitude, prior.position, prior.sigma_m)
         result = self.localizer.localize(frame, debug=self.pub_covis is not None)
         self._publish(result, source)
+        if self.prefetcher is not None:
+            self.prefetcher.observe(frame, result)
         if self.pub_covis is not None and result.debug is not None:
             self.pub_covis.publish(convert.rgb_image(self._header(job.stamp_ns, s.camera_frame),
                                                      covis_heatmap(frame.image if frame.image.ndim == 3 else
                                                                    np.repeat(frame.image[..., None], 3, 2), result)))
+
+    def _worker_failed(self, job: Job, exc: Exception) -> None:
+        """A bug outside the localizer's own guard: the frame still gets its status,
+        /rosout the traceback, /diagnostics an ERROR."""
+        reason = f"{type(exc).__name__}: {exc}"
+        trace = "".join(traceback.format_exception(exc))
+        self.get_logger().error(f"frame {job.stamp_ns}: worker failed: {reason}\n{trace}")
+        with self._diag_lock:
+            self.diag.worker_error(self._now(), reason)
+        self._publish(LocalizationResult(False, Status.INTERNAL_ERROR, f"worker: {reason}", stamp_ns=job.stamp_ns),
+                      PRIOR_NONE)
 
     def _prior_for(self, stamp_ns: int) -> tuple[PriorPosition | None, int]:
         """Estimator prior at or before the image stamp, else the last fix, else the initial position."""

@@ -102,6 +102,10 @@ SPECS: dict[str, Spec] = {
     "debug.publish_covis": Spec(False, "publish ~/debug/covis (heatmap, kept green / filtered red keypoints)"),
     "diagnostics.period_s": Spec(1.0, "period of /diagnostics", (0.1, 60.0)),
     "diagnostics.min_success_rate": Spec(0.5, "success rate below this: WARN", (0.0, 1.0)),
+    "diagnostics.max_latency_ms": Spec(1000.0, "median latency (image stamp to publish) above this: WARN; 1000 ms "
+                                       "is the most PX4's AuxGlobalPosition fusion accepts", (1.0, 600000.0)),
+    "prefetch.enabled": Spec(True, "between frames, detect the reference tiles the next frame is expected to need "
+                             "(no effect where map.features covers them)"),
 }
 
 
@@ -182,6 +186,8 @@ class NodeSettings:
     publish_covis: bool
     diagnostics_period_s: float
     min_success_rate: float
+    max_latency_ms: float
+    prefetch: bool
 
 
 def _triple(values: dict, name: str) -> tuple[float, float, float] | None:
@@ -225,7 +231,8 @@ def settings(values: dict) -> NodeSettings:
         initial_sigma_m=values["prior.initial_sigma_m"], map_frame=values["frames.map"],
         child_frame=values["frames.camera"] if gimbal else values["frames.body"], camera_frame=values["frames.camera"],
         publish_covis=values["debug.publish_covis"], diagnostics_period_s=values["diagnostics.period_s"],
-        min_success_rate=values["diagnostics.min_success_rate"],
+        min_success_rate=values["diagnostics.min_success_rate"], max_latency_ms=values["diagnostics.max_latency_ms"],
+        prefetch=values["prefetch.enabled"],
     )
 
 

@@ -32,6 +32,10 @@ class LatestSlot(Generic[T]):
             self._cond.notify()
             return replaced
 
+    def empty(self) -> bool:
+        with self._cond:
+            return self._item is None and not self._closed
+
     def take(self) -> T | None:
         """Block until an item is there (returns it) or the slot is closed (None)."""
         with self._cond:
@@ -50,11 +54,19 @@ class Worker(Generic[T]):
     """Runs ``handle`` on every item taken from the slot, on one thread.
 
     ``handle`` must not raise; if it does, the error is logged and the worker goes
-    on with the next frame (after start-up nothing may take the node down)."""
+    on with the next frame (after start-up nothing may take the node down).
+    ``idle``: called repeatedly while the slot is empty after an item, until it
+    returns False; each call should be short (a frame waits for the one running).
+    ``on_error(item, exc)``: told of each exception ``handle`` raised (the node
+    publishes and counts it)."""
 
-    def __init__(self, handle: Callable[[T], None], name: str = "deco-worker"):
+    def __init__(self, handle: Callable[[T], None], name: str = "deco-worker",
+                 idle: Callable[[], bool] | None = None,
+                 on_error: Callable[[T, Exception], None] | None = None):
         self.slot: LatestSlot[T] = LatestSlot()
         self._handle = handle
+        self._idle = idle
+        self._on_error = on_error
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
     def start(self) -> None:
@@ -68,5 +80,22 @@ class Worker(Generic[T]):
         while (item := self.slot.take()) is not None:
             try:
                 self._handle(item)
-            except Exception:  # noqa: BLE001 - a bug in one frame must not stop the node
-                log.exception("frame handler failed")
+            except Exception as exc:  # noqa: BLE001 - a bug in one frame must not stop the node
+                self._report(item, exc)
+            self._run_idle()
+
+    def _report(self, item: T, exc: Exception) -> None:
+        if self._on_error is None:
+            log.error("frame handler failed", exc_info=exc)
+            return
+        try:
+            self._on_error(item, exc)
+        except Exception:  # noqa: BLE001 - reporting must not stop the worker either
+            log.exception("frame handler failed, and so did reporting it")
+
+    def _run_idle(self) -> None:
+        try:
+            while self._idle is not None and self.slot.empty() and self._idle():
+                pass
+        except Exception:  # noqa: BLE001 - idle work is optional; the frames are not
+            log.exception("idle work failed")

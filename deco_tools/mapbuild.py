@@ -19,6 +19,7 @@ finished sheets, and MAPDIR appears only when the finished folder is renamed to 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -93,6 +94,54 @@ class FlightEnvelope:
 
 
 @dataclass(frozen=True)
+class FlightPlan:
+    """Planned camera poses (local ENU centre, attitude, intrinsics) and how far the
+    flight's priors may stray from them: the database holds what their patches need."""
+
+    poses: tuple[tuple[np.ndarray, Attitude, Intrinsics], ...]
+    prior_sigma_m: float = 10.0
+    """The sigma the priors claim (it sizes the patch)."""
+    offset_m: float = 15.0
+    """Patches are also planned this far from each pose in 8 directions."""
+    yaw_margin_deg: float = 10.0
+    """... and with the yaw off by this much either way."""
+
+    def __post_init__(self) -> None:
+        if not self.poses:
+            raise MapBuildError("the flight plan has no pose")
+        if not (0 < self.prior_sigma_m <= 1e4 and 0 <= self.offset_m <= 1e4 and 0 <= self.yaw_margin_deg <= 90):
+            raise MapBuildError(f"flight margins out of range: sigma {self.prior_sigma_m!r} m, offset "
+                                f"{self.offset_m!r} m, yaw {self.yaw_margin_deg!r} deg")
+
+    def digest(self) -> list:
+        return [[round(float(v), 3) for v in (*p, a.yaw, a.pitch, a.roll, i.fx, i.width, i.height)]
+                for p, a, i in self.poses] + [[self.prior_sigma_m, self.offset_m, self.yaw_margin_deg]]
+
+
+def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchParams) -> dict[tuple[int, int], set]:
+    """(yaw bin, level) -> {(row, col)}: every tile a patch planned along the flight reads."""
+    out: dict[tuple[int, int], set] = {}
+    rings = [np.zeros(2)] + [flight.offset_m * np.array([np.cos(a), np.sin(a)])
+                             for a in np.radians(np.arange(0, 360, 45))]
+    for position, attitude, intrinsics in flight.poses:
+        for dyaw in (-flight.yaw_margin_deg, 0.0, flight.yaw_margin_deg):
+            att = Attitude(attitude.yaw + dyaw, attitude.pitch, attitude.roll)
+            R = camera_to_world(att)
+            for ring in rings:
+                centre = np.asarray(position, float) + np.array([ring[0], ring[1], 0.0])
+                if not cache.refmap.contains(centre[:2])[0]:
+                    continue
+                try:
+                    plan = plan_patch(centre, flight.prior_sigma_m, R, att.yaw, intrinsics,
+                                      cache.refmap.ground_height(centre[:2]), cache.refmap.gsd, patch)
+                except ValueError:
+                    continue
+                key, tiles = cache.tiles_for(plan)
+                out.setdefault(key, set()).update(tiles)
+    return out
+
+
+@dataclass(frozen=True)
 class BuildRequest:
     ortho: Path
     dsm: Path
@@ -112,6 +161,9 @@ class BuildRequest:
     force: bool = False
     """Replace an existing database and discard a partial build of another map or pipeline."""
     progress: bool = True
+    flight: FlightPlan | None = None
+    """Only the tiles the patches along this flight read (with its margins); it then
+    decides the levels and yaw bins too, unless they are given."""
 
 
 @dataclass(frozen=True)
@@ -174,16 +226,26 @@ def build_database(request: BuildRequest) -> BuildReport:
     _check_output(request.out, request.force)
     detector = configured_detector(cfg)
     cache = ReferenceFeatureCache(refmap, detector, cfg.reference.yaw_bin_deg)
-    levels = request.levels or needed_levels(cache, request.envelope, cfg.patch)
-    yaw_bins = request.yaw_bins or tuple(range(cache.num_yaw_bins))
+    along = flight_tiles(cache, request.flight, cfg.patch) if request.flight else None
+    if along is not None:
+        levels = request.levels or tuple(sorted({lv for _, lv in along}))
+        yaw_bins = request.yaw_bins or tuple(sorted({y for y, _ in along}))
+    else:
+        levels = request.levels or needed_levels(cache, request.envelope, cfg.patch)
+        yaw_bins = request.yaw_bins or tuple(range(cache.num_yaw_bins))
     bad = [y for y in yaw_bins if not 0 <= y < cache.num_yaw_bins] + [lv for lv in levels if not 0 <= lv <= 40]
     if bad:
         raise MapBuildError(f"yaw bins must be in [0, {cache.num_yaw_bins - 1}] and levels in [0, 40], got {bad}")
-    keys = [(y, lv) for lv in sorted(set(levels)) for y in sorted(set(yaw_bins))]
+    keys = [(y, lv) for lv in sorted(set(levels)) for y in sorted(set(yaw_bins))
+            if along is None or (y, lv) in along]
+    if not keys:
+        raise MapBuildError("nothing to build: no patch planned along the flight cuts the map" if along is not None
+                            else "nothing to build: no level or yaw bin selected")
     bounds_local = _bounds_local(refmap, request.bounds) if request.bounds else None
     identity = {"map": _map_json(map_identity(refmap), refmap),
                 "pipeline": {**asdict(detector_identity(cfg.models, cfg.covis.num_candidates)), **asdict(cache.tiling)},
-                "keys": [list(k) for k in keys], "bounds": list(request.bounds) if request.bounds else None}
+                "keys": [list(k) for k in keys], "bounds": list(request.bounds) if request.bounds else None,
+                "flight": request.flight.digest() if request.flight else None}
 
     partial = request.out.with_name(request.out.name + ".partial")
     state = _open_partial(partial, identity, request.force)
@@ -199,7 +261,7 @@ def build_database(request: BuildRequest) -> BuildReport:
 
     done = {k for k in keys if (partial / "sheets" / sheet_name(*k) / SHEET_DONE).is_file()}
     todo = [k for k in keys if k not in done]
-    plans = {k: _tiles_to_detect(cache, cache.sheet(*k), bounds_local) for k in todo}
+    plans = {k: _tiles_to_detect(cache, cache.sheet(*k), bounds_local, along and along[k]) for k in todo}
     detected_before = cache.tiles_detected
     with tqdm(total=sum(int(m.sum()) for m in plans.values()), desc="map features", unit="tile", file=sys.stderr,
               disable=not request.progress) as bar:
@@ -278,9 +340,17 @@ def _bounds_local(refmap: ReferenceMap, bounds: tuple[float, float, float, float
     return float(x.min()), float(x.max()), float(y.min()), float(y.max())
 
 
-def _tiles_to_detect(cache: ReferenceFeatureCache, sheet: Sheet, bounds_local) -> np.ndarray:
-    """(rows, cols) bool: tiles whose core cuts the bounds (all without bounds)."""
+def _tiles_to_detect(cache: ReferenceFeatureCache, sheet: Sheet, bounds_local, only: set | None = None) -> np.ndarray:
+    """(rows, cols) bool: tiles whose core cuts the bounds (all without bounds), and
+    among them only those in ``only`` when it is given (a flight's tiles)."""
     rows, cols = cache.tile_grid(sheet)
+    if only is not None:
+        mask = np.zeros((rows, cols), bool)
+        for r, c in only:
+            mask[r, c] = True
+        if bounds_local is not None:
+            mask &= _tiles_to_detect(cache, sheet, bounds_local)
+        return mask
     if bounds_local is None:
         return np.ones((rows, cols), bool)
     step = cache.tile_step
@@ -391,7 +461,8 @@ def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list
     size = sum(f.stat().st_size for f in partial.rglob("*") if f.is_file())
     manifest = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "map": identity["map"], "pipeline": identity["pipeline"],
-        "descriptors": state["descriptors"], "bounds": identity["bounds"], "sheets": entries,
+        "descriptors": state["descriptors"], "bounds": identity["bounds"], "flight": identity["flight"],
+        "sheets": entries,
         "build": {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                   "work_seconds": round(work_seconds, 1), "last_run_seconds": round(run_seconds, 1), "bytes": size,
                   "features": sum(e["features"] for e in entries)},
@@ -424,3 +495,31 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma_m: float = 10.0) -> Path:
+    """The database of a scene's own flight (its frames as the flight plan) for this
+    configuration's detector, in $XDG_CACHE_HOME/deco/mapdb: built once (resuming an
+    interrupted build), then reused while it opens for this map and pipeline."""
+    from deco_core.mapdb import MapDatabase, MapDatabaseError
+    from deco_tools.dataset import load_scene
+    from deco_tools.scene_cache import cache_root
+
+    scene = load_scene(scene_dir)
+    info = scene.info
+    origin = (info.origin_easting, info.origin_northing, info.origin_height)
+    identity = json.dumps(asdict(detector_identity(config.models, config.covis.num_candidates)), sort_keys=True)
+    identity += repr(config.reference.yaw_bin_deg) + repr(config.patch) + repr(prior_sigma_m)
+    key = hashlib.sha256(identity.encode()).hexdigest()[:12]
+    out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
+    if out.is_dir():
+        refmap = ReferenceMap(scene.ortho_path, scene.dsm_path, origin=origin)
+        try:
+            MapDatabase.open(out, refmap, detector_identity(config.models, config.covis.num_candidates))
+            return out
+        except MapDatabaseError as exc:
+            log.warning("rebuilding %s: %s", out, exc)
+    flight = FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames), prior_sigma_m)
+    build_database(BuildRequest(scene.ortho_path, scene.dsm_path, out, config, origin, flight=flight,
+                                force=out.is_dir()))
+    return out

@@ -1,4 +1,5 @@
-"""`deco models bench`: onnxruntime timings, median of N runs after one warm-up."""
+"""`deco models bench`: onnxruntime timings, median of N runs after one warm-up, on the
+configured providers (CPU, CUDA, TensorRT; unavailable ones fall back to CPU, logged)."""
 
 from __future__ import annotations
 
@@ -58,29 +59,35 @@ def _random_features(n: int, size: tuple[int, int], dim: int, rng: np.random.Gen
 
 
 def run(
-    reg: registry.ModelRegistry, num_keypoints: int, repeats: int, threads: int, names: list[str] | None = None
+    reg: registry.ModelRegistry, num_keypoints: int, repeats: int, threads: int, names: list[str] | None = None,
+    providers: tuple[str, ...] = ("cpu",), layers: int = 0, precision: str = "fp32",
 ) -> list[dict]:
-    """Time `names` (default: every exported model) on the CPU provider."""
+    """Time `names` (default: every exported model) on the first usable of
+    ``providers`` (CPU fallback, logged); ``layers`` / ``precision`` pick the
+    truncated / quantised variants (layers applies to matchers)."""
     for name in names or ():
         registry.spec(name)
     names = list(names or registry.MODELS)
-    config = SessionConfig(("cpu",), intra_op_threads=threads)
+    config = SessionConfig(tuple(providers), intra_op_threads=threads)
     rng = np.random.default_rng(0)
     rows = []
     for name in (n for n in names if registry.spec(n).kind == "detector"):
-        detector = OnnxDetector.from_registry(name, num_keypoints, config, reg)
+        detector = OnnxDetector.from_registry(name, num_keypoints, config, reg, precision=precision)
         for w, h in IMAGE_SIZES:
             image = _textured_image(w, h, rng)
             wall, cpu = _median_seconds(lambda: detector.detect(image), repeats)
-            rows.append({"model": name, "input": f"{w}x{h} image, K={num_keypoints}", "median_s": round(wall, 3),
+            rows.append({"model": name, "variant": precision, "input": f"{w}x{h} image, K={num_keypoints}",
+                         "providers": detector.session.get_providers()[0], "median_s": round(wall, 3),
                          "median_cpu_s": round(cpu, 3)})
     for name in (n for n in names if registry.spec(n).kind == "matcher"):
-        matcher = LightGlueMatcher.from_registry(name, config=config, reg=reg)
+        matcher = LightGlueMatcher.from_registry(name, config=config, reg=reg, layers=layers, precision=precision)
         for n0, n1 in POINT_COUNTS:
             dim = matcher.descriptor_dim
             f0, f1 = (_random_features(n, (1024, 768), dim, rng) for n in (n0, n1))
             wall, cpu = _median_seconds(lambda: matcher.match(f0, f1), repeats)
-            rows.append({"model": name, "input": f"{n0}x{n1} points", "median_s": round(wall, 3),
+            variant = f"{precision}, {layers} layers" if layers else precision
+            rows.append({"model": name, "variant": variant, "input": f"{n0}x{n1} points",
+                         "providers": matcher.session.get_providers()[0], "median_s": round(wall, 3),
                          "median_cpu_s": round(cpu, 3)})
     machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores"
     load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
@@ -90,8 +97,9 @@ def run(
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'model':18s} {'input':28s} {'wall (s)':>9s} {'cpu (s)':>8s}"]
-    lines += [f"{r['model']:18s} {r['input']:28s} {r['median_s']:9.3f} {r['median_cpu_s']:8.3f}" for r in rows]
+    lines = [f"{'model':18s} {'variant':16s} {'input':28s} {'provider':26s} {'wall (s)':>9s} {'cpu (s)':>8s}"]
+    lines += [f"{r['model']:18s} {r['variant']:16s} {r['input']:28s} {r['providers']:26s} {r['median_s']:9.3f} "
+              f"{r['median_cpu_s']:8.3f}" for r in rows]
     if rows:
         lines.append(f"medians of {rows[0]['repeats']} after one warm-up; {rows[0]['machine']}; "
                      f"load average at the end {rows[0]['load_average']}")

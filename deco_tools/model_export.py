@@ -54,19 +54,23 @@ def export_code_digest() -> str:
     return digest.hexdigest()
 
 
-def file_name(name: str, num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS) -> str:
+def file_name(name: str, num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS, layers: int = 0,
+              precision: str = "fp32") -> str:
     """The content-keyed ONNX file name of `name` exported with these options."""
-    options = registry.export_options(name, num_keypoints)
-    key = hashlib.sha256((export_code_digest() + name + json.dumps(options, sort_keys=True)).encode()).hexdigest()
-    suffix = f"-k{num_keypoints}" if options else ""
-    return f"{name}{suffix}-{key[:16]}.onnx"
+    options = registry.export_options(name, num_keypoints, layers, precision)
+    code = export_code_digest()
+    if precision != "fp32":  # the quantiser and its parity rule decide the file too
+        code += hashlib.sha256((Path(__file__).parent / "model_quantize.py").read_bytes()).hexdigest()
+    key = hashlib.sha256((code + name + json.dumps(options, sort_keys=True)).encode()).hexdigest()
+    return f"{name}{registry.variant_suffix(options)}-{key[:16]}.onnx"
 
 
-def current_export(reg: registry.ModelRegistry, name: str, num_keypoints: int) -> registry.ModelEntry | None:
+def current_export(reg: registry.ModelRegistry, name: str, num_keypoints: int, layers: int = 0,
+                   precision: str = "fp32") -> registry.ModelEntry | None:
     """The cached export of `name` if it came from today's exporter and its bytes are
     the recorded ones, else None (it is then exported again)."""
-    entry = reg.find(name, num_keypoints)
-    if entry is None or entry.path.name != file_name(name, num_keypoints):
+    entry = reg.find(name, num_keypoints, layers, precision)
+    if entry is None or entry.path.name != file_name(name, num_keypoints, layers, precision):
         return None
     if registry.file_sha256(entry.path) != entry.manifest.get("sha256_onnx"):
         LOG.warning("%s: %s differs from its manifest sha256: exporting it again", name, entry.path)
@@ -137,21 +141,29 @@ def _build_export_venv(venv: Path) -> Path:
     return python
 
 
-def _export_one(python: Path, name: str, num_keypoints: int, reg: registry.ModelRegistry, features: Path | None) -> registry.ModelEntry:
-    out = reg.cache_dir / file_name(name, num_keypoints)
+def _export_one(python: Path, name: str, num_keypoints: int, layers: int, reg: registry.ModelRegistry,
+                features: Path | None) -> registry.ModelEntry:
+    out = reg.cache_dir / file_name(name, num_keypoints, layers)
     with tempfile.TemporaryDirectory() as tmp:
         entry_path = Path(tmp) / "entry.json"
         cmd = [str(python), "-m", "deco_tools.export", "export", "--model", name,
                "--num-keypoints", str(num_keypoints), "--output", str(out), "--entry", str(entry_path)]
+        if layers:
+            cmd += ["--layers", str(layers)]
         if features is not None:
             cmd += ["--features", str(features)]
         env = {**os.environ, "PYTHONPATH": str(PACKAGE_ROOT)}
         _run(cmd, env=env, cwd=str(PACKAGE_ROOT))
         entry = json.loads(entry_path.read_text())
+    return _record_file(reg, entry, out)
+
+
+def _record_file(reg: registry.ModelRegistry, entry: dict, out: Path) -> registry.ModelEntry:
     entry["file"] = out.name
     entry["size_bytes"] = out.stat().st_size
+    entry["sha256_onnx"] = registry.file_sha256(out)
     record(reg, entry)
-    return registry.ModelEntry(name, out, entry)
+    return registry.ModelEntry(entry["name"], out, entry)
 
 
 def ensure_exported(
@@ -160,28 +172,43 @@ def ensure_exported(
     reg: registry.ModelRegistry | None = None,
     venv: Path = DEFAULT_EXPORT_VENV,
     force: bool = False,
+    layers: int = 0,
+    precision: str = "fp32",
 ) -> list[registry.ModelEntry]:
-    """Export what is missing from the cache (all known models by default); a no-op when current."""
+    """Export what is missing from the cache (all known models by default); a no-op when
+    current. ``layers`` truncates the matchers among `names`; ``precision`` int8 also
+    writes their quantised variants (the fp32 ones are exported first)."""
     reg = reg or registry.ModelRegistry()
     names = list(names or registry.MODELS)
     for name in names:
         registry.spec(name)
+        registry.export_options(name, num_keypoints, layers if registry.spec(name).kind == "matcher" else 0, precision)
     # a matcher's parity check describes its images with its own detector
     order = [n for n in names if registry.spec(n).kind == "detector"]
     order += [registry.spec(n).features for n in names if registry.spec(n).kind == "matcher"]
     order = list(dict.fromkeys(order + names))
     with _file_lock(reg.cache_dir / ".export.lock"):
-        entries = _export_missing(order, num_keypoints, reg, venv, force)
+        entries = _export_missing(order, num_keypoints, reg, venv, force, set(names), layers)
+        if precision == "int8":
+            entries = {n: _quantized(n, entries, num_keypoints, layers, reg, force, venv) for n in names}
     return [entries[n] for n in names]
 
 
+def _variant_layers(name: str, wanted: set[str], layers: int) -> int:
+    """Truncation applies to the matchers asked for, not to the full matchers a
+    detector's int8 parity pair needs."""
+    return layers if name in wanted and registry.spec(name).kind == "matcher" else 0
+
+
 def _export_missing(
-    order: list[str], num_keypoints: int, reg: registry.ModelRegistry, venv: Path, force: bool
+    order: list[str], num_keypoints: int, reg: registry.ModelRegistry, venv: Path, force: bool,
+    wanted: set[str] | None = None, layers: int = 0,
 ) -> dict[str, registry.ModelEntry]:
     entries: dict[str, registry.ModelEntry] = {}
     python = None
     for name in order:
-        cached = None if force else current_export(reg, name, num_keypoints)
+        n_layers = _variant_layers(name, wanted or set(order), layers)
+        cached = None if force else current_export(reg, name, num_keypoints, n_layers)
         if cached is not None:
             LOG.info("%s: cached at %s", name, cached.path)
             entries[name] = cached
@@ -190,5 +217,30 @@ def _export_missing(
         model = registry.spec(name)
         features = entries[model.features].path if model.kind == "matcher" else None
         LOG.info("%s: exporting (this takes up to a minute)", name)
-        entries[name] = _export_one(python, name, num_keypoints, reg, features)
+        entries[name] = _export_one(python, name, num_keypoints, n_layers, reg, features)
     return entries
+
+
+def _quantized(name: str, entries: dict[str, registry.ModelEntry], num_keypoints: int, layers: int,
+               reg: registry.ModelRegistry, force: bool, venv: Path) -> registry.ModelEntry:
+    """The int8 variant of entries[name], judged in its fp32 detector + matcher pair."""
+    from deco_tools import model_quantize
+
+    kind = registry.spec(name).kind
+    n_layers = layers if kind == "matcher" else 0
+    cached = None if force else current_export(reg, name, num_keypoints, n_layers, "int8")
+    if cached is not None:
+        LOG.info("%s int8: cached at %s", name, cached.path)
+        return cached
+    if kind == "matcher":
+        detector_name, matcher = registry.spec(name).features, entries[name]
+        detector = entries.get(detector_name) or _export_missing([detector_name], num_keypoints, reg, venv, False)[detector_name]
+    else:
+        detector = entries[name]
+        matcher_name = next(m for m, s in registry.MODELS.items() if s.features == name)
+        matcher = _export_missing([matcher_name], num_keypoints, reg, venv, False)[matcher_name]
+    out = reg.cache_dir / file_name(name, num_keypoints, n_layers, "int8")
+    extra = model_quantize.quantize(entries[name], out, detector, matcher)
+    options = registry.export_options(name, num_keypoints, n_layers, "int8")
+    entry = {**entries[name].manifest, **extra, "name": name, "options": options}
+    return _record_file(reg, entry, out)

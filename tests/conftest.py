@@ -46,19 +46,18 @@ class LocalizerFactory:
         self._detectors, self._matchers, self._depth, self._reference = {}, {}, {}, {}
 
     def __call__(self, config):
-        from deco_core.localizer import Localizer, configured_detector, session_config
+        from deco_core.localizer import Localizer, configured_detector, configured_matcher, session_config
         from deco_core.models.depth_factory import create_depth_source
-        from deco_core.models.matchers import create_matcher
         from deco_core.refcache import ReferenceFeatureCache
 
         m, sessions = config.models, session_config(config)
         n = config.covis.num_candidates
-        det_key = (m.detector_name, n, m.detector_max_edge, sessions)
+        det_key = (m.detector_name, m.detector_precision, n, m.detector_max_edge, sessions)
         if det_key not in self._detectors:
             self._detectors[det_key] = configured_detector(config)
-        mat_key = (m.matcher_name, m.match_threshold, sessions)
+        mat_key = (m.matcher_name, m.match_threshold, m.matcher_layers, m.matcher_precision, sessions)
         if mat_key not in self._matchers:
-            self._matchers[mat_key] = create_matcher(m.matcher_name, m.match_threshold, sessions)
+            self._matchers[mat_key] = configured_matcher(config)
         depth_key = (config.depth, sessions)
         if depth_key not in self._depth:
             self._depth[depth_key] = create_depth_source(config.depth, self.refmap, sessions)

@@ -9,18 +9,19 @@ import numpy as np
 import pytest
 
 from deco_core.attitude import angle_between_deg, gravity_from_attitude
-from deco_core.config import load_config
+from deco_core.config import DEFAULT_CONFIG_PATH, load_config
 from deco_core.covis import dominant_plane_gravity
 from deco_core.localizer import Frame, Status
 from deco_core.models.depth import DepthQuery
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
 
 pytestmark = pytest.mark.models
+PAPER = DEFAULT_CONFIG_PATH.parent / "paper.yaml"  # DECO as the paper runs it
 
 
 @pytest.fixture(scope="module")
 def localizer(localizers):
-    return localizers(load_config(overrides={"depth": {"source": "oracle"}}))
+    return localizers(load_config(PAPER, overrides={"depth": {"source": "oracle"}}))
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_baseline_uses_no_depth_and_same_k(scene, localizer):
 
 
 def test_plane_gravity_fallback_is_used_and_finds_the_vertical(scene, localizers):
-    config = load_config(overrides={"depth": {"source": "oracle"}, "gravity": {"source": "plane"}})
+    config = load_config(PAPER, overrides={"depth": {"source": "oracle"}, "gravity": {"source": "plane"}})
     rec = scene.frames[1]
     frame = frame_from_record(rec, PriorNoise(), with_depth=True)
     res = localizers(config).localize(frame)
@@ -65,7 +66,7 @@ def test_plane_gravity_fallback_is_used_and_finds_the_vertical(scene, localizers
 
 
 def test_untrusted_plane_falls_back_to_the_baseline_ranking(scene, localizers):
-    config = load_config(overrides={"depth": {"source": "oracle"},
+    config = load_config(PAPER, overrides={"depth": {"source": "oracle"},
                                     "gravity": {"source": "plane", "plane_min_confidence": 1.0}})
     res = localizers(config).localize(frame_from_record(scene.frames[1], PriorNoise(), with_depth=True))
     assert res.gravity_source == "none" and np.isnan(res.mean_covis_selected)

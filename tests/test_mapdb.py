@@ -18,6 +18,7 @@ from deco_core.config import load_config
 from deco_core.localizer import Localizer
 from deco_core.mapdb import MapDatabase, MapDatabaseError, detector_identity
 from deco_core.models.detectors import SiftDetector
+from deco_core.models.matchers import MutualNearestNeighbourMatcher
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import PatchPlan
@@ -25,7 +26,9 @@ from deco_tools.evaluate import PriorNoise, frame_from_record
 from deco_tools import mapbuild
 from deco_tools.mapbuild import BuildRequest, MapBuildError, build_database
 
-SIFT = load_config(overrides={"models": {"pipeline": "sift+mnn"}})
+# native size and the paper's K: SIFT + MNN needs them on the small scene
+SIFT = load_config(overrides={"models": {"pipeline": "sift+mnn", "query_edge": 0}, "covis": {"top_k": 1024},
+                              "reference": {"max_keypoints": 2048}})
 LEVEL, YAW_BINS = 3, (0, 1)
 
 
@@ -205,7 +208,7 @@ def test_cli_builds_and_localize_takes_the_database(scene, tmp_path):
                           "--frames", "1", "--map-features", str(out), "--out", str(results), "--pipeline",
                           "sift+mnn", "--config", str(_write(tmp_path / "c.yaml", "covis:\n  top_k: 512\n"))],
                          capture_output=True, text=True)
-    assert run.returncode == 2 and "pipeline.num_candidates is 4096 in the database, 2048 here" in run.stderr
+    assert run.returncode == 2 and "pipeline.num_candidates is 3072 in the database, 2048 here" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
 
 
@@ -256,3 +259,22 @@ def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, loc
     disk = load_config(overrides={"models": {"pipeline": "disk+lightglue"}})
     with pytest.raises(MapDatabaseError, match="pipeline.detector is 'aliked-n16' in the database, 'disk' here"):
         _open(out, refmap, disk)
+
+
+def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters, tmp_path):
+    refmap = _map(scene, rasters)
+    flight = mapbuild.FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames),
+                                 prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=flight, progress=False))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["flight"] == flight.digest()
+    cache = ReferenceFeatureCache(refmap, SiftDetector(SIFT.covis.num_candidates), database=_open(out, refmap))
+    full_tiles = sum(np.prod(cache.tile_grid(cache.sheet(y, lv))) for y in report.yaw_bins for lv in report.levels)
+    assert 0 < report.tiles_detected < 0.5 * full_tiles
+    loc = Localizer(SIFT, refmap, cache.detector, MutualNearestNeighbourMatcher(), reference=cache)
+    results = [loc.localize(frame_from_record(r, PriorNoise(offset_m=10.0, yaw_deg=5.0))) for r in scene.frames]
+    assert sum(r.success for r in results) >= 3
+    assert cache.tiles_not_in_database == 0 and cache.tiles_detected == 0
+    with pytest.raises(MapBuildError, match="no pose"):
+        mapbuild.FlightPlan(())

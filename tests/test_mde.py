@@ -15,13 +15,15 @@ from scenes import SMALL_OBLIQUE
 
 from deco_core import covis
 from deco_core.attitude import gravity_from_attitude
-from deco_core.config import ConfigError, load_config
+from deco_core.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
 from deco_core.localizer import session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_tools.mde import evaluate, trainset
 from deco_core.models.depth import SHIPPED_MODEL, resize_for_network
 from deco_tools.model_export import PACKAGE_ROOT, export_python
+
+PAPER = DEFAULT_CONFIG_PATH.parent / "paper.yaml"  # DECO as the paper runs it
 
 
 # the shipped model measured 0.169, 0.697, 42.7 deg, split 0.715 (top 0.750, wall 0.627)
@@ -70,7 +72,7 @@ def test_shipped_model_gives_decos_geometry_on_an_unseen_scene(scene, shipped_er
 
 @pytest.mark.models
 def test_deco_with_the_shipped_model_localizes_an_unseen_scene(scene, localizers):
-    localizer = localizers(load_config())
+    localizer = localizers(load_config(PAPER))
     noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)
     results = [localizer.localize(frame_from_record(r, noise)) for r in scene.frames]
     summary = summarize_results(results, scene)

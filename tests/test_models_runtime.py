@@ -11,6 +11,7 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
+from deco_core.config import ModelsConfig
 from deco_core.models import registry
 from deco_tools import model_export as exporting
 from deco_core.models.detectors import SiftDetector
@@ -53,7 +54,7 @@ def test_session_config_rejects_unknown_provider_and_negative_threads():
 
 def test_missing_model_tells_the_user_to_export(tmp_path):
     reg = registry.ModelRegistry(tmp_path)
-    with pytest.raises(registry.ModelNotFoundError, match="deco models export --num-keypoints 2048"):
+    with pytest.raises(registry.ModelNotFoundError, match="deco models export aliked-n16 --num-keypoints 2048"):
         reg.resolve("aliked-n16", num_keypoints=2048)
     with pytest.raises(KeyError, match="'superpoint'"):
         reg.resolve("superpoint")
@@ -182,3 +183,42 @@ def test_record_replaces_superseded_files_only(tmp_path):
     kept = ["aliked-n16-k2048-00000000000000bb.onnx", "aliked-n16-k4096-00000000000000cc.onnx"]
     assert sorted(p.name for p in tmp_path.glob("*.onnx")) == sorted(kept + ["aliked-n16-k4096-00000000000000dd.partial.onnx"])
     assert sorted(reg.manifest()["models"]) == kept
+
+
+def test_a_missing_variant_names_the_export_command(tmp_path):
+    with pytest.raises(registry.ModelNotFoundError, match="deco models export lightglue-disk --layers 3"):
+        registry.ModelRegistry(tmp_path).resolve("lightglue-disk", layers=3)
+    with pytest.raises(registry.ModelNotFoundError, match="deco models export xfeat --num-keypoints 4096 --quantize int8"):
+        registry.ModelRegistry(tmp_path).resolve("xfeat", precision="int8")
+
+
+def test_variant_options_are_checked():
+    with pytest.raises(ValueError, match="only matchers"):
+        registry.export_options("aliked-n16", layers=3)
+    with pytest.raises(ValueError, match="precision"):
+        registry.export_options("aliked-n16", precision="fp16")
+    assert ModelsConfig(pipeline="aliked+mnn", matcher_layers=3).matcher_name == "mnn"  # no layers: ignored
+    with pytest.raises(ValueError, match="applies to the ONNX detectors"):
+        ModelsConfig(pipeline="sift+mnn", detector_precision="int8")
+
+
+def test_tensorrt_gets_an_engine_cache_and_fp16_and_the_others_their_defaults(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    trt = SessionConfig(providers=("tensorrt", "cuda")).provider_options("TensorrtExecutionProvider")
+    assert trt == {"trt_engine_cache_enable": "True", "trt_engine_cache_path": str(tmp_path / "deco" / "trt"),
+                   "trt_fp16_enable": "True"}
+    mine = SessionConfig(gpu_fp16=False, engine_cache_dir=str(tmp_path / "engines"))
+    assert mine.provider_options("TensorrtExecutionProvider")["trt_fp16_enable"] == "False"
+    assert mine.provider_options("TensorrtExecutionProvider")["trt_engine_cache_path"] == str(tmp_path / "engines")
+    assert SessionConfig().provider_options("CUDAExecutionProvider") == {}
+    with pytest.raises(ValueError, match="graph_optimization"):
+        SessionConfig(graph_optimization="max")
+
+
+def test_export_for_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("models: {pipeline: sift+mnn, detector_precision: int8}\n")
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "models", "export", "--for-config", str(bad),
+                          "--cache-dir", str(tmp_path / "models")], capture_output=True, text=True)
+    assert run.returncode == 2, run.stderr
+    assert "applies to the ONNX detectors" in run.stderr and "Traceback" not in run.stderr

@@ -331,9 +331,9 @@ def test_diagnostics_levels():
         agg.image(float(t))
         agg.imu(float(t))
     agg.camera_info()
-    agg.frame(4.0, True, "OK", "", 2000.0)
+    agg.frame(4.0, True, "OK", "", 800.0)
     inputs, loc = agg.entries(4.5)
-    assert inputs.level == OK and loc.level == OK and loc.values["latency_median_ms"] == "2000"
+    assert inputs.level == OK and loc.level == OK and loc.values["latency_median_ms"] == "800"
     agg.dropped(4.6)
     assert agg.entries(4.7)[1].level == WARN
     for _ in range(3):
@@ -344,3 +344,14 @@ def test_diagnostics_levels():
     msg = diagnostic_array(Header(), "deco_node", agg.entries(30.0))
     assert [s.name for s in msg.status] == ["deco_node: inputs", "deco_node: localization"]
     assert msg.status[1].level == ERROR
+
+
+def test_diagnostics_warn_on_late_fixes_and_error_on_worker_failures():
+    agg = DiagnosticsAggregator()  # the node's defaults: 1000 ms, the most PX4 AuxGlobalPosition takes
+    agg.frame(1.0, True, "OK", "", 1200.0)
+    loc = agg.entries(1.5)[1]
+    assert loc.level == WARN and "median latency 1200 ms > 1000 ms" in loc.message
+    agg.worker_error(2.0, "RuntimeError: bug")
+    loc = agg.entries(2.5)[1]
+    assert loc.level == ERROR and "RuntimeError: bug" in loc.message and loc.values["worker_errors"] == "1"
+    assert agg.entries(20.0)[1].level != ERROR  # out of the window: the count stays, the level recovers

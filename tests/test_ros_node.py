@@ -80,12 +80,34 @@ def test_replayed_mcap_bag_matches_offline_localization(scene, refmap, offline, 
     bag, run = _replay(scene, tmp_path, BagOptions(storage="mcap", noise=NOISE))
     n = len(scene.frames)
     assert run.images == n and run.node_returncode in (0, -2)
-    _check_outputs(bag, run.out, refmap, n, min_fixes=int(np.ceil(0.9 * n)))
+    fixed_offline = sum(r.success for r in offline)
+    assert fixed_offline >= 0.75 * n, [r.reason for r in offline if not r.success]
+    # lockstep: the node sees every frame with the offline inputs, so it fixes as many
+    _check_outputs(bag, run.out, refmap, n, min_fixes=fixed_offline)
     report = evaluate(bag, run.out)
     assert report.frames == n and report.dropped == 0
     offline_t3 = summarize_results(offline, scene).t3
     assert abs(report.t3 - offline_t3) <= 2.0, (report, offline_t3)
     assert report.latency_ms.median > 0
+
+
+def test_real_rate_replay_stamps_every_output_with_its_image_and_counts_drops(scene, tmp_path):
+    bag = tmp_path / "in"
+    build_bag(scene.info.root, bag, BagOptions(noise=NOISE, frames=5))
+    run = replay(bag, tmp_path / "out", ReplayOptions(rate=1.0, lockstep=False))
+    outputs, published = read_outputs(bag, run.out)
+    images = {s for s, f in outputs.items() if f.truth_xy is not None}
+    assert len(images) == 5 and set(published) == images
+    assert set(outputs) == images, "an output stamped with something other than an image stamp"
+    statuses = [f.status for f in outputs.values() if f.status is not None]
+    report = evaluate(bag, run.out)
+    # every frame is either reported or counted as dropped by the latest-frame queue
+    assert len(statuses) + report.dropped == 5, (len(statuses), report.dropped)
+    assert report.dropped == max(int(st.frames_dropped) for st in statuses)
+    for stamp in images:
+        st = outputs[stamp].status
+        if st is not None:
+            assert convert.stamp_to_ns(st.header.stamp) == stamp and st.latency_ms > 0
 
 
 def test_sqlite3_bag_with_compressed_images(scene, refmap, tmp_path):
@@ -350,6 +372,20 @@ def test_missing_imu_times_out_with_reason(live, feeder):
     assert not status.success and status.status == Status.NO_PRIOR and "IMU missing or stale" in status.reason
     live.diagnostic_value("last_failure", "IMU missing or stale")
     feeder.good()
+
+
+def test_a_worker_failure_is_a_status_a_log_line_and_a_diagnostics_error(live, feeder, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected bug")
+
+    monkeypatch.setattr(live.node.localizer, "localize", broken)
+    status = live.status(feeder.frame())
+    assert status.status == Status.INTERNAL_ERROR and "worker: RuntimeError: injected bug" in status.reason
+    assert live.diagnostic_value("last_worker_error", "injected bug")
+    with live.node._diag_lock:
+        assert live.node.diag.worker_errors >= 1
+    monkeypatch.undo()
+    feeder.good()  # and the next frame is localized
 
 
 def test_frame_outside_the_tile_is_reported(live, feeder):

@@ -72,17 +72,12 @@ class OnnxDetector:
         config: session.SessionConfig = session.SessionConfig(),
         reg: registry.ModelRegistry | None = None,
         max_edge: int | None = None,
+        precision: str = "fp32",
     ) -> OnnxDetector:
-        """The export with exactly ``num_keypoints`` candidates when there is one, else
-        the default export truncated to the best ``num_keypoints``."""
+        """The export registry.detector_export picks, keeping the best ``num_keypoints``."""
         if registry.spec(name).kind != "detector":
             raise ValueError(f"{name!r} is a {registry.spec(name).kind}, not a detector")
-        reg = reg or registry.ModelRegistry()
-        entry = reg.find(name, num_keypoints)
-        if entry is None and num_keypoints <= registry.DEFAULT_NUM_KEYPOINTS:
-            entry = reg.resolve(name, registry.DEFAULT_NUM_KEYPOINTS)
-        elif entry is None:
-            entry = reg.resolve(name, num_keypoints)
+        entry = (reg or registry.ModelRegistry()).detector_export(name, num_keypoints, precision)
         exported = entry.manifest["options"]["num_keypoints"]
         return cls(str(entry.path), name, config, max_edge, exported, num_keypoints if num_keypoints < exported else None)
 

@@ -23,7 +23,7 @@ def normalize_keypoints(keypoints_xy: np.ndarray, image_size: tuple[int, int]) -
 
 
 class LightGlueMatcher:
-    """LightGlue-ONNX (all layers, no pruning). A match is a mutual best pair whose
+    """LightGlue-ONNX (no pruning; all layers or a truncated export). A match is a mutual best pair whose
     probability exceeds `threshold` (LightGlue's filter_threshold, 0.1 upstream)."""
 
     MIN_KEYPOINTS = 2
@@ -43,10 +43,12 @@ class LightGlueMatcher:
     def from_registry(
         cls, name: str = "lightglue-aliked", threshold: float = 0.1,
         config: session.SessionConfig = session.SessionConfig(), reg: registry.ModelRegistry | None = None,
+        layers: int = 0, precision: str = "fp32",
     ) -> LightGlueMatcher:
+        """``layers``: the export truncated to that many layers (0: all)."""
         if registry.spec(name).kind != "matcher":
             raise ValueError(f"{name!r} is a {registry.spec(name).kind}, not a matcher")
-        entry = (reg or registry.ModelRegistry()).resolve(name)
+        entry = (reg or registry.ModelRegistry()).resolve(name, layers=layers, precision=precision)
         return cls(str(entry.path), name, threshold, config)
 
     def match(self, features0: Features, features1: Features) -> Matches:
@@ -101,9 +103,10 @@ class MutualNearestNeighbourMatcher:
 def create_matcher(
     name: str = "lightglue-aliked", threshold: float = 0.1,
     config: session.SessionConfig = session.SessionConfig(), reg: registry.ModelRegistry | None = None,
+    layers: int = 0, precision: str = "fp32",
 ) -> Matcher:
     """A matcher by name: "lightglue-aliked", "lightglue-disk", "lighterglue-xfeat" (ONNX, from the
-    cache) or "mnn"."""
+    cache, optionally truncated or int8) or "mnn"."""
     if name == "mnn":
         return MutualNearestNeighbourMatcher()
-    return LightGlueMatcher.from_registry(name, threshold, config, reg)
+    return LightGlueMatcher.from_registry(name, threshold, config, reg, layers, precision)

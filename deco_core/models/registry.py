@@ -18,6 +18,9 @@ from pathlib import Path
 from deco_core.models import pipelines
 
 DEFAULT_NUM_KEYPOINTS = pipelines.EXPORTED_CANDIDATES
+PRECISIONS = ("fp32", "int8")
+"""fp32: the exported graph; int8: its dynamic quantisation (weights int8, activations
+quantised per call), written beside it by `deco models export --quantize int8`."""
 
 
 class ModelNotFoundError(FileNotFoundError):
@@ -58,9 +61,37 @@ def spec(name: str) -> ModelSpec:
         raise KeyError(f"unknown model {name!r}; known: {', '.join(MODELS)}") from None
 
 
-def export_options(name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS) -> dict:
-    """The options an export of `name` is keyed on (detectors fix their top-K)."""
-    return {"num_keypoints": int(num_keypoints)} if spec(name).kind == "detector" else {}
+def export_options(name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, layers: int = 0,
+                   precision: str = "fp32") -> dict:
+    """The options an export of `name` is keyed on: detectors fix their top-K, a
+    matcher may be truncated to its first `layers` layers (0: all), either may be
+    quantised. Defaults are left out, so the plain exports keep their keys."""
+    kind = spec(name).kind
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if layers and kind != "matcher":
+        raise ValueError(f"{name!r} is a {kind}: only matchers can be truncated to fewer layers")
+    options: dict = {"num_keypoints": int(num_keypoints)} if kind == "detector" else {}
+    if layers:
+        options["layers"] = int(layers)
+    if precision != "fp32":
+        options["precision"] = precision
+    return options
+
+
+def variant_suffix(options: dict) -> str:
+    """The part of a file name that tells the export options apart."""
+    out = f"-k{options['num_keypoints']}" if "num_keypoints" in options else ""
+    out += f"-l{options['layers']}" if "layers" in options else ""
+    return out + (f"-{options['precision']}" if "precision" in options else "")
+
+
+def export_command(name: str, options: dict) -> str:
+    """The command that puts this export into the cache."""
+    args = f" --num-keypoints {options['num_keypoints']}" if "num_keypoints" in options else ""
+    args += f" --layers {options['layers']}" if "layers" in options else ""
+    args += f" --quantize {options['precision']}" if "precision" in options else ""
+    return f"deco models export {name}{args}"
 
 
 def file_sha256(path: Path) -> str:
@@ -101,10 +132,11 @@ class ModelRegistry:
         tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True))
         tmp.replace(self.manifest_path)
 
-    def find(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS) -> ModelEntry | None:
+    def find(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, layers: int = 0,
+             precision: str = "fp32") -> ModelEntry | None:
         """The cached export of `name` with these options, or None when there is none
         whose file is present at its recorded size."""
-        options = export_options(name, num_keypoints)
+        options = export_options(name, num_keypoints, layers, precision)
         for fname, entry in sorted(self.manifest()["models"].items()):
             if entry.get("name") != name or entry.get("options", {}) != options:
                 continue
@@ -113,15 +145,15 @@ class ModelRegistry:
                 return ModelEntry(name, path, entry)
         return None
 
-    def resolve(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, verify: bool = True) -> ModelEntry:
+    def resolve(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, verify: bool = True, layers: int = 0,
+                precision: str = "fp32") -> ModelEntry:
         """The cached model `name`, its sha256 checked against the manifest (a file
         changed in place at the same size is refused, naming it)."""
-        entry = self.find(name, num_keypoints)
+        entry = self.find(name, num_keypoints, layers, precision)
         if entry is None:
-            options = f" --num-keypoints {num_keypoints}" if spec(name).kind == "detector" else ""
+            options = export_options(name, num_keypoints, layers, precision)
             raise ModelNotFoundError(
-                f"model {name!r} {export_options(name, num_keypoints) or ''} is not in {self.cache_dir}; "
-                f"run `deco models export{options}` first"
+                f"model {name!r} {options or ''} is not in {self.cache_dir}; run `{export_command(name, options)}` first"
             )
         if verify:
             actual = file_sha256(entry.path)
@@ -131,3 +163,12 @@ class ModelRegistry:
                     "run `deco models export --force`"
                 )
         return entry
+
+    def detector_export(self, name: str, num_keypoints: int, precision: str = "fp32") -> ModelEntry:
+        """The detector export to run with ``num_keypoints`` candidates: the one exported
+        for exactly that many when it exists, else the default export (whose best
+        ``num_keypoints`` are the same keypoints: NMS does not depend on K)."""
+        entry = self.find(name, num_keypoints, precision=precision)
+        if entry is not None:
+            return self.resolve(name, num_keypoints, precision=precision)
+        return self.resolve(name, max(num_keypoints, DEFAULT_NUM_KEYPOINTS), precision=precision)

@@ -1,8 +1,10 @@
-"""onnxruntime session factory: providers from config with logged fallback, threads."""
+"""onnxruntime session factory: providers from config with logged fallback, threads,
+graph optimisation, and the GPU providers' options (TensorRT fp16 and engine cache)."""
 
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +19,20 @@ PROVIDER_ALIASES = {
     "tensorrt": "TensorrtExecutionProvider",
 }
 CPU = "CPUExecutionProvider"
+CUDA = "CUDAExecutionProvider"
+TENSORRT = "TensorrtExecutionProvider"
+GRAPH_OPTIMIZATIONS = ("all", "extended", "basic", "disabled")
+_GRAPH_LEVELS = {
+    "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+    "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+    "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+    "disabled": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
+}
+
+
+def default_engine_cache_dir() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "deco" / "trt"
 
 
 @dataclass(frozen=True)
@@ -28,14 +44,34 @@ class SessionConfig:
     providers: tuple[str, ...] = ("cpu",)
     intra_op_threads: int = 0
     inter_op_threads: int = 0
+    graph_optimization: str = "all"
+    gpu_fp16: bool = True
+    """TensorRT: allow fp16 kernels (engines are built per precision)."""
+    engine_cache_dir: str = ""
+    """TensorRT engine cache; empty: default_engine_cache_dir()."""
+    spinning: bool = True
+    """onnxruntime's intra-op threads busy-wait for more work after each run."""
+    memory_arena: bool = True
+    """Keep freed CPU tensors in onnxruntime's arena for the next run (off: returned)."""
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
             raise ValueError(
                 f"thread counts must be >= 0, got intra={self.intra_op_threads} inter={self.inter_op_threads}"
             )
+        if self.graph_optimization not in _GRAPH_LEVELS:
+            raise ValueError(f"graph_optimization must be one of {GRAPH_OPTIMIZATIONS}, got {self.graph_optimization!r}")
         for p in self.providers:
             resolve_provider(p)
+
+    def provider_options(self, provider: str) -> dict[str, str]:
+        """onnxruntime options of one provider: TensorRT caches its engines (building
+        one takes minutes) and may use fp16; the others run with their defaults."""
+        if provider != TENSORRT:
+            return {}
+        cache = Path(self.engine_cache_dir) if self.engine_cache_dir else default_engine_cache_dir()
+        return {"trt_engine_cache_enable": "True", "trt_engine_cache_path": str(cache),
+                "trt_fp16_enable": str(bool(self.gpu_fp16))}
 
 
 def resolve_provider(name: str) -> str:
@@ -66,8 +102,15 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
     options = ort.SessionOptions()
     options.intra_op_num_threads = config.intra_op_threads
     options.inter_op_num_threads = config.inter_op_threads
+    options.graph_optimization_level = _GRAPH_LEVELS[config.graph_optimization]
+    options.enable_cpu_mem_arena = config.memory_arena
+    if not config.spinning:
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    if TENSORRT in providers:
+        Path(config.provider_options(TENSORRT)["trt_engine_cache_path"]).mkdir(parents=True, exist_ok=True)
     try:
-        session = ort.InferenceSession(str(path), options, providers=providers)
+        session = ort.InferenceSession(str(path), options, providers=providers,
+                                       provider_options=[config.provider_options(p) for p in providers])
     except Exception as error:  # a provider can be listed yet fail to initialise (missing CUDA libraries)
         if providers == [CPU]:
             raise

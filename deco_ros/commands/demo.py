@@ -1,5 +1,8 @@
 """`deco demo`: the main job on the embedded default scene.
 
+0. The map feature database of the demo flight (`deco map build --flight`), built
+   once and cached, unless --map-features names one: no frame waits for reference
+   tiles detected in flight.
 1. Offline: baseline vs DECO on the cached demo scene, side-by-side table and the
    Figure-5 panel of one frame (deco_tools.commands.demo).
 2. Live: the scene's bag (built once, cached by content) replayed through the running
@@ -33,15 +36,23 @@ def cached_bag(scene_dir: Path, options) -> Path:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from deco_core.config import from_dict, to_dict
     from deco_tools.commands.common import config_from_args, setup_logging
-    from deco_tools.commands.demo import DEMO_PRIOR, run_offline_demo
+    from deco_tools.commands.demo import DEMO_PRIOR, DEMO_SCENE, DEMO_SCENE_NAME, run_offline_demo
+    from deco_tools.mapbuild import cached_flight_database
+    from deco_tools.scene_cache import cached_scene
     from deco_ros.bag import BagOptions
     from deco_ros.bag_eval import evaluate, format_report
     from deco_ros.replay import ReplayOptions, replay
 
     out = Path(args.out)
     setup_logging(args)
-    scene_dir = run_offline_demo(config_from_args(args), tuple(args.depth or ()), out, args.frames)
+    config = config_from_args(args)
+    if not config.map.features:
+        print("map feature database of the demo flight (built once, then cached) ...", file=sys.stderr)
+        database = cached_flight_database(cached_scene(DEMO_SCENE, DEMO_SCENE_NAME), config, DEMO_PRIOR.sigma_m)
+        config = from_dict({**to_dict(config), "map": {**to_dict(config.map), "features": str(database)}})
+    scene_dir = run_offline_demo(config, tuple(args.depth or ()), out, args.frames)
     if args.offline_only:
         return 0
     bag = cached_bag(scene_dir, BagOptions(noise=DEMO_PRIOR)) / "bag"
@@ -52,7 +63,7 @@ def _main(args: argparse.Namespace) -> int:
     how = "at its recorded rate" if args.realtime else "in lockstep (each image after the previous fix)"
     print(f"\nreplaying {bag} through deco_node {how} ...", file=sys.stderr)
     # the node gets the same map database as the offline half
-    overrides = {"map.features": str(Path(args.map_features).resolve())} if args.map_features else {}
+    overrides = {"map.features": str(Path(config.map.features).resolve())}
     run = replay(bag, out_bag, ReplayOptions(lockstep=not args.realtime, memory_at=(10, image_count(bag)),
                                              overrides=overrides))
     report = evaluate(bag, run.out)

@@ -1,10 +1,12 @@
 """`deco bench`: baseline and DECO on the same frames in one run, side by side
-(the harness is deco_tools.bench)."""
+(the harness is deco_tools.bench); `deco bench --sweep SPEC` runs the speed/accuracy
+sweep of deco_tools.sweep instead."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from deco_tools.bench import BenchRun, format_table, run_scene
 from deco_tools.commands.common import (add_config_arguments, config_from_args, prior_noise_from_args, run_guarded,
@@ -16,8 +18,27 @@ def bench_run(args: argparse.Namespace) -> BenchRun:
     return BenchRun(config_from_args(args), tuple(args.depth or ()), prior_noise_from_args(args), args.frames)
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from deco_core.config import load_config
+    from deco_tools import sweep
+
+    spec = sweep.load_spec(args.sweep, load_config(args.config))
+    summaries = sweep.run_sweep(spec, rerun=args.rerun)
+    if args.plot:
+        sweep.plot_frontier(summaries, Path(args.plot))
+    if args.json:
+        print(json.dumps({"sweep": str(spec.path), "configurations": summaries}))
+    else:
+        print(sweep.format_markdown(summaries) if args.markdown else sweep.format_table(summaries))
+    return 0
+
+
 def _main(args: argparse.Namespace) -> int:
     setup_logging(args)
+    if args.sweep:
+        return _sweep(args)
+    if not args.scene:
+        raise ValueError("give --scene FOLDER (repeatable), or --sweep SPEC.yaml")
     run = bench_run(args)
     rows = [row for scene in args.scene for row in run_scene(scene, run)]
     print(json.dumps({"runs": rows}) if args.json else format_table(rows))
@@ -25,8 +46,13 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("bench", help="baseline vs DECO on scene folders, side by side")
-    p.add_argument("--scene", action="append", required=True, help="scene folder (repeatable)")
+    p = subparsers.add_parser("bench", help="baseline vs DECO on scene folders, side by side; or a sweep")
+    p.add_argument("--scene", action="append", help="scene folder (repeatable)")
+    p.add_argument("--sweep", metavar="SPEC", help="speed/accuracy sweep over the configurations of a spec "
+                   "(config/sweeps/realtime.yaml); scenes and priors come from the spec, results are cached")
+    p.add_argument("--plot", metavar="PNG", help="with --sweep: write the end-to-end time vs T@3 plot here")
+    p.add_argument("--rerun", action="store_true", help="with --sweep: recompute rows already cached")
+    p.add_argument("--markdown", action="store_true", help="with --sweep: print the table as Markdown")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")
     add_config_arguments(p, repeatable_depth=True)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

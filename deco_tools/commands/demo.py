@@ -26,6 +26,7 @@ from deco_tools.viz import panel
 
 DEMO_SCENE = SynthOptions(preset="oblique", frames=30, seed=7, trajectory="lawnmower", altitude_min_m=90.0,
                           altitude_max_m=160.0)
+DEMO_SCENE_NAME = "demo-oblique"
 DEMO_PRIOR = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
 
 
@@ -34,7 +35,7 @@ def run_offline_demo(config: LocalizerConfig, depths: tuple[str, ...], out: Path
     demo scene folder."""
     out.mkdir(parents=True, exist_ok=True)
     print("demo scene: oblique, 30 frames, lawnmower (generated once, then cached) ...", file=sys.stderr)
-    scene_dir = cached_scene(DEMO_SCENE, "demo-oblique")
+    scene_dir = cached_scene(DEMO_SCENE, DEMO_SCENE_NAME)
     rows = run_scene(scene_dir, BenchRun(config, depths, DEMO_PRIOR, frames))
     print(format_table(rows))
     (out / "bench.json").write_text(json.dumps({"runs": rows}, indent=2))

@@ -14,7 +14,7 @@ from deco_tools.commands.common import run_guarded, setup_logging
 def _build(args: argparse.Namespace) -> int:
     from deco_core.config import load_config
     from deco_tools.dataset import load_scene
-    from deco_tools.mapbuild import BuildRequest, FlightEnvelope, MapBuildError, build_database
+    from deco_tools.mapbuild import BuildRequest, FlightEnvelope, FlightPlan, MapBuildError, build_database
 
     setup_logging(args)
     if args.scene:
@@ -34,8 +34,13 @@ def _build(args: argparse.Namespace) -> int:
     width, height = _image_size(args.camera)
     envelope = FlightEnvelope(tuple(args.altitude_range), tuple(args.pitch_range), (width, height), args.fx,
                               args.prior_sigma_m)
+    flight = None
+    if args.flight:
+        flight = FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in load_scene(args.flight).frames),
+                            args.prior_sigma_m, args.flight_offset_m, args.flight_yaw_margin_deg)
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
-                           tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force)
+                           tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
+                           flight=flight)
     report = build_database(request)
     if args.json:
         print(json.dumps(report.to_json()))
@@ -79,6 +84,13 @@ def register(subparsers) -> None:
     p.add_argument("--fx", type=float, default=0.0, help="flight camera focal length, pixels (default: the width)")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="position prior uncertainty of the flights "
                    "(it grows the patch; default %(default)s)")
+    p.add_argument("--flight", metavar="SCENE",
+                   help="planned flight: a folder in the dataset format (frames.jsonl poses and intrinsics); only the "
+                        "tiles its patches read are built, with the margins below, and the levels and yaw bins follow")
+    p.add_argument("--flight-offset-m", type=float, default=15.0,
+                   help="with --flight: plan patches this far from each pose too (default %(default)s)")
+    p.add_argument("--flight-yaw-margin-deg", type=float, default=10.0,
+                   help="with --flight: and with the yaw off by this much either way (default %(default)s)")
     p.add_argument("--bounds", type=float, nargs=4, metavar=("WEST", "SOUTH", "EAST", "NORTH"),
                    help="only the area the reference patches cover, in the orthophoto's CRS; tiles outside are "
                         "detected in flight")

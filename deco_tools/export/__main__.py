@@ -1,10 +1,12 @@
 """`python -m deco_tools.export`: export one model, or run the PyTorch reference.
 
-  export    --model NAME --num-keypoints K --output FILE.onnx --entry FILE.json [--features DET.onnx]
+  export    --model NAME --num-keypoints K [--layers L] --output FILE.onnx --entry FILE.json [--features DET.onnx]
   reference --model NAME --num-keypoints K --input IN.npz --output OUT.npz
 
 `export` writes the ONNX file only after it matched the PyTorch module on a real
-photograph pair; `reference` serves the parity tests of the runtime package.
+photograph pair (the upstream model; for a matcher truncated to L layers, which
+upstream has no switch for, the truncated export module itself); `reference` serves
+the parity tests of the runtime package.
 """
 
 from __future__ import annotations
@@ -86,7 +88,7 @@ def _export_detector(name: str, k: int, out: Path) -> dict:
     return {"contract": DETECTOR_CONTRACT, "parity": results, "exporter": "torch.onnx legacy (dynamo=False)"}
 
 
-def _export_matcher(name: str, out: Path, features: Path | None) -> dict:
+def _export_matcher(name: str, out: Path, features: Path | None, layers: int) -> dict:
     if features is None or not features.is_file():
         raise FileNotFoundError(f"{name} needs its exported detector (--features), got {features}")
     detector = _session(features)
@@ -96,7 +98,7 @@ def _export_matcher(name: str, out: Path, features: Path | None) -> dict:
         order = np.argsort(-scores[valid])[:PARITY_MATCH_POINTS]
         size = (image.shape[1], image.shape[0])
         feats.append((kp[valid][order], desc[valid][order], size))
-    wrapper = reference.export_wrapper(name, 0)
+    wrapper = reference.export_wrapper(name, 0, layers)
     dims = {"n0": torch.export.Dim("n0", min=4, max=16384), "n1": torch.export.Dim("n1", min=4, max=16384)}
     args = tuple(
         torch.from_numpy(a)
@@ -112,13 +114,19 @@ def _export_matcher(name: str, out: Path, features: Path | None) -> dict:
     m0, s0 = _session(out).run(None, dict(zip(("kpts0", "desc0", "kpts1", "desc1"), (a.numpy() for a in args))))
     valid = s0 > MATCH_THRESHOLD
     onnx_matches = np.stack([np.nonzero(valid)[0], m0[valid]], axis=1)
-    ref_matches = reference.run_matcher(
-        wrapper.net, feats[0][0], feats[0][1], feats[0][2], feats[1][0], feats[1][1], feats[1][2], MATCH_THRESHOLD
-    )
+    if layers:
+        t0, ts0 = (t.numpy() for t in wrapper(*args))
+        keep = ts0 > MATCH_THRESHOLD
+        ref_matches = np.stack([np.nonzero(keep)[0], t0[keep]], axis=1)
+    else:
+        ref_matches = reference.run_matcher(
+            wrapper.net, feats[0][0], feats[0][1], feats[0][2], feats[1][0], feats[1][1], feats[1][2], MATCH_THRESHOLD
+        )
     count = parity.compare_matches(onnx_matches, ref_matches)
     return {
         "contract": MATCHER_CONTRACT,
-        "parity": {"points": [len(feats[0][0]), len(feats[1][0])], "identical_matches": count},
+        "parity": {"points": [len(feats[0][0]), len(feats[1][0])], "identical_matches": count,
+                   "against": f"the {wrapper.layers}-layer export module" if layers else "upstream LightGlue"},
         "exporter": "torch.onnx dynamo (torch.export, Dim for M and N)",
     }
 
@@ -130,7 +138,12 @@ def export(args: argparse.Namespace) -> int:
     tmp = output.with_suffix(".partial.onnx")
     start = time.monotonic()
     try:
-        info = _export_detector(name, args.num_keypoints, tmp) if name in DETECTORS else _export_matcher(name, tmp, args.features and Path(args.features))
+        if name in DETECTORS:
+            if args.layers:
+                raise SystemExit(f"--layers applies to matchers, not to detector {name!r}")
+            info = _export_detector(name, args.num_keypoints, tmp)
+        else:
+            info = _export_matcher(name, tmp, args.features and Path(args.features), args.layers)
     except parity.ParityError as error:
         tmp.unlink(missing_ok=True)
         LOG.error("%s: ONNX disagrees with PyTorch, not written: %s", name, error)
@@ -141,7 +154,8 @@ def export(args: argparse.Namespace) -> int:
         "name": name,
         "kind": "detector" if name in DETECTORS else "matcher",
         "file": output.name,
-        "options": {"num_keypoints": args.num_keypoints} if name in DETECTORS else {},
+        "options": {"num_keypoints": args.num_keypoints} if name in DETECTORS else (
+            {"layers": args.layers} if args.layers else {}),
         "source": {"wheel": source.wheel, "version": source.version, "weights": source.weights},
         "sha256_weights": source.weights_sha256(),
         "sha256_onnx": _sha256(output),
@@ -181,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--output", required=True)
         if command == "export":
             p.add_argument("--entry", required=True)
+            p.add_argument("--layers", type=int, default=0, help="matcher: keep the first L layers (0: all)")
             p.add_argument("--features", help="the detector ONNX whose features a matcher's parity check uses")
         else:
             p.add_argument("--input", required=True)

@@ -11,6 +11,10 @@ Outputs: matches0 (M,) int64 index into set 1 of each row's best column, and
 mscores0 (M,) its match probability, zero unless the pair is a mutual best. A pair
 is a LightGlue match when mscores0 > filter_threshold (same rule as
 `filter_matches`), so the threshold stays a runtime parameter.
+
+`layers` < all truncates the network after that many layers and reads that layer's
+own assignment head: LightGlue trains one per layer (deep supervision), which is what
+its confidence-based early exit stops on, so a truncated graph is a fixed early exit.
 """
 
 from __future__ import annotations
@@ -35,10 +39,14 @@ def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tenso
 
 
 class LightGlueExport(nn.Module):
-    def __init__(self, lightglue: nn.Module) -> None:
+    def __init__(self, lightglue: nn.Module, layers: int = 0) -> None:
         super().__init__()
+        total = len(lightglue.transformers)
+        if not 0 <= layers <= total:
+            raise ValueError(f"layers must be in [0, {total}] (0: all), got {layers}")
         self.net = lightglue
         self.heads = lightglue.conf.num_heads
+        self.layers = layers or total
 
     def _self_block(self, block: nn.Module, x: torch.Tensor, enc: torch.Tensor) -> torch.Tensor:
         b, n = x.shape[0], x.shape[1]
@@ -71,11 +79,11 @@ class LightGlueExport(nn.Module):
         d1 = net.input_proj(desc1[None])
         enc0 = net.posenc(kpts0[None])
         enc1 = net.posenc(kpts1[None])
-        for layer in net.transformers:
+        for layer in net.transformers[: self.layers]:
             d0 = self._self_block(layer.self_attn, d0, enc0)
             d1 = self._self_block(layer.self_attn, d1, enc1)
             d0, d1 = self._cross_block(layer.cross_attn, d0, d1)
-        assign = net.log_assignment[-1]
+        assign = net.log_assignment[self.layers - 1]
         md0, md1 = assign.final_proj(d0), assign.final_proj(d1)
         dim = md0.shape[-1]
         sim = torch.matmul(md0 / dim**0.25, (md1 / dim**0.25).transpose(-1, -2))[0]  # (M, N)

@@ -107,7 +107,7 @@ def load_matcher(name: str) -> torch.nn.Module:
     return LightGlue(features=features, depth_confidence=-1, width_confidence=-1, flash=False).eval()
 
 
-def export_wrapper(name: str, num_keypoints: int) -> torch.nn.Module:
+def export_wrapper(name: str, num_keypoints: int, layers: int = 0) -> torch.nn.Module:
     if name == "aliked-n16":
         from .aliked import ALIKEDExport
 
@@ -122,7 +122,7 @@ def export_wrapper(name: str, num_keypoints: int) -> torch.nn.Module:
         return XFeatExport(load_detector(name, num_keypoints).xfeat, num_keypoints).eval()
     from .lightglue import LightGlueExport
 
-    return LightGlueExport(load_matcher(name)).eval()
+    return LightGlueExport(load_matcher(name), layers).eval()
 
 
 def image_tensor(image_rgb_u8: np.ndarray) -> torch.Tensor:

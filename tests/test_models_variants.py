@@ -1,0 +1,77 @@
+"""Truncated and quantised model variants: exported into the same cache under their own
+keys, loaded through the same runtime classes, and still matching a real photograph.
+The fixture exports what is missing (LightGlue-ALIKED cut to 5 layers, the int8
+ALIKED detector), a no-op when current."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from deco_core.models import registry
+from deco_core.models.detectors import OnnxDetector
+from deco_core.models.matchers import LightGlueMatcher
+from deco_core.models.session import SessionConfig
+from deco_tools import model_export as exporting
+from deco_tools import model_quantize
+
+pytestmark = pytest.mark.models
+
+HOMOGRAPHY = np.array([[0.92, 0.10, 30.0], [-0.08, 0.97, 25.0], [1.5e-4, -5e-5, 1.0]])
+CONFIG = SessionConfig(("cpu",))
+
+
+@pytest.fixture(scope="module")
+def models() -> registry.ModelRegistry:
+    reg = registry.ModelRegistry()
+    exporting.ensure_exported(["lightglue-aliked"], reg=reg, layers=5)
+    exporting.ensure_exported(["aliked-n16"], reg=reg, precision="int8")
+    return reg
+
+
+@pytest.fixture(scope="module")
+def photo_pair() -> tuple[np.ndarray, np.ndarray]:
+    from skimage import data
+
+    image = cv2.resize(data.astronaut(), (640, 480), interpolation=cv2.INTER_AREA)
+    return image, cv2.warpPerspective(image, HOMOGRAPHY, (640, 480), flags=cv2.INTER_LINEAR)
+
+
+def _corner_error(detector, matcher, photo_pair) -> tuple[int, float]:
+    f0, f1 = (detector.detect(im) for im in photo_pair)
+    f0, f1 = (f.subset(np.arange(min(1024, len(f)))) for f in (f0, f1))
+    m = matcher.match(f0, f1)
+    src, dst = f0.keypoints_xy[m.indices[:, 0]], f1.keypoints_xy[m.indices[:, 1]]
+    estimate, inliers = cv2.findHomography(src, dst, cv2.RANSAC, 3.0)
+    corners = np.array([[0, 0], [639, 0], [639, 479], [0, 479]], np.float64)[:, None]
+    error = np.linalg.norm(cv2.perspectiveTransform(corners, estimate) - cv2.perspectiveTransform(corners, HOMOGRAPHY),
+                           axis=2)
+    return int(inliers.sum()), float(error.mean())
+
+
+def test_variants_have_their_own_files_and_manifest_options(models):
+    full = models.resolve("lightglue-aliked")
+    cut = models.resolve("lightglue-aliked", layers=5)
+    quant = models.resolve("aliked-n16", precision="int8")
+    assert cut.path != full.path and cut.path.name.startswith("lightglue-aliked-l5-")
+    assert cut.manifest["options"] == {"layers": 5}
+    assert cut.manifest["parity"]["against"] == "the 5-layer export module"
+    assert quant.manifest["options"] == {"num_keypoints": 4096, "precision": "int8"}
+    assert quant.manifest["quantization"]["parity"]["retained"] >= model_quantize.MIN_RETAINED
+    assert quant.manifest["quantization"]["from_sha256"] == models.resolve("aliked-n16").manifest["sha256_onnx"]
+    assert quant.path.stat().st_size < 0.6 * models.resolve("aliked-n16").path.stat().st_size
+
+
+def test_truncated_lightglue_loads_through_the_runtime_and_recovers_the_homography(models, photo_pair):
+    detector = OnnxDetector.from_registry("aliked-n16", config=CONFIG, reg=models)
+    matcher = LightGlueMatcher.from_registry("lightglue-aliked", config=CONFIG, reg=models, layers=5)
+    inliers, error = _corner_error(detector, matcher, photo_pair)
+    assert inliers > 100 and error < 2.0, (inliers, error)
+
+
+def test_int8_detector_loads_through_the_runtime_and_recovers_the_homography(models, photo_pair):
+    detector = OnnxDetector.from_registry("aliked-n16", config=CONFIG, reg=models, precision="int8")
+    matcher = LightGlueMatcher.from_registry("lightglue-aliked", config=CONFIG, reg=models)
+    inliers, error = _corner_error(detector, matcher, photo_pair)
+    assert inliers > 100 and error < 2.0, (inliers, error)
