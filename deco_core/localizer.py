@@ -16,7 +16,6 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude
@@ -27,7 +26,7 @@ from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
 from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.depth_factory import create_depth_source
-from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector
+from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector, resize_long_edge, to_original_pixels
 from deco_core.models.features import Features, Matches
 from deco_core.models.matchers import Matcher, create_matcher
 from deco_core.models.session import SessionConfig
@@ -161,8 +160,7 @@ class Localizer:
         self.detector = detector
         self.matcher = matcher
         self.reference = reference or ReferenceFeatureCache(
-            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features,
-            max_features=config.reference.max_keypoints,
+            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features
         )
         # deco mode loads the depth source now (a bad model fails at start-up); a baseline
         # localizer loads it only if asked for a DECO frame, so the node never holds it
@@ -191,8 +189,7 @@ class Localizer:
             database = MapDatabase.open(config.map.features, refmap,
                                         detector_identity(config.models, config.covis.num_candidates))
         reference = ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
-                                          enabled=config.reference.cache_features, database=database,
-                                          max_features=config.reference.max_keypoints)
+                                          enabled=config.reference.cache_features, database=database)
         return cls(config, refmap, detector, matcher, reference=reference)
 
     # -- the pipeline ----------------------------------------------------------
@@ -226,13 +223,9 @@ class Localizer:
             x0, x1, y0, y1 = self.refmap.bounds_local
             raise FrameError(Status.OUTSIDE_MAP, f"prior position ({prior[0]:.1f}, {prior[1]:.1f}) m is outside the map "
                                                  f"[{x0:.0f}, {x1:.0f}] x [{y0:.0f}, {y1:.0f}]")
-        R_prior = camera_to_world(frame.attitude)
-
         with _timed(timings, "reference"):
-            ground = self.refmap.ground_height(prior[:2])
             try:
-                plan = plan_patch(prior, frame.prior_sigma_m, R_prior, frame.attitude.yaw, frame.intrinsics,
-                                  ground, self.refmap.gsd, cfg.patch)
+                plan = self._plan(prior, frame.prior_sigma_m, frame.attitude, frame.intrinsics)
             except ValueError as exc:
                 raise FrameError(Status.BAD_INPUT, str(exc)) from None
             reference = self.reference.patch(plan, cfg.reference.max_keypoints)
@@ -311,13 +304,17 @@ class Localizer:
         if not np.all(np.isfinite(position)) or not self.refmap.contains(position[:2])[0]:
             return 0
         try:
-            plan = plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
-                              self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
+            plan = self._plan(position, sigma_m, attitude, intrinsics)
         except ValueError:
             return 0
         return self.reference.prefetch(plan, max_tiles)
 
     # -- stages ----------------------------------------------------------------
+
+    def _plan(self, position: np.ndarray, sigma_m: float, attitude: Attitude, intrinsics: Intrinsics):
+        """The reference patch of a camera at ``position`` (ValueError: no usable footprint)."""
+        return plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
+                          self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
 
     def _detect_query(self, image: np.ndarray) -> Features:
         """The camera image's candidates, detected at ``models.query_edge`` when set
@@ -326,13 +323,9 @@ class Localizer:
         h, w = image.shape[:2]
         if not edge or edge == max(h, w):
             return self.detector.detect(image)
-        scale = edge / max(h, w)
-        size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        resized = cv2.resize(image, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+        resized, sx, sy = resize_long_edge(image, edge)
         f = self.detector.detect(resized)
-        # pixel centres stay at integer coordinates through the resize
-        xy = (f.keypoints_xy + 0.5) * np.array([w / size[0], h / size[1]], np.float32) - 0.5
-        return Features(xy.astype(np.float32), f.scores, f.descriptors, (w, h))
+        return Features(to_original_pixels(f.keypoints_xy, sx, sy), f.scores, f.descriptors, (w, h))
 
     def _depth(self, frame: Frame, image: np.ndarray, prior: np.ndarray) -> np.ndarray:
         rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)

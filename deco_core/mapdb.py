@@ -112,12 +112,13 @@ def map_identity(refmap: ReferenceMap) -> MapIdentity:
 def detector_identity(models: ModelsConfig, num_candidates: int,
                       reg: registry.ModelRegistry | None = None) -> DetectorIdentity:
     """The detector ``models`` runs with ``num_candidates``: for ONNX, the sha256 of
-    the export OnnxDetector.from_registry loads."""
+    the export OnnxDetector.from_registry loads (which verifies the file's sha256)."""
     name = models.detector_name
     if pipelines.detector(name).backend == "opencv":
         model = f"opencv-{cv2.__version__}"
     else:
-        entry = (reg or registry.ModelRegistry()).detector_export(name, num_candidates, models.detector_precision)
+        entry = (reg or registry.ModelRegistry()).detector_export(name, num_candidates, models.detector_precision,
+                                                                  verify=False)
         model = entry.manifest["sha256_onnx"]
     return DetectorIdentity(name, model, int(num_candidates), int(models.detector_max_edge))
 

@@ -113,6 +113,13 @@ class FlightPlan:
             raise MapBuildError(f"flight margins out of range: sigma {self.prior_sigma_m!r} m, offset "
                                 f"{self.offset_m!r} m, yaw {self.yaw_margin_deg!r} deg")
 
+    @classmethod
+    def from_scene(cls, scene, prior_sigma_m: float = 10.0, offset_m: float = 15.0,
+                   yaw_margin_deg: float = 10.0) -> "FlightPlan":
+        """The poses of a dataset folder's frames (deco_tools.dataset.Scene) as the plan."""
+        return cls(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames), prior_sigma_m, offset_m,
+                   yaw_margin_deg)
+
     def digest(self) -> list:
         return [[round(float(v), 3) for v in (*p, a.yaw, a.pitch, a.roll, i.fx, i.width, i.height)]
                 for p, a, i in self.poses] + [[self.prior_sigma_m, self.offset_m, self.yaw_margin_deg]]
@@ -508,18 +515,19 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
     scene = load_scene(scene_dir)
     info = scene.info
     origin = (info.origin_easting, info.origin_northing, info.origin_height)
-    identity = json.dumps(asdict(detector_identity(config.models, config.covis.num_candidates)), sort_keys=True)
+    detector = detector_identity(config.models, config.covis.num_candidates)
+    identity = json.dumps(asdict(detector), sort_keys=True)
     identity += repr(config.reference.yaw_bin_deg) + repr(config.patch) + repr(prior_sigma_m)
     key = hashlib.sha256(identity.encode()).hexdigest()[:12]
     out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
     if out.is_dir():
         refmap = ReferenceMap(scene.ortho_path, scene.dsm_path, origin=origin)
         try:
-            MapDatabase.open(out, refmap, detector_identity(config.models, config.covis.num_candidates))
+            MapDatabase.open(out, refmap, detector)
             return out
         except MapDatabaseError as exc:
             log.warning("rebuilding %s: %s", out, exc)
-    flight = FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames), prior_sigma_m)
+    flight = FlightPlan.from_scene(scene, prior_sigma_m)
     build_database(BuildRequest(scene.ortho_path, scene.dsm_path, out, config, origin, flight=flight,
                                 force=out.is_dir()))
     return out

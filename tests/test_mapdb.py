@@ -263,8 +263,7 @@ def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, loc
 
 def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters, tmp_path):
     refmap = _map(scene, rasters)
-    flight = mapbuild.FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames),
-                                 prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
+    flight = mapbuild.FlightPlan.from_scene(scene, prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
     out = tmp_path / "db"
     report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=flight, progress=False))
     manifest = json.loads((out / "manifest.json").read_text())

@@ -32,6 +32,22 @@ def _as_rgb_u8(image: np.ndarray) -> np.ndarray:
     raise ValueError(f"images must be (H, W) or (H, W, 3), got {image.shape}")
 
 
+def resize_long_edge(image: np.ndarray, edge: int) -> tuple[np.ndarray, float, float]:
+    """(image resized so its longer side is ``edge``, x scale, y scale); area
+    interpolation to shrink, bilinear to enlarge."""
+    h, w = image.shape[:2]
+    scale = edge / max(h, w)
+    nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
+    resized = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    return resized, nw / w, nh / h
+
+
+def to_original_pixels(keypoints_xy: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Keypoints of a resized image in the original's pixels; pixel centres stay at
+    integer coordinates through the resize."""
+    return ((keypoints_xy + 0.5) / np.array([sx, sy], np.float32) - 0.5).astype(np.float32)
+
+
 class OnnxDetector:
     """A detector exported by `deco models export` (ALIKED-n16, DISK, XFeat).
 
@@ -86,10 +102,7 @@ class OnnxDetector:
         h, w = rgb.shape[:2]
         sx = sy = 1.0
         if self.max_edge is not None and max(h, w) > self.max_edge:
-            scale = self.max_edge / max(h, w)
-            nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
-            rgb = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_AREA)
-            sx, sy = nw / w, nh / h
+            rgb, sx, sy = resize_long_edge(rgb, self.max_edge)
         if self.num_candidates is not None and rgb.shape[0] * rgb.shape[1] < self.num_candidates:
             raise ValueError(
                 f"{self.name}: image of {rgb.shape[1]}x{rgb.shape[0]} px is smaller than the "
@@ -103,11 +116,9 @@ class OnnxDetector:
         kpts, scores, desc, valid = self.session.run(None, {"image": tensor})
         kpts, scores, desc = kpts[valid], scores[valid], desc[valid]
         order = np.argsort(-scores, kind="stable")[: self.keep]
-        kpts = kpts[order]
-        # pixel centres stay at integer coordinates through the resize
-        kpts = (kpts + 0.5) / np.array([sx, sy], np.float32) - 0.5
+        kpts = to_original_pixels(kpts[order], sx, sy)
         h, w = image.shape[:2]
-        return Features(kpts.astype(np.float32), scores[order].astype(np.float32),
+        return Features(kpts, scores[order].astype(np.float32),
                         np.ascontiguousarray(desc[order], dtype=np.float32), (w, h))
 
     def warm_up(self, width: int = 640, height: int = 480) -> None:

@@ -164,11 +164,11 @@ class ModelRegistry:
                 )
         return entry
 
-    def detector_export(self, name: str, num_keypoints: int, precision: str = "fp32") -> ModelEntry:
+    def detector_export(self, name: str, num_keypoints: int, precision: str = "fp32",
+                        verify: bool = True) -> ModelEntry:
         """The detector export to run with ``num_keypoints`` candidates: the one exported
         for exactly that many when it exists, else the default export (whose best
         ``num_keypoints`` are the same keypoints: NMS does not depend on K)."""
-        entry = self.find(name, num_keypoints, precision=precision)
-        if entry is not None:
-            return self.resolve(name, num_keypoints, precision=precision)
-        return self.resolve(name, max(num_keypoints, DEFAULT_NUM_KEYPOINTS), precision=precision)
+        exact = self.find(name, num_keypoints, precision=precision) is not None
+        k = num_keypoints if exact else max(num_keypoints, DEFAULT_NUM_KEYPOINTS)
+        return self.resolve(name, k, verify, precision=precision)

@@ -19,7 +19,6 @@ PROVIDER_ALIASES = {
     "tensorrt": "TensorrtExecutionProvider",
 }
 CPU = "CPUExecutionProvider"
-CUDA = "CUDAExecutionProvider"
 TENSORRT = "TensorrtExecutionProvider"
 GRAPH_OPTIMIZATIONS = ("all", "extended", "basic", "disabled")
 _GRAPH_LEVELS = {

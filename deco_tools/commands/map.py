@@ -36,8 +36,8 @@ def _build(args: argparse.Namespace) -> int:
                               args.prior_sigma_m)
     flight = None
     if args.flight:
-        flight = FlightPlan(tuple((r.position_enu, r.attitude, r.intrinsics) for r in load_scene(args.flight).frames),
-                            args.prior_sigma_m, args.flight_offset_m, args.flight_yaw_margin_deg)
+        flight = FlightPlan.from_scene(load_scene(args.flight), args.prior_sigma_m, args.flight_offset_m,
+                                       args.flight_yaw_margin_deg)
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
                            tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
                            flight=flight)
