@@ -15,7 +15,7 @@ MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | 
 MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/build.sh $(wildcard msg_defs/msg/*.msg) requirements-build.txt
 MSGS_STAMP := $(VENV)/.deco-msgs-$(shell cat $(MSG_SOURCES) | sha256sum | cut -c1-16)
 
-.PHONY: test test-fast demo venv models msgs bench-covis clean
+.PHONY: test test-fast demo venv models msgs browser bench-covis clean
 
 # pytest's exit code 5 ("no tests collected") is a failure, never a pass.
 define run_pytest
@@ -50,12 +50,17 @@ $(MSGS_STAMP): $(STAMP) $(MSG_SOURCES)
 	@rm -f $(VENV)/.deco-msgs-*
 	@touch $@
 
-test: venv models msgs
+# The report test opens a page in headless Chromium (Debian's package; root, as CI runs).
+browser:
+	@command -v chromium >/dev/null || { apt-get update -q && apt-get install -y -q chromium; } || \
+	{ echo "chromium is missing and could not be installed (apt-get install chromium, as root)" >&2; exit 1; }
+
+test: venv models msgs browser
 	$(call run_pytest,)
 
 # The tier that needs no model export, no ROS process and no scene beyond the small
 # cached one (markers in pytest.ini); under 3 minutes on the 2-core machine.
-test-fast: venv msgs
+test-fast: venv msgs browser
 	$(call run_pytest,-m "not models and not ros and not slow")
 
 demo: venv models msgs

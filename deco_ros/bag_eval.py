@@ -50,6 +50,9 @@ class FrameOutputs:
     """Everything recorded for one image stamp."""
 
     truth_xy: tuple[float, float] | None = None
+    truth: object = None
+    """The ground-truth PoseStamped, when the input bag has one."""
+    is_image: bool = False
     pose: object = None
     pose_cov: object = None
     fix: object = None
@@ -68,6 +71,9 @@ def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[in
                 f = frames.setdefault(convert.stamp_to_ns(msg.header.stamp), FrameOutputs())
                 if conn.topic == truth_topic:
                     f.truth_xy = (msg.pose.position.x, msg.pose.position.y)
+                    f.truth = msg
+                else:
+                    f.is_image = True
     names = {f"/{NODE_NAME}/pose": "pose", f"/{NODE_NAME}/pose_cov": "pose_cov", f"/{NODE_NAME}/fix": "fix",
              f"/{NODE_NAME}/status": "status"}
     with Reader(output_bag) as reader:

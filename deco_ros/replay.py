@@ -215,6 +215,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     out.parent.mkdir(parents=True, exist_ok=True)
     values = node_parameters(bag, options)
     params_path = write_params_file(values, out.with_name(out.name + ".params.yaml"))
+    run_record = _run_record(values)
     inputs = {values[k] for k in ("topics.image", "topics.camera_info", "topics.attitude") if k in values}
     if values.get("prior.type", "odometry") != "none" and "topics.prior" in values:
         inputs.add(values["topics.prior"])
@@ -255,7 +256,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         rclpy.shutdown(context=context)
     if code not in (0, -signal.SIGINT):
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
-    _write_outputs(out, recorder, bag, options)
+    _write_outputs(out, recorder, bag, options, run_record)
     return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path)
 
 
@@ -392,7 +393,25 @@ def _stop(proc) -> int:
     return proc.returncode
 
 
-def _write_outputs(out: Path, recorder: _Recorder, bag: Path, options: ReplayOptions) -> None:
+def _run_record(values: dict) -> dict[str, str]:
+    """What the flight report shows of the run: the node's parameters, the effective
+    localizer configuration (as `deco config show --params` prints it), the commit,
+    the machine and its load, and the model files."""
+    from deco_core.config import ConfigError, effective_config, options, to_dict
+    from deco_tools.provenance import model_files, run_provenance
+
+    record = {"parameters": values, "provenance": run_provenance()}
+    keys = {o.key for o in options()}
+    try:
+        config = effective_config(values.get("config_file") or None, {k: v for k, v in values.items() if k in keys})
+    except (ConfigError, ValueError):
+        return {f"deco.replay.{k}": json.dumps(v) for k, v in record.items()}  # the node reports why at start-up
+    record["config"] = to_dict(config)
+    record["provenance"]["models"] = model_files(config)
+    return {f"deco.replay.{k}": json.dumps(v) for k, v in record.items()}
+
+
+def _write_outputs(out: Path, recorder: _Recorder, bag: Path, options: ReplayOptions, run_record: dict) -> None:
     store = deco_typestore()
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if options.storage == "mcap"
                     else StoragePlugin.SQLITE3)
@@ -408,6 +427,8 @@ def _write_outputs(out: Path, recorder: _Recorder, bag: Path, options: ReplayOpt
         writer.set_custom_data("deco.replay.lockstep", json.dumps(options.lockstep))
         writer.set_custom_data("deco.replay.image_wall_ns",
                                json.dumps({str(k): v for k, v in sorted(recorder.image_wall_ns.items())}))
+        for key, value in run_record.items():
+            writer.set_custom_data(key, value)
     finally:
         writer.close()
 

@@ -21,8 +21,6 @@ import hashlib
 import json
 import math
 import os
-import platform
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -38,6 +36,7 @@ from deco_core.mapdb import detector_identity
 from deco_core.models.depth_factory import create_depth_source
 from deco_core.refcache import ReferenceFeatureCache
 from deco_tools.dataset import load_scene
+from deco_tools.provenance import run_provenance
 from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
@@ -279,14 +278,7 @@ def run_scene_rows(spec: SweepSpec, scene: SweepScene, rerun: bool, progress: bo
 
 
 def _provenance(started: float) -> dict:
-    try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent, timeout=5).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = ""
-    return {"utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(started)), "seconds": round(time.time() - started, 1),
-            "load_average": [round(x, 2) for x in os.getloadavg()], "commit": commit,
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores"}
+    return {**run_provenance(started), "seconds": round(time.time() - started, 1)}
 
 
 def _write_atomic(path: Path, data: dict) -> None:

@@ -7,10 +7,11 @@
    Figure-5 panel of one frame (deco_tools.commands.demo).
 2. Live: the scene's bag (built once, cached by content) replayed through the running
    deco_node; the evaluation of its fixes is printed and the output bag kept in
-   ``--out``. By default each image is published once the node has reported the
-   previous one (lockstep: every frame is localized, as offline); ``--realtime`` plays
-   the bag at its recorded rate instead, where a node slower than the camera drops
-   frames by design (latest-frame queue).
+   ``--out`` with its flight report (``report/report.html``, as `deco report` writes
+   it). By default each image is published once the node has reported the previous
+   one (lockstep: every frame is localized, as offline); ``--realtime`` plays the bag
+   at its recorded rate instead, where a node slower than the camera drops frames by
+   design (latest-frame queue).
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ def _main(args: argparse.Namespace) -> int:
     from deco_tools.scene_cache import cached_scene
     from deco_ros.bag import BagOptions
     from deco_ros.bag_eval import evaluate, format_report
+    from deco_ros.commands.report import build_report
     from deco_ros.replay import ReplayOptions, replay
 
     out = Path(args.out)
@@ -72,7 +74,9 @@ def _main(args: argparse.Namespace) -> int:
     for at, mb in sorted(run.memory_mb.items()):
         print(f"node memory after {at} frames: {mb:.0f} MB")
     (out / "replay.json").write_text(json.dumps(report.to_json(), indent=2))
+    files, _ = build_report(run.out, out / "report", bag, tum=True, kitti=True)
     print(f"output bag {out_bag}, evaluation {out / 'replay.json'}, node log {run.log}")
+    print(f"flight report {files.html}")
     return 0
 
 
@@ -90,7 +94,7 @@ def register(subparsers) -> None:
     from deco_tools.commands.common import add_config_arguments, run_guarded
 
     p = subparsers.add_parser("demo", help="baseline vs DECO on the embedded demo scene, then its bag through deco_node")
-    p.add_argument("--out", default="out/demo", help="folder for bench.json, panel.png, the output bag and replay.json")
+    p.add_argument("--out", default="out/demo", help="folder for bench.json, panel.png, the output bag, replay.json and report/")
     p.add_argument("--realtime", action="store_true",
                    help="replay at the bag's recorded rate (frames are dropped when the node is slower)")
     p.add_argument("--offline-only", action="store_true", help="skip the live-node replay")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -13,6 +12,7 @@ def _main(args: argparse.Namespace) -> int:
     # ROS imports only when the command runs: `deco` itself must work without rclpy.
     from deco_ros.bag_eval import evaluate, format_report
     from deco_ros.replay import ReplayError, ReplayOptions, replay
+    from deco_tools.report import finite
 
     overrides = {"attitude.mode": "gimbal"} if args.gimbal else {}
     if args.map_features:
@@ -26,24 +26,25 @@ def _main(args: argparse.Namespace) -> int:
         print(f"deco replay: error: {exc}", file=sys.stderr)
         return 1
     report = evaluate(args.bag, run.out)
+    if args.report:
+        from deco_ros.commands.report import build_report
+
+        build_report(run.out, Path(args.report), Path(args.bag), tum=True, kitti=True)
     if args.json:
         out = report.to_json()
         if run.memory_mb:
             out["memory_mb"] = {str(k): v for k, v in sorted(run.memory_mb.items())}
-        print(json.dumps(_finite(out)))
+        if args.report:
+            out["report"] = str(Path(args.report) / "report.html")
+        print(json.dumps(finite(out)))
     else:
         print(format_report(report))
         for at, mb in sorted(run.memory_mb.items()):
             print(f"node memory after {at} frames: {mb:.0f} MB")
         print(f"outputs: {run.out} (node log {run.log})")
+        if args.report:
+            print(f"report: {Path(args.report) / 'report.html'}")
     return 0
-
-
-def _finite(d):
-    """NaN is not JSON: report it as null."""
-    if isinstance(d, dict):
-        return {k: _finite(v) for k, v in d.items()}
-    return None if isinstance(d, float) and not math.isfinite(d) else d
 
 
 def register(subparsers) -> None:
@@ -64,5 +65,7 @@ def register(subparsers) -> None:
                    help="publish each image only after the node reported the previous one (no drops)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: the "
                    "environment's); the replay publishes /clock, so keep it off a live system's domain")
+    p.add_argument("--report", metavar="DIR", help="write the flight report (`deco report`, with TUM and KITTI "
+                   "trajectories) into DIR at the end")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=lambda a: run_guarded(_main, a))
