@@ -13,15 +13,19 @@ import sys
 import numpy as np
 import pytest
 import yaml
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader, Writer
 
 from browser import chromium_console
 from deco_core.config import load_config, to_dict
 from deco_core.localizer import Status
 from deco_core.models.registry import file_sha256
 from deco_ros import convert
-from deco_ros.bag import BagOptions, build_bag
+from deco_ros.bag import BagOptions, BagTopics, build_bag
 from deco_ros.bag_eval import read_outputs
 from deco_ros.commands.report import build_report
+from deco_ros.flight_record import read_flight
 from deco_ros.replay import ReplayOptions, replay
 from deco_tools.evaluate import PriorNoise
 from deco_tools.report import FIGURES
@@ -41,11 +45,11 @@ def replayed(scene, tmp_path_factory):
     run = replay(bag, tmp / "out", ReplayOptions(lockstep=True))
     files, flight = build_report(run.out, tmp / "report", tum=True, kitti=True)
     outputs, _ = read_outputs(bag, run.out)
-    return files, flight, outputs
+    return files, flight, outputs, bag, run.out
 
 
 def test_the_report_of_a_replay_opens_in_chromium_without_console_messages(replayed, tmp_path):
-    files, flight, _ = replayed
+    files, flight, *_ = replayed
     assert len(flight.frames) == FRAMES and flight.reference_kind == "ground truth"
     assert all(files.figures[name].stat().st_size > 10_000 for name in FIGURES)
     console, image = chromium_console(files.html, tmp_path)
@@ -56,7 +60,7 @@ def test_the_report_of_a_replay_opens_in_chromium_without_console_messages(repla
 
 
 def test_the_tum_and_kitti_files_are_the_published_fixes_and_the_truth(replayed):
-    files, flight, outputs = replayed
+    files, flight, outputs, *_ = replayed
     folder = files.html.parent
     published = sorted((s, f.pose.pose.position) for s, f in outputs.items() if f.pose is not None)
     assert len(published) >= FRAMES - 1
@@ -72,7 +76,7 @@ def test_the_tum_and_kitti_files_are_the_published_fixes_and_the_truth(replayed)
 
 
 def test_the_csv_has_a_row_per_frame_with_the_published_status(replayed):
-    files, _, outputs = replayed
+    files, _, outputs, *_ = replayed
     with open(files.csv) as handle:
         rows = list(csv.DictReader(handle))
     statuses = {s: Status(int(f.status.status)).name for s, f in outputs.items() if f.status is not None}
@@ -84,7 +88,7 @@ def test_the_csv_has_a_row_per_frame_with_the_published_status(replayed):
 
 
 def test_the_run_record_holds_the_effective_configuration_and_the_models(replayed):
-    _, flight, _ = replayed
+    _, flight, *_ = replayed
     assert flight.config == to_dict(load_config())  # the bag sets no localizer option
     prov = flight.provenance
     assert prov["commit"] and "cores" in prov["machine"] and len(prov["load_average"]) == 3
@@ -92,6 +96,50 @@ def test_the_run_record_holds_the_effective_configuration_and_the_models(replaye
     assert {"detector", "matcher"} <= set(roles)
     for m in roles.values():
         assert file_sha256(m["file"]) == m["sha256"]
+
+
+def _without_topic(bag, out, topic: str):
+    """A copy of ``bag`` without ``topic`` (what a flight recorded without ground truth looks like)."""
+    with Reader(bag) as reader, Writer(out, version=9) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, rihs01=c.digest)
+                 for c in reader.connections if c.topic != topic}
+        for conn, log_ns, raw in reader.messages():
+            if conn.id in conns:
+                writer.write(conns[conn.id], log_ns, raw)
+    return out
+
+
+def test_a_flight_without_ground_truth_is_judged_against_the_estimator_prior(replayed, tmp_path):
+    _, _, outputs, bag, out = replayed
+    no_truth = _without_topic(bag, tmp_path / "no-truth", BagTopics().truth_pose)
+    flight = read_flight(out, no_truth)
+    assert flight.reference_kind == "estimator prior"
+    priors = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == BagTopics().prior]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = deserialize_message(bytes(raw), Odometry)
+            priors.append((convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position))
+    for frame in flight.frames:
+        stamp, p = max((item for item in priors if item[0] <= frame.stamp_ns), key=lambda item: item[0])
+        np.testing.assert_allclose(frame.reference.position, [p.x, p.y, p.z])
+    # the prior is displaced by 10 m: the report's errors are against it, not the truth
+    errors = [f.error_m for f in flight.fixes]
+    assert all(5.0 < e < 15.0 for e in errors), errors
+
+
+def test_report_command_prints_json_and_refuses_a_missing_bag_in_one_line(replayed, tmp_path):
+    _, _, _, _, out = replayed
+    proc = subprocess.run([sys.executable, "-m", "deco_tools.cli", "report", "--replay", str(out), "--out",
+                           str(tmp_path / "r"), "--json"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["summary"]["frames"] == FRAMES and data["files"]["html"].endswith("report.html")
+    missing = tmp_path / "nope"
+    proc = subprocess.run([sys.executable, "-m", "deco_tools.cli", "report", "--replay", str(missing), "--out",
+                           str(tmp_path / "r2")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and str(missing) in proc.stderr
+    assert not (tmp_path / "r2").exists()
 
 
 def test_replay_report_of_a_flight_whose_frames_fail_lists_their_reasons(scene, tmp_path):
