@@ -54,12 +54,13 @@ setup(
         ("share/deco_ros", ["package.xml"]),
         ("share/deco_ros/config", ["config/deco.yaml", "config/deco_node.yaml", "config/paper.yaml"]),
         ("share/deco_ros/launch", ["deco_ros/launch/deco_node.launch.py"]),
-        ("lib/deco_ros", ["deco_ros/scripts/deco_node"]),
+        ("lib/deco_ros", ["deco_ros/scripts/deco_node", "deco_ros/scripts/deco_node_managed"]),
     ],
     install_requires=RUNTIME_REQUIRES,
     extras_require=EXTRAS,
     entry_points={
-        "console_scripts": ["deco = deco_tools.cli:main", "deco_node = deco_ros.node:main"],
+        "console_scripts": ["deco = deco_tools.cli:main", "deco_node = deco_ros.node:main",
+                            "deco_node_managed = deco_ros.managed_node:main"],
         "deco.commands": _command_entry_points(),
     },
 )

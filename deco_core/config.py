@@ -151,6 +151,15 @@ class MapConfig:
 
     def __post_init__(self) -> None:
         check_options(self)
+        if self.crs_override:
+            from pyproj import CRS
+            from pyproj.exceptions import CRSError
+
+            try:
+                CRS.from_user_input(self.crs_override)
+            except CRSError:
+                raise ValueError(f"crs_override {self.crs_override!r} is not a coordinate reference system "
+                                 "(e.g. EPSG:32632)") from None
 
 
 @dataclass(frozen=True)

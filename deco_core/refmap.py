@@ -104,6 +104,14 @@ class _Raster:
             ds.close()
         else:
             log.info("%s %s (%d MB) exceeds the memory budget: reading windows", role, self.path, size >> 20)
+            self._check_every_block()
+
+    def _check_every_block(self) -> None:
+        """Read the whole raster once, window by window, so a truncated or corrupt file
+        fails at load with its name instead of mid-flight (bounded memory: one block row)."""
+        rows = max(1, min(self.height, (64 << 20) // max(1, self.width * self.count * self.dtype.itemsize)))
+        for r0 in range(0, self.height, rows):
+            self._read(Window(0, r0, self.width, min(rows, self.height - r0)))
 
     def _read(self, window: Window | None, out_shape: tuple[int, int] | None = None) -> np.ndarray:
         try:
@@ -224,6 +232,7 @@ class ReferenceMap:
         self._stretch = self._ortho_stretch()
         self._check_dsm()
         self.bounds_local = self._bounds_local()
+        self._check_overlap()
 
     # -- frame -----------------------------------------------------------------
 
@@ -307,6 +316,30 @@ class ReferenceMap:
         return np.column_stack(self.ortho.pixel_from_crs(np.asarray(e), np.asarray(n)))
 
     # -- DSM -------------------------------------------------------------------
+
+    def _raster_bounds_local(self, raster: _Raster) -> tuple[float, float, float, float]:
+        cc, rr = np.meshgrid([-0.5, raster.width - 0.5], [-0.5, raster.height - 0.5])
+        e, n = raster.crs_from_pixel(cc.ravel(), rr.ravel())
+        if raster.crs != self.frame.crs:
+            e, n = Transformer.from_crs(raster.crs, self.frame.crs, always_xy=True).transform(e, n)
+        x = np.asarray(e, float) - self.frame.origin_e
+        y = np.asarray(n, float) - self.frame.origin_n
+        return float(x.min()), float(x.max()), float(y.min()), float(y.max())
+
+    def _check_overlap(self) -> None:
+        """The DSM must lie under the orthophoto: one 10 km away, or labelled with
+        another UTM zone, would load and then fail every frame."""
+        ox0, ox1, oy0, oy1 = self.bounds_local
+        dx0, dx1, dy0, dy1 = self._raster_bounds_local(self.dsm)
+        overlap = max(0.0, min(ox1, dx1) - max(ox0, dx0)) * max(0.0, min(oy1, dy1) - max(oy0, dy0))
+        share = overlap / max((ox1 - ox0) * (oy1 - oy0), 1e-9)
+        if not np.isfinite(share) or share <= 0.0:
+            centre = np.array([(ox0 + ox1) / 2 - (dx0 + dx1) / 2, (oy0 + oy1) / 2 - (dy0 + dy1) / 2])
+            raise MapError(f"DSM {self.dsm.path} ({self.dsm.crs.to_string()}) does not overlap the orthophoto "
+                           f"{self.ortho.path} ({self.ortho.crs.to_string()}): their centres are "
+                           f"{np.hypot(*centre) / 1000:.1f} km apart; check both rasters' CRS")
+        if share < 0.5:
+            log.warning("DSM %s covers only %.0f%% of the orthophoto %s", self.dsm.path, 100 * share, self.ortho.path)
 
     def _check_dsm(self) -> None:
         heights = self._as_heights(self.dsm.overview())

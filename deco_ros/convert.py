@@ -160,11 +160,26 @@ def _sigma_from_cov(cov: np.ndarray, default_sigma_m: float) -> float:
     return float(np.sqrt(var)) if np.isfinite(var) and var > 0 else default_sigma_m
 
 
-def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: float) -> PriorPosition:
-    """Odometry / PoseWithCovariance position in the map frame."""
-    p = np.array([position.x, position.y, position.z], float)
+MAX_PRIOR_DISTANCE_M = 100_000.0
+"""A prior farther than this from the map origin is no estimate of a flight over the map."""
+
+
+def _check_local(p: np.ndarray, what: str) -> np.ndarray:
     if not np.all(np.isfinite(p)):
-        raise ConversionError(f"prior position is not finite: {p.tolist()}")
+        raise ConversionError(f"{what} is not finite: {p.tolist()}")
+    if float(np.hypot(p[0], p[1])) > MAX_PRIOR_DISTANCE_M:
+        raise ConversionError(f"{what} {np.round(p, 1).tolist()} is {np.hypot(p[0], p[1]) / 1000:.0f} km from the "
+                              f"map origin (more than {MAX_PRIOR_DISTANCE_M / 1000:g} km): not in this map's frame")
+    return p
+
+
+def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: float, frame_id: str = "",
+               map_frame: str = "") -> PriorPosition:
+    """Odometry / PoseWithCovariance position in the map frame (``frame_id`` of the
+    message, when set, must be ``map_frame``)."""
+    if frame_id and map_frame and frame_id.lstrip("/") != map_frame.lstrip("/"):
+        raise ConversionError(f"prior is in frame {frame_id!r}, expected the map frame {map_frame!r}")
+    p = _check_local(np.array([position.x, position.y, position.z], float), "prior position")
     cov = np.asarray(covariance, float).reshape(6, 6)
     return PriorPosition(stamp_ns, p, _sigma_from_cov(cov, default_sigma_m))
 
@@ -175,10 +190,14 @@ def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float) -> Prio
     llh = np.array([msg.latitude, msg.longitude, msg.altitude], float)
     if not np.all(np.isfinite(llh)):
         raise ConversionError(f"prior NavSatFix is not finite: {llh.tolist()}")
+    if not (-90.0 <= llh[0] <= 90.0 and -180.0 <= llh[1] <= 180.0):
+        raise ConversionError(f"prior NavSatFix latitude {llh[0]:g} / longitude {llh[1]:g} is out of range "
+                              "([-90, 90] / [-180, 180] degrees)")
     cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
     sigma = default_sigma_m if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN else \
         _sigma_from_cov(cov, default_sigma_m)
-    return PriorPosition(stamp_to_ns(msg.header.stamp), wgs84_to_local(llh)[0], sigma)
+    local = _check_local(np.asarray(wgs84_to_local(llh)[0], float), "prior NavSatFix in the map frame")
+    return PriorPosition(stamp_to_ns(msg.header.stamp), local, sigma)
 
 
 # -- outputs -----------------------------------------------------------------

@@ -4,12 +4,16 @@ Callbacks convert messages (deco_ros.convert), pair images with attitude samples
 (deco_ros.pairing) and put complete frames into a latest-frame slot; one worker
 thread localizes and publishes (deco_ros.worker). Health goes to /diagnostics
 (deco_ros.diagnostics). The map and the models load once in the constructor: any
-problem there raises StartupError and `main` exits non-zero; afterwards every
-failure is a published status, never an exception.
+problem there raises StartupError and `main` exits 2 with the reason; afterwards every
+failure is a published status, never an exception. SIGINT or SIGTERM stops the worker
+(the frame queued behind the running one is discarded), and the process exits 0; a
+second signal during that is ignored. deco_ros.managed_node is the lifecycle variant.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 import threading
 import time
@@ -64,11 +68,22 @@ class Job:
     intrinsics: Intrinsics
 
 
-class DecoNode(Node):
-    def __init__(self, **node_kwargs):
-        super().__init__(NODE_NAME, **node_kwargs)
+class DecoNodeBase:
+    """Everything of deco_node but the class it runs as: declared parameters, what
+    loads once (map, models, buffers) and the I/O that runs (subscriptions,
+    publishers, timers, the worker), so the plain node does all three at
+    construction and the managed one (deco_ros.managed_node) in its transitions."""
+
+    def _declare(self) -> dict:
         try:
-            values = params.declare(self)
+            return params.declare(self)
+        except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError,
+                ConfigError) as exc:
+            raise StartupError(f"{type(exc).__name__}: {exc}") from None
+
+    def _load(self, values: dict) -> None:
+        """Map, models and buffers; raises StartupError with the reason."""
+        try:
             self.settings = params.settings(values)
             config = params.localizer_config(values)
             s = self.settings
@@ -83,7 +98,6 @@ class DecoNode(Node):
         s = self.settings
         self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}), models "
                                f"{config.models.detector_name} + {config.models.matcher_name}, mode {config.mode}")
-
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
         self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
@@ -100,17 +114,9 @@ class DecoNode(Node):
         self.prefetcher = Prefetcher(self.localizer) if s.prefetch else None
         self._diag_lock = threading.Lock()
 
-        sensor = dict(qos_profile=qos_profile_sensor_data,
-                      qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        image_type = CompressedImage if s.compressed else Image
-        self.create_subscription(image_type, s.image_topic, self._on_image, **sensor)
-        self.create_subscription(Imu, s.attitude_topic, self._on_attitude, **sensor)
-        if s.use_camera_info:
-            self.create_subscription(CameraInfo, s.camera_info_topic, self._on_camera_info, **sensor)
-        prior_types = {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}
-        if s.prior_type in prior_types:
-            self.create_subscription(prior_types[s.prior_type], s.prior_topic, self._on_prior, **sensor)
-
+    def _open_io(self) -> None:
+        """Publishers, subscriptions, timers and a new worker."""
+        s = self.settings
         from deco_msgs.msg import LocalizationStatus
 
         out = dict(qos_profile=OUTPUT_QOS, qos_overriding_options=QoSOverridingOptions.with_default_policies())
@@ -120,13 +126,40 @@ class DecoNode(Node):
         self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
         self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if s.publish_covis else None
-
-        # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
-        self.create_timer(0.05, self._poll_pairing, clock=self._steady)
-        self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)
         self.worker: Worker[Job] = Worker(self._process, idle=self.prefetcher.step if self.prefetcher else None,
                                           on_error=self._worker_failed)
         self.worker.start()
+
+        sensor = dict(qos_profile=qos_profile_sensor_data,
+                      qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        image_type = CompressedImage if s.compressed else Image
+        self._subscriptions_io = [
+            self.create_subscription(image_type, s.image_topic, self._on_image, **sensor),
+            self.create_subscription(Imu, s.attitude_topic, self._on_attitude, **sensor)]
+        if s.use_camera_info:
+            self._subscriptions_io.append(
+                self.create_subscription(CameraInfo, s.camera_info_topic, self._on_camera_info, **sensor))
+        prior_types = {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}
+        if s.prior_type in prior_types:
+            self._subscriptions_io.append(
+                self.create_subscription(prior_types[s.prior_type], s.prior_topic, self._on_prior, **sensor))
+        # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
+        self._timers_io = [self.create_timer(0.05, self._poll_pairing, clock=self._steady),
+                           self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)]
+
+    def _close_io(self) -> bool:
+        """Stop the worker (no queued frame starts) and drop subscriptions and timers;
+        False when a frame was still running after the worker's grace period."""
+        for sub in self._subscriptions_io:
+            self.destroy_subscription(sub)
+        for timer in self._timers_io:
+            self.destroy_timer(timer)
+        self._subscriptions_io, self._timers_io = [], []
+        discarded, finished = self.worker.stop()
+        print(f"{NODE_NAME}: stopping: {discarded} queued frame(s) discarded, "
+              + ("no frame running" if finished else "the running frame abandoned"), file=sys.stderr, flush=True)
+        return finished
+
 
     # -- start-up helpers ------------------------------------------------------
 
@@ -204,7 +237,8 @@ class DecoNode(Node):
                 prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m)
             else:
                 prior = convert.pose_prior(convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position,
-                                           msg.pose.covariance, s.prior_default_sigma_m)
+                                           msg.pose.covariance, s.prior_default_sigma_m, msg.header.frame_id,
+                                           s.map_frame)
         except ConversionError as exc:
             with self._diag_lock:
                 self.diag.input_error(str(exc))
@@ -330,29 +364,67 @@ class DecoNode(Node):
         header = Header(stamp=self.get_clock().now().to_msg())
         self.pub_diag.publish(diagnostic_array(header, self.get_name(), entries))
 
-    def close(self) -> None:
-        self.worker.stop()
+
+
+class DecoNode(DecoNodeBase, Node):
+    """The plain node: parameters, map and models at construction, then running."""
+
+    def __init__(self, **node_kwargs):
+        super().__init__(NODE_NAME, **node_kwargs)
+        self._load(self._declare())
+        self._open_io()
+
+    def close(self) -> bool:
+        """Stop I/O and destroy the node; False when a frame was still running."""
+        finished = self._close_io()
         self.destroy_node()
+        return finished
 
 
-def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+def ignore_further_signals() -> None:
+    """Once shutdown has begun, a second SIGINT or SIGTERM must not interrupt the
+    clean-up with a traceback (launch escalates; users press Ctrl-C twice)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def run(make_node, argv: list[str] | None = None) -> int:
+    """Start, spin and stop a deco node: 2 with the reason when it cannot start, else 0
+    (after SIGINT, SIGTERM or a shutdown request)."""
     try:
-        node = DecoNode()
+        rclpy.init(args=sys.argv if argv is None else argv)
+        node = make_node()
     except StartupError as exc:
         print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        ignore_further_signals()
+        print(f"{NODE_NAME}: interrupted during start-up", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 0
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    finished = True
     try:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.close()
+        ignore_further_signals()
+        finished = node.close()
         rclpy.try_shutdown()
+    if not finished:
+        # A frame is still inside onnxruntime on the worker thread: tearing the
+        # interpreter down under it aborts the process, so leave without teardown.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(DecoNode, argv)
 
 
 if __name__ == "__main__":

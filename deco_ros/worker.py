@@ -37,17 +37,23 @@ class LatestSlot(Generic[T]):
             return self._item is None and not self._closed
 
     def take(self) -> T | None:
-        """Block until an item is there (returns it) or the slot is closed (None)."""
+        """Block until an item is there (returns it) or the slot is closed (None: a
+        closed slot hands out nothing, not even the item still in it)."""
         with self._cond:
             while self._item is None and not self._closed:
                 self._cond.wait()
+            if self._closed:
+                return None
             item, self._item = self._item, None
             return item
 
-    def close(self) -> None:
+    def close(self) -> int:
+        """Close the slot; returns how many items it still held (discarded: 0 or 1)."""
         with self._cond:
             self._closed = True
+            discarded, self._item = int(self._item is not None), None
             self._cond.notify_all()
+            return discarded
 
 
 class Worker(Generic[T]):
@@ -72,9 +78,14 @@ class Worker(Generic[T]):
     def start(self) -> None:
         self._thread.start()
 
-    def stop(self, timeout_s: float = 30.0) -> None:
-        self.slot.close()
-        self._thread.join(timeout_s)
+    def stop(self, timeout_s: float = 3.0) -> tuple[int, bool]:
+        """Start no new item; wait up to ``timeout_s`` for the running one. Returns
+        (items discarded from the slot, whether the thread has finished). The thread is
+        a daemon: a frame still running after the timeout does not hold the process."""
+        discarded = self.slot.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        return discarded, not self._thread.is_alive()
 
     def _run(self) -> None:
         while (item := self.slot.take()) is not None:

@@ -218,9 +218,9 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     image = root / str(_field(rec, "image", str, where))
     if not image.is_file():
         raise ValueError(f"{where}: field 'image' names a missing file {image}")
-    depth = rec.get("depth")
-    classes = rec.get("surface_class")
-    hag = rec.get("height_above_ground_m")
+    depth = _optional(rec, "depth", str, where)
+    classes = _optional(rec, "surface_class", str, where)
+    hag = _optional(rec, "height_above_ground_m", (int, float), where)
     return FrameRecord(
         id=int(_field(rec, "id", int, where)),
         stamp_ns=int(_field(rec, "stamp_ns", int, where)),
@@ -236,6 +236,13 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
         classes_path=(root / classes).resolve() if classes else None,
         height_above_ground_m=float(hag) if hag is not None else None,
     )
+
+
+def _optional(d: dict, key: str, kind, where):
+    """An optional field: None when absent or null, else of ``kind``."""
+    if d.get(key) is None:
+        return None
+    return _field(d, key, kind, where)
 
 
 def _field(d: dict, key: str, kind, where, prefix: str = ""):

@@ -10,25 +10,30 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pyproj import CRS
 
 from deco_core.attitude import Attitude
 from deco_core.config import LocalizerConfig
 from deco_tools.dataset import FrameRecord, Scene
 from deco_core.localizer import Frame, LocalizationResult
 from deco_tools.metrics import FrameOutcome, Summary, summarize
-from deco_core.refmap import ReferenceMap
+from deco_core.refmap import MapError, ReferenceMap
 
 
 def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
     """The scene's map in the scene's own local frame, so ground truth and fixes compare directly."""
     info = scene.info
-    return ReferenceMap(
+    refmap = ReferenceMap(
         scene.ortho_path, scene.dsm_path,
         memory_budget_mb=config.map.memory_budget_mb,
         crs_override=config.map.crs_override or None,
         geoid_height_m=config.map.geoid_height_m,
         origin=(info.origin_easting, info.origin_northing, info.origin_height),
     )
+    if not config.map.crs_override and refmap.frame.crs != CRS.from_user_input(info.crs):
+        raise MapError(f"{scene.ortho_path} is in {refmap.frame.crs.to_string()}, but {info.root / 'scene.yaml'} "
+                       f"says crs {info.crs}: the ground truth would not be in the map's frame")
+    return refmap
 
 
 @dataclass(frozen=True)

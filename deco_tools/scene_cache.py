@@ -5,6 +5,7 @@ either produces a new scene and an unchanged one is never rendered twice."""
 from __future__ import annotations
 
 import ast
+import fcntl
 import hashlib
 import json
 import os
@@ -46,16 +47,23 @@ def scene_key(options: SynthOptions) -> str:
 
 def cached_build(path: Path, build: Callable[[Path], None]) -> Path:
     """``path`` once ``build(folder)`` has filled it; built in a temporary folder and
-    renamed, so an interrupted build never looks complete."""
+    renamed, so an interrupted build never looks complete. Builders of one path take
+    turns (a lock file beside it): the second finds the first's result and uses it, so
+    a finished folder another process may be reading is never replaced."""
     if (path / ".complete").exists():
         return path
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    build(tmp)
-    (tmp / ".complete").write_text("ok\n")
-    shutil.rmtree(path, ignore_errors=True)
-    tmp.rename(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (path / ".complete").exists():
+            return path
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        build(tmp)
+        (tmp / ".complete").write_text("ok\n")
+        if path.exists():  # an interrupted build of an older version of this code: ours to replace
+            shutil.rmtree(path)
+        tmp.rename(path)
     return path
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-NODE_MODULES = ("node", "params", "convert", "pairing", "worker", "diagnostics")
+NODE_MODULES = ("node", "managed_node", "params", "convert", "pairing", "worker", "diagnostics")
 LAUNCH_FILE = ROOT / "deco_ros" / "launch" / "deco_node.launch.py"
 TOOLS_ONLY = {"numba", "torch", "tqdm", "skimage", "rosbags", "onnx", "onnxscript", "kornia", "scipy", "matplotlib"}
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",

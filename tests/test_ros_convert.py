@@ -2,6 +2,7 @@
 pairing, the latest-frame queue and the diagnostics aggregation."""
 
 import threading
+import time
 
 import cv2
 import numpy as np
@@ -318,6 +319,28 @@ def test_worker_survives_a_failing_handler():
     assert done.wait(5.0)
     w.stop()
     assert seen == ["ok"]
+
+
+def test_stop_starts_no_queued_frame_and_does_not_wait_for_a_long_one():
+    started, release = [], threading.Event()
+
+    def handle(item):
+        started.append(item)
+        release.wait(10.0)
+
+    w = Worker(handle)
+    w.start()
+    w.slot.put("running")
+    while not started:
+        threading.Event().wait(0.01)
+    w.slot.put("queued")
+    t0 = time.monotonic()
+    discarded, finished = w.stop(timeout_s=0.3)
+    assert time.monotonic() - t0 < 2.0
+    assert (discarded, finished) == (1, False)
+    release.set()
+    w._thread.join(5.0)
+    assert started == ["running"], "a frame queued before stop() was started after it"
 
 
 # -- diagnostics -----------------------------------------------------------------

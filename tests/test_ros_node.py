@@ -27,6 +27,7 @@ from deco_core.localizer import Status
 from deco_ros import convert
 from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag
 from deco_ros.bag_eval import evaluate, read_outputs
+from deco_ros.managed_node import ManagedDecoNode
 from deco_ros.node import DecoNode, StartupError
 from deco_ros.replay import ReplayOptions, replay
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
@@ -147,7 +148,7 @@ class LiveNode:
     """deco_node in this process beside a tester node, both on one executor thread, on
     a ROS domain of their own."""
 
-    def __init__(self, scene, params_file=None, namespace="", **parameters):
+    def __init__(self, scene, params_file=None, namespace="", node_class=DecoNode, **parameters):
         info = scene.info
         values = {
             "map.ortho": str(scene.ortho_path), "map.dsm": str(scene.dsm_path),
@@ -163,8 +164,8 @@ class LiveNode:
         rclpy.init(context=self.context, domain_id=_private_domain(),
                    args=["--ros-args", "--params-file", str(params_file)] if params_file else [])
         try:
-            self.node = DecoNode(context=self.context, namespace=namespace,
-                                 parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+            self.node = node_class(context=self.context, namespace=namespace,
+                                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
         except BaseException:
             rclpy.shutdown(context=self.context)
             raise
@@ -186,7 +187,11 @@ class LiveNode:
         self.executor.add_node(self.tester)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
-        deadline = time.monotonic() + 30
+        if node_class is DecoNode:  # a managed node subscribes once activated
+            self.wait_subscribed()
+
+    def wait_subscribed(self, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
         while not all(p.get_subscription_count() for p in self.pubs.values()):
             assert time.monotonic() < deadline, "deco_node did not subscribe"
             time.sleep(0.05)
@@ -466,6 +471,47 @@ def test_a_bad_config_file_value_is_a_one_line_startup_error(scene, tmp_path):
     user.write_text("models:\n  detector: disk\n")
     with pytest.raises(StartupError, match="matcher 'lightglue-aliked' was trained for 'aliked-n16' features"):
         LiveNode(scene, config_file=str(user))
+
+
+def test_the_managed_node_loads_at_configure_and_localizes_only_while_active(scene, good_ids):
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    live = LiveNode(scene, node_class=ManagedDecoNode)
+    try:
+        node = live.node
+        assert not hasattr(node, "localizer"), "nothing loads before configure"
+        assert live.pubs["image"].get_subscription_count() == 0
+        assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS
+        assert node.localizer is not None and live.pubs["image"].get_subscription_count() == 0
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        live.wait_subscribed()
+        feeder = Feeder(live, scene, good_ids)
+        feeder.camera_info()
+        feeder.good()
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        deadline = time.monotonic() + 10
+        while live.pubs["image"].get_subscription_count():
+            assert time.monotonic() < deadline, "the deactivated node still subscribes"
+            time.sleep(0.05)
+        assert node.trigger_cleanup() == TransitionCallbackReturn.SUCCESS and node.localizer is None
+    finally:
+        live.close()
+
+
+def test_the_managed_node_refuses_to_configure_without_a_map(tmp_path):
+    from rclpy.lifecycle import TransitionCallbackReturn
+
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=_private_domain())
+    try:
+        missing = tmp_path / "nope.tif"
+        node = ManagedDecoNode(context=context, parameter_overrides=[
+            Parameter("map.ortho", value=str(missing)), Parameter("map.dsm", value=str(missing))])
+        assert node.trigger_configure() == TransitionCallbackReturn.FAILURE
+        assert node._state_machine.current_state[1] == "unconfigured"
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
 
 
 def test_missing_map_file_exits_non_zero_with_a_clear_error(tmp_path):

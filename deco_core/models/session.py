@@ -87,6 +87,14 @@ def _requested(config: SessionConfig) -> list[str]:
     return list(dict.fromkeys(wanted))
 
 
+class ModelLoadError(ValueError):
+    """An ONNX file onnxruntime refuses (not a model, truncated, unsupported operators)."""
+
+
+def _first_line(error: Exception) -> str:
+    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+
+
 def create_session(path: str | Path, config: SessionConfig = SessionConfig()) -> ort.InferenceSession:
     """A session on the first usable providers of `config`, warning about each one dropped."""
     path = Path(path)
@@ -112,9 +120,12 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
                                        provider_options=[config.provider_options(p) for p in providers])
     except Exception as error:  # a provider can be listed yet fail to initialise (missing CUDA libraries)
         if providers == [CPU]:
-            raise
+            raise ModelLoadError(f"{path}: onnxruntime cannot load it: {_first_line(error)}") from None
         LOG.warning("%s: session with %s failed (%s); falling back to CPU", path.name, providers, error)
-        session = ort.InferenceSession(str(path), options, providers=[CPU])
+        try:
+            session = ort.InferenceSession(str(path), options, providers=[CPU])
+        except Exception as cpu_error:  # noqa: BLE001 - onnxruntime raises its own unrelated classes
+            raise ModelLoadError(f"{path}: onnxruntime cannot load it: {_first_line(cpu_error)}") from None
     dropped = [p for p in providers if p not in session.get_providers()]
     if dropped:
         LOG.warning("%s: onnxruntime dropped %s; running on %s", path.name, dropped, session.get_providers())

@@ -29,8 +29,19 @@ def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = Fa
     p.add_argument("--prior-offset-m", type=float, default=0.0, help="horizontal error of the position prior")
     p.add_argument("--prior-yaw-deg", type=float, default=0.0, help="yaw error of the attitude prior")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="uncertainty the prior claims")
-    p.add_argument("--frames", type=int, default=0, help="use only the first N frames (0: all)")
+    p.add_argument("--frames", type=non_negative_int, default=0, help="use only the first N frames (0: all)")
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0 (a negative count would silently drop frames)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
 
 
 def config_from_args(args: argparse.Namespace) -> LocalizerConfig:
@@ -60,10 +71,25 @@ def setup_logging(args: argparse.Namespace) -> None:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+class Interrupted(Exception):
+    """SIGINT: the command stopped early; the message says what it kept."""
+
+
 def run_guarded(func, args: argparse.Namespace) -> int:
-    """Configuration and input errors end the command with a message, not a traceback."""
+    """What a user can get wrong ends the command with one line and exit code 2: a bad
+    configuration or input value, a missing, unreadable or misnamed file, an interrupt.
+    Anything else is a bug and keeps its traceback."""
+    name = f"deco {args.command}"
     try:
         return func(args)
-    except (ConfigError, ValueError, FileNotFoundError) as exc:
-        print(f"deco {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except (ConfigError, ValueError) as exc:
+        print(f"{name}: error: {exc}", file=sys.stderr)
+    except OSError as exc:
+        if exc.filename is None and not isinstance(exc, FileNotFoundError):
+            raise
+        print(f"{name}: error: {exc if exc.filename is None else f'{exc.filename}: {exc.strerror}'}", file=sys.stderr)
+    except Interrupted as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted", file=sys.stderr)
+    return 2

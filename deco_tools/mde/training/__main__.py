@@ -122,7 +122,8 @@ def train(args: argparse.Namespace) -> dict:
     checkpoint = args.out.with_suffix(".ckpt")
     start, history = 0, []
     if checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=False)
+        # weights_only: a checkpoint is data (tensors, numbers, strings), never code to run
+        state = torch.load(checkpoint, weights_only=True)
         if state["run_id"] == run_id:
             net.load_state_dict(state["net"])
             optimizer.load_state_dict(state["optimizer"])
@@ -159,9 +160,11 @@ def train(args: argparse.Namespace) -> dict:
                   + f"  lr {learning_rate(step, args.steps, args.lr):.2e}  {rate * args.batch:.1f} img/s"
                   f"  eta {(args.steps - step - 1) / rate / 60:.1f} min", flush=True)
         if (step + 1) % args.checkpoint_every == 0:
+            partial = checkpoint.with_name(checkpoint.name + ".tmp")
             torch.save({"run_id": run_id, "net": net.state_dict(), "optimizer": optimizer.state_dict(),
                         "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step + 1,
-                        "history": history}, checkpoint)
+                        "history": history}, partial)
+            partial.replace(checkpoint)  # a crash mid-write leaves the previous checkpoint whole
     train_s = time.perf_counter() - t0
     return {"net": net, "history": history, "train_s": train_s, "frames": len(data), "shards": data.shards,
             "run_id": run_id}
