@@ -39,7 +39,7 @@ gravity:
 map:
   crs_override: ''  # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
   geoid_height_m: 0.0  # geoid undulation N: ellipsoidal h = DSM height + N, metres [-150, 150]
-  memory_budget_mb: 1024.0  # rasters larger than this are read in windows, MiB [16, 65536]
+  memory_budget_mb: 1024.0  # memory for the map, MiB: rasters larger than this are read in windows, and reference tiles detected in flight share what the rasters leave (at least 64 MiB) [16, 65536]
   features: ''  # map feature database folder from `deco map build` (reference tiles detected before the flight); empty: tiles are detected in flight as first needed
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]

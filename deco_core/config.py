@@ -144,8 +144,9 @@ class MapConfig:
     crs_override: str = option("", "CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632")
     geoid_height_m: float = option(0.0, "geoid undulation N: ellipsoidal h = DSM height + N, metres",
                                    range=(-150.0, 150.0))
-    memory_budget_mb: float = option(1024.0, "rasters larger than this are read in windows, MiB",
-                                     range=(16.0, 65536.0))
+    memory_budget_mb: float = option(1024.0, "memory for the map, MiB: rasters larger than this are read in "
+                                             "windows, and reference tiles detected in flight share what the "
+                                             "rasters leave (at least 64 MiB)", range=(16.0, 65536.0))
     features: str = option("", "map feature database folder from `deco map build` (reference tiles detected "
                                "before the flight); empty: tiles are detected in flight as first needed")
 

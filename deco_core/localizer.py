@@ -38,6 +38,10 @@ from deco_core.refpatch import plan_patch
 log = logging.getLogger(__name__)
 
 
+MIN_TILE_CACHE_BYTES = 64 << 20
+"""The reference-tile cache keeps at least this much, whatever the rasters take."""
+
+
 class Status(enum.IntEnum):
     """Outcome of one frame; values are stable (deco_msgs/LocalizationStatus mirrors them)."""
 
@@ -188,8 +192,11 @@ class Localizer:
                                  "(the database holds the cache's tiles)")
             database = MapDatabase.open(config.map.features, refmap,
                                         detector_identity(config.models, config.covis.num_candidates))
+        # The tiles share the map's memory budget with the rasters held in memory.
+        budget = int(config.map.memory_budget_mb * 2**20) - refmap.resident_bytes
         reference = ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
-                                          enabled=config.reference.cache_features, database=database)
+                                          enabled=config.reference.cache_features, database=database,
+                                          max_bytes=max(budget, MIN_TILE_CACHE_BYTES))
         return cls(config, refmap, detector, matcher, reference=reference)
 
     # -- the pipeline ----------------------------------------------------------

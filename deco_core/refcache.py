@@ -74,9 +74,12 @@ class ReferenceFeatureCache:
         max_features: int = 2048,
         max_tiles: int = 256,
         database: MapDatabase | None = None,
+        max_bytes: int = 1 << 40,
     ):
         """``database``: tiles detected before the flight, for exactly this map,
-        detector and tiling (checked here: MapDatabaseError otherwise)."""
+        detector and tiling (checked here: MapDatabaseError otherwise). Tiles detected
+        in flight are kept up to ``max_tiles`` and ``max_bytes`` of features, the least
+        recently used going first."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
@@ -89,6 +92,8 @@ class ReferenceFeatureCache:
         self.overlap_px = int(overlap_px)
         self.max_features = int(max_features)
         self.max_tiles = int(max_tiles)
+        self.max_bytes = int(max_bytes)
+        self.cached_bytes = 0
         self._sheets: dict[tuple[int, int], Sheet] = {}
         self._tiles: OrderedDict[tuple[int, int, int, int], TileFeatures | None] = OrderedDict()
         self.tiles_detected = 0
@@ -254,10 +259,11 @@ class ReferenceFeatureCache:
                 self._reported_missing.add((yaw_index, level))
                 log.warning("map feature database %s lacks tiles of yaw bin %.0f deg, %.2f m/px: detecting them "
                             "in flight", db.path, sheet.yaw, self.level_gsd(level))
-        self._tiles[key] = self.detect_tile(sheet, tr, tc)
-        while len(self._tiles) > self.max_tiles:
-            self._tiles.popitem(last=False)
-        return self._tiles[key]
+        tile = self._tiles[key] = self.detect_tile(sheet, tr, tc)
+        self.cached_bytes += _nbytes(tile)
+        while len(self._tiles) > 1 and (len(self._tiles) > self.max_tiles or self.cached_bytes > self.max_bytes):
+            self.cached_bytes -= _nbytes(self._tiles.popitem(last=False)[1])
+        return tile
 
     def _check_database(self, db: MapDatabase) -> None:
         """The database's tiles must be the ones this cache would detect."""
@@ -305,3 +311,9 @@ def _detect_valid(detector: Detector, region: MapRegion) -> Features:
     u = np.clip(np.round(feats.keypoints_xy[:, 0]).astype(int), 0, region.valid.shape[1] - 1)
     v = np.clip(np.round(feats.keypoints_xy[:, 1]).astype(int), 0, region.valid.shape[0] - 1)
     return feats.subset(np.flatnonzero(inner[v, u]))
+
+
+def _nbytes(tile: TileFeatures | None) -> int:
+    if tile is None:
+        return 0
+    return tile.keypoints_xy.nbytes + tile.scores.nbytes + tile.descriptors.nbytes

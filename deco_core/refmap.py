@@ -274,6 +274,11 @@ class ReferenceMap:
         return float(x.min()), float(x.max()), float(y.min()), float(y.max())
 
     @property
+    def resident_bytes(self) -> int:
+        """Memory of the rasters held whole (those within the memory budget)."""
+        return sum(r._data.nbytes for r in (self.ortho, self.dsm) if r._data is not None)
+
+    @property
     def gsd(self) -> float:
         """Orthophoto ground sample distance in metres (approximate for geographic maps)."""
         if self.ortho.crs.is_projected:

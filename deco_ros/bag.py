@@ -20,7 +20,9 @@ from __future__ import annotations
 import json
 import shutil
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -36,7 +38,7 @@ import cv2
 
 from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 from deco_tools.dataset import FrameRecord, load_scene
-from deco_tools.evaluate import PriorNoise, frame_from_record
+from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_ros import convert
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -99,8 +101,8 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
     imu = scene.load_imu()
     topics = BagTopics()
     R_bc = np.asarray(scene.info.R_body_camera, float)
-    frames = [frame_from_record(r, options.noise) for r in records]
-    yaw_errors = np.array([_wrap180(f.attitude.yaw - r.attitude.yaw) for f, r in zip(frames, records)])
+    priors = [noisy_prior(r, options.noise) for r in records]
+    yaw_errors = np.array([_wrap180(att.yaw - r.attitude.yaw) for (_, att), r in zip(priors, records)])
     t0 = options.start_ns
     typestore = get_typestore(Stores.ROS2_JAZZY)
     writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
@@ -117,18 +119,21 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             ("truth_pose", topics.truth_pose, "geometry_msgs/msg/PoseStamped"),
             ("truth_fix", topics.truth_fix, "sensor_msgs/msg/NavSatFix"),
         )}
-        # Messages are written in log-time order (stable for equal times), as a recorder would.
-        entries: list[tuple[int, int, str, object]] = []
+        # Messages are written in log-time order (stable for equal times), as a recorder
+        # would; each is built only when written (images are read then), so memory does
+        # not grow with the flight.
+        entries: list[tuple[int, int, str, Callable[[], object]]] = []
         frame_stamps = np.array([r.stamp_ns for r in records], np.int64)
-        for k, (rec, frame) in enumerate(zip(records, frames)):
+        for rec, (prior, _) in zip(records, priors):
             stamp = t0 + rec.stamp_ns
             entries += [
-                (stamp - PRIOR_LEAD_NS, 0, "prior", _prior(stamp, frame.prior_position, options)),
-                (stamp, 1, "camera_info", convert.camera_info(_header(stamp, options.camera_frame), rec.intrinsics)),
-                (stamp, 2, "image", _image(stamp, frame.image, options)),
-                (stamp, 3, "truth_pose", _truth_pose(stamp, rec, R_bc, options.map_frame)),
-                (stamp, 4, "truth_fix", convert.nav_sat_fix(_header(stamp, options.map_frame), rec.position_wgs84,
-                                                             np.diag([1e-4] * 3))),
+                (stamp - PRIOR_LEAD_NS, 0, "prior", partial(_prior, stamp, prior, options)),
+                (stamp, 1, "camera_info", partial(convert.camera_info, _header(stamp, options.camera_frame),
+                                                  rec.intrinsics)),
+                (stamp, 2, "image", partial(_frame_image, stamp, rec, options)),
+                (stamp, 3, "truth_pose", partial(_truth_pose, stamp, rec, R_bc, options.map_frame)),
+                (stamp, 4, "truth_fix", partial(convert.nav_sat_fix, _header(stamp, options.map_frame),
+                                                rec.position_wgs84, np.diag([1e-4] * 3))),
             ]
         end = frame_stamps[-1] + int(0.5e9)
         keep = (imu.stamp_ns >= frame_stamps[0] - int(0.5e9)) & (imu.stamp_ns <= end)
@@ -137,13 +142,13 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             k = int(np.argmin(np.abs(frame_stamps - s)))
             R_wb = rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
                 imu.quaternion[i])
-            entries.append((t0 + s, 5, "imu", _imu(t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i],
-                                                   options.body_frame)))
-            entries.append((t0 + s, 6, "gimbal", _imu(t0 + s, matrix_to_quaternion(R_wb @ R_bc), None, None,
-                                                      options.camera_frame)))
+            entries.append((t0 + s, 5, "imu", partial(_imu, t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i],
+                                                      imu.accel[i], options.body_frame)))
+            entries.append((t0 + s, 6, "gimbal", partial(_imu, t0 + s, matrix_to_quaternion(R_wb @ R_bc), None,
+                                                         None, options.camera_frame)))
         entries.sort(key=lambda e: (e[0], e[1]))
-        for log_time, _, name, msg in entries:
-            writer.write(conns[name], log_time, serialize_message(msg))
+        for log_time, _, name, build in entries:
+            writer.write(conns[name], log_time, serialize_message(build()))
         mount_q = matrix_to_quaternion(R_bc)
         meta = {
             "deco.scene": str(scene.info.root),
@@ -191,6 +196,10 @@ def _clear_output(out: Path, force: bool) -> None:
 
 def _wrap180(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
+
+
+def _frame_image(stamp: int, rec: FrameRecord, options: BagOptions):
+    return _image(stamp, rec.load_image(), options)
 
 
 def _header(stamp_ns: int, frame_id: str) -> Header:

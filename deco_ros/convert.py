@@ -43,7 +43,8 @@ def ns_to_stamp(ns: int) -> Time:
 # -- inputs ------------------------------------------------------------------
 
 
-def image_to_array(msg: Image, mono16_max: float = 65535.0) -> np.ndarray:
+def image_to_array(msg: Image, mono16_max: float = 65535.0, max_pixels: int = 1 << 30,
+                   expected: tuple[int, int] | None = None) -> np.ndarray:
     """sensor_msgs/Image -> RGB (H, W, 3) or gray (H, W) uint8.
 
     mono16 is scaled linearly so that ``mono16_max`` maps to 255 (clipped)."""
@@ -53,15 +54,17 @@ def image_to_array(msg: Image, mono16_max: float = 65535.0) -> np.ndarray:
     h, w = int(msg.height), int(msg.width)
     if h <= 0 or w <= 0:
         raise ConversionError(f"image is empty: {w}x{h}")
+    check_image_size(w, h, max_pixels, None)
     bpp = 2 if enc == "mono16" else 1
     row = w * _CHANNELS[enc] * bpp
     step = int(msg.step) or row
     if step < row:
         raise ConversionError(f"image step {step} is shorter than a row of {w} {enc} pixels ({row} bytes)")
-    data = np.frombuffer(bytes(msg.data), np.uint8)
-    if data.size != step * h:
-        raise ConversionError(f"image data is {data.size} bytes, expected step {step} x height {h} = {step * h} "
+    if len(msg.data) != step * h:
+        raise ConversionError(f"image data is {len(msg.data)} bytes, expected step {step} x height {h} = {step * h} "
                               f"for {w}x{h} {enc}")
+    check_image_size(w, h, max_pixels, expected)
+    data = np.frombuffer(bytes(msg.data), np.uint8)
     rows = data.reshape(h, step)[:, :row]
     if enc == "mono16":
         order = ">u2" if msg.is_bigendian else "<u2"
@@ -73,14 +76,55 @@ def image_to_array(msg: Image, mono16_max: float = 65535.0) -> np.ndarray:
     return np.ascontiguousarray(rgb[..., ::-1] if enc == "bgr8" else rgb)
 
 
-def compressed_to_array(msg: CompressedImage) -> np.ndarray:
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def compressed_image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding; None for other formats."""
+    if data[:8] == PNG_SIGNATURE and len(data) >= 24 and data[12:16] == b"IHDR":
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker in JPEG_SOF:
+            return int.from_bytes(data[i + 7:i + 9], "big"), int.from_bytes(data[i + 5:i + 7], "big")
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        i += 2 + int.from_bytes(data[i + 2:i + 4], "big")
+    return None
+
+
+def check_image_size(width: int, height: int, max_pixels: int, expected: tuple[int, int] | None) -> None:
+    """Refuse an image before it is decoded or buffered: more than ``max_pixels``, or a
+    size other than the camera's (``expected`` (width, height) from CameraInfo)."""
+    if width * height > max_pixels:
+        raise ConversionError(f"image is {width}x{height} = {width * height / 1e6:.1f} MP, more than "
+                              f"image.max_pixels {max_pixels / 1e6:g} MP: refused before decoding")
+    if expected is not None and (width, height) != tuple(expected):
+        raise ConversionError(f"image is {width}x{height}, CameraInfo says {expected[0]}x{expected[1]}")
+
+
+def compressed_to_array(msg: CompressedImage, max_pixels: int = 1 << 30,
+                        expected: tuple[int, int] | None = None) -> np.ndarray:
     """sensor_msgs/CompressedImage (jpeg, png, ...) -> RGB or gray uint8."""
-    data = np.frombuffer(bytes(msg.data), np.uint8)
-    if data.size == 0:
+    raw = bytes(msg.data)
+    if not raw:
         raise ConversionError(f"compressed image ({msg.format!r}) has no data")
+    size = compressed_image_size(raw)
+    if size is not None:
+        check_image_size(*size, max_pixels, expected)
+    data = np.frombuffer(raw, np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None:
         raise ConversionError(f"cannot decode the {data.size}-byte compressed image (format {msg.format!r})")
+    if size is None:
+        check_image_size(img.shape[1], img.shape[0], max_pixels, expected)
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.ndim == 3 and img.shape[2] == 4:

@@ -184,9 +184,11 @@ class DecoNodeBase:
         stamp = convert.stamp_to_ns(msg.header.stamp)
         with self._diag_lock:
             self.diag.image(now)
+        s = self.settings
+        expected = (self._intrinsics.width, self._intrinsics.height) if self._intrinsics is not None else None
         try:
-            image = (convert.compressed_to_array(msg) if self.settings.compressed
-                     else convert.image_to_array(msg, self.settings.mono16_max))
+            image = (convert.compressed_to_array(msg, s.max_pixels, expected) if s.compressed
+                     else convert.image_to_array(msg, s.mono16_max, s.max_pixels, expected))
         except ConversionError as exc:
             self._input_failure(stamp, Status.BAD_INPUT, str(exc))
             return

@@ -58,6 +58,8 @@ SPECS: dict[str, Spec] = {
     "topics.prior": Spec("/estimator/odom", "optional position prior from an estimator (see prior.type)"),
     "image.compressed": Spec(False, "subscribe sensor_msgs/CompressedImage instead of Image"),
     "image.mono16_max": Spec(65535.0, "mono16 value mapped to 255 when scaling to 8 bit", (1.0, 65535.0)),
+    "image.max_pixels": Spec(40_000_000, "images with more pixels are refused before they are decoded or buffered "
+                             "(and any image whose size differs from CameraInfo's)", (1, 1_000_000_000)),
     # map
     "map.ortho": Spec("", "orthophoto GeoTIFF (required)"),
     "map.dsm": Spec("", "DSM GeoTIFF (required)"),
@@ -156,6 +158,7 @@ class NodeSettings:
     image_topic: str
     compressed: bool
     mono16_max: float
+    max_pixels: int
     camera_info_topic: str
     attitude_topic: str
     prior_topic: str
@@ -219,7 +222,7 @@ def settings(values: dict) -> NodeSettings:
     t_bc = np.zeros(3) if gimbal else np.asarray(_triple(values, "camera_mount.translation"), float)
     return NodeSettings(
         image_topic=values["topics.image"], compressed=values["image.compressed"],
-        mono16_max=values["image.mono16_max"], camera_info_topic=values["topics.camera_info"],
+        mono16_max=values["image.mono16_max"], max_pixels=values["image.max_pixels"], camera_info_topic=values["topics.camera_info"],
         attitude_topic=values["topics.attitude"], prior_topic=values["topics.prior"], prior_type=values["prior.type"],
         ortho=values["map.ortho"], dsm=values["map.dsm"], origin=_triple(values, "map.origin"),
         use_camera_info=values["camera.use_camera_info"], intrinsics=intrinsics, gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,

@@ -179,9 +179,11 @@ def write_params_file(values: dict, path: Path) -> Path:
 
 @dataclass
 class _Recorder:
+    writer: Writer
+    """The output bag, written as messages arrive (memory does not grow with the replay)."""
+    store: object
     sim_ns: int = 0
-    records: list = field(default_factory=list)
-    """(topic, log_time_ns, raw bytes)."""
+    connections: dict = field(default_factory=dict)
     status_stamps: set = field(default_factory=set)
     dropped: int = 0
     image_wall_ns: dict = field(default_factory=dict)
@@ -196,7 +198,9 @@ class _Recorder:
 
         def on_message(raw: bytes) -> None:
             with self.lock:
-                self.records.append((topic, time.time_ns(), bytes(raw)))
+                if topic not in self.connections:
+                    self.connections[topic] = self.writer.add_connection(topic, OUTPUTS[topic], typestore=self.store)
+                self.writer.write(self.connections[topic], time.time_ns(), bytes(raw))
                 if status_cls is not None:
                     msg = deserialize_message(raw, status_cls)
                     self.status_stamps.add(convert.stamp_to_ns(msg.header.stamp))
@@ -226,7 +230,10 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
     node = rclpy.create_node("deco_replay", context=context)
-    recorder = _Recorder()
+    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if options.storage == "mcap"
+                    else StoragePlugin.SQLITE3)
+    writer.open()
+    recorder = _Recorder(writer, deco_typestore())
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
@@ -254,9 +261,9 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         spin.join(timeout=10.0)
         node.destroy_node()
         rclpy.shutdown(context=context)
+        _close_outputs(recorder, bag, options, run_record)
     if code not in (0, -signal.SIGINT):
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
-    _write_outputs(out, recorder, bag, options, run_record)
     return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path)
 
 
@@ -411,26 +418,22 @@ def _run_record(values: dict) -> dict[str, str]:
     return {f"deco.replay.{k}": json.dumps(v) for k, v in record.items()}
 
 
-def _write_outputs(out: Path, recorder: _Recorder, bag: Path, options: ReplayOptions, run_record: dict) -> None:
-    store = deco_typestore()
-    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if options.storage == "mcap"
-                    else StoragePlugin.SQLITE3)
-    writer.open()
+def _close_outputs(recorder: _Recorder, bag: Path, options: ReplayOptions, run_record: dict) -> None:
+    """The replay's metadata, then close the output bag (also after a failed replay:
+    what was recorded is kept)."""
+    writer = recorder.writer
     try:
-        conns = {}
-        for topic, log_ns, raw in sorted(recorder.records, key=lambda r: r[1]):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, OUTPUTS[topic], typestore=store)
-            writer.write(conns[topic], log_ns, raw)
         writer.set_custom_data("deco.replay.input", str(bag.resolve()))
         writer.set_custom_data("deco.replay.rate", repr(options.rate))
         writer.set_custom_data("deco.replay.lockstep", json.dumps(options.lockstep))
-        writer.set_custom_data("deco.replay.image_wall_ns",
-                               json.dumps({str(k): v for k, v in sorted(recorder.image_wall_ns.items())}))
+        with recorder.lock:
+            published = {str(k): v for k, v in sorted(recorder.image_wall_ns.items())}
+        writer.set_custom_data("deco.replay.image_wall_ns", json.dumps(published))
         for key, value in run_record.items():
             writer.set_custom_data(key, value)
     finally:
-        writer.close()
+        with recorder.lock:
+            writer.close()
 
 
 def _tail(path: Path, lines: int = 30) -> str:

@@ -69,13 +69,18 @@ class SharedFrameDetector:
         return features
 
 
-def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), with_depth: bool = False) -> Frame:
+def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:
+    """The displaced prior position and attitude of a frame (seeded per frame id)."""
     rng = np.random.default_rng([noise.seed, record.id])
     angle = rng.uniform(0.0, 2.0 * np.pi)
     sign = rng.choice([-1.0, 1.0])
     prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
     att = record.attitude
-    attitude = Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)
+    return prior, Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)
+
+
+def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), with_depth: bool = False) -> Frame:
+    prior, attitude = noisy_prior(record, noise)
     return Frame(
         image=record.load_image(),
         intrinsics=record.intrinsics,

@@ -1,4 +1,4 @@
-"""`deco bag build` never deletes what it did not write."""
+"""`deco bag build` never deletes what it did not write, and streams its messages to disk."""
 
 import subprocess
 import sys
@@ -35,3 +35,20 @@ def test_force_replaces_a_bag_it_wrote_and_an_empty_folder_is_used(scene, tmp_pa
         build_bag(scene.info.root, out, BagOptions(frames=1))
     summary = build_bag(scene.info.root, out, BagOptions(frames=2), force=True)
     assert summary.frames == 2 and bag_metadata(out)
+
+
+def test_bag_build_streams_memory_does_not_grow_with_the_frames(scene, tmp_path):
+    """Each message is built when written: 8 frames peak no higher than 2 (plus slack)."""
+    import tracemalloc
+
+    def peak(frames: int, name: str) -> float:
+        tracemalloc.start()
+        build_bag(scene.info.root, tmp_path / name, BagOptions(frames=frames))
+        value = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return value
+
+    peak(2, "warm")  # imports and caches allocate once
+    two, eight = peak(2, "two"), peak(8, "eight")
+    one_image = 640 * 480 * 3
+    assert eight < two + 2 * one_image, (two, eight)

@@ -68,6 +68,21 @@ def test_second_frame_in_the_same_bin_detects_nothing_new(refmap):
     assert cache.tiles_detected == n and len(again.features) > 0
 
 
+def test_tiles_detected_in_flight_stay_within_the_byte_budget(refmap):
+    unbounded = ReferenceFeatureCache(refmap, SiftDetector(2000), tile_px=128, overlap_px=16)
+    for yaw in (0.0, 45.0, 90.0, 135.0):
+        unbounded.patch(_plan(yaw))
+    per_tile = unbounded.cached_bytes / len(unbounded._tiles)
+    budget = int(3.5 * per_tile)
+    cache = ReferenceFeatureCache(refmap, SiftDetector(2000), tile_px=128, overlap_px=16, max_bytes=budget)
+    for yaw in (0.0, 45.0, 90.0, 135.0):
+        cache.patch(_plan(yaw))
+    assert cache.tiles_detected == unbounded.tiles_detected > 8
+    assert 0 < cache.cached_bytes <= budget and len(cache._tiles) < len(unbounded._tiles)
+    assert cache.cached_bytes == sum(t.keypoints_xy.nbytes + t.scores.nbytes + t.descriptors.nbytes
+                                     for t in cache._tiles.values() if t is not None)
+
+
 def test_cache_agrees_with_direct_detection(refmap):
     plan = _plan(0.0)
     cached = ReferenceFeatureCache(refmap, SiftDetector(4000), tile_px=128, overlap_px=16).patch(plan)

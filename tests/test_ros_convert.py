@@ -378,3 +378,42 @@ def test_diagnostics_warn_on_late_fixes_and_error_on_worker_failures():
     loc = agg.entries(2.5)[1]
     assert loc.level == ERROR and "RuntimeError: bug" in loc.message and loc.values["worker_errors"] == "1"
     assert agg.entries(20.0)[1].level != ERROR  # out of the window: the count stays, the level recovers
+
+
+# -- image size limits -----------------------------------------------------------
+
+
+def test_compressed_image_size_is_read_from_png_and_jpeg_headers():
+    import cv2
+
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".png", ".jpg"):
+        ok, data = cv2.imencode(ext, img)
+        assert ok and convert.compressed_image_size(data.tobytes()) == (53, 37), ext
+    assert convert.compressed_image_size(b"GIF89a....") is None
+
+
+def test_an_oversized_png_is_refused_before_decoding():
+    """A 20000x20000 PNG of a few hundred KiB: refused from its header, not decoded."""
+    import cv2
+    import tracemalloc
+
+    ok, data = cv2.imencode(".png", np.zeros((20000, 20000), np.uint8), [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    assert ok and data.nbytes < 2_000_000
+    msg = CompressedImage(format="png", data=data.tobytes())
+    tracemalloc.start()
+    with pytest.raises(convert.ConversionError, match="20000x20000 = 400.0 MP, more than image.max_pixels 40 MP"):
+        convert.compressed_to_array(msg, max_pixels=40_000_000)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 20_000_000, peak
+    with pytest.raises(convert.ConversionError, match="CameraInfo says 640x480"):
+        ok, small = cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))
+        convert.compressed_to_array(CompressedImage(format="png", data=small.tobytes()), expected=(640, 480))
+
+
+def test_a_raw_image_of_another_size_than_camera_info_is_refused():
+    with pytest.raises(convert.ConversionError, match="image is 5x4, CameraInfo says 640x480"):
+        convert.image_to_array(image_msg(RGB, "rgb8"), expected=(640, 480))
+    with pytest.raises(convert.ConversionError, match="more than image.max_pixels"):
+        convert.image_to_array(image_msg(RGB, "rgb8"), max_pixels=7)

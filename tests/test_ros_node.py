@@ -364,6 +364,28 @@ def test_bad_image_is_reported_and_the_next_frame_localizes(live, feeder, case):
     feeder.good()
 
 
+def test_an_oversized_image_is_refused_before_buffering_while_the_imu_keeps_arriving(live, feeder):
+    from deco_ros.replay import rss_mb
+
+    rss0 = rss_mb(os.getpid())
+    stamps = []
+    t_end = time.monotonic() + 2.0
+    while time.monotonic() < t_end:  # 200 Hz IMU, and an image claiming 20000x20000 every 0.25 s
+        stamp = feeder.next_stamp()
+        for k in range(50):
+            feeder.imu(stamp - 10**9 + k * 5 * 10**6, [0.0, 0.0, 0.0, 1.0])
+            time.sleep(0.005)
+        huge = Image(height=20000, width=20000, encoding="rgb8", step=60000, data=bytes(16))
+        huge.header = feeder.header(stamp)
+        live.pubs["image"].publish(huge)
+        stamps.append(stamp)
+    for stamp in stamps:
+        status = live.status(stamp)
+        assert status.status == Status.BAD_INPUT and "image.max_pixels" in status.reason, status.reason
+    assert rss_mb(os.getpid()) - rss0 < 100.0
+    feeder.good()
+
+
 def test_nan_quaternion_is_rejected_with_reason(live, feeder):
     status = live.status(feeder.frame(quaternion=[np.nan, 0.0, 0.0, 1.0]))
     assert not status.success and status.status == Status.NO_PRIOR
