@@ -35,13 +35,14 @@ import rclpy
 import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosgraph_msgs.msg import Clock
 
 from deco_ros import convert
 from deco_ros.bag import bag_metadata
+from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault
 from deco_ros.node import NODE_NAME
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -79,8 +80,17 @@ class ReplayOptions:
     domain_id: int | None = None
     """ROS_DOMAIN_ID of the player and the node (None: the environment's). A replay
     publishes /clock: keep it off the domain of a live system."""
+    faults: tuple[str, ...] = ()
+    """Fault specs (deco_ros.faults) applied to the bag's messages on their way to the node."""
+    loops: int = 1
+    """Play the bag this many times, each pass later than the one before by the bag's
+    duration plus a second (stamps move forward: a soak, not a clock jump)."""
 
     def __post_init__(self) -> None:
+        if not 1 <= self.loops <= 100000:
+            raise ValueError(f"loops must be in [1, 100000], got {self.loops!r}")
+        for spec in self.faults:
+            parse_fault(spec)
         if self.domain_id is not None and not 0 <= self.domain_id <= 232:
             raise ValueError(f"domain_id must be in [0, 232], got {self.domain_id!r}")
         if not 0.001 <= self.rate <= 100.0:
@@ -97,6 +107,10 @@ class ReplayRun:
     node_returncode: int
     memory_mb: dict[int, float]
     log: Path
+    faults: list[FaultOutcome] = field(default_factory=list)
+    """What the node did around each injected fault (``ReplayOptions.faults``)."""
+    fixes: int = 0
+    """Images the node reported a fix for (every pass of a looped replay)."""
 
 
 def msg_class(msgtype: str):
@@ -185,6 +199,10 @@ class _Recorder:
     sim_ns: int = 0
     connections: dict = field(default_factory=dict)
     status_stamps: set = field(default_factory=set)
+    outcomes: dict = field(default_factory=dict)
+    """Image stamp -> (success, status name) as the node reported it."""
+    published: list = field(default_factory=list)
+    """(image stamp, bag time ns) of each distinct image, in publication order."""
     dropped: int = 0
     image_wall_ns: dict = field(default_factory=dict)
     """Image stamp -> wall time of its publication."""
@@ -203,7 +221,9 @@ class _Recorder:
                 self.writer.write(self.connections[topic], time.time_ns(), bytes(raw))
                 if status_cls is not None:
                     msg = deserialize_message(raw, status_cls)
-                    self.status_stamps.add(convert.stamp_to_ns(msg.header.stamp))
+                    stamp = convert.stamp_to_ns(msg.header.stamp)
+                    self.status_stamps.add(stamp)
+                    self.outcomes[stamp] = (bool(msg.success), _status_name(msg.status))
                     self.dropped = max(self.dropped, msg.frames_dropped)
                 if diag_cls is not None:
                     for st in deserialize_message(raw, diag_cls).status:
@@ -253,7 +273,14 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
             _wait_for_node(node, proc, [pubs[t] for t in inputs if t in pubs], options.startup_timeout_s, log_path)
             _prime_inputs(reader, pubs, values, recorder, proc, log_path)
             image_types = {c.topic: msg_class(c.msgtype) for c in reader.connections if c.msgtype in IMAGE_TYPES}
-            images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options)
+            injector = None
+            if options.faults:
+                roles = {values.get(k): role for k, role in (("topics.image", "image"), ("topics.camera_info",
+                         "camera_info"), ("topics.attitude", "attitude"), ("topics.prior", "prior"))}
+                injector = FaultInjector([parse_fault(f) for f in options.faults], roles,
+                                         {c.topic: msg_class(c.msgtype) for c in reader.connections},
+                                         reader.start_time)
+            images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options, injector)
         _drain(recorder, clock, images, proc, options, memory)
     finally:
         code = _stop(proc)
@@ -264,7 +291,9 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         _close_outputs(recorder, bag, options, run_record)
     if code not in (0, -signal.SIGINT):
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
-    return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path)
+    outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes) if injector is not None else []
+    fixes = sum(ok for ok, _ in recorder.outcomes.values())
+    return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes)
 
 
 def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -> None:
@@ -313,40 +342,77 @@ def _prime_inputs(reader, pubs, values: dict, recorder: "_Recorder", proc, log_p
         time.sleep(0.2)
 
 
+def _status_name(code: int) -> str:
+    from deco_core.localizer import Status
+
+    try:
+        return Status(int(code)).name
+    except ValueError:
+        return f"STATUS_{int(code)}"
+
+
 def _publish_clock(clock, recorder: _Recorder, sim_ns: int) -> None:
     with recorder.lock:
         recorder.sim_ns = sim_ns
     clock.publish(Clock(clock=convert.ns_to_stamp(sim_ns)))
 
 
-def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, options: ReplayOptions):
-    """Publish every message at its log time scaled by the rate, /clock at 100 Hz between."""
-    images = 0
+def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, options: ReplayOptions,
+          injector: FaultInjector | None):
+    """Publish every message at its log time scaled by the rate, /clock at 100 Hz between;
+    through ``injector`` when faults are asked for. Returns (distinct image stamps
+    published, memory samples)."""
     memory: dict[int, float] = {}
     start_ns = reader.start_time
     _publish_clock(clock, recorder, start_ns)
     wall0 = time.monotonic()
-    for conn, log_ns, raw in reader.messages():
-        is_image = conn.topic in image_types
-        if is_image and options.lockstep and images:
+
+    classes = {c.topic: msg_class(c.msgtype) for c in reader.connections}
+    period_ns = reader.end_time - reader.start_time + 10**9
+
+    def emits():
+        for loop in range(options.loops):
+            for conn, log_ns, raw in reader.messages():
+                raw = bytes(raw)
+                if loop:
+                    log_ns, raw = log_ns + loop * period_ns, _restamped(raw, classes[conn.topic], loop * period_ns)
+                if injector is None:
+                    yield Emit(conn.topic, log_ns, log_ns, raw)
+                else:
+                    yield from injector.apply(conn.topic, log_ns, raw)
+        if injector is not None:
+            yield from injector.flush()
+
+    for e in emits():
+        is_image = e.topic in image_types
+        if is_image and options.lockstep and recorder.image_wall_ns:
             waited = time.monotonic()
-            _wait_reported(recorder, images, proc, options.drain_timeout_s)
+            _wait_reported(recorder, len(recorder.image_wall_ns), proc, options.drain_timeout_s)
             wall0 += time.monotonic() - waited
-        due = wall0 + (log_ns - start_ns) / 1e9 / options.rate
+        shift = e.clock_ns - e.sched_ns
+        due = wall0 + (e.sched_ns - start_ns) / 1e9 / options.rate
         while (now := time.monotonic()) < due:
-            _publish_clock(clock, recorder, start_ns + int((now - wall0) * options.rate * 1e9))
+            _publish_clock(clock, recorder, start_ns + shift + int((now - wall0) * options.rate * 1e9))
             time.sleep(min(0.01, due - now))
-        _publish_clock(clock, recorder, log_ns)
+        _publish_clock(clock, recorder, e.clock_ns)
         if is_image:
-            stamp = convert.stamp_to_ns(deserialize_message(bytes(raw), image_types[conn.topic]).header.stamp)
+            stamp = convert.stamp_to_ns(deserialize_message(e.raw, image_types[e.topic]).header.stamp)
             with recorder.lock:
-                recorder.image_wall_ns[stamp] = time.time_ns()
-            images += 1
-        pubs[conn.topic].publish(bytes(raw))
+                if stamp not in recorder.image_wall_ns:
+                    recorder.image_wall_ns[stamp] = time.time_ns()
+                    recorder.published.append((stamp, e.sched_ns))
+        pubs[e.topic].publish(e.raw)
         _sample_memory(proc, recorder, options, memory)
         if proc.poll() is not None:
             raise ReplayError(f"deco_node exited during the replay with code {proc.returncode}")
-    return images, memory
+    return len(recorder.image_wall_ns), memory
+
+
+def _restamped(raw: bytes, cls, shift_ns: int) -> bytes:
+    msg = deserialize_message(raw, cls)
+    if hasattr(msg, "header"):
+        msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + shift_ns)
+    return serialize_message(msg)
 
 
 def _reported(recorder: _Recorder, images: int) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 import sys
 from pathlib import Path
 
@@ -19,12 +20,13 @@ def _main(args: argparse.Namespace) -> int:
         # The node runs in its own process and working directory.
         overrides["map.features"] = str(Path(args.map_features).resolve())
     options = ReplayOptions(rate=args.rate, params=args.params, overrides=overrides, storage=args.storage,
-                            memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id)
+                            memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id,
+                            faults=tuple(args.fault), loops=args.loops)
     try:
         run = replay(args.bag, args.out, options)
     except ReplayError as exc:
         print(f"deco replay: error: {exc}", file=sys.stderr)
-        return 1
+        return 2
     report = evaluate(args.bag, run.out)
     if args.report:
         from deco_ros.commands.report import build_report
@@ -36,11 +38,19 @@ def _main(args: argparse.Namespace) -> int:
             out["memory_mb"] = {str(k): v for k, v in sorted(run.memory_mb.items())}
         if args.report:
             out["report"] = str(Path(args.report) / "report.html")
+        if run.faults:
+            out["faults"] = [asdict(f) for f in run.faults]
+        out["node"] = {"images": run.images, "statuses": run.statuses, "fixes": run.fixes}
         print(json.dumps(finite(out)))
     else:
         print(format_report(report))
         for at, mb in sorted(run.memory_mb.items()):
             print(f"node memory after {at} frames: {mb:.0f} MB")
+        for f in run.faults:
+            after = "no fix after it" if f.frames_to_fix_after is None else \
+                f"first fix {f.frames_to_fix_after} frame(s) after it"
+            print(f"fault {f.fault} ({f.start_s:g}-{f.end_s:g} s): {f.frames_during} frame(s) during "
+                  f"{f.statuses_during}, {after}{'' if f.recovered else ' (NOT RECOVERED)'}")
         print(f"outputs: {run.out} (node log {run.log})")
         if args.report:
             print(f"report: {Path(args.report) / 'report.html'}")
@@ -65,6 +75,11 @@ def register(subparsers) -> None:
                    help="publish each image only after the node reported the previous one (no drops)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: the "
                    "environment's); the replay publishes /clock, so keep it off a live system's domain")
+    p.add_argument("--loops", type=int, default=1, help="play the bag N times, each pass later than the last "
+                   "(a soak; with --memory-at to sample the node's memory)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, KIND@SECONDS[:key=value,...] (repeatable; kinds: deco_ros/faults.py, "
+                        "docs/integration.md); the output reports what the node did around each")
     p.add_argument("--report", metavar="DIR", help="write the flight report (`deco report`, with TUM and KITTI "
                    "trajectories) into DIR at the end")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -1,0 +1,320 @@
+"""Fault injection for `deco replay --fault SPEC`: the bag's messages altered on their
+way to the node, and a per-fault account of what the node did.
+
+A spec is ``KIND@START[:key=value,...]``, START in seconds from the bag's first message:
+
+  imu-dropout@10:duration=3          no attitude (IMU) message for 3 s
+  imu-burst@10:duration=2,factor=5   each attitude message 5 times, stamps spread to the next
+  camera-info-change@10:duration=5,scale=0.5
+                                     the camera switches resolution: CameraInfo and images scaled
+  clock-jump@10:by=-60               every stamp (and /clock) from 10 s on moved by -60 s
+  duplicate-stamps@10:duration=3     every image and attitude message sent twice
+  out-of-order@10:duration=3         consecutive attitude messages swapped in pairs
+  blank-image@10:count=2             the next 2 images black
+  overexposed-image@10:count=2       ... white
+  truncated-image@10:count=2         ... with half their data
+  image-size@10:count=2              ... resized to 3/4, against an unchanged CameraInfo
+  prior-jump@10:duration=5,metres=50 the estimator prior displaced 50 m east
+  prior-outside@10:duration=5        the estimator prior 5 km away, off the map
+  image-burst@10:duration=2,rate=30  images at 30 Hz (each one repeated at new stamps)
+
+A fault ends at START + duration (count faults: after their last image); the report
+counts the frames until the node's first fix after that.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from rclpy.serialization import deserialize_message, serialize_message
+
+from deco_ros import convert
+
+KINDS = {
+    "imu-dropout": {"duration": 3.0},
+    "imu-burst": {"duration": 2.0, "factor": 5.0},
+    "camera-info-change": {"duration": 5.0, "scale": 0.5},
+    "clock-jump": {"by": -60.0},
+    "duplicate-stamps": {"duration": 3.0},
+    "out-of-order": {"duration": 3.0},
+    "blank-image": {"count": 2.0},
+    "overexposed-image": {"count": 2.0},
+    "truncated-image": {"count": 2.0},
+    "image-size": {"count": 2.0},
+    "prior-jump": {"duration": 5.0, "metres": 50.0},
+    "prior-outside": {"duration": 5.0},
+    "image-burst": {"duration": 2.0, "rate": 30.0},
+}
+RECOVERY_FRAMES = 3
+"""The node must fix again within this many frames of a fault's end (where the input allows)."""
+
+
+class FaultSpecError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Fault:
+    spec: str
+    kind: str
+    start_s: float
+    params: dict
+
+    @property
+    def count(self) -> int:
+        return int(self.params.get("count", 0))
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.params.get("duration", 0.0))
+
+
+def parse_fault(spec: str) -> Fault:
+    head, _, rest = spec.partition(":")
+    kind, at, start = head.partition("@")
+    if kind not in KINDS:
+        raise FaultSpecError(f"--fault {spec!r}: unknown kind {kind!r}; one of {sorted(KINDS)}")
+    if not at:
+        raise FaultSpecError(f"--fault {spec!r}: give the start time as {kind}@SECONDS")
+    try:
+        start_s = float(start)
+    except ValueError:
+        raise FaultSpecError(f"--fault {spec!r}: start {start!r} is not a number of seconds") from None
+    params = dict(KINDS[kind])
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if key not in params or not eq:
+            raise FaultSpecError(f"--fault {spec!r}: {item!r} is not one of {sorted(params)} as key=value")
+        try:
+            params[key] = float(value)
+        except ValueError:
+            raise FaultSpecError(f"--fault {spec!r}: {key}={value!r} is not a number") from None
+    if not np.isfinite(start_s) or start_s < 0 or not all(np.isfinite(v) for v in params.values()):
+        raise FaultSpecError(f"--fault {spec!r}: start and values must be finite, start >= 0")
+    for key in ("duration", "count", "factor", "rate", "scale"):
+        if key in params and params[key] <= 0:
+            raise FaultSpecError(f"--fault {spec!r}: {key} must be > 0, got {params[key]:g}")
+    if "count" in params and params["count"] != int(params["count"]):
+        raise FaultSpecError(f"--fault {spec!r}: count must be a whole number, got {params['count']:g}")
+    return Fault(spec, kind, start_s, params)
+
+
+@dataclass(frozen=True)
+class Emit:
+    topic: str
+    sched_ns: int
+    """When to publish, on the bag's own time line (pacing)."""
+    clock_ns: int
+    """The /clock value to publish it at (differs after a clock jump)."""
+    raw: bytes
+
+
+@dataclass
+class _State:
+    images_hit: int = 0
+    end_ns: int | None = None
+    held: Emit | None = None
+    """out-of-order: the attitude message waiting for its successor."""
+
+
+class FaultInjector:
+    """Applies faults to the message stream. ``roles``: topic -> 'image', 'camera_info',
+    'attitude' or 'prior'; ``classes``: topic -> message class."""
+
+    def __init__(self, faults: list[Fault], roles: dict[str, str], classes: dict[str, type], start_ns: int):
+        self.faults = faults
+        self.roles = roles
+        self.classes = classes
+        self.start_ns = start_ns
+        self.state = {f.spec: _State() for f in faults}
+        self._interval_ns: dict[str, int] = {}
+        """Per topic: the bag's interval between its last two messages (burst spacing)."""
+        self._previous_ns: dict[str, int] = {}
+        self.shift_ns = 0
+
+    def _active(self, fault: Fault, log_ns: int) -> bool:
+        t0 = self.start_ns + int(fault.start_s * 1e9)
+        if fault.count:
+            return log_ns >= t0 and self.state[fault.spec].images_hit < fault.count
+        return t0 <= log_ns < t0 + int(fault.duration_s * 1e9)
+
+    def window_ns(self, fault: Fault) -> tuple[int, int]:
+        """[start, end) of the fault on the bag's time line (a count fault ends after its last image)."""
+        t0 = self.start_ns + int(fault.start_s * 1e9)
+        if fault.count:
+            end = self.state[fault.spec].end_ns
+            return t0, end if end is not None else t0
+        if fault.kind == "clock-jump":
+            return t0, t0
+        return t0, t0 + int(fault.duration_s * 1e9)
+
+    def apply(self, topic: str, log_ns: int, raw: bytes) -> list[Emit]:
+        role = self.roles.get(topic)
+        if topic in self._previous_ns:
+            self._interval_ns[topic] = max(1, log_ns - self._previous_ns[topic])
+        self._previous_ns[topic] = log_ns
+        out = [Emit(topic, log_ns, log_ns, raw)]
+        for fault in self.faults:
+            if fault.kind == "clock-jump" and log_ns >= self.start_ns + int(fault.start_s * 1e9):
+                self.shift_ns = int(fault.params["by"] * 1e9)
+        for fault in self.faults:
+            if fault.kind != "clock-jump" and self._active(fault, log_ns):
+                out = [e for emit in out for e in self._fault(fault, role, emit)]
+        if self.shift_ns:
+            out = [self._shifted(e) for e in out]
+        return out
+
+    def flush(self) -> list[Emit]:
+        """Messages still held at the end of the bag."""
+        held = [s.held for s in self.state.values() if s.held is not None]
+        for s in self.state.values():
+            s.held = None
+        return held
+
+    def _shifted(self, e: Emit) -> Emit:
+        msg = deserialize_message(e.raw, self.classes[e.topic])
+        if hasattr(msg, "header"):
+            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + self.shift_ns)
+        return Emit(e.topic, e.sched_ns, e.clock_ns + self.shift_ns, serialize_message(msg))
+
+    def _fault(self, fault: Fault, role: str | None, e: Emit) -> list[Emit]:
+        kind, p, state = fault.kind, fault.params, self.state[fault.spec]
+        if role == "image" and fault.count:
+            state.images_hit += 1
+            if state.images_hit == fault.count:
+                state.end_ns = e.sched_ns + 1
+        if kind == "imu-dropout":
+            return [] if role == "attitude" else [e]
+        if kind == "imu-burst" and role == "attitude":
+            return self._burst(e, int(p["factor"]))
+        if kind == "camera-info-change" and role in ("camera_info", "image"):
+            return [self._edit(e, lambda m: _scaled(m, role, p["scale"]))]
+        if kind == "duplicate-stamps" and role in ("image", "attitude"):
+            return [e, e]
+        if kind == "out-of-order" and role == "attitude":
+            if state.held is None:
+                state.held = e
+                return []
+            first, state.held = state.held, None
+            return [Emit(e.topic, first.sched_ns, first.clock_ns, e.raw), Emit(first.topic, e.sched_ns, e.clock_ns,
+                                                                             first.raw)]
+        if role == "image" and kind in ("blank-image", "overexposed-image", "truncated-image", "image-size"):
+            return [self._edit(e, lambda m: _damaged(m, kind))]
+        if kind in ("prior-jump", "prior-outside") and role == "prior":
+            offset = p["metres"] if kind == "prior-jump" else 5000.0
+            return [self._edit(e, lambda m: _displaced(m, offset))]
+        if kind == "image-burst" and role == "image":
+            return self._image_burst(e, p["rate"])
+        return [e]
+
+    def _edit(self, e: Emit, change) -> Emit:
+        msg = deserialize_message(e.raw, self.classes[e.topic])
+        change(msg)
+        return Emit(e.topic, e.sched_ns, e.clock_ns, serialize_message(msg))
+
+    def _burst(self, e: Emit, factor: int) -> list[Emit]:
+        """``factor`` copies of an attitude message, stamped evenly up to the next one's
+        likely stamp (the interval from the previous message)."""
+        dt = self._interval_ns.get(e.topic, 5_000_000)
+        cls = self.classes[e.topic]
+        out = []
+        for k in range(factor):
+            msg = deserialize_message(e.raw, cls)
+            step = k * dt // factor
+            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + step)
+            out.append(Emit(e.topic, e.sched_ns + step, e.clock_ns + step, serialize_message(msg)))
+        return out
+
+    def _image_burst(self, e: Emit, rate: float) -> list[Emit]:
+        """The image, then copies at ``rate`` until the next image is due (its interval
+        taken from the previous image), each with its own stamp."""
+        interval = self._interval_ns.get(e.topic, int(1e9))
+        step = int(1e9 / rate)
+        cls = self.classes[e.topic]
+        out = [e]
+        for offset in range(step, interval - step // 2, step):
+            msg = deserialize_message(e.raw, cls)
+            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + offset)
+            out.append(Emit(e.topic, e.sched_ns + offset, e.clock_ns + offset, serialize_message(msg)))
+        return out
+
+
+def _scaled(msg, role: str, scale: float) -> None:
+    if role == "camera_info":
+        msg.width, msg.height = int(round(msg.width * scale)), int(round(msg.height * scale))
+        k = np.asarray(msg.k, float).reshape(3, 3)
+        k[:2] *= scale
+        msg.k = k.ravel().tolist()
+        p = np.asarray(msg.p, float).reshape(3, 4)
+        p[:2] *= scale
+        msg.p = p.ravel().tolist()
+        return
+    _set_pixels(msg, lambda img: cv2.resize(img, (int(round(img.shape[1] * scale)),
+                                                  int(round(img.shape[0] * scale))), interpolation=cv2.INTER_AREA))
+
+
+def _damaged(msg, kind: str) -> None:
+    if kind == "truncated-image":
+        data = bytes(msg.data)
+        msg.data = data[: len(data) // 2]
+        return
+    if kind == "image-size":
+        _set_pixels(msg, lambda img: cv2.resize(img, (img.shape[1] * 3 // 4, img.shape[0] * 3 // 4),
+                                                interpolation=cv2.INTER_AREA))
+        return
+    value = 0 if kind == "blank-image" else 255
+    _set_pixels(msg, lambda img: np.full_like(img, value))
+
+
+def _set_pixels(msg, change) -> None:
+    """Apply ``change`` to the pixels of an Image (rgb8/bgr8/mono8) or CompressedImage (png/jpeg)."""
+    if hasattr(msg, "encoding"):
+        channels = 1 if msg.encoding.lower().startswith("mono") else 3
+        img = np.frombuffer(bytes(msg.data), np.uint8).reshape(msg.height, msg.step)[:, : msg.width * channels]
+        img = np.ascontiguousarray(change(img.reshape(msg.height, msg.width, channels).squeeze()))
+        msg.height, msg.width = img.shape[:2]
+        msg.step = msg.width * channels
+        msg.data = img.tobytes()
+        return
+    img = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+    ok, data = cv2.imencode(".jpg" if "jpeg" in msg.format.lower() else ".png", change(img))
+    msg.data = data.tobytes()
+
+
+def _displaced(msg, metres: float) -> None:
+    pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+    pose.position.x += metres
+
+
+@dataclass
+class FaultOutcome:
+    fault: str
+    start_s: float
+    end_s: float
+    frames_during: int
+    statuses_during: dict = field(default_factory=dict)
+    fixes_during: int = 0
+    frames_to_fix_after: int | None = None
+    """Frames after the fault's end up to and including the first fix (None: no fix)."""
+    recovered: bool = False
+    """A fix within RECOVERY_FRAMES frames of the end."""
+
+
+def fault_outcomes(injector: FaultInjector, published: list[tuple[int, int]],
+                   statuses: dict[int, tuple[bool, str]]) -> list[FaultOutcome]:
+    """``published``: (image stamp, schedule time ns) in publication order; ``statuses``:
+    stamp -> (success, status name) of what the node reported."""
+    out = []
+    for fault in injector.faults:
+        start, end = injector.window_ns(fault)
+        during = [s for s, t in published if start <= t < end]
+        after = [s for s, t in published if t >= end]
+        counts = Counter(statuses[s][1] if s in statuses else "DROPPED" for s in during)
+        to_fix = next((i + 1 for i, s in enumerate(after) if statuses.get(s, (False, ""))[0]), None)
+        out.append(FaultOutcome(fault.spec, (start - injector.start_ns) / 1e9, (end - injector.start_ns) / 1e9,
+                                len(during), dict(counts), sum(statuses.get(s, (False, ""))[0] for s in during),
+                                to_fix, to_fix is not None and to_fix <= RECOVERY_FRAMES))
+    return out
