@@ -18,6 +18,7 @@ models:
   matcher_precision: fp32  # int8: the dynamically quantised export of the matcher (mnn ignores it) (fp32 | int8)
   graph_optimization: all  # onnxruntime graph optimisation level (all | extended | basic | disabled)
   memory_arena: true  # onnxruntime keeps freed tensors for the next run (off: memory goes back between frames, a lower resident size)
+  shared_arena: true  # with memory_arena: one CPU arena for every session, grown by what is asked (the detector and the matcher peak at different times; 21 % less memory at the same speed, docs/performance.md)
   thread_spinning: true  # onnxruntime threads busy-wait after each run (faster back-to-back runs of one model; steals cores from the next model's session)
   gpu_fp16: true  # TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 graph)
   engine_cache_dir: ''  # TensorRT engine cache folder (engines are built once per model and GPU); empty: $XDG_CACHE_HOME/deco/trt

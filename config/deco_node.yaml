@@ -17,6 +17,7 @@
     topics.image: /camera/image_raw          # sensor_msgs/Image (rgb8, bgr8, mono8, mono16)
     image.compressed: false                  # true: topics.image is sensor_msgs/CompressedImage
     image.mono16_max: 65535.0                # mono16 value mapped to 255
+    image.max_pixels: 40000000               # larger images are refused before decoding
     topics.camera_info: /camera/camera_info
     topics.attitude: /imu/data               # sensor_msgs/Imu, body FLU in ENU (REP-145)
     attitude.mode: imu                       # imu | gimbal (topics.attitude is the camera's own orientation)

@@ -77,6 +77,9 @@ class ModelsConfig:
     graph_optimization: str = option("all", "onnxruntime graph optimisation level", choices=GRAPH_OPTIMIZATIONS)
     memory_arena: bool = option(True, "onnxruntime keeps freed tensors for the next run (off: memory goes back "
                                       "between frames, a lower resident size)")
+    shared_arena: bool = option(True, "with memory_arena: one CPU arena for every session, grown by what is asked "
+                                      "(the detector and the matcher peak at different times; 21 % less memory "
+                                      "at the same speed, docs/performance.md)")
     thread_spinning: bool = option(True, "onnxruntime threads busy-wait after each run (faster back-to-back runs of "
                                          "one model; steals cores from the next model's session)")
     gpu_fp16: bool = option(True, "TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 "

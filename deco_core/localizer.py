@@ -398,7 +398,7 @@ def session_config(config: LocalizerConfig) -> SessionConfig:
     return SessionConfig(providers=m.providers, intra_op_threads=m.intra_op_threads,
                          graph_optimization=m.graph_optimization, gpu_fp16=m.gpu_fp16,
                          engine_cache_dir=m.engine_cache_dir, spinning=m.thread_spinning,
-                         memory_arena=m.memory_arena)
+                         memory_arena=m.memory_arena, shared_arena=m.shared_arena)
 
 
 def configured_matcher(config: LocalizerConfig) -> Matcher:

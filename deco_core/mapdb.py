@@ -21,7 +21,10 @@ does any array whose size, shape or dtype differs from the manifest (truncated c
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -94,7 +97,23 @@ class StoredSheet:
     tiles: np.ndarray
     keypoints: np.ndarray
     scores: np.ndarray
-    descriptors: np.ndarray
+    descriptors: "RowFile"
+
+
+@contextmanager
+def database_lock(path: Path, exclusive: bool):
+    """The lock file beside a database folder (``<name>.lock``); readers share it, the
+    builder's final swap takes it alone. Without write access beside it (a read-only
+    map medium) readers go on unlocked: nothing there can be rebuilt."""
+    lock_path = Path(path).with_name(Path(path).name + ".lock")
+    try:
+        handle = open(lock_path, "a+")
+    except OSError:
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
 
 
 def sheet_name(yaw_index: int, level: int) -> str:
@@ -135,15 +154,19 @@ class MapDatabase:
 
     @classmethod
     def open(cls, path: str | Path, refmap: ReferenceMap, detector: DetectorIdentity) -> "MapDatabase":
-        """Open ``path`` for this map and detector, or raise MapDatabaseError."""
+        """Open ``path`` for this map and detector, or raise MapDatabaseError. The open
+        holds the database's lock shared, so a rebuild (which swaps the folder under the
+        lock held exclusively) never hands it one version's manifest and another's
+        sheets; once open, the memory maps keep their version whatever replaces it."""
         path = Path(path)
-        manifest = read_manifest(path)
-        _check_map(path, manifest, refmap)
-        _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
-        sheets = {}
-        for entry in manifest["sheets"]:
-            sheet = _open_sheet(path, entry)
-            sheets[(sheet.yaw_index, sheet.level)] = sheet
+        with database_lock(path, exclusive=False):
+            manifest = read_manifest(path)
+            _check_map(path, manifest, refmap)
+            _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
+            sheets = {}
+            for entry in manifest["sheets"]:
+                sheet = _open_sheet(path, entry)
+                sheets[(sheet.yaw_index, sheet.level)] = sheet
         return cls(path, manifest, sheets)
 
     def has_sheet(self, yaw_index: int, level: int) -> bool:
@@ -231,4 +254,40 @@ def _open_array(file: Path, expected: dict) -> np.ndarray:
     if file.stat().st_size != size:
         raise MapDatabaseError(f"map feature database: {file} is {file.stat().st_size} bytes, {size} expected "
                                "(truncated or damaged copy)")
+    if file.name == "descriptors.npy" and len(shape) == 2:
+        return RowFile(file, offset, shape, dtype)
     return np.load(file, mmap_mode="r")
+
+
+class RowFile:
+    """Rows of a 2-D .npy array read on demand (pread). The descriptors are nearly all
+    of a database; read this way, the pages a flight touched stay in the kernel's page
+    cache instead of counting in the node's resident memory as a memory map's would,
+    and an open database keeps reading its own file even after a rebuild replaced it."""
+
+    def __init__(self, file: Path, offset: int, shape: tuple[int, int], dtype: np.dtype):
+        self.path = file
+        self.shape = shape
+        self.dtype = dtype
+        self._offset = offset
+        self._row_bytes = shape[1] * dtype.itemsize
+        self._fd = os.open(file, os.O_RDONLY)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, rows: slice) -> np.ndarray:
+        if not isinstance(rows, slice) or rows.step not in (None, 1):
+            raise TypeError(f"{self.path}: rows are read by contiguous slices, got {rows!r}")
+        start, stop, _ = rows.indices(self.shape[0])
+        n = max(0, stop - start)
+        data = os.pread(self._fd, n * self._row_bytes, self._offset + start * self._row_bytes)
+        if len(data) != n * self._row_bytes:
+            raise MapDatabaseError(f"map feature database: {self.path} ended early (read {len(data)} of "
+                                   f"{n * self._row_bytes} bytes at row {start})")
+        return np.frombuffer(data, self.dtype).reshape(n, self.shape[1])
+
+    def __del__(self) -> None:
+        fd, self._fd = getattr(self, "_fd", None), None
+        if fd is not None:
+            os.close(fd)

@@ -111,6 +111,8 @@ class ReplayRun:
     """What the node did around each injected fault (``ReplayOptions.faults``)."""
     fixes: int = 0
     """Images the node reported a fix for (every pass of a looped replay)."""
+    memory_detail_mb: dict = field(default_factory=dict)
+    """Statuses received -> VmRSS, RssAnon, RssFile and VmHWM of the node (``memory_at``)."""
 
 
 def msg_class(msgtype: str):
@@ -141,12 +143,23 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
     meta = bag_metadata(bag)
     values: dict = {}
     if meta:
-        topics = json.loads(meta["deco.topics"])
+        def field(key: str, decode: bool = True):
+            if key not in meta:
+                raise ReplayError(f"{bag}/metadata.yaml: custom_data lacks {key!r} (not a bag from deco bag build?)")
+            try:
+                return json.loads(meta[key]) if decode else meta[key]
+            except json.JSONDecodeError:
+                raise ReplayError(f"{bag}/metadata.yaml: custom_data {key!r} is not JSON: {meta[key]!r}") from None
+
+        topics = field("deco.topics")
+        missing = [k for k in ("image", "camera_info", "imu", "prior") if not isinstance(topics, dict) or k not in topics]
+        if missing:
+            raise ReplayError(f"{bag}/metadata.yaml: custom_data 'deco.topics' lacks {missing}")
         values.update({
-            "map.ortho": meta["deco.map.ortho"], "map.dsm": meta["deco.map.dsm"],
-            "map.origin": json.loads(meta["deco.map.origin"]),
-            "camera_mount.rotation": json.loads(meta["deco.camera_mount.rotation"]),
-            "topics.image": topics["image"], "image.compressed": json.loads(meta["deco.compressed"]),
+            "map.ortho": field("deco.map.ortho", False), "map.dsm": field("deco.map.dsm", False),
+            "map.origin": field("deco.map.origin"),
+            "camera_mount.rotation": field("deco.camera_mount.rotation"),
+            "topics.image": topics["image"], "image.compressed": field("deco.compressed"),
             "topics.camera_info": topics["camera_info"], "topics.attitude": topics["imu"],
             "topics.prior": topics["prior"], "prior.type": "odometry",
         })
@@ -201,6 +214,8 @@ class _Recorder:
     status_stamps: set = field(default_factory=set)
     outcomes: dict = field(default_factory=dict)
     """Image stamp -> (success, status name) as the node reported it."""
+    memory_detail: dict = field(default_factory=dict)
+    """Statuses received -> memory_breakdown_mb of the node then."""
     published: list = field(default_factory=list)
     """(image stamp, bag time ns) of each distinct image, in publication order."""
     dropped: int = 0
@@ -293,7 +308,8 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
     outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes) if injector is not None else []
     fixes = sum(ok for ok, _ in recorder.outcomes.values())
-    return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes)
+    return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes,
+                     recorder.memory_detail)
 
 
 def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -> None:
@@ -444,6 +460,18 @@ def _sample_memory(proc, recorder: _Recorder, options: ReplayOptions, memory: di
     for at in options.memory_at:
         if n >= at and at not in memory:
             memory[at] = rss_mb(proc.pid)
+            recorder.memory_detail[at] = memory_breakdown_mb(proc.pid)
+
+
+def memory_breakdown_mb(pid: int) -> dict[str, float]:
+    """VmRSS split into anonymous memory (heap, arenas) and file pages (libraries, the
+    memory-mapped feature database: clean, reclaimable), MB."""
+    out = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        if key in ("VmRSS", "RssAnon", "RssFile", "VmHWM"):
+            out[key] = int(value.split()[0]) / 1024.0
+    return out
 
 
 def rss_mb(pid: int) -> float:

@@ -39,7 +39,7 @@ from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.localizer import configured_detector, session_config
 from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity,
-                             detector_identity, map_identity, sheet_name)
+                             database_lock, detector_identity, map_identity, sheet_name)
 from deco_core.models import pipelines
 from deco_core.models.features import Features
 from deco_core.models.matchers import Matcher, create_matcher
@@ -476,13 +476,14 @@ def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list
     }
     _write_json(partial / MANIFEST, manifest)
     _fsync_dir(partial)
-    if out.exists():
-        old = out.with_name(f"{out.name}.old{os.getpid()}")
-        os.rename(out, old)
-        os.rename(partial, out)
-        shutil.rmtree(old)
-    else:
-        os.rename(partial, out)
+    with database_lock(out, exclusive=True):  # no reader is between manifest and sheets
+        if out.exists():
+            old = out.with_name(f"{out.name}.old{os.getpid()}")
+            os.rename(out, old)
+            os.rename(partial, out)
+            shutil.rmtree(old)  # open readers keep their memory maps of it
+        else:
+            os.rename(partial, out)
     _fsync_dir(out.parent)
     return size + (out / MANIFEST).stat().st_size
 

@@ -256,3 +256,30 @@ def test_the_node_refuses_the_same_inputs_at_start_up_in_one_line(scene, tmp_pat
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     lines = [line for line in proc.stderr.splitlines() if "cannot start" in line]
     assert len(lines) == 1 and needle in lines[0], proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize("custom, needle", [
+    ({"deco.topics": "{not json", "deco.map.ortho": "o.tif"}, "'deco.topics' is not JSON"),
+    ({"deco.topics": '{"image": "/i"}', "deco.map.ortho": "o.tif"}, "'deco.topics' lacks"),
+    ({"deco.map.ortho": "o.tif"}, "lacks 'deco.topics'"),
+], ids=["bad-json", "missing-topics", "missing-key"])
+def test_bad_bag_metadata_is_one_line_naming_the_key(tmp_path, custom, needle):
+    import yaml
+
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {"custom_data": custom}}))
+    proc = _deco("replay", "--bag", bag, "--out", tmp_path / "out")
+    _assert_one_line_error(proc, "metadata.yaml", needle)
+    assert not (tmp_path / "out").exists()
+
+
+def test_synth_and_report_refuse_a_non_empty_foreign_out_folder(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "precious.txt").write_text("keep me")
+    proc = _deco("synth", "--out", data, "--frames", 1)
+    _assert_one_line_error(proc, str(data), "not empty", "--force")
+    proc = _deco("report", "--replay", tmp_path / "no-bag", "--out", data)
+    _assert_one_line_error(proc, str(data), "not empty")
+    assert [p.name for p in data.iterdir()] == ["precious.txt"] and (data / "precious.txt").read_text() == "keep me"

@@ -16,7 +16,7 @@ import rasterio
 from deco_core import mapdb
 from deco_core.config import load_config
 from deco_core.localizer import Localizer
-from deco_core.mapdb import MapDatabase, MapDatabaseError, detector_identity
+from deco_core.mapdb import RowFile, MapDatabase, MapDatabaseError, detector_identity
 from deco_core.models.detectors import SiftDetector
 from deco_core.models.matchers import MutualNearestNeighbourMatcher
 from deco_core.refcache import ReferenceFeatureCache
@@ -83,7 +83,11 @@ def test_round_trip_gives_the_lazy_cache_patch(scene, rasters, sift_db):
     assert not path.with_name(path.name + ".partial").exists()
     refmap = _map(scene, rasters)
     db = _open(path, refmap)
-    assert isinstance(db.sheets[(0, LEVEL)].descriptors, np.memmap)
+    stored = db.sheets[(0, LEVEL)].descriptors  # read by rows, not memory-mapped (resident memory)
+    assert isinstance(stored, RowFile)
+    whole = np.load(path / "sheets" / db.sheets[(0, LEVEL)].name / "descriptors.npy")
+    np.testing.assert_array_equal(stored[3:40], whole[3:40])
+    assert stored[5:5].shape == (0, whole.shape[1])
     with_db = ReferenceFeatureCache(refmap, SiftDetector(4096), database=db)
     lazy = ReferenceFeatureCache(refmap, SiftDetector(4096))
     for yaw in (3.0, 16.0):  # bins 0 and 1
@@ -277,3 +281,43 @@ def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters
     assert cache.tiles_not_in_database == 0 and cache.tiles_detected == 0
     with pytest.raises(MapBuildError, match="no pose"):
         mapbuild.FlightPlan(())
+
+
+def test_an_open_database_survives_a_rebuild_and_a_rebuild_waits_for_an_opening_reader(scene, rasters, sift_db,
+                                                                                       tmp_path):
+    import shutil
+    import threading
+
+    from deco_core.mapdb import database_lock
+
+    src, _ = sift_db
+    path = tmp_path / "db"
+    shutil.copytree(src, path)
+    refmap = _map(scene, rasters)
+    db = _open(path, refmap)
+    before = db.tile(0, LEVEL, 0, 0)
+    before = None if before is None else before.descriptors.copy()
+    # a rebuild's final swap (what mapbuild._finish does under the exclusive lock)
+    replacement = tmp_path / "db.partial"
+    shutil.copytree(src, replacement)
+    (replacement / "sheets").rename(replacement / "sheets.moved")  # the new version differs on disk
+    old = tmp_path / "db.old"
+    with database_lock(path, exclusive=True):
+        path.rename(old)
+        replacement.rename(path)
+        shutil.rmtree(old)
+    after = db.tile(0, LEVEL, 0, 0)  # the open database still reads its own (deleted) version
+    assert (before is None and after is None) or np.array_equal(after.descriptors, before)
+    # a reader holding the lock keeps a swap out until it is done
+    swapped = threading.Event()
+
+    def swap():
+        with database_lock(path, exclusive=True):
+            swapped.set()
+
+    with database_lock(path, exclusive=False):
+        t = threading.Thread(target=swap)
+        t.start()
+        assert not swapped.wait(0.5)
+    assert swapped.wait(5.0)
+    t.join()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,23 @@ _GRAPH_LEVELS = {
     "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
     "disabled": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
 }
+
+
+_SHARED_ARENA_LOCK = threading.Lock()
+_shared_arena_registered = False
+ARENA_EXTEND_SAME_AS_REQUESTED = 1
+
+
+def _register_shared_arena() -> None:
+    """onnxruntime's environment is one per process, and so is the arena registered in
+    it: registered once, on the first session that asks for it."""
+    global _shared_arena_registered
+    with _SHARED_ARENA_LOCK:
+        if _shared_arena_registered:
+            return
+        info = ort.OrtMemoryInfo("Cpu", ort.OrtAllocatorType.ORT_ARENA_ALLOCATOR, 0, ort.OrtMemType.DEFAULT)
+        ort.create_and_register_allocator(info, ort.OrtArenaCfg(0, ARENA_EXTEND_SAME_AS_REQUESTED, -1, -1))
+        _shared_arena_registered = True
 
 
 def default_engine_cache_dir() -> Path:
@@ -52,6 +70,9 @@ class SessionConfig:
     """onnxruntime's intra-op threads busy-wait for more work after each run."""
     memory_arena: bool = True
     """Keep freed CPU tensors in onnxruntime's arena for the next run (off: returned)."""
+    shared_arena: bool = True
+    """With memory_arena: the sessions share one process-wide CPU arena that grows by
+    what is requested, instead of one arena each growing in powers of two."""
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
@@ -111,6 +132,9 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
     options.inter_op_num_threads = config.inter_op_threads
     options.graph_optimization_level = _GRAPH_LEVELS[config.graph_optimization]
     options.enable_cpu_mem_arena = config.memory_arena
+    if config.memory_arena and config.shared_arena:
+        _register_shared_arena()
+        options.add_session_config_entry("session.use_env_allocators", "1")
     if not config.spinning:
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     if TENSORRT in providers:

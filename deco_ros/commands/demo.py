@@ -42,7 +42,7 @@ def _main(args: argparse.Namespace) -> int:
     from deco_tools.commands.demo import DEMO_PRIOR, DEMO_SCENE, DEMO_SCENE_NAME, run_offline_demo
     from deco_tools.mapbuild import cached_flight_database
     from deco_tools.scene_cache import cached_scene
-    from deco_ros.bag import BagOptions
+    from deco_ros.bag import BagOptions, bag_metadata
     from deco_ros.bag_eval import evaluate, format_report
     from deco_ros.commands.report import build_report
     from deco_ros.replay import ReplayOptions, replay
@@ -59,7 +59,11 @@ def _main(args: argparse.Namespace) -> int:
         return 0
     bag = cached_bag(scene_dir, BagOptions(noise=DEMO_PRIOR)) / "bag"
     out_bag = out / "replay"
-    shutil.rmtree(out_bag, ignore_errors=True)
+    if out_bag.exists():
+        if not (out_bag / "metadata.yaml").is_file() or "deco.replay.input" not in bag_metadata(out_bag):
+            raise ValueError(f"{out_bag} exists and is not a replay output of deco demo: refusing to replace it; "
+                             "choose another --out")
+        shutil.rmtree(out_bag)
     for stale in (out / "replay.params.yaml", out / "replay.node.log"):
         stale.unlink(missing_ok=True)
     how = "at its recorded rate" if args.realtime else "in lockstep (each image after the previous fix)"

@@ -36,6 +36,7 @@ def _main(args: argparse.Namespace) -> int:
         out = report.to_json()
         if run.memory_mb:
             out["memory_mb"] = {str(k): v for k, v in sorted(run.memory_mb.items())}
+            out["memory_detail_mb"] = {str(k): v for k, v in sorted(run.memory_detail_mb.items())}
         if args.report:
             out["report"] = str(Path(args.report) / "report.html")
         if run.faults:

@@ -16,8 +16,10 @@ def build_report(output_bag: Path, out: Path, input_bag: Path | None = None, tum
     background and says so on the page and on stderr."""
     from deco_core.refmap import MapError
     from deco_ros.flight_record import map_background, read_flight, replay_parameters
+    from deco_tools.commands.common import check_output_folder
     from deco_tools.report import write_report
 
+    check_output_folder(out, ours=lambda d: (d / "report.html").is_file())  # a report's folder is rewritten
     flight = read_flight(output_bag, input_bag)
     notes, background = [], None
     params = replay_parameters(output_bag, input_bag)

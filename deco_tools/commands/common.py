@@ -71,6 +71,21 @@ def setup_logging(args: argparse.Namespace) -> None:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+def check_output_folder(out, force: bool = False, ours=None) -> None:
+    """Refuse to write into an existing non-empty folder (a scene, someone's data)
+    unless ``force``, or unless ``ours(out)`` recognises what this command wrote
+    there before. Nothing is deleted here either way."""
+    from pathlib import Path
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    if not out.is_dir() or not any(out.iterdir()) or force or (ours is not None and ours(out)):
+        return
+    raise ValueError(f"--out {out} exists and is not empty; choose another folder or pass --force to write "
+                     "into it")
+
+
 class Interrupted(Exception):
     """SIGINT: the command stopped early; the message says what it kept."""
 

@@ -17,7 +17,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("synth", help="generate a synthetic low-altitude scene (or --bench the renderer)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     d = SynthOptions()
-    p.add_argument("--out", type=Path, help="scene folder to write (required unless --bench)")
+    p.add_argument("--out", type=Path, help="scene folder to write (required unless --bench; refused when it "
+                   "exists and is not empty, unless --force)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out (its files of the same "
+                   "names are replaced; nothing is deleted)")
     p.add_argument("--preset", choices=sorted(PITCH_PRESETS), default=d.preset)
     p.add_argument("--frames", type=int, default=d.frames)
     p.add_argument("--seed", type=int, default=d.seed)
@@ -55,6 +58,7 @@ def options_from_args(args) -> SynthOptions:
 
 
 def run(args) -> int:
+    from deco_tools.commands.common import check_output_folder
     from deco_tools.synth.generate import generate_scene
 
     try:
@@ -65,6 +69,12 @@ def run(args) -> int:
     if not args.bench and args.out is None:
         print("deco synth: --out DIR is required (or use --bench)", file=sys.stderr)
         return 2
+    if args.out is not None:
+        try:
+            check_output_folder(args.out, args.force)
+        except ValueError as exc:
+            print(f"deco synth: error: {exc}", file=sys.stderr)
+            return 2
     if args.bench:
         with tempfile.TemporaryDirectory(prefix="deco-synth-bench-") as tmp:
             t0 = time.perf_counter()
