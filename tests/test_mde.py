@@ -174,3 +174,34 @@ def test_training_is_deterministic_given_its_seed(torch_python, shard_dir, tmp_p
     assert cards[0]["history"] == cards[1]["history"]
     assert cards[0]["onnx_sha256"] == cards[1]["onnx_sha256"]
     assert cards[0]["parameters"] <= 3_000_000
+
+
+@pytest.mark.slow
+def test_an_interrupted_training_resumes_from_its_checkpoint_to_the_same_model(torch_python, shard_dir, tmp_path):
+    """The checkpoint is written whole (temporary file, then renamed) and loaded as data
+    only (weights_only): killed after its first checkpoint, a run resumes there and ends
+    where an uninterrupted run ends."""
+    import signal
+    import time
+
+    args = ["-m", "deco_tools.mde.training", "--data", str(shard_dir), "--steps", "4", "--batch", "2",
+            "--log-every", "1", "--seed", "5", "--checkpoint-every", "2"]
+    whole = tmp_path / "whole" / "m.onnx"
+    _in_torch_env(torch_python, *args, "--out", str(whole))
+    out = tmp_path / "resumed" / "m.onnx"
+    env = {**os.environ, "PYTHONPATH": str(PACKAGE_ROOT)}
+    proc = subprocess.Popen([torch_python, *args, "--out", str(out)], cwd=str(PACKAGE_ROOT), env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    checkpoint = out.with_suffix(".ckpt")
+    deadline = time.monotonic() + 600
+    while not checkpoint.exists():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.stdout else ""
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not checkpoint.with_name(checkpoint.name + ".tmp").exists() or checkpoint.exists()
+    resumed = _in_torch_env(torch_python, *args, "--out", str(out))
+    assert "resuming run" in resumed.stdout and "at step 2" in resumed.stdout
+    a, b = (json.loads(p.with_suffix(".json").read_text()) for p in (whole, out))
+    assert a["history"] == b["history"] and a["onnx_sha256"] == b["onnx_sha256"]
+    assert not checkpoint.exists()

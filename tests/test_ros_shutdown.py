@@ -112,3 +112,23 @@ def test_a_signal_mid_frame_exits_0_within_5_s_and_starts_no_queued_frame(bag, t
         assert len(node.statuses) <= 2, "the queued frame was processed after the signal"
     finally:
         node.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["sigint", "sigterm"])
+def test_a_signal_during_start_up_exits_cleanly(bag, tmp_path, sig):
+    """While the map and the models load: exit 0 and no traceback (rclpy shut down)."""
+    values = node_parameters(bag, ReplayOptions())
+    values["use_sim_time"] = False
+    params = write_params_file(values, tmp_path / "node.yaml")
+    log = tmp_path / "node.log"
+    env = dict(os.environ, ROS_DOMAIN_ID=str(80 + (os.getpid() + int(sig)) % 10), PYTHONUNBUFFERED="1")
+    with open(log, "w") as handle:
+        proc = subprocess.Popen([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file", str(params)],
+                                stdout=handle, stderr=subprocess.STDOUT, env=env)
+    time.sleep(2.0)  # imports done, rclpy initialised, the map and models loading
+    assert proc.poll() is None, log.read_text()[-2000:]
+    proc.send_signal(sig)
+    code = proc.wait(timeout=60)
+    text = log.read_text()
+    assert code == 0, text[-3000:]
+    assert "Traceback" not in text, text[-3000:]

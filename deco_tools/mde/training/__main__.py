@@ -121,6 +121,7 @@ def train(args: argparse.Namespace) -> dict:
                                        + data.shards).encode()).hexdigest()[:12]
     checkpoint = args.out.with_suffix(".ckpt")
     start, history = 0, []
+    resumed_order = np.empty(0, int)
     if checkpoint.exists():
         # weights_only: a checkpoint is data (tensors, numbers, strings), never code to run
         state = torch.load(checkpoint, weights_only=True)
@@ -130,12 +131,13 @@ def train(args: argparse.Namespace) -> dict:
             rng.bit_generator.state = state["rng"]
             torch.set_rng_state(state["torch_rng"])
             start, history = state["step"], state["history"]
+            resumed_order = np.asarray(state["order"], dtype=int)
             print(f"resuming run {run_id} at step {start}", flush=True)
     print(f"DECO-MDE: {parameter_count(net):,} parameters, {len(data)} frames from {len(data.shards)} scenes, "
           f"{args.steps} steps of {args.batch}, seed {args.seed}, {args.threads} threads", flush=True)
     net.train()
     t0, window = time.perf_counter(), []
-    order = np.empty(0, int)
+    order = resumed_order  # the rest of the epoch's permutation: a resumed run draws what the whole run would
     for step in range(start, args.steps):
         if len(order) < args.batch:
             order = np.concatenate([order, rng.permutation(len(data))])
@@ -163,7 +165,7 @@ def train(args: argparse.Namespace) -> dict:
             partial = checkpoint.with_name(checkpoint.name + ".tmp")
             torch.save({"run_id": run_id, "net": net.state_dict(), "optimizer": optimizer.state_dict(),
                         "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step + 1,
-                        "history": history}, partial)
+                        "history": history, "order": order.tolist()}, partial)
             partial.replace(checkpoint)  # a crash mid-write leaves the previous checkpoint whole
     train_s = time.perf_counter() - t0
     return {"net": net, "history": history, "train_s": train_s, "frames": len(data), "shards": data.shards,
