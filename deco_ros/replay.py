@@ -23,6 +23,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -204,13 +205,66 @@ def write_params_file(values: dict, path: Path) -> Path:
     return path
 
 
+class BagSink:
+    """An output bag written by a thread of its own, fed through a queue: messages go to
+    disk as they arrive (memory holds only what is not written yet), and the storage is
+    used by the one thread that opened it (sqlite3 refuses any other; the executor's
+    callbacks run on the spin thread)."""
+
+    def __init__(self, path: Path, storage: str, store):
+        self._queue: queue.Queue = queue.Queue()
+        self._error: BaseException | None = None
+        self._opened = threading.Event()
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        self._thread = threading.Thread(target=self._run, args=(path, plugin, store), name="bag-sink", daemon=True)
+        self._thread.start()
+        self._opened.wait()
+        if self._error is not None:
+            raise ReplayError(f"{path}: cannot write the output bag: {self._error}")
+
+    def write(self, topic: str, log_ns: int, raw: bytes) -> None:
+        if self._error is None:
+            self._queue.put((topic, log_ns, raw))
+
+    def pending(self) -> int:
+        return self._queue.qsize()
+
+    def close(self, custom_data: dict[str, str]) -> None:
+        """Write what is queued and the metadata, then close the bag."""
+        self._queue.put(custom_data)
+        self._thread.join()
+        if self._error is not None:
+            raise ReplayError(f"writing the output bag failed: {self._error}")
+
+    def _run(self, path: Path, plugin, store) -> None:
+        try:
+            writer = Writer(path, version=9, storage_plugin=plugin)
+            writer.open()
+        except Exception as exc:  # noqa: BLE001 - reported to the constructor's caller
+            self._error = exc
+            self._opened.set()
+            return
+        self._opened.set()
+        connections = {}
+        try:
+            while not isinstance(item := self._queue.get(), dict):
+                topic, log_ns, raw = item
+                if topic not in connections:
+                    connections[topic] = writer.add_connection(topic, OUTPUTS[topic], typestore=store)
+                writer.write(connections[topic], log_ns, raw)
+            for key, value in item.items():
+                writer.set_custom_data(key, value)
+        except Exception as exc:  # noqa: BLE001 - reported by close()
+            self._error = exc
+        finally:
+            writer.close()
+
+
 @dataclass
 class _Recorder:
-    writer: Writer
+    sink: BagSink
     """The output bag, written as messages arrive (memory does not grow with the replay)."""
-    store: object
     sim_ns: int = 0
-    connections: dict = field(default_factory=dict)
     status_stamps: set = field(default_factory=set)
     outcomes: dict = field(default_factory=dict)
     """Image stamp -> (success, status name) as the node reported it."""
@@ -231,9 +285,7 @@ class _Recorder:
 
         def on_message(raw: bytes) -> None:
             with self.lock:
-                if topic not in self.connections:
-                    self.connections[topic] = self.writer.add_connection(topic, OUTPUTS[topic], typestore=self.store)
-                self.writer.write(self.connections[topic], time.time_ns(), bytes(raw))
+                self.sink.write(topic, time.time_ns(), bytes(raw))
                 if status_cls is not None:
                     msg = deserialize_message(raw, status_cls)
                     stamp = convert.stamp_to_ns(msg.header.stamp)
@@ -265,10 +317,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
     node = rclpy.create_node("deco_replay", context=context)
-    writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if options.storage == "mcap"
-                    else StoragePlugin.SQLITE3)
-    writer.open()
-    recorder = _Recorder(writer, deco_typestore())
+    recorder = _Recorder(BagSink(out, options.storage, deco_typestore()))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
@@ -515,19 +564,11 @@ def _run_record(values: dict) -> dict[str, str]:
 def _close_outputs(recorder: _Recorder, bag: Path, options: ReplayOptions, run_record: dict) -> None:
     """The replay's metadata, then close the output bag (also after a failed replay:
     what was recorded is kept)."""
-    writer = recorder.writer
-    try:
-        writer.set_custom_data("deco.replay.input", str(bag.resolve()))
-        writer.set_custom_data("deco.replay.rate", repr(options.rate))
-        writer.set_custom_data("deco.replay.lockstep", json.dumps(options.lockstep))
-        with recorder.lock:
-            published = {str(k): v for k, v in sorted(recorder.image_wall_ns.items())}
-        writer.set_custom_data("deco.replay.image_wall_ns", json.dumps(published))
-        for key, value in run_record.items():
-            writer.set_custom_data(key, value)
-    finally:
-        with recorder.lock:
-            writer.close()
+    with recorder.lock:
+        published = {str(k): v for k, v in sorted(recorder.image_wall_ns.items())}
+    recorder.sink.close({"deco.replay.input": str(bag.resolve()), "deco.replay.rate": repr(options.rate),
+                         "deco.replay.lockstep": json.dumps(options.lockstep),
+                         "deco.replay.image_wall_ns": json.dumps(published), **run_record})
 
 
 def _tail(path: Path, lines: int = 30) -> str:

@@ -199,23 +199,32 @@ def test_replay_with_a_clock_jump_duplicates_and_a_prior_off_the_map_recovers(ba
 
 def test_the_replay_recorder_writes_as_messages_arrive(tmp_path):
     """Outputs go to the output bag while the replay runs (1 MiB chunks), not into a
-    list kept until the end: a long soak does not grow the player's memory."""
+    list kept until the end: a long soak does not grow the player's memory. Written by
+    the sink's own thread, so sqlite3 storage works from the executor's thread too."""
+    import threading
+    import time
+
     from geometry_msgs.msg import PoseStamped
-    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    from rosbags.rosbag2 import Reader
 
     from deco_ros.node import NODE_NAME
-    from deco_ros.replay import _Recorder, deco_typestore
+    from deco_ros.replay import BagSink, _Recorder, deco_typestore
 
-    writer = Writer(tmp_path / "out", version=9, storage_plugin=StoragePlugin.MCAP)
-    writer.open()
-    recorder = _Recorder(writer, deco_typestore())
-    on_pose = recorder.callback(f"/{NODE_NAME}/pose")
-    raw = serialize_message(PoseStamped(header=Header(frame_id="map" * 100)))
-    for _ in range(12000):
-        on_pose(raw)
-    mcap = next((tmp_path / "out").glob("*.mcap"))
-    assert mcap.stat().st_size > 3 * 2**20, "nothing reached the file before the end of the replay"
-    assert not any(isinstance(v, list) and len(v) > 100 for v in vars(recorder).values())
-    writer.close()
-    with Reader(tmp_path / "out") as reader:
-        assert reader.message_count == 12000
+    for storage, suffix in (("mcap", "*.mcap"), ("sqlite3", "*.db3")):
+        out = tmp_path / storage
+        recorder = _Recorder(BagSink(out, storage, deco_typestore()))
+        on_pose = recorder.callback(f"/{NODE_NAME}/pose")
+        raw = serialize_message(PoseStamped(header=Header(frame_id="map" * 100)))
+        feeder = threading.Thread(target=lambda: [on_pose(raw) for _ in range(12000)])  # as the spin thread does
+        feeder.start()
+        feeder.join()
+        deadline = time.monotonic() + 30
+        while recorder.sink.pending():
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        if storage == "mcap":
+            assert next(out.glob(suffix)).stat().st_size > 3 * 2**20, "nothing reached the file before the end"
+        assert not any(isinstance(v, list) and len(v) > 100 for v in vars(recorder).values())
+        recorder.sink.close({"deco.replay.input": "x"})
+        with Reader(out) as reader:
+            assert reader.message_count == 12000

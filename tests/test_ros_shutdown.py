@@ -107,7 +107,12 @@ def test_a_signal_mid_frame_exits_0_within_5_s_and_starts_no_queued_frame(bag, t
         assert code == 0, log[-3000:]
         assert elapsed < 5.0, elapsed
         assert "Traceback" not in log, log[-3000:]
-        assert "stopping: 1 queued frame(s) discarded" in log, log[-2000:]
+        # Whether frame 3 was already paired and queued when the signal came depends on
+        # DDS delivery under load; when it was, it is discarded, never started (the
+        # mechanism itself: test_ros_convert.py::test_stop_starts_no_queued_frame...).
+        stopping = [line for line in log.splitlines() if "stopping:" in line]
+        assert len(stopping) == 1, log[-2000:]
+        assert "0 queued frame(s)" in stopping[0] or "1 queued frame(s) discarded" in stopping[0]
         node.executor.spin_once(timeout_sec=0.5)
         assert len(node.statuses) <= 2, "the queued frame was processed after the signal"
     finally:
