@@ -228,3 +228,16 @@ def test_the_replay_recorder_writes_as_messages_arrive(tmp_path):
         recorder.sink.close({"deco.replay.input": "x"})
         with Reader(out) as reader:
             assert reader.message_count == 12000
+
+
+@pytest.mark.ros
+@pytest.mark.models
+def test_replay_with_the_other_fault_kinds_recovers_after_each(bag, tmp_path):
+    specs = ["imu-burst@0.8:duration=1", "camera-info-change@1.8:duration=1,scale=0.75", "out-of-order@2.8:duration=1",
+             "overexposed-image@3.8:count=1", "prior-jump@4.8:duration=1,metres=20",
+             "image-burst@5.8:duration=0.5,rate=4"]
+    faults = _replay_with_faults(bag, tmp_path / "out", *specs)
+    assert set(faults) == set(specs)
+    assert faults["image-burst@5.8:duration=0.5,rate=4"]["frames_during"] == 2, "the burst added a frame"
+    for f in faults.values():
+        assert f["recovered"], f
