@@ -263,15 +263,7 @@ class ReferenceMap:
         return t.transform(e, n)
 
     def _bounds_local(self) -> tuple[float, float, float, float]:
-        cols = np.array([-0.5, self.ortho.width - 0.5])
-        rows = np.array([-0.5, self.ortho.height - 0.5])
-        cc, rr = np.meshgrid(cols, rows)
-        e, n = self.ortho.crs_from_pixel(cc.ravel(), rr.ravel())
-        if self._to_ortho is not None:
-            e, n = Transformer.from_crs(self.ortho.crs, self.frame.crs, always_xy=True).transform(e, n)
-        x = np.asarray(e) - self.frame.origin_e
-        y = np.asarray(n) - self.frame.origin_n
-        return float(x.min()), float(x.max()), float(y.min()), float(y.max())
+        return self._raster_bounds_local(self.ortho)
 
     @property
     def resident_bytes(self) -> int:

@@ -175,10 +175,8 @@ class FaultInjector:
         return held
 
     def _shifted(self, e: Emit) -> Emit:
-        msg = deserialize_message(e.raw, self.classes[e.topic])
-        if hasattr(msg, "header"):
-            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + self.shift_ns)
-        return Emit(e.topic, e.sched_ns, e.clock_ns + self.shift_ns, serialize_message(msg))
+        return Emit(e.topic, e.sched_ns, e.clock_ns + self.shift_ns, restamped(e.raw, self.classes[e.topic],
+                                                                                self.shift_ns))
 
     def _fault(self, fault: Fault, role: str | None, e: Emit) -> list[Emit]:
         kind, p, state = fault.kind, fault.params, self.state[fault.spec]
@@ -215,31 +213,34 @@ class FaultInjector:
         change(msg)
         return Emit(e.topic, e.sched_ns, e.clock_ns, serialize_message(msg))
 
+    def _copies(self, e: Emit, offsets) -> list[Emit]:
+        """``e`` again at each offset (ns): stamp, schedule and clock moved together."""
+        cls = self.classes[e.topic]
+        return [Emit(e.topic, e.sched_ns + o, e.clock_ns + o, restamped(e.raw, cls, o) if o else e.raw)
+                for o in offsets]
+
     def _burst(self, e: Emit, factor: int) -> list[Emit]:
         """``factor`` copies of an attitude message, stamped evenly up to the next one's
         likely stamp (the interval from the previous message)."""
         dt = self._interval_ns.get(e.topic, 5_000_000)
-        cls = self.classes[e.topic]
-        out = []
-        for k in range(factor):
-            msg = deserialize_message(e.raw, cls)
-            step = k * dt // factor
-            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + step)
-            out.append(Emit(e.topic, e.sched_ns + step, e.clock_ns + step, serialize_message(msg)))
-        return out
+        return self._copies(e, [k * dt // factor for k in range(factor)])
 
     def _image_burst(self, e: Emit, rate: float) -> list[Emit]:
         """The image, then copies at ``rate`` until the next image is due (its interval
         taken from the previous image), each with its own stamp."""
         interval = self._interval_ns.get(e.topic, int(1e9))
         step = int(1e9 / rate)
-        cls = self.classes[e.topic]
-        out = [e]
-        for offset in range(step, interval - step // 2, step):
-            msg = deserialize_message(e.raw, cls)
-            msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + offset)
-            out.append(Emit(e.topic, e.sched_ns + offset, e.clock_ns + offset, serialize_message(msg)))
-        return out
+        return self._copies(e, [0, *range(step, interval - step // 2, step)])
+
+
+def restamped(raw: bytes, cls, shift_ns: int) -> bytes:
+    """A serialized message with its header stamp moved by ``shift_ns`` (unchanged
+    when it has no header)."""
+    msg = deserialize_message(raw, cls)
+    if not hasattr(msg, "header"):
+        return raw
+    msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + shift_ns)
+    return serialize_message(msg)
 
 
 def _scaled(msg, role: str, scale: float) -> None:

@@ -14,13 +14,12 @@ from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
 from deco_core.config import from_dict, load_config
-from deco_core.localizer import Status
 from deco_core.refmap import MapError, ReferenceMap, grid_affine
 from deco_ros import convert
 from deco_ros.bag import BagTopics, bag_metadata
 from deco_ros.bag_eval import read_outputs
 from deco_ros.params import SPECS
-from deco_ros.replay import ReplayError, ReplayOptions, msg_class, node_parameters
+from deco_ros.replay import ReplayError, ReplayOptions, msg_class, node_parameters, status_name
 from deco_tools.flight import DROPPED, Flight, FlightFrame, Gates, Pose
 from deco_tools.report_figures import MapBackground
 
@@ -115,11 +114,7 @@ def _frame(stamp: int, f, published: dict[int, int], reference: Pose | None) -> 
         latency = (f.fix_log_ns - published[stamp]) / 1e6
     else:
         latency = float(st.latency_ms)
-    try:
-        status = Status(int(st.status)).name
-    except ValueError:
-        status = f"STATUS_{int(st.status)}"
-    return FlightFrame(stamp, status, st.reason, fix=fix, covariance=covariance, lat_lon_alt=lla,
+    return FlightFrame(stamp, status_name(st.status), st.reason, fix=fix, covariance=covariance, lat_lon_alt=lla,
                        num_matches=int(st.num_matches), num_inliers=int(st.num_inliers),
                        inlier_ratio=float(st.inlier_ratio), reprojection_rmse_px=float(st.reprojection_rmse_px),
                        latency_ms=latency, reference=reference)
@@ -133,12 +128,10 @@ def map_background(flight: Flight, parameters: dict, margin_m: float = 40.0,
     refmap = ReferenceMap(parameters["map.ortho"], parameters["map.dsm"], config.map.memory_budget_mb,
                           config.map.crs_override or None, config.map.geoid_height_m,
                           tuple(origin) if origin else None)
-    pts = [f.fix.position[:2] for f in flight.fixes] + [f.reference.position[:2] for f in flight.frames
-                                                         if f.reference is not None]
-    if not pts:
+    extent = flight.extent_xy(margin_m)
+    if extent is None:
         raise MapError("no position to centre the map crop on")
-    pts = np.asarray(pts)
-    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    lo, hi = extent
     size = hi - lo
     gsd = max(refmap.gsd, float(size.max()) / max_side_px)
     w, h = (int(np.ceil(v / gsd)) for v in size)

@@ -36,14 +36,15 @@ import rclpy
 import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosgraph_msgs.msg import Clock
 
+from deco_core.localizer import Status
 from deco_ros import convert
 from deco_ros.bag import bag_metadata
-from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault
+from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -290,7 +291,7 @@ class _Recorder:
                     msg = deserialize_message(raw, status_cls)
                     stamp = convert.stamp_to_ns(msg.header.stamp)
                     self.status_stamps.add(stamp)
-                    self.outcomes[stamp] = (bool(msg.success), _status_name(msg.status))
+                    self.outcomes[stamp] = (bool(msg.success), status_name(msg.status))
                     self.dropped = max(self.dropped, msg.frames_dropped)
                 if diag_cls is not None:
                     for st in deserialize_message(raw, diag_cls).status:
@@ -407,9 +408,8 @@ def _prime_inputs(reader, pubs, values: dict, recorder: "_Recorder", proc, log_p
         time.sleep(0.2)
 
 
-def _status_name(code: int) -> str:
-    from deco_core.localizer import Status
-
+def status_name(code: int) -> str:
+    """The deco_core Status name of a LocalizationStatus code (STATUS_n for one it does not know)."""
     try:
         return Status(int(code)).name
     except ValueError:
@@ -440,7 +440,7 @@ def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, opt
             for conn, log_ns, raw in reader.messages():
                 raw = bytes(raw)
                 if loop:
-                    log_ns, raw = log_ns + loop * period_ns, _restamped(raw, classes[conn.topic], loop * period_ns)
+                    log_ns, raw = log_ns + loop * period_ns, restamped(raw, classes[conn.topic], loop * period_ns)
                 if injector is None:
                     yield Emit(conn.topic, log_ns, log_ns, raw)
                 else:
@@ -471,13 +471,6 @@ def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, opt
         if proc.poll() is not None:
             raise ReplayError(f"deco_node exited during the replay with code {proc.returncode}")
     return len(recorder.image_wall_ns), memory
-
-
-def _restamped(raw: bytes, cls, shift_ns: int) -> bytes:
-    msg = deserialize_message(raw, cls)
-    if hasattr(msg, "header"):
-        msg.header.stamp = convert.ns_to_stamp(convert.stamp_to_ns(msg.header.stamp) + shift_ns)
-    return serialize_message(msg)
 
 
 def _reported(recorder: _Recorder, images: int) -> bool:

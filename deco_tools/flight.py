@@ -114,6 +114,15 @@ class Flight:
     def fixes(self) -> list[FlightFrame]:
         return [f for f in self.frames if f.success]
 
+    def extent_xy(self, margin_m: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lower, upper) corners around every fix and reference position, or None."""
+        pts = [f.fix.position[:2] for f in self.fixes] + [f.reference.position[:2] for f in self.frames
+                                                            if f.reference is not None]
+        if not pts:
+            return None
+        pts = np.asarray(pts)
+        return pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+
 
 @dataclass(frozen=True)
 class Consistency:

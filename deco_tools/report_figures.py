@@ -88,12 +88,10 @@ def trajectory_figure(flight: Flight, path: Path, background: MapBackground | No
 
 
 def _frame_to_data(ax, flight: Flight, background: MapBackground | None, margin_m: float = 30.0) -> None:
-    pts = [f.fix.position[:2] for f in flight.fixes] + [f.reference.position[:2] for f in flight.frames
-                                                          if f.reference is not None]
-    if not pts:
+    extent = flight.extent_xy(margin_m)
+    if extent is None:
         return
-    pts = np.asarray(pts)
-    lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m
+    lo, hi = extent
     if background is not None:
         x0, x1, y0, y1 = background.extent
         lo, hi = np.maximum(lo, [x0, y0]), np.minimum(hi, [x1, y1])
