@@ -14,7 +14,7 @@
   ros__parameters:
     use_sim_time: false
 
-    topics.image: /camera/image_raw          # sensor_msgs/Image (rgb8, bgr8, mono8, mono16)
+    topics.image: /camera/image_raw          # sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16, yuv422, bayer_*)
     image.compressed: false                  # true: topics.image is sensor_msgs/CompressedImage
     image.mono16_max: 65535.0                # mono16 value mapped to 255
     image.max_pixels: 40000000               # larger images are refused before decoding

@@ -20,9 +20,36 @@ from std_msgs.msg import Header
 
 from deco_core.attitude import Attitude, attitude_from_camera_to_world, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.camera import Intrinsics
+from deco_core.lens import CameraInput, LensError, camera_input
 from deco_core.localizer import LocalizationResult
 
-_CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "mono16": 1}
+@dataclass(frozen=True)
+class Encoding:
+    """How a sensor_msgs/Image encoding is laid out and turned into RGB or gray."""
+
+    bytes_per_pixel: int
+    sixteen_bit: bool = False
+    cv_code: int | None = None
+    """cv2.cvtColor code to RGB (None: the channels are taken as they are)."""
+    channels: tuple[int, ...] | None = None
+    """Channels to keep, in RGB order (None: all, or the single gray channel)."""
+
+
+# The encodings cv_bridge converts. ROS names a Bayer pattern by its first row, OpenCV
+# by the second row's second and third pixels: bayer_rggb8 is OpenCV's BayerBG.
+# ROS yuv422 is UYVY byte order; yuv422_yuy2 is YUYV.
+ENCODINGS: dict[str, Encoding] = {
+    "rgb8": Encoding(3), "bgr8": Encoding(3, channels=(2, 1, 0)),
+    "rgba8": Encoding(4, channels=(0, 1, 2)), "bgra8": Encoding(4, channels=(2, 1, 0)),
+    "mono8": Encoding(1), "8uc1": Encoding(1),
+    "mono16": Encoding(2, True), "16uc1": Encoding(2, True),
+    "yuv422": Encoding(2, cv_code=cv2.COLOR_YUV2RGB_UYVY), "uyvy": Encoding(2, cv_code=cv2.COLOR_YUV2RGB_UYVY),
+    "yuv422_yuy2": Encoding(2, cv_code=cv2.COLOR_YUV2RGB_YUY2), "yuyv": Encoding(2, cv_code=cv2.COLOR_YUV2RGB_YUY2),
+    **{f"bayer_{pattern}{bits}": Encoding(bits // 8, bits == 16, code)
+       for pattern, code in (("rggb", cv2.COLOR_BayerBG2RGB), ("bggr", cv2.COLOR_BayerRG2RGB),
+                             ("gbrg", cv2.COLOR_BayerGR2RGB), ("grbg", cv2.COLOR_BayerGB2RGB))
+       for bits in (8, 16)},
+}
 
 
 class ConversionError(ValueError):
@@ -45,35 +72,41 @@ def ns_to_stamp(ns: int) -> Time:
 
 def image_to_array(msg: Image, mono16_max: float = 65535.0, max_pixels: int = 1 << 30,
                    expected: tuple[int, int] | None = None) -> np.ndarray:
-    """sensor_msgs/Image -> RGB (H, W, 3) or gray (H, W) uint8.
+    """sensor_msgs/Image (any encoding of ``ENCODINGS``) -> RGB (H, W, 3) or gray (H, W) uint8.
 
-    mono16 is scaled linearly so that ``mono16_max`` maps to 255 (clipped)."""
-    enc = msg.encoding.lower()
-    if enc not in _CHANNELS:
-        raise ConversionError(f"unsupported image encoding {msg.encoding!r}; expected one of {sorted(_CHANNELS)}")
+    16-bit data (mono16, 16UC1, bayer_*16) is scaled linearly so that ``mono16_max``
+    maps to 255 (clipped), before demosaicing."""
+    name = msg.encoding.lower()
+    enc = ENCODINGS.get(name)
+    if enc is None:
+        raise ConversionError(f"unsupported image encoding {msg.encoding!r}; expected one of {sorted(ENCODINGS)}")
     h, w = int(msg.height), int(msg.width)
     if h <= 0 or w <= 0:
         raise ConversionError(f"image is empty: {w}x{h}")
     check_image_size(w, h, max_pixels, None)
-    bpp = 2 if enc == "mono16" else 1
-    row = w * _CHANNELS[enc] * bpp
+    if enc.cv_code is not None and enc.bytes_per_pixel == 2 and not enc.sixteen_bit and w % 2:
+        raise ConversionError(f"{name} image width {w} is odd: YUV 4:2:2 pairs pixels")
+    row = w * enc.bytes_per_pixel
     step = int(msg.step) or row
     if step < row:
-        raise ConversionError(f"image step {step} is shorter than a row of {w} {enc} pixels ({row} bytes)")
+        raise ConversionError(f"image step {step} is shorter than a row of {w} {name} pixels ({row} bytes)")
     if len(msg.data) != step * h:
         raise ConversionError(f"image data is {len(msg.data)} bytes, expected step {step} x height {h} = {step * h} "
-                              f"for {w}x{h} {enc}")
+                              f"for {w}x{h} {name}")
     check_image_size(w, h, max_pixels, expected)
-    data = np.frombuffer(bytes(msg.data), np.uint8)
-    rows = data.reshape(h, step)[:, :row]
-    if enc == "mono16":
+    rows = np.frombuffer(bytes(msg.data), np.uint8).reshape(h, step)[:, :row]
+    if enc.sixteen_bit:
         order = ">u2" if msg.is_bigendian else "<u2"
         gray16 = np.ascontiguousarray(rows).view(order).reshape(h, w).astype(np.float32)
-        return np.clip(gray16 * (255.0 / mono16_max), 0, 255).astype(np.uint8)
-    if enc == "mono8":
+        plane = np.clip(gray16 * (255.0 / mono16_max), 0, 255).astype(np.uint8)
+        return cv2.cvtColor(plane, enc.cv_code) if enc.cv_code is not None else plane
+    if enc.cv_code is not None:
+        packed = np.ascontiguousarray(rows).reshape(h, w, 2) if enc.bytes_per_pixel == 2 else np.ascontiguousarray(rows)
+        return cv2.cvtColor(packed, enc.cv_code)
+    if enc.bytes_per_pixel == 1:
         return np.ascontiguousarray(rows)
-    rgb = rows.reshape(h, w, 3)
-    return np.ascontiguousarray(rgb[..., ::-1] if enc == "bgr8" else rgb)
+    pixels = rows.reshape(h, w, enc.bytes_per_pixel)
+    return np.ascontiguousarray(pixels if enc.channels is None else pixels[..., list(enc.channels)])
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -132,27 +165,29 @@ def compressed_to_array(msg: CompressedImage, max_pixels: int = 1 << 30,
     return np.ascontiguousarray(img[..., ::-1]) if img.ndim == 3 else img
 
 
-def camera_info_to_intrinsics(msg: CameraInfo) -> Intrinsics:
+def camera_info_to_camera(msg: CameraInfo, rectified: bool = False) -> CameraInput:
+    """CameraInfo -> the localizer's camera: ``distortion_model`` picks the lens model
+    (deco_core.lens); ``rectified`` streams use P and no distortion."""
     K = np.asarray(msg.k, float).reshape(3, 3)
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
+    if not rectified and (K[0, 0] <= 0 or K[1, 1] <= 0):
         raise ConversionError(f"CameraInfo K has no focal length (fx={K[0, 0]}, fy={K[1, 1]}): uncalibrated camera")
-    dist = np.asarray(msg.d, float)
-    if dist.size and not np.any(dist):
-        dist = np.zeros(0)
     try:
-        return Intrinsics.from_matrix(K, int(msg.width), int(msg.height), dist=dist[:8] if dist.size > 8 else dist)
-    except ValueError as exc:
+        return camera_input(K, int(msg.width), int(msg.height), msg.distortion_model, msg.d, np.asarray(msg.p, float),
+                            rectified)
+    except LensError as exc:
         raise ConversionError(f"CameraInfo: {exc}") from None
 
 
-def intrinsics_from_parameters(values: list[float], width: int, height: int, dist: list[float]) -> Intrinsics:
-    """``camera.intrinsics`` = [fx, fy, cx, cy] with ``camera.width`` / ``camera.height``."""
+def camera_from_parameters(values: list[float], width: int, height: int, model: str, dist: list[float]) -> CameraInput:
+    """``camera.intrinsics`` = [fx, fy, cx, cy] with ``camera.width`` / ``camera.height``,
+    ``camera.distortion_model`` and ``camera.distortion``."""
     if len(values) != 4:
         raise ConversionError(f"camera.intrinsics must be [fx, fy, cx, cy], got {list(values)}")
+    fx, fy, cx, cy = values
     try:
-        return Intrinsics(*values, width, height, tuple(dist))
-    except ValueError as exc:
-        raise ConversionError(f"camera.intrinsics: {exc}") from None
+        return camera_input(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], float), width, height, model, dist)
+    except LensError as exc:
+        raise ConversionError(f"camera.intrinsics / camera.distortion: {exc}") from None
 
 
 def quaternion_from_msg(q: Quaternion) -> np.ndarray:

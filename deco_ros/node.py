@@ -35,7 +35,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
-from deco_core.camera import Intrinsics
+from deco_core.lens import CameraInput
 from deco_core.config import ConfigError
 from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
 from deco_core.refmap import MapError, ReferenceMap
@@ -65,7 +65,7 @@ class Job:
     stamp_ns: int
     image: np.ndarray
     orientation: np.ndarray
-    intrinsics: Intrinsics
+    camera: CameraInput
 
 
 class DecoNodeBase:
@@ -77,8 +77,9 @@ class DecoNodeBase:
     def _declare(self) -> dict:
         try:
             return params.declare(self)
-        except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError,
-                ConfigError) as exc:
+        except InvalidParameterTypeException as exc:
+            raise StartupError(params.type_error_message(exc)) from None
+        except (InvalidParameterValueException, params.ParameterError, ConfigError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
 
     def _load(self, values: dict) -> None:
@@ -102,7 +103,8 @@ class DecoNodeBase:
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
         self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
         self._last_fix: PriorPosition | None = None
-        self._intrinsics: Intrinsics | None = s.intrinsics
+        self._camera: CameraInput | None = s.camera
+        self._calibration: tuple | None = None
         # Frames paired before the first CameraInfo: a driver may publish it just after
         # the image. Held for pairing.timeout_s; touched by executor callbacks only.
         self._held: deque[tuple[float, Paired[np.ndarray]]] = deque()
@@ -185,7 +187,8 @@ class DecoNodeBase:
         with self._diag_lock:
             self.diag.image(now)
         s = self.settings
-        expected = (self._intrinsics.width, self._intrinsics.height) if self._intrinsics is not None else None
+        intr = self._camera.intrinsics if self._camera is not None else None
+        expected = (intr.width, intr.height) if intr is not None else None
         try:
             image = (convert.compressed_to_array(msg, s.max_pixels, expected) if s.compressed
                      else convert.image_to_array(msg, s.mono16_max, s.max_pixels, expected))
@@ -221,8 +224,12 @@ class DecoNodeBase:
                 self.diag.time_fault(fault)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
+        # Drivers repeat CameraInfo with every image; a fisheye remap is built once per calibration.
+        calibration = (msg.width, msg.height, msg.distortion_model, tuple(msg.d), tuple(msg.k), tuple(msg.p))
         try:
-            self._intrinsics = convert.camera_info_to_intrinsics(msg)
+            if calibration != self._calibration or self._camera is None:
+                self._camera = convert.camera_info_to_camera(msg, self.settings.rectified)
+                self._calibration = calibration
         except ConversionError as exc:
             with self._diag_lock:
                 self.diag.input_error(str(exc))
@@ -272,11 +279,11 @@ class DecoNodeBase:
         for p in ready:
             if p.orientation is None:
                 self._input_failure(p.stamp_ns, Status.NO_PRIOR, p.reason)
-            elif self._intrinsics is None:
+            elif self._camera is None:
                 self._held.append((self._now(), p))
                 if len(self._held) > MAX_HELD:
                     self._fail_without_camera_info(self._held.popleft()[1])
-            elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._intrinsics)) is not None:
+            elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._camera)) is not None:
                 with self._diag_lock:
                     self.diag.dropped(self._now())
 
@@ -303,7 +310,8 @@ class DecoNodeBase:
                           source)
             return
         # The body/camera lever arm (centimetres) is negligible against the prior's sigma.
-        frame = Frame(job.image, job.intrinsics, job.stamp_ns, attitude, prior.position, prior.sigma_m)
+        frame = Frame(job.camera.image(job.image), job.camera.intrinsics, job.stamp_ns, attitude, prior.position,
+                      prior.sigma_m)
         result = self.localizer.localize(frame, debug=self.pub_covis is not None)
         self._publish(result, source)
         if self.prefetcher is not None:

@@ -15,16 +15,18 @@ checked here and raise ParameterError naming the parameter and the value.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from deco_core.camera import Intrinsics
+from deco_core.lens import LENS_MODELS, CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
-from deco_ros.convert import ConversionError, intrinsics_from_parameters, mount_rotation
+from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
 
 
 class ParameterError(ValueError):
@@ -73,7 +75,13 @@ SPECS: dict[str, Spec] = {
     "camera.intrinsics": Spec(Parameter.Type.DOUBLE_ARRAY, "[fx, fy, cx, cy] in pixels (camera.use_camera_info false)"),
     "camera.width": Spec(0, "image width for camera.intrinsics", (0, 100000)),
     "camera.height": Spec(0, "image height for camera.intrinsics", (0, 100000)),
-    "camera.distortion": Spec(Parameter.Type.DOUBLE_ARRAY, "OpenCV distortion for camera.intrinsics (0, 4, 5 or 8)"),
+    "camera.distortion": Spec(Parameter.Type.DOUBLE_ARRAY, "distortion coefficients for camera.intrinsics, in "
+                              "the order of camera.distortion_model"),
+    "camera.distortion_model": Spec("plumb_bob", "lens model of camera.distortion: plumb_bob (k1 k2 p1 p2 [k3]), "
+                                    "rational_polynomial (k1 k2 p1 p2 k3 k4 k5 k6) or equidistant (fisheye k1..k4)",
+                                    choices=LENS_MODELS),
+    "camera.rectified": Spec(False, "the image stream is rectified (image_proc's image_rect): the camera matrix is "
+                             "CameraInfo's P and no distortion is applied"),
     "camera_mount.rotation": Spec(NADIR_MOUNT_XYZW, "body -> camera_optical rotation as quaternion [x, y, z, w] "
                                   "(tf2 is not available: the mount is a parameter); default: nadir"),
     "camera_mount.translation": Spec([0.0, 0.0, 0.0], "camera_optical origin in the body frame, metres"),
@@ -149,6 +157,20 @@ def declare(node: Node) -> dict[str, object]:
     return values
 
 
+_TYPE_ERROR = re.compile(r"parameter '(?P<name>[^']+)' to '(?P<value>.*)' of type '(?P<got>\w+)', expecting type '(?:Type\.)?(?P<want>\w+)'")
+
+
+def type_error_message(exc: InvalidParameterTypeException) -> str:
+    """One line for a parameter of the wrong type, with the fix for the usual slip
+    (YAML reads [0, 0, 0] as integers, and ROS 2 does not convert them to doubles)."""
+    m = _TYPE_ERROR.search(str(exc))
+    if m is None:
+        return f"a parameter has the wrong type: {exc}"
+    hint = " (YAML reads 0 as an integer: write 0.0)" if m["got"].startswith("INTEGER") and \
+        m["want"].startswith("DOUBLE") else ""
+    return f"parameter {m['name']} is {m['got']} {m['value']}, expected {m['want']}{hint}"
+
+
 def _option_descriptor(o: Option) -> ParameterDescriptor:
     return _descriptor(o.key, o.meta.help, o.default, o.meta.range, o.meta.choices)
 
@@ -167,7 +189,9 @@ class NodeSettings:
     dsm: str
     origin: tuple[float, float, float] | None
     use_camera_info: bool
-    intrinsics: Intrinsics | None
+    camera: CameraInput | None
+    """From parameters when camera.use_camera_info is false, else None (from CameraInfo)."""
+    rectified: bool
     gimbal: bool
     R_bc: np.ndarray
     """Camera optical -> body (identity in gimbal mode: the attitude is the camera's)."""
@@ -211,12 +235,13 @@ def settings(values: dict) -> NodeSettings:
         # The mount is checked in gimbal mode too: a bad value is an error wherever it is unused.
         mount = mount_rotation(values["camera_mount.rotation"])
         R_bc = np.eye(3) if gimbal else mount
-        intrinsics = None
+        camera = None
         if not values["camera.use_camera_info"]:
             if values["camera.intrinsics"] is None:
                 raise ParameterError("camera.use_camera_info is false: camera.intrinsics [fx, fy, cx, cy] is required")
-            intrinsics = intrinsics_from_parameters(values["camera.intrinsics"], values["camera.width"],
-                                                    values["camera.height"], values["camera.distortion"] or [])
+            camera = camera_from_parameters(values["camera.intrinsics"], values["camera.width"],
+                                            values["camera.height"], values["camera.distortion_model"],
+                                            values["camera.distortion"] or [])
     except ConversionError as exc:
         raise ParameterError(str(exc)) from None
     t_bc = np.zeros(3) if gimbal else np.asarray(_triple(values, "camera_mount.translation"), float)
@@ -225,7 +250,8 @@ def settings(values: dict) -> NodeSettings:
         mono16_max=values["image.mono16_max"], max_pixels=values["image.max_pixels"], camera_info_topic=values["topics.camera_info"],
         attitude_topic=values["topics.attitude"], prior_topic=values["topics.prior"], prior_type=values["prior.type"],
         ortho=values["map.ortho"], dsm=values["map.dsm"], origin=_triple(values, "map.origin"),
-        use_camera_info=values["camera.use_camera_info"], intrinsics=intrinsics, gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,
+        use_camera_info=values["camera.use_camera_info"], camera=camera,
+        rectified=values["camera.rectified"], gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,
         max_age_s=values["pairing.max_age_s"], timeout_s=values["pairing.timeout_s"],
         jump_reset_s=values["pairing.jump_reset_s"], max_future_s=values["pairing.max_future_s"],
         prior_max_age_s=values["prior.max_age_s"], prior_default_sigma_m=values["prior.default_sigma_m"],

@@ -258,6 +258,27 @@ def test_the_node_refuses_the_same_inputs_at_start_up_in_one_line(scene, tmp_pat
     assert len(lines) == 1 and needle in lines[0], proc.stderr[-2000:]
 
 
+@pytest.mark.ros
+@pytest.mark.parametrize("yaml_line, needle", [
+    ("camera_mount.translation: [0, 0, 0]",
+     "camera_mount.translation is INTEGER_ARRAY [0, 0, 0], expected DOUBLE_ARRAY (YAML reads 0 as an integer"),
+    ("pairing.max_age_s: fast", "pairing.max_age_s is STRING fast, expected DOUBLE"),
+    ("covis.top_k: 1.5", "covis.top_k is DOUBLE 1.5, expected INTEGER"),
+    ("image.max_pixels: -5", "image.max_pixels out of range"),
+    ("camera.distortion_model: fov", "camera.distortion_model must be one of"),
+    ("attitude.mode: head", "attitude.mode must be one of"),
+], ids=["integer-list", "string-for-double", "double-for-integer", "out-of-range", "bad-lens", "bad-choice"])
+def test_a_parameter_of_the_wrong_type_or_value_is_one_line_and_exit_2(tmp_path, yaml_line, needle):
+    params = tmp_path / "p.yaml"
+    params.write_text(f"/**:\n  ros__parameters:\n    map.ortho: o.tif\n    map.dsm: d.tif\n    {yaml_line}\n")
+    proc = subprocess.run([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file", str(params)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    lines = [line for line in proc.stderr.splitlines() if "cannot start" in line]
+    assert len(lines) == 1 and needle in lines[0], proc.stderr[-2000:]
+
+
 @pytest.mark.parametrize("custom, needle", [
     ({"deco.topics": "{not json", "deco.map.ortho": "o.tif"}, "'deco.topics' is not JSON"),
     ({"deco.topics": '{"image": "/i"}', "deco.map.ortho": "o.tif"}, "'deco.topics' lacks"),

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from sensor_msgs.msg import CompressedImage, Image, Imu, NavSatFix, NavSatStatus
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
 from deco_core.attitude import Attitude, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
@@ -56,8 +56,82 @@ def test_mono16_is_scaled_to_8_bit(bigendian):
 
 
 def test_wrong_encoding_names_the_encoding():
-    with pytest.raises(ConversionError, match="yuv422"):
-        convert.image_to_array(image_msg(RGB, "yuv422"))
+    with pytest.raises(ConversionError, match="'yuv444'"):
+        convert.image_to_array(image_msg(RGB, "yuv444"))
+
+
+# A smooth analytic image: red grows to the right, blue downwards, green is constant, so
+# a swapped Bayer pattern or a swapped R/B order is tens of levels off.
+_V, _U = np.mgrid[0:24, 0:32]
+SMOOTH = np.stack([40 + 5 * _U, np.full_like(_U, 120), 30 + 6 * _V], -1).astype(np.uint8)
+BAYER_SITES = {"rggb": "RGGB", "bggr": "BGGR", "gbrg": "GBRG", "grbg": "GRBG"}
+
+
+def bayer_mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    out = np.zeros(rgb.shape[:2], rgb.dtype)
+    for (dy, dx), colour in zip([(0, 0), (0, 1), (1, 0), (1, 1)], BAYER_SITES[pattern]):
+        out[dy::2, dx::2] = rgb[dy::2, dx::2, "RGB".index(colour)]
+    return out
+
+
+def uyvy(rgb: np.ndarray, order: str) -> np.ndarray:
+    """RGB -> packed 4:2:2 (order 'uyvy' or 'yuyv'), BT.601 video range as cameras send
+    it, chroma averaged over each pixel pair."""
+    r, g, b = (rgb[..., i].astype(np.float32) for i in range(3))
+    y = 16 + 0.257 * r + 0.504 * g + 0.098 * b
+    u = 128 - 0.148 * r - 0.291 * g + 0.439 * b
+    v = 128 + 0.439 * r - 0.368 * g - 0.071 * b
+    u2, v2 = (u[:, 0::2] + u[:, 1::2]) / 2, (v[:, 0::2] + v[:, 1::2]) / 2
+    planes = {"u": u2, "v": v2, "y0": y[:, 0::2], "y1": y[:, 1::2]}
+    names = ["u", "y0", "v", "y1"] if order == "uyvy" else ["y0", "u", "y1", "v"]
+    packed = np.stack([planes[n] for n in names], -1).reshape(rgb.shape[0], -1)
+    return np.round(packed).astype(np.uint8)
+
+
+def test_four_channel_encodings_drop_alpha_and_keep_the_colour_order():
+    alpha = np.full(SMOOTH.shape[:2] + (1,), 7, np.uint8)
+    assert np.array_equal(convert.image_to_array(image_msg(np.concatenate([SMOOTH, alpha], -1), "rgba8")), SMOOTH)
+    bgra = np.concatenate([SMOOTH[..., ::-1], alpha], -1)
+    assert np.array_equal(convert.image_to_array(image_msg(bgra, "bgra8", step_pad=4)), SMOOTH)
+
+
+@pytest.mark.parametrize("encoding, order", [("yuv422", "uyvy"), ("yuv422_yuy2", "yuyv")])
+def test_yuv422_byte_orders_decode_to_the_analytic_image(encoding, order):
+    def msg(enc: str) -> Image:
+        packed = uyvy(SMOOTH, order)
+        return Image(height=packed.shape[0], width=SMOOTH.shape[1], encoding=enc, step=packed.shape[1],
+                     data=packed.tobytes())
+
+    out = convert.image_to_array(msg(encoding))
+    assert out.shape == SMOOTH.shape
+    assert np.abs(out.astype(int) - SMOOTH).max() <= 6
+    other = "yuv422_yuy2" if encoding == "yuv422" else "yuv422"
+    assert np.abs(convert.image_to_array(msg(other)).astype(int) - SMOOTH).max() > 30
+
+
+def test_yuv422_with_an_odd_width_is_refused():
+    with pytest.raises(ConversionError, match="width 3 is odd"):
+        convert.image_to_array(Image(height=2, width=3, encoding="yuv422", step=6, data=bytes(12)))
+
+
+@pytest.mark.parametrize("pattern", sorted(BAYER_SITES))
+def test_bayer_patterns_demosaic_to_the_analytic_image(pattern):
+    inner = (slice(2, -2), slice(2, -2))
+    out = convert.image_to_array(image_msg(bayer_mosaic(SMOOTH, pattern), f"bayer_{pattern}8"))
+    assert out.shape == SMOOTH.shape
+    assert np.abs(out[inner].astype(int) - SMOOTH[inner]).max() <= 3
+    wrong = {"rggb": "bggr", "bggr": "rggb", "gbrg": "grbg", "grbg": "gbrg"}[pattern]
+    swapped = convert.image_to_array(image_msg(bayer_mosaic(SMOOTH, pattern), f"bayer_{wrong}8"))
+    assert np.abs(swapped[inner].astype(int) - SMOOTH[inner]).max() > 30
+
+
+def test_sixteen_bit_bayer_and_16uc1_are_scaled_like_mono16():
+    mosaic16 = bayer_mosaic(SMOOTH, "rggb").astype(np.uint16) * 16
+    out = convert.image_to_array(image_msg(mosaic16, "bayer_rggb16"), mono16_max=255.0 * 16)
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.abs(out[inner].astype(int) - SMOOTH[inner]).max() <= 3
+    gray = np.array([[0, 1000, 4095]], np.uint16)
+    assert convert.image_to_array(image_msg(gray, "16UC1"), mono16_max=4095.0).tolist() == [[0, 62, 255]]
 
 
 def test_data_length_mismatch_names_both_sizes():
@@ -87,12 +161,71 @@ def test_compressed_png_round_trips_and_garbage_is_rejected():
 
 def test_camera_info_round_trip_and_uncalibrated_camera():
     intr = Intrinsics(768.0, 770.0, 319.5, 239.5, 640, 480, (0.1, -0.02, 0.001, 0.0, 0.003))
-    back = convert.camera_info_to_intrinsics(convert.camera_info(Header(), intr))
-    assert back == intr
+    back = convert.camera_info_to_camera(convert.camera_info(Header(), intr))
+    assert back.intrinsics == intr and back.rectifier is None
+    rational = Intrinsics(768.0, 770.0, 319.5, 239.5, 640, 480, (0.1, -0.02, 0.001, 0.0, 0.003, 0.01, 0.0, 0.002))
+    info = convert.camera_info(Header(), rational)
+    assert info.distortion_model == "rational_polynomial"
+    assert convert.camera_info_to_camera(info).intrinsics == rational
     plain = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
-    assert convert.camera_info_to_intrinsics(convert.camera_info(Header(), plain)).dist == ()
+    assert convert.camera_info_to_camera(convert.camera_info(Header(), plain)).intrinsics.dist == ()
     with pytest.raises(ConversionError, match="uncalibrated"):
-        convert.camera_info_to_intrinsics(convert.camera_info(Header(), plain).__class__())
+        convert.camera_info_to_camera(convert.camera_info(Header(), plain).__class__())
+
+
+def camera_info_msg(model: str, d: list[float], K=(300.0, 300.0, 159.5, 119.5), P=None, size=(320, 240)):
+    fx, fy, cx, cy = K
+    k = [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    p = P if P is not None else [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+    return CameraInfo(width=size[0], height=size[1], distortion_model=model, d=d, k=k, p=p)
+
+
+@pytest.mark.parametrize("model, d, match", [
+    ("plumb_bob", [0.1, 0.0, 0.0, 0.0, 0.0, 0.2, 0.0, 0.0], "plumb_bob takes 4 or 5 coefficients, got 8"),
+    ("equidistant", [0.1, 0.0, 0.0], "equidistant takes 4 coefficients"),
+    ("fov", [0.9], "distortion_model 'fov' is not supported"),
+])
+def test_a_lens_description_that_does_not_fit_its_model_names_the_model(model, d, match):
+    with pytest.raises(ConversionError, match=match):
+        convert.camera_info_to_camera(camera_info_msg(model, d))
+
+
+def pattern(xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
+    """A smooth analytic scene as a function of the normalized pinhole coordinates."""
+    return (127.5 + 100.0 * np.sin(5.0 * xn) * np.cos(4.0 * yn)).astype(np.float32)
+
+
+def test_an_equidistant_image_is_remapped_to_the_pinhole_image_of_its_K():
+    D = [0.08, -0.03, 0.01, -0.002]
+    info = camera_info_msg("equidistant", D, K=(150.0, 150.0, 159.5, 119.5))
+    K = np.asarray(info.k).reshape(3, 3)
+    v, u = np.mgrid[0:240, 0:320].astype(np.float64)
+    # The raw fisheye image: each pixel shows the scene where its undistorted ray points.
+    raw_pixels = np.stack([u.ravel(), v.ravel()], -1)[:, None, :]
+    normal = cv2.fisheye.undistortPoints(raw_pixels, K, np.asarray(D)).reshape(240, 320, 2)
+    raw = np.clip(pattern(normal[..., 0], normal[..., 1]), 0, 255).astype(np.uint8)
+
+    camera = convert.camera_info_to_camera(info)
+    assert camera.rectifier is not None and camera.intrinsics.dist == ()
+    pinhole = camera.image(raw).astype(np.float32)
+    expected = pattern((u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1])
+    inner = (slice(30, -30), slice(40, -40))
+    assert np.abs(pinhole[inner] - expected[inner]).mean() < 2.0
+    # Read as plumb_bob (what the node did before), the same image is far off.
+    assert np.abs(raw[inner].astype(np.float32) - expected[inner]).mean() > 10.0
+
+
+def test_a_rectified_stream_uses_P_and_no_distortion():
+    P = [280.0, 0.0, 150.0, 0.0, 0.0, 281.0, 118.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    info = camera_info_msg("plumb_bob", [0.2, -0.1, 0.0, 0.0, 0.0], P=P)
+    raw = convert.camera_info_to_camera(info)
+    assert raw.intrinsics.dist == (0.2, -0.1, 0.0, 0.0, 0.0) and raw.intrinsics.fx == 300.0
+    rect = convert.camera_info_to_camera(info, rectified=True)
+    assert rect.rectifier is None and rect.intrinsics.dist == ()
+    assert (rect.intrinsics.fx, rect.intrinsics.fy, rect.intrinsics.cx, rect.intrinsics.cy) == (280.0, 281.0, 150.0, 118.0)
+    info.p = [0.0] * 12
+    with pytest.raises(ConversionError, match="P has no focal length"):
+        convert.camera_info_to_camera(info, rectified=True)
 
 
 def test_imu_orientation_checks():

@@ -349,7 +349,7 @@ def test_no_camera_info_yet_is_reported_then_frames_localize(scene, good_ids):
 
 
 BAD_IMAGES = {
-    "wrong encoding": (lambda: Image(height=2, width=2, encoding="yuv422", step=4, data=bytes(8)), "yuv422"),
+    "wrong encoding": (lambda: Image(height=2, width=2, encoding="yuv444", step=6, data=bytes(12)), "yuv444"),
     "data length": (lambda: Image(height=4, width=5, encoding="rgb8", step=15, data=bytes(53)), "53 bytes"),
     "zero size": (lambda: Image(height=0, width=0, encoding="rgb8", step=0), "empty"),
 }
