@@ -11,8 +11,8 @@ STAMP := $(VENV)/.deco-stamp-$(shell cat requirements.txt setup.py | sha256sum |
 # `deco models export` is itself a no-op when they are current.
 MODEL_SOURCES := $(wildcard deco_tools/export/*.py) deco_tools/model_export.py deco_tools/model_quantize.py deco_core/models/registry.py deco_core/models/pipelines.py
 MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | cut -c1-16)
-# deco_msgs (msg_defs/, ament_cmake) is built into the venv, keyed on its sources.
-MSG_SOURCES := msg_defs/CMakeLists.txt msg_defs/package.xml msg_defs/build.sh $(wildcard msg_defs/msg/*.msg) requirements-build.txt
+# deco_msgs and the px4_msgs subset (msg_defs/*, ament_cmake) are built into the venv, keyed on their sources.
+MSG_SOURCES := msg_defs/build.sh $(wildcard msg_defs/*/CMakeLists.txt msg_defs/*/package.xml msg_defs/*/msg/*.msg) requirements-build.txt
 MSGS_STAMP := $(VENV)/.deco-msgs-$(shell cat $(MSG_SOURCES) | sha256sum | cut -c1-16)
 
 .PHONY: test test-fast demo venv models msgs browser bench-covis clean

@@ -142,11 +142,19 @@ class GravityConfig:
         check_options(self)
 
 
+VERTICAL_DATUMS = ("auto", "ellipsoidal", "orthometric")
+
+
 @dataclass(frozen=True)
 class MapConfig:
     crs_override: str = option("", "CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632")
-    geoid_height_m: float = option(0.0, "geoid undulation N: ellipsoidal h = DSM height + N, metres",
+    geoid_height_m: float = option(0.0, "geoid undulation N: ellipsoidal h = DSM height + N, metres (needed "
+                                        "when the DSM is orthometric: see vertical_datum)",
                                    range=(-150.0, 150.0))
+    vertical_datum: str = option("auto", "heights of the DSM: auto (orthometric when its CRS has an orthometric "
+                                         "vertical part, else ellipsoidal), ellipsoidal or orthometric; an "
+                                         "orthometric DSM with geoid_height_m 0 is warned about",
+                                 choices=VERTICAL_DATUMS)
     memory_budget_mb: float = option(1024.0, "memory for the map, MiB: rasters larger than this are read in "
                                              "windows, and reference tiles detected in flight share what the "
                                              "rasters leave (at least 64 MiB)", range=(16.0, 65536.0))

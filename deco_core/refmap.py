@@ -7,14 +7,19 @@ Local frame (this module owns it):
     the orthophoto's centre rounded to whole metres and h0 = 0 (heights in the DSM's
     own vertical datum), unless ``origin=(E0, N0, h0)`` is given (scene folders pass
     their ``local_origin`` so that ground truth and map share one frame).
-    Grid convergence is ignored: over a tile it is well below the map's accuracy.
+    The axes are the grid's: ``north`` (deco_core.north) is the rotation between them
+    and true north at the origin; its change across a map of a few km is a few
+    hundredths of a degree and is ignored.
   * geographic CRS (lon/lat degrees): a transverse Mercator projection (scale 1)
     centred on the orthophoto's centre, so x/y are metres East/North of that centre.
   * rasters without a CRS, or labelled geographic with coordinates outside
     [-180, 180] x [-90, 90] (local metres mislabelled as EPSG:4326), are refused with
     an error naming the file; ``crs_override`` says what they really are.
-Heights are taken as ellipsoidal metres for WGS84 output unless ``geoid_height_m``
-(geoid undulation N, h = H + N) is given.
+Heights: WGS84 output adds ``geoid_height_m`` (geoid undulation N, h = H + N) to the
+DSM's heights. ``vertical_datum`` says what they are (auto: orthometric when the DSM's
+CRS has an orthometric vertical part). An orthometric DSM with N = 0 puts every
+ellipsoidal altitude off by tens of metres: N is then taken from the vertical CRS's
+geoid grid when PROJ has it installed, else ``warnings`` says so.
 
 Pixels follow OpenCV (centre of the top-left pixel = (0, 0)); rasterio's affine maps
 pixel *corners*, hence the half-pixel shifts below.
@@ -34,6 +39,8 @@ from affine import Affine
 from pyproj import CRS, Transformer
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.windows import Window
+
+from deco_core.north import NorthAlignment, convergence_deg
 
 log = logging.getLogger(__name__)
 
@@ -217,6 +224,7 @@ class ReferenceMap:
         crs_override: str | None = None,
         geoid_height_m: float = 0.0,
         origin: tuple[float, float, float] | None = None,
+        vertical_datum: str = "auto",
     ):
         budget = int(memory_budget_mb * 2**20)
         self.ortho = _Raster(Path(ortho_path), "orthophoto", crs_override, budget)
@@ -224,6 +232,8 @@ class ReferenceMap:
         if self.ortho.count not in (1, 3, 4):
             raise MapError(f"orthophoto {self.ortho.path} has {self.ortho.count} bands; expected 1, 3 or 4")
         self.geoid_height_m = float(geoid_height_m)
+        self.warnings: list[str] = []
+        """Problems that do not stop the map from loading, for the caller to log."""
         self.frame = self._make_frame(origin)
         self._to_ortho = self._transformer(self.ortho.crs)
         self._to_dsm = self._transformer(self.dsm.crs)
@@ -233,6 +243,9 @@ class ReferenceMap:
         self._check_dsm()
         self.bounds_local = self._bounds_local()
         self._check_overlap()
+        lat, lon, _ = self.local_to_wgs84(np.zeros(3))[0]
+        self.north = NorthAlignment(convergence_deg(self.frame.crs, lat, lon))
+        self.vertical_datum = self._vertical_datum(vertical_datum, lat, lon)
 
     # -- frame -----------------------------------------------------------------
 
@@ -248,6 +261,39 @@ class ReferenceMap:
         lon, lat = Transformer.from_crs(self.ortho.crs, CRS.from_epsg(4326), always_xy=True).transform(centre_e, centre_n)
         tmerc = CRS.from_proj4(f"+proj=tmerc +lat_0={lat:.9f} +lon_0={lon:.9f} +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
         return LocalFrame(tmerc, 0.0, 0.0)
+
+    def _vertical_datum(self, declared: str, lat: float, lon: float) -> str:
+        """'ellipsoidal' or 'orthometric'; sets geoid_height_m from PROJ's grid or warns."""
+        vertical = next((c for c in self.dsm.crs.sub_crs_list if c.is_vertical), None) if self.dsm.crs.is_compound \
+            else None
+        datum = declared if declared != "auto" else ("orthometric" if vertical is not None else "ellipsoidal")
+        if datum == "ellipsoidal":
+            if self.geoid_height_m != 0.0:
+                self.warnings.append(f"map.geoid_height_m is {self.geoid_height_m:g} m but the DSM {self.dsm.path} is "
+                                     "taken as ellipsoidal (map.vertical_datum): altitudes are shifted by it")
+            return datum
+        if self.geoid_height_m == 0.0 and vertical is not None:
+            self.geoid_height_m = self._grid_undulation(vertical.name, lat, lon)
+        if self.geoid_height_m == 0.0:
+            what = f"orthometric ({vertical.name})" if vertical is not None else "declared orthometric"
+            self.warnings.append(f"the DSM {self.dsm.path} is {what} and map.geoid_height_m is 0: ellipsoidal "
+                                 "altitudes (NavSatFix, PX4) are off by the geoid undulation, tens of metres; set "
+                                 "map.geoid_height_m to N at the map (h = H + N)")
+        return datum
+
+    def _grid_undulation(self, vertical_name: str, lat: float, lon: float) -> float:
+        """N from PROJ's geoid grid for the DSM's vertical CRS; 0 when the grid is not
+        installed (PROJ then falls back to a 'ballpark' transformation, H = h)."""
+        transformer = Transformer.from_crs(self.dsm.crs, CRS.from_epsg(4979), always_xy=True)
+        if "ballpark" in transformer.description.lower():
+            return 0.0
+        e, n = Transformer.from_crs(CRS.from_epsg(4326), self.dsm.crs.sub_crs_list[0], always_xy=True).transform(
+            lon, lat)
+        _, _, h = transformer.transform(e, n, 0.0)
+        if not np.isfinite(h):
+            return 0.0
+        log.info("geoid undulation %.2f m at the map origin from the %s grid", h, vertical_name)
+        return float(h)
 
     def _transformer(self, crs: CRS) -> Transformer | None:
         if crs == self.frame.crs:

@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 import yaml
+from pyproj import CRS, Transformer
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
@@ -37,6 +38,7 @@ from std_msgs.msg import Header
 import cv2
 
 from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
+from deco_core.north import NorthAlignment, convergence_deg
 from deco_tools.dataset import FrameRecord, load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_ros import convert
@@ -104,6 +106,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
     priors = [noisy_prior(r, options.noise) for r in records]
     yaw_errors = np.array([_wrap180(att.yaw - r.attitude.yaw) for (_, att), r in zip(priors, records)])
     t0 = options.start_ns
+    north = scene_north(scene.info)
     typestore = get_typestore(Stores.ROS2_JAZZY)
     writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
     writer.open()
@@ -140,8 +143,9 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         for i in np.flatnonzero(keep):
             s = int(imu.stamp_ns[i])
             k = int(np.argmin(np.abs(frame_stamps - s)))
-            R_wb = rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
-                imu.quaternion[i])
+            # A real IMU and gimbal measure yaw against true north, the scene against its grid.
+            R_wb = north.to_true(rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
+                imu.quaternion[i]))
             entries.append((t0 + s, 5, "imu", partial(_imu, t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i],
                                                       imu.accel[i], options.body_frame)))
             entries.append((t0 + s, 6, "gimbal", partial(_imu, t0 + s, matrix_to_quaternion(R_wb @ R_bc), None,
@@ -170,6 +174,14 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         raise
     writer.close()
     return BagSummary(out, len(records), int(keep.sum()), float(end - frame_stamps[0]) / 1e9)
+
+
+def scene_north(info) -> NorthAlignment:
+    """Grid against true north at the scene's local origin (where the node's map frame has it)."""
+    crs = CRS.from_user_input(info.crs)
+    lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(info.origin_easting,
+                                                                                        info.origin_northing)
+    return NorthAlignment(convergence_deg(crs, lat, lon))
 
 
 def bag_metadata(bag: Path | str) -> dict[str, str]:

@@ -90,15 +90,20 @@ class DecoNodeBase:
             s = self.settings
             self.refmap = ReferenceMap(s.ortho, s.dsm, config.map.memory_budget_mb,
                                        config.map.crs_override or None, config.map.geoid_height_m,
-                                       origin=s.origin)
+                                       origin=s.origin, vertical_datum=config.map.vertical_datum)
             self.localizer = Localizer.from_config(config, self.refmap)
             self._initial = self._initial_prior()
         except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError, ConfigError, MapError,
                 FileNotFoundError, ValueError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
         s = self.settings
-        self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}), models "
-                               f"{config.models.detector_name} + {config.models.matcher_name}, mode {config.mode}")
+        self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}; grid north is "
+                               f"{-self.refmap.north.convergence_deg:+.3f} deg from true north, applied to the "
+                               f"attitude input; DSM heights {self.refmap.vertical_datum}, geoid "
+                               f"{self.refmap.geoid_height_m:g} m), models {config.models.detector_name} + "
+                               f"{config.models.matcher_name}, mode {config.mode}")
+        for warning in self.refmap.warnings:
+            self.get_logger().warning(warning)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
         self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
@@ -299,7 +304,7 @@ class DecoNodeBase:
         s = self.settings
         prior, source = self._prior_for(job.stamp_ns)
         try:
-            attitude = convert.camera_attitude(job.orientation, s.R_bc)
+            attitude = convert.camera_attitude(job.orientation, s.R_bc, self.refmap.north)
         except ValueError as exc:
             self._publish(LocalizationResult(False, Status.BAD_INPUT, f"attitude: {exc}", stamp_ns=job.stamp_ns),
                           source)

@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Builds deco_msgs (ament_cmake + rosidl from the ros-jazzy wheels) into a venv.
+# Builds the interface packages under msg_defs/ (deco_msgs, and the px4_msgs v1.16
+# subset) with ament_cmake + rosidl from the ros-jazzy wheels into a venv.
 # Usage: msg_defs/build.sh VENV. Called by `make msgs`, which keys a stamp on
 # msg_defs/ so a second run is a no-op. Workarounds: docs/ros.md "Building deco_msgs".
 set -euo pipefail
 VENV="$(cd "${1:?usage: build.sh VENV}" && pwd)"
 HERE="$(cd "$(dirname "$0")" && pwd)"
 PY="$VENV/bin/python"
-BUILD="$VENV/.deco-msgs-build"
 
 # The wheels' CMake exports name the manylinux build interpreter's include dirs:
 # point them at this interpreter's (idempotent: the old path no longer occurs after).
@@ -18,15 +18,23 @@ NP_INC="$("$PY" -c 'import numpy; print(numpy.get_include())')"
     -e "s#/opt/python/cp3[0-9]+-cp3[0-9]+/include/python3\.[0-9]+#${PY_INC}#g" "$f"
 done
 
-rm -rf "$BUILD"
-# Without AMENT_PREFIX_PATH rosidl finds no typesupport ("No 'rosidl_typesupport_c' found").
-AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH" cmake -S "$HERE" -B "$BUILD" -G Ninja \
-  -DCMAKE_PREFIX_PATH="$VENV" -DCMAKE_INSTALL_PREFIX="$VENV" \
-  -DPython3_EXECUTABLE="$PY" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release > "$BUILD.log" 2>&1 \
-  || { tail -40 "$BUILD.log" >&2; exit 1; }
-AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH" cmake --build "$BUILD" --target install >> "$BUILD.log" 2>&1 \
-  || { tail -40 "$BUILD.log" >&2; exit 1; }
+build_package() {
+  local pkg="$1" build="$VENV/.deco-msgs-build-$1"
+  rm -rf "$build"
+  # Without AMENT_PREFIX_PATH rosidl finds no typesupport ("No 'rosidl_typesupport_c' found").
+  AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH" cmake -S "$HERE/$pkg" -B "$build" -G Ninja \
+    -DCMAKE_PREFIX_PATH="$VENV" -DCMAKE_INSTALL_PREFIX="$VENV" \
+    -DPython3_EXECUTABLE="$PY" -DBUILD_TESTING=OFF -DCMAKE_BUILD_TYPE=Release > "$build.log" 2>&1 \
+    || { tail -40 "$build.log" >&2; exit 1; }
+  AMENT_PREFIX_PATH="$VENV" PATH="$VENV/bin:$PATH" cmake --build "$build" --target install >> "$build.log" 2>&1 \
+    || { tail -40 "$build.log" >&2; exit 1; }
+  rm -rf "$build" "$build.log"
+}
+
+build_package deco_msgs
+build_package px4_msgs
 "$PY" -c 'from deco_msgs.msg import LocalizationStatus; LocalizationStatus()' \
   || { echo "deco_msgs built but does not import" >&2; exit 1; }
-rm -rf "$BUILD"
-echo "deco_msgs installed into $VENV"
+"$PY" -c 'from px4_msgs.msg import VehicleAttitude, VehicleGlobalPosition, VehicleOdometry; VehicleOdometry()' \
+  || { echo "px4_msgs built but does not import" >&2; exit 1; }
+echo "deco_msgs and px4_msgs installed into $VENV"

@@ -44,8 +44,9 @@ def ortho_pattern(width: int, height: int) -> np.ndarray:
 
 
 def utm_tile(directory: Path, gsd: float = 0.5, size: int = 200, dsm_gsd: float = 2.0, dsm_nodata=None,
-             dsm_dtype=np.float32) -> tuple[Path, Path]:
-    """Ortho at ``gsd`` and a DSM on its own coarser grid, both UTM 32N."""
+             dsm_dtype=np.float32, dsm_crs: str = UTM32) -> tuple[Path, Path]:
+    """Ortho at ``gsd`` and a DSM on its own coarser grid, both UTM 32N (the DSM's
+    CRS may add a vertical part, e.g. 'EPSG:32632+5773')."""
     ortho = write_raster(directory / "ortho.tif", ortho_pattern(size, size), from_origin(E0, N0 + size * gsd, gsd, gsd), UTM32)
     extent = size * gsd
     n_dsm = int(extent / dsm_gsd) + 2
@@ -56,5 +57,6 @@ def utm_tile(directory: Path, gsd: float = 0.5, size: int = 200, dsm_gsd: float 
     heights = height_function(e, n).astype(dsm_dtype)
     if dsm_nodata is not None:
         heights[5:8, 5:8] = dsm_nodata
-    dsm = write_raster(directory / "dsm.tif", heights, from_origin(west, north, dsm_gsd, dsm_gsd), UTM32, nodata=dsm_nodata)
+    dsm = write_raster(directory / "dsm.tif", heights, from_origin(west, north, dsm_gsd, dsm_gsd), dsm_crs,
+                       nodata=dsm_nodata)
     return ortho, dsm

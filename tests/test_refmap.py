@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import rasterio
 from geotiffs import E0, N0, UTM32, height_function, ortho_pattern, utm_tile, write_raster
-from pyproj import Transformer
+from pyproj import Proj, Transformer
 from rasterio.transform import from_origin
 
 from deco_core.refmap import MapError, ReferenceMap, grid_affine
@@ -154,3 +154,27 @@ def test_explicit_origin_shifts_the_frame_and_heights(tmp_path):
     np.testing.assert_allclose(m.wgs84_to_local(llh), [[50.0, 50.0, 100.0]], atol=1e-6)
     assert llh[0, 2] == pytest.approx(500.0)
     np.testing.assert_allclose(m.crs_to_local(m.local_to_crs([[1.0, 2.0, 3.0]])), [[1.0, 2.0, 3.0]])
+
+
+def test_the_map_knows_its_grid_convergence(tmp_path):
+    rm = ReferenceMap(*utm_tile(tmp_path))
+    lat, lon, _ = rm.local_to_wgs84(np.zeros(3))[0]
+    assert rm.north.convergence_deg == pytest.approx(-Proj("EPSG:32632").get_factors(lon, lat).meridian_convergence,
+                                                     abs=1e-6)
+    assert rm.north.convergence_deg == pytest.approx(-1.91, abs=0.02)
+
+
+def test_an_orthometric_dsm_without_geoid_height_is_warned_about(tmp_path):
+    ortho, dsm = utm_tile(tmp_path, dsm_crs="EPSG:32632+5773")
+    rm = ReferenceMap(ortho, dsm)
+    assert rm.vertical_datum == "orthometric"
+    assert len(rm.warnings) == 1 and "EGM96 height" in rm.warnings[0] and "geoid_height_m is 0" in rm.warnings[0]
+    fixed = ReferenceMap(ortho, dsm, geoid_height_m=47.3)
+    assert fixed.warnings == []
+    assert fixed.local_to_wgs84(np.array([0.0, 0.0, 500.0]))[0, 2] == pytest.approx(547.3)
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    declared = ReferenceMap(*utm_tile(plain), vertical_datum="orthometric")
+    assert "declared orthometric" in declared.warnings[0]
+    ellipsoidal = ReferenceMap(*utm_tile(plain), geoid_height_m=47.3)
+    assert ellipsoidal.vertical_datum == "ellipsoidal" and "taken as ellipsoidal" in ellipsoidal.warnings[0]

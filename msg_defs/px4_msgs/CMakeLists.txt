@@ -1,0 +1,19 @@
+cmake_minimum_required(VERSION 3.16)
+project(px4_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+
+# A subset of px4_msgs v1.16.0 (PX4/px4_msgs@392e831c1f659429ca83902e66820d7094591410),
+# the files copied unchanged: same type names and fields, so the same RIHS01 hashes as
+# the real package and the uXRCE-DDS agent of a PX4 v1.16 flight controller.
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/SensorGps.msg"
+  "msg/VehicleAttitude.msg"
+  "msg/VehicleGlobalPosition.msg"
+  "msg/VehicleLocalPosition.msg"
+  "msg/VehicleOdometry.msg"
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
