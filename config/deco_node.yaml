@@ -19,16 +19,19 @@
     image.mono16_max: 65535.0                # mono16 value mapped to 255
     image.max_pixels: 40000000               # larger images are refused before decoding
     topics.camera_info: /camera/camera_info
-    topics.attitude: /imu/data               # sensor_msgs/Imu, body FLU in ENU (REP-145)
-    attitude.mode: imu                       # imu | gimbal (topics.attitude is the camera's own orientation)
+    topics.attitude: /imu/data               # orientation against true north: body FLU in ENU (REP-145)
+    attitude.type: imu                       # imu (sensor_msgs/Imu) | quaternion (QuaternionStamped) | px4 (VehicleAttitude)
+    attitude.mode: imu                       # imu | gimbal (topics.attitude is the gimbal's own orientation)
+    attitude.gimbal_frame: optical           # gimbal mode: optical (z along the axis) | gimbal (x along the axis, REP-103)
     topics.prior: /estimator/odom
-    prior.type: odometry                     # none | odometry | pose | navsatfix
+    prior.type: odometry                     # none | odometry | pose | navsatfix | px4 (VehicleGlobalPosition)
 
     map.ortho: ""                            # required: orthophoto GeoTIFF
     map.dsm: ""                              # required: DSM GeoTIFF
     # map.origin: [691350.0, 5334720.0, 560.0]   # local map frame origin E0, N0, h0 in the map CRS
     # map.crs_override: ""
-    # map.geoid_height_m: 0.0
+    # map.geoid_height_m: 0.0                  # N at the map (h = H + N): needed for an orthometric DSM
+    # map.vertical_datum: auto                 # auto (from the DSM's CRS) | ellipsoidal | orthometric
     # map.memory_budget_mb: 1024.0
 
     config_file: ""                          # optional localizer YAML (config/deco.yaml format)
@@ -47,6 +50,9 @@
     # gates.max_prior_distance_m: 150.0
 
     camera.use_camera_info: true
+    camera.rectified: false                  # true: the stream is rectified (image_rect): K from P, no distortion
+    # camera.distortion: [0.0, 0.0, 0.0, 0.0, 0.0]  # when use_camera_info is false, in the order of distortion_model
+    # camera.distortion_model: plumb_bob       # plumb_bob | rational_polynomial | equidistant
     # camera.intrinsics: [768.0, 768.0, 319.5, 239.5]   # fx, fy, cx, cy when use_camera_info is false
     camera.width: 0
     camera.height: 0
@@ -65,10 +71,23 @@
     # prior.initial_position: [48.1375, 11.5708, 660.0]  # lat, lon, h_ellipsoid (or x, y, z with initial_frame local)
     prior.initial_frame: wgs84
     prior.initial_sigma_m: 50.0
+    prior.accept_no_fix: false               # true: a NO_FIX NavSatFix with a covariance is a prior (MAVROS, no GNSS)
+    prior.frame_id: ""                       # frame odometry / pose priors must have; empty: frames.map
+    # prior.frame_origin: [48.1375, 11.5708, 600.0]  # priors are ENU at this origin (MAVROS local_position)
 
     frames.map: map
     frames.body: base_link
     frames.camera: camera_optical
+    frames.gimbal: gimbal_link
+    frames.fix: ""                           # frame_id of ~/fix; empty: the posed frame (frames.body in imu mode)
+
+    px4.publish_global_position: false       # VehicleGlobalPosition on /fmu/in/aux_global_position (EKF2_AGP_*)
+    px4.global_position_topic: /fmu/in/aux_global_position
+    px4.publish_odometry: false              # VehicleOdometry (NED) on /fmu/in/vehicle_visual_odometry (EKF2_EV_*)
+    px4.odometry_topic: /fmu/in/vehicle_visual_odometry
+    # px4.origin: [48.1375, 11.5708, 600.0]    # PX4's local NED origin (EKF origin); unset: the map origin
     debug.publish_covis: false
     diagnostics.period_s: 1.0
     diagnostics.min_success_rate: 0.5
+    diagnostics.max_latency_ms: 1000.0       # median latency above this: WARN (PX4 aux global position: 1000 ms)
+    prefetch.enabled: true                   # detect the next frame's reference tiles between frames

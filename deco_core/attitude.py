@@ -4,6 +4,8 @@ Frames
   world   local ENU in metres: x East, y North, z Up.
   camera  OpenCV optical frame: x right, y down, z forward (REP-103 ``_optical``).
   body    FLU (x forward, y left, z up), the frame of an IMU orientation (REP-145).
+  gimbal  x along the optical axis, y left, z up (REP-103 ``camera_link``): the frame
+          gimbal drivers report; ``R_GIMBAL_OPTICAL`` maps optical vectors into it.
 
 Camera attitude ``(yaw, pitch, roll)`` in degrees
   yaw    heading of the optical axis, clockwise from North (0 = North, 90 = East).
@@ -28,6 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 
 WORLD_DOWN = np.array([0.0, 0.0, -1.0])
+
+# Columns: the optical x (right), y (down), z (forward) axes in the gimbal frame.
+R_GIMBAL_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 # Below this |cos(pitch)| the camera looks (almost) straight up or down: yaw and roll
 # are then the same rotation and roll is folded into yaw.

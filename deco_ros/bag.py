@@ -2,17 +2,22 @@
 
 Topics (``BagTopics``): camera images at the scene's frame rate (Image rgb8, or
 CompressedImage png: lossless, so replay sees the offline pixels), CameraInfo, the
-body IMU at the scene's IMU rate (100-200 Hz), the gimbal (camera optical) orientation
-at the same rate, an estimator prior (nav_msgs/Odometry in the map frame) and the
-ground truth (PoseStamped of the body in the map frame, NavSatFix of the camera centre).
+body attitude at the scene's IMU rate (100-200 Hz), the gimbal orientation at the
+same rate (the optical frame's as Imu, the gimbal frame's as QuaternionStamped), an
+estimator prior and the ground truth (PoseStamped of the body in the map frame,
+NavSatFix of the camera centre). The ``flavour`` picks the attitude and prior
+messages of a flight stack (``FLAVOURS``: plain ROS, PX4 over uXRCE-DDS, MAVROS).
+
+Orientations are written against true north, as real sensors report them; the scene
+and the ground truth are in the map grid (deco_core.north).
 
 The prior simulates an estimator exactly as ``deco localize`` does
 (deco_tools.evaluate.frame_from_record with the same PriorNoise): the position is the
 truth displaced by ``offset_m`` in a seeded direction, and the yaw error is applied to
-both orientation topics around the frame's stamp, so replay and the offline benchmark
+all orientation topics around the frame's stamp, so replay and the offline benchmark
 see the same inputs. Everything the node needs to run on the bag (map paths, local
-origin, camera mount, topic names) is stored in the bag's metadata ``custom_data``
-under ``deco.*``; ``deco replay`` turns it into node parameters.
+origin, camera mount, topic names, the flavour's parameters) is stored in the bag's
+metadata ``custom_data`` under ``deco.*``; ``deco replay`` turns it into node parameters.
 """
 
 from __future__ import annotations
@@ -27,18 +32,19 @@ from typing import Callable
 import numpy as np
 import yaml
 from pyproj import CRS, Transformer
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
-from sensor_msgs.msg import CompressedImage, Imu
+from sensor_msgs.msg import CompressedImage, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
 import cv2
 
-from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
+from deco_core.attitude import R_GIMBAL_OPTICAL, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 from deco_core.north import NorthAlignment, convergence_deg
+from deco_core.tangent import ned_frd_from_enu_flu
 from deco_tools.dataset import FrameRecord, load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_ros import convert
@@ -57,9 +63,23 @@ class BagTopics:
     camera_info: str = "/camera/camera_info"
     imu: str = "/imu/data"
     gimbal: str = "/gimbal/camera_orientation"
+    """sensor_msgs/Imu: the camera optical frame's orientation."""
+    gimbal_attitude: str = "/gimbal/attitude"
+    """geometry_msgs/QuaternionStamped: the gimbal frame's (x along the optical axis), as gimbal drivers publish."""
     prior: str = "/estimator/odom"
     truth_pose: str = "/ground_truth/pose"
     truth_fix: str = "/ground_truth/fix"
+
+
+FLAVOURS = ("ros", "px4", "mavros")
+"""ros: Imu attitude, Odometry prior in the map frame. px4: the topics of a PX4 v1.16
+flight controller over uXRCE-DDS (VehicleAttitude NED/FRD, VehicleGlobalPosition of
+EKF2 dead reckoning as prior). mavros: MAVROS's (Imu on /mavros/imu/data, the
+GNSS-denied NavSatFix on /mavros/global_position/global: NO_FIX with a covariance)."""
+PX4_ATTITUDE_TOPIC = "/fmu/out/vehicle_attitude"
+PX4_GLOBAL_POSITION_TOPIC = "/fmu/out/vehicle_global_position"
+MAVROS_IMU_TOPIC = "/mavros/imu/data"
+MAVROS_GLOBAL_TOPIC = "/mavros/global_position/global"
 
 
 @dataclass(frozen=True)
@@ -73,8 +93,12 @@ class BagOptions:
     map_frame: str = "map"
     body_frame: str = "base_link"
     camera_frame: str = "camera_optical"
+    gimbal_frame: str = "gimbal_link"
+    flavour: str = "ros"
 
     def __post_init__(self) -> None:
+        if self.flavour not in FLAVOURS:
+            raise ValueError(f"flavour must be one of {list(FLAVOURS)}, got {self.flavour!r}")
         if self.storage not in STORAGES:
             raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {self.storage!r}")
         if self.start_ns <= 0 or self.frames < 0:
@@ -101,13 +125,16 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         raise ValueError(f"{scene.info.root}: the scene has no IMU (imu section of scene.yaml): cannot build a bag")
     records = scene.frames[: options.frames] if options.frames else scene.frames
     imu = scene.load_imu()
-    topics = BagTopics()
+    topics = flavour_topics(options.flavour)
     R_bc = np.asarray(scene.info.R_body_camera, float)
     priors = [noisy_prior(r, options.noise) for r in records]
     yaw_errors = np.array([_wrap180(att.yaw - r.attitude.yaw) for (_, att), r in zip(priors, records)])
     t0 = options.start_ns
     north = scene_north(scene.info)
+    to_wgs84 = scene_to_wgs84(scene.info)
     typestore = get_typestore(Stores.ROS2_JAZZY)
+    if options.flavour == "px4":
+        register_px4_types(typestore)
     writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
     writer.open()
     try:
@@ -116,9 +143,10 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         conns = {name: writer.add_connection(topic, msgtype, typestore=typestore) for name, topic, msgtype in (
             ("image", image_topic, image_type),
             ("camera_info", topics.camera_info, "sensor_msgs/msg/CameraInfo"),
-            ("imu", topics.imu, "sensor_msgs/msg/Imu"),
+            ("imu", topics.imu, ATTITUDE_TYPES[options.flavour]),
             ("gimbal", topics.gimbal, "sensor_msgs/msg/Imu"),
-            ("prior", topics.prior, "nav_msgs/msg/Odometry"),
+            ("gimbal_attitude", topics.gimbal_attitude, "geometry_msgs/msg/QuaternionStamped"),
+            ("prior", topics.prior, PRIOR_TYPES[options.flavour]),
             ("truth_pose", topics.truth_pose, "geometry_msgs/msg/PoseStamped"),
             ("truth_fix", topics.truth_fix, "sensor_msgs/msg/NavSatFix"),
         )}
@@ -130,7 +158,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         for rec, (prior, _) in zip(records, priors):
             stamp = t0 + rec.stamp_ns
             entries += [
-                (stamp - PRIOR_LEAD_NS, 0, "prior", partial(_prior, stamp, prior, options)),
+                (stamp - PRIOR_LEAD_NS, 0, "prior", partial(_prior, stamp, prior, options, to_wgs84)),
                 (stamp, 1, "camera_info", partial(convert.camera_info, _header(stamp, options.camera_frame),
                                                   rec.intrinsics)),
                 (stamp, 2, "image", partial(_frame_image, stamp, rec, options)),
@@ -146,10 +174,13 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             # A real IMU and gimbal measure yaw against true north, the scene against its grid.
             R_wb = north.to_true(rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
                 imu.quaternion[i]))
-            entries.append((t0 + s, 5, "imu", partial(_imu, t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i],
-                                                      imu.accel[i], options.body_frame)))
+            attitude = partial(_px4_attitude, t0 + s, R_wb) if options.flavour == "px4" else \
+                partial(_imu, t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i], options.body_frame)
+            entries.append((t0 + s, 5, "imu", attitude))
             entries.append((t0 + s, 6, "gimbal", partial(_imu, t0 + s, matrix_to_quaternion(R_wb @ R_bc), None,
                                                          None, options.camera_frame)))
+            entries.append((t0 + s, 7, "gimbal_attitude", partial(
+                _quaternion, t0 + s, matrix_to_quaternion(R_wb @ R_bc @ R_GIMBAL_OPTICAL.T), options.gimbal_frame)))
         entries.sort(key=lambda e: (e[0], e[1]))
         for log_time, _, name, build in entries:
             writer.write(conns[name], log_time, serialize_message(build()))
@@ -165,6 +196,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             "deco.compressed": json.dumps(options.compressed),
             "deco.prior": json.dumps(vars(options.noise)),
             "deco.start_ns": str(t0),
+            "deco.node_parameters": json.dumps(FLAVOUR_PARAMETERS[options.flavour]),
         }
         for key, value in meta.items():
             writer.set_custom_data(key, value)
@@ -182,6 +214,17 @@ def scene_north(info) -> NorthAlignment:
     lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(info.origin_easting,
                                                                                         info.origin_northing)
     return NorthAlignment(convergence_deg(crs, lat, lon))
+
+
+def scene_to_wgs84(info) -> Callable[[np.ndarray], np.ndarray]:
+    """Scene-local ENU (N, 3) -> latitude, longitude, ellipsoidal height, as the node's map frame converts."""
+    to_geo = Transformer.from_crs(CRS.from_user_input(info.crs), CRS.from_epsg(4326), always_xy=True)
+
+    def convert_points(xyz: np.ndarray) -> np.ndarray:
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        lon, lat = to_geo.transform(xyz[:, 0] + info.origin_easting, xyz[:, 1] + info.origin_northing)
+        return np.column_stack([lat, lon, xyz[:, 2] + info.origin_height])
+    return convert_points
 
 
 def bag_metadata(bag: Path | str) -> dict[str, str]:
@@ -241,7 +284,53 @@ def _imu(stamp: int, q_xyzw: np.ndarray, gyro, accel, frame_id: str) -> Imu:
     return msg
 
 
-def _prior(stamp: int, position: np.ndarray, options: BagOptions) -> Odometry:
+ATTITUDE_TYPES = {"ros": "sensor_msgs/msg/Imu", "px4": "px4_msgs/msg/VehicleAttitude",
+                  "mavros": "sensor_msgs/msg/Imu"}
+PRIOR_TYPES = {"ros": "nav_msgs/msg/Odometry", "px4": "px4_msgs/msg/VehicleGlobalPosition",
+               "mavros": "sensor_msgs/msg/NavSatFix"}
+FLAVOUR_PARAMETERS = {
+    "ros": {},
+    "px4": {"attitude.type": "px4", "prior.type": "px4", "px4.publish_global_position": True,
+            "px4.publish_odometry": True},
+    "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True},
+}
+"""What the node needs to run on each flavour (beyond the topics), stored in the bag."""
+
+
+def flavour_topics(flavour: str) -> BagTopics:
+    if flavour == "px4":
+        return BagTopics(imu=PX4_ATTITUDE_TOPIC, prior=PX4_GLOBAL_POSITION_TOPIC)
+    if flavour == "mavros":
+        return BagTopics(imu=MAVROS_IMU_TOPIC, prior=MAVROS_GLOBAL_TOPIC)
+    return BagTopics()
+
+
+def register_px4_types(typestore) -> None:
+    """px4_msgs (the installed .msg files) in a rosbags type store."""
+    from deco_ros.replay import register_installed_types
+
+    register_installed_types(typestore, "px4_msgs")
+
+
+def _px4_attitude(stamp: int, R_enu_flu: np.ndarray):
+    from px4_msgs.msg import VehicleAttitude
+
+    x, y, z, w = matrix_to_quaternion(ned_frd_from_enu_flu(R_enu_flu))
+    return VehicleAttitude(timestamp=stamp // 1000, timestamp_sample=stamp // 1000, q=[w, x, y, z],
+                           delta_q_reset=[1.0, 0.0, 0.0, 0.0])
+
+
+def _quaternion(stamp: int, q_xyzw: np.ndarray, frame_id: str) -> QuaternionStamped:
+    msg = QuaternionStamped(header=_header(stamp, frame_id))
+    msg.quaternion.x, msg.quaternion.y, msg.quaternion.z, msg.quaternion.w = (float(v) for v in q_xyzw)
+    return msg
+
+
+def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84):
+    if options.flavour == "px4":
+        return _px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m)
+    if options.flavour == "mavros":
+        return _mavros_prior(stamp, local_to_wgs84(position)[0], options)
     msg = Odometry(header=_header(stamp, options.map_frame), child_frame_id=options.body_frame)
     msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in position)
     msg.pose.pose.orientation.w = 1.0
@@ -256,4 +345,28 @@ def _truth_pose(stamp: int, rec: FrameRecord, R_bc: np.ndarray, frame_id: str) -
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
     msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z, msg.pose.orientation.w = (
         float(v) for v in q)
+    return msg
+
+
+def _px4_prior(stamp: int, llh: np.ndarray, sigma_m: float):
+    """EKF2's global position while dead reckoning (no GNSS): what PX4 publishes on
+    /fmu/out/vehicle_global_position."""
+    from px4_msgs.msg import VehicleGlobalPosition
+
+    return VehicleGlobalPosition(timestamp=stamp // 1000, timestamp_sample=stamp // 1000, lat=float(llh[0]),
+                                 lon=float(llh[1]), alt=float(llh[2]), alt_ellipsoid=float(llh[2]),
+                                 lat_lon_valid=True, alt_valid=True, eph=float(sigma_m), epv=float(sigma_m),
+                                 terrain_alt=float("nan"), dead_reckoning=True)
+
+
+def _mavros_prior(stamp: int, llh: np.ndarray, options: BagOptions) -> NavSatFix:
+    """MAVROS's global_position/global in GNSS-denied flight: the autopilot's estimate,
+    with the GPS fix type NO_FIX and the estimate's covariance."""
+    msg = NavSatFix(header=_header(stamp, options.body_frame))
+    msg.status.status = NavSatStatus.STATUS_NO_FIX
+    msg.status.service = NavSatStatus.SERVICE_GPS
+    msg.latitude, msg.longitude, msg.altitude = (float(v) for v in llh)
+    sigma2 = options.noise.sigma_m ** 2
+    msg.position_covariance = [sigma2, 0.0, 0.0, 0.0, sigma2, 0.0, 0.0, 0.0, sigma2]
+    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
     return msg

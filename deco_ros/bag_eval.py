@@ -56,6 +56,7 @@ class FrameOutputs:
     pose: object = None
     pose_cov: object = None
     fix: object = None
+    odometry: object = None
     status: object = None
     fix_log_ns: int | None = None
 
@@ -75,7 +76,7 @@ def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[in
                 else:
                     f.is_image = True
     names = {f"/{NODE_NAME}/pose": "pose", f"/{NODE_NAME}/pose_cov": "pose_cov", f"/{NODE_NAME}/fix": "fix",
-             f"/{NODE_NAME}/status": "status"}
+             f"/{NODE_NAME}/odometry": "odometry", f"/{NODE_NAME}/status": "status"}
     with Reader(output_bag) as reader:
         for conn, log_ns, raw in reader.messages():
             if conn.topic not in names:

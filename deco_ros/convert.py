@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
+from geometry_msgs.msg import Point, Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion, QuaternionStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix, NavSatStatus
+from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
 from deco_core.attitude import Attitude, attitude_from_camera_to_world, matrix_to_quaternion, quaternion_to_matrix
@@ -202,6 +203,16 @@ def quaternion_from_msg(q: Quaternion) -> np.ndarray:
     return v / n
 
 
+def attitude_sample(msg) -> tuple[int, np.ndarray]:
+    """(stamp ns, orientation x, y, z, w) of an Imu or QuaternionStamped; PX4's
+    VehicleAttitude goes through deco_ros.px4."""
+    if isinstance(msg, Imu):
+        return stamp_to_ns(msg.header.stamp), imu_orientation(msg)
+    if isinstance(msg, QuaternionStamped):
+        return stamp_to_ns(msg.header.stamp), quaternion_from_msg(msg.quaternion)
+    raise ConversionError(f"attitude message of type {type(msg).__name__} is not supported")
+
+
 def imu_orientation(msg: Imu) -> np.ndarray:
     """Orientation of an Imu message; REP-145 marks 'no orientation' with covariance[0] = -1."""
     if msg.orientation_covariance[0] == -1.0:
@@ -235,6 +246,8 @@ class PriorPosition:
     """(3,) local ENU."""
     sigma_m: float
     """1-sigma horizontal uncertainty."""
+    detail: str = ""
+    """How it was read, when the status should say (a NO_FIX NavSatFix accepted)."""
 
 
 def _sigma_from_cov(cov: np.ndarray, default_sigma_m: float) -> float:
@@ -246,7 +259,7 @@ MAX_PRIOR_DISTANCE_M = 100_000.0
 """A prior farther than this from the map origin is no estimate of a flight over the map."""
 
 
-def _check_local(p: np.ndarray, what: str) -> np.ndarray:
+def check_local(p: np.ndarray, what: str) -> np.ndarray:
     if not np.all(np.isfinite(p)):
         raise ConversionError(f"{what} is not finite: {p.tolist()}")
     if float(np.hypot(p[0], p[1])) > MAX_PRIOR_DISTANCE_M:
@@ -256,19 +269,35 @@ def _check_local(p: np.ndarray, what: str) -> np.ndarray:
 
 
 def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: float, frame_id: str = "",
-               map_frame: str = "") -> PriorPosition:
-    """Odometry / PoseWithCovariance position in the map frame (``frame_id`` of the
-    message, when set, must be ``map_frame``)."""
-    if frame_id and map_frame and frame_id.lstrip("/") != map_frame.lstrip("/"):
-        raise ConversionError(f"prior is in frame {frame_id!r}, expected the map frame {map_frame!r}")
-    p = _check_local(np.array([position.x, position.y, position.z], float), "prior position")
+               expected_frame: str = "", to_map=None) -> PriorPosition:
+    """Odometry / PoseWithCovariance position as a map-frame prior. ``frame_id`` of the
+    message, when set, must be ``expected_frame``; ``to_map`` converts positions of
+    that frame (a tangent ENU frame) into the map frame (None: it is the map frame)."""
+    if frame_id and expected_frame and frame_id.lstrip("/") != expected_frame.lstrip("/"):
+        raise ConversionError(f"prior is in frame {frame_id!r}, expected {expected_frame!r} (prior.frame_id; a prior "
+                              "in the autopilot's local frame needs prior.frame_origin)")
+    p = np.array([position.x, position.y, position.z], float)
+    if not np.all(np.isfinite(p)):
+        raise ConversionError(f"prior position is not finite: {p.tolist()}")
+    p = check_local(p if to_map is None else np.asarray(to_map(p), float).reshape(3), "prior position")
     cov = np.asarray(covariance, float).reshape(6, 6)
     return PriorPosition(stamp_ns, p, _sigma_from_cov(cov, default_sigma_m))
 
 
-def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float) -> PriorPosition:
+def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float, accept_no_fix: bool = False) -> PriorPosition:
+    """A NavSatFix as prior. NO_FIX is refused unless ``accept_no_fix`` and the
+    covariance is known and finite (an autopilot's dead-reckoned estimate: MAVROS's
+    global_position/global in GNSS-denied flight)."""
     if msg.status.status < NavSatStatus.STATUS_FIX:
-        raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status})")
+        if not accept_no_fix:
+            raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status}); a dead-reckoned "
+                                  "estimate with a covariance is accepted with prior.accept_no_fix")
+        cov = np.asarray(msg.position_covariance, float)
+        if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN or not np.all(np.isfinite(cov)) \
+                or max(cov[0], cov[4]) <= 0:
+            raise ConversionError("prior NavSatFix has no fix and no usable covariance (type "
+                                  f"{msg.position_covariance_type}, diagonal {cov[[0, 4, 8]].tolist()}): its error "
+                                  "is unknown")
     llh = np.array([msg.latitude, msg.longitude, msg.altitude], float)
     if not np.all(np.isfinite(llh)):
         raise ConversionError(f"prior NavSatFix is not finite: {llh.tolist()}")
@@ -278,8 +307,10 @@ def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float) -> Prio
     cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
     sigma = default_sigma_m if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN else \
         _sigma_from_cov(cov, default_sigma_m)
-    local = _check_local(np.asarray(wgs84_to_local(llh)[0], float), "prior NavSatFix in the map frame")
-    return PriorPosition(stamp_to_ns(msg.header.stamp), local, sigma)
+    local = check_local(np.asarray(wgs84_to_local(llh)[0], float), "prior NavSatFix in the map frame")
+    detail = "" if msg.status.status >= NavSatStatus.STATUS_FIX else \
+        f"NavSatFix without GNSS fix (status {msg.status.status}) accepted by prior.accept_no_fix, sigma {sigma:.1f} m"
+    return PriorPosition(stamp_to_ns(msg.header.stamp), local, sigma, detail)
 
 
 # -- outputs -----------------------------------------------------------------
@@ -328,6 +359,16 @@ def pose_with_covariance(header: Header, pose: PublishedPose) -> PoseWithCovaria
     return msg
 
 
+def odometry(header: Header, child_frame: str, pose: PublishedPose) -> Odometry:
+    """The pose as nav_msgs/Odometry: child_frame_id names the frame whose pose it is;
+    the twist is unknown (its covariance diagonal is -1, as robot_localization skips)."""
+    msg = Odometry(header=header, child_frame_id=child_frame)
+    msg.pose.pose = _pose_msg(pose)
+    msg.pose.covariance = [float(v) for v in pose.covariance.ravel()]
+    msg.twist.covariance = np.diag([-1.0] * 6).ravel().tolist()
+    return msg
+
+
 def nav_sat_fix(header: Header, lat_lon_h: np.ndarray, covariance_enu: np.ndarray) -> NavSatFix:
     """A GNSS-like fix; status and service are set explicitly (the Jazzy default status
     is STATUS_UNKNOWN, which consumers reject). Altitude: metres above the ellipsoid."""
@@ -358,7 +399,7 @@ def rgb_image(header: Header, rgb: np.ndarray) -> Image:
 
 
 def status_message(header: Header, result: LocalizationResult, prior_source: int, latency_ms: float,
-                   frames_dropped: int):
+                   frames_dropped: int, prior_detail: str = "", pose_frame: str = ""):
     """deco_msgs/LocalizationStatus of one frame (successful or not)."""
     from deco_msgs.msg import LocalizationStatus
 
@@ -371,4 +412,5 @@ def status_message(header: Header, result: LocalizationResult, prior_source: int
         mean_covis_selected=float(result.mean_covis_selected), mean_covis_all=float(result.mean_covis_all),
         stage_names=list(t), stage_ms=[float(v) for v in t.values()], latency_ms=float(latency_ms),
         prior_source=int(prior_source), gravity_source=result.gravity_source, frames_dropped=int(frames_dropped),
+        prior_detail=prior_detail, pose_frame=pose_frame,
     )

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, QuaternionStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
@@ -35,13 +35,15 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
+from deco_core.attitude import quaternion_to_matrix
 from deco_core.lens import CameraInput
+from deco_core.tangent import TangentFrame
 from deco_core.config import ConfigError
 from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
 from deco_core.refmap import MapError, ReferenceMap
 from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
-from deco_ros import convert, params
+from deco_ros import convert, params, px4
 from deco_ros.convert import ConversionError, PriorPosition
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
@@ -93,6 +95,8 @@ class DecoNodeBase:
                                        origin=s.origin, vertical_datum=config.map.vertical_datum)
             self.localizer = Localizer.from_config(config, self.refmap)
             self._initial = self._initial_prior()
+            self._prior_to_map = self._tangent_to_map(s.prior_frame_origin) if s.prior_frame_origin else None
+            self._px4_frame = TangentFrame(*(s.px4_origin or self.refmap.local_to_wgs84(np.zeros(3))[0]))
         except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError, ConfigError, MapError,
                 FileNotFoundError, ValueError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
@@ -129,10 +133,21 @@ class DecoNodeBase:
         out = dict(qos_profile=OUTPUT_QOS, qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.pub_pose = self.create_publisher(PoseStamped, "~/pose", **out)
         self.pub_pose_cov = self.create_publisher(PoseWithCovarianceStamped, "~/pose_cov", **out)
+        self.pub_odom = self.create_publisher(Odometry, "~/odometry", **out)
         self.pub_fix = self.create_publisher(NavSatFix, "~/fix", **out)
         self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
         self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if s.publish_covis else None
+        self.pub_px4_global = self.pub_px4_odom = None
+        if s.px4_global_position_topic or s.px4_odometry_topic:
+            from px4_msgs.msg import VehicleGlobalPosition, VehicleOdometry
+
+            # PX4's own ROS 2 examples publish to /fmu/in with the default profile (reliable,
+            # volatile, depth 10), which its best-effort subscribers accept.
+            if s.px4_global_position_topic:
+                self.pub_px4_global = self.create_publisher(VehicleGlobalPosition, s.px4_global_position_topic, **out)
+            if s.px4_odometry_topic:
+                self.pub_px4_odom = self.create_publisher(VehicleOdometry, s.px4_odometry_topic, **out)
         self.worker: Worker[Job] = Worker(self._process, idle=self.prefetcher.step if self.prefetcher else None,
                                           on_error=self._worker_failed)
         self.worker.start()
@@ -142,14 +157,13 @@ class DecoNodeBase:
         image_type = CompressedImage if s.compressed else Image
         self._subscriptions_io = [
             self.create_subscription(image_type, s.image_topic, self._on_image, **sensor),
-            self.create_subscription(Imu, s.attitude_topic, self._on_attitude, **sensor)]
+            self.create_subscription(self._attitude_type(), s.attitude_topic, self._on_attitude, **sensor)]
         if s.use_camera_info:
             self._subscriptions_io.append(
                 self.create_subscription(CameraInfo, s.camera_info_topic, self._on_camera_info, **sensor))
-        prior_types = {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}
-        if s.prior_type in prior_types:
+        if s.prior_type != "none":
             self._subscriptions_io.append(
-                self.create_subscription(prior_types[s.prior_type], s.prior_topic, self._on_prior, **sensor))
+                self.create_subscription(self._prior_type(), s.prior_topic, self._on_prior, **sensor))
         # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
         self._timers_io = [self.create_timer(0.05, self._poll_pairing, clock=self._steady),
                            self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)]
@@ -181,6 +195,11 @@ class DecoNodeBase:
                                         f"outside the map (local {local[:2].round(1).tolist()})")
         return PriorPosition(0, local, s.initial_sigma_m)
 
+    def _tangent_to_map(self, origin: tuple[float, float, float]):
+        """ENU positions of a true-north tangent frame at ``origin`` -> the map frame."""
+        frame = TangentFrame(*origin)
+        return lambda enu: self.refmap.wgs84_to_local(frame.llh_from_enu(enu))[0]
+
     # -- callbacks: convert and enqueue ---------------------------------------
 
     def _now(self) -> float:
@@ -204,10 +223,25 @@ class DecoNodeBase:
         self._report_time_faults()
         self._dispatch(ready)
 
-    def _on_attitude(self, msg: Imu) -> None:
+    def _attitude_type(self):
+        if self.settings.attitude_type == "px4":
+            from px4_msgs.msg import VehicleAttitude
+
+            return VehicleAttitude
+        return QuaternionStamped if self.settings.attitude_type == "quaternion" else Imu
+
+    def _prior_type(self):
+        if self.settings.prior_type == "px4":
+            from px4_msgs.msg import VehicleGlobalPosition
+
+            return VehicleGlobalPosition
+        return {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}[self.settings.prior_type]
+
+    def _on_attitude(self, msg) -> None:
         now = self._now()
         try:
-            q = convert.imu_orientation(msg)
+            stamp, q = (px4.attitude_sample(msg) if self.settings.attitude_type == "px4"
+                        else convert.attitude_sample(msg))
         except ConversionError as exc:
             self.pairer.reject_attitude(str(exc))
             with self._diag_lock:
@@ -215,8 +249,7 @@ class DecoNodeBase:
             return
         with self._diag_lock:
             self.diag.imu(now)
-        ready = self.pairer.add_attitude(convert.stamp_to_ns(msg.header.stamp), q, now,
-                                         self.get_clock().now().nanoseconds)
+        ready = self.pairer.add_attitude(stamp, q, now, self.get_clock().now().nanoseconds)
         self._report_time_faults()
         self._dispatch(ready)
 
@@ -247,12 +280,16 @@ class DecoNodeBase:
     def _on_prior(self, msg) -> None:
         s = self.settings
         try:
-            if isinstance(msg, NavSatFix):
-                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m)
+            if s.prior_type == "px4":
+                prior = px4.global_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m,
+                                         self.refmap.geoid_height_m)
+            elif isinstance(msg, NavSatFix):
+                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m,
+                                             s.accept_no_fix)
             else:
                 prior = convert.pose_prior(convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position,
                                            msg.pose.covariance, s.prior_default_sigma_m, msg.header.frame_id,
-                                           s.map_frame)
+                                           s.prior_frame_id, self._prior_to_map)
         except ConversionError as exc:
             with self._diag_lock:
                 self.diag.input_error(str(exc))
@@ -303,11 +340,12 @@ class DecoNodeBase:
     def _process(self, job: Job) -> None:
         s = self.settings
         prior, source = self._prior_for(job.stamp_ns)
+        detail = prior.detail if prior is not None else ""
         try:
             attitude = convert.camera_attitude(job.orientation, s.R_bc, self.refmap.north)
         except ValueError as exc:
             self._publish(LocalizationResult(False, Status.BAD_INPUT, f"attitude: {exc}", stamp_ns=job.stamp_ns),
-                          source)
+                          source, detail)
             return
         if prior is None:
             self._publish(LocalizationResult(False, Status.NO_PRIOR, "no position prior: no estimator message, no "
@@ -318,7 +356,7 @@ class DecoNodeBase:
         frame = Frame(job.camera.image(job.image), job.camera.intrinsics, job.stamp_ns, attitude, prior.position,
                       prior.sigma_m)
         result = self.localizer.localize(frame, debug=self.pub_covis is not None)
-        self._publish(result, source)
+        self._publish(result, source, detail)
         if self.prefetcher is not None:
             self.prefetcher.observe(frame, result)
         if self.pub_covis is not None and result.debug is not None:
@@ -354,24 +392,43 @@ class DecoNodeBase:
     def _header(self, stamp_ns: int, frame_id: str) -> Header:
         return Header(stamp=convert.ns_to_stamp(stamp_ns), frame_id=frame_id)
 
-    def _publish(self, result: LocalizationResult, prior_source: int) -> None:
+    def _publish(self, result: LocalizationResult, prior_source: int, prior_detail: str = "") -> None:
         s = self.settings
         if not self.context.ok():
             return  # shutting down while the worker finished a frame: nothing to publish to
         header = self._header(result.stamp_ns, s.map_frame)
         if result.success:
             pose = convert.output_pose(result, s.R_bc, s.t_bc)
+            llh = self.refmap.local_to_wgs84(pose.position)[0]
             self.pub_pose.publish(convert.pose_stamped(header, pose))
             self.pub_pose_cov.publish(convert.pose_with_covariance(header, pose))
-            self.pub_fix.publish(convert.nav_sat_fix(header, self.refmap.local_to_wgs84(pose.position)[0],
-                                                     pose.covariance))
+            self.pub_odom.publish(convert.odometry(header, s.child_frame, pose))
+            self.pub_fix.publish(convert.nav_sat_fix(self._header(result.stamp_ns, s.fix_frame), llh, pose.covariance))
+            self._publish_px4(result, pose, llh)
             with self._lock:
                 self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, s.last_fix_sigma_m)
         latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
         self.pub_status.publish(convert.status_message(header, result, prior_source, latency_ms,
-                                                       self.worker.slot.dropped))
+                                                       self.worker.slot.dropped, prior_detail, s.child_frame))
         with self._diag_lock:
             self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms)
+
+    def _publish_px4(self, result: LocalizationResult, pose: convert.PublishedPose, llh: np.ndarray) -> None:
+        """The fix in PX4's terms: WGS84 for aux_global_position, the tangent NED frame at
+        px4.origin (true north) for the odometry."""
+        if self.pub_px4_global is None and self.pub_px4_odom is None:
+            return
+        now = self.get_clock().now().nanoseconds
+        R6 = np.kron(np.eye(2), self.refmap.north.true_from_grid)
+        cov_true = R6 @ pose.covariance @ R6.T
+        if self.pub_px4_global is not None:
+            self.pub_px4_global.publish(px4.global_position(result.stamp_ns, now, llh, cov_true,
+                                                           self.refmap.geoid_height_m))
+        if self.pub_px4_odom is not None:
+            ned = self._px4_frame.ned_from_llh(llh)[0]
+            R_true = self.refmap.north.to_true(quaternion_to_matrix(pose.quaternion))
+            self.pub_px4_odom.publish(px4.vehicle_odometry(result.stamp_ns, now, ned, R_true, cov_true,
+                                                           round(100 * result.inlier_ratio)))
 
     def _publish_diagnostics(self) -> None:
         with self._diag_lock:

@@ -24,6 +24,7 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from deco_core.attitude import R_GIMBAL_OPTICAL
 from deco_core.lens import LENS_MODELS, CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
@@ -34,7 +35,9 @@ class ParameterError(ValueError):
 
 
 ATTITUDE_MODES = ("imu", "gimbal")
-PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix")
+ATTITUDE_TYPES = ("imu", "quaternion", "px4")
+GIMBAL_FRAMES = ("optical", "gimbal")
+PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
 INITIAL_FRAMES = ("wgs84", "local")
 
 # Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
@@ -55,8 +58,16 @@ SPECS: dict[str, Spec] = {
     "topics.image": Spec("/camera/image_raw", "camera image (sensor_msgs/Image, or CompressedImage with "
                          "image.compressed)"),
     "topics.camera_info": Spec("/camera/camera_info", "sensor_msgs/CameraInfo (unless camera.use_camera_info is false)"),
-    "topics.attitude": Spec("/imu/data", "sensor_msgs/Imu orientation: body FLU in ENU (REP-145), or in gimbal "
-                            "mode the camera optical frame's own orientation in ENU"),
+    "topics.attitude": Spec("/imu/data", "orientation against true north (see attitude.type): the body FLU in "
+                            "ENU (REP-145), or in gimbal mode the gimbal's own (attitude.gimbal_frame)"),
+    "attitude.type": Spec("imu", "message type of topics.attitude: imu (sensor_msgs/Imu), quaternion "
+                          "(geometry_msgs/QuaternionStamped) or px4 (px4_msgs/VehicleAttitude v1.16: FRD body in "
+                          "NED, w first, timestamp_sample in microseconds of the clock uXRCE-DDS synchronises to "
+                          "this computer's)", choices=ATTITUDE_TYPES),
+    "attitude.gimbal_frame": Spec("optical", "gimbal mode: the frame whose orientation topics.attitude carries: "
+                                  "optical (z along the optical axis, x right, y down) or gimbal (x along the optical "
+                                  "axis, y left, z up: REP-103 camera_link, what gimbal drivers publish)",
+                                  choices=GIMBAL_FRAMES),
     "topics.prior": Spec("/estimator/odom", "optional position prior from an estimator (see prior.type)"),
     "image.compressed": Spec(False, "subscribe sensor_msgs/CompressedImage instead of Image"),
     "image.mono16_max": Spec(65535.0, "mono16 value mapped to 255 when scaling to 8 bit", (1.0, 65535.0)),
@@ -96,7 +107,8 @@ SPECS: dict[str, Spec] = {
                                  (0.01, 86400.0)),
     # prior
     "prior.type": Spec("odometry", "message type of topics.prior: none | odometry | pose (PoseWithCovarianceStamped) "
-                       "| navsatfix", choices=PRIOR_TYPES),
+                       "| navsatfix | px4 (px4_msgs/VehicleGlobalPosition, e.g. /fmu/out/vehicle_global_position)",
+                       choices=PRIOR_TYPES),
     "prior.max_age_s": Spec(2.0, "an estimator prior older than this (vs the image stamp) is not used", (0.0, 3600.0)),
     "prior.default_sigma_m": Spec(10.0, "prior sigma when the prior message has no covariance", (0.1, 1000.0)),
     "prior.last_fix_sigma_m": Spec(10.0, "sigma of the last accepted fix used as prior", (0.1, 1000.0)),
@@ -104,11 +116,33 @@ SPECS: dict[str, Spec] = {
     "prior.initial_position": Spec(Parameter.Type.DOUBLE_ARRAY, "first prior before any fix: [lat, lon, h_ellipsoid] "
                                    "(prior.initial_frame wgs84) or [x, y, z] local"),
     "prior.initial_frame": Spec("wgs84", "wgs84 | local", choices=INITIAL_FRAMES),
+    "prior.accept_no_fix": Spec(False, "accept a NavSatFix prior whose status is NO_FIX when its covariance is known "
+                                "and finite: in GNSS-denied flight MAVROS's global_position/global carries the "
+                                "autopilot's dead-reckoned estimate with NO_FIX"),
+    "prior.frame_id": Spec("", "frame_id an odometry / pose prior must have; empty: frames.map. A prior in another "
+                           "frame is refused with the reason in ~/status and /diagnostics"),
+    "prior.frame_origin": Spec(Parameter.Type.DOUBLE_ARRAY, "[lat, lon, h_ellipsoid] when odometry / pose priors are "
+                               "in a true-north ENU tangent frame at that origin (MAVROS local_position, the "
+                               "autopilot's EKF origin) rather than the map frame; they are converted"),
     "prior.initial_sigma_m": Spec(50.0, "sigma of the initial position", (0.1, 10000.0)),
     # frames and outputs
     "frames.map": Spec("map", "frame id of poses and fixes (REP-105)"),
     "frames.body": Spec("base_link", "child frame of the published pose (imu mode)"),
-    "frames.camera": Spec("camera_optical", "child frame of the published pose in gimbal mode, and of debug images"),
+    "frames.camera": Spec("camera_optical", "child frame of the published pose in gimbal mode with "
+                          "attitude.gimbal_frame optical, and of debug images"),
+    "frames.gimbal": Spec("gimbal_link", "child frame of the published pose in gimbal mode with "
+                          "attitude.gimbal_frame gimbal"),
+    "frames.fix": Spec("", "frame_id of ~/fix (navsat_transform looks the antenna offset up from it); empty: the "
+                       "frame whose pose is published"),
+    "px4.publish_global_position": Spec(False, "publish each fix as px4_msgs/VehicleGlobalPosition on "
+                                        "px4.global_position_topic (PX4 v1.16 aux global position, EKF2_AGP_*)"),
+    "px4.global_position_topic": Spec("/fmu/in/aux_global_position", "topic of px4.publish_global_position"),
+    "px4.publish_odometry": Spec(False, "publish each fix as px4_msgs/VehicleOdometry (NED position and FRD "
+                                 "attitude in the tangent frame at px4.origin, variances) on px4.odometry_topic "
+                                 "(EKF2 external vision)"),
+    "px4.odometry_topic": Spec("/fmu/in/vehicle_visual_odometry", "topic of px4.publish_odometry"),
+    "px4.origin": Spec(Parameter.Type.DOUBLE_ARRAY, "[lat, lon, h_ellipsoid] of PX4's local NED origin (the EKF "
+                       "origin) for px4.publish_odometry; unset: the map frame's origin"),
     "debug.publish_covis": Spec(False, "publish ~/debug/covis (heatmap, kept green / filtered red keypoints)"),
     "diagnostics.period_s": Spec(1.0, "period of /diagnostics", (0.1, 60.0)),
     "diagnostics.min_success_rate": Spec(0.5, "success rate below this: WARN", (0.0, 1.0)),
@@ -183,6 +217,7 @@ class NodeSettings:
     max_pixels: int
     camera_info_topic: str
     attitude_topic: str
+    attitude_type: str
     prior_topic: str
     prior_type: str
     ortho: str
@@ -194,7 +229,8 @@ class NodeSettings:
     rectified: bool
     gimbal: bool
     R_bc: np.ndarray
-    """Camera optical -> body (identity in gimbal mode: the attitude is the camera's)."""
+    """Camera optical -> the frame of the attitude input: the body (the mount), in gimbal
+    mode the gimbal frame or the optical frame itself."""
     t_bc: np.ndarray
     max_age_s: float
     timeout_s: float
@@ -207,8 +243,16 @@ class NodeSettings:
     initial_position: tuple[float, ...] | None
     initial_frame: str
     initial_sigma_m: float
+    accept_no_fix: bool
+    prior_frame_id: str
+    prior_frame_origin: tuple[float, float, float] | None
     map_frame: str
     child_frame: str
+    """The frame whose pose is published (the frame of the attitude input)."""
+    fix_frame: str
+    px4_global_position_topic: str | None
+    px4_odometry_topic: str | None
+    px4_origin: tuple[float, float, float] | None
     camera_frame: str
     publish_covis: bool
     diagnostics_period_s: float
@@ -226,15 +270,25 @@ def _triple(values: dict, name: str) -> tuple[float, float, float] | None:
     return tuple(float(x) for x in v)
 
 
+def _wgs84_triple(values: dict, name: str) -> tuple[float, float, float] | None:
+    v = _triple(values, name)
+    if v is not None and not (-90.0 < v[0] < 90.0 and -180.0 <= v[1] <= 180.0):
+        raise ParameterError(f"parameter {name} must be [lat, lon, h_ellipsoid] in degrees and metres, got {list(v)}")
+    return v
+
+
 def settings(values: dict) -> NodeSettings:
     for name in ("map.ortho", "map.dsm"):
         if not values[name]:
             raise ParameterError(f"parameter {name} is required (path of a GeoTIFF)")
     gimbal = values["attitude.mode"] == "gimbal"
+    if gimbal and values["attitude.type"] == "px4":
+        raise ParameterError("attitude.type px4 (VehicleAttitude, the vehicle body) needs attitude.mode imu")
+    gimbal_frame = values["attitude.gimbal_frame"] == "gimbal"
     try:
         # The mount is checked in gimbal mode too: a bad value is an error wherever it is unused.
         mount = mount_rotation(values["camera_mount.rotation"])
-        R_bc = np.eye(3) if gimbal else mount
+        R_bc = (R_GIMBAL_OPTICAL if gimbal_frame else np.eye(3)) if gimbal else mount
         camera = None
         if not values["camera.use_camera_info"]:
             if values["camera.intrinsics"] is None:
@@ -245,10 +299,11 @@ def settings(values: dict) -> NodeSettings:
     except ConversionError as exc:
         raise ParameterError(str(exc)) from None
     t_bc = np.zeros(3) if gimbal else np.asarray(_triple(values, "camera_mount.translation"), float)
+    child = (values["frames.gimbal"] if gimbal_frame else values["frames.camera"]) if gimbal else values["frames.body"]
     return NodeSettings(
         image_topic=values["topics.image"], compressed=values["image.compressed"],
         mono16_max=values["image.mono16_max"], max_pixels=values["image.max_pixels"], camera_info_topic=values["topics.camera_info"],
-        attitude_topic=values["topics.attitude"], prior_topic=values["topics.prior"], prior_type=values["prior.type"],
+        attitude_topic=values["topics.attitude"], attitude_type=values["attitude.type"], prior_topic=values["topics.prior"], prior_type=values["prior.type"],
         ortho=values["map.ortho"], dsm=values["map.dsm"], origin=_triple(values, "map.origin"),
         use_camera_info=values["camera.use_camera_info"], camera=camera,
         rectified=values["camera.rectified"], gimbal=gimbal, R_bc=R_bc, t_bc=t_bc,
@@ -257,8 +312,14 @@ def settings(values: dict) -> NodeSettings:
         prior_max_age_s=values["prior.max_age_s"], prior_default_sigma_m=values["prior.default_sigma_m"],
         last_fix_sigma_m=values["prior.last_fix_sigma_m"], last_fix_max_age_s=values["prior.last_fix_max_age_s"],
         initial_position=_triple(values, "prior.initial_position"), initial_frame=values["prior.initial_frame"],
-        initial_sigma_m=values["prior.initial_sigma_m"], map_frame=values["frames.map"],
-        child_frame=values["frames.camera"] if gimbal else values["frames.body"], camera_frame=values["frames.camera"],
+        initial_sigma_m=values["prior.initial_sigma_m"], accept_no_fix=values["prior.accept_no_fix"],
+        prior_frame_id=values["prior.frame_id"] or values["frames.map"],
+        prior_frame_origin=_wgs84_triple(values, "prior.frame_origin"), map_frame=values["frames.map"],
+        child_frame=child, fix_frame=values["frames.fix"] or child, camera_frame=values["frames.camera"],
+        px4_global_position_topic=values["px4.global_position_topic"] if values["px4.publish_global_position"]
+        else None,
+        px4_odometry_topic=values["px4.odometry_topic"] if values["px4.publish_odometry"] else None,
+        px4_origin=_wgs84_triple(values, "px4.origin"),
         publish_covis=values["debug.publish_covis"], diagnostics_period_s=values["diagnostics.period_s"],
         min_success_rate=values["diagnostics.min_success_rate"], max_latency_ms=values["diagnostics.max_latency_ms"],
         prefetch=values["prefetch.enabled"],

@@ -52,12 +52,26 @@ RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history
 OUTPUTS = {
     f"/{NODE_NAME}/pose": "geometry_msgs/msg/PoseStamped",
     f"/{NODE_NAME}/pose_cov": "geometry_msgs/msg/PoseWithCovarianceStamped",
+    f"/{NODE_NAME}/odometry": "nav_msgs/msg/Odometry",
     f"/{NODE_NAME}/fix": "sensor_msgs/msg/NavSatFix",
     f"/{NODE_NAME}/status": "deco_msgs/msg/LocalizationStatus",
     f"/{NODE_NAME}/debug/covis": "sensor_msgs/msg/Image",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+PX4_OUTPUTS = {"px4.global_position_topic": ("px4.publish_global_position", "px4_msgs/msg/VehicleGlobalPosition",
+                                             "/fmu/in/aux_global_position"),
+               "px4.odometry_topic": ("px4.publish_odometry", "px4_msgs/msg/VehicleOdometry",
+                                      "/fmu/in/vehicle_visual_odometry")}
+
+
+def output_topics(values: dict) -> dict[str, str]:
+    """Topic -> type of everything the node publishes with these parameters."""
+    out = dict(OUTPUTS)
+    for topic_key, (enable_key, msgtype, default) in PX4_OUTPUTS.items():
+        if values.get(enable_key):
+            out[values.get(topic_key, default)] = msgtype
+    return out
 
 
 class ReplayError(RuntimeError):
@@ -126,17 +140,28 @@ def msg_class(msgtype: str):
         raise ReplayError(f"message type {msgtype} is not installed") from None
 
 
-def deco_typestore():
-    """Jazzy types plus deco_msgs (from the installed .msg text) for rosbags."""
+def register_installed_types(store, package: str) -> None:
+    """Every message of an installed interface package (its .msg text) in a rosbags store."""
     from ament_index_python.packages import get_package_share_directory
 
-    store = get_typestore(Stores.ROS2_JAZZY)
     try:
-        share = Path(get_package_share_directory("deco_msgs"))
+        share = Path(get_package_share_directory(package))
     except Exception:  # noqa: BLE001 - without AMENT_PREFIX_PATH: the venv prefix
-        share = Path(sys.prefix) / "share" / "deco_msgs"
-    text = (share / "msg" / "LocalizationStatus.msg").read_text()
-    store.register(get_types_from_msg(text, "deco_msgs/msg/LocalizationStatus"))
+        share = Path(sys.prefix) / "share" / package
+    files = sorted((share / "msg").glob("*.msg"))
+    if not files:
+        raise ReplayError(f"interface package {package} is not installed (no {share}/msg/*.msg): run make msgs")
+    types = {}
+    for path in files:
+        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
+    store.register(types)
+
+
+def deco_typestore():
+    """Jazzy types plus deco_msgs and px4_msgs (from the installed .msg text) for rosbags."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    register_installed_types(store, "deco_msgs")
+    register_installed_types(store, "px4_msgs")
     return store
 
 
@@ -165,6 +190,8 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
             "topics.camera_info": topics["camera_info"], "topics.attitude": topics["imu"],
             "topics.prior": topics["prior"], "prior.type": "odometry",
         })
+        if "deco.node_parameters" in meta:
+            values.update(field("deco.node_parameters"))
     if options.params is not None:
         values.update(_read_params(Path(options.params)))
     values.update(options.overrides)
@@ -212,7 +239,8 @@ class BagSink:
     used by the one thread that opened it (sqlite3 refuses any other; the executor's
     callbacks run on the spin thread)."""
 
-    def __init__(self, path: Path, storage: str, store):
+    def __init__(self, path: Path, storage: str, store, types: dict[str, str]):
+        self._types = types
         self._queue: queue.Queue = queue.Queue()
         self._error: BaseException | None = None
         self._opened = threading.Event()
@@ -251,7 +279,7 @@ class BagSink:
             while not isinstance(item := self._queue.get(), dict):
                 topic, log_ns, raw = item
                 if topic not in connections:
-                    connections[topic] = writer.add_connection(topic, OUTPUTS[topic], typestore=store)
+                    connections[topic] = writer.add_connection(topic, self._types[topic], typestore=store)
                 writer.write(connections[topic], log_ns, raw)
             for key, value in item.items():
                 writer.set_custom_data(key, value)
@@ -318,7 +346,8 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
     node = rclpy.create_node("deco_replay", context=context)
-    recorder = _Recorder(BagSink(out, options.storage, deco_typestore()))
+    outputs = output_topics(values)
+    recorder = _Recorder(BagSink(out, options.storage, deco_typestore(), outputs))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
@@ -328,7 +357,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
             pubs = {c.topic: node.create_publisher(msg_class(c.msgtype), c.topic, RELIABLE)
                     for c in reader.connections}
             clock = node.create_publisher(Clock, "/clock", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-            for topic, msgtype in OUTPUTS.items():
+            for topic, msgtype in outputs.items():
                 node.create_subscription(msg_class(msgtype), topic, recorder.callback(topic), RELIABLE, raw=True)
             spin.start()
             with open(log_path, "w") as log:

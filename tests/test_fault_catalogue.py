@@ -166,7 +166,7 @@ def test_a_pose_prior_in_another_frame_is_refused():
 
     cov = np.eye(6).ravel()
     with pytest.raises(convert.ConversionError, match="frame 'odom'"):
-        convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, frame_id="odom", map_frame="map")
+        convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, frame_id="odom", expected_frame="map")
     assert convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, "map", "map").sigma_m == 1.0
 
 

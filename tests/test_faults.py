@@ -208,11 +208,11 @@ def test_the_replay_recorder_writes_as_messages_arrive(tmp_path):
     from rosbags.rosbag2 import Reader
 
     from deco_ros.node import NODE_NAME
-    from deco_ros.replay import BagSink, _Recorder, deco_typestore
+    from deco_ros.replay import OUTPUTS, BagSink, _Recorder, deco_typestore
 
     for storage, suffix in (("mcap", "*.mcap"), ("sqlite3", "*.db3")):
         out = tmp_path / storage
-        recorder = _Recorder(BagSink(out, storage, deco_typestore()))
+        recorder = _Recorder(BagSink(out, storage, deco_typestore(), OUTPUTS))
         on_pose = recorder.callback(f"/{NODE_NAME}/pose")
         raw = serialize_message(PoseStamped(header=Header(frame_id="map" * 100)))
         feeder = threading.Thread(target=lambda: [on_pose(raw) for _ in range(12000)])  # as the spin thread does

@@ -550,3 +550,95 @@ def test_a_raw_image_of_another_size_than_camera_info_is_refused():
         convert.image_to_array(image_msg(RGB, "rgb8"), expected=(640, 480))
     with pytest.raises(convert.ConversionError, match="more than image.max_pixels"):
         convert.image_to_array(image_msg(RGB, "rgb8"), max_pixels=7)
+
+
+# -- flight stacks: priors without GNSS, other frames, PX4 messages -----------------
+
+
+def _no_fix_navsat(covariance_type: int, sigma2: float = 144.0) -> NavSatFix:
+    fix = NavSatFix(latitude=48.14, longitude=11.57, altitude=600.0)
+    fix.status.status = NavSatStatus.STATUS_NO_FIX
+    fix.position_covariance = [sigma2, 0.0, 0.0, 0.0, sigma2, 0.0, 0.0, 0.0, sigma2]
+    fix.position_covariance_type = covariance_type
+    return fix
+
+
+def test_a_no_fix_navsat_prior_is_accepted_only_by_option_and_with_a_covariance():
+    to_local = lambda llh: np.array([[12.0, -4.0, 40.0]])  # noqa: E731 - the map frame is not under test
+    known = _no_fix_navsat(NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN)
+    with pytest.raises(ConversionError, match="prior.accept_no_fix"):
+        convert.navsat_prior(known, to_local, 10.0)
+    prior = convert.navsat_prior(known, to_local, 10.0, accept_no_fix=True)
+    assert prior.sigma_m == pytest.approx(12.0) and "accepted by prior.accept_no_fix" in prior.detail
+    with pytest.raises(ConversionError, match="no usable covariance"):
+        convert.navsat_prior(_no_fix_navsat(NavSatFix.COVARIANCE_TYPE_UNKNOWN), to_local, 10.0, accept_no_fix=True)
+    with pytest.raises(ConversionError, match="no usable covariance"):
+        convert.navsat_prior(_no_fix_navsat(NavSatFix.COVARIANCE_TYPE_KNOWN, float("nan")), to_local, 10.0,
+                             accept_no_fix=True)
+
+
+def test_a_prior_in_the_autopilots_tangent_frame_is_converted_to_the_map_frame():
+    from geometry_msgs.msg import Point
+
+    from deco_core.tangent import TangentFrame
+
+    frame = TangentFrame(48.1375, 11.5708, 600.0)
+    shift = np.array([30.0, -20.0, 5.0])  # the tangent origin in a stand-in map frame
+    to_map = lambda enu: np.asarray(enu) + shift  # noqa: E731
+    cov = np.eye(6).ravel()
+    prior = convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, "odom_ned_origin", "odom_ned_origin", to_map)
+    np.testing.assert_allclose(prior.position, [31.0, -18.0, 8.0])
+    with pytest.raises(ConversionError, match="expected 'map' .*prior.frame_origin"):
+        convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, "odom", "map")
+    assert frame.enu_from_llh(frame.llh_from_enu([1.0, 2.0, 3.0]))[0] == pytest.approx([1.0, 2.0, 3.0], abs=1e-6)
+
+
+def test_quaternion_stamped_and_imu_attitude_samples():
+    from geometry_msgs.msg import QuaternionStamped
+
+    msg = QuaternionStamped(header=Header(stamp=Time(sec=5, nanosec=7)))
+    msg.quaternion.z, msg.quaternion.w = np.sin(0.3), np.cos(0.3)
+    stamp, q = convert.attitude_sample(msg)
+    assert stamp == 5_000_000_007 and q == pytest.approx([0.0, 0.0, np.sin(0.3), np.cos(0.3)])
+    with pytest.raises(ConversionError, match="not supported"):
+        convert.attitude_sample(NavSatFix())
+
+
+def test_px4_vehicle_attitude_is_frd_in_ned_with_w_first():
+    from px4_msgs.msg import VehicleAttitude
+
+    from deco_ros import px4
+
+    # Yaw 90 degrees in NED: nose east. q = (w, x, y, z) = (cos 45, 0, 0, sin 45).
+    msg = VehicleAttitude(timestamp=2_000_000, timestamp_sample=1_999_000,
+                          q=[np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
+    stamp, q = px4.attitude_sample(msg)
+    assert stamp == 1_999_000_000
+    R = quaternion_to_matrix(q)
+    np.testing.assert_allclose(R @ [1.0, 0, 0], [1.0, 0, 0], atol=1e-6)   # body forward: east
+    np.testing.assert_allclose(R @ [0, 1.0, 0], [0, 1.0, 0], atol=1e-6)   # body left: north
+    np.testing.assert_allclose(R @ [0, 0, 1.0], [0, 0, 1.0], atol=1e-6)   # body up: up
+    with pytest.raises(ConversionError, match="norm"):
+        px4.attitude_sample(VehicleAttitude(timestamp=1, q=[0.1, 0.0, 0.0, 0.0]))
+    with pytest.raises(ConversionError, match="no timestamp"):
+        px4.attitude_sample(VehicleAttitude(q=[1.0, 0.0, 0.0, 0.0]))
+
+
+def test_px4_outputs_carry_the_fix_in_px4_units_and_frames():
+    from deco_ros import px4
+
+    cov = np.diag([4.0, 9.0, 16.0, 1e-4, 4e-4, 9e-4])
+    g = px4.global_position(1_700_000_000_123_456_789, 1_700_000_000_500_000_000, np.array([48.1, 11.5, 650.0]),
+                            cov, 47.5)
+    assert (g.timestamp_sample, g.timestamp) == (1_700_000_000_123_456, 1_700_000_000_500_000)
+    assert (g.lat, g.lon) == (48.1, 11.5) and g.alt == pytest.approx(602.5) and g.alt_ellipsoid == pytest.approx(650.0)
+    assert g.eph == pytest.approx(3.0) and g.epv == pytest.approx(4.0) and g.lat_lon_valid and g.alt_valid
+    R = quaternion_to_matrix(np.array([0.1, -0.05, 0.3, 0.95]) / np.linalg.norm([0.1, -0.05, 0.3, 0.95]))
+    o = px4.vehicle_odometry(1_000_000, 2_000_000, np.array([10.0, 20.0, -30.0]), R, cov, 73)
+    assert o.pose_frame == o.POSE_FRAME_NED and o.quality == 73
+    np.testing.assert_allclose(o.position_variance, [9.0, 4.0, 16.0])      # N, E, D
+    np.testing.assert_allclose(o.orientation_variance, [4e-4, 1e-4, 9e-4])
+    enu, R_back = px4.enu_from_vehicle_odometry(o)
+    np.testing.assert_allclose(enu, [20.0, 10.0, 30.0], atol=1e-5)
+    np.testing.assert_allclose(R_back, R, atol=1e-6)
+    assert np.isnan(o.velocity[0])

@@ -21,11 +21,11 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
 import rclpy
-from deco_core.attitude import camera_to_world, matrix_to_quaternion
+from deco_core.attitude import angle_between_deg, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.config import load_config
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag
+from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag
 from deco_ros.bag_eval import evaluate, read_outputs
 from deco_ros.managed_node import ManagedDecoNode
 from deco_ros.node import DecoNode, StartupError
@@ -52,7 +52,7 @@ def _replay(scene, tmp_path, bag_options: BagOptions, **replay_kwargs):
     return bag, run
 
 
-def _check_outputs(bag, out, refmap, frames: int, min_fixes: int):
+def _check_outputs(bag, out, refmap, frames: int, min_fixes: int, pose_frame: str = "base_link"):
     outputs, _ = read_outputs(bag, out)
     image_stamps = {s for s, f in outputs.items() if f.truth_xy is not None}
     assert len(image_stamps) == frames
@@ -73,7 +73,12 @@ def _check_outputs(bag, out, refmap, frames: int, min_fixes: int):
         local = refmap.wgs84_to_local(np.array([fix.latitude, fix.longitude, fix.altitude]))[0]
         p = f.pose.pose.position
         np.testing.assert_allclose(local, [p.x, p.y, p.z], atol=0.01)
-        assert f.pose.header.frame_id == f.fix.header.frame_id == "map"
+        # Poses are in the map frame; the fix, the odometry's child and the status name the posed frame.
+        assert f.pose.header.frame_id == f.odometry.header.frame_id == "map"
+        assert f.fix.header.frame_id == f.odometry.child_frame_id == f.status.pose_frame == pose_frame
+        o = f.odometry.pose.pose
+        assert (o.position.x, o.position.y, o.position.z) == (p.x, p.y, p.z)
+        assert list(f.odometry.twist.covariance)[::7] == [-1.0] * 6
     return outputs
 
 
@@ -120,7 +125,7 @@ def test_sqlite3_bag_with_compressed_images(scene, refmap, tmp_path):
 
 def test_gimbal_mode_uses_the_camera_orientation_topic(scene, refmap, tmp_path):
     bag, run = _replay(scene, tmp_path, BagOptions(noise=NOISE, frames=3), overrides={"attitude.mode": "gimbal"})
-    outputs = _check_outputs(bag, run.out, refmap, 3, min_fixes=2)
+    outputs = _check_outputs(bag, run.out, refmap, 3, min_fixes=2, pose_frame="camera_optical")
     params = (tmp_path / "out.params.yaml").read_text()
     assert "/gimbal/camera_orientation" in params
     # In gimbal mode the published orientation is the camera's own (no mount applied).
@@ -130,6 +135,23 @@ def test_gimbal_mode_uses_the_camera_orientation_topic(scene, refmap, tmp_path):
             q = f.pose.pose.orientation
             dot = abs(np.dot([q.x, q.y, q.z, q.w], matrix_to_quaternion(truth[stamp].R_wc)))
             assert np.degrees(2 * np.arccos(min(dot, 1.0))) < 1.0
+
+
+def test_gimbal_mode_takes_a_gimbal_frame_quaternion_stamped(scene, refmap, tmp_path):
+    """What gimbal drivers publish: the gimbal frame (x along the optical axis, y left,
+    z up) as QuaternionStamped. The pose published is the gimbal frame's, and says so."""
+    bag, run = _replay(scene, tmp_path, BagOptions(noise=NOISE, frames=3), overrides={
+        "attitude.mode": "gimbal", "attitude.type": "quaternion", "attitude.gimbal_frame": "gimbal",
+        "topics.attitude": BagTopics().gimbal_attitude})
+    outputs = _check_outputs(bag, run.out, refmap, 3, min_fixes=2, pose_frame="gimbal_link")
+    truth = {DEFAULT_START_NS + r.stamp_ns: r for r in scene.frames}
+    for stamp, f in outputs.items():
+        if f.pose is not None:
+            q = f.pose.pose.orientation
+            R_w_gimbal = quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+            # The gimbal's x axis is the optical axis (the camera's z).
+            assert angle_between_deg(R_w_gimbal @ [1.0, 0, 0], truth[stamp].R_wc @ [0, 0, 1.0]) < 1.0
+            assert angle_between_deg(R_w_gimbal @ [0, 0, 1.0], truth[stamp].R_wc @ [0, -1.0, 0]) < 1.0
 
 
 # -- a live node fed message by message ------------------------------------------------

@@ -1,8 +1,11 @@
-"""`deco bag build --scene DIR --out BAG [--storage mcap|sqlite3] [--compressed]`"""
+"""`deco bag build --scene DIR --out BAG [--storage mcap|sqlite3] [--compressed] [--flavour ros|px4|mavros]`"""
 
 from __future__ import annotations
 
 import argparse
+
+FLAVOURS = ("ros", "px4", "mavros")
+"""deco_ros.bag.FLAVOURS (a test pins them equal), here so that --help needs no rclpy."""
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -13,7 +16,8 @@ def _main(args: argparse.Namespace) -> int:
     noise = PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m,
                        seed=args.prior_seed)
     summary = build_bag(args.scene, args.out, BagOptions(storage=args.storage, compressed=args.compressed,
-                                                         noise=noise, frames=args.frames), force=args.force)
+                                                         noise=noise, frames=args.frames, flavour=args.flavour),
+                        force=args.force)
     print(f"wrote {summary.path} ({args.storage}): {summary.frames} frames, {summary.imu_samples} IMU samples, "
           f"{summary.duration_s:.1f} s")
     return 0
@@ -35,4 +39,7 @@ def register(subparsers) -> None:
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="sigma the estimator prior claims")
     p.add_argument("--prior-seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=0, help="only the first N frames (0: all)")
+    p.add_argument("--flavour", choices=FLAVOURS, default="ros",
+                   help="attitude and prior messages: ros (Imu, Odometry), px4 (VehicleAttitude, "
+                        "VehicleGlobalPosition over uXRCE-DDS), mavros (Imu, a NO_FIX NavSatFix)")
     p.set_defaults(func=lambda a: run_guarded(_main, a))

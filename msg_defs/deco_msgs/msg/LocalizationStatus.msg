@@ -44,5 +44,7 @@ float32[] stage_ms
 float32 latency_ms           # image stamp -> this message, in node clock time
 
 uint8 prior_source
+string prior_detail          # how the prior was read, when not plainly (e.g. a NO_FIX NavSatFix accepted)
+string pose_frame            # the frame whose pose ~/pose, ~/pose_cov and ~/odometry give
 string gravity_source        # attitude | plane | none
 uint32 frames_dropped        # frames replaced in the latest-frame queue so far

@@ -1,0 +1,100 @@
+"""Flight-stack paths replayed through the live node: a PX4 v1.16 bag (VehicleAttitude
+NED/FRD in, VehicleGlobalPosition on aux_global_position and VehicleOdometry out) and
+a MAVROS bag (Imu, the NO_FIX NavSatFix of GNSS-denied flight as prior)."""
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader
+
+from deco_core.attitude import angle_between_deg, quaternion_to_matrix
+from deco_core.tangent import TangentFrame
+from deco_ros import bag as bag_module, convert, px4
+from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag, flavour_topics
+from deco_ros.bag_eval import read_outputs
+from deco_ros.commands import bag as bag_command
+from deco_ros.replay import ReplayOptions, msg_class, replay
+from deco_tools.evaluate import PriorNoise
+
+NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
+
+
+def _messages(bag, topic: str) -> list:
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [deserialize_message(bytes(raw), msg_class(c.msgtype)) for c, _, raw in reader.messages(connections=conns)]
+
+
+def _orientation(q) -> np.ndarray:
+    return quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+
+
+def test_the_flavours_of_the_command_are_the_builders():
+    assert bag_command.FLAVOURS == bag_module.FLAVOURS
+
+
+@pytest.mark.ros
+@pytest.mark.models
+def test_a_px4_bag_gives_aux_global_positions_and_odometry_that_match_the_fixes(scene, refmap, tmp_path):
+    bag = tmp_path / "px4"
+    build_bag(scene.info.root, bag, BagOptions(noise=NOISE, frames=5, flavour="px4"))
+    with Reader(bag) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+    assert topics["/fmu/out/vehicle_attitude"] == "px4_msgs/msg/VehicleAttitude"
+    assert "/imu/data" not in topics
+    run = replay(bag, tmp_path / "out", ReplayOptions(lockstep=True))
+    outputs, _ = read_outputs(bag, run.out)
+    fixes = {s: f for s, f in outputs.items() if f.fix is not None}
+    assert len(fixes) >= 4, [(f.status.status, f.status.reason) for f in outputs.values() if f.status is not None]
+    aux = {m.timestamp_sample: m for m in _messages(run.out, "/fmu/in/aux_global_position")}
+    odom = {m.timestamp_sample: m for m in _messages(run.out, "/fmu/in/vehicle_visual_odometry")}
+    assert len(aux) == len(odom) == len(fixes)
+    origin = TangentFrame(*refmap.local_to_wgs84(np.zeros(3))[0])
+    for stamp, f in fixes.items():
+        # Sample time: the image's, in microseconds of the synchronised clock.
+        a, o = aux[stamp // 1000], odom[stamp // 1000]
+        assert a.timestamp >= a.timestamp_sample and a.lat_lon_valid and a.alt_valid
+        lat0 = np.radians(f.fix.latitude)
+        north_m = np.radians(a.lat - f.fix.latitude) * 6.371e6
+        east_m = np.radians(a.lon - f.fix.longitude) * 6.371e6 * np.cos(lat0)
+        assert np.hypot(north_m, east_m) < 0.01
+        assert a.alt_ellipsoid == pytest.approx(f.fix.altitude, abs=0.01)
+        assert a.alt == pytest.approx(f.fix.altitude - refmap.geoid_height_m, abs=0.01)
+        cov = np.asarray(f.fix.position_covariance).reshape(3, 3)
+        assert a.eph == pytest.approx(np.sqrt(max(cov[0, 0], cov[1, 1])), rel=0.01)
+        # The odometry, NED in the tangent frame at the map origin, back in the map frame:
+        assert o.pose_frame == o.POSE_FRAME_NED
+        enu, R_enu_flu = px4.enu_from_vehicle_odometry(o)
+        local = refmap.wgs84_to_local(origin.llh_from_enu(enu))[0]
+        p = f.pose.pose.position
+        np.testing.assert_allclose(local, [p.x, p.y, p.z], atol=0.01)
+        truth = f.truth.pose.position
+        assert np.hypot(local[0] - truth.x, local[1] - truth.y) < 3.0
+        # ... and its true-north attitude, rotated into the grid, is the published body pose.
+        R_grid = refmap.north.to_grid(R_enu_flu)
+        assert angle_between_deg(R_grid @ [1.0, 0, 0], _orientation(f.pose.pose.orientation) @ [1.0, 0, 0]) < 0.01
+        assert angle_between_deg(R_grid @ [1.0, 0, 0], _orientation(f.truth.pose.orientation) @ [1.0, 0, 0]) < 2.0
+        assert np.all(np.asarray(o.position_variance) > 0) and 1 <= o.quality <= 100
+
+
+@pytest.mark.ros
+@pytest.mark.models
+def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scene, tmp_path):
+    bag = tmp_path / "mavros"
+    build_bag(scene.info.root, bag, BagOptions(noise=NOISE, frames=4, flavour="mavros"))
+    topics = flavour_topics("mavros")
+    priors = _messages(bag, topics.prior)
+    assert priors and all(m.status.status == m.status.STATUS_NO_FIX for m in priors)
+    run = replay(bag, tmp_path / "out", ReplayOptions(lockstep=True))
+    outputs, _ = read_outputs(bag, run.out)
+    statuses = [f.status for f in outputs.values() if f.status is not None]
+    assert len(statuses) == 4
+    assert sum(st.success for st in statuses) >= 3, [(st.status, st.reason) for st in statuses]
+    assert all(st.prior_source == st.PRIOR_ESTIMATOR and "accepted by prior.accept_no_fix" in st.prior_detail
+               for st in statuses)
+    truth = {DEFAULT_START_NS + r.stamp_ns: r for r in scene.frames}
+    for stamp, f in outputs.items():
+        if f.fix is not None:
+            assert np.hypot(*(np.array([f.pose.pose.position.x, f.pose.pose.position.y])
+                              - truth[stamp].position_enu[:2])) < 3.0
+            assert convert.stamp_to_ns(f.fix.header.stamp) == stamp
