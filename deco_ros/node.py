@@ -12,6 +12,7 @@ second signal during that is ignored. deco_ros.managed_node is the lifecycle var
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import sys
@@ -78,6 +79,12 @@ class DecoNodeBase:
 
     def _declare(self) -> dict:
         try:
+            # Missing, the node would die only after the map and the models have loaded.
+            importlib.import_module("deco_msgs.msg")
+        except ImportError:
+            raise StartupError("the interface package deco_msgs is not installed (build msg_defs/deco_msgs: "
+                               "`make msgs`, or colcon as docs/integration.md shows)") from None
+        try:
             return params.declare(self)
         except InvalidParameterTypeException as exc:
             raise StartupError(params.type_error_message(exc)) from None
@@ -88,6 +95,7 @@ class DecoNodeBase:
         """Map, models and buffers; raises StartupError with the reason."""
         try:
             self.settings = params.settings(values)
+            self._check_px4_msgs()
             config = params.localizer_config(values)
             s = self.settings
             self.refmap = ReferenceMap(s.ortho, s.dsm, config.map.memory_budget_mb,
@@ -183,6 +191,15 @@ class DecoNodeBase:
 
 
     # -- start-up helpers ------------------------------------------------------
+
+    def _check_px4_msgs(self) -> None:
+        s = self.settings
+        if "px4" in (s.attitude_type, s.prior_type) or s.px4_global_position_topic or s.px4_odometry_topic:
+            try:
+                importlib.import_module("px4_msgs.msg")
+            except ImportError:
+                raise params.ParameterError("PX4 input or output is configured but px4_msgs is not installed "
+                                            "(msg_defs/px4_msgs, or PX4's px4_msgs release/1.16)") from None
 
     def _initial_prior(self) -> PriorPosition | None:
         s = self.settings

@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-NODE_MODULES = ("node", "managed_node", "params", "convert", "pairing", "worker", "diagnostics")
+NODE_MODULES = ("node", "managed_node", "params", "convert", "pairing", "worker", "diagnostics", "px4")
 LAUNCH_FILE = ROOT / "deco_ros" / "launch" / "deco_node.launch.py"
 TOOLS_ONLY = {"numba", "torch", "tqdm", "skimage", "rosbags", "onnx", "onnxscript", "kornia", "scipy", "matplotlib"}
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
-                "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "deco_msgs", "launch", "launch_ros",
+                "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "deco_msgs", "px4_msgs", "launch", "launch_ros",
                 "ament_index_python"}
 # import name -> (pip distribution, rosdep key)
 THIRD_PARTY = {
