@@ -25,7 +25,7 @@ from deco_core.attitude import angle_between_deg, camera_to_world, matrix_to_qua
 from deco_core.config import load_config
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag
+from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag, scene_north
 from deco_ros.bag_eval import evaluate, read_outputs
 from deco_ros.managed_node import ManagedDecoNode
 from deco_ros.node import DecoNode, StartupError
@@ -214,7 +214,8 @@ class LiveNode:
 
     def wait_subscribed(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
-        while not all(p.get_subscription_count() for p in self.pubs.values()):
+        expected = [p for name, p in self.pubs.items() if name != "info" or self.node.settings.use_camera_info]
+        while not all(p.get_subscription_count() for p in expected):
             assert time.monotonic() < deadline, "deco_node did not subscribe"
             time.sleep(0.05)
 
@@ -319,7 +320,9 @@ class Feeder:
         priors, imus, _, _ = self.live.received()
         self.prior(stamp, noisy.prior_position if prior is None else prior)
         if imu:
-            q = matrix_to_quaternion(camera_to_world(noisy.attitude)) if quaternion is None else quaternion
+            # A gimbal reports against true north; the scene's attitude is against its grid.
+            q = matrix_to_quaternion(scene_north(self.scene.info).to_true(camera_to_world(noisy.attitude))) \
+                if quaternion is None else quaternion
             self.imu(stamp, q)
         self.live.wait_received(lambda r: r[0] > priors and r[1] >= imus + int(imu))
         msg = convert.rgb_image(self.header(stamp), noisy.image) if image_msg is None else image_msg
@@ -355,6 +358,57 @@ def feeder(live, scene, good_ids):
     feeder = Feeder(live, scene, good_ids)
     feeder.camera_info()
     return feeder
+
+
+def test_at_a_high_convergence_site_the_attitude_reaches_the_localizer_in_the_map_grid(tmp_path, monkeypatch):
+    """UTM 32N at 69.8 N, 19.4 E: grid north is 9.8 degrees east of true north. The
+    gimbal reports yaw 30 degrees from true north; the localizer must get 30 + 9.8 - as
+    a bearing clockwise from grid north - or every reference patch is rotated."""
+    from types import SimpleNamespace
+
+    from geotiffs import ortho_pattern, write_raster
+    from pyproj import CRS, Transformer
+    from rasterio.transform import from_origin
+
+    from deco_core.attitude import Attitude
+    from deco_core.localizer import LocalizationResult
+    from deco_core.north import NorthAlignment, convergence_deg
+
+    e0, n0 = 900_000.0, 7_780_000.0
+    ortho = write_raster(tmp_path / "ortho.tif", ortho_pattern(200, 200), from_origin(e0 - 50, n0 + 50, 0.5, 0.5),
+                         "EPSG:32632")
+    dsm = write_raster(tmp_path / "dsm.tif", np.full((1, 60, 60), 30.0, np.float32),
+                       from_origin(e0 - 60, n0 + 60, 2.0, 2.0), "EPSG:32632")
+    lon, lat = Transformer.from_crs("EPSG:32632", "EPSG:4326", always_xy=True).transform(e0, n0)
+    convergence = convergence_deg(CRS.from_epsg(32632), lat, lon)
+    assert convergence == pytest.approx(-9.81, abs=0.01)
+    site = SimpleNamespace(ortho_path=ortho, dsm_path=dsm,
+                           info=SimpleNamespace(origin_easting=e0, origin_northing=n0, origin_height=0.0))
+    live = LiveNode(site, **{"camera.use_camera_info": False, "camera.intrinsics": [60.0, 60.0, 31.5, 23.5],
+                             "camera.width": 64, "camera.height": 48})
+    seen = []
+
+    def capture(frame, debug=False):
+        seen.append(frame.attitude)
+        return LocalizationResult(False, Status.TOO_FEW_MATCHES, "captured by the test", stamp_ns=frame.stamp_ns)
+
+    try:
+        assert live.node.refmap.north.convergence_deg == pytest.approx(convergence, abs=1e-6)
+        monkeypatch.setattr(live.node.localizer, "localize", capture)
+        grid = Attitude(yaw=30.0 - convergence, pitch=45.0, roll=2.0)  # bearing 30 deg from true north
+        true_north = NorthAlignment(convergence).to_true(camera_to_world(grid))
+        feeder = Feeder(live, None, [])
+        stamp = feeder.next_stamp()
+        feeder.prior(stamp, [0.0, 0.0, 100.0])
+        feeder.imu(stamp, matrix_to_quaternion(true_north))
+        live.wait_received(lambda r: r[0] >= 1 and r[1] >= 1)
+        live.pubs["image"].publish(convert.rgb_image(feeder.header(stamp), np.zeros((48, 64, 3), np.uint8)))
+        assert live.status(stamp).reason == "captured by the test"
+    finally:
+        live.close()
+    (attitude,) = seen
+    assert attitude.yaw == pytest.approx(grid.yaw, abs=1e-6)
+    assert (attitude.pitch, attitude.roll) == pytest.approx((45.0, 2.0), abs=1e-6)
 
 
 def test_no_camera_info_yet_is_reported_then_frames_localize(scene, good_ids):
