@@ -85,7 +85,9 @@
     px4.global_position_topic: /fmu/in/aux_global_position
     px4.publish_odometry: false              # VehicleOdometry (NED) on /fmu/in/vehicle_visual_odometry (EKF2_EV_*)
     px4.odometry_topic: /fmu/in/vehicle_visual_odometry
-    # px4.origin: [48.1375, 11.5708, 600.0]    # PX4's local NED origin (EKF origin); unset: the map origin
+    local.publish: false                     # ~/local/pose_cov: ENU (true north) at local.origin, for MAVROS vision_pose
+    frames.local: local_enu
+    # local.origin: [48.1375, 11.5708, 600.0]  # the flight stack's local origin (EKF origin); unset: the map origin
     debug.publish_covis: false
     diagnostics.period_s: 1.0
     diagnostics.min_success_rate: 0.5

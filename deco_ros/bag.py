@@ -292,7 +292,7 @@ FLAVOUR_PARAMETERS = {
     "ros": {},
     "px4": {"attitude.type": "px4", "prior.type": "px4", "px4.publish_global_position": True,
             "px4.publish_odometry": True},
-    "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True},
+    "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True, "local.publish": True},
 }
 """What the node needs to run on each flavour (beyond the topics), stored in the bag."""
 

@@ -36,7 +36,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
-from deco_core.attitude import quaternion_to_matrix
+from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
 from deco_core.config import ConfigError
@@ -104,7 +104,7 @@ class DecoNodeBase:
             self.localizer = Localizer.from_config(config, self.refmap)
             self._initial = self._initial_prior()
             self._prior_to_map = self._tangent_to_map(s.prior_frame_origin) if s.prior_frame_origin else None
-            self._px4_frame = TangentFrame(*(s.px4_origin or self.refmap.local_to_wgs84(np.zeros(3))[0]))
+            self._local_frame = TangentFrame(*(s.local_origin or self.refmap.local_to_wgs84(np.zeros(3))[0]))
         except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError, ConfigError, MapError,
                 FileNotFoundError, ValueError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
@@ -142,6 +142,8 @@ class DecoNodeBase:
         self.pub_pose = self.create_publisher(PoseStamped, "~/pose", **out)
         self.pub_pose_cov = self.create_publisher(PoseWithCovarianceStamped, "~/pose_cov", **out)
         self.pub_odom = self.create_publisher(Odometry, "~/odometry", **out)
+        self.pub_local = self.create_publisher(PoseWithCovarianceStamped, "~/local/pose_cov", **out) \
+            if s.publish_local else None
         self.pub_fix = self.create_publisher(NavSatFix, "~/fix", **out)
         self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
@@ -421,7 +423,7 @@ class DecoNodeBase:
             self.pub_pose_cov.publish(convert.pose_with_covariance(header, pose))
             self.pub_odom.publish(convert.odometry(header, s.child_frame, pose))
             self.pub_fix.publish(convert.nav_sat_fix(self._header(result.stamp_ns, s.fix_frame), llh, pose.covariance))
-            self._publish_px4(result, pose, llh)
+            self._publish_flight_stack(result, pose, llh)
             with self._lock:
                 self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, s.last_fix_sigma_m)
         latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
@@ -430,20 +432,26 @@ class DecoNodeBase:
         with self._diag_lock:
             self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms)
 
-    def _publish_px4(self, result: LocalizationResult, pose: convert.PublishedPose, llh: np.ndarray) -> None:
-        """The fix in PX4's terms: WGS84 for aux_global_position, the tangent NED frame at
-        px4.origin (true north) for the odometry."""
-        if self.pub_px4_global is None and self.pub_px4_odom is None:
+    def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
+                              llh: np.ndarray) -> None:
+        """The fix in a flight stack's terms: the true-north tangent frame at local.origin
+        (ENU for MAVROS, NED for PX4's odometry) and WGS84 for PX4's aux_global_position."""
+        if self.pub_px4_global is None and self.pub_px4_odom is None and self.pub_local is None:
             return
         now = self.get_clock().now().nanoseconds
         R6 = np.kron(np.eye(2), self.refmap.north.true_from_grid)
         cov_true = R6 @ pose.covariance @ R6.T
+        R_true = self.refmap.north.to_true(quaternion_to_matrix(pose.quaternion))
+        if self.pub_local is not None:
+            local = convert.PublishedPose(self._local_frame.enu_from_llh(llh)[0], matrix_to_quaternion(R_true),
+                                          cov_true)
+            header = self._header(result.stamp_ns, self.settings.local_frame)
+            self.pub_local.publish(convert.pose_with_covariance(header, local))
         if self.pub_px4_global is not None:
             self.pub_px4_global.publish(px4.global_position(result.stamp_ns, now, llh, cov_true,
                                                            self.refmap.geoid_height_m))
         if self.pub_px4_odom is not None:
-            ned = self._px4_frame.ned_from_llh(llh)[0]
-            R_true = self.refmap.north.to_true(quaternion_to_matrix(pose.quaternion))
+            ned = self._local_frame.ned_from_llh(llh)[0]
             self.pub_px4_odom.publish(px4.vehicle_odometry(result.stamp_ns, now, ned, R_true, cov_true,
                                                            round(100 * result.inlier_ratio)))
 

@@ -138,11 +138,15 @@ SPECS: dict[str, Spec] = {
                                         "px4.global_position_topic (PX4 v1.16 aux global position, EKF2_AGP_*)"),
     "px4.global_position_topic": Spec("/fmu/in/aux_global_position", "topic of px4.publish_global_position"),
     "px4.publish_odometry": Spec(False, "publish each fix as px4_msgs/VehicleOdometry (NED position and FRD "
-                                 "attitude in the tangent frame at px4.origin, variances) on px4.odometry_topic "
+                                 "attitude in the tangent frame at local.origin, variances) on px4.odometry_topic "
                                  "(EKF2 external vision)"),
     "px4.odometry_topic": Spec("/fmu/in/vehicle_visual_odometry", "topic of px4.publish_odometry"),
-    "px4.origin": Spec(Parameter.Type.DOUBLE_ARRAY, "[lat, lon, h_ellipsoid] of PX4's local NED origin (the EKF "
-                       "origin) for px4.publish_odometry; unset: the map frame's origin"),
+    "local.origin": Spec(Parameter.Type.DOUBLE_ARRAY, "[lat, lon, h_ellipsoid] of the flight stack's local frame "
+                         "(the EKF origin; true-north ENU, or NED for PX4) for local.publish and "
+                         "px4.publish_odometry; unset: the map frame's origin"),
+    "local.publish": Spec(False, "publish each fix as ~/local/pose_cov (PoseWithCovarianceStamped) in the true-north "
+                          "ENU frame at local.origin: what MAVROS's vision_pose/pose_cov takes for PX4 and ArduPilot"),
+    "frames.local": Spec("local_enu", "frame_id of ~/local/pose_cov"),
     "debug.publish_covis": Spec(False, "publish ~/debug/covis (heatmap, kept green / filtered red keypoints)"),
     "diagnostics.period_s": Spec(1.0, "period of /diagnostics", (0.1, 60.0)),
     "diagnostics.min_success_rate": Spec(0.5, "success rate below this: WARN", (0.0, 1.0)),
@@ -252,7 +256,9 @@ class NodeSettings:
     fix_frame: str
     px4_global_position_topic: str | None
     px4_odometry_topic: str | None
-    px4_origin: tuple[float, float, float] | None
+    local_origin: tuple[float, float, float] | None
+    publish_local: bool
+    local_frame: str
     camera_frame: str
     publish_covis: bool
     diagnostics_period_s: float
@@ -319,7 +325,8 @@ def settings(values: dict) -> NodeSettings:
         px4_global_position_topic=values["px4.global_position_topic"] if values["px4.publish_global_position"]
         else None,
         px4_odometry_topic=values["px4.odometry_topic"] if values["px4.publish_odometry"] else None,
-        px4_origin=_wgs84_triple(values, "px4.origin"),
+        local_origin=_wgs84_triple(values, "local.origin"), publish_local=values["local.publish"],
+        local_frame=values["frames.local"],
         publish_covis=values["debug.publish_covis"], diagnostics_period_s=values["diagnostics.period_s"],
         min_success_rate=values["diagnostics.min_success_rate"], max_latency_ms=values["diagnostics.max_latency_ms"],
         prefetch=values["prefetch.enabled"],

@@ -5,7 +5,7 @@ vision) out. The types are px4_msgs v1.16.0's (msg_defs/px4_msgs).
 Frames: PX4 reports the FRD body in NED with the quaternion w first; the node works in
 ENU / FLU with x, y, z, w (deco_core.tangent owns the rotation between them). NED is
 true north at PX4's local origin; the map frame is a projected grid, so the odometry
-goes map -> WGS84 -> the tangent frame at ``px4.origin`` (deco_core.north for the
+goes map -> WGS84 -> the tangent frame at ``local.origin`` (deco_core.north for the
 orientation).
 
 Time: uXRCE-DDS (UXRCE_DDS_SYNCT = 1, the default) synchronises PX4's clock with the

@@ -71,6 +71,8 @@ def output_topics(values: dict) -> dict[str, str]:
     for topic_key, (enable_key, msgtype, default) in PX4_OUTPUTS.items():
         if values.get(enable_key):
             out[values.get(topic_key, default)] = msgtype
+    if values.get("local.publish"):
+        out[f"/{NODE_NAME}/local/pose_cov"] = "geometry_msgs/msg/PoseWithCovarianceStamped"
     return out
 
 

@@ -79,7 +79,7 @@ def test_a_px4_bag_gives_aux_global_positions_and_odometry_that_match_the_fixes(
 
 @pytest.mark.ros
 @pytest.mark.models
-def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scene, tmp_path):
+def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scene, refmap, tmp_path):
     bag = tmp_path / "mavros"
     build_bag(scene.info.root, bag, BagOptions(noise=NOISE, frames=4, flavour="mavros"))
     topics = flavour_topics("mavros")
@@ -93,8 +93,22 @@ def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scen
     assert all(st.prior_source == st.PRIOR_ESTIMATOR and "accepted by prior.accept_no_fix" in st.prior_detail
                for st in statuses)
     truth = {DEFAULT_START_NS + r.stamp_ns: r for r in scene.frames}
+    # What MAVROS's vision_pose/pose_cov takes: ENU with true north at the EKF origin
+    # (here the map origin), so the autopilot's local frame, not the map grid.
+    local = {convert.stamp_to_ns(m.header.stamp): m for m in _messages(run.out, "/deco_node/local/pose_cov")}
+    origin = TangentFrame(*refmap.local_to_wgs84(np.zeros(3))[0])
+    assert len(local) == sum(f.fix is not None for f in outputs.values())
     for stamp, f in outputs.items():
         if f.fix is not None:
             assert np.hypot(*(np.array([f.pose.pose.position.x, f.pose.pose.position.y])
                               - truth[stamp].position_enu[:2])) < 3.0
             assert convert.stamp_to_ns(f.fix.header.stamp) == stamp
+            m = local[stamp]
+            assert m.header.frame_id == "local_enu"
+            p = m.pose.pose.position
+            lat, lon, h = origin.llh_from_enu([p.x, p.y, p.z])[0]
+            north_m = np.radians(lat - f.fix.latitude) * 6.371e6
+            east_m = np.radians(lon - f.fix.longitude) * 6.371e6 * np.cos(np.radians(lat))
+            assert np.hypot(north_m, east_m) < 0.01 and h == pytest.approx(f.fix.altitude, abs=0.01)
+            R_grid = refmap.north.to_grid(_orientation(m.pose.pose.orientation))
+            assert angle_between_deg(R_grid @ [1.0, 0, 0], _orientation(f.pose.pose.orientation) @ [1.0, 0, 0]) < 0.01
