@@ -151,39 +151,39 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             ("truth_fix", topics.truth_fix, "sensor_msgs/msg/NavSatFix"),
         )}
         # Messages are written in log-time order (stable for equal times), as a recorder
-        # would; each is built only when written (images are read then), so memory does
-        # not grow with the flight.
-        entries: list[tuple[int, int, str, Callable[[], object]]] = []
+        # would; each is built only when written (images are read then), and an IMU
+        # sample's entry holds its index only, so memory does not grow with the flight.
+        entries: list[tuple[int, int, tuple[str, ...], Callable[[], tuple]]] = []
         frame_stamps = np.array([r.stamp_ns for r in records], np.int64)
         for rec, (prior, _) in zip(records, priors):
             stamp = t0 + rec.stamp_ns
             entries += [
-                (stamp - PRIOR_LEAD_NS, 0, "prior", partial(_prior, stamp, prior, options, to_wgs84)),
-                (stamp, 1, "camera_info", partial(convert.camera_info, _header(stamp, options.camera_frame),
-                                                  rec.intrinsics)),
-                (stamp, 2, "image", partial(_frame_image, stamp, rec, options)),
-                (stamp, 3, "truth_pose", partial(_truth_pose, stamp, rec, R_bc, options.map_frame)),
-                (stamp, 4, "truth_fix", partial(convert.nav_sat_fix, _header(stamp, options.map_frame),
-                                                rec.position_wgs84, np.diag([1e-4] * 3))),
+                (stamp - PRIOR_LEAD_NS, 0, ("prior",), partial(_prior, stamp, prior, options, to_wgs84)),
+                (stamp, 1, ("camera_info",), partial(_camera_info, stamp, rec, options)),
+                (stamp, 2, ("image",), partial(_frame_image, stamp, rec, options)),
+                (stamp, 3, ("truth_pose", "truth_fix"), partial(_truth, stamp, rec, R_bc, options.map_frame)),
             ]
-        end = frame_stamps[-1] + int(0.5e9)
-        keep = (imu.stamp_ns >= frame_stamps[0] - int(0.5e9)) & (imu.stamp_ns <= end)
-        for i in np.flatnonzero(keep):
+
+        def attitude_messages(i: int) -> tuple:
             s = int(imu.stamp_ns[i])
             k = int(np.argmin(np.abs(frame_stamps - s)))
             # A real IMU and gimbal measure yaw against true north, the scene against its grid.
             R_wb = north.to_true(rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
                 imu.quaternion[i]))
-            attitude = partial(_px4_attitude, t0 + s, R_wb) if options.flavour == "px4" else \
-                partial(_imu, t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i], options.body_frame)
-            entries.append((t0 + s, 5, "imu", attitude))
-            entries.append((t0 + s, 6, "gimbal", partial(_imu, t0 + s, matrix_to_quaternion(R_wb @ R_bc), None,
-                                                         None, options.camera_frame)))
-            entries.append((t0 + s, 7, "gimbal_attitude", partial(
-                _quaternion, t0 + s, matrix_to_quaternion(R_wb @ R_bc @ R_GIMBAL_OPTICAL.T), options.gimbal_frame)))
+            body = _px4_attitude(t0 + s, R_wb) if options.flavour == "px4" else \
+                _imu(t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i], options.body_frame)
+            return (body, _imu(t0 + s, matrix_to_quaternion(R_wb @ R_bc), None, None, options.camera_frame),
+                    _quaternion(t0 + s, matrix_to_quaternion(R_wb @ R_bc @ R_GIMBAL_OPTICAL.T), options.gimbal_frame))
+
+        end = frame_stamps[-1] + int(0.5e9)
+        keep = (imu.stamp_ns >= frame_stamps[0] - int(0.5e9)) & (imu.stamp_ns <= end)
+        for i in np.flatnonzero(keep):
+            entries.append((t0 + int(imu.stamp_ns[i]), 5, ("imu", "gimbal", "gimbal_attitude"),
+                            partial(attitude_messages, int(i))))
         entries.sort(key=lambda e: (e[0], e[1]))
-        for log_time, _, name, build in entries:
-            writer.write(conns[name], log_time, serialize_message(build()))
+        for log_time, _, names, build in entries:
+            for name, msg in zip(names, build()):
+                writer.write(conns[name], log_time, serialize_message(msg))
         mount_q = matrix_to_quaternion(R_bc)
         meta = {
             "deco.scene": str(scene.info.root),
@@ -197,6 +197,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             "deco.prior": json.dumps(vars(options.noise)),
             "deco.start_ns": str(t0),
             "deco.node_parameters": json.dumps(FLAVOUR_PARAMETERS[options.flavour]),
+            "deco.orientations": "true_north",
         }
         for key, value in meta.items():
             writer.set_custom_data(key, value)
@@ -253,8 +254,8 @@ def _wrap180(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
 
 
-def _frame_image(stamp: int, rec: FrameRecord, options: BagOptions):
-    return _image(stamp, rec.load_image(), options)
+def _frame_image(stamp: int, rec: FrameRecord, options: BagOptions) -> tuple:
+    return (_image(stamp, rec.load_image(), options),)
 
 
 def _header(stamp_ns: int, frame_id: str) -> Header:
@@ -326,7 +327,20 @@ def _quaternion(stamp: int, q_xyzw: np.ndarray, frame_id: str) -> QuaternionStam
     return msg
 
 
-def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84):
+def _camera_info(stamp: int, rec: FrameRecord, options: BagOptions) -> tuple:
+    return (convert.camera_info(_header(stamp, options.camera_frame), rec.intrinsics),)
+
+
+def _truth(stamp: int, rec: FrameRecord, R_bc: np.ndarray, map_frame: str) -> tuple:
+    return (_truth_pose(stamp, rec, R_bc, map_frame),
+            convert.nav_sat_fix(_header(stamp, map_frame), rec.position_wgs84, np.diag([1e-4] * 3)))
+
+
+def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84) -> tuple:
+    return (_prior_message(stamp, position, options, local_to_wgs84),)
+
+
+def _prior_message(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84):
     if options.flavour == "px4":
         return _px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m)
     if options.flavour == "mavros":

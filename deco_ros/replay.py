@@ -194,6 +194,10 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
         })
         if "deco.node_parameters" in meta:
             values.update(field("deco.node_parameters"))
+        if meta.get("deco.orientations") != "true_north":
+            print(f"deco replay: warning: {bag} was built before bags carried true-north orientations: its attitude "
+                  "is in the map grid, which the node now rotates by the meridian convergence; rebuild it with "
+                  "deco bag build", file=sys.stderr)
     if options.params is not None:
         values.update(_read_params(Path(options.params)))
     values.update(options.overrides)
