@@ -40,6 +40,9 @@ class ReplayReport:
     median_error_m: float
     latency_ms: Latency
     dropped: int
+    px4_sample_age_ms: Latency | None = None
+    """``timestamp - timestamp_sample`` of the PX4 fixes the node published (what EKF2
+    compares with EKF2_DELAY_MAX), when it published any."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -108,13 +111,31 @@ def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
         if st is not None:
             dropped = max(dropped, int(st.frames_dropped))
     s = summarize(outcomes)
-    lat = np.asarray(latencies)
+    ages = px4_sample_ages_ms(output_bag)
     return ReplayReport(
         frames=len(images), fixes=sum(o.success for o in outcomes), t1=s.t1, t3=s.t3,
-        inlier_ratio=s.inlier_ratio, median_error_m=s.median_error_m,
-        latency_ms=Latency(float(np.median(lat)) if lat.size else float("nan"),
-                           float(np.percentile(lat, 95)) if lat.size else float("nan")),
-        dropped=dropped)
+        inlier_ratio=s.inlier_ratio, median_error_m=s.median_error_m, latency_ms=_latency(latencies),
+        dropped=dropped, px4_sample_age_ms=_latency(ages) if ages else None)
+
+
+def _latency(values: list[float]) -> Latency:
+    v = np.asarray(values, float)
+    return Latency(float(np.median(v)) if v.size else float("nan"), float(np.percentile(v, 95)) if v.size else
+                   float("nan"))
+
+
+def px4_sample_ages_ms(output_bag: Path | str) -> list[float]:
+    """Publish time minus sample time of every PX4 message the node sent (node clock)."""
+    ages = []
+    with Reader(output_bag) as reader:
+        px4 = sorted((c for c in reader.connections if c.msgtype.startswith("px4_msgs/")), key=lambda c: c.topic)
+        if not px4:
+            return ages  # (an empty connection list would read every topic)
+        # Every PX4 topic carries each fix once, stamped alike: one topic counts them.
+        for conn, _, raw in reader.messages(connections=px4[:1]):
+            msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+            ages.append((int(msg.timestamp) - int(msg.timestamp_sample)) / 1000.0)
+    return ages
 
 
 def format_report(r: ReplayReport) -> str:
@@ -123,5 +144,8 @@ def format_report(r: ReplayReport) -> str:
             ("median error", f"{r.median_error_m:.2f} m"),
             ("latency median / p95", f"{r.latency_ms.median:.0f} / {r.latency_ms.p95:.0f} ms"),
             ("frames dropped", f"{r.dropped}")]
+    if r.px4_sample_age_ms is not None:
+        rows.append(("PX4 sample age median / p95", f"{r.px4_sample_age_ms.median:.0f} / "
+                                                   f"{r.px4_sample_age_ms.p95:.0f} ms"))
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

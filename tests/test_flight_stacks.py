@@ -11,7 +11,7 @@ from deco_core.attitude import angle_between_deg, quaternion_to_matrix
 from deco_core.tangent import TangentFrame
 from deco_ros import bag as bag_module, convert, px4
 from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag, flavour_topics
-from deco_ros.bag_eval import read_outputs
+from deco_ros.bag_eval import evaluate, read_outputs
 from deco_ros.commands import bag as bag_command
 from deco_ros.replay import ReplayOptions, msg_class, replay
 from deco_tools.evaluate import PriorNoise
@@ -22,6 +22,8 @@ NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
 def _messages(bag, topic: str) -> list:
     with Reader(bag) as reader:
         conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            return []  # (an empty connection list would read every topic)
         return [deserialize_message(bytes(raw), msg_class(c.msgtype)) for c, _, raw in reader.messages(connections=conns)]
 
 
@@ -45,6 +47,8 @@ def test_a_px4_bag_gives_aux_global_positions_and_odometry_that_match_the_fixes(
     run = replay(bag, tmp_path / "out", ReplayOptions(lockstep=True))
     outputs, _ = read_outputs(bag, run.out)
     fixes = {s: f for s, f in outputs.items() if f.fix is not None}
+    report = evaluate(bag, run.out)
+    assert report.px4_sample_age_ms is not None and 0 < report.px4_sample_age_ms.median < 60_000
     assert len(fixes) >= 4, [(f.status.status, f.status.reason) for f in outputs.values() if f.status is not None]
     aux = {m.timestamp_sample: m for m in _messages(run.out, "/fmu/in/aux_global_position")}
     odom = {m.timestamp_sample: m for m in _messages(run.out, "/fmu/in/vehicle_visual_odometry")}
@@ -89,6 +93,7 @@ def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scen
     outputs, _ = read_outputs(bag, run.out)
     statuses = [f.status for f in outputs.values() if f.status is not None]
     assert len(statuses) == 4
+    assert evaluate(bag, run.out).px4_sample_age_ms is None  # nothing went to PX4
     assert sum(st.success for st in statuses) >= 3, [(st.status, st.reason) for st in statuses]
     assert all(st.prior_source == st.PRIOR_ESTIMATOR and "accepted by prior.accept_no_fix" in st.prior_detail
                for st in statuses)
