@@ -116,6 +116,9 @@ class DecoNodeBase:
                                f"{config.models.matcher_name}, mode {config.mode}")
         for warning in self.refmap.warnings:
             self.get_logger().warning(warning)
+        what = "the gimbal's" if s.gimbal else "the body's (attitude input composed with camera_mount)"
+        self.get_logger().info(f"attitude {s.attitude_type} on {s.attitude_topic}: publishing {what} pose as "
+                               f"frame {s.child_frame} in {s.map_frame}; ~/fix frame_id {s.fix_frame}")
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
         self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
