@@ -14,14 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
 from deco_tools.metrics import FrameOutcome, summarize
 from deco_ros import convert
 from deco_ros.bag import BagTopics
 from deco_ros.node import NODE_NAME
-from deco_ros.replay import IMAGE_TYPES, msg_class
+from deco_ros.replay import IMAGE_TYPES, read_message
 
 
 @dataclass(frozen=True)
@@ -71,7 +70,7 @@ def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[in
     with Reader(input_bag) as reader:
         for conn, _, raw in reader.messages():
             if conn.msgtype in IMAGE_TYPES or conn.topic == truth_topic:
-                msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+                msg = read_message(conn, raw)
                 f = frames.setdefault(convert.stamp_to_ns(msg.header.stamp), FrameOutputs())
                 if conn.topic == truth_topic:
                     f.truth_xy = (msg.pose.position.x, msg.pose.position.y)
@@ -84,7 +83,7 @@ def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[in
         for conn, log_ns, raw in reader.messages():
             if conn.topic not in names:
                 continue
-            msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+            msg = read_message(conn, raw)
             f = frames.setdefault(convert.stamp_to_ns(msg.header.stamp), FrameOutputs())
             setattr(f, names[conn.topic], msg)
             if names[conn.topic] == "fix":
@@ -133,7 +132,7 @@ def px4_sample_ages_ms(output_bag: Path | str) -> list[float]:
             return ages  # (an empty connection list would read every topic)
         # Every PX4 topic carries each fix once, stamped alike: one topic counts them.
         for conn, _, raw in reader.messages(connections=px4[:1]):
-            msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+            msg = read_message(conn, raw)
             ages.append((int(msg.timestamp) - int(msg.timestamp_sample)) / 1000.0)
     return ages
 

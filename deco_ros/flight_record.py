@@ -10,7 +10,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader
 
 from deco_core.config import from_dict, load_config
@@ -19,7 +18,7 @@ from deco_ros import convert
 from deco_ros.bag import BagTopics, bag_metadata
 from deco_ros.bag_eval import read_outputs
 from deco_ros.params import SPECS
-from deco_ros.replay import ReplayError, ReplayOptions, msg_class, node_parameters, status_name
+from deco_ros.replay import ReplayError, ReplayOptions, node_parameters, read_message, status_name
 from deco_tools.flight import DROPPED, Flight, FlightFrame, Gates, Pose
 from deco_tools.report_figures import MapBackground
 
@@ -51,7 +50,7 @@ def _priors(input_bag: Path, topic: str) -> list[tuple[int, Pose]]:
         conns = [c for c in reader.connections if c.topic == topic
                  and c.msgtype in ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseWithCovarianceStamped")]
         for conn, _, raw in reader.messages(connections=conns):
-            msg = deserialize_message(bytes(raw), msg_class(conn.msgtype))
+            msg = read_message(conn, raw)
             out.append((convert.stamp_to_ns(msg.header.stamp), _pose(msg.pose.pose)))
     return sorted(out, key=lambda item: item[0])
 

@@ -262,8 +262,9 @@ class DecoNodeBase:
     def _on_attitude(self, msg) -> None:
         now = self._now()
         try:
-            stamp, q = (px4.attitude_sample(msg) if self.settings.attitude_type == "px4"
-                        else convert.attitude_sample(msg))
+            clock_ns = self.get_clock().now().nanoseconds or None  # 0: sim time before the first /clock
+            stamp, q = (px4.attitude_sample(msg, clock_ns)
+                        if self.settings.attitude_type == "px4" else convert.attitude_sample(msg))
         except ConversionError as exc:
             self.pairer.reject_attitude(str(exc))
             with self._diag_lock:

@@ -31,8 +31,14 @@ def _us(ns: int) -> int:
     return max(0, int(ns) // 1000)
 
 
-def attitude_sample(msg) -> tuple[int, np.ndarray]:
-    """VehicleAttitude -> (stamp ns, body FLU in ENU as x, y, z, w)."""
+UNSYNCED_S = 3600.0
+"""A PX4 stamp this far from the node's clock is PX4 boot time: the clocks are not synchronised."""
+
+
+def attitude_sample(msg, now_ns: int | None = None) -> tuple[int, np.ndarray]:
+    """VehicleAttitude -> (stamp ns, body FLU in ENU as x, y, z, w). With ``now_ns`` (the
+    node's clock) a stamp more than an hour away is refused: PX4's boot time, which
+    never pairs with a camera stamp."""
     q_wxyz = np.asarray(msg.q, float)
     if q_wxyz.shape != (4,) or not np.all(np.isfinite(q_wxyz)):
         raise ConversionError(f"VehicleAttitude q is not a finite quaternion: {q_wxyz.tolist()}")
@@ -44,6 +50,9 @@ def attitude_sample(msg) -> tuple[int, np.ndarray]:
     stamp_us = int(msg.timestamp_sample) or int(msg.timestamp)
     if stamp_us <= 0:
         raise ConversionError("VehicleAttitude has no timestamp (timestamp_sample and timestamp are 0)")
+    if now_ns is not None and abs(stamp_us * 1000 - now_ns) > UNSYNCED_S * 1e9:
+        raise ConversionError(f"VehicleAttitude timestamp_sample is {(stamp_us * 1000 - now_ns) / 1e9:.0f} s from this "
+                              "computer's clock: PX4's time is not synchronised with it (set UXRCE_DDS_SYNCT = 1)")
     return stamp_us * 1000, matrix_to_quaternion(enu_flu_from_ned_frd(R_ned_frd))
 
 

@@ -142,6 +142,29 @@ def msg_class(msgtype: str):
         raise ReplayError(f"message type {msgtype} is not installed") from None
 
 
+_RECORDED_STORES: dict[tuple[str, str], object] = {}
+
+
+def read_message(conn, raw) -> object:
+    """A recorded message as the installed type, or, when the bag was recorded with
+    another definition of it (an older deco_msgs/LocalizationStatus), decoded with the
+    definition the bag stores (rosbags' message object: the same field names)."""
+    raw = bytes(raw)
+    try:
+        return deserialize_message(raw, msg_class(conn.msgtype))
+    except Exception as exc:  # noqa: BLE001 - rclpy raises its private RMWError for a layout mismatch
+        text = getattr(conn.msgdef, "data", "") or ""
+        if not text:
+            raise ReplayError(f"{conn.topic}: cannot decode {conn.msgtype} ({exc}) and the bag stores no "
+                              "definition of it") from None
+        key = (conn.msgtype, text)
+        if key not in _RECORDED_STORES:
+            store = get_typestore(Stores.ROS2_JAZZY)
+            store.register(get_types_from_msg(text, conn.msgtype))
+            _RECORDED_STORES[key] = store
+        return _RECORDED_STORES[key].deserialize_cdr(raw, conn.msgtype)
+
+
 def register_installed_types(store, package: str) -> None:
     """Every message of an installed interface package (its .msg text) in a rosbags store."""
     from ament_index_python.packages import get_package_share_directory

@@ -1,5 +1,7 @@
 """The benchmark harness behind `deco bench` and `deco demo`: baseline and DECO on the
-same frames in one run, side by side.
+same frames in one run, side by side, each DECO row with its paired statistics
+against the baseline (deco_tools.paired: frames won and lost, sign test, bootstrap
+intervals).
 
 Every frame is localized by the baseline first and then by DECO with each requested
 depth source; all share one reference-feature cache and the frame's detections, so
@@ -20,8 +22,9 @@ from deco_core.config import LocalizerConfig, from_dict, to_dict
 from deco_core.localizer import Localizer, session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_tools.dataset import load_scene
-from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, scene_reference_map, stage_medians,
-                                 summarize_results)
+from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, outcome, scene_reference_map,
+                                 stage_medians, summarize_results)
+from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
 @dataclass(frozen=True)
@@ -58,14 +61,19 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
         for depth, loc in decos.items():
             results[("deco", depth)].append(loc.localize(frame))
     rows = []
+    by_stamp = {r.stamp_ns: r for r in scene.frames}
+    outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}
     for (mode, depth), res in results.items():
         s = summarize_results(res, scene)
-        rows.append({
+        row = {
             "scene": str(scene_dir), "mode": mode, "depth": depth, "frames": s.frames, "localized": s.localized,
             "t1": s.t1, "t3": s.t3, "inlier_ratio": _nan_to_none(s.inlier_ratio),
             "median_error_m": _nan_to_none(s.median_error_m), "stage_ms": stage_medians(res),
             "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
-        })
+        }
+        if mode != "baseline":
+            row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
+        rows.append(row)
     return rows
 
 
@@ -80,12 +88,29 @@ def format_table(rows: list[dict]) -> str:
             f"{r['t1']:6.1f} {r['t3']:6.1f} {fmt(r['inlier_ratio'], '6.1f')} {fmt(r['median_error_m'], '6.2f')} "
             f"{fmt(r['within_1sigma'], '5.0f')} {fmt(r['within_2sigma'], '5.0f')} {r['stage_ms'].get('total', 0):8.0f}"
         )
+    paired = [r for r in rows if "paired" in r]
+    if paired:
+        lines.append("")
+        lines.append("against the baseline on the same frames: frames won/lost within 1 m and 3 m (exact sign test), "
+                     "differences in points with bootstrap 95 % intervals (* : excludes 0)")
+        for r in paired:
+            lines.append("  " + format_comparison(f"{r['scene'][-28:]} {r['mode']} {r['depth']}",
+                                                  comparison_from_json(r["paired"])))
     stages = sorted({k for r in rows for k in r["stage_ms"]} - {"total"})
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))
     for r in rows:
         lines.append(f"  {r['mode']:9s} {r['depth']:11s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
     return "\n".join(lines)
+
+
+def _json_safe(value):
+    """NaN -> None throughout (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return _nan_to_none(value)
 
 
 def _nan_to_none(x: float):

@@ -143,6 +143,13 @@ def test_bench_json_schema(scene):
         assert run["inlier_ratio"] is None or 0.0 <= run["inlier_ratio"] <= 100.0
         assert run["median_error_m"] is None or run["median_error_m"] >= 0
         assert isinstance(run["stage_ms"], dict) and "total" in run["stage_ms"]
+        if run["mode"] == "deco":
+            paired = run["paired"]
+            assert paired["frames"] == 2 and [k["threshold_m"] for k in paired["counts"]] == [1.0, 3.0]
+            assert all(0.0 <= k["p_value"] <= 1.0 for k in paired["counts"])
+            assert {"estimate", "low", "high"} <= set(paired["t3_diff"])
+        else:
+            assert "paired" not in run
 
 
 def test_cli_reports_bad_config_without_traceback(scene, tmp_path):

@@ -622,6 +622,11 @@ def test_px4_vehicle_attitude_is_frd_in_ned_with_w_first():
         px4.attitude_sample(VehicleAttitude(timestamp=1, q=[0.1, 0.0, 0.0, 0.0]))
     with pytest.raises(ConversionError, match="no timestamp"):
         px4.attitude_sample(VehicleAttitude(q=[1.0, 0.0, 0.0, 0.0]))
+    # PX4 boot time (seconds since power-on) against a synchronised clock (2023 here).
+    boot = VehicleAttitude(timestamp=95_000_000, timestamp_sample=95_000_000, q=[1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ConversionError, match="UXRCE_DDS_SYNCT"):
+        px4.attitude_sample(boot, now_ns=1_700_000_000 * 10**9)
+    assert px4.attitude_sample(msg, now_ns=1_999_000_000 + 10**9)[0] == 1_999_000_000
 
 
 def test_px4_outputs_carry_the_fix_in_px4_units_and_frames():
