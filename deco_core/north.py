@@ -64,3 +64,9 @@ class NorthAlignment:
     def to_true(self, R_grid: np.ndarray) -> np.ndarray:
         """A rotation (map grid <- sensor) as true ENU <- sensor."""
         return self.true_from_grid @ np.asarray(R_grid, float)
+
+    def covariance_to_true(self, cov_grid: np.ndarray) -> np.ndarray:
+        """A 6x6 pose covariance (position, rotation about the axes) from map grid axes to
+        true-north ENU axes."""
+        R6 = np.kron(np.eye(2), self.true_from_grid)
+        return R6 @ np.asarray(cov_grid, float) @ R6.T

@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -51,12 +52,39 @@ class MapError(ValueError):
 
 @dataclass(frozen=True)
 class LocalFrame:
-    """Local metric frame: working CRS (projected) plus an origin in it."""
+    """Local metric frame: working CRS (projected) plus an origin in it. Heights convert
+    to ellipsoidal ones by adding ``geoid_height_m`` (0: the heights are ellipsoidal)."""
 
     crs: CRS
     origin_e: float
     origin_n: float
     origin_h: float = 0.0
+
+    @cached_property
+    def _to_wgs84(self) -> Transformer:
+        return Transformer.from_crs(self.crs, CRS.from_epsg(4326), always_xy=True)
+
+    @cached_property
+    def _from_wgs84(self) -> Transformer:
+        return Transformer.from_crs(CRS.from_epsg(4326), self.crs, always_xy=True)
+
+    def to_wgs84(self, xyz: np.ndarray, geoid_height_m: float = 0.0) -> np.ndarray:
+        """(N, 3) local -> (N, 3) latitude, longitude (degrees), ellipsoidal height (m)."""
+        xyz = np.asarray(xyz, float).reshape(-1, 3)
+        lon, lat = self._to_wgs84.transform(xyz[:, 0] + self.origin_e, xyz[:, 1] + self.origin_n)
+        return np.column_stack([lat, lon, xyz[:, 2] + self.origin_h + geoid_height_m])
+
+    def from_wgs84(self, lat_lon_h: np.ndarray, geoid_height_m: float = 0.0) -> np.ndarray:
+        llh = np.asarray(lat_lon_h, float).reshape(-1, 3)
+        e, n = self._from_wgs84.transform(llh[:, 1], llh[:, 0])
+        return np.column_stack([np.asarray(e) - self.origin_e, np.asarray(n) - self.origin_n,
+                                llh[:, 2] - geoid_height_m - self.origin_h])
+
+    @cached_property
+    def north(self) -> NorthAlignment:
+        """Grid against true north at the origin."""
+        lat, lon, _ = self.to_wgs84(np.zeros(3))[0]
+        return NorthAlignment(convergence_deg(self.crs, lat, lon))
 
     def describe(self) -> str:
         return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f}, {self.origin_h:.3f})"
@@ -237,14 +265,12 @@ class ReferenceMap:
         self.frame = self._make_frame(origin)
         self._to_ortho = self._transformer(self.ortho.crs)
         self._to_dsm = self._transformer(self.dsm.crs)
-        self._to_wgs84 = Transformer.from_crs(self.frame.crs, CRS.from_epsg(4326), always_xy=True)
-        self._from_wgs84 = Transformer.from_crs(CRS.from_epsg(4326), self.frame.crs, always_xy=True)
         self._stretch = self._ortho_stretch()
         self._check_dsm()
         self.bounds_local = self._bounds_local()
         self._check_overlap()
-        lat, lon, _ = self.local_to_wgs84(np.zeros(3))[0]
-        self.north = NorthAlignment(convergence_deg(self.frame.crs, lat, lon))
+        self.north = self.frame.north
+        lat, lon, _ = self.frame.to_wgs84(np.zeros(3))[0]
         self.vertical_datum = self._vertical_datum(vertical_datum, lat, lon)
 
     # -- frame -----------------------------------------------------------------
@@ -334,15 +360,10 @@ class ReferenceMap:
 
     def local_to_wgs84(self, xyz: np.ndarray) -> np.ndarray:
         """(N, 3) local -> (N, 3) latitude, longitude (degrees), ellipsoidal height (m)."""
-        xyz = np.asarray(xyz, float).reshape(-1, 3)
-        lon, lat = self._to_wgs84.transform(xyz[:, 0] + self.frame.origin_e, xyz[:, 1] + self.frame.origin_n)
-        return np.column_stack([lat, lon, xyz[:, 2] + self.frame.origin_h + self.geoid_height_m])
+        return self.frame.to_wgs84(xyz, self.geoid_height_m)
 
     def wgs84_to_local(self, lat_lon_h: np.ndarray) -> np.ndarray:
-        llh = np.asarray(lat_lon_h, float).reshape(-1, 3)
-        e, n = self._from_wgs84.transform(llh[:, 1], llh[:, 0])
-        return np.column_stack([np.asarray(e) - self.frame.origin_e, np.asarray(n) - self.frame.origin_n,
-                                llh[:, 2] - self.geoid_height_m - self.frame.origin_h])
+        return self.frame.from_wgs84(lat_lon_h, self.geoid_height_m)
 
     def local_to_crs(self, xyz: np.ndarray) -> np.ndarray:
         """Local -> working CRS coordinates (E, N, h)."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -31,19 +32,19 @@ from typing import Callable
 
 import numpy as np
 import yaml
-from pyproj import CRS, Transformer
+from pyproj import CRS
 from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import CompressedImage, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
 import cv2
 
 from deco_core.attitude import R_GIMBAL_OPTICAL, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
-from deco_core.north import NorthAlignment, convergence_deg
+from deco_core.refmap import LocalFrame
 from deco_core.tangent import ned_frd_from_enu_flu
 from deco_tools.dataset import FrameRecord, load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
@@ -130,11 +131,11 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
     priors = [noisy_prior(r, options.noise) for r in records]
     yaw_errors = np.array([_wrap180(att.yaw - r.attitude.yaw) for (_, att), r in zip(priors, records)])
     t0 = options.start_ns
-    north = scene_north(scene.info)
-    to_wgs84 = scene_to_wgs84(scene.info)
+    frame = scene_frame(scene.info)
+    north = frame.north
     typestore = get_typestore(Stores.ROS2_JAZZY)
     if options.flavour == "px4":
-        register_px4_types(typestore)
+        register_installed_types(typestore, "px4_msgs")
     writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
     writer.open()
     try:
@@ -158,7 +159,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
         for rec, (prior, _) in zip(records, priors):
             stamp = t0 + rec.stamp_ns
             entries += [
-                (stamp - PRIOR_LEAD_NS, 0, ("prior",), partial(_prior, stamp, prior, options, to_wgs84)),
+                (stamp - PRIOR_LEAD_NS, 0, ("prior",), partial(_prior, stamp, prior, options, frame.to_wgs84)),
                 (stamp, 1, ("camera_info",), partial(_camera_info, stamp, rec, options)),
                 (stamp, 2, ("image",), partial(_frame_image, stamp, rec, options)),
                 (stamp, 3, ("truth_pose", "truth_fix"), partial(_truth, stamp, rec, R_bc, options.map_frame)),
@@ -209,23 +210,28 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
     return BagSummary(out, len(records), int(keep.sum()), float(end - frame_stamps[0]) / 1e9)
 
 
-def scene_north(info) -> NorthAlignment:
-    """Grid against true north at the scene's local origin (where the node's map frame has it)."""
-    crs = CRS.from_user_input(info.crs)
-    lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(info.origin_easting,
-                                                                                        info.origin_northing)
-    return NorthAlignment(convergence_deg(crs, lat, lon))
+def scene_frame(info) -> LocalFrame:
+    """The scene's local frame, as the node's map frame has it (map.origin = the scene's
+    local origin; scene heights are ellipsoidal)."""
+    return LocalFrame(CRS.from_user_input(info.crs), info.origin_easting, info.origin_northing, info.origin_height)
 
 
-def scene_to_wgs84(info) -> Callable[[np.ndarray], np.ndarray]:
-    """Scene-local ENU (N, 3) -> latitude, longitude, ellipsoidal height, as the node's map frame converts."""
-    to_geo = Transformer.from_crs(CRS.from_user_input(info.crs), CRS.from_epsg(4326), always_xy=True)
+def register_installed_types(store, package: str) -> None:
+    """Every message of an installed interface package (its .msg text) in a rosbags store;
+    ValueError when the package is not installed."""
+    from ament_index_python.packages import get_package_share_directory
 
-    def convert_points(xyz: np.ndarray) -> np.ndarray:
-        xyz = np.asarray(xyz, float).reshape(-1, 3)
-        lon, lat = to_geo.transform(xyz[:, 0] + info.origin_easting, xyz[:, 1] + info.origin_northing)
-        return np.column_stack([lat, lon, xyz[:, 2] + info.origin_height])
-    return convert_points
+    try:
+        share = Path(get_package_share_directory(package))
+    except Exception:  # noqa: BLE001 - without AMENT_PREFIX_PATH: the venv prefix
+        share = Path(sys.prefix) / "share" / package
+    files = sorted((share / "msg").glob("*.msg"))
+    if not files:
+        raise ValueError(f"interface package {package} is not installed (no {share}/msg/*.msg): run make msgs")
+    types = {}
+    for path in files:
+        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
+    store.register(types)
 
 
 def bag_metadata(bag: Path | str) -> dict[str, str]:
@@ -306,13 +312,6 @@ def flavour_topics(flavour: str) -> BagTopics:
     return BagTopics()
 
 
-def register_px4_types(typestore) -> None:
-    """px4_msgs (the installed .msg files) in a rosbags type store."""
-    from deco_ros.replay import register_installed_types
-
-    register_installed_types(typestore, "px4_msgs")
-
-
 def _px4_attitude(stamp: int, R_enu_flu: np.ndarray):
     from px4_msgs.msg import VehicleAttitude
 
@@ -337,20 +336,16 @@ def _truth(stamp: int, rec: FrameRecord, R_bc: np.ndarray, map_frame: str) -> tu
 
 
 def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84) -> tuple:
-    return (_prior_message(stamp, position, options, local_to_wgs84),)
-
-
-def _prior_message(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84):
     if options.flavour == "px4":
-        return _px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m)
+        return (_px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m),)
     if options.flavour == "mavros":
-        return _mavros_prior(stamp, local_to_wgs84(position)[0], options)
+        return (_mavros_prior(stamp, local_to_wgs84(position)[0], options),)
     msg = Odometry(header=_header(stamp, options.map_frame), child_frame_id=options.body_frame)
     msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in position)
     msg.pose.pose.orientation.w = 1.0
     sigma2 = options.noise.sigma_m ** 2
     msg.pose.covariance = np.diag([sigma2, sigma2, sigma2, 1e6, 1e6, 1e6]).ravel().tolist()
-    return msg
+    return (msg,)
 
 
 def _truth_pose(stamp: int, rec: FrameRecord, R_bc: np.ndarray, frame_id: str) -> PoseStamped:

@@ -192,15 +192,20 @@ def camera_from_parameters(values: list[float], width: int, height: int, model: 
         raise ConversionError(f"camera.intrinsics / camera.distortion: {exc}") from None
 
 
-def quaternion_from_msg(q: Quaternion) -> np.ndarray:
-    """(x, y, z, w), checked finite and of usable length (renormalized)."""
-    v = np.array([q.x, q.y, q.z, q.w], float)
-    if not np.all(np.isfinite(v)):
-        raise ConversionError(f"orientation quaternion is not finite: {v.tolist()}")
+def unit_quaternion(v, what: str = "orientation quaternion") -> np.ndarray:
+    """Four components, checked finite and of usable length, renormalized (any order)."""
+    v = np.asarray(v, float)
+    if v.shape != (4,) or not np.all(np.isfinite(v)):
+        raise ConversionError(f"{what} is not finite: {v.tolist()}")
     n = np.linalg.norm(v)
     if not 0.5 < n < 1.5:
-        raise ConversionError(f"orientation quaternion has norm {n:.3f}, expected 1: {v.tolist()}")
+        raise ConversionError(f"{what} has norm {n:.3f}, expected 1: {v.tolist()}")
     return v / n
+
+
+def quaternion_from_msg(q: Quaternion) -> np.ndarray:
+    """(x, y, z, w), checked finite and of usable length (renormalized)."""
+    return unit_quaternion([q.x, q.y, q.z, q.w])
 
 
 def attitude_sample(msg) -> tuple[int, np.ndarray]:
@@ -277,8 +282,6 @@ def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: floa
         raise ConversionError(f"prior is in frame {frame_id!r}, expected {expected_frame!r} (prior.frame_id; a prior "
                               "in the autopilot's local frame needs prior.frame_origin)")
     p = np.array([position.x, position.y, position.z], float)
-    if not np.all(np.isfinite(p)):
-        raise ConversionError(f"prior position is not finite: {p.tolist()}")
     p = check_local(p if to_map is None else np.asarray(to_map(p), float).reshape(3), "prior position")
     cov = np.asarray(covariance, float).reshape(6, 6)
     return PriorPosition(stamp_ns, p, _sigma_from_cov(cov, default_sigma_m))
@@ -288,15 +291,15 @@ def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float, accept_
     """A NavSatFix as prior. NO_FIX is refused unless ``accept_no_fix`` and the
     covariance is known and finite (an autopilot's dead-reckoned estimate: MAVROS's
     global_position/global in GNSS-denied flight)."""
+    cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
     if msg.status.status < NavSatStatus.STATUS_FIX:
         if not accept_no_fix:
             raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status}); a dead-reckoned "
                                   "estimate with a covariance is accepted with prior.accept_no_fix")
-        cov = np.asarray(msg.position_covariance, float)
         if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN or not np.all(np.isfinite(cov)) \
-                or max(cov[0], cov[4]) <= 0:
+                or max(cov[0, 0], cov[1, 1]) <= 0:
             raise ConversionError("prior NavSatFix has no fix and no usable covariance (type "
-                                  f"{msg.position_covariance_type}, diagonal {cov[[0, 4, 8]].tolist()}): its error "
+                                  f"{msg.position_covariance_type}, diagonal {np.diag(cov).tolist()}): its error "
                                   "is unknown")
     llh = np.array([msg.latitude, msg.longitude, msg.altitude], float)
     if not np.all(np.isfinite(llh)):
@@ -304,7 +307,6 @@ def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float, accept_
     if not (-90.0 <= llh[0] <= 90.0 and -180.0 <= llh[1] <= 180.0):
         raise ConversionError(f"prior NavSatFix latitude {llh[0]:g} / longitude {llh[1]:g} is out of range "
                               "([-90, 90] / [-180, 180] degrees)")
-    cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
     sigma = default_sigma_m if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN else \
         _sigma_from_cov(cov, default_sigma_m)
     local = check_local(np.asarray(wgs84_to_local(llh)[0], float), "prior NavSatFix in the map frame")

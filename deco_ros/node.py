@@ -262,8 +262,9 @@ class DecoNodeBase:
     def _on_attitude(self, msg) -> None:
         now = self._now()
         try:
-            clock_ns = self.get_clock().now().nanoseconds or None  # 0: sim time before the first /clock
-            stamp, q = (px4.attitude_sample(msg, clock_ns)
+            clock_ns = self.get_clock().now().nanoseconds
+            # 0: sim time before the first /clock, which nothing can be compared with.
+            stamp, q = (px4.attitude_sample(msg, clock_ns or None)
                         if self.settings.attitude_type == "px4" else convert.attitude_sample(msg))
         except ConversionError as exc:
             self.pairer.reject_attitude(str(exc))
@@ -272,7 +273,7 @@ class DecoNodeBase:
             return
         with self._diag_lock:
             self.diag.imu(now)
-        ready = self.pairer.add_attitude(stamp, q, now, self.get_clock().now().nanoseconds)
+        ready = self.pairer.add_attitude(stamp, q, now, clock_ns)
         self._report_time_faults()
         self._dispatch(ready)
 
@@ -288,7 +289,7 @@ class DecoNodeBase:
         # Drivers repeat CameraInfo with every image; a fisheye remap is built once per calibration.
         calibration = (msg.width, msg.height, msg.distortion_model, tuple(msg.d), tuple(msg.k), tuple(msg.p))
         try:
-            if calibration != self._calibration or self._camera is None:
+            if calibration != self._calibration:
                 self._camera = convert.camera_info_to_camera(msg, self.settings.rectified)
                 self._calibration = calibration
         except ConversionError as exc:
@@ -443,8 +444,7 @@ class DecoNodeBase:
         if self.pub_px4_global is None and self.pub_px4_odom is None and self.pub_local is None:
             return
         now = self.get_clock().now().nanoseconds
-        R6 = np.kron(np.eye(2), self.refmap.north.true_from_grid)
-        cov_true = R6 @ pose.covariance @ R6.T
+        cov_true = self.refmap.north.covariance_to_true(pose.covariance)
         R_true = self.refmap.north.to_true(quaternion_to_matrix(pose.quaternion))
         if self.pub_local is not None:
             local = convert.PublishedPose(self._local_frame.enu_from_llh(llh)[0], matrix_to_quaternion(R_true),

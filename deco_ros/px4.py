@@ -24,11 +24,16 @@ import numpy as np
 
 from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
 from deco_core.tangent import enu_flu_from_ned_frd, ned_frd_from_enu_flu
-from deco_ros.convert import ConversionError, PriorPosition, check_local
+from deco_ros.convert import ConversionError, PriorPosition, check_local, unit_quaternion
 
 
 def _us(ns: int) -> int:
     return max(0, int(ns) // 1000)
+
+
+def _sample_us(msg) -> int:
+    """The sample time of a PX4 message, its publication time when it has none (0)."""
+    return int(msg.timestamp_sample) or int(msg.timestamp)
 
 
 UNSYNCED_S = 3600.0
@@ -39,15 +44,9 @@ def attitude_sample(msg, now_ns: int | None = None) -> tuple[int, np.ndarray]:
     """VehicleAttitude -> (stamp ns, body FLU in ENU as x, y, z, w). With ``now_ns`` (the
     node's clock) a stamp more than an hour away is refused: PX4's boot time, which
     never pairs with a camera stamp."""
-    q_wxyz = np.asarray(msg.q, float)
-    if q_wxyz.shape != (4,) or not np.all(np.isfinite(q_wxyz)):
-        raise ConversionError(f"VehicleAttitude q is not a finite quaternion: {q_wxyz.tolist()}")
-    n = np.linalg.norm(q_wxyz)
-    if not 0.5 < n < 1.5:
-        raise ConversionError(f"VehicleAttitude q has norm {n:.3f}, expected 1: {q_wxyz.tolist()}")
-    w, x, y, z = q_wxyz / n
+    w, x, y, z = unit_quaternion(msg.q, "VehicleAttitude q (w, x, y, z)")
     R_ned_frd = quaternion_to_matrix(np.array([x, y, z, w]))
-    stamp_us = int(msg.timestamp_sample) or int(msg.timestamp)
+    stamp_us = _sample_us(msg)
     if stamp_us <= 0:
         raise ConversionError("VehicleAttitude has no timestamp (timestamp_sample and timestamp are 0)")
     if now_ns is not None and abs(stamp_us * 1000 - now_ns) > UNSYNCED_S * 1e9:
@@ -65,7 +64,7 @@ def global_prior(msg, wgs84_to_local, default_sigma_m: float, geoid_height_m: fl
     llh = np.array([msg.lat, msg.lon, h], float)
     if not np.all(np.isfinite(llh)) or not (-90.0 <= llh[0] <= 90.0 and -180.0 <= llh[1] <= 180.0):
         raise ConversionError(f"prior VehicleGlobalPosition is not a valid position: {llh.tolist()}")
-    stamp_us = int(msg.timestamp_sample) or int(msg.timestamp)
+    stamp_us = _sample_us(msg)
     sigma = float(msg.eph) if np.isfinite(msg.eph) and msg.eph > 0 else default_sigma_m
     local = np.asarray(wgs84_to_local(llh)[0], float)
     detail = f"PX4 dead reckoning (eph {sigma:.1f} m)" if msg.dead_reckoning else ""

@@ -43,7 +43,7 @@ from rosgraph_msgs.msg import Clock
 
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import bag_metadata
+from deco_ros.bag import bag_metadata, register_installed_types
 from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
 
@@ -165,28 +165,16 @@ def read_message(conn, raw) -> object:
         return _RECORDED_STORES[key].deserialize_cdr(raw, conn.msgtype)
 
 
-def register_installed_types(store, package: str) -> None:
-    """Every message of an installed interface package (its .msg text) in a rosbags store."""
-    from ament_index_python.packages import get_package_share_directory
-
-    try:
-        share = Path(get_package_share_directory(package))
-    except Exception:  # noqa: BLE001 - without AMENT_PREFIX_PATH: the venv prefix
-        share = Path(sys.prefix) / "share" / package
-    files = sorted((share / "msg").glob("*.msg"))
-    if not files:
-        raise ReplayError(f"interface package {package} is not installed (no {share}/msg/*.msg): run make msgs")
-    types = {}
-    for path in files:
-        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
-    store.register(types)
-
-
 def deco_typestore():
-    """Jazzy types plus deco_msgs and px4_msgs (from the installed .msg text) for rosbags."""
+    """Jazzy types plus deco_msgs and, where installed, px4_msgs (from the installed .msg
+    text) for rosbags: a workspace built without px4_msgs replays everything but PX4."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    register_installed_types(store, "deco_msgs")
-    register_installed_types(store, "px4_msgs")
+    for package, required in (("deco_msgs", True), ("px4_msgs", False)):
+        try:
+            register_installed_types(store, package)
+        except ValueError as exc:
+            if required:
+                raise ReplayError(str(exc)) from None
     return store
 
 

@@ -41,6 +41,11 @@ def test_to_grid_and_to_true_are_inverse_and_a_geographic_map_needs_none():
     yaw = np.degrees(np.arctan2(*(north.to_grid(np.eye(3)) @ [1.0, 0, 0])[[1, 0]]))
     assert yaw == pytest.approx(5.17)  # ENU yaw (counter-clockwise from east) grows by -convergence
     assert convergence_deg(CRS.from_epsg(4326), 48.0, 11.0) == 0.0
+    # A covariance long along grid north is long along the grid's north in true axes.
+    cov = north.covariance_to_true(np.diag([1.0, 9.0, 1.0, 0.1, 0.1, 0.4]))
+    along = north.true_from_grid @ [0.0, 1.0, 0.0]
+    assert along @ cov[:3, :3] @ along == pytest.approx(9.0)
+    assert np.trace(cov) == pytest.approx(11.6)
 
 
 def test_ecef_matches_pyproj_and_round_trips():

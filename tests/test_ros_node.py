@@ -25,7 +25,7 @@ from deco_core.attitude import angle_between_deg, camera_to_world, matrix_to_qua
 from deco_core.config import load_config
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag, scene_north
+from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag, scene_frame
 from deco_ros.bag_eval import evaluate, read_outputs
 from deco_ros.managed_node import ManagedDecoNode
 from deco_ros.node import DecoNode, StartupError
@@ -321,7 +321,7 @@ class Feeder:
         self.prior(stamp, noisy.prior_position if prior is None else prior)
         if imu:
             # A gimbal reports against true north; the scene's attitude is against its grid.
-            q = matrix_to_quaternion(scene_north(self.scene.info).to_true(camera_to_world(noisy.attitude))) \
+            q = matrix_to_quaternion(scene_frame(self.scene.info).north.to_true(camera_to_world(noisy.attitude))) \
                 if quaternion is None else quaternion
             self.imu(stamp, q)
         self.live.wait_received(lambda r: r[0] > priors and r[1] >= imus + int(imu))
