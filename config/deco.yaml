@@ -34,6 +34,18 @@ covis:
   kernel_size: 5  # elliptical structuring element of the opening then closing (eq. 7), odd pixels [1, 31]
   discontinuity_ratio: 3.0  # a pixel lies across a depth edge when its forward and backward depth steps differ by more than this factor [1.001, 1000]
   discontinuity_floor: 0.01  # depth-step tolerance relative to the pixel's depth, per pixel of step: tiny steps on surfaces facing the camera are not edges [0, 1]
+depth_gate:
+  enabled: true  # check every learned-depth prior (depth.source onnx) against the DSM rendered at the prior pose; a frame whose prior invents walls on ground the DSM says is flat uses the baseline ranking (~/status depth_gate_fired)
+  max_invented_walls: 0.2  # the gate fires when more than this fraction of the surely-flat surface is wall in the learned prior [0, 1]
+  wall_below: 0.5  # a learned prior below this is wall (or unusable depth) [0, 1]
+  flat_above: 0.9  # a rendered prior above this is flat (ground or roof) [0, 1]
+  margin_px: 32  # the rendered flat surface is eroded by this many image pixels: the prior pose's error moves the render against the image by about this much (10 m / 5 deg at 100-300 m and 640 px: 20-50 px) [0, 512]
+  min_flat_fraction: 0.05  # below this much surely-flat image the check has no evidence and passes [0, 1]
+  render_scale: 0.25  # the DSM is rendered at this fraction of the image resolution [0.05, 1]
+refine:
+  enabled: false  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
+  first_pass: prior  # ranking of the first pass: prior (the configured depth source, gated) or baseline (detector score: no depth network runs) (prior | baseline)
+  render_scale: 0.5  # the DSM is rendered at this fraction of the image resolution for the second pass (a quarter of the cost at 0.5) [0.05, 1]
 gravity:
   source: attitude  # attitude: gravity from the IMU / attitude prior (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
   plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]

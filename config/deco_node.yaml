@@ -42,6 +42,8 @@
     # depth.source: onnx                       # onnx | dsm_render
     # depth.onnx_model: ""                     # empty: the shipped DECO-MDE
     # depth.onnx_preset: deco-mde
+    # depth_gate.enabled: true                 # learned prior checked against the DSM render: baseline ranking where it invents walls
+    # refine.enabled: false                    # second pass with the DSM rendered at the first pass's pose
     # covis.top_k: 1024                        # K
     # covis.lam: 1.0                           # lambda
     # gates.min_inliers: 12

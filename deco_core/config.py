@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from deco_core.covis import CovisParams
+from deco_core.depth_gate import DepthGateParams
 from deco_core.models import pipelines
 from deco_core.models.registry import PRECISIONS
 from deco_core.models.session import GRAPH_OPTIMIZATIONS
@@ -30,6 +31,7 @@ from deco_core.refpatch import PatchParams
 MODES = ("deco", "baseline")
 DEPTH_SOURCES = ("onnx", "dsm_render", "oracle")
 GRAVITY_SOURCES = ("attitude", "plane")
+FIRST_PASSES = ("prior", "baseline")
 PROVIDERS = ("cpu", "cuda", "tensorrt")
 
 
@@ -142,6 +144,20 @@ class GravityConfig:
         check_options(self)
 
 
+@dataclass(frozen=True)
+class RefinementConfig:
+    enabled: bool = option(False, "DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility "
+                                  "prior ranks the keypoints, which are matched and solved again; the second fix "
+                                  "is kept when it passes the gates (~/status fix_pass says which)")
+    first_pass: str = option("prior", "ranking of the first pass: prior (the configured depth source, gated) or "
+                                      "baseline (detector score: no depth network runs)", choices=FIRST_PASSES)
+    render_scale: float = option(0.5, "the DSM is rendered at this fraction of the image resolution for the "
+                                      "second pass (a quarter of the cost at 0.5)", range=(0.05, 1.0))
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
 VERTICAL_DATUMS = ("auto", "ellipsoidal", "orthometric")
 
 
@@ -223,6 +239,8 @@ class LocalizerConfig:
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)
+    depth_gate: DepthGateParams = field(default_factory=DepthGateParams)
+    refine: RefinementConfig = field(default_factory=RefinementConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     map: MapConfig = field(default_factory=MapConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)

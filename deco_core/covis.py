@@ -132,6 +132,20 @@ def covisibility_prior(
     return CovisPrior(valid=valid, raw=raw, refined=refined)
 
 
+def resize_prior(prior: CovisPrior, width: int, height: int) -> CovisPrior:
+    """The prior of a depth map rendered at a reduced resolution, brought to the
+    image's (bilinear for the continuous maps, nearest for the mask): a render at half
+    resolution costs a quarter and the prior it gives is smooth anyway."""
+    if prior.refined.shape == (height, width):
+        return prior
+    size = (int(width), int(height))
+    return CovisPrior(
+        valid=cv2.resize(prior.valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool),
+        raw=cv2.resize(prior.raw, size, interpolation=cv2.INTER_LINEAR),
+        refined=cv2.resize(prior.refined, size, interpolation=cv2.INTER_LINEAR),
+    )
+
+
 # Rows per block: keeps every temporary small enough to stay in cache and off the
 # page-faulting large-allocation path, which otherwise dominates the run time.
 _BLOCK_ROWS = 32

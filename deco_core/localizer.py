@@ -18,14 +18,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude
+from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude, gravity_in_camera
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
-from deco_core.covis import CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, select_baseline, select_deco
+from deco_core.covis import (CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, resize_prior,
+                             select_baseline, select_deco)
+from deco_core.depth_gate import GateCheck, check_learned_prior
 from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
 from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.depth_factory import create_depth_source
+from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector, resize_long_edge, to_original_pixels
 from deco_core.models.features import Features, Matches
 from deco_core.models.matchers import Matcher, create_matcher
@@ -102,6 +105,12 @@ class LocalizationResult:
     mean_covis_selected: float = float("nan")
     mean_covis_all: float = float("nan")
     gravity_source: str = "none"
+    depth_gate: GateCheck | None = None
+    """The do-no-harm check of a learned prior (None: not run)."""
+    fix_pass: str = "first"
+    """first | refined: the pass whose selection gave the reported result."""
+    refine_detail: str = ""
+    """Why a refined pass was not kept (empty when it was, or was not run)."""
     reached_pnp: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
@@ -120,6 +129,8 @@ class LocalizationResult:
             "mean_covis_selected": _finite_or_none(self.mean_covis_selected),
             "mean_covis_all": _finite_or_none(self.mean_covis_all),
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
+            "depth_gate": None if self.depth_gate is None else self.depth_gate.to_json(),
+            "fix_pass": self.fix_pass, "refine_detail": self.refine_detail,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -136,6 +147,20 @@ class LocalizationDebug:
     matches: Matches
     inlier_mask: np.ndarray
     """(len(matches),) bool: match is a PnP inlier."""
+
+
+@dataclass
+class _Pass:
+    """One selection -> match -> PnP -> gates pass of a frame."""
+
+    prior: CovisPrior | None
+    selection: Selection
+    selected: Features
+    matches: Matches | None = None
+    num_correspondences: int = 0
+    pnp: PnPResult | None = None
+    inlier_mask: np.ndarray | None = None
+    error: FrameError | None = None
 
 
 class FrameError(Exception):
@@ -156,9 +181,11 @@ class Localizer:
         matcher: Matcher,
         depth_source: DepthSource | None = None,
         reference: ReferenceFeatureCache | None = None,
+        renderer: DsmRenderDepth | None = None,
     ):
         """``depth_source``: by default the one ``config.depth`` names. ``reference``
-        shares a feature cache between localizers over the same map and detector."""
+        shares a feature cache between localizers over the same map and detector;
+        ``renderer`` a DSM renderer (the gate and the refined pass render the DSM)."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
@@ -169,6 +196,7 @@ class Localizer:
         # deco mode loads the depth source now (a bad model fails at start-up); a baseline
         # localizer loads it only if asked for a DECO frame, so the node never holds it
         self._depth_source = depth_source or (self._create_depth_source() if config.mode == "deco" else None)
+        self._renderer = renderer
 
     def _create_depth_source(self) -> DepthSource:
         return create_depth_source(self.config.depth, self.refmap, session_config(self.config))
@@ -178,6 +206,14 @@ class Localizer:
         if self._depth_source is None:
             self._depth_source = self._create_depth_source()
         return self._depth_source
+
+    @property
+    def renderer(self) -> DsmRenderDepth:
+        """The DSM renderer (built on first use: its index of the DSM costs memory)."""
+        if self._renderer is None:
+            source = self._depth_source
+            self._renderer = source if isinstance(source, DsmRenderDepth) else DsmRenderDepth(self.refmap)
+        return self._renderer
 
     @classmethod
     def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
@@ -241,13 +277,19 @@ class Localizer:
             raise FrameError(Status.TOO_FEW_KEYPOINTS,
                              f"only {len(reference.features)} reference keypoints in the map patch")
 
+        refine = mode == "deco" and cfg.refine.enabled
         depth = None
         prior_map = None
-        if mode == "deco":
+        if mode == "deco" and not (refine and cfg.refine.first_pass == "baseline"):
             with _timed(timings, "depth"):
                 depth = self._depth(frame, image, prior)
             with _timed(timings, "prior"):
                 prior_map, result.gravity_source = self._prior(frame, depth)
+            if prior_map is not None and self._gated():
+                with _timed(timings, "gate"):
+                    result.depth_gate = self._check_gate(frame, prior, prior_map)
+                if result.depth_gate.fired:
+                    prior_map = None
 
         with _timed(timings, "detect"):
             candidates = self._detect_query(image)
@@ -256,52 +298,98 @@ class Localizer:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
                                                        "(textureless or blank frame?)")
         with _timed(timings, "select"):
-            if prior_map is not None:
-                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, cfg.covis)
+            first = self._select(candidates, prior_map)
+        self._solve(first, reference, frame, prior, timings)
+        kept = first
+        if refine and first.error is None:
+            second = self._refined_pass(first, candidates, reference, frame, prior, timings)
+            if second.error is None:
+                kept = second
             else:
-                selection = select_baseline(candidates.scores, cfg.covis)
-            selected = candidates.subset(selection.indices)
-        result.num_selected = len(selected)
-        if prior_map is not None:
-            result.mean_covis_all = float(np.mean(selection.covis))
-            result.mean_covis_selected = float(np.mean(selection.covis[selection.indices]))
-
-        with _timed(timings, "match"):
-            matches = self.matcher.match(selected, reference.features)
-        result.num_matches = len(matches)
-
-        with _timed(timings, "lift"):
-            uv = selected.keypoints_xy[matches.indices[:, 0]].astype(np.float64)
-            ref_xy = reference.local_xy(reference.features.keypoints_xy[matches.indices[:, 1]])
-            z = self.refmap.dsm_height(ref_xy)
-            lifted = np.isfinite(z)
-            pts2d, pts3d = uv[lifted], np.column_stack([ref_xy[lifted], z[lifted]])
-        result.num_correspondences = int(lifted.sum())
-        inlier_mask = np.zeros(len(matches), bool)
+                result.refine_detail = f"refined pass not kept: {second.error.reason}"
+        result.fix_pass = "refined" if kept is not first else "first"
+        self._record(kept, result)
         if debug:
-            result.debug = LocalizationDebug(depth, prior_map, candidates, selection, reference, matches, inlier_mask)
-        if len(pts2d) < cfg.gates.min_inliers:
-            raise FrameError(Status.TOO_FEW_MATCHES,
-                             f"{len(matches)} matches, {len(pts2d)} with DSM heights: fewer than "
-                             f"min_inliers={cfg.gates.min_inliers}")
-
-        with _timed(timings, "pnp"):
-            pnp = solve_pnp(pts2d, pts3d, frame.intrinsics, cfg.pnp)
-        result.reached_pnp = True
-        result.inlier_ratio = pnp.inlier_ratio
-        result.num_inliers = pnp.num_inliers
-        if pnp.inliers is not None:
-            inlier_mask[np.flatnonzero(lifted)[pnp.inliers]] = True
-        if not pnp.success:
-            raise FrameError(Status.PNP_FAILED, pnp.reason)
-        result.reprojection_rmse_px = pnp.reprojection_rmse_px
-        self._gate(pnp, prior, frame.prior_sigma_m)
+            result.debug = LocalizationDebug(depth if kept is first else None, kept.prior, candidates, kept.selection,
+                                             reference, kept.matches, kept.inlier_mask)
+        if kept.error is not None:
+            raise kept.error
+        pnp = kept.pnp
         centre = pnp.camera_centre
         result.position_enu = centre
         result.position_wgs84 = self.refmap.local_to_wgs84(centre)[0]
         result.R_wc = pnp.R_cw.T
         result.covariance = self._reported_covariance(pnp.covariance, reference.gsd)
         result.success, result.status, result.reason = True, Status.OK, ""
+
+    def _select(self, candidates: Features, prior_map: CovisPrior | None) -> "_Pass":
+        cfg = self.config
+        if prior_map is not None:
+            selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, cfg.covis)
+        else:
+            selection = select_baseline(candidates.scores, cfg.covis)
+        return _Pass(prior_map, selection, candidates.subset(selection.indices))
+
+    def _solve(self, p: "_Pass", reference: ReferencePatch, frame: Frame, prior: np.ndarray, timings: dict,
+               suffix: str = "") -> None:
+        """Match, lift, PnP and gates of one pass; a failure is kept in ``p.error``."""
+        cfg = self.config
+        with _timed(timings, "match" + suffix):
+            p.matches = self.matcher.match(p.selected, reference.features)
+        p.inlier_mask = np.zeros(len(p.matches), bool)
+        with _timed(timings, "lift" + suffix):
+            uv = p.selected.keypoints_xy[p.matches.indices[:, 0]].astype(np.float64)
+            ref_xy = reference.local_xy(reference.features.keypoints_xy[p.matches.indices[:, 1]])
+            z = self.refmap.dsm_height(ref_xy)
+            lifted = np.isfinite(z)
+            pts2d, pts3d = uv[lifted], np.column_stack([ref_xy[lifted], z[lifted]])
+        p.num_correspondences = int(lifted.sum())
+        if len(pts2d) < cfg.gates.min_inliers:
+            p.error = FrameError(Status.TOO_FEW_MATCHES,
+                                 f"{len(p.matches)} matches, {len(pts2d)} with DSM heights: fewer than "
+                                 f"min_inliers={cfg.gates.min_inliers}")
+            return
+        with _timed(timings, "pnp" + suffix):
+            p.pnp = solve_pnp(pts2d, pts3d, frame.intrinsics, cfg.pnp)
+        if p.pnp.inliers is not None:
+            p.inlier_mask[np.flatnonzero(lifted)[p.pnp.inliers]] = True
+        if not p.pnp.success:
+            p.error = FrameError(Status.PNP_FAILED, p.pnp.reason)
+            return
+        try:
+            self._gate(p.pnp, prior, frame.prior_sigma_m)
+        except FrameError as exc:
+            p.error = exc
+
+    def _refined_pass(self, first: "_Pass", candidates: Features, reference: ReferencePatch, frame: Frame,
+                      prior: np.ndarray, timings: dict) -> "_Pass":
+        """The DSM rendered at the first pass's pose ranks the keypoints again."""
+        with _timed(timings, "render_refine"):
+            R_wc = first.pnp.R_cw.T
+            rendered = self._rendered_prior(R_wc, first.pnp.camera_centre, frame.intrinsics,
+                                            self.config.refine.render_scale)
+        if rendered is None:
+            second = _Pass(None, first.selection, first.selected)
+            second.error = FrameError(Status.DEPTH_FAILED, "the DSM render at the first pose hit no surface")
+            return second
+        with _timed(timings, "select_refine"):
+            second = self._select(candidates, rendered)
+        self._solve(second, reference, frame, prior, timings, suffix="_refine")
+        return second
+
+    def _record(self, p: "_Pass", result: LocalizationResult) -> None:
+        result.num_selected = len(p.selected)
+        if p.prior is not None:
+            result.mean_covis_all = float(np.mean(p.selection.covis))
+            result.mean_covis_selected = float(np.mean(p.selection.covis[p.selection.indices]))
+        result.num_matches = len(p.matches)
+        result.num_correspondences = p.num_correspondences
+        if p.pnp is not None:
+            result.reached_pnp = True
+            result.inlier_ratio = p.pnp.inlier_ratio
+            result.num_inliers = p.pnp.num_inliers
+            if p.pnp.success:
+                result.reprojection_rmse_px = p.pnp.reprojection_rmse_px
 
     def prefetch(self, position: np.ndarray, attitude: Attitude, intrinsics: Intrinsics, sigma_m: float,
                  max_tiles: int = 1) -> int:
@@ -360,6 +448,28 @@ class Localizer:
                      plane.confidence, cfg.gravity.plane_min_confidence)
             return None, "none"
         return covisibility_prior(depth, intr, plane.gravity_cam, cfg.covis), "plane"
+
+    def _gated(self) -> bool:
+        return self.config.depth_gate.enabled and self.config.depth.source == "onnx"
+
+    def _check_gate(self, frame: Frame, prior: np.ndarray, learned: CovisPrior) -> GateCheck:
+        params = self.config.depth_gate
+        rendered = self._rendered_prior(camera_to_world(frame.attitude), prior, frame.intrinsics,
+                                        params.render_scale)
+        if rendered is None:
+            return GateCheck(float("nan"), 0.0, False)
+        return check_learned_prior(learned, rendered, params)
+
+    def _rendered_prior(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics,
+                        scale: float) -> CovisPrior | None:
+        """The co-visibility prior of the DSM seen from a pose, rendered at ``scale``
+        of the image resolution and brought back to it; None when nothing is hit."""
+        small = intrinsics.scaled(max(8, round(intrinsics.width * scale)), max(8, round(intrinsics.height * scale)))
+        depth = self.renderer.render(R_wc, centre, small)
+        if not np.any(np.isfinite(depth) & (depth > 0)):
+            return None
+        rendered = covisibility_prior(depth, small, gravity_in_camera(R_wc), self.config.covis)
+        return resize_prior(rendered, intrinsics.width, intrinsics.height)
 
     def _reported_covariance(self, cov: np.ndarray, reference_gsd: float) -> np.ndarray:
         c = self.config.covariance

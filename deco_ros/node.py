@@ -435,7 +435,9 @@ class DecoNodeBase:
         self.pub_status.publish(convert.status_message(header, result, prior_source, latency_ms,
                                                        self.worker.slot.dropped, prior_detail, s.child_frame))
         with self._diag_lock:
-            self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms)
+            gate = result.depth_gate
+            self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms,
+                            None if gate is None else gate.fired, result.fix_pass == "refined")
 
     def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
                               llh: np.ndarray) -> None:

@@ -18,13 +18,46 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_core.config import DEPTH_SOURCES, LocalizerConfig, from_dict, to_dict
 from deco_core.localizer import Localizer, session_config
 from deco_core.models.depth_factory import create_depth_source
+from deco_core.models.dsm_render import DsmRenderDepth
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, outcome, scene_reference_map,
                                  stage_medians, summarize_results)
 from deco_tools.paired import compare, comparison_from_json, format_comparison
+
+
+ROW_PARTS = ("gate", "refine")
+ROW_GRAMMAR = "SOURCE[+gate][+refine] (SOURCE: onnx, dsm_render, oracle), or refine"
+
+
+def row_overrides(spec: str) -> dict:
+    """The configuration of a DECO bench row named ``spec``: SOURCE[+gate][+refine]
+    (the depth source, the do-no-harm gate, the refined second pass) or ``refine``
+    alone (a baseline first pass, then the DSM rendered at its pose). Parts left out
+    are off whatever the base configuration says, so a row's name is all of it."""
+    source, *parts = spec.split("+")
+    if source == "refine" and not parts:
+        return {"depth": {"source": "dsm_render"}, "depth_gate": {"enabled": False},
+                "refine": {"enabled": True, "first_pass": "baseline"}}
+    if source not in DEPTH_SOURCES:
+        raise ValueError(f"bench row {spec!r}: unknown depth source {source!r}; rows are {ROW_GRAMMAR}")
+    unknown = [p for p in parts if p not in ROW_PARTS]
+    if unknown or len(set(parts)) != len(parts):
+        raise ValueError(f"bench row {spec!r}: unknown or repeated part {(unknown or parts)[0]!r}; rows are "
+                         f"{ROW_GRAMMAR}")
+    if "gate" in parts and source != "onnx":
+        raise ValueError(f"bench row {spec!r}: the gate checks a learned prior; it applies to onnx only")
+    return {"depth": {"source": source}, "depth_gate": {"enabled": "gate" in parts},
+            "refine": {"enabled": "refine" in parts, "first_pass": "prior"}}
+
+
+def row_config(base: LocalizerConfig, spec: str) -> LocalizerConfig:
+    data = to_dict(base)
+    for section, values in row_overrides(spec).items():
+        data[section] = {**data[section], **values}
+    return from_dict({**data, "mode": "deco"})
 
 
 @dataclass(frozen=True)
@@ -32,8 +65,8 @@ class BenchRun:
     """One comparison: the baseline and DECO with each depth source, same frames."""
 
     config: LocalizerConfig
-    depths: tuple[str, ...] = ()
-    """Depth sources of the DECO rows; empty: the configuration's own."""
+    rows: tuple[str, ...] = ()
+    """The DECO rows (``row_overrides``); empty: the configuration's own depth source."""
     noise: PriorNoise = PriorNoise()
     frames: int = 0
     """Use only the first N frames (0: all)."""
@@ -41,25 +74,28 @@ class BenchRun:
 
 def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     base_config = run.config
-    depths = list(run.depths) or [base_config.depth.source]
+    specs = list(run.rows) or [base_config.depth.source]
     scene = load_scene(scene_dir)
     records = scene.frames[: run.frames] if run.frames else scene.frames
     refmap = scene_reference_map(scene, base_config)
     baseline = Localizer.from_config(base_config.with_mode("baseline"), refmap)
     baseline.detector = SharedFrameDetector(baseline.detector)
+    renderer = DsmRenderDepth(refmap)
     decos = {}
-    for depth in depths:
-        cfg = from_dict({**to_dict(base_config), "mode": "deco", "depth": {**to_dict(base_config.depth), "source": depth}})
-        decos[depth] = Localizer(cfg, refmap, baseline.detector, baseline.matcher,
-                                 depth_source=create_depth_source(cfg.depth, refmap, session_config(cfg)), reference=baseline.reference)
+    for spec in specs:
+        cfg = row_config(base_config, spec)
+        source = renderer if cfg.depth.source == "dsm_render" else \
+            create_depth_source(cfg.depth, refmap, session_config(cfg))
+        decos[spec] = Localizer(cfg, refmap, baseline.detector, baseline.matcher, depth_source=source,
+                                reference=baseline.reference, renderer=renderer)
     noise = run.noise
     results: dict[tuple[str, str], list] = {("baseline", "none"): []}
-    results.update({("deco", d): [] for d in depths})
+    results.update({("deco", d): [] for d in specs})
     for record in tqdm(records, desc=f"bench {scene_dir}", unit="frame", file=sys.stderr):
-        frame = frame_from_record(record, noise, with_depth="oracle" in depths)
+        frame = frame_from_record(record, noise, with_depth=any(s.split("+")[0] == "oracle" for s in specs))
         results[("baseline", "none")].append(baseline.localize(frame))
-        for depth, loc in decos.items():
-            results[("deco", depth)].append(loc.localize(frame))
+        for spec, loc in decos.items():
+            results[("deco", spec)].append(loc.localize(frame))
     rows = []
     by_stamp = {r.stamp_ns: r for r in scene.frames}
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}
@@ -78,13 +114,13 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = f"{'scene':28s} {'mode':9s} {'depth':11s} {'frames':>6s} {'loc':>4s} {'T@1':>6s} {'T@3':>6s} " \
+    head = f"{'scene':28s} {'mode':9s} {'depth':17s} {'frames':>6s} {'loc':>4s} {'T@1':>6s} {'T@3':>6s} " \
            f"{'IR %':>6s} {'med m':>6s} {'1sig':>5s} {'2sig':>5s} {'ms/frame':>8s}"
     lines = [head, "-" * len(head)]
     fmt = lambda v, spec: "   n/a" if v is None else format(v, spec)
     for r in rows:
         lines.append(
-            f"{r['scene'][-28:]:28s} {r['mode']:9s} {r['depth']:11s} {r['frames']:6d} {r['localized']:4d} "
+            f"{r['scene'][-28:]:28s} {r['mode']:9s} {r['depth']:17s} {r['frames']:6d} {r['localized']:4d} "
             f"{r['t1']:6.1f} {r['t3']:6.1f} {fmt(r['inlier_ratio'], '6.1f')} {fmt(r['median_error_m'], '6.2f')} "
             f"{fmt(r['within_1sigma'], '5.0f')} {fmt(r['within_2sigma'], '5.0f')} {r['stage_ms'].get('total', 0):8.0f}"
         )
@@ -100,7 +136,7 @@ def format_table(rows: list[dict]) -> str:
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))
     for r in rows:
-        lines.append(f"  {r['mode']:9s} {r['depth']:11s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
+        lines.append(f"  {r['mode']:9s} {r['depth']:17s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
     return "\n".join(lines)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from deco_core.camera import Intrinsics
 from deco_core.heightfield import HeightfieldTracer, HeightRaster
 from deco_core.models.depth import DepthPrediction, DepthQuery
 from deco_core.refmap import ReferenceMap
@@ -28,7 +29,12 @@ class DsmRenderDepth:
         """Depth at the image's resolution, rendered at the query's attitude and position."""
         if query.attitude is None or query.position is None:
             raise ValueError("dsm_render needs a prior camera attitude and position to render the DSM from")
-        centre = np.asarray(query.position, float).reshape(3)
-        depth = self._tracer.cast(query.camera_to_world(), centre, query.intrinsics, self.max_range_m).depth
+        depth = self.render(query.camera_to_world(), query.position, query.intrinsics)
         valid = np.isfinite(depth) & (depth > 0)
         return DepthPrediction(np.where(valid, depth, 0).astype(np.float32), "depth", valid, relative=False)
+
+    def render(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+        """(H, W) z-depth of the DSM seen by a camera, NaN where no surface is hit
+        within ``max_range_m``."""
+        centre = np.asarray(centre, float).reshape(3)
+        return self._tracer.cast(R_wc, centre, intrinsics, self.max_range_m).depth

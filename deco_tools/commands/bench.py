@@ -54,5 +54,5 @@ def register(subparsers) -> None:
     p.add_argument("--rerun", action="store_true", help="with --sweep: recompute rows already cached")
     p.add_argument("--markdown", action="store_true", help="with --sweep: print the table as Markdown")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")
-    add_config_arguments(p, repeatable_depth=True)
+    add_config_arguments(p, bench_rows=True)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

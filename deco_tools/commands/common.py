@@ -8,14 +8,19 @@ import sys
 
 from deco_core.config import DEPTH_SOURCES, ConfigError, LocalizerConfig, load_config
 from deco_core.models import pipelines
+from deco_tools.bench import ROW_GRAMMAR, row_overrides
 from deco_tools.evaluate import PriorNoise
 
 
-def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = False) -> None:
+def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = False, bench_rows: bool = False) -> None:
     p.add_argument("--config", help="localizer YAML overriding the built-in defaults (config/deco.yaml lists them)")
     if repeatable_depth:
         p.add_argument("--depth", action="append", choices=DEPTH_SOURCES,
-                       help="depth source for DECO (repeatable: one DECO row per source)")
+                       help="depth source (repeatable: one row per source)")
+    elif bench_rows:
+        p.add_argument("--depth", action="append", type=bench_row, metavar="ROW",
+                       help=f"a DECO row, {ROW_GRAMMAR}: the depth source, the do-no-harm gate, the refined "
+                            "second pass (repeatable: one row each, all against one baseline row)")
     else:
         p.add_argument("--depth", choices=DEPTH_SOURCES, help="override depth.source")
     p.add_argument("--pipeline", choices=tuple(pipelines.PIPELINES), help="override models.pipeline")
@@ -33,6 +38,15 @@ def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = Fa
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
 
 
+def bench_row(text: str) -> str:
+    """argparse type: a bench row name (deco_tools.bench.row_overrides)."""
+    try:
+        row_overrides(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def non_negative_int(text: str) -> int:
     """argparse type: an integer >= 0 (a negative count would silently drop frames)."""
     try:
@@ -46,9 +60,8 @@ def non_negative_int(text: str) -> int:
 
 def config_from_args(args: argparse.Namespace) -> LocalizerConfig:
     overrides: dict = {}
-    if args.depth:
-        depth = args.depth[0] if isinstance(args.depth, list) else args.depth
-        overrides.setdefault("depth", {})["source"] = depth
+    if isinstance(args.depth, str):
+        overrides.setdefault("depth", {})["source"] = args.depth
     if args.pipeline:
         overrides.setdefault("models", {})["pipeline"] = args.pipeline
     if args.detector:
