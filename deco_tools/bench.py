@@ -108,6 +108,9 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
         }
         if mode != "baseline":
+            gates = [r.depth_gate for r in res if r.depth_gate is not None]
+            row["depth_gate"] = {"checked": len(gates), "fired": sum(g.fired for g in gates)}
+            row["refined_fixes"] = sum(r.success and r.fix_pass == "refined" for r in res)
             row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
         rows.append(row)
     return rows
@@ -132,6 +135,14 @@ def format_table(rows: list[dict]) -> str:
         for r in paired:
             lines.append("  " + format_comparison(f"{r['scene'][-28:]} {r['mode']} {r['depth']}",
                                                   comparison_from_json(r["paired"])))
+    gated = [r for r in rows if r.get("depth_gate", {}).get("checked") or r.get("refined_fixes")]
+    if gated:
+        lines.append("")
+        lines.append("do-no-harm gate (frames checked / fired: baseline ranking) and fixes from the refined pass")
+        for r in gated:
+            g = r["depth_gate"]
+            lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: gate fired {g['fired']}/{g['checked']}, "
+                         f"refined fixes {r['refined_fixes']}/{r['localized']}")
     stages = sorted({k for r in rows for k in r["stage_ms"]} - {"total"})
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))

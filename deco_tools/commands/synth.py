@@ -10,7 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from deco_tools.synth.options import CAMERA_PRESETS, PITCH_PRESETS, TRAJECTORIES, SynthOptions
+from deco_tools.synth.options import CAMERA_PRESETS, DISTRICTS, PITCH_PRESETS, TRAJECTORIES, SynthOptions
 
 
 def register(subparsers) -> None:
@@ -22,10 +22,14 @@ def register(subparsers) -> None:
     p.add_argument("--force", action="store_true", help="write into a non-empty --out (its files of the same "
                    "names are replaced; nothing is deleted)")
     p.add_argument("--preset", choices=sorted(PITCH_PRESETS), default=d.preset)
+    p.add_argument("--district", choices=DISTRICTS, default=None,
+                   help="city (dense blocks) or suburban (detached houses, gardens and hedges, sports fields, "
+                        "parks and lawns, wide roads); default: suburban for the suburban preset, else city")
     p.add_argument("--frames", type=int, default=d.frames)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--trajectory", choices=TRAJECTORIES, default=d.trajectory)
-    p.add_argument("--cross-domain", action="store_true", help="reference from another epoch and source")
+    p.add_argument("--cross-domain", action="store_true", help="reference from another epoch, season and source "
+                   "(cars moved, leaf-off trees and winter lawns, other sun and colours, blur, JPEG)")
     p.add_argument("--tile-m", type=float, default=d.tile_m)
     p.add_argument("--cell-m", type=float, default=d.cell_m)
     p.add_argument("--tex-factor", type=int, default=d.tex_factor)
@@ -48,7 +52,7 @@ def register(subparsers) -> None:
 
 def options_from_args(args) -> SynthOptions:
     return SynthOptions(
-        preset=args.preset, frames=args.frames, seed=args.seed, trajectory=args.trajectory,
+        preset=args.preset, district=args.district or "", frames=args.frames, seed=args.seed, trajectory=args.trajectory,
         cross_domain=args.cross_domain, tile_m=args.tile_m, cell_m=args.cell_m, tex_factor=args.tex_factor,
         ortho_gsd_m=args.ortho_gsd, dsm_gsd_m=args.dsm_gsd, dsm_holes=args.dsm_holes, camera=args.camera,
         fx_factor=args.fx_factor, distortion=tuple(args.distortion), altitude_min_m=args.altitude[0],

@@ -85,16 +85,32 @@ class Road:
 
 
 @dataclass(frozen=True)
+class Hedge:
+    rect: Rect                  # footprint in cells (a strip along a lot edge)
+    height: float               # above the ground (m)
+
+
+@dataclass(frozen=True)
+class SportsField:
+    rect: Rect                  # the pitch inside its markings, on levelled ground
+    along_rows: bool            # long axis runs north-south
+    track: bool                 # a running track around the pitch
+
+
+@dataclass(frozen=True)
 class CityLayout:
     shape: tuple[int, int]      # heightfield grid (rows, cols)
     cell: float                 # metres per cell
     roads: tuple[Road, ...]
-    lots: tuple[tuple[Rect, str], ...]       # (rect, "building" | "parking" | "park")
+    lots: tuple[tuple[Rect, str], ...]       # (rect, kind): building | parking | park (city);
+                                             # house | sports | green (a park) | lawn | parking (suburb)
     buildings: tuple[Building, ...]
     roof_details: tuple[RoofDetail, ...]
     trees: tuple[Tree, ...]
     car_slots: tuple[CarSlot, ...]
     terrain: np.ndarray         # (rows, cols) float32 ground height, local metres
+    hedges: tuple[Hedge, ...] = ()
+    fields: tuple[SportsField, ...] = ()
 
 
 def generate_layout(rng: np.random.Generator, cell: float, terrain: np.ndarray,
@@ -104,17 +120,7 @@ def generate_layout(rng: np.random.Generator, cell: float, terrain: np.ndarray,
     m = lambda metres: max(1, int(round(metres / cell)))  # noqa: E731  metres -> cells
     roads_ns = _road_lines(rng, n, m)
     roads_ew = _road_lines(rng, n, m)
-    roads = tuple(Road(True, lo, hi, sw) for lo, hi, sw in roads_ns) + tuple(
-        Road(False, lo, hi, sw) for lo, hi, sw in roads_ew)
-    col_cuts = [(0, 0, 0)] + roads_ns + [(n, n, 0)]
-    row_cuts = [(0, 0, 0)] + roads_ew + [(n, n, 0)]
-    blocks: list[Rect] = []
-    for (_, a_hi, a_sw), (b_lo, _, b_sw) in zip(row_cuts[:-1], row_cuts[1:]):
-        for (_, c_hi, c_sw), (d_lo, _, d_sw) in zip(col_cuts[:-1], col_cuts[1:]):
-            r0, r1 = a_hi + a_sw, b_lo - b_sw
-            c0, c1 = c_hi + c_sw, d_lo - d_sw
-            if r1 - r0 > m(8) and c1 - c0 > m(8):
-                blocks.append((r0, c0, r1, c1))
+    roads, blocks = road_grid(roads_ns, roads_ew, n, m(8))
     centre = n / 2.0
     lots: list[tuple[Rect, str]] = []
     buildings: list[Building] = []
@@ -122,7 +128,7 @@ def generate_layout(rng: np.random.Generator, cell: float, terrain: np.ndarray,
     trees: list[Tree] = []
     slots: list[CarSlot] = []
     for block in blocks:
-        for lot in _split(rng, block, m(30), m(70)):
+        for lot in split(rng, block, m(30), m(70)):
             r0, c0, r1, c1 = lot
             dist_m = np.hypot((r0 + r1) / 2 - centre, (c0 + c1) / 2 - centre) * cell
             downtown = float(np.exp(-(dist_m / 220.0) ** 2))  # taller and denser towards the centre
@@ -133,18 +139,18 @@ def generate_layout(rng: np.random.Generator, cell: float, terrain: np.ndarray,
                 b = _building(rng, len(buildings) + 1, lot, terrain, downtown, m, max_height_m)
                 if b is None:
                     lots[-1] = (lot, "park")
-                    trees += _scatter_trees(rng, lot, m, density=0.004)
+                    trees += scatter_trees(rng, lot, m, density=0.004)
                     continue
                 buildings.append(b)
                 details += _roof_details(rng, b, m)
-                trees += _yard_trees(rng, lot, b, m)
+                trees += yard_trees(rng, lot, b, m)
             elif kind == "parking":
-                slots += _parking_slots(rng, lot, m)
-                trees += _edge_trees(rng, lot, m)
+                slots += parking_slots(rng, lot, m)
+                trees += edge_trees(rng, lot, m)
             else:
-                trees += _scatter_trees(rng, lot, m, density=0.012)
-    trees += _street_trees(rng, roads, n, m)
-    slots += _road_slots(rng, roads, n, m)
+                trees += scatter_trees(rng, lot, m, density=0.012)
+    trees += street_trees(rng, roads, n, m)
+    slots += road_slots(rng, roads, n, m)
     return CityLayout(shape=(n, n), cell=cell, roads=roads, lots=tuple(lots), buildings=tuple(buildings),
                       roof_details=tuple(details), trees=tuple(trees), car_slots=tuple(slots),
                       terrain=terrain)
@@ -163,6 +169,23 @@ def draw_cars(rng: np.random.Generator, slots: tuple[CarSlot, ...], occupancy: f
     return tuple(cars)
 
 
+def road_grid(roads_ns, roads_ew, n: int, min_cells: int) -> tuple[tuple[Road, ...], list[Rect]]:
+    """Roads from (lo, hi, sidewalk) lines, and the blocks between them (inside the
+    sidewalks) larger than ``min_cells`` both ways."""
+    roads = tuple(Road(True, lo, hi, sw) for lo, hi, sw in roads_ns) + tuple(
+        Road(False, lo, hi, sw) for lo, hi, sw in roads_ew)
+    col_cuts = [(0, 0, 0)] + roads_ns + [(n, n, 0)]
+    row_cuts = [(0, 0, 0)] + roads_ew + [(n, n, 0)]
+    blocks: list[Rect] = []
+    for (_, a_hi, a_sw), (b_lo, _, b_sw) in zip(row_cuts[:-1], row_cuts[1:]):
+        for (_, c_hi, c_sw), (d_lo, _, d_sw) in zip(col_cuts[:-1], col_cuts[1:]):
+            r0, r1 = a_hi + a_sw, b_lo - b_sw
+            c0, c1 = c_hi + c_sw, d_lo - d_sw
+            if r1 - r0 > min_cells and c1 - c0 > min_cells:
+                blocks.append((r0, c0, r1, c1))
+    return roads, blocks
+
+
 def _road_lines(rng, n, m) -> list[tuple[int, int, int]]:
     lines = []
     pos = int(rng.uniform(m(25), m(70)))
@@ -176,17 +199,17 @@ def _road_lines(rng, n, m) -> list[tuple[int, int, int]]:
     return lines
 
 
-def _split(rng, rect: Rect, min_cells: int, max_cells: int) -> list[Rect]:
+def split(rng, rect: Rect, min_cells: int, max_cells: int) -> list[Rect]:
     r0, c0, r1, c1 = rect
     h, w = r1 - r0, c1 - c0
     if max(h, w) <= max_cells or min(h, w) < 2 * min_cells and max(h, w) < 2 * min_cells:
         return [rect]
     if h >= w and h >= 2 * min_cells:
         cut = r0 + int(rng.uniform(min_cells, h - min_cells))
-        return _split(rng, (r0, c0, cut, c1), min_cells, max_cells) + _split(rng, (cut, c0, r1, c1), min_cells, max_cells)
+        return split(rng, (r0, c0, cut, c1), min_cells, max_cells) + split(rng, (cut, c0, r1, c1), min_cells, max_cells)
     if w >= 2 * min_cells:
         cut = c0 + int(rng.uniform(min_cells, w - min_cells))
-        return _split(rng, (r0, c0, r1, cut), min_cells, max_cells) + _split(rng, (r0, cut, r1, c1), min_cells, max_cells)
+        return split(rng, (r0, c0, r1, cut), min_cells, max_cells) + split(rng, (r0, cut, r1, c1), min_cells, max_cells)
     return [rect]
 
 
@@ -243,39 +266,41 @@ def _roof_details(rng, b: Building, m) -> list[RoofDetail]:
     return out
 
 
-def _tree(rng, row, col, m) -> Tree:
+def make_tree(rng, row, col, m) -> Tree:
     return Tree(row=float(row), col=float(col), radius=float(rng.uniform(1.8, 5.0) * m(1)),
                 trunk=float(rng.uniform(0.8, 2.5)), crown=float(rng.uniform(3.0, 9.0)), tone=float(rng.random()))
 
 
-def _scatter_trees(rng, lot: Rect, m, density: float) -> list[Tree]:
+def scatter_trees(rng, lot: Rect, m, density: float) -> list[Tree]:
     r0, c0, r1, c1 = lot
     area_m2 = (r1 - r0) * (c1 - c0) / m(1) ** 2
     k = int(rng.poisson(density * area_m2))
-    return [_tree(rng, rng.uniform(r0 + m(3), max(r0 + m(3) + 1, r1 - m(3))),
+    return [make_tree(rng, rng.uniform(r0 + m(3), max(r0 + m(3) + 1, r1 - m(3))),
                   rng.uniform(c0 + m(3), max(c0 + m(3) + 1, c1 - m(3))), m) for _ in range(k)]
 
 
-def _yard_trees(rng, lot: Rect, b: Building, m) -> list[Tree]:
+def yard_trees(rng, lot: Rect, b: Building, m, density: float = 0.01, clearance: int = 1) -> list[Tree]:
+    """Trees scattered over a lot, without those whose crown would touch the building
+    (``clearance`` cells of air between them)."""
     out = []
-    for t in _scatter_trees(rng, lot, m, density=0.01):
+    for t in scatter_trees(rng, lot, m, density=density):
         r0, c0, r1, c1 = b.rect
-        pad = t.radius + 1
+        pad = t.radius + clearance
         if not (r0 - pad < t.row < r1 + pad and c0 - pad < t.col < c1 + pad):
             out.append(t)
     return out
 
 
-def _edge_trees(rng, lot: Rect, m) -> list[Tree]:
+def edge_trees(rng, lot: Rect, m) -> list[Tree]:
     r0, c0, r1, c1 = lot
     out = []
     for c in np.arange(c0 + m(4), c1 - m(4), m(rng.uniform(7, 12))):
         if rng.random() < 0.7:
-            out.append(_tree(rng, r0 + m(2), c + m(rng.uniform(-1, 1)), m))
+            out.append(make_tree(rng, r0 + m(2), c + m(rng.uniform(-1, 1)), m))
     return out
 
 
-def _street_trees(rng, roads, n, m) -> list[Tree]:
+def street_trees(rng, roads, n, m) -> list[Tree]:
     out = []
     for road in roads:
         for side in (road.lo - road.sidewalk // 2, road.hi + road.sidewalk // 2):
@@ -283,12 +308,12 @@ def _street_trees(rng, roads, n, m) -> list[Tree]:
             while pos < n:
                 if rng.random() < 0.4:
                     along, across = pos + m(rng.uniform(-1, 1)), side
-                    out.append(_tree(rng, along, across, m) if road.along_rows else _tree(rng, across, along, m))
+                    out.append(make_tree(rng, along, across, m) if road.along_rows else make_tree(rng, across, along, m))
                 pos += m(rng.uniform(8, 16))
     return out
 
 
-def _parking_slots(rng, lot: Rect, m) -> list[CarSlot]:
+def parking_slots(rng, lot: Rect, m) -> list[CarSlot]:
     r0, c0, r1, c1 = lot
     along_rows = (r1 - r0) < (c1 - c0)  # stalls face the short side
     slots = []
@@ -313,7 +338,7 @@ def _parking_slots(rng, lot: Rect, m) -> list[CarSlot]:
     return slots
 
 
-def _road_slots(rng, roads, n, m) -> list[CarSlot]:
+def road_slots(rng, roads, n, m) -> list[CarSlot]:
     slots = []
     car_w, car_l = m(1.8), m(4.5)
     for road in roads:

@@ -18,12 +18,13 @@ from deco_tools.synth.imu import R_BODY_CAMERA, ImuNoise, simulate_imu, write_im
 from deco_tools.synth.options import SynthOptions
 from deco_tools.synth.raycast import FastHeightfieldTracer, HeightRaster
 from deco_tools.synth.render import SceneRenderer, Shading
+from deco_tools.synth.suburb import generate_suburb
 from deco_tools.synth.surface import Sun, bake_lighting, rasterize
 from deco_tools.synth.textures import facade_table, value_noise
 from deco_tools.synth.trajectory import plan_trajectory
 
 GENERATOR_NAME = "deco_tools.synth"
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"
 HAZE_RGB = np.array([0.73, 0.77, 0.83])
 HAZE_DISTANCE_M = 2500.0
 
@@ -71,7 +72,10 @@ def build_scene(options: SynthOptions) -> SceneModel:
     terrain = (4.0 * value_noise(rt, (n, n), 250.0 / o.cell_m) + 1.5 * value_noise(rt, (n, n), 80.0 / o.cell_m))
     yy, xx = np.mgrid[0:n, 0:n] * o.cell_m
     terrain = (terrain + rt.uniform(-0.01, 0.01) * (xx - half) + rt.uniform(-0.01, 0.01) * (yy - half)).astype(np.float32)
-    layout = generate_layout(rng_for(o.seed, "layout"), o.cell_m, terrain)
+    if o.layout == "suburban":
+        layout = generate_suburb(rng_for(o.seed, "layout"), o.cell_m, terrain)
+    else:
+        layout = generate_layout(rng_for(o.seed, "layout"), o.cell_m, terrain)
     cars = draw_cars(rng_for(o.seed, "cars"), layout.car_slots, o.car_occupancy)
     surface = rasterize(layout, cars, rng_for(o.seed, "surface"), o.tex_factor)
     sun = Sun(o.sun_azimuth_deg, o.sun_elevation_deg)
@@ -88,14 +92,16 @@ def build_scene(options: SynthOptions) -> SceneModel:
 
 
 def write_reference(scene: SceneModel, out_dir: Path) -> None:
-    """reference/ortho.tif and reference/dsm.tif (cross-domain: another epoch and source)."""
+    """reference/ortho.tif and reference/dsm.tif (cross-domain: another epoch, season
+    and source: cars parked elsewhere, leaf-off vegetation, other sun, colours, blur)."""
     o = scene.options
     heights = scene.tracer.raster.heights
     lit = scene.renderer.lit_texture
     if o.cross_domain:
         look = rng_for(o.seed, "ref_look")
         ref_cars = draw_cars(rng_for(o.seed, "ref_cars"), scene.layout.car_slots, o.car_occupancy)
-        ref_surface = rasterize(scene.layout, ref_cars, rng_for(o.seed, "surface"), o.tex_factor)
+        # another season too: bare trees and winter lawns in the reference
+        ref_surface = rasterize(scene.layout, ref_cars, rng_for(o.seed, "surface"), o.tex_factor, leaf_off=True)
         ref_sun = Sun((o.sun_azimuth_deg + look.uniform(40.0, 120.0)) % 360.0, float(look.uniform(28.0, 62.0)))
         lit, _ = bake_lighting(ref_surface, o.cell_m, ref_sun)
         heights = ref_surface.heights

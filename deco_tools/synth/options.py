@@ -8,14 +8,17 @@ PITCH_PRESETS: dict[str, tuple[float, float]] = {
     "oblique": (20.0, 60.0),
     "nadir": (60.0, 90.0),
     "mixed": (20.0, 90.0),
+    "suburban": (20.0, 60.0),
 }
+DISTRICTS = ("city", "suburban")
 CAMERA_PRESETS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "1024x768": (1024, 768)}
 TRAJECTORIES = ("random", "lawnmower", "orbit")
 
 
 @dataclass(frozen=True)
 class SynthOptions:
-    preset: str = "oblique"              # view preset: oblique | nadir | mixed
+    preset: str = "oblique"              # view preset: oblique | nadir | mixed | suburban (oblique over a suburb)
+    district: str = ""                   # city | suburban; empty: suburban for the suburban preset, else city
     frames: int = 100
     seed: int = 0
     trajectory: str = "random"           # random | lawnmower | orbit
@@ -53,6 +56,7 @@ class SynthOptions:
             if not cond:
                 raise ValueError(msg)
         need(self.preset in PITCH_PRESETS, f"preset must be one of {sorted(PITCH_PRESETS)}, got {self.preset!r}")
+        need(self.district in ("",) + DISTRICTS, f"district must be one of {DISTRICTS}, got {self.district!r}")
         need(self.trajectory in TRAJECTORIES, f"trajectory must be one of {TRAJECTORIES}, got {self.trajectory!r}")
         need(self.camera in CAMERA_PRESETS or _parse_size(self.camera) is not None,
              f"camera must be one of {sorted(CAMERA_PRESETS)} or WIDTHxHEIGHT, got {self.camera!r}")
@@ -77,6 +81,11 @@ class SynthOptions:
         need(5.0 <= self.sun_elevation_deg <= 90.0, f"sun_elevation_deg must be in [5, 90], got {self.sun_elevation_deg!r}")
         need(0.0 <= self.car_occupancy <= 1.0, f"car_occupancy must be in [0, 1], got {self.car_occupancy!r}")
         object.__setattr__(self, "distortion", tuple(float(d) for d in self.distortion))
+
+    @property
+    def layout(self) -> str:
+        """The district actually generated."""
+        return self.district or ("suburban" if self.preset == "suburban" else "city")
 
     @property
     def pitch_range(self) -> tuple[float, float]:

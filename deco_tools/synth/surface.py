@@ -35,7 +35,15 @@ class Sun:
         return np.array([np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)])
 
 
-def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generator, tex_factor: int) -> Surface:
+LAWN_RGB = (0.30, 0.50, 0.19)
+LEAF_OFF_LAWN_RGB = (0.46, 0.44, 0.27)
+BRANCH_RGB = np.array([0.36, 0.31, 0.26], np.float32)
+
+
+def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generator, tex_factor: int,
+              leaf_off: bool = False) -> Surface:
+    """``leaf_off``: bare crowns (branches over the ground they no longer hide) and
+    winter lawns, the look of a reference flown in another season."""
     n = layout.shape[0]
     f = int(tex_factor)
     N = n * f
@@ -43,10 +51,20 @@ def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generato
     bid = np.zeros((n, n), np.int32)
     A = _ground(rng, N, f, layout.cell)
     fine = fbm(rng, (N, N), (2.0, 6.0), (0.5, 0.5))  # shared grain for man-made surfaces
+    lawn = LEAF_OFF_LAWN_RGB if leaf_off else LAWN_RGB
     for (r0, c0, r1, c1), kind in layout.lots:
         sl = np.s_[r0 * f:r1 * f, c0 * f:c1 * f]
         if kind == "parking" or (kind == "building" and rng.random() < 0.4):
             _paint(A, sl, (0.33, 0.33, 0.34) if kind == "parking" else (0.62, 0.6, 0.56), fine, 0.12)
+        elif kind in ("lawn", "green", "house", "sports"):
+            _paint(A, sl, lawn, fine, 0.25)
+    for field in layout.fields:
+        _paint_pitch(A, field, f, layout.cell, fine, lawn)
+    houses = [lot for lot, kind in layout.lots if kind == "house"]
+    for b in layout.buildings:
+        lot = next((lot for lot in houses if _inside(b.rect, lot)), None)
+        if lot is not None:
+            _paint_driveway(A, b, lot, layout.cell, f, fine)
     for road in layout.roads:
         _paint_road(A, road, n, f, layout.cell, fine, rng)
     _paint_intersections(A, layout, f, fine, rng)
@@ -73,8 +91,10 @@ def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generato
             cv2.circle(A, (cx, cy), rad, (0.15, 0.15, 0.16), -1)
         else:
             _paint(A, sl, (0.66, 0.67, 0.7), fine, 0.08)
+    for hedge in layout.hedges:
+        _raster_hedge(heights, A, hedge, f, rng)
     for tree in layout.trees:
-        _raster_tree(heights, A, tree, f, rng)
+        _raster_tree(heights, A, tree, f, rng, leaf_off)
     return Surface(heights=heights, building_id=bid, albedo=np.clip(A, 0.0, 1.0), tex_factor=f)
 
 
@@ -286,7 +306,7 @@ def _raster_building(heights, bid, A, b, layout, f, rng, fine):
     A[sl][mask_t] = tex[mask_t]
 
 
-def _raster_tree(heights, A, tree, f, rng):
+def _raster_tree(heights, A, tree, f, rng, leaf_off=False):
     R = tree.radius
     r0, r1 = int(np.floor(tree.row - R)), int(np.ceil(tree.row + R)) + 1
     c0, c1 = int(np.floor(tree.col - R)), int(np.ceil(tree.col + R)) + 1
@@ -311,4 +331,74 @@ def _raster_tree(heights, A, tree, f, rng):
     base = np.array([0.16 + 0.1 * tree.tone, 0.3 + 0.12 * (1 - tree.tone), 0.1 + 0.05 * tree.tone], np.float32)
     col = base * (0.95 + 0.45 * clumps - 0.35 * dt * dt)[..., None]
     sel_t = dt < 1.0
+    if leaf_off:
+        # bare branches: the ground shows through, more towards the rim
+        cover = np.clip(0.75 - 0.45 * dt + 0.25 * clumps, 0.15, 0.85)[..., None]
+        col = BRANCH_RGB * (0.9 + 0.3 * clumps)[..., None] * cover + A[t0:t1, u0:u1] * (1 - cover)
     A[t0:t1, u0:u1][sel_t] = col[sel_t]
+
+
+def _inside(inner, outer) -> bool:
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and inner[2] <= outer[2] and inner[3] <= outer[3]
+
+
+def _paint_pitch(A, field, f, cell, fine, lawn):
+    """Mowing stripes, white markings (touch and goal lines, halfway line, centre
+    circle, penalty and goal areas) and, around some pitches, a running track."""
+    m = lambda metres: max(1, int(round(metres / cell * f)))  # noqa: E731  metres -> texture px
+    pad = m(22)
+    r0, c0, r1, c1 = (v * f for v in field.rect)
+    R0, C0 = max(0, r0 - pad), max(0, c0 - pad)
+    R1, C1 = min(A.shape[0], r1 + pad), min(A.shape[1], c1 + pad)
+    patch, grain = A[R0:R1, C0:C1].copy(), fine[R0:R1, C0:C1]
+    r0, r1, c0, c1 = r0 - R0, r1 - R0, c0 - C0, c1 - C0
+    if not field.along_rows:  # paint in pitch coordinates (long axis along rows), then turn back
+        patch, grain = np.ascontiguousarray(patch.transpose(1, 0, 2)), grain.T
+        r0, c0, r1, c1 = c0, r0, c1, r1
+    white = (0.92, 0.93, 0.9)
+    if field.track:
+        w = m(7.5)
+        outer = (r0 - m(12) - w, c0 - m(1.5) - w, r1 + m(12) + w, c1 + m(1.5) + w)
+        _paint(patch, np.s_[outer[0]:outer[2], outer[1]:outer[3]], (0.62, 0.30, 0.22), grain, 0.1)
+        _paint(patch, np.s_[outer[0] + w:outer[2] - w, outer[1] + w:outer[3] - w], lawn, grain, 0.25)
+        for k in range(1, 6):
+            e = k * w // 6
+            cv2.rectangle(patch, (outer[1] + e, outer[0] + e), (outer[3] - 1 - e, outer[2] - 1 - e), white, 1)
+    stripe = m(5.5)
+    for k, a in enumerate(range(r0, r1, stripe)):
+        patch[a:min(a + stripe, r1), c0:c1] *= np.float32(1.07 if k % 2 else 0.94)
+    line = m(0.15)
+    cv2.rectangle(patch, (c0, r0), (c1 - 1, r1 - 1), white, line)
+    mid_r, mid_c = (r0 + r1) // 2, (c0 + c1) // 2
+    cv2.line(patch, (c0, mid_r), (c1 - 1, mid_r), white, line)
+    cv2.circle(patch, (mid_c, mid_r), m(9.15), white, line)
+    for end, sign in ((r0, 1), (r1 - 1, -1)):
+        for depth_m, half_m in ((16.5, 20.16), (5.5, 9.16)):
+            edge = end + sign * m(depth_m)
+            cv2.rectangle(patch, (mid_c - m(half_m), min(end, edge)), (mid_c + m(half_m), max(end, edge)), white, line)
+    if not field.along_rows:
+        patch = patch.transpose(1, 0, 2)
+    A[R0:R1, C0:C1] = patch
+
+
+def _paint_driveway(A, b, lot, cell, f, fine):
+    """Paving from a house to the nearest edge of its lot."""
+    r0, c0, r1, c1 = b.rect
+    gaps = {"n": r0 - lot[0], "s": lot[2] - r1, "w": c0 - lot[1], "e": lot[3] - c1}
+    side = min(gaps, key=gaps.get)
+    w = max(1, int(round(3.0 / cell)))
+    cm, rm = (c0 + c1) // 2, (r0 + r1) // 2
+    rect = {"n": (lot[0], cm - w // 2, r0, cm + w - w // 2), "s": (r1, cm - w // 2, lot[2], cm + w - w // 2),
+            "w": (rm - w // 2, lot[1], rm + w - w // 2, c0), "e": (rm - w // 2, c1, rm + w - w // 2, lot[3])}[side]
+    a0, b0, a1, b1 = rect
+    _paint(A, np.s_[a0 * f:a1 * f, b0 * f:b1 * f], (0.6, 0.59, 0.56), fine, 0.12)
+
+
+def _raster_hedge(heights, A, hedge, f, rng):
+    r0, c0, r1, c1 = hedge.rect
+    hs = heights[r0:r1, c0:c1]
+    top = float(hs.min()) + hedge.height
+    hs[...] = np.maximum(hs, top + 0.15 * value_noise(rng, hs.shape, 3.0))
+    sl = np.s_[r0 * f:r1 * f, c0 * f:c1 * f]
+    leaf = 0.7 + 0.5 * value_noise(rng, A[sl].shape[:2], 1.5)
+    A[sl] = np.array([0.14, 0.27, 0.1], np.float32) * leaf[..., None]

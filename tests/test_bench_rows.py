@@ -1,0 +1,46 @@
+"""Bench rows name their whole DECO configuration: SOURCE[+gate][+refine] or refine."""
+
+import subprocess
+import sys
+
+import pytest
+
+from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_tools.bench import row_config
+
+
+def base_with_everything_on() -> LocalizerConfig:
+    data = to_dict(LocalizerConfig())
+    data["depth_gate"]["enabled"] = True
+    data["refine"]["enabled"] = True
+    return from_dict(data)
+
+
+@pytest.mark.parametrize("spec, source, gate, refine, first_pass", [
+    ("onnx", "onnx", False, False, "prior"),
+    ("onnx+gate", "onnx", True, False, "prior"),
+    ("onnx+gate+refine", "onnx", True, True, "prior"),
+    ("dsm_render+refine", "dsm_render", False, True, "prior"),
+    ("oracle", "oracle", False, False, "prior"),
+    ("refine", "dsm_render", False, True, "baseline"),
+])
+def test_a_row_is_its_name_whatever_the_base_says(spec, source, gate, refine, first_pass):
+    cfg = row_config(base_with_everything_on(), spec)
+    assert cfg.mode == "deco" and cfg.depth.source == source
+    assert (cfg.depth_gate.enabled, cfg.refine.enabled, cfg.refine.first_pass) == (gate, refine, first_pass)
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("sonar", "unknown depth source 'sonar'"), ("onnx+fast", "'fast'"), ("onnx+gate+gate", "'gate'"),
+    ("oracle+gate", "onnx only"),
+])
+def test_bad_rows_are_refused_by_name(spec, words):
+    with pytest.raises(ValueError, match=words):
+        row_config(LocalizerConfig(), spec)
+
+
+def test_the_bench_command_refuses_a_bad_row_with_exit_code_2():
+    proc = subprocess.run([sys.executable, "-m", "deco_tools.cli", "bench", "--scene", "x", "--depth", "onnx+fast"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "onnx+fast" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,119 @@
+"""The refined second pass and the depth gate inside the localizer, on the small
+generated scene: the second pass renders the DSM at the first pass's pose, a failed
+pass on either side falls back cleanly, and a fired gate gives the baseline ranking."""
+
+import numpy as np
+import pytest
+
+from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_core.localizer import Status
+from deco_core.models.depth import DepthPrediction
+from deco_core.models.dsm_render import DsmRenderDepth
+from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
+
+pytestmark = pytest.mark.models
+NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0)
+
+
+def configured(**sections) -> LocalizerConfig:
+    data = to_dict(LocalizerConfig())
+    for name, values in sections.items():
+        data[name] = {**data[name], **values} if isinstance(values, dict) else values
+    return from_dict(data)
+
+
+class SpyRenderer:
+    """A DSM renderer that records the poses it renders from (and can see nothing)."""
+
+    def __init__(self, refmap, blind: bool = False):
+        self.inner = DsmRenderDepth(refmap)
+        self.blind = blind
+        self.poses = []
+
+    def render(self, R_wc, centre, intrinsics):
+        self.poses.append((np.array(R_wc), np.array(centre)))
+        depth = self.inner.render(R_wc, centre, intrinsics)
+        return np.full_like(depth, np.nan) if self.blind else depth
+
+
+REFINE = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline"})
+
+
+def with_renderer(localizers, config, renderer):
+    loc = localizers(config)
+    loc._renderer = renderer
+    return loc
+
+
+def test_second_pass_renders_at_the_first_pass_pose(scene, refmap, localizers):
+    spy = SpyRenderer(refmap)
+    refined = with_renderer(localizers, configured(**REFINE), spy)
+    baseline = localizers(configured(mode="baseline"))
+    results = []
+    for rec in scene.frames:
+        frame = frame_from_record(rec, NOISE)
+        first = baseline.localize(frame)
+        n_before = len(spy.poses)
+        res = refined.localize(frame)
+        results.append(res)
+        if not first.success:
+            assert len(spy.poses) == n_before and res.fix_pass == "first"
+            continue
+        R_wc, centre = spy.poses[-1]
+        # the same detections, selection and RANSAC seed: the first pass is the baseline
+        np.testing.assert_allclose(centre, first.position_enu, atol=1e-9)
+        np.testing.assert_allclose(R_wc, first.R_wc, atol=1e-9)
+        assert {"render_refine", "match_refine", "pnp_refine"} <= set(res.timings_ms)
+    refined_fixes = [r for r in results if r.success and r.fix_pass == "refined"]
+    assert len(refined_fixes) >= len(scene.frames) // 2
+    assert all(np.isfinite(r.mean_covis_selected) for r in refined_fixes)
+    assert summarize_results(results, scene).t3 >= 80.0
+
+
+def test_a_second_pass_that_fails_keeps_the_first_fix(scene, refmap, localizers):
+    refined = with_renderer(localizers, configured(**REFINE), SpyRenderer(refmap, blind=True))
+    baseline = localizers(configured(mode="baseline"))
+    frame = frame_from_record(scene.frames[0], NOISE)
+    first, res = baseline.localize(frame), refined.localize(frame)
+    assert first.success and res.success and res.fix_pass == "first"
+    assert "not kept" in res.refine_detail and "no surface" in res.refine_detail
+    np.testing.assert_allclose(res.position_enu, first.position_enu)
+    assert res.num_inliers == first.num_inliers
+
+
+def test_a_failed_first_pass_is_reported_without_a_second(scene, refmap, localizers):
+    spy = SpyRenderer(refmap)
+    refined = with_renderer(localizers, configured(**REFINE, gates={"min_inlier_ratio": 1.0}), spy)
+    res = refined.localize(frame_from_record(scene.frames[0], NOISE))
+    assert not res.success and res.status == Status.REJECTED_INLIER_RATIO and res.fix_pass == "first"
+    assert spy.poses == [] and res.reached_pnp and res.num_inliers > 0
+
+
+class NoiseDepth:
+    """A learned depth source gone wrong: a random surface everywhere."""
+
+    name = "noise"
+
+    def estimate(self, query):
+        rng = np.random.default_rng(0)
+        h, w = query.image.shape[:2]
+        values = rng.uniform(50.0, 150.0, (h, w)).astype(np.float32)
+        return DepthPrediction(values, "depth", np.ones((h, w), bool))
+
+
+def test_a_fired_gate_ranks_like_the_baseline(scene, refmap, localizers):
+    gate = {"enabled": True, "min_flat_fraction": 0.0, "max_invented_walls": 0.0, "margin_px": 0}
+    config = configured(mode="deco", depth={"source": "onnx"}, depth_gate=gate)
+    gated = localizers(config)
+    gated._depth_source = NoiseDepth()
+    baseline = localizers(configured(mode="baseline"))
+    frame = frame_from_record(scene.frames[1], NOISE)
+    res, ref = gated.localize(frame), baseline.localize(frame)
+    assert res.depth_gate is not None and res.depth_gate.fired and res.depth_gate.invented_walls > 0.5
+    assert res.success == ref.success and res.num_inliers == ref.num_inliers
+    assert np.isnan(res.mean_covis_selected)
+    # the same source ungated would have ranked by its noise
+    ungated = localizers(from_dict({**to_dict(config), "depth_gate": {**gate, "enabled": False}}))
+    ungated._depth_source = NoiseDepth()
+    free = ungated.localize(frame)
+    assert free.depth_gate is None and np.isfinite(free.mean_covis_selected)
