@@ -46,6 +46,11 @@ refine:
   enabled: false  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
   first_pass: prior  # ranking of the first pass: prior (the configured depth source, gated) or baseline (detector score: no depth network runs) (prior | baseline)
   render_scale: 0.5  # the DSM is rendered at this fraction of the image resolution for the second pass (a quarter of the cost at 0.5) [0.05, 1]
+  patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
+tracking:
+  enabled: true  # render the DSM (dsm_render depth, the depth gate) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)
+  max_age_s: 3.0  # fixes older than this are not carried [0, 60]
+  drift_m_per_s: 1.5  # the carried position's sigma grows by this per second since the last fix (constant-velocity error of a turning or accelerating UAV) [0, 100]
 gravity:
   source: attitude  # attitude: gravity from the IMU / attitude prior (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
   plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]

@@ -27,6 +27,7 @@ from deco_core.models.depth import PRESETS, SHIPPED_MODEL, SHIPPED_PRESET
 from deco_core.options import OptionMeta, check_options, meta_of, option
 from deco_core.pose import PnPParams
 from deco_core.refpatch import PatchParams
+from deco_core.tracking import TrackingParams
 
 MODES = ("deco", "baseline")
 DEPTH_SOURCES = ("onnx", "dsm_render", "oracle")
@@ -153,6 +154,9 @@ class RefinementConfig:
                                       "baseline (detector score: no depth network runs)", choices=FIRST_PASSES)
     render_scale: float = option(0.5, "the DSM is rendered at this fraction of the image resolution for the "
                                       "second pass (a quarter of the cost at 0.5)", range=(0.05, 1.0))
+    patch_sigma_m: float = option(2.0, "the second pass's reference patch is planned at the first pass's pose "
+                                       "with this uncertainty (a smaller, finer patch than the prior's)",
+                                  range=(0.0, 100.0))
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -241,6 +245,7 @@ class LocalizerConfig:
     covis: CovisParams = field(default_factory=CovisParams)
     depth_gate: DepthGateParams = field(default_factory=DepthGateParams)
     refine: RefinementConfig = field(default_factory=RefinementConfig)
+    tracking: TrackingParams = field(default_factory=TrackingParams)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     map: MapConfig = field(default_factory=MapConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)

@@ -14,11 +14,12 @@ import enum
 import logging
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from deco_core.attitude import Attitude, camera_to_world, gravity_from_attitude, gravity_in_camera
+from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_to_world, gravity_from_attitude,
+                                gravity_in_camera)
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.covis import (CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, resize_prior,
@@ -37,6 +38,7 @@ from deco_core.pose import PnPResult, solve_pnp
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
+from deco_core.tracking import PoseTrack, TrackedFix
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +113,8 @@ class LocalizationResult:
     """first | refined: the pass whose selection gave the reported result."""
     refine_detail: str = ""
     """Why a refined pass was not kept (empty when it was, or was not run)."""
+    render_from: str = ""
+    """prior | track: the pose the depth source and the gate saw (empty: no depth ran)."""
     reached_pnp: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
@@ -130,7 +134,7 @@ class LocalizationResult:
             "mean_covis_all": _finite_or_none(self.mean_covis_all),
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
             "depth_gate": None if self.depth_gate is None else self.depth_gate.to_json(),
-            "fix_pass": self.fix_pass, "refine_detail": self.refine_detail,
+            "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -149,6 +153,15 @@ class LocalizationDebug:
     """(len(matches),) bool: match is a PnP inlier."""
 
 
+@dataclass(frozen=True)
+class _View:
+    """Where DSM renders of a frame are made from, and which estimate gave it."""
+
+    position: np.ndarray
+    attitude: Attitude
+    source: str
+
+
 @dataclass
 class _Pass:
     """One selection -> match -> PnP -> gates pass of a frame."""
@@ -156,6 +169,7 @@ class _Pass:
     prior: CovisPrior | None
     selection: Selection
     selected: Features
+    reference: ReferencePatch
     matches: Matches | None = None
     num_correspondences: int = 0
     pnp: PnPResult | None = None
@@ -197,6 +211,8 @@ class Localizer:
         # localizer loads it only if asked for a DECO frame, so the node never holds it
         self._depth_source = depth_source or (self._create_depth_source() if config.mode == "deco" else None)
         self._renderer = renderer
+        self.track = PoseTrack(config.tracking)
+        """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
 
     def _create_depth_source(self) -> DepthSource:
         return create_depth_source(self.config.depth, self.refmap, session_config(self.config))
@@ -281,13 +297,15 @@ class Localizer:
         depth = None
         prior_map = None
         if mode == "deco" and not (refine and cfg.refine.first_pass == "baseline"):
+            view = self._render_view(frame, prior)
+            result.render_from = view.source
             with _timed(timings, "depth"):
-                depth = self._depth(frame, image, prior)
+                depth = self._depth(frame, image, view)
             with _timed(timings, "prior"):
                 prior_map, result.gravity_source = self._prior(frame, depth)
             if prior_map is not None and self._gated():
                 with _timed(timings, "gate"):
-                    result.depth_gate = self._check_gate(frame, prior, prior_map)
+                    result.depth_gate = self._check_gate(frame, view, prior_map)
                 if result.depth_gate.fired:
                     prior_map = None
 
@@ -298,11 +316,11 @@ class Localizer:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
                                                        "(textureless or blank frame?)")
         with _timed(timings, "select"):
-            first = self._select(candidates, prior_map)
-        self._solve(first, reference, frame, prior, timings)
+            first = self._select(candidates, prior_map, reference)
+        self._solve(first, frame, prior, timings)
         kept = first
         if refine and first.error is None:
-            second = self._refined_pass(first, candidates, reference, frame, prior, timings)
+            second = self._refined_pass(first, candidates, frame, prior, timings)
             if second.error is None:
                 kept = second
             else:
@@ -311,7 +329,7 @@ class Localizer:
         self._record(kept, result)
         if debug:
             result.debug = LocalizationDebug(depth if kept is first else None, kept.prior, candidates, kept.selection,
-                                             reference, kept.matches, kept.inlier_mask)
+                                             kept.reference, kept.matches, kept.inlier_mask)
         if kept.error is not None:
             raise kept.error
         pnp = kept.pnp
@@ -319,21 +337,23 @@ class Localizer:
         result.position_enu = centre
         result.position_wgs84 = self.refmap.local_to_wgs84(centre)[0]
         result.R_wc = pnp.R_cw.T
-        result.covariance = self._reported_covariance(pnp.covariance, reference.gsd)
+        result.covariance = self._reported_covariance(pnp.covariance, kept.reference.gsd)
         result.success, result.status, result.reason = True, Status.OK, ""
+        sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
+        self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
-    def _select(self, candidates: Features, prior_map: CovisPrior | None) -> "_Pass":
+    def _select(self, candidates: Features, prior_map: CovisPrior | None, reference: ReferencePatch) -> "_Pass":
         cfg = self.config
         if prior_map is not None:
             selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, cfg.covis)
         else:
             selection = select_baseline(candidates.scores, cfg.covis)
-        return _Pass(prior_map, selection, candidates.subset(selection.indices))
+        return _Pass(prior_map, selection, candidates.subset(selection.indices), reference)
 
-    def _solve(self, p: "_Pass", reference: ReferencePatch, frame: Frame, prior: np.ndarray, timings: dict,
-               suffix: str = "") -> None:
+    def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "") -> None:
         """Match, lift, PnP and gates of one pass; a failure is kept in ``p.error``."""
         cfg = self.config
+        reference = p.reference
         with _timed(timings, "match" + suffix):
             p.matches = self.matcher.match(p.selected, reference.features)
         p.inlier_mask = np.zeros(len(p.matches), bool)
@@ -361,24 +381,40 @@ class Localizer:
         except FrameError as exc:
             p.error = exc
 
-    def _refined_pass(self, first: "_Pass", candidates: Features, reference: ReferencePatch, frame: Frame,
-                      prior: np.ndarray, timings: dict) -> "_Pass":
-        """The DSM rendered at the first pass's pose ranks the keypoints again."""
+    def _refined_pass(self, first: "_Pass", candidates: Features, frame: Frame, prior: np.ndarray,
+                      timings: dict) -> "_Pass":
+        """The DSM rendered at the first pass's pose ranks the keypoints again, matched
+        against the reference patch of that pose: the first one's tiles, cut to the view
+        with a margin of ``refine.patch_sigma_m`` instead of the prior's."""
+        params = self.config.refine
+        R_wc, centre = first.pnp.R_cw.T, first.pnp.camera_centre
+        with _timed(timings, "reference_refine"):
+            try:
+                plan = self._plan(centre, params.patch_sigma_m, attitude_from_camera_to_world(R_wc), frame.intrinsics)
+                # the first patch's yaw bin and resolution level: its tiles are detected already
+                first_ref = first.reference
+                plan = replace(plan, yaw_deg=first_ref.yaw_deg, gsd=first_ref.gsd,
+                               width_px=max(16, int(np.ceil(plan.width_px * plan.gsd / first_ref.gsd))),
+                               height_px=max(16, int(np.ceil(plan.height_px * plan.gsd / first_ref.gsd))))
+                reference = self.reference.patch(plan, self.config.reference.max_keypoints)
+            except ValueError as exc:
+                reference, failure = first.reference, f"no reference patch at the first pose: {exc}"
+            else:
+                failure = ""
         with _timed(timings, "render_refine"):
-            R_wc = first.pnp.R_cw.T
-            rendered = self._rendered_prior(R_wc, first.pnp.camera_centre, frame.intrinsics,
-                                            self.config.refine.render_scale)
-        if rendered is None:
-            second = _Pass(None, first.selection, first.selected)
-            second.error = FrameError(Status.DEPTH_FAILED, "the DSM render at the first pose hit no surface")
+            rendered = self._rendered_prior(R_wc, centre, frame.intrinsics, params.render_scale)
+        if rendered is None or failure:
+            second = _Pass(None, first.selection, first.selected, reference)
+            second.error = FrameError(Status.DEPTH_FAILED, failure or "the DSM render at the first pose hit no surface")
             return second
         with _timed(timings, "select_refine"):
-            second = self._select(candidates, rendered)
-        self._solve(second, reference, frame, prior, timings, suffix="_refine")
+            second = self._select(candidates, rendered, reference)
+        self._solve(second, frame, prior, timings, suffix="_refine")
         return second
 
     def _record(self, p: "_Pass", result: LocalizationResult) -> None:
         result.num_selected = len(p.selected)
+        result.num_reference = len(p.reference.features)
         if p.prior is not None:
             result.mean_covis_all = float(np.mean(p.selection.covis))
             result.mean_covis_selected = float(np.mean(p.selection.covis[p.selection.indices]))
@@ -422,9 +458,23 @@ class Localizer:
         f = self.detector.detect(resized)
         return Features(to_original_pixels(f.keypoints_xy, sx, sy), f.scores, f.descriptors, (w, h))
 
-    def _depth(self, frame: Frame, image: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    def _render_view(self, frame: Frame, prior: np.ndarray) -> "_View":
+        """The pose DSM renders are made from: the last fixes carried to this frame
+        when tracking is on and that is tighter than the frame's prior and agrees with
+        it (within 3 sigmas of both), else the prior."""
+        if self.config.tracking.enabled:
+            carried = self.track.predict(int(frame.stamp_ns), frame.attitude)
+            if carried is not None and carried.sigma_m < frame.prior_sigma_m:
+                gap = float(np.hypot(*(carried.position[:2] - prior[:2])))
+                if gap <= 3.0 * (frame.prior_sigma_m + carried.sigma_m):
+                    return _View(carried.position, carried.attitude, "track")
+                log.info("frame %d: the tracked pose is %.0f m from the prior: track dropped", frame.stamp_ns, gap)
+                self.track.reset()
+        return _View(prior, frame.attitude, "prior")
+
+    def _depth(self, frame: Frame, image: np.ndarray, view: "_View") -> np.ndarray:
         rgb = image if image.ndim == 3 else np.repeat(image[..., None], 3, axis=2)
-        query = DepthQuery(rgb, frame.intrinsics, frame.attitude, prior, frame.depth)
+        query = DepthQuery(rgb, frame.intrinsics, view.attitude, view.position, frame.depth)
         try:
             pred = self.depth_source.estimate(query)
         except ValueError as exc:
@@ -452,9 +502,9 @@ class Localizer:
     def _gated(self) -> bool:
         return self.config.depth_gate.enabled and self.config.depth.source == "onnx"
 
-    def _check_gate(self, frame: Frame, prior: np.ndarray, learned: CovisPrior) -> GateCheck:
+    def _check_gate(self, frame: Frame, view: "_View", learned: CovisPrior) -> GateCheck:
         params = self.config.depth_gate
-        rendered = self._rendered_prior(camera_to_world(frame.attitude), prior, frame.intrinsics,
+        rendered = self._rendered_prior(camera_to_world(view.attitude), view.position, frame.intrinsics,
                                         params.render_scale)
         if rendered is None:
             return GateCheck(float("nan"), 0.0, False)

@@ -418,5 +418,5 @@ def status_message(header: Header, result: LocalizationResult, prior_source: int
         prior_detail=prior_detail, pose_frame=pose_frame,
         depth_gate_fired=bool(gate is not None and gate.fired),
         depth_gate_invented_walls=float("nan") if gate is None else float(gate.invented_walls),
-        fix_pass=result.fix_pass, refine_detail=result.refine_detail,
+        fix_pass=result.fix_pass, refine_detail=result.refine_detail, render_from=result.render_from,
     )

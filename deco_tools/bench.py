@@ -28,19 +28,20 @@ from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_rec
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
-ROW_PARTS = ("gate", "refine")
-ROW_GRAMMAR = "SOURCE[+gate][+refine] (SOURCE: onnx, dsm_render, oracle), or refine"
+ROW_PARTS = ("gate", "refine", "track")
+ROW_GRAMMAR = "SOURCE[+gate][+refine][+track] (SOURCE: onnx, dsm_render, oracle), or refine"
 
 
 def row_overrides(spec: str) -> dict:
     """The configuration of a DECO bench row named ``spec``: SOURCE[+gate][+refine]
-    (the depth source, the do-no-harm gate, the refined second pass) or ``refine``
-    alone (a baseline first pass, then the DSM rendered at its pose). Parts left out
-    are off whatever the base configuration says, so a row's name is all of it."""
+    [+track] (the depth source, the do-no-harm gate, the refined second pass, DSM
+    renders from the last fixes carried to the frame) or ``refine`` alone (a
+    baseline first pass, then the DSM rendered at its pose). Parts left out are off
+    whatever the base configuration says, so a row's name is all of it."""
     source, *parts = spec.split("+")
     if source == "refine" and not parts:
         return {"depth": {"source": "dsm_render"}, "depth_gate": {"enabled": False},
-                "refine": {"enabled": True, "first_pass": "baseline"}}
+                "refine": {"enabled": True, "first_pass": "baseline"}, "tracking": {"enabled": False}}
     if source not in DEPTH_SOURCES:
         raise ValueError(f"bench row {spec!r}: unknown depth source {source!r}; rows are {ROW_GRAMMAR}")
     unknown = [p for p in parts if p not in ROW_PARTS]
@@ -50,7 +51,7 @@ def row_overrides(spec: str) -> dict:
     if "gate" in parts and source != "onnx":
         raise ValueError(f"bench row {spec!r}: the gate checks a learned prior; it applies to onnx only")
     return {"depth": {"source": source}, "depth_gate": {"enabled": "gate" in parts},
-            "refine": {"enabled": "refine" in parts, "first_pass": "prior"}}
+            "refine": {"enabled": "refine" in parts, "first_pass": "prior"}, "tracking": {"enabled": "track" in parts}}
 
 
 def row_config(base: LocalizerConfig, spec: str) -> LocalizerConfig:

@@ -13,26 +13,29 @@ def base_with_everything_on() -> LocalizerConfig:
     data = to_dict(LocalizerConfig())
     data["depth_gate"]["enabled"] = True
     data["refine"]["enabled"] = True
+    data["tracking"]["enabled"] = True
     return from_dict(data)
 
 
-@pytest.mark.parametrize("spec, source, gate, refine, first_pass", [
-    ("onnx", "onnx", False, False, "prior"),
-    ("onnx+gate", "onnx", True, False, "prior"),
-    ("onnx+gate+refine", "onnx", True, True, "prior"),
-    ("dsm_render+refine", "dsm_render", False, True, "prior"),
-    ("oracle", "oracle", False, False, "prior"),
-    ("refine", "dsm_render", False, True, "baseline"),
+@pytest.mark.parametrize("spec, source, gate, refine, first_pass, track", [
+    ("onnx", "onnx", False, False, "prior", False),
+    ("onnx+gate", "onnx", True, False, "prior", False),
+    ("onnx+gate+refine", "onnx", True, True, "prior", False),
+    ("dsm_render+refine", "dsm_render", False, True, "prior", False),
+    ("dsm_render+track", "dsm_render", False, False, "prior", True),
+    ("oracle", "oracle", False, False, "prior", False),
+    ("refine", "dsm_render", False, True, "baseline", False),
 ])
-def test_a_row_is_its_name_whatever_the_base_says(spec, source, gate, refine, first_pass):
+def test_a_row_is_its_name_whatever_the_base_says(spec, source, gate, refine, first_pass, track):
     cfg = row_config(base_with_everything_on(), spec)
     assert cfg.mode == "deco" and cfg.depth.source == source
     assert (cfg.depth_gate.enabled, cfg.refine.enabled, cfg.refine.first_pass) == (gate, refine, first_pass)
+    assert cfg.tracking.enabled == track
 
 
 @pytest.mark.parametrize("spec, words", [
     ("sonar", "unknown depth source 'sonar'"), ("onnx+fast", "'fast'"), ("onnx+gate+gate", "'gate'"),
-    ("oracle+gate", "onnx only"),
+    ("oracle+gate", "onnx only"), ("refine+track", "unknown depth source 'refine'"),
 ])
 def test_bad_rows_are_refused_by_name(spec, words):
     with pytest.raises(ValueError, match=words):

@@ -2,6 +2,8 @@
 generated scene: the second pass renders the DSM at the first pass's pose, a failed
 pass on either side falls back cleanly, and a fired gate gives the baseline ranking."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -117,3 +119,37 @@ def test_a_fired_gate_ranks_like_the_baseline(scene, refmap, localizers):
     ungated._depth_source = NoiseDepth()
     free = ungated.localize(frame)
     assert free.depth_gate is None and np.isfinite(free.mean_covis_selected)
+
+
+class SpyDepth:
+    """The DSM render depth source, recording where each frame was rendered from."""
+
+    name = "dsm_render"
+
+    def __init__(self, inner):
+        self.inner, self.positions = inner, []
+
+    def estimate(self, query):
+        self.positions.append(np.array(query.position))
+        return self.inner.estimate(query)
+
+
+def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradicts(scene, refmap, localizers):
+    loc = localizers(configured(mode="deco", depth={"source": "dsm_render"}, tracking={"enabled": True}))
+    spy = SpyDepth(DsmRenderDepth(refmap))
+    loc._depth_source = spy
+    hover = scene.frames[2]
+    frames = [frame_from_record(hover, NOISE) for _ in range(3)]
+    frames = [replace(f, stamp_ns=f.stamp_ns + k * 1_000_000_000) for k, f in enumerate(frames)]
+    results = [loc.localize(f) for f in frames]
+    assert all(r.success for r in results), [r.reason for r in results]
+    assert [r.render_from for r in results] == ["prior", "track", "track"]
+    truth = hover.position_enu
+    assert np.hypot(*(spy.positions[0][:2] - truth[:2])) == pytest.approx(10.0, abs=1e-6)
+    for carried in spy.positions[1:]:
+        assert np.hypot(*(carried[:2] - truth[:2])) < 1.0
+    # a frame elsewhere: its prior is far beyond both sigmas of the carried pose
+    far = next(r for r in scene.frames if np.hypot(*(r.position_enu[:2] - truth[:2])) > 80.0)
+    jump = frame_from_record(far, NOISE)
+    jump = replace(jump, stamp_ns=frames[-1].stamp_ns + 1_000_000_000)
+    assert loc.localize(jump).render_from == "prior"

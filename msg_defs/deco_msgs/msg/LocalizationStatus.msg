@@ -51,4 +51,5 @@ bool depth_gate_fired        # the learned depth prior invented walls on ground 
 float32 depth_gate_invented_walls  # fraction of the surely-flat surface it called wall (NaN: gate not run or no evidence)
 string fix_pass              # first | refined: the pass whose selection gave this result (refine.enabled)
 string refine_detail         # why a refined pass was not kept
+string render_from           # prior | track: the pose the depth source and the gate rendered from (empty: no depth)
 uint32 frames_dropped        # frames replaced in the latest-frame queue so far

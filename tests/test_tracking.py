@@ -1,0 +1,62 @@
+"""The pose track that DSM renders are made from once the localizer has fixed a
+frame: constant velocity between fixes, the heading error the last fix measured in
+the attitude prior, and a track that forgets stale or out-of-order fixes."""
+
+import numpy as np
+import pytest
+
+from deco_core.attitude import Attitude, camera_to_world
+from deco_core.tracking import PoseTrack, TrackedFix, TrackingParams, yaw_correction
+
+S = 1_000_000_000
+
+
+def fix(t_s, position, attitude_true, attitude_prior, sigma=0.5):
+    return TrackedFix(int(t_s * S), np.array(position, float), camera_to_world(attitude_true), sigma, attitude_prior)
+
+
+def test_position_is_carried_at_the_velocity_of_the_last_two_fixes():
+    track = PoseTrack(TrackingParams(drift_m_per_s=1.5))
+    att = Attitude(30.0, 45.0, 2.0)
+    track.add(fix(10.0, [0, 0, 100], att, att))
+    track.add(fix(11.0, [12, -5, 101], att, att))
+    carried = track.predict(int(12.5 * S), att)
+    np.testing.assert_allclose(carried.position, [30, -12.5, 102.5])
+    assert carried.sigma_m == pytest.approx(0.5 + 1.5 * 1.5) and carried.age_s == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("pitch", [30.0, 60.0, 89.0])
+def test_the_heading_error_measured_at_the_fix_turns_the_next_attitude(pitch):
+    track = PoseTrack()
+    # the attitude prior reads 4 degrees less yaw than the camera really has
+    track.add(fix(1.0, [0, 0, 100], Attitude(104.0, pitch, 1.0), Attitude(100.0, pitch, 1.0)))
+    carried = track.predict(int(1.5 * S), Attitude(120.0, pitch, -2.0))
+    np.testing.assert_allclose(camera_to_world(carried.attitude), camera_to_world(Attitude(124.0, pitch, -2.0)),
+                               atol=1e-9)
+
+
+def test_yaw_correction_is_a_turn_about_the_vertical_with_the_attitude_convention():
+    R = yaw_correction(camera_to_world(Attitude(10.0, 40.0, 0.0)), camera_to_world(Attitude(0.0, 40.0, 0.0)))
+    np.testing.assert_allclose(R[2], [0, 0, 1], atol=1e-12)
+    # yaw is clockwise from north: +10 deg of yaw turns north towards east
+    np.testing.assert_allclose(R @ [0, 1, 0], [np.sin(np.radians(10)), np.cos(np.radians(10)), 0], atol=1e-12)
+
+
+def test_one_fix_is_held_still_and_a_stale_one_is_not_carried():
+    track = PoseTrack(TrackingParams(max_age_s=3.0))
+    att = Attitude(0.0, 50.0, 0.0)
+    track.add(fix(5.0, [1, 2, 3], att, att))
+    np.testing.assert_allclose(track.predict(int(6 * S), att).position, [1, 2, 3])
+    assert track.predict(int(8.5 * S), att) is None
+
+
+def test_a_stamp_before_the_last_fix_empties_the_track():
+    track = PoseTrack()
+    att = Attitude(0.0, 50.0, 0.0)
+    track.add(fix(5.0, [0, 0, 100], att, att))
+    track.add(fix(6.0, [5, 0, 100], att, att))
+    assert track.predict(int(4 * S), att) is None          # a replayed bag or a clock jump
+    assert track.predict(int(6.5 * S), att) is None        # nothing left
+    track.add(fix(7.0, [0, 0, 100], att, att))
+    track.add(fix(3.0, [9, 9, 100], att, att))             # out of order: starts over from it
+    np.testing.assert_allclose(track.predict(int(3.5 * S), att).position, [9, 9, 100])
