@@ -46,6 +46,9 @@ refine:
   enabled: false  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
   first_pass: prior  # ranking of the first pass: prior (the configured depth source, gated) or baseline (detector score: no depth network runs) (prior | baseline)
   render_scale: 0.5  # the DSM is rendered at this fraction of the image resolution for the second pass (a quarter of the cost at 0.5) [0.05, 1]
+  first_top_k: 384  # K of the first pass when refining (its pose only seeds the render and the patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at full size [0, 4096]
+  first_reference_keypoints: 768  # reference keypoints of that first pass (the best of the patch by score); 0: reference.max_keypoints [0, 16384]
+  first_matcher: ''  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
 tracking:
   enabled: true  # render the DSM (dsm_render depth, the depth gate) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)

@@ -154,6 +154,14 @@ class RefinementConfig:
                                       "baseline (detector score: no depth network runs)", choices=FIRST_PASSES)
     render_scale: float = option(0.5, "the DSM is rendered at this fraction of the image resolution for the "
                                       "second pass (a quarter of the cost at 0.5)", range=(0.05, 1.0))
+    first_top_k: int = option(384, "K of the first pass when refining (its pose only seeds the render and the "
+                                   "patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at "
+                                   "full size", range=(0, 4096))
+    first_reference_keypoints: int = option(768, "reference keypoints of that first pass (the best of the patch by "
+                                                 "score); 0: reference.max_keypoints", range=(0, 16384))
+    first_matcher: str = option("", "matcher of that first pass: empty, the pipeline's; mnn, mutual nearest "
+                                    "neighbours of the descriptors (milliseconds: a pose to render from is enough)",
+                                choices=("", "mnn"))
     patch_sigma_m: float = option(2.0, "the second pass's reference patch is planned at the first pass's pose "
                                        "with this uncertainty (a smaller, finer patch than the prior's)",
                                   range=(0.0, 100.0))

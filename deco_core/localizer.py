@@ -23,7 +23,7 @@ from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.covis import (CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, resize_prior,
-                             select_baseline, select_deco)
+                             select_baseline, select_deco, top_k)
 from deco_core.depth_gate import GateCheck, check_learned_prior
 from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
@@ -32,7 +32,7 @@ from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector, resize_long_edge, to_original_pixels
 from deco_core.models.features import Features, Matches
-from deco_core.models.matchers import Matcher, create_matcher
+from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher, create_matcher
 from deco_core.models.session import SessionConfig
 from deco_core.pose import PnPResult, solve_pnp
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
@@ -315,16 +315,30 @@ class Localizer:
         if len(candidates) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
                                                        "(textureless or blank frame?)")
-        with _timed(timings, "select"):
-            first = self._select(candidates, prior_map, reference)
-        self._solve(first, frame, prior, timings)
+        first, suffix = None, ""
+        r = cfg.refine
+        if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
+            # a cheaper first pass: its pose only seeds the render and the patch
+            with _timed(timings, "select"):
+                first = self._select(candidates, prior_map, _strongest(reference, cfg.refine.first_reference_keypoints),
+                                     cfg.refine.first_top_k)
+            self._solve(first, frame, prior, timings,
+                        matcher=MutualNearestNeighbourMatcher() if cfg.refine.first_matcher == "mnn" else None)
+            if first.error is not None:
+                result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
+                first, suffix = None, "_full"
+        if first is None:
+            with _timed(timings, "select" + suffix):
+                first = self._select(candidates, prior_map, reference)
+            self._solve(first, frame, prior, timings, suffix=suffix)
         kept = first
         if refine and first.error is None:
             second = self._refined_pass(first, candidates, frame, prior, timings)
             if second.error is None:
                 kept = second
             else:
-                result.refine_detail = f"refined pass not kept: {second.error.reason}"
+                result.refine_detail = "; ".join(filter(None, [result.refine_detail,
+                                                               f"refined pass not kept: {second.error.reason}"]))
         result.fix_pass = "refined" if kept is not first else "first"
         self._record(kept, result)
         if debug:
@@ -342,20 +356,25 @@ class Localizer:
         sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
-    def _select(self, candidates: Features, prior_map: CovisPrior | None, reference: ReferencePatch) -> "_Pass":
-        cfg = self.config
+    def _select(self, candidates: Features, prior_map: CovisPrior | None, reference: ReferencePatch,
+                top_k: int = 0) -> "_Pass":
+        """Rank the candidates (DECO with a prior, else by score) and keep ``top_k``
+        (0: covis.top_k) for matching against ``reference``."""
+        params = replace(self.config.covis, top_k=top_k) if top_k else self.config.covis
         if prior_map is not None:
-            selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, cfg.covis)
+            selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params)
         else:
-            selection = select_baseline(candidates.scores, cfg.covis)
+            selection = select_baseline(candidates.scores, params)
         return _Pass(prior_map, selection, candidates.subset(selection.indices), reference)
 
-    def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "") -> None:
-        """Match, lift, PnP and gates of one pass; a failure is kept in ``p.error``."""
+    def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "",
+               matcher: Matcher | None = None) -> None:
+        """Match (with ``matcher``, default the pipeline's), lift, PnP and gates of one
+        pass; a failure is kept in ``p.error``."""
         cfg = self.config
         reference = p.reference
         with _timed(timings, "match" + suffix):
-            p.matches = self.matcher.match(p.selected, reference.features)
+            p.matches = (matcher or self.matcher).match(p.selected, reference.features)
         p.inlier_mask = np.zeros(len(p.matches), bool)
         with _timed(timings, "lift" + suffix):
             uv = p.selected.keypoints_xy[p.matches.indices[:, 0]].astype(np.float64)
@@ -589,6 +608,13 @@ def _check_image(frame: Frame) -> np.ndarray:
         raise FrameError(Status.BAD_INPUT, f"image is {img.shape[1]}x{img.shape[0]} but the intrinsics are "
                                            f"{frame.intrinsics.width}x{frame.intrinsics.height}")
     return img
+
+
+def _strongest(reference: ReferencePatch, n: int) -> ReferencePatch:
+    """The patch with only its ``n`` best features by detector score (0: all)."""
+    if not n or len(reference.features) <= n:
+        return reference
+    return replace(reference, features=reference.features.subset(top_k(reference.features.scores, n)))
 
 
 @contextmanager

@@ -107,6 +107,7 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             "t1": s.t1, "t3": s.t3, "inlier_ratio": _nan_to_none(s.inlier_ratio),
             "median_error_m": _nan_to_none(s.median_error_m), "stage_ms": stage_medians(res),
             "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
+            "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
         }
         if mode != "baseline":
             gates = [r.depth_gate for r in res if r.depth_gate is not None]
@@ -119,13 +120,14 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
 
 def format_table(rows: list[dict]) -> str:
     head = f"{'scene':28s} {'mode':9s} {'depth':17s} {'frames':>6s} {'loc':>4s} {'T@1':>6s} {'T@3':>6s} " \
-           f"{'IR %':>6s} {'med m':>6s} {'1sig':>5s} {'2sig':>5s} {'ms/frame':>8s}"
+           f"{'IR %':>6s} {'inl':>5s} {'med m':>6s} {'1sig':>5s} {'2sig':>5s} {'ms/frame':>8s}"
     lines = [head, "-" * len(head)]
     fmt = lambda v, spec: "   n/a" if v is None else format(v, spec)
     for r in rows:
         lines.append(
             f"{r['scene'][-28:]:28s} {r['mode']:9s} {r['depth']:17s} {r['frames']:6d} {r['localized']:4d} "
-            f"{r['t1']:6.1f} {r['t3']:6.1f} {fmt(r['inlier_ratio'], '6.1f')} {fmt(r['median_error_m'], '6.2f')} "
+            f"{r['t1']:6.1f} {r['t3']:6.1f} {fmt(r['inlier_ratio'], '6.1f')} {fmt(r.get('mean_inliers'), '5.0f')} "
+            f"{fmt(r['median_error_m'], '6.2f')} "
             f"{fmt(r['within_1sigma'], '5.0f')} {fmt(r['within_2sigma'], '5.0f')} {r['stage_ms'].get('total', 0):8.0f}"
         )
     paired = [r for r in rows if "paired" in r]
@@ -150,6 +152,10 @@ def format_table(rows: list[dict]) -> str:
     for r in rows:
         lines.append(f"  {r['mode']:9s} {r['depth']:17s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
     return "\n".join(lines)
+
+
+def _mean(values: list) -> float:
+    return float(sum(values) / len(values)) if values else float("nan")
 
 
 def _json_safe(value):

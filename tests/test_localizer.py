@@ -143,7 +143,9 @@ def test_bench_json_schema(scene):
         assert run["inlier_ratio"] is None or 0.0 <= run["inlier_ratio"] <= 100.0
         assert run["median_error_m"] is None or run["median_error_m"] >= 0
         assert isinstance(run["stage_ms"], dict) and "total" in run["stage_ms"]
+        assert run["mean_inliers"] is None or run["mean_inliers"] >= 0
         if run["mode"] == "deco":
+            assert run["depth_gate"] == {"checked": 0, "fired": 0} and 0 <= run["refined_fixes"] <= 2
             paired = run["paired"]
             assert paired["frames"] == 2 and [k["threshold_m"] for k in paired["counts"]] == [1.0, 3.0]
             assert all(0.0 <= k["p_value"] <= 1.0 for k in paired["counts"])

@@ -38,7 +38,9 @@ class SpyRenderer:
         return np.full_like(depth, np.nan) if self.blind else depth
 
 
-REFINE = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline"})
+# a full-size first pass: it is then exactly the baseline localizer's pass
+REFINE = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline", "first_top_k": 0,
+                                   "first_reference_keypoints": 0})
 
 
 def with_renderer(localizers, config, renderer):
@@ -89,6 +91,20 @@ def test_a_failed_first_pass_is_reported_without_a_second(scene, refmap, localiz
     res = refined.localize(frame_from_record(scene.frames[0], NOISE))
     assert not res.success and res.status == Status.REJECTED_INLIER_RATIO and res.fix_pass == "first"
     assert spy.poses == [] and res.reached_pnp and res.num_inliers > 0
+
+
+def test_the_cheap_first_pass_seeds_the_refined_one_and_is_redone_when_it_fails(scene, refmap, localizers):
+    frame = frame_from_record(scene.frames[0], NOISE)
+    cheap = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline", "first_top_k": 192,
+                                      "first_reference_keypoints": 512})
+    res = localizers(configured(**cheap)).localize(frame)
+    assert res.success and res.fix_pass == "refined" and "match_full" not in res.timings_ms
+    assert res.num_selected == 768 and res.refine_detail == ""
+    # a first pass with next to nothing to match fails, is redone at full size and refined
+    starved = dict(mode="deco", refine={**cheap["refine"], "first_top_k": 12, "first_reference_keypoints": 16})
+    res = localizers(configured(**starved)).localize(frame)
+    assert "redone at full size" in res.refine_detail and "match_full" in res.timings_ms
+    assert res.success and res.fix_pass == "refined"
 
 
 class NoiseDepth:
@@ -153,3 +169,10 @@ def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradi
     jump = frame_from_record(far, NOISE)
     jump = replace(jump, stamp_ns=frames[-1].stamp_ns + 1_000_000_000)
     assert loc.localize(jump).render_from == "prior"
+
+
+def test_the_default_configuration_localizes_the_test_scene(scene, localizers):
+    loc = localizers(LocalizerConfig())
+    results = [loc.localize(frame_from_record(r, NOISE, with_depth=True)) for r in scene.frames]
+    summary = summarize_results(results, scene)
+    assert summary.t3 >= 80.0, [r.reason for r in results if not r.success]
