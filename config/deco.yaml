@@ -49,6 +49,7 @@ refine:
   first_top_k: 384  # K of the first pass when refining (its pose only seeds the render and the patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at full size [0, 4096]
   first_reference_keypoints: 768  # reference keypoints of that first pass (the best of the patch by score); 0: reference.max_keypoints [0, 16384]
   first_matcher: ''  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
+  max_disagreement_m: 3.0  # a refined fix farther than this (or 3 sigmas of the first fix) from the first is kept only with at least the first's inliers [0, 1000]
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
 tracking:
   enabled: true  # render the DSM (dsm_render depth, the depth gate) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)

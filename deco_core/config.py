@@ -162,6 +162,9 @@ class RefinementConfig:
     first_matcher: str = option("", "matcher of that first pass: empty, the pipeline's; mnn, mutual nearest "
                                     "neighbours of the descriptors (milliseconds: a pose to render from is enough)",
                                 choices=("", "mnn"))
+    max_disagreement_m: float = option(3.0, "a refined fix farther than this (or 3 sigmas of the first fix) from "
+                                            "the first is kept only with at least the first's inliers",
+                                       range=(0.0, 1000.0))
     patch_sigma_m: float = option(2.0, "the second pass's reference patch is planned at the first pass's pose "
                                        "with this uncertainty (a smaller, finer patch than the prior's)",
                                   range=(0.0, 100.0))

@@ -334,11 +334,11 @@ class Localizer:
         kept = first
         if refine and first.error is None:
             second = self._refined_pass(first, candidates, frame, prior, timings)
-            if second.error is None:
-                kept = second
+            if second.error is not None:
+                detail = f"refined pass not kept: {second.error.reason}"
             else:
-                result.refine_detail = "; ".join(filter(None, [result.refine_detail,
-                                                               f"refined pass not kept: {second.error.reason}"]))
+                kept, detail = self._arbitrate(first, second)
+            result.refine_detail = "; ".join(filter(None, [result.refine_detail, detail]))
         result.fix_pass = "refined" if kept is not first else "first"
         self._record(kept, result)
         if debug:
@@ -430,6 +430,18 @@ class Localizer:
             second = self._select(candidates, rendered, reference)
         self._solve(second, frame, prior, timings, suffix="_refine")
         return second
+
+    def _arbitrate(self, first: "_Pass", second: "_Pass") -> tuple["_Pass", str]:
+        """The refined fix, unless it lands farther from the first than either could be
+        wrong (refine.max_disagreement_m, or 3 sigmas of the first) with less support:
+        two passes that disagree are settled by their inliers."""
+        gap = float(np.hypot(*(second.pnp.camera_centre[:2] - first.pnp.camera_centre[:2])))
+        sigma = float(np.sqrt(max(first.pnp.covariance[0, 0], first.pnp.covariance[1, 1])))
+        limit = max(self.config.refine.max_disagreement_m, 3.0 * self.config.covariance.scale * sigma)
+        if gap <= limit or second.pnp.num_inliers >= first.pnp.num_inliers:
+            return second, ""
+        return first, (f"refined fix {gap:.1f} m from the first (limit {limit:.1f} m) with fewer inliers "
+                       f"({second.pnp.num_inliers} < {first.pnp.num_inliers}): first kept")
 
     def _record(self, p: "_Pass", result: LocalizationResult) -> None:
         result.num_selected = len(p.selected)

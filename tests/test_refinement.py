@@ -176,3 +176,21 @@ def test_the_default_configuration_localizes_the_test_scene(scene, localizers):
     results = [loc.localize(frame_from_record(r, NOISE, with_depth=True)) for r in scene.frames]
     summary = summarize_results(results, scene)
     assert summary.t3 >= 80.0, [r.reason for r in results if not r.success]
+
+
+def test_two_passes_that_disagree_are_settled_by_their_inliers(localizers):
+    from types import SimpleNamespace
+
+    loc = localizers(configured(**REFINE))
+
+    def solved(x, inliers):
+        pnp = SimpleNamespace(camera_centre=np.array([x, 0.0, 100.0]), num_inliers=inliers,
+                              covariance=np.diag([0.01] * 6))
+        return SimpleNamespace(pnp=pnp)
+
+    first = solved(0.0, 60)
+    near, far_weak, far_strong = solved(2.5, 10), solved(8.0, 40), solved(8.0, 90)
+    assert loc._arbitrate(first, near) == (near, "")
+    assert loc._arbitrate(first, far_strong) == (far_strong, "")
+    kept, detail = loc._arbitrate(first, far_weak)
+    assert kept is first and "8.0 m from the first" in detail and "40 < 60" in detail
