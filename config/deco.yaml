@@ -3,7 +3,7 @@
 # a test keeps the two equal. A user file (--config, or the node's config_file)
 # overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: baseline  # deco: DECO co-visibility selection (config/paper.yaml); baseline: top-K by detector score, the default until the depth prior does no harm on real imagery (docs/performance.md) (deco | baseline)
+mode: deco  # deco: DECO co-visibility selection, by default in two passes (refine.*: the DSM rendered at a first pose; docs/benchmark.md, issue 13); baseline: top-K by detector score, the plain pipeline (deco | baseline)
 models:
   pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
   detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
@@ -23,7 +23,7 @@ models:
   gpu_fp16: true  # TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 graph)
   engine_cache_dir: ''  # TensorRT engine cache folder (engines are built once per model and GPU); empty: $XDG_CACHE_HOME/deco/trt
 depth:
-  source: onnx  # onnx: monocular depth network; dsm_render: the DSM rendered at the prior pose; oracle: ground-truth depth (benchmarks) (onnx | dsm_render | oracle)
+  source: dsm_render  # depth of the first pass when refine.first_pass is prior, or without refine: onnx, a monocular depth network (DECO-MDE by default: it lowers the inlier ratio on every held-out set, docs/benchmark.md); dsm_render, the DSM rendered at the prior pose; oracle, ground-truth depth (benchmarks) (onnx | dsm_render | oracle)
   onnx_model: ''  # ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE
   onnx_preset: deco-mde  # pre/post-processing preset of that model (docs/models.md) (deco-mde | depth-anything-v2 | depth-anything-3 | midas)
 covis:
@@ -43,12 +43,12 @@ depth_gate:
   min_flat_fraction: 0.05  # below this much surely-flat image the check has no evidence and passes [0, 1]
   render_scale: 0.25  # the DSM is rendered at this fraction of the image resolution [0.05, 1]
 refine:
-  enabled: false  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
-  first_pass: prior  # ranking of the first pass: prior (the configured depth source, gated) or baseline (detector score: no depth network runs) (prior | baseline)
+  enabled: true  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
+  first_pass: baseline  # ranking of the first pass: baseline (detector score: no depth runs) or prior (the configured depth source, gated) (prior | baseline)
   render_scale: 0.5  # the DSM is rendered at this fraction of the image resolution for the second pass (a quarter of the cost at 0.5) [0.05, 1]
-  first_top_k: 384  # K of the first pass when refining (its pose only seeds the render and the patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at full size [0, 4096]
-  first_reference_keypoints: 768  # reference keypoints of that first pass (the best of the patch by score); 0: reference.max_keypoints [0, 16384]
-  first_matcher: ''  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
+  first_top_k: 0  # K of the first pass when refining (its pose only seeds the render and the patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at full size [0, 4096]
+  first_reference_keypoints: 0  # reference keypoints of that first pass (the best of the patch by score); 0: reference.max_keypoints [0, 16384]
+  first_matcher: mnn  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
   max_disagreement_m: 3.0  # a refined fix farther than this (or 3 sigmas of the first fix) from the first is kept only with at least the first's inliers [0, 1000]
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
 tracking:

@@ -115,8 +115,11 @@ class ModelsConfig:
 
 @dataclass(frozen=True)
 class DepthConfig:
-    source: str = option("onnx", "onnx: monocular depth network; dsm_render: the DSM rendered at the prior pose; "
-                                 "oracle: ground-truth depth (benchmarks)", choices=DEPTH_SOURCES)
+    source: str = option("dsm_render", "depth of the first pass when refine.first_pass is prior, or without "
+                                       "refine: onnx, a monocular depth network (DECO-MDE by default: it lowers the "
+                                       "inlier ratio on every held-out set, docs/benchmark.md); dsm_render, the DSM "
+                                       "rendered at the prior pose; oracle, ground-truth depth (benchmarks)",
+                         choices=DEPTH_SOURCES)
     onnx_model: str = option("", "ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE")
     onnx_preset: str = option(SHIPPED_PRESET, "pre/post-processing preset of that model (docs/models.md)",
                               choices=tuple(PRESETS))
@@ -147,19 +150,19 @@ class GravityConfig:
 
 @dataclass(frozen=True)
 class RefinementConfig:
-    enabled: bool = option(False, "DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility "
+    enabled: bool = option(True, "DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility "
                                   "prior ranks the keypoints, which are matched and solved again; the second fix "
                                   "is kept when it passes the gates (~/status fix_pass says which)")
-    first_pass: str = option("prior", "ranking of the first pass: prior (the configured depth source, gated) or "
-                                      "baseline (detector score: no depth network runs)", choices=FIRST_PASSES)
+    first_pass: str = option("baseline", "ranking of the first pass: baseline (detector score: no depth runs) or "
+                                         "prior (the configured depth source, gated)", choices=FIRST_PASSES)
     render_scale: float = option(0.5, "the DSM is rendered at this fraction of the image resolution for the "
                                       "second pass (a quarter of the cost at 0.5)", range=(0.05, 1.0))
-    first_top_k: int = option(384, "K of the first pass when refining (its pose only seeds the render and the "
+    first_top_k: int = option(0, "K of the first pass when refining (its pose only seeds the render and the "
                                    "patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at "
                                    "full size", range=(0, 4096))
-    first_reference_keypoints: int = option(768, "reference keypoints of that first pass (the best of the patch by "
+    first_reference_keypoints: int = option(0, "reference keypoints of that first pass (the best of the patch by "
                                                  "score); 0: reference.max_keypoints", range=(0, 16384))
-    first_matcher: str = option("", "matcher of that first pass: empty, the pipeline's; mnn, mutual nearest "
+    first_matcher: str = option("mnn", "matcher of that first pass: empty, the pipeline's; mnn, mutual nearest "
                                     "neighbours of the descriptors (milliseconds: a pose to render from is enough)",
                                 choices=("", "mnn"))
     max_disagreement_m: float = option(3.0, "a refined fix farther than this (or 3 sigmas of the first fix) from "
@@ -248,9 +251,9 @@ class CovarianceConfig:
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    mode: str = option("baseline", "deco: DECO co-visibility selection (config/paper.yaml); baseline: top-K by "
-                                   "detector score, the default until the depth prior does no harm on real "
-                                   "imagery (docs/performance.md)", choices=MODES)
+    mode: str = option("deco", "deco: DECO co-visibility selection, by default in two passes (refine.*: the DSM "
+                               "rendered at a first pose; docs/benchmark.md, issue 13); baseline: top-K by detector "
+                               "score, the plain pipeline", choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)

@@ -54,6 +54,16 @@ def row_overrides(spec: str) -> dict:
             "refine": {"enabled": "refine" in parts, "first_pass": "prior"}, "tracking": {"enabled": "track" in parts}}
 
 
+def row_name(config: LocalizerConfig) -> str:
+    """The bench row name of a DECO configuration (the inverse of ``row_overrides``)."""
+    if config.refine.enabled and config.refine.first_pass == "baseline":
+        return "refine"
+    gate = config.depth_gate.enabled and config.depth.source == "onnx"
+    parts = [config.depth.source] + ["gate"] * gate + ["refine"] * config.refine.enabled + \
+        ["track"] * (config.tracking.enabled and config.depth.source == "dsm_render")
+    return "+".join(parts)
+
+
 def row_config(base: LocalizerConfig, spec: str) -> LocalizerConfig:
     data = to_dict(base)
     for section, values in row_overrides(spec).items():
@@ -67,7 +77,8 @@ class BenchRun:
 
     config: LocalizerConfig
     rows: tuple[str, ...] = ()
-    """The DECO rows (``row_overrides``); empty: the configuration's own depth source."""
+    """The DECO rows (``row_overrides``); empty: one row, the configuration itself in
+    DECO mode (named by ``row_name``)."""
     noise: PriorNoise = PriorNoise()
     frames: int = 0
     """Use only the first N frames (0: all)."""
@@ -75,7 +86,8 @@ class BenchRun:
 
 def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     base_config = run.config
-    specs = list(run.rows) or [base_config.depth.source]
+    own = base_config.with_mode("deco")
+    specs = list(run.rows) or [row_name(own)]
     scene = load_scene(scene_dir)
     records = scene.frames[: run.frames] if run.frames else scene.frames
     refmap = scene_reference_map(scene, base_config)
@@ -84,7 +96,7 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     renderer = DsmRenderDepth(refmap)
     decos = {}
     for spec in specs:
-        cfg = row_config(base_config, spec)
+        cfg = row_config(base_config, spec) if run.rows else own
         source = renderer if cfg.depth.source == "dsm_render" else \
             create_depth_source(cfg.depth, refmap, session_config(cfg))
         decos[spec] = Localizer(cfg, refmap, baseline.detector, baseline.matcher, depth_source=source,

@@ -18,13 +18,15 @@ def test_paper_yaml_is_the_papers_configuration_and_the_default_its_real_time_cu
     assert paper.mode == "deco" and paper.depth.source == "onnx"
     assert paper.covis.top_k == 1024 and paper.covis.num_candidates == 4096 and paper.covis.lam == 1.0
     assert paper.covis.kernel_size == 5 and paper.reference.max_keypoints == 2048
+    assert paper.depth.source == "onnx" and not paper.refine.enabled and not paper.depth_gate.enabled
     assert paper.models.matcher_layers == 0 and paper.models.query_edge == 0
     assert paper.pnp.reprojection_error_px == 4.0 and paper.pnp.iterations == 2000 and paper.pnp.confidence == 0.999
     assert paper.models.detector_name == "aliked-n16" and paper.models.matcher_name == "lightglue-aliked"
     cfg = load_config()
     assert cfg == LocalizerConfig()
     # the default of docs/performance.md: the paper's method pieces, cut to the 1 s budget
-    assert (cfg.mode, cfg.covis.top_k, cfg.covis.num_candidates, cfg.reference.max_keypoints) == ("baseline", 768, 3072, 1536)
+    assert (cfg.mode, cfg.covis.top_k, cfg.covis.num_candidates, cfg.reference.max_keypoints) == ("deco", 768, 3072, 1536)
+    assert cfg.refine.enabled and cfg.refine.first_pass == "baseline" and cfg.depth.source == "dsm_render"
     assert (cfg.models.matcher_layers, cfg.models.query_edge) == (3, 512)
     assert cfg.covis.kernel_size == paper.covis.kernel_size and cfg.pnp == paper.pnp and cfg.gates == paper.gates
 

@@ -108,9 +108,9 @@ def test_training_specs_are_deterministic_and_never_held_out():
     assert {s.preset for s in specs} == {"oblique", "nadir", "mixed"} and any(s.cross_domain for s in specs)
 
 
-def test_default_depth_is_the_shipped_model():
-    config = load_config()
-    assert config.depth.source == "onnx" and config.depth.onnx_preset == "deco-mde"
+def test_the_onnx_source_defaults_to_the_shipped_model():
+    config = load_config(overrides={"depth": {"source": "onnx"}})
+    assert config.depth.onnx_preset == "deco-mde"
     assert Path(config.depth.model_path) == SHIPPED_MODEL and SHIPPED_MODEL.is_file()
     assert SHIPPED_MODEL.stat().st_size <= 8 * 1024 * 1024
     card = json.loads(SHIPPED_MODEL.with_suffix(".json").read_text())
@@ -120,7 +120,7 @@ def test_default_depth_is_the_shipped_model():
 
 def test_a_user_preset_needs_a_model_path():
     with pytest.raises(ConfigError, match="midas"):
-        load_config(overrides={"depth": {"onnx_preset": "midas"}})
+        load_config(overrides={"depth": {"source": "onnx", "onnx_preset": "midas"}})
     with pytest.raises(ConfigError, match="onnx_preset"):
         load_config(overrides={"depth": {"onnx_preset": "zoe"}})
     assert load_config(overrides={"depth": {"source": "dsm_render", "onnx_preset": "midas"}}).depth.source == "dsm_render"
