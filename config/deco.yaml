@@ -3,7 +3,7 @@
 # a test keeps the two equal. A user file (--config, or the node's config_file)
 # overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: deco  # deco: DECO co-visibility selection, by default in two passes (refine.*: the DSM rendered at a first pose; docs/benchmark.md, issue 13); baseline: top-K by detector score, the plain pipeline (deco | baseline)
+mode: baseline  # baseline: top-K by detector score, the plain pipeline (the default: on 2 CPU cores DECO's second pass pushes the live node past 1 s of latency, docs/benchmark.md); deco: DECO co-visibility selection, in two passes (refine.*: the DSM rendered at a first pose), the more accurate one where the time is there (deco | baseline)
 models:
   pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
   detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)

@@ -251,9 +251,11 @@ class CovarianceConfig:
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    mode: str = option("deco", "deco: DECO co-visibility selection, by default in two passes (refine.*: the DSM "
-                               "rendered at a first pose; docs/benchmark.md, issue 13); baseline: top-K by detector "
-                               "score, the plain pipeline", choices=MODES)
+    mode: str = option("baseline", "baseline: top-K by detector score, the plain pipeline (the default: on 2 CPU "
+                                   "cores DECO's second pass pushes the live node past 1 s of latency, "
+                                   "docs/benchmark.md); deco: DECO co-visibility selection, in two passes "
+                                   "(refine.*: the DSM rendered at a first pose), the more accurate one where the "
+                                   "time is there", choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)

@@ -171,11 +171,15 @@ def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradi
     assert loc.localize(jump).render_from == "prior"
 
 
-def test_the_default_configuration_localizes_the_test_scene(scene, localizers):
-    loc = localizers(LocalizerConfig())
-    results = [loc.localize(frame_from_record(r, NOISE, with_depth=True)) for r in scene.frames]
+@pytest.mark.parametrize("mode", ["baseline", "deco"])
+def test_the_default_configuration_localizes_the_test_scene(scene, localizers, mode):
+    """The default, and DECO's default (the refined pass), each on its own."""
+    loc = localizers(LocalizerConfig().with_mode(mode))
+    results = [loc.localize(frame_from_record(r, NOISE)) for r in scene.frames]
     summary = summarize_results(results, scene)
     assert summary.t3 >= 80.0, [r.reason for r in results if not r.success]
+    if mode == "deco":
+        assert sum(r.fix_pass == "refined" for r in results if r.success) >= summary.localized - 1
 
 
 def test_two_passes_that_disagree_are_settled_by_their_inliers(localizers):
