@@ -34,7 +34,7 @@ SPLIT_MIN, WALL_MIN, TOP_MIN = 0.65, 0.5, 0.65
 
 @pytest.fixture(scope="module")
 def shipped_errors(scene, refmap):
-    config = load_config()
+    config = load_config(overrides={"depth": {"source": "onnx"}})
     source = create_depth_source(config.depth, refmap, session_config(config))
     return [evaluate.frame_errors(evaluate.predict(source, r, PriorNoise()), r.load_depth(), r.load_classes(), r)
             for r in scene.frames]
