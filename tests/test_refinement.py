@@ -40,7 +40,7 @@ class SpyRenderer:
 
 # a full-size first pass: it is then exactly the baseline localizer's pass
 REFINE = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline", "first_top_k": 0,
-                                   "first_reference_keypoints": 0})
+                                   "first_reference_keypoints": 0, "first_matcher": ""})
 
 
 def with_renderer(localizers, config, renderer):
@@ -96,7 +96,7 @@ def test_a_failed_first_pass_is_reported_without_a_second(scene, refmap, localiz
 def test_the_cheap_first_pass_seeds_the_refined_one_and_is_redone_when_it_fails(scene, refmap, localizers):
     frame = frame_from_record(scene.frames[0], NOISE)
     cheap = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline", "first_top_k": 192,
-                                      "first_reference_keypoints": 512})
+                                      "first_reference_keypoints": 512, "first_matcher": ""})
     res = localizers(configured(**cheap)).localize(frame)
     assert res.success and res.fix_pass == "refined" and "match_full" not in res.timings_ms
     assert res.num_selected == 768 and res.refine_detail == ""
@@ -121,7 +121,7 @@ class NoiseDepth:
 
 def test_a_fired_gate_ranks_like_the_baseline(scene, refmap, localizers):
     gate = {"enabled": True, "min_flat_fraction": 0.0, "max_invented_walls": 0.0, "margin_px": 0}
-    config = configured(mode="deco", depth={"source": "onnx"}, depth_gate=gate)
+    config = configured(mode="deco", depth={"source": "onnx"}, depth_gate=gate, refine={"enabled": False})
     gated = localizers(config)
     gated._depth_source = NoiseDepth()
     baseline = localizers(configured(mode="baseline"))
@@ -151,7 +151,8 @@ class SpyDepth:
 
 
 def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradicts(scene, refmap, localizers):
-    loc = localizers(configured(mode="deco", depth={"source": "dsm_render"}, tracking={"enabled": True}))
+    loc = localizers(configured(mode="deco", depth={"source": "dsm_render"}, tracking={"enabled": True},
+                                refine={"enabled": False}))
     spy = SpyDepth(DsmRenderDepth(refmap))
     loc._depth_source = spy
     hover = scene.frames[2]
