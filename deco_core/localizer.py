@@ -43,6 +43,9 @@ from deco_core.tracking import PoseTrack, TrackedFix
 log = logging.getLogger(__name__)
 
 
+_MNN = MutualNearestNeighbourMatcher()
+"""The cheap first pass's matcher (stateless: one for every localizer)."""
+
 MIN_TILE_CACHE_BYTES = 64 << 20
 """The reference-tile cache keeps at least this much, whatever the rasters take."""
 
@@ -320,10 +323,9 @@ class Localizer:
         if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
             # a cheaper first pass: its pose only seeds the render and the patch
             with _timed(timings, "select"):
-                first = self._select(candidates, prior_map, _strongest(reference, cfg.refine.first_reference_keypoints),
-                                     cfg.refine.first_top_k)
-            self._solve(first, frame, prior, timings,
-                        matcher=MutualNearestNeighbourMatcher() if cfg.refine.first_matcher == "mnn" else None)
+                first = self._select(candidates, prior_map, _strongest(reference, r.first_reference_keypoints),
+                                     r.first_top_k)
+            self._solve(first, frame, prior, timings, matcher=_MNN if r.first_matcher == "mnn" else None)
             if first.error is not None:
                 result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
                 first, suffix = None, "_full"
