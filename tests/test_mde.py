@@ -100,12 +100,16 @@ def test_shard_holds_the_network_view_of_a_scene(scene):
 
 
 def test_training_specs_are_deterministic_and_never_held_out():
-    specs = trainset.training_specs(32)
-    assert specs == trainset.training_specs(32)
-    assert len({s.seed for s in specs}) == 32
+    specs = trainset.training_specs(40)
+    assert specs == trainset.training_specs(40)
+    assert len({s.seed for s in specs}) == 40
     held = {s.seed for s in trainset.HELD_OUT.values()} | {SMALL_OBLIQUE.seed}
     assert not held & {s.seed for s in specs}
     assert {s.preset for s in specs} == {"oblique", "nadir", "mixed"} and any(s.cross_domain for s in specs)
+    # open ground in half of every preset's views: the suburbs are where a city-only model invents walls
+    for preset in ("oblique", "nadir", "mixed"):
+        districts = [s.options().layout for s in specs if s.preset == preset]
+        assert districts.count("suburban") == districts.count("city")
 
 
 def test_the_onnx_source_defaults_to_the_shipped_model():
@@ -161,6 +165,23 @@ def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
     angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
     assert ok.mean() > 0.8
     assert np.median(angle) < 6.0 and np.mean(angle > 90.0) < 0.01
+
+
+@pytest.mark.slow
+def test_the_covisibility_term_sees_decos_split(torch_python, shard_dir, tmp_path):
+    """The co-visibility term is near 0 for the true depth and large for a depth that
+    turns the scene into one plane facing the camera (every roof and road a wall)."""
+    code = ("import sys, numpy as np, torch; from deco_tools.mde.training.losses import covisibility; "
+            "a = np.load(sys.argv[1]); d = a['depth']; hit = np.isfinite(d); "
+            "true = torch.from_numpy(np.log(np.where(hit, d, 1.0)))[:, None]; "
+            "n = torch.from_numpy(np.nan_to_num(a['normals'].astype(np.float32)).transpose(0, 3, 1, 2).copy()); "
+            "ok = torch.from_numpy(np.isfinite(a['normals']).all(axis=3))[:, None]; "
+            "K, g = torch.from_numpy(a['K']), torch.from_numpy(a['gravity']); "
+            "print(float(covisibility(true, n, ok, K, g)), float(covisibility(torch.zeros_like(true), n, ok, K, g)))")
+    out = _in_torch_env(torch_python, "-c", code, str(shard_dir / f"scene-{SMALL_OBLIQUE.seed}.npz"))
+    on_truth, on_plane = map(float, out.stdout.split())
+    assert on_truth < 0.05
+    assert on_plane > 0.3
 
 
 @pytest.mark.slow

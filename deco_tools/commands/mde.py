@@ -14,7 +14,7 @@ from pathlib import Path
 
 from deco_core.models.depth import SHIPPED_MODEL
 
-DEFAULT_SCENES = 32
+DEFAULT_SCENES = 40
 DEFAULT_STEPS = 2800
 DEFAULT_SEED = 0
 
@@ -117,8 +117,9 @@ def register(subparsers) -> None:
             p.add_argument("--out", type=Path, default=SHIPPED_MODEL, help="ONNX file (a .json card beside it)")
             p.add_argument("--venv", default=str(DEFAULT_EXPORT_VENV), help="export environment with torch")
     p = sub.add_parser("eval", help="depth metrics on held-out scenes (AbsRel, delta, normals, top/wall split)")
-    p.add_argument("--set", action="append", choices=["oblique", "nadir", "cross-domain"],
-                   help="held-out set (repeatable; default: all three)")
+    p.add_argument("--set", action="append",
+                   choices=["oblique", "nadir", "cross-domain", "suburban", "suburban-nadir"],
+                   help="held-out set (repeatable; default: all)")
     p.add_argument("--scene", action="append", help="or any scene folder with depth and classes (repeatable)")
     p.add_argument("--json", action="store_true")
     add_config_arguments(p, repeatable_depth=True)

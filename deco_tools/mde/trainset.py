@@ -35,6 +35,9 @@ FRAMES_PER_SCENE = 30
 TRAIN_SEED_BASE = 1000      # training scenes use seeds 1000..; held-out sets use seeds below 1000
 _PRESET_CYCLE = ("oblique", "nadir", "oblique", "mixed")
 _TRAJECTORY_CYCLE = ("random", "lawnmower", "orbit")
+# every second block of four scenes is suburban: open flat ground (pitches, lawns, wide roads) is where
+# a city-only model invents walls (issue 13), so half the views of every preset see it
+_DISTRICT_CYCLE = ("city", "suburban")
 
 
 @dataclass(frozen=True)
@@ -49,16 +52,17 @@ class SceneSpec:
     sun_elevation_deg: float
     fx_factor: float
     cross_domain: bool
+    district: str = ""   # empty: the preset's own (suburban for the suburban preset, else city)
 
     def options(self) -> SynthOptions:
         return SynthOptions(preset=self.preset, frames=self.frames, seed=self.seed, trajectory=self.trajectory,
                             sun_azimuth_deg=self.sun_azimuth_deg, sun_elevation_deg=self.sun_elevation_deg,
-                            fx_factor=self.fx_factor, cross_domain=self.cross_domain)
+                            fx_factor=self.fx_factor, cross_domain=self.cross_domain, district=self.district)
 
 
 def training_specs(n_scenes: int, frames: int = FRAMES_PER_SCENE) -> list[SceneSpec]:
-    """Deterministic variety: presets, trajectories, sun, focal length, and every
-    third scene cross-domain (which changes only its reference rasters, not its frames)."""
+    """Deterministic variety: presets, districts, trajectories, sun, focal length, and
+    every third scene cross-domain (which changes only its reference rasters, not its frames)."""
     specs = []
     for i in range(n_scenes):
         rng = np.random.default_rng([TRAIN_SEED_BASE, i])
@@ -67,7 +71,8 @@ def training_specs(n_scenes: int, frames: int = FRAMES_PER_SCENE) -> list[SceneS
             trajectory=_TRAJECTORY_CYCLE[i % len(_TRAJECTORY_CYCLE)], frames=frames,
             sun_azimuth_deg=round(float(rng.uniform(0.0, 360.0)), 1),
             sun_elevation_deg=round(float(rng.uniform(25.0, 72.0)), 1),
-            fx_factor=round(float(rng.choice([0.8, 1.0, 1.2])), 2), cross_domain=(i % 3 == 2)))
+            fx_factor=round(float(rng.choice([0.8, 1.0, 1.2])), 2), cross_domain=(i % 3 == 2),
+            district=_DISTRICT_CYCLE[(i // len(_PRESET_CYCLE)) % len(_DISTRICT_CYCLE)]))
     return specs
 
 
@@ -75,6 +80,8 @@ HELD_OUT: dict[str, SceneSpec] = {
     "oblique": SceneSpec(101, "oblique", "lawnmower", 40, 135.0, 48.0, 1.2, False),
     "nadir": SceneSpec(201, "nadir", "lawnmower", 40, 135.0, 48.0, 1.2, False),
     "cross-domain": SceneSpec(301, "oblique", "lawnmower", 40, 135.0, 48.0, 1.2, True),
+    "suburban": SceneSpec(611, "suburban", "lawnmower", 40, 135.0, 48.0, 1.2, False, "suburban"),
+    "suburban-nadir": SceneSpec(612, "nadir", "lawnmower", 40, 135.0, 48.0, 1.2, False, "suburban"),
 }
 
 

@@ -20,8 +20,10 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import onnx
 import onnxruntime as ort
 import torch
+from onnx import TensorProto, helper, numpy_helper
 
 from deco_core.models.depth import PRESETS, SHIPPED_PRESET, ray_down_map
 
@@ -31,7 +33,8 @@ from .mde_net import DecoMDE, DepthExport, parameter_count
 # the runtime preset's normalisation, so training and inference cannot drift apart
 MEAN = np.float32(PRESETS[SHIPPED_PRESET].mean)
 STD = np.float32(PRESETS[SHIPPED_PRESET].std)
-LOSS_WEIGHTS = {"si": 1.0, "grad": 0.5, "normal": 1.0, "hit": 0.2}
+LOSS_WEIGHTS = {"si": 1.0, "grad": 0.5, "normal": 1.0, "covis": 1.0, "hit": 0.2}
+MODEL_VERSION = 2   # 1: city scenes, no co-visibility term; 2: suburban scenes in the mix and the covis term
 OPSET = 17
 
 
@@ -84,6 +87,7 @@ class TrainingSet:
             "normals": torch.from_numpy(np.ascontiguousarray(np.nan_to_num(normals).transpose(0, 3, 1, 2))),
             "normals_ok": torch.from_numpy(normals_ok)[:, None],
             "K": torch.from_numpy(K),
+            "gravity": torch.from_numpy(gravity),
         }
 
 
@@ -96,6 +100,7 @@ def loss_terms(net: DecoMDE, batch: dict[str, torch.Tensor]) -> dict[str, torch.
         "si": losses.scale_invariant_log(log_depth, batch["log_depth"], mask),
         "grad": losses.gradient_matching(log_depth, batch["log_depth"], mask),
         "normal": losses.normal_consistency(log_depth, batch["normals"], batch["normals_ok"], batch["K"]),
+        "covis": losses.covisibility(log_depth, batch["normals"], batch["normals_ok"], batch["K"], batch["gravity"]),
         "hit": losses.hit_loss(hit_logit, mask),
     }
 
@@ -187,14 +192,39 @@ def export(net: DecoMDE, out: Path, data_folder: Path) -> float:
                       dynamic_axes={"image": {2: "h", 3: "w"}, "ray_down": {2: "h", 3: "w"}, "depth": {2: "h", 3: "w"}})
     with torch.no_grad():
         log_ref, hit_ref = net(x, ray)
+    store_weights_fp16(tmp)
     session = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
     got = session.run(None, {"image": x.numpy(), "ray_down": ray.numpy()})[0]
     both = (hit_ref.numpy() > 0) & (got > 0)
     err = float(np.abs(np.log(got[both]) - log_ref.numpy()[both]).max())
-    if err > 1e-3 or both.mean() < 0.99 * (hit_ref.numpy() > 0).mean():
+    if err > FP16_PARITY_MAX or both.mean() < 0.99 * (hit_ref.numpy() > 0).mean():
         raise SystemExit(f"ONNX parity failed: max log-depth error {err:.2e}")
     tmp.rename(out)
     return err
+
+
+FP16_PARITY_MAX = 2e-2   # log-depth error of fp16-rounded weights: 2 % of depth, far below the model's own error
+
+
+def store_weights_fp16(path: Path) -> None:
+    """Keep the weight tensors as fp16 behind a Cast to fp32: half the file (the
+    repository's 5 MB limit) and the same fp32 arithmetic, because onnxruntime folds
+    the casts into fp32 constants when it loads the graph."""
+    model = onnx.load(str(path))
+    graph = model.graph
+    casts = []
+    for init in graph.initializer:
+        if init.data_type != TensorProto.FLOAT or np.prod(init.dims) < 64:
+            continue
+        weights = numpy_helper.to_array(init)
+        name = init.name
+        init.CopyFrom(numpy_helper.from_array(weights.astype(np.float16), name + "_fp16"))
+        casts.append(helper.make_node("Cast", [name + "_fp16"], [name], to=TensorProto.FLOAT, name=name + "_cast"))
+    nodes = casts + list(graph.node)   # casts first: the node list stays topologically sorted
+    del graph.node[:]
+    graph.node.extend(nodes)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -212,9 +242,11 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     result = train(args)
     parity = export(result["net"], args.out, args.data)
-    card = {"model": "deco-mde", "parameters": parameter_count(result["net"]), "seed": args.seed,
+    specs = args.data / "specs.json"
+    card = {"model": "deco-mde", "version": MODEL_VERSION, "parameters": parameter_count(result["net"]), "seed": args.seed,
             "steps": args.steps, "batch": args.batch, "lr": args.lr, "threads": args.threads,
             "loss_weights": LOSS_WEIGHTS, "train_frames": result["frames"], "train_shards": result["shards"],
+            "train_specs": json.loads(specs.read_text()) if specs.exists() else None,
             "train_s": round(result["train_s"], 1), "onnx_parity_max_log_error": parity, "opset": OPSET,
             "onnx_sha256": hashlib.sha256(args.out.read_bytes()).hexdigest(), "history": result["history"]}
     args.out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")

@@ -65,5 +65,20 @@ def normal_consistency(pred_log: torch.Tensor, gt_normals: torch.Tensor, gt_vali
     return ((1.0 - cos) * mask).sum() / mask.sum().clamp(min=1)
 
 
+def covisibility(pred_log: torch.Tensor, gt_normals: torch.Tensor, gt_valid: torch.Tensor, K: torch.Tensor,
+                 gravity: torch.Tensor) -> torch.Tensor:
+    """Mean L1 between the co-visibility maps a = |cos(n, g_c)| (eq. 6) of the predicted
+    and the true normals: the normal term also weighs the horizontal direction of a
+    normal, which DECO ignores; this one weighs only the tilt that decides top or wall,
+    so a ground plane predicted as a slope costs as much as DECO would lose on it."""
+    n, ok = normals_from_log_depth(pred_log, K)
+    g = gravity / gravity.norm(dim=1, keepdim=True).clamp(min=1e-12)
+    g = g.view(-1, 3, 1, 1).to(n.dtype)
+    a_pred = (n * g).sum(1, keepdim=True).abs()
+    a_true = (torch.nan_to_num(gt_normals) * g).sum(1, keepdim=True).abs()
+    mask = (ok & gt_valid).to(n.dtype)
+    return ((a_pred - a_true).abs() * mask).sum() / mask.sum().clamp(min=1)
+
+
 def hit_loss(hit_logit: torch.Tensor, hit: torch.Tensor) -> torch.Tensor:
     return F.binary_cross_entropy_with_logits(hit_logit, hit.to(hit_logit.dtype))
