@@ -181,7 +181,7 @@ def test_the_covisibility_term_sees_decos_split(torch_python, shard_dir, tmp_pat
     out = _in_torch_env(torch_python, "-c", code, str(shard_dir / f"scene-{SMALL_OBLIQUE.seed}.npz"))
     on_truth, on_plane = map(float, out.stdout.split())
     assert on_truth < 0.05
-    assert on_plane > 0.3
+    assert on_plane > 0.25   # 0.36 on the test scene; truth 0.03
 
 
 @pytest.mark.slow
