@@ -29,7 +29,7 @@ from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
 ROW_PARTS = ("gate", "refine", "track")
-ROW_GRAMMAR = "SOURCE[+gate][+refine][+track] (SOURCE: onnx, dsm_render, oracle), or refine"
+ROW_GRAMMAR = "SOURCE[+gate][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine"
 
 
 def row_overrides(spec: str) -> dict:
@@ -37,8 +37,16 @@ def row_overrides(spec: str) -> dict:
     [+track] (the depth source, the do-no-harm gate, the refined second pass, DSM
     renders from the last fixes carried to the frame) or ``refine`` alone (a
     baseline first pass, then the DSM rendered at its pose). Parts left out are off
-    whatever the base configuration says, so a row's name is all of it."""
+    whatever the base configuration says, so a row's name is all of it. SOURCE
+    ``onnx:FILE`` runs the depth network FILE (with the base's ``depth.onnx_preset``),
+    so two networks meet on the same frames in one run."""
     source, *parts = spec.split("+")
+    model = {}
+    if source.startswith("onnx:"):
+        source, path = "onnx", source[len("onnx:"):]
+        if not Path(path).is_file():
+            raise ValueError(f"bench row {spec!r}: no depth model file {path!r}")
+        model = {"onnx_model": path}
     if source == "refine" and not parts:
         return {"depth": {"source": "dsm_render"}, "depth_gate": {"enabled": False},
                 "refine": {"enabled": True, "first_pass": "baseline"}, "tracking": {"enabled": False}}
@@ -50,7 +58,7 @@ def row_overrides(spec: str) -> dict:
                          f"{ROW_GRAMMAR}")
     if "gate" in parts and source != "onnx":
         raise ValueError(f"bench row {spec!r}: the gate checks a learned prior; it applies to onnx only")
-    return {"depth": {"source": source}, "depth_gate": {"enabled": "gate" in parts},
+    return {"depth": {"source": source, **model}, "depth_gate": {"enabled": "gate" in parts},
             "refine": {"enabled": "refine" in parts, "first_pass": "prior"}, "tracking": {"enabled": "track" in parts}}
 
 
@@ -59,7 +67,9 @@ def row_name(config: LocalizerConfig) -> str:
     if config.refine.enabled and config.refine.first_pass == "baseline":
         return "refine"
     gate = config.depth_gate.enabled and config.depth.source == "onnx"
-    parts = [config.depth.source] + ["gate"] * gate + ["refine"] * config.refine.enabled + \
+    source = f"onnx:{config.depth.onnx_model}" if config.depth.source == "onnx" and config.depth.onnx_model \
+        else config.depth.source
+    parts = [source] + ["gate"] * gate + ["refine"] * config.refine.enabled + \
         ["track"] * (config.tracking.enabled and config.depth.source == "dsm_render")
     return "+".join(parts)
 

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from deco_core.config import LocalizerConfig, from_dict, to_dict
-from deco_tools.bench import row_config
+from deco_tools.bench import row_config, row_name
 
 
 def base_with_everything_on() -> LocalizerConfig:
@@ -47,3 +47,14 @@ def test_the_bench_command_refuses_a_bad_row_with_exit_code_2():
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert "onnx+fast" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_row_can_name_its_depth_network_so_two_meet_on_the_same_frames(tmp_path):
+    model = tmp_path / "v1.onnx"
+    model.write_bytes(b"onnx")   # the row only names it; the bench loads it
+    cfg = row_config(LocalizerConfig(), f"onnx:{model}+gate")
+    assert (cfg.depth.source, cfg.depth.onnx_model, cfg.depth_gate.enabled) == ("onnx", str(model), True)
+    assert row_config(LocalizerConfig(), "onnx").depth.onnx_model == ""   # the shipped network
+    assert row_name(cfg) == f"onnx:{model}+gate"
+    with pytest.raises(ValueError, match="no depth model file .*missing.onnx"):
+        row_config(LocalizerConfig(), f"onnx:{tmp_path / 'missing.onnx'}")
