@@ -537,22 +537,24 @@ class Localizer:
 
     def _check_gate(self, frame: Frame, view: "_View", learned: CovisPrior) -> GateCheck:
         params = self.config.depth_gate
+        # compared on the coarse grid it was rendered on: the gate uses area statistics only
         rendered = self._rendered_prior(camera_to_world(view.attitude), view.position, frame.intrinsics,
-                                        params.render_scale)
+                                        params.render_scale, full_size=False)
         if rendered is None:
             return GateCheck(float("nan"), 0.0, False)
         return check_learned_prior(learned, rendered, params)
 
     def _rendered_prior(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics,
-                        scale: float) -> CovisPrior | None:
+                        scale: float, full_size: bool = True) -> CovisPrior | None:
         """The co-visibility prior of the DSM seen from a pose, rendered at ``scale``
-        of the image resolution and brought back to it; None when nothing is hit."""
+        of the image resolution (and brought back to it when ``full_size``); None when
+        nothing is hit."""
         small = intrinsics.scaled(max(8, round(intrinsics.width * scale)), max(8, round(intrinsics.height * scale)))
         depth = self.renderer.render(R_wc, centre, small)
         if not np.any(np.isfinite(depth) & (depth > 0)):
             return None
         rendered = covisibility_prior(depth, small, gravity_in_camera(R_wc), self.config.covis)
-        return resize_prior(rendered, intrinsics.width, intrinsics.height)
+        return resize_prior(rendered, intrinsics.width, intrinsics.height) if full_size else rendered
 
     def _reported_covariance(self, cov: np.ndarray, reference_gsd: float) -> np.ndarray:
         c = self.config.covariance
