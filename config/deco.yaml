@@ -3,7 +3,7 @@
 # a test keeps the two equal. A user file (--config, or the node's config_file)
 # overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: baseline  # baseline: top-K by detector score, the plain pipeline (the default: on 2 CPU cores DECO's second pass pushes the live node past 1 s of latency, docs/benchmark.md); deco: DECO co-visibility selection, in two passes (refine.*: the DSM rendered at a first pose), the more accurate one where the time is there (deco | baseline)
+mode: deco  # deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, then the DSM rendered at its pose ranks the keypoints; docs/benchmark.md); baseline: top-K by detector score, the plain pipeline (deco | baseline)
 models:
   pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
   detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
@@ -27,8 +27,8 @@ depth:
   onnx_model: ''  # ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE
   onnx_preset: deco-mde  # pre/post-processing preset of that model (docs/models.md) (deco-mde | depth-anything-v2 | depth-anything-3 | midas)
 covis:
-  top_k: 768  # K keypoints kept (paper: 1024; 768 meets the 1 s budget on 2 cores, docs/performance.md); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4) [1, 4096]
-  candidate_multiplier: 4  # detector candidates = multiplier x K (paper: 4) [1, 16]
+  top_k: 512  # K keypoints kept (paper: 1024; 512 keeps DECO's two passes within the live node's 1 s budget on 2 cores, docs/benchmark.md); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors) [1, 4096]
+  candidate_multiplier: 6  # detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 candidates to choose 512 from, the detector export the map databases were built with) [1, 16]
   lam: 1.0  # lambda of the GS-CoVis score w = a^lambda * rho (eq. 9) [0, 10]
   delta: 2  # finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
   kernel_size: 5  # elliptical structuring element of the opening then closing (eq. 7), odd pixels [1, 31]
@@ -67,7 +67,7 @@ map:
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)
-  max_keypoints: 1536  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them [16, 16384]
+  max_keypoints: 1024  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them (1024 with K 512: docs/benchmark.md) [16, 16384]
 patch:
   footprint_scale: 1.5  # reference patch extent = camera footprint extent x this (paper: 1.5) [1, 10]
   max_range_m: 600.0  # footprint rays are clipped at this horizontal distance (near-horizontal views, sky) [10, 20000]

@@ -35,11 +35,11 @@
     # map.memory_budget_mb: 1024.0
 
     config_file: ""                          # optional localizer YAML (config/deco.yaml format)
-    # mode: deco                               # deco | baseline
+    # mode: deco                               # deco (two passes, DSM-rendered prior) | baseline
     # models.pipeline: aliked+lightglue       # or models.detector + models.matcher, checked as a pair
     # models.providers: [cpu]                  # cuda, tensorrt, cpu in priority order
     # models.intra_op_threads: 0
-    # depth.source: onnx                       # onnx | dsm_render
+    # depth.source: dsm_render                 # dsm_render (the map at the first pose) | onnx
     # depth.onnx_model: ""                     # empty: the shipped DECO-MDE
     # depth.onnx_preset: deco-mde
     # depth_gate.enabled: true                 # learned prior checked against the DSM render: baseline ranking where it invents walls

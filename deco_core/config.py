@@ -213,8 +213,9 @@ class ReferenceConfig:
     yaw_bin_deg: float = option(15.0, "reference features are detected once per yaw bin of this width and cached",
                                 range=(0.5, 90.0))
     cache_features: bool = option(True, "keep reference features per tile and yaw bin (off: detect every frame)")
-    max_keypoints: int = option(1536, "reference keypoints per map patch, the best by detector score: the "
-                                      "matcher's cost grows with them", range=(16, 16384))
+    max_keypoints: int = option(1024, "reference keypoints per map patch, the best by detector score: the "
+                                      "matcher's cost grows with them (1024 with K 512: docs/benchmark.md)",
+                                range=(16, 16384))
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -251,11 +252,9 @@ class CovarianceConfig:
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    mode: str = option("baseline", "baseline: top-K by detector score, the plain pipeline (the default: on 2 CPU "
-                                   "cores DECO's second pass pushes the live node past 1 s of latency, "
-                                   "docs/benchmark.md); deco: DECO co-visibility selection, in two passes "
-                                   "(refine.*: the DSM rendered at a first pose), the more accurate one where the "
-                                   "time is there", choices=MODES)
+    mode: str = option("deco", "deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, "
+                                "then the DSM rendered at its pose ranks the keypoints; docs/benchmark.md); "
+                                "baseline: top-K by detector score, the plain pipeline", choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
     covis: CovisParams = field(default_factory=CovisParams)

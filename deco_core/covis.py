@@ -20,15 +20,17 @@ from deco_core.options import check_options, option
 @dataclass(frozen=True)
 class CovisParams:
     """Knobs of the prior and the score; defaults are the paper's (Sec. 4.1.3)
-    except ``top_k`` (the paper's 1024 is config/paper.yaml; 768 is the real-time
-    default, docs/performance.md) and ``delta`` and the discontinuity test, which the
-    paper leaves open."""
+    except ``top_k`` and ``candidate_multiplier`` (the paper's 1024 of 4096 is
+    config/paper.yaml; 512 of 3072 is the real-time default, docs/benchmark.md) and
+    ``delta`` and the discontinuity test, which the paper leaves open."""
 
-    top_k: int = option(768, "K keypoints kept (paper: 1024; 768 meets the 1 s budget on 2 cores, "
-                             "docs/performance.md); the detector gives candidate_multiplier x K candidates, at "
-                             "most what it was exported for (4096 for the ONNX detectors: K <= 1024 at x4)",
+    top_k: int = option(512, "K keypoints kept (paper: 1024; 512 keeps DECO's two passes within the live node's "
+                             "1 s budget on 2 cores, docs/benchmark.md); the detector gives candidate_multiplier x "
+                             "K candidates, at most what it was exported for (4096 for the ONNX detectors)",
                         range=(1, 4096))
-    candidate_multiplier: int = option(4, "detector candidates = multiplier x K (paper: 4)", range=(1, 16))
+    candidate_multiplier: int = option(6, "detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 "
+                                          "candidates to choose 512 from, the detector export the map databases "
+                                          "were built with)", range=(1, 16))
     lam: float = option(1.0, "lambda of the GS-CoVis score w = a^lambda * rho (eq. 9)", range=(0.0, 10.0))
     delta: int = option(2, "finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil "
                            "while keeping the invalid band at depth edges narrow enough for the closing to bridge",

@@ -24,8 +24,8 @@ def test_paper_yaml_is_the_papers_configuration_and_the_default_its_real_time_cu
     assert paper.models.detector_name == "aliked-n16" and paper.models.matcher_name == "lightglue-aliked"
     cfg = load_config()
     assert cfg == LocalizerConfig()
-    # the default of docs/performance.md: the paper's method pieces, cut to the 1 s budget
-    assert (cfg.mode, cfg.covis.top_k, cfg.covis.num_candidates, cfg.reference.max_keypoints) == ("baseline", 768, 3072, 1536)
+    # the default of docs/benchmark.md: DECO in two passes, cut to the live node's 1 s budget
+    assert (cfg.mode, cfg.covis.top_k, cfg.covis.num_candidates, cfg.reference.max_keypoints) == ("deco", 512, 3072, 1024)
     assert cfg.refine.enabled and cfg.refine.first_pass == "baseline" and cfg.depth.source == "dsm_render"
     assert (cfg.models.matcher_layers, cfg.models.query_edge) == (3, 512)
     assert cfg.covis.kernel_size == paper.covis.kernel_size and cfg.pnp == paper.pnp and cfg.gates == paper.gates

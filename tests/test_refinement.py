@@ -97,9 +97,10 @@ def test_the_cheap_first_pass_seeds_the_refined_one_and_is_redone_when_it_fails(
     frame = frame_from_record(scene.frames[0], NOISE)
     cheap = dict(mode="deco", refine={"enabled": True, "first_pass": "baseline", "first_top_k": 192,
                                       "first_reference_keypoints": 512, "first_matcher": ""})
-    res = localizers(configured(**cheap)).localize(frame)
+    config = configured(**cheap)
+    res = localizers(config).localize(frame)
     assert res.success and res.fix_pass == "refined" and "match_full" not in res.timings_ms
-    assert res.num_selected == 768 and res.refine_detail == ""
+    assert res.num_selected == config.covis.top_k and res.refine_detail == ""   # the second pass at full K
     # a first pass with next to nothing to match fails, is redone at full size and refined
     starved = dict(mode="deco", refine={**cheap["refine"], "first_top_k": 12, "first_reference_keypoints": 16})
     res = localizers(configured(**starved)).localize(frame)
