@@ -124,8 +124,11 @@ def test_an_unreadable_frame_is_a_failed_frame_not_a_failed_run(scene_copy, tmp_
 @pytest.mark.models
 def test_sigint_during_localize_keeps_the_frames_done_and_exits_2_in_one_line(scene, tmp_path):
     out = tmp_path / "r.jsonl"
+    # A shell's background job inherits SIGINT ignored (POSIX), and Python then never
+    # raises KeyboardInterrupt: give the command the terminal's default, as a user's Ctrl-C has.
     proc = subprocess.Popen([*DECO, "localize", "--scene", str(scene.info.root), "--mode", "baseline", "--out",
-                             str(out), "--pipeline", "sift+mnn"], stderr=subprocess.PIPE, text=True)
+                             str(out), "--pipeline", "sift+mnn"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     partial = out.with_name(out.name + ".partial")
     deadline = time.monotonic() + 240
     while not (partial.exists() and partial.read_text().count("\n") >= 1):
