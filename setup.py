@@ -52,7 +52,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["deco_ros/resource/deco_ros"]),
         ("share/deco_ros", ["package.xml"]),
-        ("share/deco_ros/config", ["config/deco.yaml", "config/deco_node.yaml", "config/paper.yaml"]),
+        ("share/deco_ros/config", ["config/deco.yaml", "config/deco_node.yaml", "config/paper.yaml",
+                                    "config/accurate.yaml"]),
         ("share/deco_ros/launch", ["deco_ros/launch/deco_node.launch.py"]),
         ("lib/deco_ros", ["deco_ros/scripts/deco_node", "deco_ros/scripts/deco_node_managed"]),
     ],

@@ -13,6 +13,15 @@ from deco_core.config import (DEFAULT_CONFIG_PATH, ConfigError, LocalizerConfig,
 from deco_core.models import pipelines
 
 
+def test_accurate_yaml_is_the_default_with_the_larger_matching_budget():
+    accurate = load_config(DEFAULT_CONFIG_PATH.parent / "accurate.yaml")
+    default = LocalizerConfig()
+    assert (accurate.covis.top_k, accurate.covis.num_candidates, accurate.reference.max_keypoints) == (768, 3072, 1536)
+    # the same detector export (3072 candidates): the map databases of the default serve it
+    assert accurate.covis.num_candidates == default.covis.num_candidates
+    assert dataclasses.replace(accurate, covis=default.covis, reference=default.reference) == default
+
+
 def test_paper_yaml_is_the_papers_configuration_and_the_default_its_real_time_cut():
     paper = load_config(DEFAULT_CONFIG_PATH.parent / "paper.yaml")
     assert paper.mode == "deco" and paper.depth.source == "onnx"
