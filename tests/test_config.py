@@ -128,10 +128,13 @@ def test_an_explicit_pair_replaces_the_pipeline_and_mnn_goes_with_any_detector()
 
 
 def test_k_is_bounded_by_the_exported_candidates():
-    assert from_dict({"covis": {"top_k": 1024}}).covis.num_candidates == pipelines.EXPORTED_CANDIDATES
+    x4 = {"candidate_multiplier": 4}
+    assert from_dict({"covis": {"top_k": 1024, **x4}}).covis.num_candidates == pipelines.EXPORTED_CANDIDATES
     with pytest.raises(ConfigError, match="4100 candidates, but detector 'aliked-n16' gives at most 4096"):
-        from_dict({"covis": {"top_k": 1025}})
-    assert from_dict({"models": {"pipeline": "sift+mnn"}, "covis": {"top_k": 4096}}).covis.num_candidates == 16384
+        from_dict({"covis": {"top_k": 1025, **x4}})
+    with pytest.raises(ConfigError, match=r"4098 candidates, .* \(top_k <= 682\)"):
+        from_dict({"covis": {"top_k": 683}})   # the default multiplier, 6
+    assert from_dict({"models": {"pipeline": "sift+mnn"}, "covis": {"top_k": 4096, **x4}}).covis.num_candidates == 16384
 
 
 def test_registry_names_are_the_pipeline_components():
