@@ -137,8 +137,9 @@ def test_a_changed_map_is_refused(scene, rasters, sift_db, tmp_path):
 
 def test_another_pipeline_is_refused(scene, rasters, sift_db):
     refmap = _map(scene, rasters)
-    fewer = load_config(overrides={"models": {"pipeline": "sift+mnn"}, "covis": {"top_k": 512}})
-    with pytest.raises(MapDatabaseError, match="pipeline.num_candidates is 4096 in the database, 2048 here"):
+    fewer = load_config(overrides={"models": {"pipeline": "sift+mnn"}, "covis": {"top_k": 256}})
+    with pytest.raises(MapDatabaseError, match=f"pipeline.num_candidates is {SIFT.covis.num_candidates} in the "
+                                               f"database, {fewer.covis.num_candidates} here"):
         _open(sift_db[0], refmap, fewer)
     db = _open(sift_db[0], refmap)
     with pytest.raises(MapDatabaseError, match="pipeline.yaw_bin_deg is 15.0 in the database, 10.0 here"):
@@ -210,9 +211,11 @@ def test_cli_builds_and_localize_takes_the_database(scene, tmp_path):
     assert run.returncode == 0, run.stderr
     run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
                           "--frames", "1", "--map-features", str(out), "--out", str(results), "--pipeline",
-                          "sift+mnn", "--config", str(_write(tmp_path / "c.yaml", "covis:\n  top_k: 512\n"))],
+                          "sift+mnn", "--config", str(_write(tmp_path / "c.yaml", "covis:\n  top_k: 256\n"))],
                          capture_output=True, text=True)
-    assert run.returncode == 2 and "pipeline.num_candidates is 3072 in the database, 2048 here" in run.stderr
+    built = load_config().covis.num_candidates
+    asked = load_config(overrides={"covis": {"top_k": 256}}).covis.num_candidates
+    assert run.returncode == 2 and f"pipeline.num_candidates is {built} in the database, {asked} here" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1
 
 
