@@ -541,7 +541,8 @@ def test_the_config_file_configures_the_running_node(scene, tmp_path):
     try:
         loc = live.node.localizer
         assert loc.config.mode == "baseline" and loc.config.covis.top_k == 512 and loc.config.gates.min_inliers == 30
-        assert loc.detector.name == "sift" and loc.matcher.name == "mnn" and loc.detector.num_features == 2048
+        assert loc.detector.name == "sift" and loc.matcher.name == "mnn"
+        assert loc.detector.num_features == 512 * loc.config.covis.candidate_multiplier   # the file's K
         # a parameter left alone reports what runs: the file's value
         assert live.node.get_parameter("covis.top_k").value == 512
         assert live.node.get_parameter("gates.min_inliers").value == 30
