@@ -173,13 +173,15 @@ def test_training_normals_are_decos_normals(torch_python, shard_dir, tmp_path):
 def test_the_covisibility_term_sees_decos_split(torch_python, shard_dir, tmp_path):
     """The co-visibility term is near 0 for the true depth and large for a depth that
     turns the scene into one plane facing the camera (every roof and road a wall)."""
-    code = ("import sys, numpy as np, torch; from deco_tools.mde.training.losses import covisibility; "
+    code = ("import sys, numpy as np, torch; "
+            "from deco_tools.mde.training.losses import covisibility, normals_from_log_depth as normals; "
             "a = np.load(sys.argv[1]); d = a['depth']; hit = np.isfinite(d); "
             "true = torch.from_numpy(np.log(np.where(hit, d, 1.0)))[:, None]; "
             "n = torch.from_numpy(np.nan_to_num(a['normals'].astype(np.float32)).transpose(0, 3, 1, 2).copy()); "
             "ok = torch.from_numpy(np.isfinite(a['normals']).all(axis=3))[:, None]; "
             "K, g = torch.from_numpy(a['K']), torch.from_numpy(a['gravity']); "
-            "print(float(covisibility(true, n, ok, K, g)), float(covisibility(torch.zeros_like(true), n, ok, K, g)))")
+            "print(float(covisibility(normals(true, K), n, ok, g)), "
+            "float(covisibility(normals(torch.zeros_like(true), K), n, ok, g)))")
     out = _in_torch_env(torch_python, "-c", code, str(shard_dir / f"scene-{SMALL_OBLIQUE.seed}.npz"))
     on_truth, on_plane = map(float, out.stdout.split())
     assert on_truth < 0.05

@@ -96,11 +96,12 @@ def loss_terms(net: DecoMDE, batch: dict[str, torch.Tensor]) -> dict[str, torch.
         log_depth, hit_logit = net(batch["image"], batch["ray_down"])
     log_depth, hit_logit = log_depth.float(), hit_logit.float()
     mask = batch["hit"]
+    normals = losses.normals_from_log_depth(log_depth, batch["K"])   # shared by the normal and covis terms
     return {
         "si": losses.scale_invariant_log(log_depth, batch["log_depth"], mask),
         "grad": losses.gradient_matching(log_depth, batch["log_depth"], mask),
-        "normal": losses.normal_consistency(log_depth, batch["normals"], batch["normals_ok"], batch["K"]),
-        "covis": losses.covisibility(log_depth, batch["normals"], batch["normals_ok"], batch["K"], batch["gravity"]),
+        "normal": losses.normal_consistency(normals, batch["normals"], batch["normals_ok"]),
+        "covis": losses.covisibility(normals, batch["normals"], batch["normals_ok"], batch["gravity"]),
         "hit": losses.hit_loss(hit_logit, mask),
     }
 

@@ -56,22 +56,23 @@ def normals_from_log_depth(log_depth: torch.Tensor, K: torch.Tensor) -> tuple[to
     return n / norm.clamp(min=1e-12), inner & (norm > 1e-12)
 
 
-def normal_consistency(pred_log: torch.Tensor, gt_normals: torch.Tensor, gt_valid: torch.Tensor,
-                       K: torch.Tensor) -> torch.Tensor:
-    """Mean (1 - cos) between predicted and ground-truth normals where both exist."""
-    n, ok = normals_from_log_depth(pred_log, K)
+def normal_consistency(predicted: tuple[torch.Tensor, torch.Tensor], gt_normals: torch.Tensor,
+                       gt_valid: torch.Tensor) -> torch.Tensor:
+    """Mean (1 - cos) between predicted normals (``normals_from_log_depth``) and the
+    ground-truth ones where both exist."""
+    n, ok = predicted
     mask = (ok & gt_valid).to(n.dtype)
     cos = (n * torch.nan_to_num(gt_normals)).sum(1, keepdim=True)
     return ((1.0 - cos) * mask).sum() / mask.sum().clamp(min=1)
 
 
-def covisibility(pred_log: torch.Tensor, gt_normals: torch.Tensor, gt_valid: torch.Tensor, K: torch.Tensor,
+def covisibility(predicted: tuple[torch.Tensor, torch.Tensor], gt_normals: torch.Tensor, gt_valid: torch.Tensor,
                  gravity: torch.Tensor) -> torch.Tensor:
     """Mean L1 between the co-visibility maps a = |cos(n, g_c)| (eq. 6) of the predicted
     and the true normals: the normal term also weighs the horizontal direction of a
     normal, which DECO ignores; this one weighs only the tilt that decides top or wall,
     so a ground plane predicted as a slope costs as much as DECO would lose on it."""
-    n, ok = normals_from_log_depth(pred_log, K)
+    n, ok = predicted
     g = gravity / gravity.norm(dim=1, keepdim=True).clamp(min=1e-12)
     g = g.view(-1, 3, 1, 1).to(n.dtype)
     a_pred = (n * g).sum(1, keepdim=True).abs()
