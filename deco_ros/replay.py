@@ -46,6 +46,7 @@ from deco_ros import convert
 from deco_ros.bag import bag_metadata, register_installed_types
 from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
+from deco_tools import cpu_usage
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       durability=DurabilityPolicy.VOLATILE)
@@ -131,6 +132,9 @@ class ReplayRun:
     """Images the node reported a fix for (every pass of a looped replay)."""
     memory_detail_mb: dict = field(default_factory=dict)
     """Statuses received -> VmRSS, RssAnon, RssFile and VmHWM of the node (``memory_at``)."""
+    cpu: dict = field(default_factory=dict)
+    """From the first message played to the last status: the machine's busy / iowait /
+    steal shares and the node's and the player's CPU seconds (``deco_tools.cpu_usage``)."""
 
 
 def msg_class(msgtype: str):
@@ -391,8 +395,11 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
                 injector = FaultInjector([parse_fault(f) for f in options.faults], roles,
                                          {c.topic: msg_class(c.msgtype) for c in reader.connections},
                                          reader.start_time)
+            pids = {"node": proc.pid, "player": os.getpid()}
+            cpu0 = cpu_usage.snapshot(pids)
             images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options, injector)
         _drain(recorder, clock, images, proc, options, memory)
+        cpu = cpu_usage.usage(cpu0, cpu_usage.snapshot(pids))
     finally:
         code = _stop(proc)
         executor.shutdown()
@@ -405,7 +412,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes) if injector is not None else []
     fixes = sum(ok for ok, _ in recorder.outcomes.values())
     return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes,
-                     recorder.memory_detail)
+                     recorder.memory_detail, cpu)
 
 
 def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -> None:

@@ -114,6 +114,8 @@ def test_real_rate_replay_stamps_every_output_with_its_image_and_counts_drops(sc
         st = outputs[stamp].status
         if st is not None:
             assert convert.stamp_to_ns(st.header.stamp) == stamp and st.latency_ms > 0
+    # the node did the work of the run, in its own process, over about the bag's length
+    assert run.cpu["process"]["node"]["cpu_s"] > 0 and run.cpu["wall_s"] >= 4.0, run.cpu
 
 
 def test_sqlite3_bag_with_compressed_images(scene, refmap, tmp_path):

@@ -42,6 +42,7 @@ def _main(args: argparse.Namespace) -> int:
         if run.faults:
             out["faults"] = [asdict(f) for f in run.faults]
         out["node"] = {"images": run.images, "statuses": run.statuses, "fixes": run.fixes}
+        out["cpu"] = run.cpu
         print(json.dumps(finite(out)))
     else:
         print(format_report(report))
@@ -52,10 +53,19 @@ def _main(args: argparse.Namespace) -> int:
                 f"first fix {f.frames_to_fix_after} frame(s) after it"
             print(f"fault {f.fault} ({f.start_s:g}-{f.end_s:g} s): {f.frames_during} frame(s) during "
                   f"{f.statuses_during}, {after}{'' if f.recovered else ' (NOT RECOVERED)'}")
+        print(cpu_line(run.cpu))
         print(f"outputs: {run.out} (node log {run.log})")
         if args.report:
             print(f"report: {Path(args.report) / 'report.html'}")
     return 0
+
+
+def cpu_line(cpu: dict) -> str:
+    """'CPU over 61.2 s: node 1.52 cores, player 0.21 cores; machine busy 88 %, steal 3 %'"""
+    procs = ", ".join(f"{k} {v['cores']:.2f} cores" for k, v in cpu.get("process", {}).items())
+    machine = cpu.get("machine_pct")
+    tail = f"; machine busy {machine['busy']:.0f} %, steal {machine['steal']:.0f} %" if machine else ""
+    return f"CPU over {cpu.get('wall_s', 0.0):.1f} s: {procs or 'no process figures'}{tail}"
 
 
 def register(subparsers) -> None:
