@@ -16,6 +16,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from deco_core.config import DEPTH_SOURCES, LocalizerConfig, from_dict, to_dict
@@ -25,6 +26,7 @@ from deco_core.models.dsm_render import DsmRenderDepth
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, outcome, scene_reference_map,
                                  stage_medians, summarize_results)
+from deco_tools.metrics import FrameOutcome, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
@@ -130,6 +132,7 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             "median_error_m": _nan_to_none(s.median_error_m), "stage_ms": stage_medians(res),
             "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
             "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
+            "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],
         }
         if mode != "baseline":
             gates = [r.depth_gate for r in res if r.depth_gate is not None]
@@ -138,6 +141,47 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
         rows.append(row)
     return rows
+
+
+def frame_json(o: FrameOutcome) -> dict:
+    """What the paired statistics need of one frame, for pooling rows across scenes and runs."""
+    return {"success": o.success, "estimate_xy": None if o.estimate_xy is None else [float(v) for v in o.estimate_xy],
+            "truth_xy": None if o.truth_xy is None else [float(v) for v in o.truth_xy], "reached_pnp": o.reached_pnp,
+            "inlier_ratio": _nan_to_none(o.inlier_ratio),
+            "covariance_xy": None if o.covariance_xy is None else np.asarray(o.covariance_xy, float).tolist()}
+
+
+def frame_from_json(d: dict) -> FrameOutcome:
+    ratio = d["inlier_ratio"]
+    cov = d.get("covariance_xy")
+    return FrameOutcome(bool(d["success"]), None if d["estimate_xy"] is None else tuple(d["estimate_xy"]),
+                        None if d["truth_xy"] is None else tuple(d["truth_xy"]), bool(d["reached_pnp"]),
+                        float("nan") if ratio is None else float(ratio), None if cov is None else np.asarray(cov))
+
+
+def pooled_rows(rows: list[dict]) -> list[dict]:
+    """Each row of several scenes' runs pooled over all their frames, with the paired
+    comparison against the pooled baseline (more frames: narrower intervals). Empty for
+    one scene; a row missing from any scene is not pooled."""
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    if len(scenes) < 2:
+        return []
+    keys = list(dict.fromkeys((r["mode"], r["depth"]) for r in rows))
+    by_key = {k: [r for r in rows if (r["mode"], r["depth"]) == k] for k in keys}
+    keys = [k for k in keys if len(by_key[k]) == len(scenes)]
+    frames = {k: [frame_from_json(f) for r in by_key[k] for f in r["per_frame"]] for k in keys}
+    pooled = []
+    for key in keys:
+        s = summarize(frames[key])
+        row = {"scene": f"pooled ({len(scenes)} scenes)", "scenes": scenes, "mode": key[0], "depth": key[1],
+               "frames": s.frames, "localized": s.localized, "t1": s.t1, "t3": s.t3,
+               "inlier_ratio": _nan_to_none(s.inlier_ratio), "median_error_m": _nan_to_none(s.median_error_m),
+               "stage_ms": {}, "within_1sigma": _nan_to_none(s.within_1sigma),
+               "within_2sigma": _nan_to_none(s.within_2sigma), "mean_inliers": None}
+        if key[0] != "baseline" and ("baseline", "none") in frames:
+            row["paired"] = _json_safe(compare(frames[("baseline", "none")], frames[key]).to_json())
+        pooled.append(row)
+    return pooled
 
 
 def format_table(rows: list[dict]) -> str:
@@ -172,6 +216,8 @@ def format_table(rows: list[dict]) -> str:
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))
     for r in rows:
+        if not r["stage_ms"]:
+            continue
         lines.append(f"  {r['mode']:9s} {r['depth']:17s} " + " ".join(f"{k}={r['stage_ms'][k]:.0f}" for k in stages if k in r["stage_ms"]))
     return "\n".join(lines)
 

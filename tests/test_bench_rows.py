@@ -1,12 +1,15 @@
 """Bench rows name their whole DECO configuration: SOURCE[+gate][+refine] or refine."""
 
+import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from deco_core.config import LocalizerConfig, from_dict, to_dict
-from deco_tools.bench import row_config, row_name
+from deco_tools.bench import frame_from_json, frame_json, pooled_rows, row_config, row_name
+from deco_tools.metrics import FrameOutcome
 
 
 def base_with_everything_on() -> LocalizerConfig:
@@ -58,3 +61,37 @@ def test_a_row_can_name_its_depth_network_so_two_meet_on_the_same_frames(tmp_pat
     assert row_name(cfg) == f"onnx:{model}+gate"
     with pytest.raises(ValueError, match="no depth model file .*missing.onnx"):
         row_config(LocalizerConfig(), f"onnx:{tmp_path / 'missing.onnx'}")
+
+
+def _rows(scene: str, depth: str, errors: list[float | None]) -> dict:
+    """A bench row whose frames sit ``errors`` metres east of the truth (None: no fix)."""
+    frames = [frame_json(FrameOutcome(e is not None, None if e is None else (10.0 + e, 5.0), (10.0, 5.0),
+                                      e is not None, 0.5 if e is not None else float("nan")))
+              for e in errors]
+    mode = "baseline" if depth == "none" else "deco"
+    return {"scene": scene, "mode": mode, "depth": depth, "per_frame": frames}
+
+
+def test_pooled_rows_pair_every_frame_of_every_scene():
+    rows = [_rows("a", "none", [0.5, 2.0, None]), _rows("a", "refine", [0.5, 0.5, 2.0]),
+            _rows("b", "none", [0.2, 0.2]), _rows("b", "refine", [0.2, None]),
+            _rows("b", "oracle", [0.1, 0.1])]
+    pooled = {r["depth"]: r for r in pooled_rows(rows)}
+    assert set(pooled) == {"none", "refine"}, "a row that one scene lacks is not pooled"
+    base, refine = pooled["none"], pooled["refine"]
+    assert base["frames"] == refine["frames"] == 5 and base["scenes"] == ["a", "b"]
+    assert base["t1"] == pytest.approx(60.0) and refine["t1"] == pytest.approx(60.0)
+    counts = {c["threshold_m"]: (c["wins"], c["losses"]) for c in refine["paired"]["counts"]}
+    assert counts == {1.0: (1, 1), 3.0: (1, 1)}
+    assert "paired" not in base
+    assert pooled_rows([r for r in rows if r["scene"] == "a"]) == [], "one scene has nothing to pool"
+
+
+def test_a_frame_survives_its_json():
+    o = FrameOutcome(True, (1.5, -2.0), (1.0, -2.0), True, 0.625, np.array([[4.0, 0.5], [0.5, 9.0]]))
+    back = frame_from_json(json.loads(json.dumps(frame_json(o))))
+    assert (back.success, back.estimate_xy, back.truth_xy, back.reached_pnp, back.inlier_ratio) == \
+        (True, (1.5, -2.0), (1.0, -2.0), True, 0.625)
+    np.testing.assert_array_equal(back.covariance_xy, o.covariance_xy)
+    missing = frame_from_json(frame_json(FrameOutcome(False, truth_xy=(0.0, 0.0))))
+    assert not missing.success and missing.estimate_xy is None and np.isnan(missing.inlier_ratio)

@@ -8,7 +8,7 @@ import argparse
 import json
 from pathlib import Path
 
-from deco_tools.bench import BenchRun, format_table, run_scene
+from deco_tools.bench import BenchRun, format_table, pooled_rows, run_scene
 from deco_tools.commands.common import (add_config_arguments, config_from_args, prior_noise_from_args, run_guarded,
                                         setup_logging)
 
@@ -41,6 +41,7 @@ def _main(args: argparse.Namespace) -> int:
         raise ValueError("give --scene FOLDER (repeatable), or --sweep SPEC.yaml")
     run = bench_run(args)
     rows = [row for scene in args.scene for row in run_scene(scene, run)]
+    rows += pooled_rows(rows)
     print(json.dumps({"runs": rows}) if args.json else format_table(rows))
     return 0
 
