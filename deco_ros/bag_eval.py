@@ -42,6 +42,11 @@ class ReplayReport:
     px4_sample_age_ms: Latency | None = None
     """``timestamp - timestamp_sample`` of the PX4 fixes the node published (what EKF2
     compares with EKF2_DELAY_MAX), when it published any."""
+    localizer_ms: Latency | None = None
+    """The localizer's own time per fix (the status's ``total`` stage)."""
+    around_localizer_ms: Latency | None = None
+    """Latency minus the localizer's time, per fix: transport, the wait in the
+    latest-frame queue, conversion and publishing (what the node adds)."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -96,7 +101,7 @@ def read_outputs(input_bag: Path | str, output_bag: Path | str) -> tuple[dict[in
 def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
     frames, published = read_outputs(input_bag, output_bag)
     images = {s: f for s, f in frames.items() if f.truth_xy is not None}
-    outcomes, latencies, dropped = [], [], 0
+    outcomes, latencies, totals, around, dropped = [], [], [], [], 0
     for stamp, f in sorted(images.items()):
         st = f.status
         est = (f.pose.pose.position.x, f.pose.pose.position.y) if f.pose is not None else None
@@ -107,6 +112,10 @@ def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
                                      covariance_xy=cov))
         if f.fix_log_ns is not None and stamp in published:
             latencies.append((f.fix_log_ns - published[stamp]) / 1e6)
+            total = _stage_ms(st, "total")
+            if total is not None:
+                totals.append(total)
+                around.append(latencies[-1] - total)
         if st is not None:
             dropped = max(dropped, int(st.frames_dropped))
     s = summarize(outcomes)
@@ -114,7 +123,14 @@ def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
     return ReplayReport(
         frames=len(images), fixes=sum(o.success for o in outcomes), t1=s.t1, t3=s.t3,
         inlier_ratio=s.inlier_ratio, median_error_m=s.median_error_m, latency_ms=_latency(latencies),
-        dropped=dropped, px4_sample_age_ms=_latency(ages) if ages else None)
+        dropped=dropped, px4_sample_age_ms=_latency(ages) if ages else None,
+        localizer_ms=_latency(totals) if totals else None, around_localizer_ms=_latency(around) if around else None)
+
+
+def _stage_ms(status, name: str) -> float | None:
+    if status is None or name not in status.stage_names:
+        return None
+    return float(status.stage_ms[list(status.stage_names).index(name)])
 
 
 def _latency(values: list[float]) -> Latency:
@@ -143,6 +159,9 @@ def format_report(r: ReplayReport) -> str:
             ("median error", f"{r.median_error_m:.2f} m"),
             ("latency median / p95", f"{r.latency_ms.median:.0f} / {r.latency_ms.p95:.0f} ms"),
             ("frames dropped", f"{r.dropped}")]
+    if r.localizer_ms is not None and r.around_localizer_ms is not None:
+        rows.append(("of which localizer / around it", f"{r.localizer_ms.median:.0f} / "
+                                                      f"{r.around_localizer_ms.median:.0f} ms (medians)"))
     if r.px4_sample_age_ms is not None:
         rows.append(("PX4 sample age median / p95", f"{r.px4_sample_age_ms.median:.0f} / "
                                                    f"{r.px4_sample_age_ms.p95:.0f} ms"))

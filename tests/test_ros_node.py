@@ -114,6 +114,10 @@ def test_real_rate_replay_stamps_every_output_with_its_image_and_counts_drops(sc
         st = outputs[stamp].status
         if st is not None:
             assert convert.stamp_to_ns(st.header.stamp) == stamp and st.latency_ms > 0
+    # latency = the localizer's own time + what the node and transport add around it
+    if report.fixes:
+        assert 0 < report.localizer_ms.median < report.latency_ms.median, report
+        assert report.around_localizer_ms.median > 0, report
     # the node did the work of the run, in its own process, over about the bag's length
     assert run.cpu["process"]["node"]["cpu_s"] > 0 and run.cpu["wall_s"] >= 4.0, run.cpu
 
