@@ -9,7 +9,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.deco-stamp-$(shell cat requirements.txt setup.py | sha256sum | cut -c1-16)
 # ONNX models live in the user cache ($$XDG_CACHE_HOME/deco/models), keyed by content;
 # `deco models export` is itself a no-op when they are current.
-MODEL_SOURCES := $(wildcard deco_tools/export/*.py) deco_tools/model_export.py deco_tools/commands/models.py deco_tools/model_quantize.py deco_core/models/registry.py deco_core/models/pipelines.py
+MODEL_SOURCES := $(wildcard deco_tools/export/*.py) deco_tools/model_export.py deco_tools/model_quantize.py deco_core/models/registry.py deco_core/models/pipelines.py
 MODELS_STAMP := $(VENV)/.deco-models-$(shell cat $(MODEL_SOURCES) | sha256sum | cut -c1-16)
 # deco_msgs and the px4_msgs subset (msg_defs/*, ament_cmake) are built into the venv, keyed on their sources.
 MSG_SOURCES := msg_defs/build.sh $(wildcard msg_defs/*/CMakeLists.txt msg_defs/*/package.xml msg_defs/*/msg/*.msg) requirements-build.txt

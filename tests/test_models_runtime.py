@@ -222,19 +222,3 @@ def test_export_for_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
                           "--cache-dir", str(tmp_path / "models")], capture_output=True, text=True)
     assert run.returncode == 2, run.stderr
     assert "applies to the ONNX detectors" in run.stderr and "Traceback" not in run.stderr
-
-
-def test_export_for_a_config_asks_for_exactly_its_candidates(tmp_path, monkeypatch):
-    # the best K of a larger export are the same keypoints, but describing the rest costs time
-    from argparse import Namespace
-
-    from deco_tools.commands.models import _export_for_config
-
-    asked = []
-    monkeypatch.setattr(exporting, "ensure_exported",
-                        lambda names, k, *args, **kw: asked.append((tuple(names), k)) or [])
-    cfg = tmp_path / "c.yaml"
-    cfg.write_text("covis: {top_k: 300, candidate_multiplier: 5}\n")
-    _export_for_config(Namespace(for_config=str(cfg), num_keypoints=4096, venv=str(tmp_path), force=False),
-                       registry.ModelRegistry(tmp_path / "models"))
-    assert asked[0] == (("aliked-n16",), 1500)

@@ -39,14 +39,11 @@ def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) ->
     from deco_core.models import pipelines
     from deco_tools import model_export as exporting
 
-    config = load_config(args.for_config)
-    m = config.models
+    m = load_config(args.for_config).models
     entries = []
     if pipelines.detector(m.detector_name).backend == "onnx":
-        # Exported for exactly the configuration's candidates: the same keypoints as the
-        # best of a larger export (NMS does not depend on K), without describing the rest.
-        entries += exporting.ensure_exported([m.detector_name], config.covis.num_candidates, reg, Path(args.venv),
-                                             args.force, precision=m.detector_precision)
+        entries += exporting.ensure_exported([m.detector_name], args.num_keypoints, reg, Path(args.venv), args.force,
+                                             precision=m.detector_precision)
     if pipelines.matcher(m.matcher_name).backend == "onnx":
         entries += exporting.ensure_exported([m.matcher_name], args.num_keypoints, reg, Path(args.venv), args.force,
                                              m.matcher_layers, m.matcher_precision)
