@@ -53,8 +53,9 @@ class OnnxDetector:
 
     num_candidates: the K fixed at export, when known (from_registry reads it
     from the manifest), to reject images smaller than K pixels with a clear error.
-    keep: return only the best ``keep`` keypoints by score; NMS does not depend on K,
-    so these are the keypoints an export with K = keep would give.
+    keep: return only the best ``keep`` keypoints by score. An export with K = keep
+    gives the same keypoints on some images but not on all (ALIKED, 2026-12-21: 2902 of
+    3072 in common on a 512x512 orthophoto tile), so the two are not interchangeable.
 
     max_edge: if set, images whose longer side exceeds it are downscaled (area
     interpolation) before the network, and keypoints are mapped back.

@@ -167,8 +167,8 @@ class ModelRegistry:
     def detector_export(self, name: str, num_keypoints: int, precision: str = "fp32",
                         verify: bool = True) -> ModelEntry:
         """The detector export to run with ``num_keypoints`` candidates: the one exported
-        for exactly that many when it exists, else the default export (whose best
-        ``num_keypoints`` are the same keypoints: NMS does not depend on K)."""
+        for exactly that many when it exists, else the default export, keeping its best
+        ``num_keypoints`` (not always the exact export's keypoints: OnnxDetector)."""
         exact = self.find(name, num_keypoints, precision=precision) is not None
         k = num_keypoints if exact else max(num_keypoints, DEFAULT_NUM_KEYPOINTS)
         return self.resolve(name, k, verify, precision=precision)
