@@ -25,8 +25,8 @@ from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, outcome, scene_reference_map,
-                                 stage_medians, summarize_results)
-from deco_tools.metrics import FrameOutcome, summarize
+                                 stage_medians)
+from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
@@ -125,12 +125,9 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     by_stamp = {r.stamp_ns: r for r in scene.frames}
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}
     for (mode, depth), res in results.items():
-        s = summarize_results(res, scene)
         row = {
-            "scene": str(scene_dir), "mode": mode, "depth": depth, "frames": s.frames, "localized": s.localized,
-            "t1": s.t1, "t3": s.t3, "inlier_ratio": _nan_to_none(s.inlier_ratio),
-            "median_error_m": _nan_to_none(s.median_error_m), "stage_ms": stage_medians(res),
-            "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma),
+            "scene": str(scene_dir), "mode": mode, "depth": depth, **_summary_json(summarize(outcomes[(mode, depth)])),
+            "stage_ms": stage_medians(res),
             "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
             "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],
         }
@@ -141,6 +138,13 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
         rows.append(row)
     return rows
+
+
+def _summary_json(s: Summary) -> dict:
+    """The accuracy fields of a bench row."""
+    return {"frames": s.frames, "localized": s.localized, "t1": s.t1, "t3": s.t3,
+            "inlier_ratio": _nan_to_none(s.inlier_ratio), "median_error_m": _nan_to_none(s.median_error_m),
+            "within_1sigma": _nan_to_none(s.within_1sigma), "within_2sigma": _nan_to_none(s.within_2sigma)}
 
 
 def frame_json(o: FrameOutcome) -> dict:
@@ -172,12 +176,8 @@ def pooled_rows(rows: list[dict]) -> list[dict]:
     frames = {k: [frame_from_json(f) for r in by_key[k] for f in r["per_frame"]] for k in keys}
     pooled = []
     for key in keys:
-        s = summarize(frames[key])
         row = {"scene": f"pooled ({len(scenes)} scenes)", "scenes": scenes, "mode": key[0], "depth": key[1],
-               "frames": s.frames, "localized": s.localized, "t1": s.t1, "t3": s.t3,
-               "inlier_ratio": _nan_to_none(s.inlier_ratio), "median_error_m": _nan_to_none(s.median_error_m),
-               "stage_ms": {}, "within_1sigma": _nan_to_none(s.within_1sigma),
-               "within_2sigma": _nan_to_none(s.within_2sigma), "mean_inliers": None}
+               **_summary_json(summarize(frames[key])), "stage_ms": {}, "mean_inliers": None}
         if key[0] != "baseline" and ("baseline", "none") in frames:
             row["paired"] = _json_safe(compare(frames[("baseline", "none")], frames[key]).to_json())
         pooled.append(row)
