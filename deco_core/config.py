@@ -75,6 +75,10 @@ class ModelsConfig:
                                  range=(0, 9))
     detector_precision: str = option("fp32", "int8: the dynamically quantised export of the detector (`deco models "
                                              "export --quantize int8`)", choices=PRECISIONS)
+    describe_selected: bool = option(True, "describe only the keypoints a pass selects, with the detector's split "
+                                           "export (`deco models export --split`; aliked-n16 in fp32, others "
+                                           "describe every candidate): the same descriptors, 35-40 % less "
+                                           "detection time with 3072 candidates (docs/performance.md)")
     matcher_precision: str = option("fp32", "int8: the dynamically quantised export of the matcher (mnn ignores it)",
                                     choices=PRECISIONS)
     graph_optimization: str = option("all", "onnxruntime graph optimisation level", choices=GRAPH_OPTIMIZATIONS)
@@ -111,6 +115,12 @@ class ModelsConfig:
     @property
     def matcher_name(self) -> str:
         return pipelines.resolve(self.pipeline, self.detector, self.matcher)[1]
+
+    @property
+    def splits_detector(self) -> bool:
+        """Query images run the detector's split export (describe_selected, where one exists)."""
+        return (self.describe_selected and pipelines.detector(self.detector_name).split
+                and self.detector_precision == "fp32")
 
 
 @dataclass(frozen=True)

@@ -31,7 +31,7 @@ from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector, resize_long_edge, to_original_pixels
-from deco_core.models.features import Features, Matches
+from deco_core.models.features import Features, LazyFeatures, Matches
 from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher, create_matcher
 from deco_core.models.session import SessionConfig
 from deco_core.pose import PnPResult, solve_pnp
@@ -322,16 +322,14 @@ class Localizer:
         r = cfg.refine
         if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
             # a cheaper first pass: its pose only seeds the render and the patch
-            with _timed(timings, "select"):
-                first = self._select(candidates, prior_map, _strongest(reference, r.first_reference_keypoints),
-                                     r.first_top_k)
+            first = self._select(candidates, prior_map, _strongest(reference, r.first_reference_keypoints), timings,
+                                 top_k=r.first_top_k)
             self._solve(first, frame, prior, timings, matcher=_MNN if r.first_matcher == "mnn" else None)
             if first.error is not None:
                 result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
                 first, suffix = None, "_full"
         if first is None:
-            with _timed(timings, "select" + suffix):
-                first = self._select(candidates, prior_map, reference)
+            first = self._select(candidates, prior_map, reference, timings, suffix)
             self._solve(first, frame, prior, timings, suffix=suffix)
         kept = first
         if refine and first.error is None:
@@ -358,16 +356,20 @@ class Localizer:
         sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
-    def _select(self, candidates: Features, prior_map: CovisPrior | None, reference: ReferencePatch,
-                top_k: int = 0) -> "_Pass":
+    def _select(self, candidates: Features | LazyFeatures, prior_map: CovisPrior | None, reference: ReferencePatch,
+                timings: dict, suffix: str = "", top_k: int = 0) -> "_Pass":
         """Rank the candidates (DECO with a prior, else by score) and keep ``top_k``
-        (0: covis.top_k) for matching against ``reference``."""
+        (0: covis.top_k) for matching against ``reference``; the kept ones are described
+        now when the detector is split (stage ``describe``)."""
         params = replace(self.config.covis, top_k=top_k) if top_k else self.config.covis
-        if prior_map is not None:
-            selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params)
-        else:
-            selection = select_baseline(candidates.scores, params)
-        return _Pass(prior_map, selection, candidates.subset(selection.indices), reference)
+        with _timed(timings, "select" + suffix):
+            if prior_map is not None:
+                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params)
+            else:
+                selection = select_baseline(candidates.scores, params)
+        with _timed(timings, "describe" + suffix):
+            selected = candidates.subset(selection.indices)
+        return _Pass(prior_map, selection, selected, reference)
 
     def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "",
                matcher: Matcher | None = None) -> None:
@@ -402,7 +404,7 @@ class Localizer:
         except FrameError as exc:
             p.error = exc
 
-    def _refined_pass(self, first: "_Pass", candidates: Features, frame: Frame, prior: np.ndarray,
+    def _refined_pass(self, first: "_Pass", candidates: Features | LazyFeatures, frame: Frame, prior: np.ndarray,
                       timings: dict) -> "_Pass":
         """The DSM rendered at the first pass's pose ranks the keypoints again, matched
         against the reference patch of that pose: the first one's tiles, cut to the view
@@ -428,8 +430,7 @@ class Localizer:
             second = _Pass(None, first.selection, first.selected, reference)
             second.error = FrameError(Status.DEPTH_FAILED, failure or "the DSM render at the first pose hit no surface")
             return second
-        with _timed(timings, "select_refine"):
-            second = self._select(candidates, rendered, reference)
+        second = self._select(candidates, rendered, reference, timings, "_refine")
         self._solve(second, frame, prior, timings, suffix="_refine")
         return second
 
@@ -480,16 +481,17 @@ class Localizer:
         return plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
                           self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
 
-    def _detect_query(self, image: np.ndarray) -> Features:
+    def _detect_query(self, image: np.ndarray) -> Features | LazyFeatures:
         """The camera image's candidates, detected at ``models.query_edge`` when set
-        (the reference tiles keep their own scale), in the image's own pixels."""
+        (the reference tiles keep their own scale), in the image's own pixels; with a
+        split detector, only the ones a pass selects are described."""
         edge = self.config.models.query_edge
         h, w = image.shape[:2]
         if not edge or edge == max(h, w):
-            return self.detector.detect(image)
+            return self.detector.detect_candidates(image)
         resized, sx, sy = resize_long_edge(image, edge)
-        f = self.detector.detect(resized)
-        return Features(to_original_pixels(f.keypoints_xy, sx, sy), f.scores, f.descriptors, (w, h))
+        f = self.detector.detect_candidates(resized)
+        return f.relocated(to_original_pixels(f.keypoints_xy, sx, sy), (w, h))
 
     def _render_view(self, frame: Frame, prior: np.ndarray) -> "_View":
         """The pose DSM renders are made from: the last fixes carried to this frame
@@ -611,7 +613,8 @@ def configured_detector(config: LocalizerConfig) -> Detector:
     if pipelines.detector(name).backend == "opencv":
         return SiftDetector(n)
     return OnnxDetector.from_registry(name, n, session_config(config), max_edge=config.models.detector_max_edge,
-                                      precision=config.models.detector_precision)
+                                      precision=config.models.detector_precision,
+                                      split=config.models.splits_detector)
 
 
 def _check_image(frame: Frame) -> np.ndarray:

@@ -16,6 +16,7 @@ from deco_core.attitude import Attitude
 from deco_core.config import LocalizerConfig
 from deco_tools.dataset import FrameRecord, Scene
 from deco_core.localizer import Frame, LocalizationResult
+from deco_core.models.features import fresh_view
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_core.refmap import MapError, ReferenceMap
 
@@ -52,9 +53,10 @@ class PriorNoise:
 
 
 class SharedFrameDetector:
-    """Reuses the detections of the last image when the very same array comes again,
-    so the baseline and DECO runs of one frame in a benchmark detect it once (the
-    detector is deterministic; only the selection differs between modes)."""
+    """Reuses the detections of the last query image when the very same array comes
+    again, so the baseline and DECO runs of one frame in a benchmark detect it once (the
+    detector is deterministic; only the selection differs between modes). A split
+    detector's descriptions are each run's own (fresh_view)."""
 
     def __init__(self, detector):
         self.detector = detector
@@ -62,11 +64,12 @@ class SharedFrameDetector:
         self._last = None
 
     def detect(self, image):
-        if self._last is not None and self._last[0] is image:
-            return self._last[1]
-        features = self.detector.detect(image)
-        self._last = (image, features)
-        return features
+        return self.detector.detect(image)
+
+    def detect_candidates(self, image):
+        if self._last is None or self._last[0] is not image:
+            self._last = (image, self.detector.detect_candidates(image))
+        return fresh_view(self._last[1])
 
 
 def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:

@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from deco_core.models import registry
+from deco_core.models import pipelines, registry
 
 LOG = logging.getLogger(__name__)
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]  # the folder holding deco_core/ and deco_tools/
@@ -55,9 +55,9 @@ def export_code_digest() -> str:
 
 
 def file_name(name: str, num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS, layers: int = 0,
-              precision: str = "fp32") -> str:
+              precision: str = "fp32", part: str = "") -> str:
     """The content-keyed ONNX file name of `name` exported with these options."""
-    options = registry.export_options(name, num_keypoints, layers, precision)
+    options = registry.export_options(name, num_keypoints, layers, precision, part)
     code = export_code_digest()
     if precision != "fp32":  # the quantiser and its parity rule decide the file too
         code += hashlib.sha256((Path(__file__).parent / "model_quantize.py").read_bytes()).hexdigest()
@@ -66,11 +66,11 @@ def file_name(name: str, num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS, la
 
 
 def current_export(reg: registry.ModelRegistry, name: str, num_keypoints: int, layers: int = 0,
-                   precision: str = "fp32") -> registry.ModelEntry | None:
+                   precision: str = "fp32", part: str = "") -> registry.ModelEntry | None:
     """The cached export of `name` if it came from today's exporter and its bytes are
     the recorded ones, else None (it is then exported again)."""
-    entry = reg.find(name, num_keypoints, layers, precision)
-    if entry is None or entry.path.name != file_name(name, num_keypoints, layers, precision):
+    entry = reg.find(name, num_keypoints, layers, precision, part)
+    if entry is None or entry.path.name != file_name(name, num_keypoints, layers, precision, part):
         return None
     if registry.file_sha256(entry.path) != entry.manifest.get("sha256_onnx"):
         LOG.warning("%s: %s differs from its manifest sha256: exporting it again", name, entry.path)
@@ -142,8 +142,8 @@ def _build_export_venv(venv: Path) -> Path:
 
 
 def _export_one(python: Path, name: str, num_keypoints: int, layers: int, reg: registry.ModelRegistry,
-                features: Path | None) -> registry.ModelEntry:
-    out = reg.cache_dir / file_name(name, num_keypoints, layers)
+                features: Path | None, part: str = "") -> registry.ModelEntry:
+    out = reg.cache_dir / file_name(name, num_keypoints, layers, part=part)
     with tempfile.TemporaryDirectory() as tmp:
         entry_path = Path(tmp) / "entry.json"
         cmd = [str(python), "-m", "deco_tools.export", "export", "--model", name,
@@ -152,6 +152,8 @@ def _export_one(python: Path, name: str, num_keypoints: int, layers: int, reg: r
             cmd += ["--layers", str(layers)]
         if features is not None:
             cmd += ["--features", str(features)]
+        if part:
+            cmd += ["--part", part]
         env = {**os.environ, "PYTHONPATH": str(PACKAGE_ROOT)}
         _run(cmd, env=env, cwd=str(PACKAGE_ROOT))
         entry = json.loads(entry_path.read_text())
@@ -174,10 +176,12 @@ def ensure_exported(
     force: bool = False,
     layers: int = 0,
     precision: str = "fp32",
+    split: bool = False,
 ) -> list[registry.ModelEntry]:
     """Export what is missing from the cache (all known models by default); a no-op when
     current. ``layers`` truncates the matchers among `names`; ``precision`` int8 also
-    writes their quantised variants (the fp32 ones are exported first)."""
+    writes their quantised variants (the fp32 ones are exported first); ``split`` also
+    the two graphs of the split detectors among `names` (listed after the others)."""
     reg = reg or registry.ModelRegistry()
     names = list(names or registry.MODELS)
     for name in names:
@@ -191,7 +195,19 @@ def ensure_exported(
         entries = _export_missing(order, num_keypoints, reg, venv, force, set(names), layers)
         if precision == "int8":
             entries = {n: _quantized(n, entries, num_keypoints, layers, reg, force, venv) for n in names}
-    return [entries[n] for n in names]
+        parts = [_exported_part(n, part, num_keypoints, reg, venv, force) for n in names if split
+                 and registry.spec(n).kind == "detector" and pipelines.detector(n).split for part in registry.PARTS]
+    return [entries[n] for n in names] + parts
+
+
+def _exported_part(name: str, part: str, num_keypoints: int, reg: registry.ModelRegistry, venv: Path,
+                   force: bool) -> registry.ModelEntry:
+    cached = None if force else current_export(reg, name, num_keypoints, part=part)
+    if cached is not None:
+        LOG.info("%s %s: cached at %s", name, part, cached.path)
+        return cached
+    LOG.info("%s %s: exporting (this takes up to a minute)", name, part)
+    return _export_one(export_python(venv), name, num_keypoints, 0, reg, None, part)
 
 
 def _variant_layers(name: str, wanted: set[str], layers: int) -> int:

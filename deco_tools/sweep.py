@@ -34,6 +34,7 @@ from deco_core.config import ConfigError, LocalizerConfig, from_dict, load_confi
 from deco_core.localizer import LocalizationResult, Localizer, configured_detector, configured_matcher, session_config
 from deco_core.mapdb import detector_identity
 from deco_core.models.depth_factory import create_depth_source
+from deco_core.models.features import fresh_view
 from deco_core.refcache import ReferenceFeatureCache
 from deco_tools.dataset import load_scene
 from deco_tools.provenance import run_provenance
@@ -133,8 +134,9 @@ def cache_root() -> Path:
 
 
 class MemoDetector:
-    """One detector shared by many rows: each image array is detected once, and every
-    row that asks again is told the time the detection took. The memo holds the
+    """One detector shared by many rows: each query image array is detected once, and
+    every row that asks again is told the time the detection took (the descriptions a
+    split detector makes later are each row's own: fresh_view). The memo holds the
     arrays, so an id is never reused for another image while it is remembered."""
 
     def __init__(self, detector):
@@ -144,18 +146,22 @@ class MemoDetector:
         self.last_seconds = 0.0
 
     def detect(self, image):
+        return self.detector.detect(image)
+
+    def detect_candidates(self, image):
         hit = self._memo.get(id(image))
         if hit is None or hit[0] is not image:
             t0 = time.perf_counter()
-            features = self.detector.detect(image)
+            features = self.detector.detect_candidates(image)
             hit = self._memo[id(image)] = (image, features, time.perf_counter() - t0)
         self.last_seconds = hit[2]
-        return hit[1]
+        return fresh_view(hit[1])
 
 
 def _detector_key(cfg: LocalizerConfig) -> tuple:
     m = cfg.models
-    return (m.detector_name, m.detector_precision, cfg.covis.num_candidates, m.detector_max_edge, session_config(cfg))
+    return (m.detector_name, m.detector_precision, m.splits_detector, cfg.covis.num_candidates, m.detector_max_edge,
+            session_config(cfg))
 
 
 def _matcher_key(cfg: LocalizerConfig) -> tuple:

@@ -52,7 +52,7 @@ class LocalizerFactory:
 
         m, sessions = config.models, session_config(config)
         n = config.covis.num_candidates
-        det_key = (m.detector_name, m.detector_precision, n, m.detector_max_edge, sessions)
+        det_key = (m.detector_name, m.detector_precision, m.splits_detector, n, m.detector_max_edge, sessions)
         if det_key not in self._detectors:
             self._detectors[det_key] = configured_detector(config)
         mat_key = (m.matcher_name, m.match_threshold, m.matcher_layers, m.matcher_precision, sessions)

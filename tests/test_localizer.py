@@ -173,3 +173,25 @@ def test_localize_cli_writes_one_line_per_frame(scene, tmp_path):
     rows = [json.loads(line) for line in out_file.read_text().splitlines()]
     assert [r["frame_id"] for r in rows] == [f.id for f in scene.frames[:2]]
     assert all("status" in r and "timings_ms" in r for r in rows)
+
+
+def test_describing_only_the_selected_keypoints_gives_the_same_fixes(scene, localizers):
+    """The default (split detector: both passes describe only what they select) against
+    the single graph describing every candidate, on every frame: same fixes, and the
+    split one described at most the two passes' K."""
+    split_config = load_config(DEFAULT_CONFIG_PATH)
+    single_config = load_config(DEFAULT_CONFIG_PATH, overrides={"models": {"describe_selected": False}})
+    assert split_config.models.splits_detector and not single_config.models.splits_detector
+    split, single = localizers(split_config), localizers(single_config)
+    noise = PriorNoise(offset_m=10.0, yaw_deg=5.0)
+    fixes = 0
+    for rec in scene.frames:
+        a, b = (loc.localize(frame_from_record(rec, noise), debug=True) for loc in (split, single))
+        assert (a.success, a.status, a.fix_pass, a.num_matches, a.num_inliers) == \
+               (b.success, b.status, b.fix_pass, b.num_matches, b.num_inliers)
+        if a.success:
+            fixes += 1
+            np.testing.assert_allclose(a.position_enu, b.position_enu, atol=0.01)
+        assert a.debug.candidates.num_described <= 2 * split_config.covis.top_k
+        assert "describe" in a.timings_ms
+    assert fixes >= 6

@@ -222,3 +222,32 @@ def test_export_for_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
                           "--cache-dir", str(tmp_path / "models")], capture_output=True, text=True)
     assert run.returncode == 2, run.stderr
     assert "applies to the ONNX detectors" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_split_parts_are_options_of_their_own_only_for_split_detectors():
+    assert registry.export_options("aliked-n16", 4096, part="keypoints") == {"num_keypoints": 4096, "part": "keypoints"}
+    names = {exporting.file_name("aliked-n16", 4096, part=p) for p in ("", "keypoints", "descriptors")}
+    assert len(names) == 3 and exporting.file_name("aliked-n16", part="descriptors").startswith(
+        "aliked-n16-k4096-descriptors-")
+    with pytest.raises(ValueError, match="'disk' has no split export"):
+        registry.export_options("disk", part="keypoints")
+    with pytest.raises(ValueError, match="part must be one of"):
+        registry.export_options("aliked-n16", part="head")
+    with pytest.raises(ValueError, match="fp32 only"):
+        registry.export_options("aliked-n16", precision="int8", part="keypoints")
+    assert registry.export_command("aliked-n16", {"num_keypoints": 4096, "part": "keypoints"}) == \
+        "deco models export aliked-n16 --num-keypoints 4096 --split"
+    assert ModelsConfig().splits_detector and not ModelsConfig(describe_selected=False).splits_detector
+    assert not ModelsConfig(pipeline="disk+lightglue").splits_detector
+
+
+def test_the_detector_export_does_not_depend_on_what_else_is_cached(tmp_path):
+    """An export for fewer candidates in the cache is not used in place of the best K
+    of the default export (their keypoints differ on some images)."""
+    reg = registry.ModelRegistry(tmp_path)
+    for fname, k in (("aliked-n16-k4096-00000000000000aa.onnx", 4096), ("aliked-n16-k3072-00000000000000bb.onnx", 3072),
+                     ("aliked-n16-k8192-00000000000000cc.onnx", 8192)):
+        (tmp_path / fname).write_bytes(b"xy")
+        exporting.record(reg, {"file": fname, "name": "aliked-n16", "options": {"num_keypoints": k}, "size_bytes": 2})
+    assert reg.detector_export("aliked-n16", 3072, verify=False).path.name.startswith("aliked-n16-k4096-")
+    assert reg.detector_export("aliked-n16", 8192, verify=False).path.name.startswith("aliked-n16-k8192-")

@@ -1,7 +1,8 @@
-"""Truncated and quantised model variants: exported into the same cache under their own
-keys, loaded through the same runtime classes, and still matching a real photograph.
-The fixture exports what is missing (LightGlue-ALIKED cut to 5 layers, the int8
-ALIKED detector), a no-op when current."""
+"""Truncated, quantised and split model variants: exported into the same cache under
+their own keys, loaded through the same runtime classes, and still matching a real
+photograph (or, split, giving exactly the single graph's features). The fixture exports
+what is missing (LightGlue-ALIKED cut to 5 layers, the int8 ALIKED detector, ALIKED's
+keypoints and descriptors graphs), a no-op when current."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ def models() -> registry.ModelRegistry:
     reg = registry.ModelRegistry()
     exporting.ensure_exported(["lightglue-aliked"], reg=reg, layers=5)
     exporting.ensure_exported(["aliked-n16"], reg=reg, precision="int8")
+    exporting.ensure_exported(["aliked-n16"], reg=reg, split=True)
     return reg
 
 
@@ -75,3 +77,36 @@ def test_int8_detector_loads_through_the_runtime_and_recovers_the_homography(mod
     matcher = LightGlueMatcher.from_registry("lightglue-aliked", config=CONFIG, reg=models)
     inliers, error = _corner_error(detector, matcher, photo_pair)
     assert inliers > 100 and error < 2.0, (inliers, error)
+
+
+def test_split_graphs_have_their_own_files_and_the_pair_passed_parity(models):
+    full = models.resolve("aliked-n16")
+    keypoints, descriptors = models.split_export(full)
+    assert keypoints.manifest["options"] == {"num_keypoints": 4096, "part": "keypoints"}
+    assert descriptors.manifest["options"] == {"num_keypoints": 4096, "part": "descriptors"}
+    assert len({full.path, keypoints.path, descriptors.path}) == 3
+    for entry in (keypoints, descriptors):
+        for image in ("image0", "image1"):
+            assert entry.manifest["parity"][image]["keypoints"] == 4096
+            assert entry.manifest["parity"][image]["max_descriptor_error"] < 1e-4
+
+
+@pytest.mark.parametrize("shape", [(384, 512), (512, 512), (467, 633)])
+def test_split_detector_describes_only_what_is_taken_and_exactly_as_the_single_graph(models, photo_pair, shape):
+    """Camera-sized, tile-sized and odd-sized (padded) inputs, keeping the best 3072 of 4096."""
+    image = cv2.resize(photo_pair[1], shape[::-1], interpolation=cv2.INTER_AREA)
+    single = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models)
+    split = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models, split=True)
+    assert split.splits and not single.splits
+    whole = single.detect(image)
+    lazy = split.detect_candidates(image)
+    assert len(lazy) == len(whole) == 3072 and lazy.num_described == 0
+    np.testing.assert_array_equal(lazy.keypoints_xy, whole.keypoints_xy)
+    np.testing.assert_array_equal(lazy.scores, whole.scores)
+    taken = np.random.default_rng(0).choice(3072, 300, replace=False)
+    part = lazy.subset(taken)
+    assert lazy.num_described == 300
+    np.testing.assert_array_equal(part.keypoints_xy, whole.keypoints_xy[taken])
+    np.testing.assert_allclose(part.descriptors, whole.descriptors[taken], atol=1e-5)
+    # the single graph is still there for map tiles, where every keypoint is kept
+    np.testing.assert_array_equal(split.detect(image).keypoints_xy, whole.keypoints_xy)

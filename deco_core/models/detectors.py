@@ -11,15 +11,22 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+import onnxruntime as ort
 
-from . import registry, session
-from .features import Features
+from . import pipelines, registry
+from .session import SessionConfig, create_session
+from .features import Features, LazyFeatures
 
 
 class Detector(Protocol):
     name: str
 
-    def detect(self, image: np.ndarray) -> Features: ...
+    def detect(self, image: np.ndarray) -> Features:
+        """Every keypoint described (map tiles: all of them are kept)."""
+
+    def detect_candidates(self, image: np.ndarray) -> Features | LazyFeatures:
+        """The candidates of a query image, whose descriptors may be computed only for
+        the subsets taken of them (the same descriptors as ``detect``)."""
 
 
 def _as_rgb_u8(image: np.ndarray) -> np.ndarray:
@@ -54,21 +61,28 @@ class OnnxDetector:
     num_candidates: the K fixed at export, when known (from_registry reads it
     from the manifest), to reject images smaller than K pixels with a clear error.
     keep: return only the best ``keep`` keypoints by score. An export with K = keep
-    gives the same keypoints on some images but not on all (ALIKED, 2026-12-21: 2902 of
-    3072 in common on a 512x512 orthophoto tile), so the two are not interchangeable.
+    gives the same keypoints on some images but not on all (ALIKED: 2902 of 3072 in
+    common on a 512x512 orthophoto tile; its top-K ranks the score map at the pixel,
+    the score returned is read at the refined sub-pixel position), so the two are not
+    interchangeable.
 
     max_edge: if set, images whose longer side exceeds it are downscaled (area
     interpolation) before the network, and keypoints are mapped back.
+
+    split_paths: the keypoints and descriptors graphs of the same export (`deco models
+    export --split`): detect_candidates then describes only the keypoints taken from
+    it, and the single graph is loaded only when ``detect`` is first called.
     """
 
     def __init__(
         self,
         model_path: str,
         name: str,
-        config: session.SessionConfig = session.SessionConfig(),
+        config: SessionConfig = SessionConfig(),
         max_edge: int | None = None,
         num_candidates: int | None = None,
         keep: int | None = None,
+        split_paths: tuple[str, str] | None = None,
     ) -> None:
         if max_edge is not None and max_edge < 32:
             raise ValueError(f"max_edge must be >= 32 pixels, got {max_edge}")
@@ -76,27 +90,45 @@ class OnnxDetector:
             raise ValueError(f"keep must be in [1, {num_candidates}], got {keep}")
         self.name = name
         self.max_edge = max_edge
-        self.session = session.create_session(model_path, config)
+        self._model_path, self._config = model_path, config
+        self._session = None if split_paths else create_session(model_path, config)
+        self._split = tuple(create_session(p, config) for p in split_paths) if split_paths else None
         # the export fixes K (recorded in the manifest); top-K needs at least K pixels
         self.num_candidates = num_candidates
         self.keep = keep
+
+    @property
+    def session(self) -> ort.InferenceSession:
+        """The single graph (loaded on first use when the split graphs serve the queries)."""
+        if self._session is None:
+            self._session = create_session(self._model_path, self._config)
+        return self._session
+
+    @property
+    def splits(self) -> bool:
+        return self._split is not None
 
     @classmethod
     def from_registry(
         cls,
         name: str = "aliked-n16",
         num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
-        config: session.SessionConfig = session.SessionConfig(),
+        config: SessionConfig = SessionConfig(),
         reg: registry.ModelRegistry | None = None,
         max_edge: int | None = None,
         precision: str = "fp32",
+        split: bool = False,
     ) -> OnnxDetector:
-        """The export registry.detector_export picks, keeping the best ``num_keypoints``."""
+        """The export registry.detector_export picks, keeping the best ``num_keypoints``;
+        ``split``: with its split graphs for the queries."""
         if registry.spec(name).kind != "detector":
             raise ValueError(f"{name!r} is a {registry.spec(name).kind}, not a detector")
-        entry = (reg or registry.ModelRegistry()).detector_export(name, num_keypoints, precision)
+        reg = reg or registry.ModelRegistry()
+        entry = reg.detector_export(name, num_keypoints, precision)
         exported = entry.manifest["options"]["num_keypoints"]
-        return cls(str(entry.path), name, config, max_edge, exported, num_keypoints if num_keypoints < exported else None)
+        parts = tuple(str(e.path) for e in reg.split_export(entry)) if split else None
+        return cls(str(entry.path), name, config, max_edge, exported, num_keypoints if num_keypoints < exported else None,
+                   parts)
 
     def _network_input(self, image: np.ndarray) -> tuple[np.ndarray, float, float]:
         rgb = _as_rgb_u8(image)
@@ -122,8 +154,37 @@ class OnnxDetector:
         return Features(kpts, scores[order].astype(np.float32),
                         np.ascontiguousarray(desc[order], dtype=np.float32), (w, h))
 
+    def detect_candidates(self, image: np.ndarray) -> Features | LazyFeatures:
+        if self._split is None:
+            return self.detect(image)
+        tensor, sx, sy = self._network_input(image)
+        keypoints_graph, descriptors_graph = self._split
+        kp_n, scores, valid, feature_map = keypoints_graph.run_with_ort_values(
+            None, {"image": ort.OrtValue.ortvalue_from_numpy(tensor)})
+        valid = valid.numpy()
+        kp_n, scores = kp_n.numpy()[valid], scores.numpy()[valid]
+        order = np.argsort(-scores, kind="stable")[: self.keep]
+        kp_n = np.ascontiguousarray(kp_n[order])
+        # the single graph's own conversion, in float32: the same pixels to the last bit
+        wh = np.array([tensor.shape[3] - 1, tensor.shape[2] - 1], np.float32)
+        kpts = to_original_pixels(wh * (kp_n + np.float32(1)) / np.float32(2), sx, sy)
+
+        def describe(indices: np.ndarray) -> np.ndarray:
+            feeds = {"feature_map": feature_map,
+                     "keypoints_n": ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(kp_n[indices]))}
+            return descriptors_graph.run_with_ort_values(None, feeds)[0].numpy()
+
+        h, w = image.shape[:2]
+        return LazyFeatures(kpts, scores[order].astype(np.float32), (w, h), describe,
+                            pipelines.detector(self.name).descriptor_dim)
+
     def warm_up(self, width: int = 640, height: int = 480) -> None:
-        self.detect(np.zeros((height, width, 3), np.uint8))
+        image = np.zeros((height, width, 3), np.uint8)
+        if self._split is None:
+            self.detect(image)
+        else:
+            candidates = self.detect_candidates(image)
+            candidates.subset(np.arange(min(len(candidates), 1024)))
 
 
 class SiftDetector:
@@ -152,11 +213,14 @@ class SiftDetector:
         order = np.argsort(-scores, kind="stable")[: self.num_features]
         return Features(xy[order], scores[order], desc[order], (w, h))
 
+    def detect_candidates(self, image: np.ndarray) -> Features:
+        return self.detect(image)
+
 
 def create_detector(
     name: str = "aliked-n16",
     num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
-    config: session.SessionConfig = session.SessionConfig(),
+    config: SessionConfig = SessionConfig(),
     reg: registry.ModelRegistry | None = None,
 ) -> Detector:
     """A detector by name: "aliked-n16", "disk", "xfeat" (ONNX, from the cache) or "sift"."""

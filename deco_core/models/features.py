@@ -43,6 +43,10 @@ class Features:
         """The features at `index` (integer indices or a boolean mask), same image."""
         return Features(self.keypoints_xy[index], self.scores[index], self.descriptors[index], self.image_size)
 
+    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int]) -> Features:
+        """The same features with their keypoints in another image's pixels (a resize)."""
+        return Features(keypoints_xy, self.scores, self.descriptors, image_size)
+
 
 @dataclass(frozen=True)
 class Matches:
@@ -64,3 +68,65 @@ class Matches:
     @staticmethod
     def empty() -> Matches:
         return Matches(np.zeros((0, 2), np.int64), np.zeros((0,), np.float32))
+
+
+class LazyFeatures:
+    """Candidates of one image whose descriptors are computed when a subset of them is
+    first asked for: a frame matches a few hundred of its thousands of candidates, and
+    describing them all costs as much as detecting them (ALIKED's descriptor head).
+
+    keypoints_xy, scores, image_size: as in Features; describe(indices) -> (n, D) float32,
+    the descriptors of the candidates at those (sorted, unique) indices. Each candidate is
+    described at most once per view; ``view()`` shares the detection, not the descriptors
+    (so that consumers sharing one detection each pay for their own descriptions).
+    """
+
+    def __init__(self, keypoints_xy: np.ndarray, scores: np.ndarray, image_size: tuple[int, int],
+                 describe, descriptor_dim: int) -> None:
+        Features(keypoints_xy, scores, np.zeros((len(keypoints_xy), 0), np.float32), image_size)  # validates
+        self.keypoints_xy = keypoints_xy
+        self.scores = scores
+        self.image_size = image_size
+        self.descriptor_dim = int(descriptor_dim)
+        self._describe = describe
+        self._descriptors = np.zeros((len(keypoints_xy), self.descriptor_dim), np.float32)
+        self._described = np.zeros(len(keypoints_xy), bool)
+
+    def __len__(self) -> int:
+        return int(self.keypoints_xy.shape[0])
+
+    @property
+    def num_described(self) -> int:
+        return int(self._described.sum())
+
+    def subset(self, index: np.ndarray) -> Features:
+        """The features at ``index`` (integer indices or a boolean mask), described now
+        where they were not yet."""
+        idx = np.arange(len(self))[index]
+        todo = np.unique(idx[~self._described[idx]])
+        if len(todo):
+            desc = np.asarray(self._describe(todo), np.float32)
+            if desc.shape != (len(todo), self.descriptor_dim):
+                raise ValueError(f"describe returned {desc.shape}, expected ({len(todo)}, {self.descriptor_dim})")
+            self._descriptors[todo] = desc
+            self._described[todo] = True
+        return Features(self.keypoints_xy[idx], self.scores[idx], self._descriptors[idx], self.image_size)
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        """Every candidate's descriptor (describes the rest)."""
+        return self.subset(np.arange(len(self))).descriptors
+
+    def view(self) -> LazyFeatures:
+        return self.relocated(self.keypoints_xy, self.image_size)
+
+    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int]) -> LazyFeatures:
+        """The same candidates with their keypoints in another image's pixels (a resize);
+        a descriptor memo of its own."""
+        return LazyFeatures(keypoints_xy, self.scores, image_size, self._describe, self.descriptor_dim)
+
+
+def fresh_view(features: Features | LazyFeatures) -> Features | LazyFeatures:
+    """What a consumer of a shared detection gets: lazy candidates with a descriptor
+    memo of its own, or the same (fully described) Features."""
+    return features.view() if isinstance(features, LazyFeatures) else features

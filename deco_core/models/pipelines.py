@@ -24,6 +24,9 @@ class DetectorSpec:
     descriptor_dim: int
     max_candidates: int
     """The most candidates one image can give: the exported top-K for ONNX models."""
+    split: bool = False
+    """Its descriptors come from a per-keypoint head, exported also as a graph of its
+    own (`deco models export NAME --split`), so only selected keypoints are described."""
 
 
 @dataclass(frozen=True)
@@ -43,7 +46,7 @@ class Pipeline:
 
 
 DETECTORS: dict[str, DetectorSpec] = {
-    "aliked-n16": DetectorSpec("aliked-n16", "onnx", 128, EXPORTED_CANDIDATES),
+    "aliked-n16": DetectorSpec("aliked-n16", "onnx", 128, EXPORTED_CANDIDATES, split=True),
     "disk": DetectorSpec("disk", "onnx", 128, EXPORTED_CANDIDATES),
     "xfeat": DetectorSpec("xfeat", "onnx", 64, EXPORTED_CANDIDATES),
     "sift": DetectorSpec("sift", "opencv", 128, 16384),

@@ -21,6 +21,9 @@ DEFAULT_NUM_KEYPOINTS = pipelines.EXPORTED_CANDIDATES
 PRECISIONS = ("fp32", "int8")
 """fp32: the exported graph; int8: its dynamic quantisation (weights int8, activations
 quantised per call), written beside it by `deco models export --quantize int8`."""
+PARTS = ("keypoints", "descriptors")
+"""The two graphs of a split detector (pipelines.DetectorSpec.split): image -> keypoints,
+scores and the dense feature map; feature map + chosen keypoints -> their descriptors."""
 
 
 class ModelNotFoundError(FileNotFoundError):
@@ -62,20 +65,31 @@ def spec(name: str) -> ModelSpec:
 
 
 def export_options(name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, layers: int = 0,
-                   precision: str = "fp32") -> dict:
+                   precision: str = "fp32", part: str = "") -> dict:
     """The options an export of `name` is keyed on: detectors fix their top-K, a
     matcher may be truncated to its first `layers` layers (0: all), either may be
-    quantised. Defaults are left out, so the plain exports keep their keys."""
+    quantised, a split detector has its two `part` graphs. Defaults are left out, so
+    the plain exports keep their keys."""
     kind = spec(name).kind
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     if layers and kind != "matcher":
         raise ValueError(f"{name!r} is a {kind}: only matchers can be truncated to fewer layers")
+    if part:
+        if part not in PARTS:
+            raise ValueError(f"part must be one of {PARTS}, got {part!r}")
+        if kind != "detector" or not pipelines.detector(name).split:
+            raise ValueError(f"{name!r} has no split export (detectors with one: "
+                             f"{', '.join(d.name for d in pipelines.DETECTORS.values() if d.split)})")
+        if precision != "fp32":
+            raise ValueError(f"the split graphs of {name!r} are exported in fp32 only")
     options: dict = {"num_keypoints": int(num_keypoints)} if kind == "detector" else {}
     if layers:
         options["layers"] = int(layers)
     if precision != "fp32":
         options["precision"] = precision
+    if part:
+        options["part"] = part
     return options
 
 
@@ -83,6 +97,7 @@ def variant_suffix(options: dict) -> str:
     """The part of a file name that tells the export options apart."""
     out = f"-k{options['num_keypoints']}" if "num_keypoints" in options else ""
     out += f"-l{options['layers']}" if "layers" in options else ""
+    out += f"-{options['part']}" if "part" in options else ""
     return out + (f"-{options['precision']}" if "precision" in options else "")
 
 
@@ -91,6 +106,7 @@ def export_command(name: str, options: dict) -> str:
     args = f" --num-keypoints {options['num_keypoints']}" if "num_keypoints" in options else ""
     args += f" --layers {options['layers']}" if "layers" in options else ""
     args += f" --quantize {options['precision']}" if "precision" in options else ""
+    args += " --split" if "part" in options else ""
     return f"deco models export {name}{args}"
 
 
@@ -133,10 +149,10 @@ class ModelRegistry:
         tmp.replace(self.manifest_path)
 
     def find(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, layers: int = 0,
-             precision: str = "fp32") -> ModelEntry | None:
+             precision: str = "fp32", part: str = "") -> ModelEntry | None:
         """The cached export of `name` with these options, or None when there is none
         whose file is present at its recorded size."""
-        options = export_options(name, num_keypoints, layers, precision)
+        options = export_options(name, num_keypoints, layers, precision, part)
         for fname, entry in sorted(self.manifest()["models"].items()):
             if entry.get("name") != name or entry.get("options", {}) != options:
                 continue
@@ -146,12 +162,12 @@ class ModelRegistry:
         return None
 
     def resolve(self, name: str, num_keypoints: int = DEFAULT_NUM_KEYPOINTS, verify: bool = True, layers: int = 0,
-                precision: str = "fp32") -> ModelEntry:
+                precision: str = "fp32", part: str = "") -> ModelEntry:
         """The cached model `name`, its sha256 checked against the manifest (a file
         changed in place at the same size is refused, naming it)."""
-        entry = self.find(name, num_keypoints, layers, precision)
+        entry = self.find(name, num_keypoints, layers, precision, part)
         if entry is None:
-            options = export_options(name, num_keypoints, layers, precision)
+            options = export_options(name, num_keypoints, layers, precision, part)
             raise ModelNotFoundError(
                 f"model {name!r} {options or ''} is not in {self.cache_dir}; run `{export_command(name, options)}` first"
             )
@@ -166,9 +182,15 @@ class ModelRegistry:
 
     def detector_export(self, name: str, num_keypoints: int, precision: str = "fp32",
                         verify: bool = True) -> ModelEntry:
-        """The detector export to run with ``num_keypoints`` candidates: the one exported
-        for exactly that many when it exists, else the default export, keeping its best
-        ``num_keypoints`` (not always the exact export's keypoints: OnnxDetector)."""
-        exact = self.find(name, num_keypoints, precision=precision) is not None
-        k = num_keypoints if exact else max(num_keypoints, DEFAULT_NUM_KEYPOINTS)
-        return self.resolve(name, k, verify, precision=precision)
+        """The detector export to run with ``num_keypoints`` candidates: the default
+        export, whose best ``num_keypoints`` are kept, or one for exactly that many when
+        it is more. Never an export for fewer that happens to be cached: its keypoints
+        are not always the best of the larger export's (OnnxDetector), so what the cache
+        holds would change the features."""
+        return self.resolve(name, max(num_keypoints, DEFAULT_NUM_KEYPOINTS), verify, precision=precision)
+
+    def split_export(self, full: ModelEntry, verify: bool = True) -> tuple[ModelEntry, ModelEntry]:
+        """The keypoints and descriptors graphs exported with the same candidates as
+        ``full`` (a detector_export entry)."""
+        k = full.manifest["options"]["num_keypoints"]
+        return tuple(self.resolve(full.name, k, verify, part=part) for part in PARTS)

@@ -21,15 +21,17 @@ def _export(args: argparse.Namespace) -> int:
             entries = _export_for_config(args, reg)
         else:
             entries = exporting.ensure_exported(args.models or None, args.num_keypoints, reg, Path(args.venv),
-                                                args.force, args.layers, args.quantize)
+                                                args.force, args.layers, args.quantize, args.split)
     except (KeyError, ValueError, exporting.ExportError, QuantizationError) as error:
         logging.getLogger(__name__).error("%s", error.args[0] if isinstance(error, KeyError) else error)
         return 2
+    labels = [e.name + (f" {e.manifest['options']['part']}" if "part" in e.manifest.get("options", {}) else "")
+              for e in entries]
     if args.json:
-        print(json.dumps({e.name: str(e.path) for e in entries}, indent=2))
+        print(json.dumps({label: str(e.path) for label, e in zip(labels, entries)}, indent=2))
     else:
-        for e in entries:
-            print(f"{e.name:18s} {e.path}")
+        for label, e in zip(labels, entries):
+            print(f"{label:28s} {e.path}")
     return 0
 
 
@@ -43,7 +45,7 @@ def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) ->
     entries = []
     if pipelines.detector(m.detector_name).backend == "onnx":
         entries += exporting.ensure_exported([m.detector_name], args.num_keypoints, reg, Path(args.venv), args.force,
-                                             precision=m.detector_precision)
+                                             precision=m.detector_precision, split=m.splits_detector)
     if pipelines.matcher(m.matcher_name).backend == "onnx":
         entries += exporting.ensure_exported([m.matcher_name], args.num_keypoints, reg, Path(args.venv), args.force,
                                              m.matcher_layers, m.matcher_precision)
@@ -80,6 +82,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("--quantize", choices=registry.PRECISIONS, default="fp32",
                         help="int8: also write the dynamically quantised models, kept only when they keep >= 95%% "
                              "of the correct matches on the parity pair")
+    export.add_argument("--split", action="store_true",
+                        help="detectors with a per-keypoint descriptor head (aliked-n16): also export it as its own "
+                             "graph beside a keypoints graph, so a frame describes only what it selects "
+                             "(models.describe_selected)")
     export.add_argument("--for-config", metavar="YAML",
                         help="export the detector and matcher this localizer configuration loads, truncated and "
                              "quantised as it says (config/deco.yaml: the default's)")

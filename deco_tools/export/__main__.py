@@ -1,6 +1,6 @@
 """`python -m deco_tools.export`: export one model, or run the PyTorch reference.
 
-  export    --model NAME --num-keypoints K [--layers L] --output FILE.onnx --entry FILE.json [--features DET.onnx]
+  export    --model NAME --num-keypoints K [--layers L | --part P] --output FILE.onnx --entry FILE.json [--features DET.onnx]
   reference --model NAME --num-keypoints K --input IN.npz --output OUT.npz
 
 `export` writes the ONNX file only after it matched the PyTorch module on a real
@@ -41,6 +41,22 @@ DETECTOR_CONTRACT = {
         "valid": "bool (K,), false for padding when the image has fewer than K maxima",
     },
 }
+PART_CONTRACTS = {
+    "keypoints": {
+        "inputs": {"image": DETECTOR_CONTRACT["inputs"]["image"]},
+        "outputs": {
+            "keypoints_n": "float32 (K, 2), x / (W - 1) * 2 - 1, y / (H - 1) * 2 - 1, pixel centres at integers",
+            "scores": DETECTOR_CONTRACT["outputs"]["scores"],
+            "valid": DETECTOR_CONTRACT["outputs"]["valid"],
+            "feature_map": "float32 (1, 128, H, W), the dense features the descriptors graph samples",
+        },
+    },
+    "descriptors": {
+        "inputs": {"feature_map": "float32 (1, 128, H, W) from the keypoints graph",
+                   "keypoints_n": "float32 (N, 2), any subset of its keypoints_n"},
+        "outputs": {"descriptors": "float32 (N, 128), L2-normalised, as the single graph gives them"},
+    },
+}
 MATCHER_CONTRACT = {
     "inputs": {
         "kpts0": "float32 (M, 2), keypoints normalised as (xy - size/2) / (max(size)/2)",
@@ -74,18 +90,72 @@ def _export_detector(name: str, k: int, out: Path) -> dict:
         input_names=["image"], output_names=["keypoints", "scores", "descriptors", "valid"],
         dynamic_axes={"image": {2: "height", 3: "width"}},
     )
-    results = {}
     session = _session(out)
+    return {"contract": DETECTOR_CONTRACT,
+            "parity": _detector_parity(name, k, lambda t: session.run(None, {"image": t.numpy()})),
+            "exporter": "torch.onnx legacy (dynamo=False)"}
+
+
+def _detector_parity(name: str, k: int, run) -> dict:
+    """``run(image tensor) -> (keypoints, scores, descriptors, valid)`` against the
+    upstream module on the parity pair."""
+    results = {}
     reference_model = reference.load_detector(name, k)
     for label, image in zip(("image0", "image1"), parity.parity_images()):
         # an odd size exercises the runtime padding
         image = image[: image.shape[0] - 13, : image.shape[1] - 7]
-        kp, scores, desc, valid = session.run(None, {"image": reference.image_tensor(image).numpy()})
+        kp, scores, desc, valid = run(reference.image_tensor(image))
         ref = reference.run_detector(reference_model, image)
         results[label] = vars(
             parity.compare_detector(kp, scores, desc, valid, ref["keypoints"], ref["scores"], ref["descriptors"])
         )
-    return {"contract": DETECTOR_CONTRACT, "parity": results, "exporter": "torch.onnx legacy (dynamo=False)"}
+    return results
+
+
+def _export_part(name: str, k: int, part: str, out: Path) -> dict:
+    """One graph of a detector split in two (deco_tools/export/aliked.py); its parity
+    is that of the pair, the other half run in PyTorch."""
+    if name != "aliked-n16":
+        raise SystemExit(f"--part applies to aliked-n16 (a sparse descriptor head), not to {name!r}")
+    from .aliked import ALIKEDDescriptorsExport, ALIKEDKeypointsExport
+
+    full = reference.export_wrapper(name, k)
+    keypoints, descriptors = ALIKEDKeypointsExport(full).eval(), ALIKEDDescriptorsExport(full).eval()
+    example = reference.image_tensor(parity.parity_images()[0])
+    if part == "keypoints":
+        torch.onnx.export(
+            keypoints, (example,), str(out), dynamo=False, opset_version=OPSET,
+            input_names=["image"], output_names=["keypoints_n", "scores", "valid", "feature_map"],
+            dynamic_axes={"image": {2: "height", 3: "width"}, "feature_map": {2: "height", 3: "width"}},
+        )
+        session = _session(out)
+
+        def run(t):
+            kp_n, scores, valid, fmap = session.run(None, {"image": t.numpy()})
+            desc = descriptors(torch.from_numpy(fmap), torch.from_numpy(kp_n)).numpy()
+            return _pixels(kp_n, fmap), scores, desc, valid
+    elif part == "descriptors":
+        kp_n, _, _, fmap = keypoints(example)
+        torch.onnx.export(
+            descriptors, (fmap, kp_n[: k // 4]), str(out), dynamo=False, opset_version=OPSET,
+            input_names=["feature_map", "keypoints_n"], output_names=["descriptors"],
+            dynamic_axes={"feature_map": {2: "height", 3: "width"}, "keypoints_n": {0: "n"}, "descriptors": {0: "n"}},
+        )
+        session = _session(out)
+
+        def run(t):
+            kp_n, scores, valid, fmap = (x.numpy() for x in keypoints(t))
+            desc = session.run(None, {"feature_map": fmap, "keypoints_n": kp_n})[0]
+            return _pixels(kp_n, fmap), scores, desc, valid
+    else:
+        raise SystemExit(f"--part must be keypoints or descriptors, got {part!r}")
+    return {"contract": PART_CONTRACTS[part], "parity": _detector_parity(name, k, run),
+            "exporter": "torch.onnx legacy (dynamo=False)"}
+
+
+def _pixels(kp_n: np.ndarray, feature_map: np.ndarray) -> np.ndarray:
+    wh = np.array([feature_map.shape[3] - 1, feature_map.shape[2] - 1], np.float32)
+    return wh * (kp_n + 1) / 2
 
 
 def _export_matcher(name: str, out: Path, features: Path | None, layers: int) -> dict:
@@ -141,7 +211,8 @@ def export(args: argparse.Namespace) -> int:
         if name in DETECTORS:
             if args.layers:
                 raise SystemExit(f"--layers applies to matchers, not to detector {name!r}")
-            info = _export_detector(name, args.num_keypoints, tmp)
+            info = (_export_part(name, args.num_keypoints, args.part, tmp) if args.part
+                    else _export_detector(name, args.num_keypoints, tmp))
         else:
             info = _export_matcher(name, tmp, args.features and Path(args.features), args.layers)
     except parity.ParityError as error:
@@ -154,8 +225,8 @@ def export(args: argparse.Namespace) -> int:
         "name": name,
         "kind": "detector" if name in DETECTORS else "matcher",
         "file": output.name,
-        "options": {"num_keypoints": args.num_keypoints} if name in DETECTORS else (
-            {"layers": args.layers} if args.layers else {}),
+        "options": ({"num_keypoints": args.num_keypoints, **({"part": args.part} if args.part else {})}
+                    if name in DETECTORS else ({"layers": args.layers} if args.layers else {})),
         "source": {"wheel": source.wheel, "version": source.version, "weights": source.weights},
         "sha256_weights": source.weights_sha256(),
         "sha256_onnx": _sha256(output),
@@ -197,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--entry", required=True)
             p.add_argument("--layers", type=int, default=0, help="matcher: keep the first L layers (0: all)")
             p.add_argument("--features", help="the detector ONNX whose features a matcher's parity check uses")
+            p.add_argument("--part", choices=("keypoints", "descriptors"),
+                           help="aliked-n16: one graph of the split detector (keypoints + feature map; descriptors)")
         else:
             p.add_argument("--input", required=True)
         p.set_defaults(func=func)
