@@ -15,7 +15,7 @@ models:
   query_edge: 512  # the camera image is resized (up or down) so its longer side is this many pixels before detection, keypoints mapped back; 0: native size (paper) [0, 8192]
   matcher_layers: 3  # LightGlue layers run (a truncated export, its own ONNX graph: `deco models export --layers N`); 0: all (paper). 3 meets the 1 s budget on 2 cores; mnn has no layers and ignores it [0, 9]
   detector_precision: fp32  # int8: the dynamically quantised export of the detector (`deco models export --quantize int8`) (fp32 | int8)
-  describe_selected: true  # describe only the keypoints a pass selects, with the detector's split export (`deco models export --split`; aliked-n16 in fp32, others describe every candidate): the same descriptors, 35-40 % less detection time with 3072 candidates (docs/performance.md)
+  describe_selected: true  # describe only the keypoints a pass selects, with the detector's split export (`deco models export --split`; aliked-n16 in fp32, others describe every candidate): the same fixes, ALIKED's detection and description about 4x faster (docs/performance.md)
   matcher_precision: fp32  # int8: the dynamically quantised export of the matcher (mnn ignores it) (fp32 | int8)
   graph_optimization: all  # onnxruntime graph optimisation level (all | extended | basic | disabled)
   memory_arena: true  # onnxruntime keeps freed tensors for the next run (off: memory goes back between frames, a lower resident size)

@@ -77,8 +77,8 @@ class ModelsConfig:
                                              "export --quantize int8`)", choices=PRECISIONS)
     describe_selected: bool = option(True, "describe only the keypoints a pass selects, with the detector's split "
                                            "export (`deco models export --split`; aliked-n16 in fp32, others "
-                                           "describe every candidate): the same descriptors, 35-40 % less "
-                                           "detection time with 3072 candidates (docs/performance.md)")
+                                           "describe every candidate): the same fixes, ALIKED's detection and "
+                                           "description about 4x faster (docs/performance.md)")
     matcher_precision: str = option("fp32", "int8: the dynamically quantised export of the matcher (mnn ignores it)",
                                     choices=PRECISIONS)
     graph_optimization: str = option("all", "onnxruntime graph optimisation level", choices=GRAPH_OPTIMIZATIONS)

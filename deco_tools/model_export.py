@@ -254,7 +254,8 @@ def _quantized(name: str, entries: dict[str, registry.ModelEntry], num_keypoints
     else:
         detector = entries[name]
         matcher_name = next(m for m, s in registry.MODELS.items() if s.features == name)
-        matcher = _export_missing([matcher_name], num_keypoints, reg, venv, False)[matcher_name]
+        # the matcher's own export needs its detector's features for its parity check
+        matcher = _export_missing([name, matcher_name], num_keypoints, reg, venv, False)[matcher_name]
     out = reg.cache_dir / file_name(name, num_keypoints, n_layers, "int8")
     extra = model_quantize.quantize(entries[name], out, detector, matcher)
     options = registry.export_options(name, num_keypoints, n_layers, "int8")

@@ -159,7 +159,7 @@ class OnnxDetector:
             return self.detect(image)
         tensor, sx, sy = self._network_input(image)
         keypoints_graph, descriptors_graph = self._split
-        kp_n, scores, valid, feature_map = keypoints_graph.run_with_ort_values(
+        kp_n, scores, valid, dense = keypoints_graph.run_with_ort_values(
             None, {"image": ort.OrtValue.ortvalue_from_numpy(tensor)})
         valid = valid.numpy()
         kp_n, scores = kp_n.numpy()[valid], scores.numpy()[valid]
@@ -169,8 +169,10 @@ class OnnxDetector:
         wh = np.array([tensor.shape[3] - 1, tensor.shape[2] - 1], np.float32)
         kpts = to_original_pixels(wh * (kp_n + np.float32(1)) / np.float32(2), sx, sy)
 
+        image_hw = ort.OrtValue.ortvalue_from_numpy(np.array(tensor.shape[2:], np.int64))
+
         def describe(indices: np.ndarray) -> np.ndarray:
-            feeds = {"feature_map": feature_map,
+            feeds = {"dense": dense, "image_hw": image_hw,
                      "keypoints_n": ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(kp_n[indices]))}
             return descriptors_graph.run_with_ort_values(None, feeds)[0].numpy()
 

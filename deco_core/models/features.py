@@ -73,7 +73,7 @@ class Matches:
 class LazyFeatures:
     """Candidates of one image whose descriptors are computed when a subset of them is
     first asked for: a frame matches a few hundred of its thousands of candidates, and
-    describing them all costs as much as detecting them (ALIKED's descriptor head).
+    describing them all costs more than detecting them (ALIKED's descriptor head).
 
     keypoints_xy, scores, image_size: as in Features; describe(indices) -> (n, D) float32,
     the descriptors of the candidates at those (sorted, unique) indices. Each candidate is

@@ -48,12 +48,13 @@ PART_CONTRACTS = {
             "keypoints_n": "float32 (K, 2), x / (W - 1) * 2 - 1, y / (H - 1) * 2 - 1, pixel centres at integers",
             "scores": DETECTOR_CONTRACT["outputs"]["scores"],
             "valid": DETECTOR_CONTRACT["outputs"]["valid"],
-            "feature_map": "float32 (1, 128, H, W), the dense features the descriptors graph samples",
+            "dense": "float32 (H' * W', 128), unnormalised features of the image padded to a multiple of 32, pixel-major",
         },
     },
     "descriptors": {
-        "inputs": {"feature_map": "float32 (1, 128, H, W) from the keypoints graph",
-                   "keypoints_n": "float32 (N, 2), any subset of its keypoints_n"},
+        "inputs": {"dense": "float32 (H' * W', 128) from the keypoints graph",
+                   "keypoints_n": "float32 (N, 2), any subset of its keypoints_n",
+                   "image_hw": "int64 (2,), the image's H, W"},
         "outputs": {"descriptors": "float32 (N, 128), L2-normalised, as the single graph gives them"},
     },
 }
@@ -125,36 +126,40 @@ def _export_part(name: str, k: int, part: str, out: Path) -> dict:
     if part == "keypoints":
         torch.onnx.export(
             keypoints, (example,), str(out), dynamo=False, opset_version=OPSET,
-            input_names=["image"], output_names=["keypoints_n", "scores", "valid", "feature_map"],
-            dynamic_axes={"image": {2: "height", 3: "width"}, "feature_map": {2: "height", 3: "width"}},
+            input_names=["image"], output_names=["keypoints_n", "scores", "valid", "dense"],
+            dynamic_axes={"image": {2: "height", 3: "width"}, "dense": {0: "pixels"}},
         )
         session = _session(out)
 
         def run(t):
-            kp_n, scores, valid, fmap = session.run(None, {"image": t.numpy()})
-            desc = descriptors(torch.from_numpy(fmap), torch.from_numpy(kp_n)).numpy()
-            return _pixels(kp_n, fmap), scores, desc, valid
+            kp_n, scores, valid, dense = session.run(None, {"image": t.numpy()})
+            desc = descriptors(torch.from_numpy(dense), torch.from_numpy(kp_n), _hw(t)).numpy()
+            return _pixels(kp_n, t), scores, desc, valid
     elif part == "descriptors":
-        kp_n, _, _, fmap = keypoints(example)
+        kp_n, _, _, dense = keypoints(example)
         torch.onnx.export(
-            descriptors, (fmap, kp_n[: k // 4]), str(out), dynamo=False, opset_version=OPSET,
-            input_names=["feature_map", "keypoints_n"], output_names=["descriptors"],
-            dynamic_axes={"feature_map": {2: "height", 3: "width"}, "keypoints_n": {0: "n"}, "descriptors": {0: "n"}},
+            descriptors, (dense, kp_n[: k // 4], _hw(example)), str(out), dynamo=False, opset_version=OPSET,
+            input_names=["dense", "keypoints_n", "image_hw"], output_names=["descriptors"],
+            dynamic_axes={"dense": {0: "pixels"}, "keypoints_n": {0: "n"}, "descriptors": {0: "n"}},
         )
         session = _session(out)
 
         def run(t):
-            kp_n, scores, valid, fmap = (x.numpy() for x in keypoints(t))
-            desc = session.run(None, {"feature_map": fmap, "keypoints_n": kp_n})[0]
-            return _pixels(kp_n, fmap), scores, desc, valid
+            kp_n, scores, valid, dense = (x.numpy() for x in keypoints(t))
+            desc = session.run(None, {"dense": dense, "keypoints_n": kp_n, "image_hw": _hw(t).numpy()})[0]
+            return _pixels(kp_n, t), scores, desc, valid
     else:
         raise SystemExit(f"--part must be keypoints or descriptors, got {part!r}")
     return {"contract": PART_CONTRACTS[part], "parity": _detector_parity(name, k, run),
             "exporter": "torch.onnx legacy (dynamo=False)"}
 
 
-def _pixels(kp_n: np.ndarray, feature_map: np.ndarray) -> np.ndarray:
-    wh = np.array([feature_map.shape[3] - 1, feature_map.shape[2] - 1], np.float32)
+def _hw(image: torch.Tensor) -> torch.Tensor:
+    return torch.tensor(image.shape[2:], dtype=torch.long)
+
+
+def _pixels(kp_n: np.ndarray, image: torch.Tensor) -> np.ndarray:
+    wh = np.array([image.shape[3] - 1, image.shape[2] - 1], np.float32)
     return wh * (kp_n + 1) / 2
 
 
