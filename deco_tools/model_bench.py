@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from deco_core.models import registry
+from deco_core.models import pipelines, registry
 from deco_core.models.detectors import OnnxDetector
 from deco_core.models.features import Features
 from deco_core.models.matchers import LightGlueMatcher
@@ -19,6 +19,7 @@ from deco_core.models.session import SessionConfig
 
 IMAGE_SIZES = ((640, 480), (1024, 768))
 POINT_COUNTS = ((1024, 1024), (1024, 2048))
+SPLIT_DESCRIBED = 512
 
 
 def _cpu_seconds() -> float:
@@ -79,6 +80,7 @@ def run(
             rows.append({"model": name, "variant": precision, "input": f"{w}x{h} image, K={num_keypoints}",
                          "providers": detector.session.get_providers()[0], "median_s": round(wall, 3),
                          "median_cpu_s": round(cpu, 3)})
+        rows += _split_rows(name, num_keypoints, config, reg, repeats, rng) if precision == "fp32" else []
     for name in (n for n in names if registry.spec(n).kind == "matcher"):
         matcher = LightGlueMatcher.from_registry(name, config=config, reg=reg, layers=layers, precision=precision)
         for n0, n1 in POINT_COUNTS:
@@ -96,9 +98,33 @@ def run(
     return rows
 
 
+def _split_rows(name: str, num_keypoints: int, config: SessionConfig, reg: registry.ModelRegistry, repeats: int,
+                rng: np.random.Generator) -> list[dict]:
+    """The split export, when cached (`deco models export NAME --split`): candidates and
+    SPLIT_DESCRIBED of them described, as one localizer pass asks."""
+    full = reg.detector_export(name, num_keypoints, verify=False)
+    if not pipelines.detector(name).split or any(
+            reg.find(name, full.manifest["options"]["num_keypoints"], part=part) is None for part in registry.PARTS):
+        return []
+    detector = OnnxDetector.from_registry(name, num_keypoints, config, reg, split=True)
+    rows = []
+    for w, h in IMAGE_SIZES:
+        image = _textured_image(w, h, rng)
+
+        def one_pass():
+            candidates = detector.detect_candidates(image)
+            candidates.subset(np.arange(min(SPLIT_DESCRIBED, len(candidates))))
+
+        wall, cpu = _median_seconds(one_pass, repeats)
+        rows.append({"model": name, "variant": f"split, {SPLIT_DESCRIBED} described",
+                     "input": f"{w}x{h} image, K={num_keypoints}", "providers": detector.providers[0],
+                     "median_s": round(wall, 3), "median_cpu_s": round(cpu, 3)})
+    return rows
+
+
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'model':18s} {'variant':16s} {'input':28s} {'provider':26s} {'wall (s)':>9s} {'cpu (s)':>8s}"]
-    lines += [f"{r['model']:18s} {r['variant']:16s} {r['input']:28s} {r['providers']:26s} {r['median_s']:9.3f} "
+    lines = [f"{'model':18s} {'variant':20s} {'input':28s} {'provider':26s} {'wall (s)':>9s} {'cpu (s)':>8s}"]
+    lines += [f"{r['model']:18s} {r['variant']:20s} {r['input']:28s} {r['providers']:26s} {r['median_s']:9.3f} "
               f"{r['median_cpu_s']:8.3f}" for r in rows]
     if rows:
         lines.append(f"medians of {rows[0]['repeats']} after one warm-up; {rows[0]['machine']}; "

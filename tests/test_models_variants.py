@@ -110,3 +110,14 @@ def test_split_detector_describes_only_what_is_taken_and_exactly_as_the_single_g
     np.testing.assert_allclose(part.descriptors, whole.descriptors[taken], atol=1e-5)
     # the single graph is still there for map tiles, where every keypoint is kept
     np.testing.assert_array_equal(split.detect(image).keypoints_xy, whole.keypoints_xy)
+
+
+def test_models_bench_times_the_split_detector_beside_the_single_graph(models):
+    from deco_tools import model_bench
+
+    rows = model_bench.run(models, 3072, 1, 0, ["aliked-n16"])
+    variants = [(r["variant"], r["input"]) for r in rows]
+    assert variants == [("fp32", "640x480 image, K=3072"), ("fp32", "1024x768 image, K=3072"),
+                        ("split, 512 described", "640x480 image, K=3072"),
+                        ("split, 512 described", "1024x768 image, K=3072")]
+    assert all(r["providers"] == "CPUExecutionProvider" and r["median_s"] > 0 for r in rows)

@@ -108,6 +108,11 @@ class OnnxDetector:
     def splits(self) -> bool:
         return self._split is not None
 
+    @property
+    def providers(self) -> list[str]:
+        """The execution providers the camera images run on."""
+        return (self._split[0] if self._split else self.session).get_providers()
+
     @classmethod
     def from_registry(
         cls,
