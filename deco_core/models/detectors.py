@@ -14,8 +14,8 @@ import numpy as np
 import onnxruntime as ort
 
 from . import pipelines, registry
-from .session import SessionConfig, create_session
 from .features import Features, LazyFeatures
+from .session import SessionConfig, create_session
 
 
 class Detector(Protocol):
