@@ -9,6 +9,7 @@ tf transform body -> camera_optical).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -193,14 +194,16 @@ def camera_from_parameters(values: list[float], width: int, height: int, model: 
 
 
 def unit_quaternion(v, what: str = "orientation quaternion") -> np.ndarray:
-    """Four components, checked finite and of usable length, renormalized (any order)."""
-    v = np.asarray(v, float)
-    if v.shape != (4,) or not np.all(np.isfinite(v)):
-        raise ConversionError(f"{what} is not finite: {v.tolist()}")
-    n = np.linalg.norm(v)
+    """Four components, checked finite and of usable length, renormalized (any order).
+    Scalar maths: it runs for every attitude message (200 Hz), where numpy's per-call
+    overhead on four numbers was most of the callback."""
+    c = [float(x) for x in np.ravel(v)]
+    if len(c) != 4 or not all(math.isfinite(x) for x in c):
+        raise ConversionError(f"{what} is not finite: {c}")
+    n = math.hypot(*c)
     if not 0.5 < n < 1.5:
-        raise ConversionError(f"{what} has norm {n:.3f}, expected 1: {v.tolist()}")
-    return v / n
+        raise ConversionError(f"{what} has norm {n:.3f}, expected 1: {c}")
+    return np.array([x / n for x in c])
 
 
 def quaternion_from_msg(q: Quaternion) -> np.ndarray:

@@ -28,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, QuaternionStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -141,7 +142,12 @@ class DecoNodeBase:
         s = self.settings
         from deco_msgs.msg import LocalizationStatus
 
-        out = dict(qos_profile=OUTPUT_QOS, qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        # No QoS event handlers on the outputs: each is a waitable the executor visits on
+        # every wake-up (200 Hz here), and a subscriber with incompatible QoS reports it
+        # on its own side; the inputs keep theirs (an incompatible sensor is logged here).
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        out = dict(qos_profile=OUTPUT_QOS, qos_overriding_options=QoSOverridingOptions.with_default_policies(),
+                   event_callbacks=quiet)
         self.pub_pose = self.create_publisher(PoseStamped, "~/pose", **out)
         self.pub_pose_cov = self.create_publisher(PoseWithCovarianceStamped, "~/pose_cov", **out)
         self.pub_odom = self.create_publisher(Odometry, "~/odometry", **out)
@@ -149,7 +155,7 @@ class DecoNodeBase:
             if s.publish_local else None
         self.pub_fix = self.create_publisher(NavSatFix, "~/fix", **out)
         self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS, event_callbacks=quiet)
         self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if s.publish_covis else None
         self.pub_px4_global = self.pub_px4_odom = None
         if s.px4_global_position_topic or s.px4_odometry_topic:
