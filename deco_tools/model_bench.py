@@ -102,11 +102,12 @@ def _split_rows(name: str, num_keypoints: int, config: SessionConfig, reg: regis
                 rng: np.random.Generator) -> list[dict]:
     """The split export, when cached (`deco models export NAME --split`): candidates and
     SPLIT_DESCRIBED of them described, as one localizer pass asks."""
-    full = reg.detector_export(name, num_keypoints, verify=False)
-    if not pipelines.detector(name).split or any(
-            reg.find(name, full.manifest["options"]["num_keypoints"], part=part) is None for part in registry.PARTS):
+    if not pipelines.detector(name).split:
         return []
-    detector = OnnxDetector.from_registry(name, num_keypoints, config, reg, split=True)
+    try:
+        detector = OnnxDetector.from_registry(name, num_keypoints, config, reg, split=True)
+    except registry.ModelNotFoundError:
+        return []
     rows = []
     for w, h in IMAGE_SIZES:
         image = _textured_image(w, h, rng)
