@@ -31,6 +31,7 @@ covis:
   top_k: 512  # K keypoints kept (paper: 1024; 512 keeps DECO's two passes within the live node's 1 s budget on 2 cores, docs/benchmark.md); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors) [1, 4096]
   candidate_multiplier: 6  # detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 candidates to choose 512 from, the detector export the map databases were built with) [1, 16]
   lam: 1.0  # lambda of the GS-CoVis score w = a^lambda * rho (eq. 9) [0, 10]
+  min_covis: 0.0  # a hard co-visibility test instead of the product for most candidates: those with a_hat at least this are ranked by saliency alone, ahead of all others (ranked by eq. 9); 0: off, eq. 9 for every candidate (the paper) [0, 1]
   delta: 2  # finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
   kernel_size: 5  # elliptical structuring element of the opening then closing (eq. 7), odd pixels [1, 31]
   discontinuity_ratio: 3.0  # a pixel lies across a depth edge when its forward and backward depth steps differ by more than this factor [1.001, 1000]

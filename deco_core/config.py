@@ -388,9 +388,9 @@ def _coerce(value, hint, key: str):
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> LocalizerConfig:
     """The built-in defaults, updated by the file ``path`` (if any) and then by the
     nested mapping ``overrides``."""
-    merged = _read_yaml(Path(path)) if path is not None else {}
+    merged = read_config_file(Path(path)) if path is not None else {}
     if overrides:
-        merged = _merge(merged, overrides)
+        merged = merge_config(merged, overrides)
     return from_dict(merged)
 
 
@@ -424,7 +424,7 @@ def node_parameter_overrides(params_file: str | Path) -> tuple[str | None, dict[
     """(config_file, the localizer options set) of a deco_node parameter file: the
     ``ros__parameters`` of its one node entry (``/**``, ``deco_node`` or a namespaced
     name); node-only parameters are left to the node."""
-    data = _read_yaml(Path(params_file))
+    data = read_config_file(Path(params_file))
     sections = [v["ros__parameters"] for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
     if len(sections) != 1 or not isinstance(sections[0], dict):
         raise ConfigError(f"parameter file {params_file}: expected one node entry with ros__parameters, "
@@ -465,7 +465,8 @@ def schema_yaml() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _read_yaml(path: Path) -> dict:
+def read_config_file(path: Path) -> dict:
+    """The mapping of a localizer YAML file, unvalidated (``from_dict`` checks it)."""
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
     try:
@@ -477,10 +478,11 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
-def _merge(base: dict, update: dict) -> dict:
+def merge_config(base: dict, update: dict) -> dict:
+    """``base`` updated by ``update``, section by section (nested mappings merge)."""
     out = dict(base)
     for k, v in update.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_config(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 

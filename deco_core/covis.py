@@ -32,6 +32,9 @@ class CovisParams:
                                           "candidates to choose 512 from, the detector export the map databases "
                                           "were built with)", range=(1, 16))
     lam: float = option(1.0, "lambda of the GS-CoVis score w = a^lambda * rho (eq. 9)", range=(0.0, 10.0))
+    min_covis: float = option(0.0, "a hard co-visibility test instead of the product for most candidates: those with "
+                                   "a_hat at least this are ranked by saliency alone, ahead of all others (ranked by "
+                                   "eq. 9); 0: off, eq. 9 for every candidate (the paper)", range=(0.0, 1.0))
     delta: int = option(2, "finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil "
                            "while keeping the invalid band at depth edges narrow enough for the closing to bridge",
                         range=(1, 16))
@@ -262,10 +265,14 @@ def top_k(primary: np.ndarray, k: int, secondary: np.ndarray | None = None) -> n
 def select_deco(
     keypoints_xy: np.ndarray, detector_scores: np.ndarray, prior: CovisPrior, params: CovisParams = CovisParams()
 ) -> Selection:
-    """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10)."""
+    """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10); with
+    ``params.min_covis`` the candidates that pass it come first, by saliency."""
     a = sample_bilinear(prior.refined, keypoints_xy)
     rho = rank_normalize(detector_scores)
     w = gs_covis_score(a, rho, params.lam)
+    if params.min_covis > 0:
+        # w <= 1 < 1 + rho: every candidate that passes outranks every one that fails
+        w = np.where(a >= params.min_covis, 1.0 + rho, w)
     idx = top_k(w, params.top_k, secondary=detector_scores)
     return Selection(indices=idx, covis=a, saliency=rho, score=w)
 

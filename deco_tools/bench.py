@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from deco_core.config import DEPTH_SOURCES, LocalizerConfig, from_dict, to_dict
+from deco_core.config import DEPTH_SOURCES, ConfigError, LocalizerConfig, from_dict, merge_config, read_config_file, to_dict
 from deco_core.localizer import Localizer, session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
@@ -31,7 +31,8 @@ from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
 ROW_PARTS = ("gate", "refine", "track")
-ROW_GRAMMAR = "SOURCE[+gate][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine"
+ROW_GRAMMAR = ("SOURCE[+gate][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine, "
+               "each optionally @CONFIG.yaml")
 
 
 def row_overrides(spec: str) -> dict:
@@ -41,7 +42,15 @@ def row_overrides(spec: str) -> dict:
     baseline first pass, then the DSM rendered at its pose). Parts left out are off
     whatever the base configuration says, so a row's name is all of it. SOURCE
     ``onnx:FILE`` runs the depth network FILE (with the base's ``depth.onnx_preset``),
-    so two networks meet on the same frames in one run."""
+    so two networks meet on the same frames in one run. A suffix ``@FILE.yaml``
+    overrides the row's configuration further with that file (applied last), so two
+    settings of any option meet on the same frames and against one baseline."""
+    spec, _, config_file = spec.partition("@")
+    extra = read_config_file(Path(config_file)) if config_file else {}
+    return merge_config(_part_overrides(spec), extra)
+
+
+def _part_overrides(spec: str) -> dict:
     source, *parts = spec.split("+")
     model = {}
     if source.startswith("onnx:"):
@@ -77,10 +86,10 @@ def row_name(config: LocalizerConfig) -> str:
 
 
 def row_config(base: LocalizerConfig, spec: str) -> LocalizerConfig:
-    data = to_dict(base)
-    for section, values in row_overrides(spec).items():
-        data[section] = {**data[section], **values}
-    return from_dict({**data, "mode": "deco"})
+    try:
+        return from_dict({**merge_config(to_dict(base), row_overrides(spec)), "mode": "deco"})
+    except ConfigError as exc:
+        raise ValueError(f"bench row {spec!r}: {exc}") from None
 
 
 @dataclass(frozen=True)

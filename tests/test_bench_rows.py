@@ -63,6 +63,21 @@ def test_a_row_can_name_its_depth_network_so_two_meet_on_the_same_frames(tmp_pat
         row_config(LocalizerConfig(), f"onnx:{tmp_path / 'missing.onnx'}")
 
 
+def test_a_row_can_carry_a_config_file_applied_last(tmp_path):
+    extra = tmp_path / "lam.yaml"
+    extra.write_text("covis: {lam: 0.5}\nrefine: {patch_sigma_m: 4.0}\n")
+    cfg = row_config(base_with_everything_on(), f"refine@{extra}")
+    assert (cfg.covis.lam, cfg.refine.patch_sigma_m, cfg.refine.first_pass, cfg.depth.source) == \
+        (0.5, 4.0, "baseline", "dsm_render")
+    assert cfg.covis.top_k == LocalizerConfig().covis.top_k   # the rest of the section stays the base's
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("covis: {lamda: 0.5}\n")
+    with pytest.raises(ValueError, match=r"refine@.*bad.yaml.*lamda"):
+        row_config(LocalizerConfig(), f"refine@{bad}")
+    with pytest.raises(ValueError, match="missing.yaml does not exist"):
+        row_config(LocalizerConfig(), f"refine@{tmp_path / 'missing.yaml'}")
+
+
 def _rows(scene: str, depth: str, errors: list[float | None]) -> dict:
     """A bench row whose frames sit ``errors`` metres east of the truth (None: no fix)."""
     frames = [frame_json(FrameOutcome(e is not None, None if e is None else (10.0 + e, 5.0), (10.0, 5.0),

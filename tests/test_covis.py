@@ -5,6 +5,7 @@ from analytic import cast_planes, ground_and_wall, make_intrinsics
 from deco_core.attitude import Attitude, angle_between_deg, camera_to_world, gravity_from_attitude
 from deco_core.covis import (
     CovisParams,
+    CovisPrior,
     covisibility_prior,
     dominant_plane_gravity,
     gs_covis_score,
@@ -141,6 +142,22 @@ def test_deco_selection_prefers_covisible_points_and_baseline_ignores_them():
     np.testing.assert_array_equal(base.indices, np.argsort(-scores)[:60])
     small = select_deco(kp[:7], scores[:7], prior, params)
     assert len(small.indices) == 7
+
+
+def test_min_covis_ranks_what_passes_by_saliency_ahead_of_the_rest():
+    prior_map = np.zeros((10, 40), np.float32)
+    prior_map[:, 10:20], prior_map[:, 20:30], prior_map[:, 30:] = 0.3, 0.7, 1.0
+    prior = CovisPrior(valid=np.ones_like(prior_map, bool), raw=prior_map, refined=prior_map)
+    kp = np.array([[5.0, 5.0], [15.0, 5.0], [25.0, 5.0], [35.0, 5.0], [36.0, 5.0], [24.0, 5.0]])
+    scores = np.array([9.0, 8.0, 7.0, 1.0, 2.0, 0.5])  # a = 0, 0.3, 0.7, 1, 1, 0.7
+    paper = select_deco(kp, scores, prior, CovisParams(top_k=6))
+    hard = select_deco(kp, scores, prior, CovisParams(top_k=6, min_covis=0.5))
+    # eq. 9: the salient point on the slope (a 0.7, rho 0.8) beats the weak level ones
+    assert paper.indices.tolist()[:3] == [2, 4, 1]
+    # the test: every candidate with a >= 0.5 by saliency first, then eq. 9 for the rest
+    assert hard.indices.tolist() == [2, 4, 3, 5, 1, 0]
+    np.testing.assert_array_equal(select_deco(kp, scores, prior, CovisParams(top_k=6, min_covis=0.0)).indices,
+                                  paper.indices)
 
 
 def _corner_of_two_walls(intr):
