@@ -263,11 +263,15 @@ def top_k(primary: np.ndarray, k: int, secondary: np.ndarray | None = None) -> n
 
 
 def select_deco(
-    keypoints_xy: np.ndarray, detector_scores: np.ndarray, prior: CovisPrior, params: CovisParams = CovisParams()
+    keypoints_xy: np.ndarray, detector_scores: np.ndarray, prior: CovisPrior, params: CovisParams = CovisParams(),
+    covisible: np.ndarray | None = None,
 ) -> Selection:
     """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10); with
-    ``params.min_covis`` the candidates that pass it come first, by saliency."""
+    ``params.min_covis`` the candidates that pass it come first, by saliency.
+    ``covisible`` (candidate indices) are known co-visible by other evidence: a_i = 1."""
     a = sample_bilinear(prior.refined, keypoints_xy)
+    if covisible is not None:
+        a[np.asarray(covisible, dtype=np.int64)] = 1.0
     rho = rank_normalize(detector_scores)
     w = gs_covis_score(a, rho, params.lam)
     if params.min_covis > 0:

@@ -158,6 +158,9 @@ def test_min_covis_ranks_what_passes_by_saliency_ahead_of_the_rest():
     assert hard.indices.tolist() == [2, 4, 3, 5, 1, 0]
     np.testing.assert_array_equal(select_deco(kp, scores, prior, CovisParams(top_k=6, min_covis=0.0)).indices,
                                   paper.indices)
+    # other evidence of co-visibility (a first pass's inliers) overrides the prior: a = 1
+    vouched = select_deco(kp, scores, prior, CovisParams(top_k=6), covisible=np.array([0]))
+    assert vouched.covis[0] == 1.0 and vouched.indices[0] == 0 and vouched.covis[1] == pytest.approx(0.3)
 
 
 def _corner_of_two_walls(intr):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_core.covis import select_deco
 from deco_core.localizer import Status
 from deco_core.models.depth import DepthPrediction
 from deco_core.models.dsm_render import DsmRenderDepth
@@ -106,6 +107,29 @@ def test_the_cheap_first_pass_seeds_the_refined_one_and_is_redone_when_it_fails(
     res = localizers(configured(**starved)).localize(frame)
     assert "redone at full size" in res.refine_detail and "match_full" in res.timings_ms
     assert res.success and res.fix_pass == "refined"
+
+
+def test_trusted_first_inliers_are_all_in_the_second_selection(scene, refmap, localizers, monkeypatch):
+    import deco_core.localizer as localizer_module
+    seen = []
+
+    def spy(keypoints_xy, scores, prior, params, covisible=None):
+        seen.append(covisible)
+        return select_deco(keypoints_xy, scores, prior, params, covisible)
+
+    monkeypatch.setattr(localizer_module, "select_deco", spy)
+    frame = frame_from_record(scene.frames[0], NOISE)
+    trusting = localizers(configured(mode="deco", refine={"trust_first_inliers": True}))
+    res = trusting.localize(frame, debug=True)
+    assert res.success and res.fix_pass == "refined" and len(seen) == 1
+    verified = seen[0]
+    assert len(verified) >= trusting.config.gates.min_inliers
+    # each was ranked as if the render had called it level ground, and made the cut
+    assert set(verified.tolist()) <= set(res.debug.selection.indices.tolist())
+    assert np.all(res.debug.selection.covis[verified] == 1.0)
+    seen.clear()
+    res = localizers(configured(mode="deco")).localize(frame)
+    assert res.success and seen == [None]
 
 
 class NoiseDepth:
