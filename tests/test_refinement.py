@@ -128,7 +128,7 @@ def test_trusted_first_inliers_are_all_in_the_second_selection(scene, refmap, lo
     assert set(verified.tolist()) <= set(res.debug.selection.indices.tolist())
     assert np.all(res.debug.selection.covis[verified] == 1.0)
     seen.clear()
-    res = localizers(configured(mode="deco")).localize(frame)
+    res = localizers(configured(mode="deco", refine={"trust_first_inliers": False})).localize(frame)
     assert res.success and seen == [None]
 
 
