@@ -519,6 +519,11 @@ def run(make_node, argv: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # a signal's shutdown can land between the executor's context check and its
+        # wait set, which then fails (RCLError): that is a shutdown, not a fault
+        if rclpy.ok():
+            raise
     finally:
         ignore_further_signals()
         finished = node.close()
