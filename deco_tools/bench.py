@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from deco_core.config import DEPTH_SOURCES, ConfigError, LocalizerConfig, from_dict, merge_config, read_config_file, to_dict
+from deco_core.config import (DEPTH_SOURCES, ConfigError, LocalizerConfig, from_dict, merge_config, read_config_file,
+                              to_dict)
 from deco_core.localizer import Localizer, session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
