@@ -53,7 +53,8 @@ refine:
   first_matcher: mnn  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
   max_disagreement_m: 3.0  # a refined fix farther than this (or 3 sigmas of the first fix) from the first is kept only with at least the first's inliers [0, 1000]
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
-  trust_first_inliers: false  # the second pass counts the first pass's PnP inliers as co-visible (a = 1 whatever the render says): more inliers at a higher ratio on every set, but the fix leans towards the first pass's and the T@1 gain on oblique views shrinks (docs/benchmark.md run 5)
+  trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept (docs/benchmark.md run 6)
+  trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier; run 5: a smaller T@1 gain) [0, 1]
 tracking:
   enabled: true  # render the DSM (dsm_render depth, the depth gate) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)
   max_age_s: 3.0  # fixes older than this are not carried [0, 60]

@@ -181,10 +181,13 @@ class RefinementConfig:
     patch_sigma_m: float = option(2.0, "the second pass's reference patch is planned at the first pass's pose "
                                        "with this uncertainty (a smaller, finer patch than the prior's)",
                                   range=(0.0, 100.0))
-    trust_first_inliers: bool = option(False, "the second pass counts the first pass's PnP inliers as co-visible "
-                                              "(a = 1 whatever the render says): more inliers at a higher ratio on "
-                                              "every set, but the fix leans towards the first pass's and the T@1 gain "
-                                              "on oblique views shrinks (docs/benchmark.md run 5)")
+    trust_first_inliers: bool = option(True, "the second pass counts the first pass's PnP inliers as co-visible "
+                                             "(a = 1) where the render gives them at least trust_min_covis: pitched "
+                                             "roofs and crowns that match are kept (docs/benchmark.md run 6)")
+    trust_min_covis: float = option(0.4, "only first-pass inliers whose rendered co-visibility is at least this "
+                                         "are trusted: the render still vetoes walls and depth edges, whose "
+                                         "matches carry the first pose's bias (0: every inlier; run 5: a smaller "
+                                         "T@1 gain)", range=(0.0, 1.0))
 
     def __post_init__(self) -> None:
         check_options(self)

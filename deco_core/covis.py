@@ -264,14 +264,16 @@ def top_k(primary: np.ndarray, k: int, secondary: np.ndarray | None = None) -> n
 
 def select_deco(
     keypoints_xy: np.ndarray, detector_scores: np.ndarray, prior: CovisPrior, params: CovisParams = CovisParams(),
-    covisible: np.ndarray | None = None,
+    covisible: np.ndarray | None = None, covisible_min: float = 0.0,
 ) -> Selection:
     """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10); with
     ``params.min_covis`` the candidates that pass it come first, by saliency.
-    ``covisible`` (candidate indices) are known co-visible by other evidence: a_i = 1."""
+    ``covisible`` (candidate indices) are known co-visible by other evidence: a_i = 1,
+    for those the prior puts at ``covisible_min`` or more (the prior still vetoes walls)."""
     a = sample_bilinear(prior.refined, keypoints_xy)
     if covisible is not None:
-        a[np.asarray(covisible, dtype=np.int64)] = 1.0
+        vouched = np.asarray(covisible, dtype=np.int64)
+        a[vouched[a[vouched] >= covisible_min]] = 1.0
     rho = rank_normalize(detector_scores)
     w = gs_covis_score(a, rho, params.lam)
     if params.min_covis > 0:

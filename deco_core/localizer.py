@@ -357,15 +357,17 @@ class Localizer:
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
     def _select(self, candidates: Features | LazyFeatures, prior_map: CovisPrior | None, reference: ReferencePatch,
-                timings: dict, suffix: str = "", top_k: int = 0, covisible: np.ndarray | None = None) -> "_Pass":
+                timings: dict, suffix: str = "", top_k: int = 0, covisible: np.ndarray | None = None,
+                covisible_min: float = 0.0) -> "_Pass":
         """Rank the candidates (DECO with a prior, else by score) and keep ``top_k``
         (0: covis.top_k) for matching against ``reference``; the kept ones are described
         now when the detector is split (stage ``describe``). ``covisible``: candidates
-        known co-visible (select_deco)."""
+        known co-visible where the prior gives them ``covisible_min`` or more (select_deco)."""
         params = replace(self.config.covis, top_k=top_k) if top_k else self.config.covis
         with _timed(timings, "select" + suffix):
             if prior_map is not None:
-                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params, covisible)
+                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params, covisible,
+                                        covisible_min)
             else:
                 selection = select_baseline(candidates.scores, params)
         with _timed(timings, "describe" + suffix):
@@ -433,7 +435,8 @@ class Localizer:
             return second
         verified = first.selection.indices[first.matches.indices[first.inlier_mask, 0]] \
             if params.trust_first_inliers else None
-        second = self._select(candidates, rendered, reference, timings, "_refine", covisible=verified)
+        second = self._select(candidates, rendered, reference, timings, "_refine", covisible=verified,
+                              covisible_min=params.trust_min_covis)
         self._solve(second, frame, prior, timings, suffix="_refine")
         return second
 

@@ -161,6 +161,10 @@ def test_min_covis_ranks_what_passes_by_saliency_ahead_of_the_rest():
     # other evidence of co-visibility (a first pass's inliers) overrides the prior: a = 1
     vouched = select_deco(kp, scores, prior, CovisParams(top_k=6), covisible=np.array([0]))
     assert vouched.covis[0] == 1.0 and vouched.indices[0] == 0 and vouched.covis[1] == pytest.approx(0.3)
+    # ... where the prior does not call it a wall: below covisible_min the prior's a stands
+    vetted = select_deco(kp, scores, prior, CovisParams(top_k=6), covisible=np.array([0, 1, 2]), covisible_min=0.5)
+    assert vetted.covis[[0, 1]].tolist() == [0.0, pytest.approx(0.3)] and vetted.covis[2] == 1.0
+    assert vetted.indices[0] == 2
 
 
 def _corner_of_two_walls(intr):

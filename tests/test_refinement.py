@@ -113,23 +113,27 @@ def test_trusted_first_inliers_are_all_in_the_second_selection(scene, refmap, lo
     import deco_core.localizer as localizer_module
     seen = []
 
-    def spy(keypoints_xy, scores, prior, params, covisible=None):
-        seen.append(covisible)
-        return select_deco(keypoints_xy, scores, prior, params, covisible)
+    def spy(keypoints_xy, scores, prior, params, covisible=None, covisible_min=0.0):
+        seen.append((covisible, covisible_min))
+        return select_deco(keypoints_xy, scores, prior, params, covisible, covisible_min)
 
     monkeypatch.setattr(localizer_module, "select_deco", spy)
     frame = frame_from_record(scene.frames[0], NOISE)
-    trusting = localizers(configured(mode="deco", refine={"trust_first_inliers": True}))
+    trusting = localizers(configured(mode="deco", refine={"trust_first_inliers": True, "trust_min_covis": 0.0}))
     res = trusting.localize(frame, debug=True)
     assert res.success and res.fix_pass == "refined" and len(seen) == 1
-    verified = seen[0]
-    assert len(verified) >= trusting.config.gates.min_inliers
+    verified, floor = seen[0]
+    assert len(verified) >= trusting.config.gates.min_inliers and floor == 0.0
     # each was ranked as if the render had called it level ground, and made the cut
     assert set(verified.tolist()) <= set(res.debug.selection.indices.tolist())
     assert np.all(res.debug.selection.covis[verified] == 1.0)
     seen.clear()
+    res = localizers(configured(mode="deco", refine={"trust_first_inliers": True, "trust_min_covis": 0.9})) \
+        .localize(frame)
+    assert res.success and seen[0][1] == 0.9
+    seen.clear()
     res = localizers(configured(mode="deco", refine={"trust_first_inliers": False})).localize(frame)
-    assert res.success and seen == [None]
+    assert res.success and len(seen) == 1 and seen[0][0] is None
 
 
 class NoiseDepth:
