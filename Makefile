@@ -58,10 +58,11 @@ browser:
 test: venv models msgs browser
 	$(call run_pytest,)
 
-# The tier that needs no model export, no ROS process and no scene beyond the small
-# cached one (markers in pytest.ini); under 3 minutes on the 2-core machine.
-test-fast: venv msgs browser
-	$(call run_pytest,-m "not models and not ros and not slow")
+# The tier that needs no model export, no ROS process, no browser and no scene beyond
+# the small cached one (markers in pytest.ini), and no root; under 3 minutes on the
+# 2-core machine.
+test-fast: venv msgs
+	$(call run_pytest,-m "not models and not ros and not slow and not browser")
 
 demo: venv models msgs
 	$(VENV)/bin/deco demo --out out/demo

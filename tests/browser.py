@@ -1,4 +1,7 @@
-"""Headless Chromium for the report tests (Debian's chromium; `make test` installs it)."""
+"""Headless Chromium for the report tests (Debian's chromium; `make test` installs it).
+
+A test that calls it carries the ``browser`` marker, which `make test-fast` leaves out;
+in `make test` a missing browser is a failure, never a skip."""
 
 import shutil
 import subprocess

@@ -150,6 +150,7 @@ def test_a_flight_without_fixes_still_reports(tmp_path):
     assert "NO_PRIOR" in files.html.read_text() and files.csv.read_text().count("NO_PRIOR") == 3
 
 
+@pytest.mark.browser
 def test_the_browser_check_catches_a_figure_that_does_not_decode(tmp_path):
     flight = synthetic_flight()
     files = write_report(flight, tmp_path)
