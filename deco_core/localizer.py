@@ -1,7 +1,9 @@
-"""The DECO localization pipeline of one frame (ARCHITECTURE.md, "Data flow").
+"""The DECO localization pipeline of one frame (docs/architecture.md, "One frame,
+stage by stage", has the stages of the default in order and the module of each).
 
-    reference patch -> depth -> co-visibility prior -> detect 4K -> select K
-    -> match -> lift with the DSM -> PnP RANSAC + refinement -> gates, covariance
+    reference patch -> detect candidates -> first pass (rank, select K, match, lift
+    with the DSM, PnP, gates) -> DSM rendered at that pose -> ranked second pass
+    (GS-CoVis from the render, match, lift, PnP, gates) -> arbitration, covariance
 
 Every failure is a result with a status and a reason, never an exception, so that a
 node or a benchmark can report it and go on. Only construction (loading the map and
