@@ -27,7 +27,7 @@ EXTRAS = {
 COMMANDS = {
     "deco_tools": ["localize", "bench", "bench-covis:bench_covis", "viz", "synth", "models", "mde", "config",
                    "map"],
-    "deco_ros": ["bag", "replay", "report", "demo"],
+    "deco_ros.ground": ["bag", "replay", "report", "demo"],
 }
 
 

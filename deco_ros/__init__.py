@@ -1,3 +1,5 @@
-"""ROS 2 layer of DECO-ROS: deco_node, message conversions, pairing, bags and replay.
+"""ROS 2 layer of DECO-ROS: deco_node, its lifecycle variant, message conversions,
+pairing, the worker, diagnostics and the PX4 adapter; ground tools (bags, replay,
+faults, evaluation, `deco` subcommands) are the deco_ros.ground subpackage.
 
 Nothing in deco_core imports this package; ROS imports happen only here."""

@@ -1,7 +1,7 @@
 """One replayed (or recorded) flight as typed per-frame records: what the node published
 for every camera frame, beside the reference trajectory it is judged against.
 
-Read from bags by deco_ros.flight_record; drawn by deco_tools.report_figures, written
+Read from bags by deco_ros.ground.flight_record; drawn by deco_tools.report_figures, written
 out by deco_tools.trajectory_io. Positions are in the map frame (ENU metres, the
 node's local origin); covariances are the node's 6x6 over (x, y, z, rx, ry, rz).
 """

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from deco_ros.bag import BagOptions, bag_metadata, build_bag
+from deco_ros.ground.bag import BagOptions, bag_metadata, build_bag
 
 
 def _deco(*args):

@@ -16,7 +16,7 @@ from std_msgs.msg import Header
 
 from deco_core.camera import Intrinsics
 from deco_ros import convert
-from deco_ros.faults import Emit, FaultInjector, FaultSpecError, fault_outcomes, parse_fault
+from deco_ros.ground.faults import Emit, FaultInjector, FaultSpecError, fault_outcomes, parse_fault
 
 S = 10**9
 T0 = 1_700_000_000 * S
@@ -157,7 +157,7 @@ def test_fault_outcomes_count_frames_and_recovery():
 
 @pytest.fixture(scope="module")
 def bag(scene, tmp_path_factory):
-    from deco_ros.bag import BagOptions, build_bag
+    from deco_ros.ground.bag import BagOptions, build_bag
 
     path = tmp_path_factory.mktemp("faults") / "in"
     build_bag(scene.info.root, path, BagOptions())
@@ -208,7 +208,7 @@ def test_the_replay_recorder_writes_as_messages_arrive(tmp_path):
     from rosbags.rosbag2 import Reader
 
     from deco_ros.node import NODE_NAME
-    from deco_ros.replay import OUTPUTS, BagSink, _Recorder, deco_typestore
+    from deco_ros.ground.replay import OUTPUTS, BagSink, _Recorder, deco_typestore
 
     for storage, suffix in (("mcap", "*.mcap"), ("sqlite3", "*.db3")):
         out = tmp_path / storage

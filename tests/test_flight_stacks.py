@@ -9,11 +9,12 @@ from rosbags.rosbag2 import Reader
 
 from deco_core.attitude import angle_between_deg, quaternion_to_matrix
 from deco_core.tangent import TangentFrame
-from deco_ros import bag as bag_module, convert, px4
-from deco_ros.bag import DEFAULT_START_NS, BagOptions, build_bag, flavour_topics
-from deco_ros.bag_eval import evaluate, read_outputs
-from deco_ros.commands import bag as bag_command
-from deco_ros.replay import ReplayOptions, msg_class, replay
+from deco_ros import convert, px4
+from deco_ros.ground import bag as bag_module
+from deco_ros.ground.bag import DEFAULT_START_NS, BagOptions, build_bag, flavour_topics
+from deco_ros.ground.bag_eval import evaluate, read_outputs
+from deco_ros.ground.commands import bag as bag_command
+from deco_ros.ground.replay import ReplayOptions, msg_class, replay
 from deco_tools.evaluate import PriorNoise
 
 NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)

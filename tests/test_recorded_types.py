@@ -8,7 +8,7 @@ import numpy as np
 from rosbags.rosbag2 import Reader, Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
-from deco_ros.replay import read_message
+from deco_ros.ground.replay import read_message
 
 OLD_STATUS = Path(__file__).parent / "fixtures" / "LocalizationStatus-before-pose_frame.msg"
 STATUS = "deco_msgs/msg/LocalizationStatus"

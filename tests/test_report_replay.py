@@ -22,11 +22,11 @@ from deco_core.config import load_config, to_dict
 from deco_core.localizer import Status
 from deco_core.models.registry import file_sha256
 from deco_ros import convert
-from deco_ros.bag import BagOptions, BagTopics, build_bag
-from deco_ros.bag_eval import read_outputs
-from deco_ros.commands.report import build_report
-from deco_ros.flight_record import read_flight
-from deco_ros.replay import ReplayOptions, replay
+from deco_ros.ground.bag import BagOptions, BagTopics, build_bag
+from deco_ros.ground.bag_eval import read_outputs
+from deco_ros.ground.commands.report import build_report
+from deco_ros.ground.flight_record import read_flight
+from deco_ros.ground.replay import ReplayOptions, replay
 from deco_tools.evaluate import PriorNoise
 from deco_tools.report import FIGURES
 from deco_tools.trajectory_io import read_kitti, read_tum

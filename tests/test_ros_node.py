@@ -25,11 +25,11 @@ from deco_core.attitude import angle_between_deg, camera_to_world, matrix_to_qua
 from deco_core.config import load_config
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag, scene_frame
-from deco_ros.bag_eval import evaluate, read_outputs
+from deco_ros.ground.bag import DEFAULT_START_NS, BagOptions, BagTopics, build_bag, scene_frame
+from deco_ros.ground.bag_eval import evaluate, read_outputs
 from deco_ros.managed_node import ManagedDecoNode
 from deco_ros.node import DecoNode, StartupError
-from deco_ros.replay import ReplayOptions, replay
+from deco_ros.ground.replay import ReplayOptions, replay
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
 
 pytestmark = [pytest.mark.ros, pytest.mark.models]
@@ -447,7 +447,7 @@ def test_bad_image_is_reported_and_the_next_frame_localizes(live, feeder, case):
 
 
 def test_an_oversized_image_is_refused_before_buffering_while_the_imu_keeps_arriving(live, feeder):
-    from deco_ros.replay import rss_mb
+    from deco_ros.ground.replay import rss_mb
 
     rss0 = rss_mb(os.getpid())
     stamps = []

@@ -13,8 +13,8 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader
 
-from deco_ros.bag import BagOptions, build_bag
-from deco_ros.replay import IMAGE_TYPES, RELIABLE, ReplayOptions, msg_class, node_parameters, write_params_file
+from deco_ros.ground.bag import BagOptions, build_bag
+from deco_ros.ground.replay import IMAGE_TYPES, RELIABLE, ReplayOptions, msg_class, node_parameters, write_params_file
 from deco_tools.evaluate import PriorNoise
 
 pytestmark = [pytest.mark.ros, pytest.mark.models]

@@ -1,4 +1,4 @@
-"""The offline half of `deco demo` (the command itself lives in deco_ros.commands.demo,
+"""The offline half of `deco demo` (the command itself lives in deco_ros.ground.commands.demo,
 which adds the live-node replay).
 
 Builds (once, cached by content) an oblique synthetic scene flown as a lawnmower

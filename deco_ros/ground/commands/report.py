@@ -15,7 +15,7 @@ def build_report(output_bag: Path, out: Path, input_bag: Path | None = None, tum
     """(ReportFiles, Flight); an unreadable map leaves the trajectory without its
     background and says so on the page and on stderr."""
     from deco_core.refmap import MapError
-    from deco_ros.flight_record import map_background, read_flight, replay_parameters
+    from deco_ros.ground.flight_record import map_background, read_flight, replay_parameters
     from deco_tools.commands.common import check_output_folder
     from deco_tools.report import write_report
 
@@ -36,7 +36,7 @@ def build_report(output_bag: Path, out: Path, input_bag: Path | None = None, tum
 
 
 def _main(args: argparse.Namespace) -> int:
-    from deco_ros.replay import ReplayError
+    from deco_ros.ground.replay import ReplayError
     from deco_tools.report import finite, summary_json
 
     try:

@@ -11,8 +11,8 @@ from pathlib import Path
 
 def _main(args: argparse.Namespace) -> int:
     # ROS imports only when the command runs: `deco` itself must work without rclpy.
-    from deco_ros.bag_eval import evaluate, format_report
-    from deco_ros.replay import ReplayError, ReplayOptions, replay
+    from deco_ros.ground.bag_eval import evaluate, format_report
+    from deco_ros.ground.replay import ReplayError, ReplayOptions, replay
     from deco_tools.report import finite
 
     overrides = {"attitude.mode": "gimbal"} if args.gimbal else {}
@@ -29,7 +29,7 @@ def _main(args: argparse.Namespace) -> int:
         return 2
     report = evaluate(args.bag, run.out)
     if args.report:
-        from deco_ros.commands.report import build_report
+        from deco_ros.ground.commands.report import build_report
 
         build_report(run.out, Path(args.report), Path(args.bag), tum=True, kitti=True)
     if args.json:
@@ -89,7 +89,7 @@ def register(subparsers) -> None:
     p.add_argument("--loops", type=int, default=1, help="play the bag N times, each pass later than the last "
                    "(a soak; with --memory-at to sample the node's memory)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="inject a fault, KIND@SECONDS[:key=value,...] (repeatable; kinds: deco_ros/faults.py, "
+                   help="inject a fault, KIND@SECONDS[:key=value,...] (repeatable; kinds: deco_ros/ground/faults.py, "
                         "docs/integration.md); the output reports what the node did around each")
     p.add_argument("--report", metavar="DIR", help="write the flight report (`deco report`, with TUM and KITTI "
                    "trajectories) into DIR at the end")

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 
 FLAVOURS = ("ros", "px4", "mavros")
-"""deco_ros.bag.FLAVOURS (a test pins them equal), here so that --help needs no rclpy."""
+"""deco_ros.ground.bag.FLAVOURS (a test pins them equal), here so that --help needs no rclpy."""
 
 
 def _main(args: argparse.Namespace) -> int:
     # ROS imports only when the command runs: `deco` itself must work without rclpy.
     from deco_tools.evaluate import PriorNoise
-    from deco_ros.bag import BagOptions, build_bag
+    from deco_ros.ground.bag import BagOptions, build_bag
 
     noise = PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m,
                        seed=args.prior_seed)

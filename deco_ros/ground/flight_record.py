@@ -15,10 +15,10 @@ from rosbags.rosbag2 import Reader
 from deco_core.config import from_dict, load_config
 from deco_core.refmap import MapError, ReferenceMap, grid_affine
 from deco_ros import convert
-from deco_ros.bag import BagTopics, bag_metadata
-from deco_ros.bag_eval import read_outputs
+from deco_ros.ground.bag import BagTopics, bag_metadata
+from deco_ros.ground.bag_eval import read_outputs
 from deco_ros.params import SPECS
-from deco_ros.replay import ReplayError, ReplayOptions, node_parameters, read_message, status_name
+from deco_ros.ground.replay import ReplayError, ReplayOptions, node_parameters, read_message, status_name
 from deco_tools.flight import DROPPED, Flight, FlightFrame, Gates, Pose
 from deco_tools.report_figures import MapBackground
 

@@ -28,7 +28,7 @@ from pathlib import Path
 def cached_bag(scene_dir: Path, options) -> Path:
     """The scene's bag under the cache, keyed by the scene, the options and the bag writer."""
     from deco_tools.scene_cache import cache_root, cached_build
-    from deco_ros import bag as bag_module
+    from deco_ros.ground import bag as bag_module
 
     h = hashlib.sha256(json.dumps({"scene": scene_dir.name, **asdict(options)}, sort_keys=True, default=str).encode())
     h.update(Path(bag_module.__file__).read_bytes())
@@ -42,10 +42,10 @@ def _main(args: argparse.Namespace) -> int:
     from deco_tools.commands.demo import DEMO_PRIOR, DEMO_SCENE, DEMO_SCENE_NAME, run_offline_demo
     from deco_tools.mapbuild import cached_flight_database
     from deco_tools.scene_cache import cached_scene
-    from deco_ros.bag import BagOptions, bag_metadata
-    from deco_ros.bag_eval import evaluate, format_report
-    from deco_ros.commands.report import build_report
-    from deco_ros.replay import ReplayOptions, replay
+    from deco_ros.ground.bag import BagOptions, bag_metadata
+    from deco_ros.ground.bag_eval import evaluate, format_report
+    from deco_ros.ground.commands.report import build_report
+    from deco_ros.ground.replay import ReplayOptions, replay
 
     out = Path(args.out)
     setup_logging(args)

@@ -18,9 +18,9 @@ from rosbags.rosbag2 import Reader
 
 from deco_tools.metrics import FrameOutcome, summarize
 from deco_ros import convert
-from deco_ros.bag import BagTopics
+from deco_ros.ground.bag import BagTopics
 from deco_ros.node import NODE_NAME
-from deco_ros.replay import IMAGE_TYPES, read_message
+from deco_ros.ground.replay import IMAGE_TYPES, read_message
 
 
 @dataclass(frozen=True)

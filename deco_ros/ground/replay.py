@@ -2,12 +2,12 @@
 /clock and the bag's messages with their timing, record every node output.
 
 The node gets one parameter file: the bag's ``deco.*`` metadata (map paths, local
-origin, camera mount, topics; see deco_ros.bag), then the user's ``--params`` file on
+origin, camera mount, topics; see deco_ros.ground.bag), then the user's ``--params`` file on
 top, then ``use_sim_time: true`` and RELIABLE input QoS overrides (best-effort inputs
 lose the first samples during discovery). Outputs are written to OUTBAG with the wall
 time of their reception as log time, and the wall time at which each image was
 published is stored in OUTBAG's metadata (``deco.replay.image_wall_ns``), so latency
-is measurable from the files alone (deco_ros.bag_eval).
+is measurable from the files alone (deco_ros.ground.bag_eval).
 
 Before playback the bag's first CameraInfo, attitude and prior messages are repeated
 until the node's /diagnostics confirm each (discovery; see ``_prime_inputs``).
@@ -43,8 +43,8 @@ from rosgraph_msgs.msg import Clock
 
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.bag import bag_metadata, register_installed_types
-from deco_ros.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
+from deco_ros.ground.bag import bag_metadata, register_installed_types
+from deco_ros.ground.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
 from deco_tools import cpu_usage
 
@@ -100,7 +100,7 @@ class ReplayOptions:
     """ROS_DOMAIN_ID of the player and the node (None: the environment's). A replay
     publishes /clock: keep it off the domain of a live system."""
     faults: tuple[str, ...] = ()
-    """Fault specs (deco_ros.faults) applied to the bag's messages on their way to the node."""
+    """Fault specs (deco_ros.ground.faults) applied to the bag's messages on their way to the node."""
     loops: int = 1
     """Play the bag this many times, each pass later than the one before by the bag's
     duration plus a second (stamps move forward: a soak, not a clock jump)."""
