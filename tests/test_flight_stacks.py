@@ -14,7 +14,8 @@ from deco_ros.ground import bag as bag_module
 from deco_ros.ground.bag import DEFAULT_START_NS, BagOptions, build_bag, flavour_topics
 from deco_ros.ground.bag_eval import evaluate, read_outputs
 from deco_ros.ground.commands import bag as bag_command
-from deco_ros.ground.replay import ReplayOptions, msg_class, replay
+from deco_ros.ground.replay import ReplayOptions, msg_class, node_parameters, replay
+from deco_tools.cli import main as deco
 from deco_tools.evaluate import PriorNoise
 
 NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0)
@@ -32,8 +33,33 @@ def _orientation(q) -> np.ndarray:
     return quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
 
 
-def test_the_flavours_of_the_command_are_the_builders():
-    assert bag_command.FLAVOURS == bag_module.FLAVOURS
+FLAVOURS = {
+    # flavour: (attitude topic and type, prior topic and type, the node's prior.type)
+    "ros": (("/imu/data", "sensor_msgs/msg/Imu"), ("/estimator/odom", "nav_msgs/msg/Odometry"), "odometry"),
+    "px4": (("/fmu/out/vehicle_attitude", "px4_msgs/msg/VehicleAttitude"),
+            ("/fmu/out/vehicle_global_position", "px4_msgs/msg/VehicleGlobalPosition"), "px4"),
+    "mavros": (("/mavros/imu/data", "sensor_msgs/msg/Imu"),
+               ("/mavros/global_position/global", "sensor_msgs/msg/NavSatFix"), "navsatfix"),
+}
+
+
+def test_each_flavour_the_command_offers_builds_that_flight_stacks_bag(scene, tmp_path):
+    assert set(bag_command.FLAVOURS) == set(bag_module.FLAVOURS) == set(FLAVOURS)
+    for flavour, ((attitude, attitude_type), (prior, prior_type), node_prior_type) in FLAVOURS.items():
+        out = tmp_path / flavour
+        assert deco(["bag", "build", "--scene", str(scene.info.root), "--out", str(out), "--flavour", flavour,
+                     "--frames", "1"]) == 0
+        with Reader(out) as reader:
+            topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics[attitude] == attitude_type and topics[prior] == prior_type, topics
+        # what the replayed node is told to subscribe to and how to read the prior
+        values = node_parameters(out, ReplayOptions())
+        assert (values["topics.attitude"], values["topics.prior"], values["prior.type"]) == \
+            (attitude, prior, node_prior_type)
+        assert values.get("attitude.type") == ("px4" if flavour == "px4" else None)
+    with pytest.raises(SystemExit) as refused:
+        deco(["bag", "build", "--scene", str(scene.info.root), "--out", str(tmp_path / "dji"), "--flavour", "dji"])
+    assert refused.value.code == 2 and not (tmp_path / "dji").exists()
 
 
 @pytest.mark.ros
