@@ -96,19 +96,26 @@ def test_missing_prior_and_bad_images(scene, localizer):
     assert res.status == Status.BAD_INPUT
 
 
-def test_textureless_image(scene, localizer):
-    res = localizer.localize(_frame(scene, image=np.full((480, 640, 3), 128, np.uint8)))
-    assert not res.success
-    assert res.status in (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED,
-                          Status.REJECTED_INLIERS, Status.REJECTED_INLIER_RATIO), res.reason
-    assert res.reason
+def test_textureless_image_is_refused_before_pnp(scene, localizer, localizers):
+    blank = np.full((480, 640, 3), 128, np.uint8)
+    # SIFT finds nothing on it: the keypoint check names the image
+    sift = localizers(load_config(PAPER, overrides={"depth": {"source": "oracle"}, "models": {"pipeline": "sift+mnn"}}))
+    res = sift.localize(_frame(scene, image=blank))
+    assert res.status == Status.TOO_FEW_KEYPOINTS and res.num_candidates == 0, res.reason
+    assert res.reason == "only 0 keypoints detected in the image (textureless or blank frame?)"
+    # ALIKED returns faint keypoints on it (scores near 0.01), and none of them matches the map
+    res = localizer.localize(_frame(scene, image=blank))
+    assert res.status == Status.TOO_FEW_MATCHES and res.num_matches == 0 and not res.reached_pnp, res.reason
+    assert res.reason == "0 matches, 0 with DSM heights: fewer than min_inliers=12"
 
 
 def test_too_few_matches_for_an_unrelated_image(scene, localizer):
     noise = np.random.default_rng(0).integers(0, 255, (480, 640, 3), dtype=np.uint8)
     res = localizer.localize(_frame(scene, image=noise))
-    assert not res.success and res.reason
-    assert res.status != Status.INTERNAL_ERROR
+    assert res.status == Status.TOO_FEW_MATCHES and not res.success and not res.reached_pnp, res.reason
+    # the detector's full 4096 candidates, next to none of which match the map
+    assert res.num_candidates == 4096 and res.num_matches < 12
+    assert res.reason.endswith("fewer than min_inliers=12")
 
 
 def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
