@@ -3,7 +3,8 @@ import pytest
 
 from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose
 from deco_core.camera import Intrinsics
-from deco_core.pose import PnPParams, camera_centre, solve_pnp
+from deco_core.config import LocalizerConfig
+from deco_core.pose import MIN_CORRESPONDENCES, PnPParams, camera_centre, solve_pnp
 
 
 def _scene(n=300, outlier_fraction=0.5, noise_px=1.0, seed=0, dist=()):
@@ -67,13 +68,21 @@ def test_too_few_correspondences_is_a_failure_with_reason():
     assert res.inlier_ratio == 0.0
 
 
-def test_pure_outliers_fail_or_are_flagged():
-    rng = np.random.default_rng(1)
+@pytest.mark.parametrize("seed", range(10))
+def test_pure_outliers_keep_at_most_the_minimal_sample_which_min_inliers_rejects(seed):
+    # 50 random pixels against 50 random points: RANSAC finds no consensus, or keeps
+    # only the 4 points its P3P sample fits exactly. 4 of 50 is the default
+    # min_inlier_ratio (0.08) itself, so gates.min_inliers is the gate that refuses them.
+    rng = np.random.default_rng(seed)
     intr = Intrinsics(1000.0, 1000.0, 511.5, 383.5, 1024, 768)
     uv = rng.uniform(0, 1000, (50, 2))
     X = rng.uniform(-100, 100, (50, 3))
     res = solve_pnp(uv, X, intr)
-    assert (not res.success) or res.inlier_ratio < 0.3
+    if res.success:
+        assert res.num_inliers == MIN_CORRESPONDENCES, res.num_inliers
+    else:
+        assert res.reason == "RANSAC found no consensus (0 inliers of 50)" and res.num_inliers == 0
+    assert res.num_inliers < LocalizerConfig().gates.min_inliers
 
 
 def test_camera_centre_formula():
