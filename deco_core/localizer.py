@@ -17,6 +17,7 @@ import logging
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from typing import Callable
 
 import numpy as np
 
@@ -27,15 +28,11 @@ from deco_core.config import LocalizerConfig
 from deco_core.covis import (CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, resize_prior,
                              select_baseline, select_deco, top_k)
 from deco_core.depth_gate import GateCheck, check_learned_prior
-from deco_core.mapdb import MapDatabase, detector_identity
-from deco_core.models import pipelines
 from deco_core.models.depth import DepthQuery, DepthSource
-from deco_core.models.depth_factory import create_depth_source
 from deco_core.models.dsm_render import DsmRenderDepth
-from deco_core.models.detectors import Detector, OnnxDetector, SiftDetector, resize_long_edge, to_original_pixels
+from deco_core.models.detectors import Detector, resize_long_edge, to_original_pixels
 from deco_core.models.features import Features, LazyFeatures, Matches
-from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher, create_matcher
-from deco_core.models.session import SessionConfig
+from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher
 from deco_core.pose import PnPResult, solve_pnp
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
@@ -47,9 +44,6 @@ log = logging.getLogger(__name__)
 
 _MNN = MutualNearestNeighbourMatcher()
 """The cheap first pass's matcher (stateless: one for every localizer)."""
-
-MIN_TILE_CACHE_BYTES = 64 << 20
-"""The reference-tile cache keeps at least this much, whatever the rasters take."""
 
 
 class Status(enum.IntEnum):
@@ -198,63 +192,40 @@ class Localizer:
         refmap: ReferenceMap,
         detector: Detector,
         matcher: Matcher,
-        depth_source: DepthSource | None = None,
-        reference: ReferenceFeatureCache | None = None,
-        renderer: DsmRenderDepth | None = None,
+        reference: ReferenceFeatureCache,
+        depth_source: Callable[[], DepthSource],
+        renderer: Callable[[], DsmRenderDepth],
     ):
-        """``depth_source``: by default the one ``config.depth`` names. ``reference``
-        shares a feature cache between localizers over the same map and detector;
-        ``renderer`` a DSM renderer (the gate and the refined pass render the DSM)."""
+        """Assembled by deco_core.assembly.build_localizer. ``detector`` detects the
+        camera images, ``reference`` holds the map's features; ``depth_source`` and
+        ``renderer`` make (or hand out shared) what ``config.depth`` names and the DSM
+        renderer of the gate and the refined pass, each asked for once."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
         self.matcher = matcher
-        self.reference = reference or ReferenceFeatureCache(
-            refmap, detector, config.reference.yaw_bin_deg, enabled=config.reference.cache_features
-        )
+        self.reference = reference
+        self._make_depth_source = depth_source
+        self._make_renderer = renderer
         # deco mode loads the depth source now (a bad model fails at start-up); a baseline
         # localizer loads it only if asked for a DECO frame, so the node never holds it
-        self._depth_source = depth_source or (self._create_depth_source() if config.mode == "deco" else None)
-        self._renderer = renderer
+        self._depth_source = depth_source() if config.mode == "deco" else None
+        self._renderer: DsmRenderDepth | None = None
         self.track = PoseTrack(config.tracking)
         """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
-
-    def _create_depth_source(self) -> DepthSource:
-        return create_depth_source(self.config.depth, self.refmap, session_config(self.config))
 
     @property
     def depth_source(self) -> DepthSource:
         if self._depth_source is None:
-            self._depth_source = self._create_depth_source()
+            self._depth_source = self._make_depth_source()
         return self._depth_source
 
     @property
     def renderer(self) -> DsmRenderDepth:
-        """The DSM renderer (built on first use: its index of the DSM costs memory)."""
+        """The DSM renderer (asked for on first use: its index of the DSM costs memory)."""
         if self._renderer is None:
-            source = self._depth_source
-            self._renderer = source if isinstance(source, DsmRenderDepth) else DsmRenderDepth(self.refmap)
+            self._renderer = self._make_renderer()
         return self._renderer
-
-    @classmethod
-    def from_config(cls, config: LocalizerConfig, refmap: ReferenceMap) -> "Localizer":
-        """Models and depth source as configured (ONNX models from the export cache),
-        and the map feature database ``map.features`` when it is set."""
-        detector = configured_detector(config)
-        matcher = configured_matcher(config)
-        database = None
-        if config.map.features:
-            if not config.reference.cache_features:
-                raise ValueError(f"map.features={config.map.features!r} needs reference.cache_features: true "
-                                 "(the database holds the cache's tiles)")
-            database = MapDatabase.open(config.map.features, refmap,
-                                        detector_identity(config.models, config.covis.num_candidates))
-        # The tiles share the map's memory budget with the rasters held in memory.
-        budget = int(config.map.memory_budget_mb * 2**20) - refmap.resident_bytes
-        reference = ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
-                                          enabled=config.reference.cache_features, database=database,
-                                          max_bytes=max(budget, MIN_TILE_CACHE_BYTES))
-        return cls(config, refmap, detector, matcher, reference=reference)
 
     # -- the pipeline ----------------------------------------------------------
 
@@ -596,33 +567,6 @@ class Localizer:
         if np.isfinite(ground) and c[2] < ground + 1.0:
             raise FrameError(Status.REJECTED_IMPLAUSIBLE,
                              f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
-
-
-def session_config(config: LocalizerConfig) -> SessionConfig:
-    m = config.models
-    return SessionConfig(providers=m.providers, intra_op_threads=m.intra_op_threads,
-                         graph_optimization=m.graph_optimization, gpu_fp16=m.gpu_fp16,
-                         engine_cache_dir=m.engine_cache_dir, spinning=m.thread_spinning,
-                         memory_arena=m.memory_arena, shared_arena=m.shared_arena)
-
-
-def configured_matcher(config: LocalizerConfig) -> Matcher:
-    """The matcher ``config.models`` names, truncated and quantised as configured
-    (create_matcher ignores both for mnn)."""
-    m = config.models
-    return create_matcher(m.matcher_name, m.match_threshold, session_config(config), layers=m.matcher_layers,
-                          precision=m.matcher_precision)
-
-
-def configured_detector(config: LocalizerConfig) -> Detector:
-    """The detector ``config.models`` names, with the configured candidates and max edge."""
-    n = config.covis.num_candidates
-    name = config.models.detector_name
-    if pipelines.detector(name).backend == "opencv":
-        return SiftDetector(n)
-    return OnnxDetector.from_registry(name, n, session_config(config), max_edge=config.models.detector_max_edge,
-                                      precision=config.models.detector_precision,
-                                      split=config.models.splits_detector)
 
 
 def _check_image(frame: Frame) -> np.ndarray:

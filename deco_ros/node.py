@@ -37,11 +37,12 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
+from deco_core.assembly import build_localizer
 from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
 from deco_core.config import ConfigError
-from deco_core.localizer import Frame, LocalizationResult, Localizer, Status
+from deco_core.localizer import Frame, LocalizationResult, Status
 from deco_core.refmap import MapError, ReferenceMap
 from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
@@ -102,7 +103,7 @@ class DecoNodeBase:
             self.refmap = ReferenceMap(s.ortho, s.dsm, config.map.memory_budget_mb,
                                        config.map.crs_override or None, config.map.geoid_height_m,
                                        origin=s.origin, vertical_datum=config.map.vertical_datum)
-            self.localizer = Localizer.from_config(config, self.refmap)
+            self.localizer = build_localizer(config, self.refmap)
             self._initial = self._initial_prior()
             self._prior_to_map = self._tangent_to_map(s.prior_frame_origin) if s.prior_frame_origin else None
             self._local_frame = TangentFrame(*(s.local_origin or self.refmap.local_to_wgs84(np.zeros(3))[0]))

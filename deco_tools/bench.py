@@ -4,9 +4,10 @@ against the baseline (deco_tools.paired: frames won and lost, sign test, bootstr
 intervals).
 
 Every frame is localized by the baseline first and then by DECO with each requested
-depth source; all share one reference-feature cache and the frame's detections, so
-reference tiles and the image are detected once, in the baseline row: compare the
-other stages across modes, and read "reference" and "detect" from the baseline row.
+depth source; rows that run the same models share them, one reference-feature cache
+and the frame's detections (deco_core.assembly), so reference tiles and the image are
+detected once, in the baseline row: compare the other stages across modes, and read
+"reference" and "detect" from the baseline row.
 """
 
 from __future__ import annotations
@@ -21,11 +22,9 @@ from tqdm import tqdm
 
 from deco_core.config import (DEPTH_SOURCES, ConfigError, LocalizerConfig, from_dict, merge_config, read_config_file,
                               to_dict)
-from deco_core.localizer import Localizer, session_config
-from deco_core.models.depth_factory import create_depth_source
-from deco_core.models.dsm_render import DsmRenderDepth
+from deco_core.assembly import SharedSessions, build_localizer
 from deco_tools.dataset import load_scene
-from deco_tools.evaluate import (PriorNoise, SharedFrameDetector, frame_from_record, outcome, scene_reference_map,
+from deco_tools.evaluate import (MemoDetector, PriorNoise, frame_from_record, outcome, scene_reference_map,
                                  stage_medians)
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
@@ -113,16 +112,11 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     scene = load_scene(scene_dir)
     records = scene.frames[: run.frames] if run.frames else scene.frames
     refmap = scene_reference_map(scene, base_config)
-    baseline = Localizer.from_config(base_config.with_mode("baseline"), refmap)
-    baseline.detector = SharedFrameDetector(baseline.detector)
-    renderer = DsmRenderDepth(refmap)
-    decos = {}
-    for spec in specs:
-        cfg = row_config(base_config, spec) if run.rows else own
-        source = renderer if cfg.depth.source == "dsm_render" else \
-            create_depth_source(cfg.depth, refmap, session_config(cfg))
-        decos[spec] = Localizer(cfg, refmap, baseline.detector, baseline.matcher, depth_source=source,
-                                reference=baseline.reference, renderer=renderer)
+    # every row of a frame runs before the next frame: the memo needs only that frame
+    shared = SharedSessions(refmap, query_detector=MemoDetector)
+    baseline = build_localizer(base_config.with_mode("baseline"), refmap, shared)
+    decos = {spec: build_localizer(row_config(base_config, spec) if run.rows else own, refmap, shared)
+             for spec in specs}
     noise = run.noise
     results: dict[tuple[str, str], list] = {("baseline", "none"): []}
     results.update({("deco", d): [] for d in specs})

@@ -7,6 +7,8 @@ and seeded sign), so baseline and DECO see exactly the same inputs.
 
 from __future__ import annotations
 
+import time
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,24 +54,37 @@ class PriorNoise:
             raise ValueError(f"prior offset and yaw error must be >= 0 and sigma > 0, got {self}")
 
 
-class SharedFrameDetector:
-    """Reuses the detections of the last query image when the very same array comes
-    again, so the baseline and DECO runs of one frame in a benchmark detect it once (the
-    detector is deterministic; only the selection differs between modes). A split
-    detector's descriptions are each run's own (fresh_view)."""
+class MemoDetector:
+    """One query detector shared by the rows of a run (bench, sweep): a camera image
+    array seen again is not detected again (the detector is deterministic; only the
+    selection differs between rows), and ``last_seconds`` is what its detection took
+    when it ran, so a row that reused it can be charged that. A split detector's
+    descriptions are each row's own (fresh_view). The last ``keep`` images are
+    remembered; the memo holds their arrays, so an id is never reused for another
+    image while it is remembered."""
 
-    def __init__(self, detector):
+    def __init__(self, detector, keep: int = 1):
+        if keep < 1:
+            raise ValueError(f"keep must be >= 1, got {keep}")
         self.detector = detector
         self.name = detector.name
-        self._last = None
+        self.keep = keep
+        self._memo: OrderedDict[int, tuple[np.ndarray, object, float]] = OrderedDict()
+        self.last_seconds = 0.0
 
     def detect(self, image):
         return self.detector.detect(image)
 
     def detect_candidates(self, image):
-        if self._last is None or self._last[0] is not image:
-            self._last = (image, self.detector.detect_candidates(image))
-        return fresh_view(self._last[1])
+        hit = self._memo.get(id(image))
+        if hit is None or hit[0] is not image:
+            t0 = time.perf_counter()
+            features = self.detector.detect_candidates(image)
+            hit = self._memo[id(image)] = (image, features, time.perf_counter() - t0)
+            while len(self._memo) > self.keep:
+                self._memo.popitem(last=False)
+        self.last_seconds = hit[2]
+        return fresh_view(hit[1])
 
 
 def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:

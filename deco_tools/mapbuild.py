@@ -37,7 +37,7 @@ from tqdm import tqdm
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
-from deco_core.localizer import configured_detector, session_config
+from deco_core.assembly import configured_detector, session_config
 from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity,
                              database_lock, detector_identity, map_identity, sheet_name)
 from deco_core.models import pipelines

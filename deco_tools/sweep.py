@@ -24,6 +24,7 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -31,14 +32,12 @@ import yaml
 from tqdm import tqdm
 
 from deco_core.config import ConfigError, LocalizerConfig, from_dict, load_config, to_dict
-from deco_core.localizer import LocalizationResult, Localizer, configured_detector, configured_matcher, session_config
+from deco_core.assembly import SharedSessions, build_localizer
+from deco_core.localizer import LocalizationResult
 from deco_core.mapdb import detector_identity
-from deco_core.models.depth_factory import create_depth_source
-from deco_core.models.features import fresh_view
-from deco_core.refcache import ReferenceFeatureCache
 from deco_tools.dataset import load_scene
 from deco_tools.provenance import run_provenance
-from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
+from deco_tools.evaluate import MemoDetector, PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
 
@@ -130,80 +129,6 @@ def cache_root() -> Path:
     return Path(base) / "deco" / "sweep"
 
 
-# -- shared components -----------------------------------------------------------
-
-
-class MemoDetector:
-    """One detector shared by many rows: each query image array is detected once, and
-    every row that asks again is told the time the detection took (the descriptions a
-    split detector makes later are each row's own: fresh_view). The memo holds the
-    arrays, so an id is never reused for another image while it is remembered."""
-
-    def __init__(self, detector):
-        self.detector = detector
-        self.name = detector.name
-        self._memo: dict[int, tuple[np.ndarray, object, float]] = {}
-        self.last_seconds = 0.0
-
-    def detect(self, image):
-        return self.detector.detect(image)
-
-    def detect_candidates(self, image):
-        hit = self._memo.get(id(image))
-        if hit is None or hit[0] is not image:
-            t0 = time.perf_counter()
-            features = self.detector.detect_candidates(image)
-            hit = self._memo[id(image)] = (image, features, time.perf_counter() - t0)
-        self.last_seconds = hit[2]
-        return fresh_view(hit[1])
-
-
-def _detector_key(cfg: LocalizerConfig) -> tuple:
-    m = cfg.models
-    return (m.detector_name, m.detector_precision, m.splits_detector, cfg.covis.num_candidates, m.detector_max_edge,
-            session_config(cfg))
-
-
-def _matcher_key(cfg: LocalizerConfig) -> tuple:
-    m = cfg.models
-    return (m.matcher_name, m.matcher_layers, m.matcher_precision, m.match_threshold, session_config(cfg))
-
-
-class Pools:
-    """Sessions and caches shared by the rows of one scene."""
-
-    def __init__(self):
-        self.detectors: dict[tuple, object] = {}
-        self.query_detectors: dict[tuple, MemoDetector] = {}
-        self.matchers: dict[tuple, object] = {}
-        self.references: dict[tuple, ReferenceFeatureCache] = {}
-        self.depths: dict[tuple, object] = {}
-
-    def localizer(self, cfg: LocalizerConfig, refmap) -> tuple[Localizer, MemoDetector, ReferenceFeatureCache]:
-        dkey = _detector_key(cfg)
-        if dkey not in self.detectors:
-            self.detectors[dkey] = configured_detector(cfg)
-        # a resized query is a new array each call: only native-size queries are shared
-        qkey = dkey + (cfg.models.query_edge,)
-        if qkey not in self.query_detectors:
-            self.query_detectors[qkey] = MemoDetector(self.detectors[dkey])
-        mkey = _matcher_key(cfg)
-        if mkey not in self.matchers:
-            self.matchers[mkey] = configured_matcher(cfg)
-        rkey = dkey + (cfg.reference.yaw_bin_deg,)
-        if rkey not in self.references:
-            self.references[rkey] = ReferenceFeatureCache(refmap, self.detectors[dkey], cfg.reference.yaw_bin_deg)
-        depth = None
-        if cfg.mode == "deco":
-            key = (json.dumps(to_dict(cfg.depth), sort_keys=True), session_config(cfg))
-            if key not in self.depths:
-                self.depths[key] = create_depth_source(cfg.depth, refmap, session_config(cfg))
-            depth = self.depths[key]
-        loc = Localizer(cfg, refmap, self.query_detectors[qkey], self.matchers[mkey], depth_source=depth,
-                        reference=self.references[rkey])
-        return loc, self.query_detectors[qkey], self.references[rkey]
-
-
 # -- running ---------------------------------------------------------------------
 
 
@@ -262,11 +187,13 @@ def run_scene_rows(spec: SweepSpec, scene: SweepScene, rerun: bool, progress: bo
     refmap = scene_reference_map(data, spec.configs[0].config)
     frames = [frame_from_record(r, spec.noise) for r in data.frames]
     records = {r.stamp_ns: r for r in data.frames}
-    pools = Pools()
+    # every frame's detection is remembered for the rows after the first
+    shared = SharedSessions(refmap, query_detector=partial(MemoDetector, keep=max(1, len(frames))))
     bar = tqdm(total=len(todo) * len(frames), desc=f"sweep {scene.name}", unit="frame", file=sys.stderr,
                disable=not progress)
     for c in todo:
-        loc, query, reference = pools.localizer(c.config, refmap)
+        loc = build_localizer(c.config, refmap, shared)
+        query, reference = loc.detector, loc.reference
         started = time.time()
         per_frame = []
         for frame in frames:

@@ -10,6 +10,7 @@ domain of its own, discovered on this host only, so a replay or a node running b
 the tests cannot talk to them (and the reverse).
 """
 
+import functools
 import os
 
 import pytest
@@ -37,40 +38,19 @@ def refmap(scene):
     return scene_reference_map(scene, LocalizerConfig())
 
 
-class LocalizerFactory:
-    """Localizers over the small scene's map that share their ONNX sessions: each
-    detector, matcher and depth model is loaded once per test run."""
+@pytest.fixture(scope="session")
+def sessions(refmap):
+    """The models and caches of the small scene's localizers: each detector, matcher and
+    depth model is loaded once per test run."""
+    from deco_core.assembly import SharedSessions
 
-    def __init__(self, refmap):
-        self.refmap = refmap
-        self._detectors, self._matchers, self._depth, self._reference = {}, {}, {}, {}
-
-    def __call__(self, config):
-        from deco_core.localizer import Localizer, configured_detector, configured_matcher, session_config
-        from deco_core.models.depth_factory import create_depth_source
-        from deco_core.refcache import ReferenceFeatureCache
-
-        m, sessions = config.models, session_config(config)
-        n = config.covis.num_candidates
-        det_key = (m.detector_name, m.detector_precision, m.splits_detector, n, m.detector_max_edge, sessions)
-        if det_key not in self._detectors:
-            self._detectors[det_key] = configured_detector(config)
-        mat_key = (m.matcher_name, m.match_threshold, m.matcher_layers, m.matcher_precision, sessions)
-        if mat_key not in self._matchers:
-            self._matchers[mat_key] = configured_matcher(config)
-        depth_key = (config.depth, sessions)
-        if depth_key not in self._depth:
-            self._depth[depth_key] = create_depth_source(config.depth, self.refmap, sessions)
-        ref_key = (det_key, config.reference)
-        if ref_key not in self._reference:
-            self._reference[ref_key] = ReferenceFeatureCache(self.refmap, self._detectors[det_key],
-                                                             config.reference.yaw_bin_deg,
-                                                             enabled=config.reference.cache_features)
-        return Localizer(config, self.refmap, self._detectors[det_key], self._matchers[mat_key],
-                         self._depth[depth_key], self._reference[ref_key])
+    return SharedSessions(refmap)
 
 
 @pytest.fixture(scope="session")
-def localizers(refmap):
-    """``localizers(config)``: a Localizer on the small scene, models shared across tests."""
-    return LocalizerFactory(refmap)
+def localizers(refmap, sessions):
+    """``localizers(config)``: a Localizer on the small scene wired as the node wires it
+    (deco_core.assembly), its models shared across tests."""
+    from deco_core.assembly import build_localizer
+
+    return functools.partial(build_localizer, refmap=refmap, shared=sessions)

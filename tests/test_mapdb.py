@@ -8,17 +8,17 @@ import re
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import rasterio
 
 from deco_core import mapdb
+from deco_core.assembly import build_localizer
 from deco_core.config import load_config
-from deco_core.localizer import Localizer
 from deco_core.mapdb import RowFile, MapDatabase, MapDatabaseError, detector_identity
 from deco_core.models.detectors import SiftDetector
-from deco_core.models.matchers import MutualNearestNeighbourMatcher
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import PatchPlan
@@ -67,6 +67,11 @@ def _map(scene, rasters):
 
 def _open(path, refmap, config=SIFT):
     return MapDatabase.open(path, refmap, detector_identity(config.models, config.covis.num_candidates))
+
+
+def _with_features(config, path):
+    """``config`` reading the map database at ``path``, as the node does (map.features)."""
+    return replace(config, map=replace(config.map, features=str(path)))
 
 
 def _plan(cache, yaw_deg, level):
@@ -253,9 +258,9 @@ def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, loc
         levels=tuple({cache.gsd_level(p.gsd)[0] for p in patches}),
         yaw_bins=tuple({cache.yaw_bin(p.yaw_deg)[0] for p in patches})))
     assert report.descriptor_dtype == "float16" and report.parity.holds, report.parity
-    db = _open(out, refmap, config)
-    reference = ReferenceFeatureCache(refmap, lazy.detector, config.reference.yaw_bin_deg, database=db)
-    with_db = Localizer(config, refmap, lazy.detector, lazy.matcher, lazy.depth_source, reference)
+    with_db = localizers(_with_features(config, out))
+    reference = with_db.reference
+    assert reference.database is not None and reference is not cache and with_db.detector is lazy.detector
     got = [with_db.localize(f) for f in frames]
     assert reference.tiles_detected == 0
     assert sum(r.success for r in expected) >= 3
@@ -275,10 +280,10 @@ def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters
     report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=flight, progress=False))
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["flight"] == flight.digest()
-    cache = ReferenceFeatureCache(refmap, SiftDetector(SIFT.covis.num_candidates), database=_open(out, refmap))
+    loc = build_localizer(_with_features(SIFT, out), refmap)
+    cache = loc.reference
     full_tiles = sum(np.prod(cache.tile_grid(cache.sheet(y, lv))) for y in report.yaw_bins for lv in report.levels)
     assert 0 < report.tiles_detected < 0.5 * full_tiles
-    loc = Localizer(SIFT, refmap, cache.detector, MutualNearestNeighbourMatcher(), reference=cache)
     results = [loc.localize(frame_from_record(r, PriorNoise(offset_m=10.0, yaw_deg=5.0))) for r in scene.frames]
     assert sum(r.success for r in results) >= 3
     assert cache.tiles_not_in_database == 0 and cache.tiles_detected == 0

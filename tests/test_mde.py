@@ -17,7 +17,7 @@ from deco_core import covis
 from deco_core.attitude import gravity_from_attitude
 from deco_core.config import DEFAULT_CONFIG_PATH, ConfigError, load_config
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
-from deco_core.localizer import session_config
+from deco_core.assembly import session_config
 from deco_core.models.depth_factory import create_depth_source
 from deco_tools.mde import evaluate, trainset
 from deco_core.models.depth import SHIPPED_MODEL, resize_for_network

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
+from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.config import from_dict
 from deco_core.localizer import Localizer, LocalizationResult, Status
 from deco_core.models.detectors import SiftDetector
-from deco_core.models.matchers import MutualNearestNeighbourMatcher
 from deco_core.prefetch import Prefetcher, PrefetchParams
 from deco_ros.worker import Worker
 from deco_tools.evaluate import frame_from_record
@@ -25,8 +25,7 @@ SIFT = {"mode": "baseline", "models": {"pipeline": "sift+mnn", "query_edge": 0},
 
 def _fresh_localizer(refmap) -> Localizer:
     """Its own tile cache: the counts below start from zero."""
-    cfg = from_dict(SIFT)
-    return Localizer(cfg, refmap, SiftDetector(cfg.covis.num_candidates), MutualNearestNeighbourMatcher())
+    return build_localizer(from_dict(SIFT), refmap)
 
 
 def _fix(frame, position) -> LocalizationResult:
@@ -116,12 +115,15 @@ def test_query_edge_detects_at_that_size_and_maps_keypoints_back(scene, refmap, 
     cfg = from_dict({**SIFT, "models": {**SIFT["models"], "query_edge": edge}})
     seen = []
 
-    class Recorder(SiftDetector):
-        def detect(self, image):
-            seen.append(image.shape)
-            return super().detect(image)
+    class Recorder:
+        def __init__(self, detector):
+            self.detector, self.name = detector, detector.name
 
-    loc = Localizer(cfg, refmap, Recorder(cfg.covis.num_candidates), MutualNearestNeighbourMatcher())
+        def detect_candidates(self, image):
+            seen.append(image.shape)
+            return self.detector.detect_candidates(image)
+
+    loc = build_localizer(cfg, refmap, SharedSessions(refmap, query_detector=Recorder))
     image = frame_from_record(scene.frames[0]).image
     h, w = image.shape[:2]
     features = loc._detect_query(image)

@@ -19,7 +19,7 @@ from deco_core.config import LocalizerConfig
 from deco_tools.bench import BenchRun, format_table, run_scene
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
-from deco_core.localizer import Localizer
+from deco_core.assembly import build_localizer
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
 from deco_tools.viz import panel
@@ -41,7 +41,7 @@ def run_offline_demo(config: LocalizerConfig, depths: tuple[str, ...], out: Path
     (out / "bench.json").write_text(json.dumps({"runs": rows}, indent=2))
     scene = load_scene(scene_dir)
     record = scene.frames[len(scene.frames) // 2]
-    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+    localizer = build_localizer(config, scene_reference_map(scene, config))
     frame = frame_from_record(record, DEMO_PRIOR)
     base = localizer.localize(frame, mode="baseline", debug=True)
     deco = localizer.localize(frame, mode="deco", debug=True)

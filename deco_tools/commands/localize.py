@@ -12,6 +12,7 @@ from deco_tools.commands.common import (Interrupted, add_config_arguments, confi
                                         run_guarded, setup_logging)
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import frame_from_record, horizontal_error, scene_reference_map, summarize_results
+from deco_core.assembly import build_localizer
 from deco_core.localizer import LocalizationResult, Localizer, Status
 
 
@@ -23,7 +24,7 @@ def _main(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise ValueError(f"--out {out} is a folder; name the results file (JSON lines)")
     records = scene.frames[: args.frames] if args.frames else scene.frames
-    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+    localizer = build_localizer(config, scene_reference_map(scene, config))
     noise = prior_noise_from_args(args)
     oracle = config.depth.source == "oracle"
     results = []

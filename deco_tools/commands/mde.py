@@ -55,7 +55,7 @@ def _eval(args: argparse.Namespace) -> int:
     from deco_tools.commands.common import config_from_args, prior_noise_from_args
     from deco_tools.dataset import load_scene
     from deco_tools.evaluate import scene_reference_map
-    from deco_core.localizer import session_config
+    from deco_core.assembly import session_config
     from deco_core.models.depth_factory import create_depth_source
     from deco_tools.mde import evaluate, trainset
 

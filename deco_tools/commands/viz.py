@@ -9,7 +9,7 @@ import cv2
 from deco_tools.commands.common import add_config_arguments, config_from_args, prior_noise_from_args, run_guarded, setup_logging
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import frame_from_record, horizontal_error, scene_reference_map
-from deco_core.localizer import Localizer
+from deco_core.assembly import build_localizer
 from deco_tools.viz import panel
 
 
@@ -21,7 +21,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.frame not in by_id:
         raise ValueError(f"frame {args.frame} is not in {args.scene} (ids {min(by_id)}..{max(by_id)})")
     record = by_id[args.frame]
-    localizer = Localizer.from_config(config, scene_reference_map(scene, config))
+    localizer = build_localizer(config, scene_reference_map(scene, config))
     frame = frame_from_record(record, prior_noise_from_args(args), with_depth=config.depth.source == "oracle")
     base = localizer.localize(frame, mode="baseline", debug=True)
     deco = localizer.localize(frame, mode="deco", debug=True)
