@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from deco_core.north import NorthAlignment
+
 WORLD_DOWN = np.array([0.0, 0.0, -1.0])
 
 # Columns: the optical x (right), y (down), z (forward) axes in the gimbal frame.
@@ -111,9 +113,13 @@ def gravity_from_imu(q_world_body: np.ndarray, R_body_camera: np.ndarray) -> np.
     return gravity_in_camera(R_wb @ R_bc)
 
 
-def attitude_from_imu(q_world_body: np.ndarray, R_body_camera: np.ndarray) -> Attitude:
-    """Camera attitude from an IMU orientation composed with the camera mount."""
-    R_wb = quaternion_to_matrix(q_world_body)
+def attitude_from_imu(q_world_body: np.ndarray, R_body_camera: np.ndarray,
+                      north: NorthAlignment = NorthAlignment()) -> Attitude:
+    """Camera attitude in the map grid from an orientation against true north (body in
+    ENU, or in gimbal mode the gimbal's own) composed with the body -> camera rotation
+    (the mount, or the gimbal frame -> optical frame); ``north`` turns true north into
+    the map's grid north (deco_core.north)."""
+    R_wb = north.to_grid(quaternion_to_matrix(q_world_body))
     return attitude_from_camera_to_world(R_wb @ _check_rotation(R_body_camera, "R_body_camera"))
 
 

@@ -20,10 +20,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix, 
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
-from deco_core.attitude import Attitude, attitude_from_camera_to_world, matrix_to_quaternion, quaternion_to_matrix
+from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
 from deco_core.camera import Intrinsics
 from deco_core.lens import CameraInput, LensError, camera_input
-from deco_core.north import NorthAlignment
 from deco_core.localizer import LocalizationResult
 
 @dataclass(frozen=True)
@@ -226,14 +225,6 @@ def imu_orientation(msg: Imu) -> np.ndarray:
     if msg.orientation_covariance[0] == -1.0:
         raise ConversionError("Imu message has no orientation (orientation_covariance[0] == -1)")
     return quaternion_from_msg(msg.orientation)
-
-
-def camera_attitude(q_world_sensor: np.ndarray, R_sensor_camera: np.ndarray,
-                    north: NorthAlignment = NorthAlignment()) -> Attitude:
-    """Camera attitude in the map grid from an orientation against true north (body in
-    ENU, or in gimbal mode the gimbal's own) composed with the sensor -> camera
-    rotation (the mount, or the gimbal frame -> optical frame)."""
-    return attitude_from_camera_to_world(north.to_grid(quaternion_to_matrix(q_world_sensor)) @ R_sensor_camera)
 
 
 def mount_rotation(q_body_camera: list[float]) -> np.ndarray:

@@ -38,7 +38,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
 from deco_core.assembly import build_localizer
-from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
+from deco_core.attitude import attitude_from_imu, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
 from deco_core.config import ConfigError
@@ -373,7 +373,7 @@ class DecoNodeBase:
         prior, source = self._prior_for(job.stamp_ns)
         detail = prior.detail if prior is not None else ""
         try:
-            attitude = convert.camera_attitude(job.orientation, s.R_bc, self.refmap.north)
+            attitude = attitude_from_imu(job.orientation, s.R_bc, self.refmap.north)
         except ValueError as exc:
             self._publish(LocalizationResult(False, Status.BAD_INPUT, f"attitude: {exc}", stamp_ns=job.stamp_ns),
                           source, detail)

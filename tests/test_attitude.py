@@ -18,6 +18,7 @@ from deco_core.attitude import (
     quaternion_to_matrix,
     rotation_about_axis,
 )
+from deco_core.north import NorthAlignment
 
 # Camera optical axes in a body FLU frame whose x is the optical axis.
 MOUNT_FORWARD = np.column_stack([(0, -1, 0), (0, 0, -1), (1, 0, 0)]).astype(float)
@@ -130,6 +131,16 @@ def test_imu_roll_right_wing_down():
     # z/up); the camera, looking along body x, rolls right by the same angle.
     q = matrix_to_quaternion(rotation_about_axis([1, 0, 0], 8.0))
     assert attitude_from_imu(q, MOUNT_FORWARD).roll == pytest.approx(8.0)
+
+
+def test_imu_heading_against_true_north_turns_into_the_map_grid():
+    # A true bearing a is the grid bearing a + convergence (deco_core.north); pitch and
+    # roll do not depend on where north is.
+    q = matrix_to_quaternion(rotation_about_axis([0, 1, 0], 40.0) @ rotation_about_axis([1, 0, 0], 8.0))
+    true = attitude_from_imu(q, MOUNT_FORWARD)
+    grid = attitude_from_imu(q, MOUNT_FORWARD, NorthAlignment(convergence_deg=-1.9))
+    assert grid.yaw == pytest.approx(true.yaw - 1.9)
+    assert (grid.pitch, grid.roll) == pytest.approx((true.pitch, true.roll))
 
 
 def test_dji_gimbal_round_trip():

@@ -11,7 +11,7 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix, NavSatStatus
 from std_msgs.msg import Header
 
-from deco_core.attitude import Attitude, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
+from deco_core.attitude import Attitude, attitude_from_imu, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.camera import Intrinsics
 from deco_core.depth_gate import GateCheck
 from deco_core.localizer import LocalizationResult, Status
@@ -249,11 +249,11 @@ def test_imu_orientation_checks():
 def test_nadir_mount_points_the_camera_down_and_composes_with_the_imu():
     R_bc = convert.mount_rotation(NADIR_MOUNT_XYZW)
     level_north = matrix_to_quaternion(np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1]], float))  # body x = North
-    att = convert.camera_attitude(level_north, R_bc)
+    att = attitude_from_imu(level_north, R_bc)
     assert att.pitch == pytest.approx(90.0)
     # Gimbal mode: the orientation is the camera's own, the mount is identity.
     truth = Attitude(30.0, 45.0, 2.0)
-    back = convert.camera_attitude(matrix_to_quaternion(camera_to_world(truth)), np.eye(3))
+    back = attitude_from_imu(matrix_to_quaternion(camera_to_world(truth)), np.eye(3))
     assert back.as_tuple() == pytest.approx(truth.as_tuple())
     with pytest.raises(ConversionError, match="unit quaternion"):
         convert.mount_rotation([0.0, 0.0, 0.0, 2.0])
