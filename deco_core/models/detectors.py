@@ -222,15 +222,3 @@ class SiftDetector:
 
     def detect_candidates(self, image: np.ndarray) -> Features:
         return self.detect(image)
-
-
-def create_detector(
-    name: str = "aliked-n16",
-    num_keypoints: int = registry.DEFAULT_NUM_KEYPOINTS,
-    config: SessionConfig = SessionConfig(),
-    reg: registry.ModelRegistry | None = None,
-) -> Detector:
-    """A detector by name: "aliked-n16", "disk", "xfeat" (ONNX, from the cache) or "sift"."""
-    if name == "sift":
-        return SiftDetector(num_keypoints)
-    return OnnxDetector.from_registry(name, num_keypoints, config, reg)
