@@ -62,7 +62,9 @@ if ONBOARD:
 else:
     PACKAGES = find_packages(include=NODE_PACKAGES + ["deco_tools", "deco_tools.*"])
     ENTRY_POINTS = {"console_scripts": ["deco = deco_tools.cli:main", *NODE_SCRIPTS],
-                    "deco.commands": _command_entry_points()}
+                    "deco.commands": _command_entry_points(),
+                    # the tools check node parameter files against the node's own declaration
+                    "deco.node_parameters": ["check_parameter_file = deco_ros.node_parameters:check_parameter_file"]}
     OFFERED_EXTRAS = EXTRAS
     OPTIONS = {}
 

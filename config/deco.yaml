@@ -3,7 +3,7 @@
 # a test keeps the two equal. A user file (--config, or the node's config_file)
 # overrides any subset; unknown keys and out-of-range values are errors.
 
-mode: deco  # deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, then the DSM rendered at its pose ranks the keypoints; docs/benchmark.md); baseline: top-K by detector score, the plain pipeline (deco | baseline)
+mode: deco  # deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, then the DSM rendered at its pose ranks the keypoints); baseline: top-K by detector score, the plain pipeline (deco | baseline)
 models:
   pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
   detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
@@ -15,52 +15,51 @@ models:
   query_edge: 512  # the camera image is resized (up or down) so its longer side is this many pixels before detection, keypoints mapped back; 0: native size (paper) [0, 8192]
   matcher_layers: 3  # LightGlue layers run (a truncated export, its own ONNX graph: `deco models export --layers N`); 0: all (paper). 3 meets the 1 s budget on 2 cores; mnn has no layers and ignores it [0, 9]
   detector_precision: fp32  # int8: the dynamically quantised export of the detector (`deco models export --quantize int8`) (fp32 | int8)
-  describe_selected: true  # describe only the keypoints a pass selects, with the detector's split export (`deco models export --split`; aliked-n16 in fp32, others describe every candidate): the same fixes, ALIKED's detection and description about 4x faster (docs/performance.md)
+  describe_selected: true  # describe only the keypoints a pass selects, with the detector's split export (`deco models export --split`; aliked-n16 in fp32, others describe every candidate): the same fixes, ALIKED's detection and description about 4x faster
   matcher_precision: fp32  # int8: the dynamically quantised export of the matcher (mnn ignores it) (fp32 | int8)
   graph_optimization: all  # onnxruntime graph optimisation level (all | extended | basic | disabled)
   memory_arena: true  # onnxruntime keeps freed tensors for the next run (off: memory goes back between frames, a lower resident size)
-  shared_arena: true  # with memory_arena: one CPU arena for every session, grown by what is asked (the detector and the matcher peak at different times; 21 % less memory at the same speed, docs/performance.md)
+  shared_arena: true  # with memory_arena: one CPU arena for every session, grown by what is asked (the detector and the matcher peak at different times: less memory at the same speed)
   thread_spinning: true  # onnxruntime threads busy-wait after each run (faster back-to-back runs of one model; steals cores from the next model's session)
   gpu_fp16: true  # TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 graph)
   engine_cache_dir: ''  # TensorRT engine cache folder (engines are built once per model and GPU); empty: $XDG_CACHE_HOME/deco/trt
 depth:
-  source: dsm_render  # depth of the first pass when refine.first_pass is prior, or without refine: onnx, a monocular depth network (DECO-MDE by default: it lowers the inlier ratio on every held-out set, docs/benchmark.md); dsm_render, the DSM rendered at the prior pose; oracle, ground-truth depth (benchmarks) (onnx | dsm_render | oracle)
+  source: dsm_render  # depth source of the first pass when refine.first_pass is depth, or of the only pass without refine: onnx, a monocular depth network (DECO-MDE by default); dsm_render, the DSM rendered at the prior pose; oracle, ground-truth depth (benchmark scenes only) (onnx | dsm_render | oracle)
   onnx_model: ''  # ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE
   onnx_preset: deco-mde  # pre/post-processing preset of that model (docs/models.md) (deco-mde | depth-anything-v2 | depth-anything-3 | midas)
 covis:
-  top_k: 512  # K keypoints kept (paper: 1024; 512 keeps DECO's two passes within the live node's 1 s budget on 2 cores, docs/benchmark.md); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors) [1, 4096]
-  candidate_multiplier: 6  # detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 candidates to choose 512 from, the detector export the map databases were built with) [1, 16]
+  top_k: 512  # K keypoints kept (paper: 1024; 512 keeps DECO's two passes within a 1 s budget on 2 cores); the detector gives candidate_multiplier x K candidates, at most what it was exported for (4096 for the ONNX detectors) [1, 4096]
+  candidate_multiplier: 6  # detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 candidates to choose 512 from, the detector export the map databases are built with) [1, 16]
   lam: 1.0  # lambda of the GS-CoVis score w = a^lambda * rho (eq. 9) [0, 10]
-  min_covis: 0.0  # a hard co-visibility test instead of the product for most candidates: those with a_hat at least this are ranked by saliency alone, ahead of all others (ranked by eq. 9); 0: off, eq. 9 for every candidate (the paper) [0, 1]
-  delta: 2  # finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
+  delta: 2  # finite-difference step in pixels (eq. 3); 2 averages depth noise over a 5 px stencil while keeping the invalid band at depth edges narrow enough for the closing to bridge [1, 16]
   kernel_size: 5  # elliptical structuring element of the opening then closing (eq. 7), odd pixels [1, 31]
   discontinuity_ratio: 3.0  # a pixel lies across a depth edge when its forward and backward depth steps differ by more than this factor [1.001, 1000]
   discontinuity_floor: 0.01  # depth-step tolerance relative to the pixel's depth, per pixel of step: tiny steps on surfaces facing the camera are not edges [0, 1]
-depth_gate:
-  enabled: true  # check every learned-depth prior (depth.source onnx) against the DSM rendered at the prior pose; a frame whose prior invents walls on ground the DSM says is flat uses the baseline ranking (~/status depth_gate_fired)
-  max_invented_walls: 0.2  # the gate fires when more than this fraction of the surely-flat surface is wall in the learned prior [0, 1]
-  wall_below: 0.5  # a learned prior below this is wall (or unusable depth) [0, 1]
-  flat_above: 0.9  # a rendered prior above this is flat (ground or roof) [0, 1]
+depth_check:
+  enabled: true  # check every learned-depth co-visibility map (depth.source onnx) against the DSM rendered at the prior pose; a frame whose map invents walls on ground the DSM says is flat uses the baseline ranking (~/status depth_check_fired)
+  max_invented_walls: 0.2  # the check fires when more than this fraction of the surely-flat surface is wall in the learned map [0, 1]
+  wall_below: 0.5  # a learned co-visibility below this is wall (or unusable depth) [0, 1]
+  flat_above: 0.9  # a rendered co-visibility above this is flat (ground or roof) [0, 1]
   margin_px: 32  # the rendered flat surface is eroded by this many image pixels: the prior pose's error moves the render against the image by about this much (10 m / 5 deg at 100-300 m and 640 px: 20-50 px) [0, 512]
   min_flat_fraction: 0.05  # below this much surely-flat image the check has no evidence and passes [0, 1]
   render_scale: 0.25  # the DSM is rendered at this fraction of the image resolution [0.05, 1]
 refine:
-  enabled: true  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility prior ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
-  first_pass: baseline  # ranking of the first pass: baseline (detector score: no depth runs) or prior (the configured depth source, gated) (prior | baseline)
+  enabled: true  # DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility map ranks the keypoints, which are matched and solved again; the second fix is kept when it passes the gates (~/status fix_pass says which)
+  first_pass: baseline  # ranking of the first pass: baseline (detector score: no depth runs) or depth (the co-visibility map of depth.source, checked by depth_check) (depth | baseline)
   render_scale: 0.5  # the DSM is rendered at this fraction of the image resolution for the second pass (a quarter of the cost at 0.5) [0.05, 1]
   first_top_k: 0  # K of the first pass when refining (its pose only seeds the render and the patch: a cheaper match); 0: covis.top_k. A first pass that fails is redone at full size [0, 4096]
   first_reference_keypoints: 0  # reference keypoints of that first pass (the best of the patch by score); 0: reference.max_keypoints [0, 16384]
   first_matcher: mnn  # matcher of that first pass: empty, the pipeline's; mnn, mutual nearest neighbours of the descriptors (milliseconds: a pose to render from is enough) ("" | mnn)
   max_disagreement_m: 3.0  # a refined fix farther than this (or 3 sigmas of the first fix) from the first is kept only with at least the first's inliers [0, 1000]
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
-  trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept (docs/benchmark.md run 6)
-  trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier; run 5: a smaller T@1 gain) [0, 1]
+  trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept
+  trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier) [0, 1]
 tracking:
-  enabled: true  # render the DSM (dsm_render depth, the depth gate) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)
+  enabled: true  # render the DSM (dsm_render depth, the depth check) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)
   max_age_s: 3.0  # fixes older than this are not carried [0, 60]
   drift_m_per_s: 1.5  # the carried position's sigma grows by this per second since the last fix (constant-velocity error of a turning or accelerating UAV) [0, 100]
 gravity:
-  source: attitude  # attitude: gravity from the IMU / attitude prior (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
+  source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
   plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]
 map:
   crs_override: ''  # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
@@ -71,7 +70,7 @@ map:
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)
-  max_keypoints: 1024  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them (1024 with K 512: docs/benchmark.md) [16, 16384]
+  max_keypoints: 1024  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them [16, 16384]
 patch:
   footprint_scale: 1.5  # reference patch extent = camera footprint extent x this (paper: 1.5) [1, 10]
   max_range_m: 600.0  # footprint rays are clipped at this horizontal distance (near-horizontal views, sky) [10, 20000]

@@ -42,7 +42,7 @@
     # depth.source: dsm_render                 # dsm_render (the map at the first pose) | onnx
     # depth.onnx_model: ""                     # empty: the shipped DECO-MDE
     # depth.onnx_preset: deco-mde
-    # depth_gate.enabled: true                 # learned prior checked against the DSM render: baseline ranking where it invents walls
+    # depth_check.enabled: true                 # learned prior checked against the DSM render: baseline ranking where it invents walls
     # refine.enabled: false                    # second pass with the DSM rendered at the first pass's pose
     # covis.top_k: 1024                        # K
     # covis.lam: 1.0                           # lambda

@@ -6,7 +6,7 @@
 #   deco localize --config config/paper.yaml ...   |   deco_node config_file:=config/paper.yaml
 mode: deco
 depth: {source: onnx}
-depth_gate: {enabled: false}
+depth_check: {enabled: false}
 refine: {enabled: false}
 covis: {top_k: 1024, candidate_multiplier: 4}
 reference: {max_keypoints: 2048}

@@ -12,27 +12,24 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import yaml
 
-from deco_core.covis import CovisParams
-from deco_core.depth_gate import DepthGateParams
 from deco_core.models import pipelines
 from deco_core.models.registry import PRECISIONS
 from deco_core.models.session import GRAPH_OPTIMIZATIONS
 from deco_core.models.depth import PRESETS, SHIPPED_MODEL, SHIPPED_PRESET
 from deco_core.options import OptionMeta, check_options, meta_of, option
-from deco_core.pose import PnPParams
-from deco_core.refpatch import PatchParams
-from deco_core.tracking import TrackingParams
 
 MODES = ("deco", "baseline")
 DEPTH_SOURCES = ("onnx", "dsm_render", "oracle")
 GRAVITY_SOURCES = ("attitude", "plane")
-FIRST_PASSES = ("prior", "baseline")
+FIRST_PASSES = ("depth", "baseline")
 PROVIDERS = ("cpu", "cuda", "tensorrt")
 
 
@@ -49,6 +46,112 @@ DEFAULT_CONFIG_PATH = _default_config_path()
 
 class ConfigError(ValueError):
     """A configuration value that cannot be used."""
+
+
+@dataclass(frozen=True)
+class CovisConfig:
+    """The co-visibility map and the GS-CoVis score; defaults are the paper's (Sec.
+    4.1.3) except ``top_k`` and ``candidate_multiplier`` (the paper's 1024 of 4096 is
+    config/paper.yaml; 512 of 3072 is the real-time default) and ``delta`` and the
+    discontinuity test, which the paper leaves open."""
+
+    top_k: int = option(512, "K keypoints kept (paper: 1024; 512 keeps DECO's two passes within a 1 s budget on 2 "
+                             "cores); the detector gives candidate_multiplier x K candidates, at most what it was "
+                             "exported for (4096 for the ONNX detectors)",
+                        range=(1, 4096))
+    candidate_multiplier: int = option(6, "detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 "
+                                          "candidates to choose 512 from, the detector export the map databases "
+                                          "are built with)", range=(1, 16))
+    lam: float = option(1.0, "lambda of the GS-CoVis score w = a^lambda * rho (eq. 9)", range=(0.0, 10.0))
+    delta: int = option(2, "finite-difference step in pixels (eq. 3); 2 averages depth noise over a 5 px stencil "
+                           "while keeping the invalid band at depth edges narrow enough for the closing to bridge",
+                        range=(1, 16))
+    kernel_size: int = option(5, "elliptical structuring element of the opening then closing (eq. 7), odd pixels",
+                              range=(1, 31), odd=True)
+    discontinuity_ratio: float = option(3.0, "a pixel lies across a depth edge when its forward and backward depth "
+                                             "steps differ by more than this factor", range=(1.001, 1000.0))
+    discontinuity_floor: float = option(0.01, "depth-step tolerance relative to the pixel's depth, per pixel of "
+                                              "step: tiny steps on surfaces facing the camera are not edges",
+                                        range=(0.0, 1.0))
+
+    def __post_init__(self) -> None:
+        for name in ("top_k", "candidate_multiplier", "delta", "kernel_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        check_options(self)
+
+    @property
+    def num_candidates(self) -> int:
+        return self.top_k * self.candidate_multiplier
+
+
+@dataclass(frozen=True)
+class DepthCheckConfig:
+    enabled: bool = option(True, "check every learned-depth co-visibility map (depth.source onnx) against the DSM "
+                                 "rendered at the prior pose; a frame whose map invents walls on ground the DSM "
+                                 "says is flat uses the baseline ranking (~/status depth_check_fired)")
+    max_invented_walls: float = option(0.2, "the check fires when more than this fraction of the surely-flat "
+                                            "surface is wall in the learned map", range=(0.0, 1.0))
+    wall_below: float = option(0.5, "a learned co-visibility below this is wall (or unusable depth)",
+                               range=(0.0, 1.0))
+    flat_above: float = option(0.9, "a rendered co-visibility above this is flat (ground or roof)", range=(0.0, 1.0))
+    margin_px: int = option(32, "the rendered flat surface is eroded by this many image pixels: the prior pose's "
+                                "error moves the render against the image by about this much (10 m / 5 deg at "
+                                "100-300 m and 640 px: 20-50 px)", range=(0, 512))
+    min_flat_fraction: float = option(0.05, "below this much surely-flat image the check has no evidence and "
+                                            "passes", range=(0.0, 1.0))
+    render_scale: float = option(0.25, "the DSM is rendered at this fraction of the image resolution",
+                                 range=(0.05, 1.0))
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    enabled: bool = option(True, "render the DSM (dsm_render depth, the depth check) from the last fixes carried "
+                                 "to the frame time, when that is tighter than the frame's prior (~/status "
+                                 "render_from)")
+    max_age_s: float = option(3.0, "fixes older than this are not carried", range=(0.0, 60.0))
+    drift_m_per_s: float = option(1.5, "the carried position's sigma grows by this per second since the last fix "
+                                       "(constant-velocity error of a turning or accelerating UAV)",
+                                  range=(0.0, 100.0))
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+@dataclass(frozen=True)
+class PatchConfig:
+    footprint_scale: float = option(1.5, "reference patch extent = camera footprint extent x this (paper: 1.5)",
+                                    range=(1.0, 10.0))
+    max_range_m: float = option(600.0, "footprint rays are clipped at this horizontal distance (near-horizontal "
+                                       "views, sky)", range=(10.0, 20000.0))
+    max_range_heights: float = option(3.0, "... and at this many heights above ground: farther ground is seen too "
+                                           "coarsely and hazily to match", range=(0.5, 100.0))
+    uncertainty_sigmas: float = option(2.0, "the patch grows by this many prior sigmas on every side",
+                                       range=(0.0, 10.0))
+    max_patch_px: int = option(1024, "longest reference patch side, pixels; the patch GSD coarsens to respect it",
+                               range=(64, 8192))
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    """Defaults are the paper's (Sec. 4.1.3)."""
+
+    reprojection_error_px: float = option(4.0, "RANSAC inlier threshold, pixels", range=(0.1, 50.0))
+    iterations: int = option(2000, "RANSAC iterations", range=(1, 100000))
+    confidence: float = option(0.999, "RANSAC confidence", range=(0.5, 0.999999))
+    refine: bool = option(True, "Levenberg-Marquardt refinement on the inliers")
+    seed: int = option(0, "seed of OpenCV's RANSAC (cv::theRNG, seeded per call for repeatability)",
+                       range=(0, 2**31 - 1))
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 @dataclass(frozen=True)
@@ -78,15 +181,15 @@ class ModelsConfig:
     describe_selected: bool = option(True, "describe only the keypoints a pass selects, with the detector's split "
                                            "export (`deco models export --split`; aliked-n16 in fp32, others "
                                            "describe every candidate): the same fixes, ALIKED's detection and "
-                                           "description about 4x faster (docs/performance.md)")
+                                           "description about 4x faster")
     matcher_precision: str = option("fp32", "int8: the dynamically quantised export of the matcher (mnn ignores it)",
                                     choices=PRECISIONS)
     graph_optimization: str = option("all", "onnxruntime graph optimisation level", choices=GRAPH_OPTIMIZATIONS)
     memory_arena: bool = option(True, "onnxruntime keeps freed tensors for the next run (off: memory goes back "
                                       "between frames, a lower resident size)")
     shared_arena: bool = option(True, "with memory_arena: one CPU arena for every session, grown by what is asked "
-                                      "(the detector and the matcher peak at different times; 21 % less memory "
-                                      "at the same speed, docs/performance.md)")
+                                      "(the detector and the matcher peak at different times: less memory at the "
+                                      "same speed)")
     thread_spinning: bool = option(True, "onnxruntime threads busy-wait after each run (faster back-to-back runs of "
                                          "one model; steals cores from the next model's session)")
     gpu_fp16: bool = option(True, "TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 "
@@ -125,10 +228,10 @@ class ModelsConfig:
 
 @dataclass(frozen=True)
 class DepthConfig:
-    source: str = option("dsm_render", "depth of the first pass when refine.first_pass is prior, or without "
-                                       "refine: onnx, a monocular depth network (DECO-MDE by default: it lowers the "
-                                       "inlier ratio on every held-out set, docs/benchmark.md); dsm_render, the DSM "
-                                       "rendered at the prior pose; oracle, ground-truth depth (benchmarks)",
+    source: str = option("dsm_render", "depth source of the first pass when refine.first_pass is depth, or of "
+                                       "the only pass without refine: onnx, a monocular depth network (DECO-MDE by "
+                                       "default); dsm_render, the DSM rendered at the prior pose; oracle, "
+                                       "ground-truth depth (benchmark scenes only)",
                          choices=DEPTH_SOURCES)
     onnx_model: str = option("", "ONNX monocular depth model (source onnx); empty: the shipped DECO-MDE")
     onnx_preset: str = option(SHIPPED_PRESET, "pre/post-processing preset of that model (docs/models.md)",
@@ -148,7 +251,7 @@ class DepthConfig:
 
 @dataclass(frozen=True)
 class GravityConfig:
-    source: str = option("attitude", "attitude: gravity from the IMU / attitude prior (paper default); plane: "
+    source: str = option("attitude", "attitude: gravity from the IMU attitude (paper default); plane: "
                                      "dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude",
                          choices=GRAVITY_SOURCES)
     plane_min_confidence: float = option(0.15, "below this the plane estimate is not trusted and DECO falls back "
@@ -161,10 +264,11 @@ class GravityConfig:
 @dataclass(frozen=True)
 class RefinementConfig:
     enabled: bool = option(True, "DECO second pass: the DSM is rendered at the first pass's pose, its co-visibility "
-                                  "prior ranks the keypoints, which are matched and solved again; the second fix "
+                                  "map ranks the keypoints, which are matched and solved again; the second fix "
                                   "is kept when it passes the gates (~/status fix_pass says which)")
     first_pass: str = option("baseline", "ranking of the first pass: baseline (detector score: no depth runs) or "
-                                         "prior (the configured depth source, gated)", choices=FIRST_PASSES)
+                                         "depth (the co-visibility map of depth.source, checked by depth_check)",
+                             choices=FIRST_PASSES)
     render_scale: float = option(0.5, "the DSM is rendered at this fraction of the image resolution for the "
                                       "second pass (a quarter of the cost at 0.5)", range=(0.05, 1.0))
     first_top_k: int = option(0, "K of the first pass when refining (its pose only seeds the render and the "
@@ -183,13 +287,15 @@ class RefinementConfig:
                                   range=(0.0, 100.0))
     trust_first_inliers: bool = option(True, "the second pass counts the first pass's PnP inliers as co-visible "
                                              "(a = 1) where the render gives them at least trust_min_covis: pitched "
-                                             "roofs and crowns that match are kept (docs/benchmark.md run 6)")
+                                             "roofs and crowns that match are kept")
     trust_min_covis: float = option(0.4, "only first-pass inliers whose rendered co-visibility is at least this "
                                          "are trusted: the render still vetoes walls and depth edges, whose "
-                                         "matches carry the first pose's bias (0: every inlier; run 5: a smaller "
-                                         "T@1 gain)", range=(0.0, 1.0))
+                                         "matches carry the first pose's bias (0: every inlier)", range=(0.0, 1.0))
 
     def __post_init__(self) -> None:
+        if self.first_pass == "prior":
+            raise ValueError("first_pass 'prior' was renamed to 'depth' (the configured depth source ranks the "
+                             "first pass)")
         check_options(self)
 
 
@@ -231,7 +337,7 @@ class ReferenceConfig:
                                 range=(0.5, 90.0))
     cache_features: bool = option(True, "keep reference features per tile and yaw bin (off: detect every frame)")
     max_keypoints: int = option(1024, "reference keypoints per map patch, the best by detector score: the "
-                                      "matcher's cost grows with them (1024 with K 512: docs/benchmark.md)",
+                                      "matcher's cost grows with them",
                                 range=(16, 16384))
 
     def __post_init__(self) -> None:
@@ -239,7 +345,7 @@ class ReferenceConfig:
 
 
 @dataclass(frozen=True)
-class GateParams:
+class GatesConfig:
     min_inliers: int = option(12, "minimum PnP inliers for a fix", range=(4, 100000))
     min_inlier_ratio: float = option(0.08, "minimum PnP inlier ratio for a fix", range=(0.0, 1.0))
     max_prior_distance_m: float = option(150.0, "a fix farther than this (horizontally, or 3 prior sigmas if more) "
@@ -270,20 +376,20 @@ class CovarianceConfig:
 @dataclass(frozen=True)
 class LocalizerConfig:
     mode: str = option("deco", "deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, "
-                                "then the DSM rendered at its pose ranks the keypoints; docs/benchmark.md); "
+                                "then the DSM rendered at its pose ranks the keypoints); "
                                 "baseline: top-K by detector score, the plain pipeline", choices=MODES)
     models: ModelsConfig = field(default_factory=ModelsConfig)
     depth: DepthConfig = field(default_factory=DepthConfig)
-    covis: CovisParams = field(default_factory=CovisParams)
-    depth_gate: DepthGateParams = field(default_factory=DepthGateParams)
+    covis: CovisConfig = field(default_factory=CovisConfig)
+    depth_check: DepthCheckConfig = field(default_factory=DepthCheckConfig)
     refine: RefinementConfig = field(default_factory=RefinementConfig)
-    tracking: TrackingParams = field(default_factory=TrackingParams)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     map: MapConfig = field(default_factory=MapConfig)
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    patch: PatchParams = field(default_factory=PatchParams)
-    pnp: PnPParams = field(default_factory=PnPParams)
-    gates: GateParams = field(default_factory=GateParams)
+    patch: PatchConfig = field(default_factory=PatchConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    gates: GatesConfig = field(default_factory=GatesConfig)
     covariance: CovarianceConfig = field(default_factory=CovarianceConfig)
 
     def __post_init__(self) -> None:
@@ -340,19 +446,52 @@ def to_dict(config) -> dict:
     return out
 
 
-def from_dict(data: dict, cls=LocalizerConfig, path: str = ""):
-    """Build ``cls`` from a (partial) mapping, checking keys and types."""
+RENAMED: dict[str, str] = {
+    "depth_gate": "depth_check",
+    "depth_gate.enabled": "depth_check.enabled",
+    "depth_gate.max_invented_walls": "depth_check.max_invented_walls",
+    "depth_gate.wall_below": "depth_check.wall_below",
+    "depth_gate.flat_above": "depth_check.flat_above",
+    "depth_gate.margin_px": "depth_check.margin_px",
+    "depth_gate.min_flat_fraction": "depth_check.min_flat_fraction",
+    "depth_gate.render_scale": "depth_check.render_scale",
+}
+"""Old option key -> its new key: an old key is refused with a line naming the new one."""
+
+REMOVED: dict[str, str] = {
+    "covis.min_covis": "a hard co-visibility test that never beat eq. 9 on the bench sets (docs/benchmark.md)",
+}
+"""Option keys that no longer exist -> why."""
+
+
+def retired_key_message(key: str, renamed: dict[str, str] | None = None) -> str | None:
+    """The one-line refusal of a renamed or removed key, None for any other key."""
+    renamed = RENAMED if renamed is None else renamed
+    if key in renamed:
+        return f"{key} was renamed to {renamed[key]}"
+    if key in REMOVED:
+        return f"{key} was removed: {REMOVED[key]}"
+    return None
+
+
+def from_dict(data: dict, cls=LocalizerConfig, path: str = "", renamed: dict[str, str] | None = None):
+    """Build ``cls`` from a (partial) mapping, checking keys and types; ``renamed``
+    maps old dotted keys of this schema to new ones (default: the localizer's)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{path or 'config'}: expected a mapping, got {type(data).__name__} {data!r}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
+    unknown = sorted(set(data) - names, key=str)
+    for name in unknown:
+        message = retired_key_message(f"{path}.{name}" if path else str(name), renamed)
+        if message:
+            raise ConfigError(message)
     if unknown:
         raise ConfigError(f"{path or 'config'}: unknown key(s) {unknown}; valid keys are {sorted(names)}")
     kwargs = {}
     for name, value in data.items():
         key = f"{path}.{name}" if path else name
-        kwargs[name] = _coerce(value, hints[name], key)
+        kwargs[name] = _coerce(value, hints[name], key, renamed)
     try:
         return cls(**kwargs)
     except ValueError as exc:
@@ -362,10 +501,14 @@ def from_dict(data: dict, cls=LocalizerConfig, path: str = ""):
         raise ConfigError(f"{path}: {message}" if path else message) from None
 
 
-def _coerce(value, hint, key: str):
+def _coerce(value, hint, key: str, renamed: dict[str, str] | None = None):
     if dataclasses.is_dataclass(hint):
-        return from_dict(value, hint, key)
+        return from_dict(value, hint, key, renamed)
     origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        # an optional value (``X | None``): None stands for unset
+        (inner,) = set(typing.get_args(hint)) - {type(None)}
+        return None if value is None else _coerce(value, inner, key, renamed)
     if origin is tuple:
         (item,) = set(typing.get_args(hint)) - {Ellipsis}
         if not isinstance(value, (list, tuple)):
@@ -416,45 +559,105 @@ def nested(flat: dict[str, object]) -> dict:
 def effective_config(config_file: str | Path | None, set_parameters: dict[str, object]) -> LocalizerConfig:
     """What the node runs with: defaults < ``config_file`` < the parameters the user
     set (dotted keys; a key that is not an option is an error naming it)."""
-    keys = {o.key for o in options()}
+    keys = option_keys()
+    for key in sorted(set(set_parameters) - keys):
+        message = retired_key_message(key)
+        if message:
+            raise ConfigError(message)
     unknown = sorted(set(set_parameters) - keys)
     if unknown:
         raise ConfigError(f"unknown localizer parameter(s) {unknown}")
     return load_config(config_file, nested(set_parameters))
 
 
-NODE_ONLY_PREFIXES = ("topics.", "image.", "camera.", "camera_mount.", "attitude.", "pairing.", "prior.", "frames.",
-                      "debug.", "diagnostics.")
+def option_keys() -> frozenset[str]:
+    """The dotted keys of every localizer option."""
+    return frozenset(o.key for o in options())
 
 
-def node_parameter_overrides(params_file: str | Path) -> tuple[str | None, dict[str, object]]:
-    """(config_file, the localizer options set) of a deco_node parameter file: the
-    ``ros__parameters`` of its one node entry (``/**``, ``deco_node`` or a namespaced
-    name); node-only parameters are left to the node."""
-    data = read_config_file(Path(params_file))
-    sections = [v["ros__parameters"] for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
-    if len(sections) != 1 or not isinstance(sections[0], dict):
-        raise ConfigError(f"parameter file {params_file}: expected one node entry with ros__parameters, "
-                          f"found {len(sections)}")
-    params = sections[0]
-    keys = {o.key for o in options()}
-    config_file = params.get("config_file") or None
-    overrides = {k: v for k, v in params.items() if k in keys}
-    unknown = sorted(k for k in params if k not in keys and k != "config_file" and k != "use_sim_time"
-                     and not k.startswith(NODE_ONLY_PREFIXES) and not k.startswith("map."))
-    if unknown:
-        raise ConfigError(f"parameter file {params_file}: unknown parameter(s) {unknown}")
-    return config_file, overrides
+def runs_depth(config: LocalizerConfig) -> bool:
+    """The configured depth source runs on some frames: DECO without a refined pass,
+    or with one whose first pass ranks by depth (the default's first pass does not)."""
+    return config.mode == "deco" and not (config.refine.enabled and config.refine.first_pass == "baseline")
 
 
-def schema_yaml() -> str:
-    """config/deco.yaml: every option at its default, with its description."""
-    lines = ["# DECO localizer configuration: every option at its built-in default.",
-             "# Generated from deco_core/config.py (python -m deco_core.config > config/deco.yaml);",
-             "# a test keeps the two equal. A user file (--config, or the node's config_file)",
-             "# overrides any subset; unknown keys and out-of-range values are errors.", ""]
-    section = None
+def inert_options(config: LocalizerConfig) -> dict[str, str]:
+    """Options that change nothing under ``config`` -> why (``deco config show``
+    marks them, the node logs them once at start-up)."""
+    out: dict[str, str] = {}
+
+    def inert(prefix: str, why: str, keep: tuple[str, ...] = ()) -> None:
+        for o in options():
+            if (o.key == prefix or o.key.startswith(prefix + ".")) and o.key not in keep and o.key not in out:
+                out[o.key] = why
+
+    m, r = config.models, config.refine
+    if config.mode == "baseline":
+        why = "mode is baseline: keypoints are ranked by detector score"
+        for section in ("depth", "depth_check", "gravity", "tracking", "refine"):
+            inert(section, why)
+        inert("covis", why, keep=("covis.top_k", "covis.candidate_multiplier"))
+    elif not runs_depth(config):
+        why = "refine.first_pass is baseline: no depth source runs"
+        for section in ("depth", "depth_check", "gravity", "tracking"):
+            inert(section, why)
+    if config.mode == "deco" and not r.enabled:
+        inert("refine", "refine.enabled is false: one pass", keep=("refine.enabled",))
+    if config.mode == "deco" and r.enabled and not r.trust_first_inliers:
+        inert("refine.trust_min_covis", "refine.trust_first_inliers is false")
+    if config.depth.source != "onnx":
+        inert("depth.onnx_model", f"depth.source is {config.depth.source}")
+        inert("depth.onnx_preset", f"depth.source is {config.depth.source}")
+        inert("depth_check", "the depth check tests learned depth only (depth.source onnx)")
+    if not config.depth_check.enabled:
+        inert("depth_check", "depth_check.enabled is false", keep=("depth_check.enabled",))
+    if not config.tracking.enabled:
+        inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",))
+    if config.gravity.source == "attitude":
+        inert("gravity.plane_min_confidence", "gravity.source is attitude (every frame has one)")
+    if pipelines.matcher(m.matcher_name).backend != "onnx":
+        for key in ("models.match_threshold", "models.matcher_layers", "models.matcher_precision"):
+            inert(key, f"the matcher is {m.matcher_name}")
+    if "tensorrt" not in m.providers:
+        inert("models.gpu_fp16", "models.providers has no tensorrt")
+        inert("models.engine_cache_dir", "models.providers has no tensorrt")
+    if not m.memory_arena:
+        inert("models.shared_arena", "models.memory_arena is false")
+    if config.map.features and not config.reference.cache_features:
+        inert("map.features", "reference.cache_features is false")
+    return {o.key: out[o.key] for o in options() if o.key in out}
+
+
+def inert_summary(inert: dict[str, str]) -> list[str]:
+    """``inert_options`` as short lines, one per reason: "depth.*, gravity.* (why)",
+    a section that is inert as a whole written as SECTION.*."""
+    sections: dict[str, list[str]] = {}
     for o in options():
+        sections.setdefault(o.key.rpartition(".")[0], []).append(o.key)
+    by_reason: dict[str, list[str]] = {}
+    for key, why in inert.items():
+        by_reason.setdefault(why, []).append(key)
+    lines = []
+    for why, keys in by_reason.items():
+        names, done = [], set()
+        for key in keys:
+            head = key.rpartition(".")[0]
+            if head and all(inert.get(k) == why for k in sections[head]):
+                if head not in done:
+                    names.append(f"{head}.*")
+                    done.add(head)
+            else:
+                names.append(key)
+        lines.append(f"{', '.join(names)} ({why})")
+    return lines
+
+
+def config_yaml(config: LocalizerConfig, comment, header: tuple[str, ...] = ()) -> str:
+    """``config`` as YAML, one line per option in schema order, each followed by
+    ``comment(option)`` (empty: no comment)."""
+    lines = list(header)
+    section = None
+    for o in options(instance=config):
         head, _, leaf = o.key.rpartition(".")
         if head != section:
             if head:
@@ -463,23 +666,43 @@ def schema_yaml() -> str:
         indent = "  " if head else ""
         value = yaml.safe_dump({leaf: list(o.default) if isinstance(o.default, tuple) else o.default},
                                default_flow_style=True, width=1000).strip()[1:-1]
+        note = comment(o)
+        lines.append(f"{indent}{value}  # {note}" if note else f"{indent}{value}")
+    return "\n".join(lines) + "\n"
+
+
+def schema_yaml() -> str:
+    """config/deco.yaml: every option at its default, with its description."""
+    def described(o: Option) -> str:
         note = o.meta.help
         if o.meta.range is not None:
             note += f" [{o.meta.range[0]:g}, {o.meta.range[1]:g}]"
         if o.meta.choices is not None:
             note += " (" + " | ".join(c or '""' for c in o.meta.choices) + ")"
-        lines.append(f"{indent}{value}  # {note}")
-    return "\n".join(lines) + "\n"
+        return note
+
+    return config_yaml(LocalizerConfig(), described, (
+        "# DECO localizer configuration: every option at its built-in default.",
+        "# Generated from deco_core/config.py (python -m deco_core.config > config/deco.yaml);",
+        "# a test keeps the two equal. A user file (--config, or the node's config_file)",
+        "# overrides any subset; unknown keys and out-of-range values are errors.", ""))
 
 
 def read_config_file(path: Path) -> dict:
     """The mapping of a localizer YAML file, unvalidated (``from_dict`` checks it)."""
+    if path.is_dir():
+        raise ConfigError(f"config file {path} is a directory")
     if not path.is_file():
         raise ConfigError(f"config file {path} does not exist")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_bytes().decode("utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file {path} is not UTF-8 text (byte {exc.start})") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
+        where = getattr(exc, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"config file {path} is not valid YAML{at}: {what}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"config file {path} must hold a mapping, got {type(data).__name__}")
     return data

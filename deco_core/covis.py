@@ -1,6 +1,6 @@
 """The DECO method proper (paper Section 3): depth -> normals -> geometric
-co-visibility prior -> GS-CoVis keypoint score -> top-K selection, and the
-dominant-plane gravity fallback (Section 5.3).
+co-visibility map (the paper's co-visibility prior) -> GS-CoVis keypoint score -> top-K
+selection, and the dominant-plane gravity fallback (Section 5.3).
 
 Everything here is invariant to a global scale of the depth map, so relative depth
 from a monocular model is fine.
@@ -14,52 +14,12 @@ import cv2
 import numpy as np
 
 from deco_core.camera import Intrinsics
-from deco_core.options import check_options, option
+from deco_core.config import CovisConfig
 
 
 @dataclass(frozen=True)
-class CovisParams:
-    """Knobs of the prior and the score; defaults are the paper's (Sec. 4.1.3)
-    except ``top_k`` and ``candidate_multiplier`` (the paper's 1024 of 4096 is
-    config/paper.yaml; 512 of 3072 is the real-time default, docs/benchmark.md) and
-    ``delta`` and the discontinuity test, which the paper leaves open."""
-
-    top_k: int = option(512, "K keypoints kept (paper: 1024; 512 keeps DECO's two passes within the live node's "
-                             "1 s budget on 2 cores, docs/benchmark.md); the detector gives candidate_multiplier x "
-                             "K candidates, at most what it was exported for (4096 for the ONNX detectors)",
-                        range=(1, 4096))
-    candidate_multiplier: int = option(6, "detector candidates = multiplier x K (paper: 4; 6 gives DECO 3072 "
-                                          "candidates to choose 512 from, the detector export the map databases "
-                                          "were built with)", range=(1, 16))
-    lam: float = option(1.0, "lambda of the GS-CoVis score w = a^lambda * rho (eq. 9)", range=(0.0, 10.0))
-    min_covis: float = option(0.0, "a hard co-visibility test instead of the product for most candidates: those with "
-                                   "a_hat at least this are ranked by saliency alone, ahead of all others (ranked by "
-                                   "eq. 9); 0: off, eq. 9 for every candidate (the paper)", range=(0.0, 1.0))
-    delta: int = option(2, "finite-difference step in pixels (eq. 3); 2 averages MDE noise over a 5 px stencil "
-                           "while keeping the invalid band at depth edges narrow enough for the closing to bridge",
-                        range=(1, 16))
-    kernel_size: int = option(5, "elliptical structuring element of the opening then closing (eq. 7), odd pixels",
-                              range=(1, 31), odd=True)
-    discontinuity_ratio: float = option(3.0, "a pixel lies across a depth edge when its forward and backward depth "
-                                             "steps differ by more than this factor", range=(1.001, 1000.0))
-    discontinuity_floor: float = option(0.01, "depth-step tolerance relative to the pixel's depth, per pixel of "
-                                              "step: tiny steps on surfaces facing the camera are not edges",
-                                        range=(0.0, 1.0))
-
-    def __post_init__(self) -> None:
-        for name in ("top_k", "candidate_multiplier", "delta", "kernel_size"):
-            if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, np.integer)):
-                raise ValueError(f"{name} must be an integer, got {getattr(self, name)!r}")
-        check_options(self)
-
-    @property
-    def num_candidates(self) -> int:
-        return self.top_k * self.candidate_multiplier
-
-
-@dataclass(frozen=True)
-class CovisPrior:
-    """Dense prior of one image."""
+class CovisMap:
+    """The dense co-visibility map of one image."""
 
     valid: np.ndarray
     """(H, W) bool: depth and its finite-difference stencil are usable."""
@@ -88,7 +48,7 @@ def depth_valid_mask(depth: np.ndarray) -> np.ndarray:
 
 
 def surface_normals(
-    depth: np.ndarray, intrinsics: Intrinsics, params: CovisParams = CovisParams()
+    depth: np.ndarray, intrinsics: Intrinsics, params: CovisConfig = CovisConfig()
 ) -> tuple[np.ndarray, np.ndarray]:
     """Normals by central differences of the back-projected cloud (eq. 2-4).
 
@@ -111,13 +71,13 @@ def surface_normals(
     return normals, valid
 
 
-def covisibility_prior(
+def covisibility_map(
     depth: np.ndarray,
     intrinsics: Intrinsics,
     gravity_cam: np.ndarray,
-    params: CovisParams = CovisParams(),
-) -> CovisPrior:
-    """Dense geometric co-visibility prior a_hat (eq. 6-7).
+    params: CovisConfig = CovisConfig(),
+) -> CovisMap:
+    """Dense geometric co-visibility map a_hat (the paper's prior, eq. 6-7).
 
     Invalid pixels (sky, depth edges, image border) score 0: nothing there can be
     verified as visible from above. The morphology runs on the continuous map.
@@ -134,20 +94,20 @@ def covisibility_prior(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (params.kernel_size, params.kernel_size))
     opened = cv2.morphologyEx(raw, cv2.MORPH_OPEN, kernel, borderType=cv2.BORDER_REPLICATE)
     refined = cv2.morphologyEx(opened, cv2.MORPH_CLOSE, kernel, borderType=cv2.BORDER_REPLICATE)
-    return CovisPrior(valid=valid, raw=raw, refined=refined)
+    return CovisMap(valid=valid, raw=raw, refined=refined)
 
 
-def resize_prior(prior: CovisPrior, width: int, height: int) -> CovisPrior:
-    """The prior of a depth map rendered at a reduced resolution, brought to the
+def resize_covis_map(covis: CovisMap, width: int, height: int) -> CovisMap:
+    """The co-visibility map of a depth map rendered at a reduced resolution, brought to the
     image's (bilinear for the continuous maps, nearest for the mask): a render at half
-    resolution costs a quarter and the prior it gives is smooth anyway."""
-    if prior.refined.shape == (height, width):
-        return prior
+    resolution costs a quarter and the map it gives is smooth anyway."""
+    if covis.refined.shape == (height, width):
+        return covis
     size = (int(width), int(height))
-    return CovisPrior(
-        valid=cv2.resize(prior.valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool),
-        raw=cv2.resize(prior.raw, size, interpolation=cv2.INTER_LINEAR),
-        refined=cv2.resize(prior.refined, size, interpolation=cv2.INTER_LINEAR),
+    return CovisMap(
+        valid=cv2.resize(covis.valid.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST).astype(bool),
+        raw=cv2.resize(covis.raw, size, interpolation=cv2.INTER_LINEAR),
+        refined=cv2.resize(covis.refined, size, interpolation=cv2.INTER_LINEAR),
     )
 
 
@@ -156,7 +116,7 @@ def resize_prior(prior: CovisPrior, width: int, height: int) -> CovisPrior:
 _BLOCK_ROWS = 32
 
 
-def _normal_blocks(depth: np.ndarray, intrinsics: Intrinsics, params: CovisParams):
+def _normal_blocks(depth: np.ndarray, intrinsics: Intrinsics, params: CovisConfig):
     """Yield (rows, cols, (nx, ny, nz), |n|, valid) for blocks of the inner region
     (the image minus a delta border), n = t_u x t_v un-normalised."""
     d = params.delta
@@ -263,36 +223,32 @@ def top_k(primary: np.ndarray, k: int, secondary: np.ndarray | None = None) -> n
 
 
 def select_deco(
-    keypoints_xy: np.ndarray, detector_scores: np.ndarray, prior: CovisPrior, params: CovisParams = CovisParams(),
+    keypoints_xy: np.ndarray, detector_scores: np.ndarray, covis: CovisMap, params: CovisConfig = CovisConfig(),
     covisible: np.ndarray | None = None, covisible_min: float = 0.0,
 ) -> Selection:
-    """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10); with
-    ``params.min_covis`` the candidates that pass it come first, by saliency.
+    """DECO selection: rank by GS-CoVis w_i, keep top K (eq. 9-10).
     ``covisible`` (candidate indices) are known co-visible by other evidence: a_i = 1,
-    for those the prior puts at ``covisible_min`` or more (the prior still vetoes walls)."""
-    a = sample_bilinear(prior.refined, keypoints_xy)
+    for those the map puts at ``covisible_min`` or more (the map still vetoes walls)."""
+    a = sample_bilinear(covis.refined, keypoints_xy)
     if covisible is not None:
         vouched = np.asarray(covisible, dtype=np.int64)
         a[vouched[a[vouched] >= covisible_min]] = 1.0
     rho = rank_normalize(detector_scores)
     w = gs_covis_score(a, rho, params.lam)
-    if params.min_covis > 0:
-        # w <= 1 < 1 + rho: every candidate that passes outranks every one that fails
-        w = np.where(a >= params.min_covis, 1.0 + rho, w)
     idx = top_k(w, params.top_k, secondary=detector_scores)
     return Selection(indices=idx, covis=a, saliency=rho, score=w)
 
 
 def select_baseline(
-    detector_scores: np.ndarray, params: CovisParams = CovisParams(), prior: CovisPrior | None = None,
+    detector_scores: np.ndarray, params: CovisConfig = CovisConfig(), covis: CovisMap | None = None,
     keypoints_xy: np.ndarray | None = None,
 ) -> Selection:
-    """The plain pipeline: top K by detector score. The prior, when given, is only
+    """The plain pipeline: top K by detector score. The co-visibility map, when given, is only
     sampled for reporting."""
     s = np.asarray(detector_scores, dtype=np.float64).reshape(-1)
     rho = rank_normalize(s)
-    if prior is not None and keypoints_xy is not None:
-        a = sample_bilinear(prior.refined, keypoints_xy)
+    if covis is not None and keypoints_xy is not None:
+        a = sample_bilinear(covis.refined, keypoints_xy)
     else:
         a = np.full(len(s), np.nan, dtype=np.float32)
     return Selection(indices=top_k(s, params.top_k), covis=a, saliency=rho, score=s)

@@ -15,9 +15,9 @@ RED = (220, 40, 40)
 def covis_heatmap(image: np.ndarray, result: LocalizationResult) -> np.ndarray:
     dbg = result.debug
     base = cv2.cvtColor(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
-    if dbg is None or dbg.prior is None:
+    if dbg is None or dbg.covis is None:
         return base
-    heat = cv2.applyColorMap((np.clip(dbg.prior.refined, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET)
+    heat = cv2.applyColorMap((np.clip(dbg.covis.refined, 0, 1) * 255).astype(np.uint8), cv2.COLORMAP_JET)
     heat = np.ascontiguousarray(heat[..., ::-1])
     out = cv2.addWeighted(base, 0.45, heat, 0.55, 0)
     kept = np.zeros(len(dbg.candidates), bool)

@@ -24,10 +24,10 @@ import numpy as np
 from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_to_world, gravity_from_attitude,
                                 gravity_in_camera)
 from deco_core.camera import Intrinsics
-from deco_core.config import LocalizerConfig
-from deco_core.covis import (CovisPrior, Selection, covisibility_prior, dominant_plane_gravity, resize_prior,
+from deco_core.config import LocalizerConfig, runs_depth
+from deco_core.covis import (CovisMap, Selection, covisibility_map, dominant_plane_gravity, resize_covis_map,
                              select_baseline, select_deco, top_k)
-from deco_core.depth_gate import GateCheck, check_learned_prior
+from deco_core.depth_check import DepthCheck, check_learned_map
 from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.detectors import Detector, resize_long_edge, to_original_pixels
@@ -106,14 +106,14 @@ class LocalizationResult:
     mean_covis_selected: float = float("nan")
     mean_covis_all: float = float("nan")
     gravity_source: str = "none"
-    depth_gate: GateCheck | None = None
-    """The do-no-harm check of a learned prior (None: not run)."""
+    depth_check: DepthCheck | None = None
+    """The do-no-harm check of a learned co-visibility map (None: not run)."""
     fix_pass: str = "first"
     """first | refined: the pass whose selection gave the reported result."""
     refine_detail: str = ""
     """Why a refined pass was not kept (empty when it was, or was not run)."""
     render_from: str = ""
-    """prior | track: the pose the depth source and the gate saw (empty: no depth ran)."""
+    """prior | track: the pose the depth source and the depth check saw (empty: no depth ran)."""
     reached_pnp: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
@@ -132,7 +132,7 @@ class LocalizationResult:
             "mean_covis_selected": _finite_or_none(self.mean_covis_selected),
             "mean_covis_all": _finite_or_none(self.mean_covis_all),
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
-            "depth_gate": None if self.depth_gate is None else self.depth_gate.to_json(),
+            "depth_check": None if self.depth_check is None else self.depth_check.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
@@ -143,7 +143,7 @@ class LocalizationDebug:
     """Intermediate arrays for visualisation (``localize(..., debug=True)``)."""
 
     depth: np.ndarray | None
-    prior: CovisPrior | None
+    covis: CovisMap | None
     candidates: Features
     selection: Selection
     reference: ReferencePatch
@@ -165,7 +165,7 @@ class _View:
 class _Pass:
     """One selection -> match -> PnP -> gates pass of a frame."""
 
-    prior: CovisPrior | None
+    covis: CovisMap | None
     selection: Selection
     selected: Features
     reference: ReferencePatch
@@ -199,7 +199,7 @@ class Localizer:
         """Assembled by deco_core.assembly.build_localizer. ``detector`` detects the
         camera images, ``reference`` holds the map's features; ``depth_source`` and
         ``renderer`` make (or hand out shared) what ``config.depth`` names and the DSM
-        renderer of the gate and the refined pass, each asked for once."""
+        renderer of the depth check and the refined pass, each asked for once."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
@@ -207,9 +207,9 @@ class Localizer:
         self.reference = reference
         self._make_depth_source = depth_source
         self._make_renderer = renderer
-        # deco mode loads the depth source now (a bad model fails at start-up); a baseline
-        # localizer loads it only if asked for a DECO frame, so the node never holds it
-        self._depth_source = depth_source() if config.mode == "deco" else None
+        # A configuration that runs the depth source loads it now (a bad model fails at
+        # start-up); any other loads it only if a frame asks for it, so the node never holds it
+        self._depth_source = depth_source() if runs_depth(config) else None
         self._renderer: DsmRenderDepth | None = None
         self.track = PoseTrack(config.tracking)
         """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
@@ -271,19 +271,19 @@ class Localizer:
 
         refine = mode == "deco" and cfg.refine.enabled
         depth = None
-        prior_map = None
+        covis_map = None
         if mode == "deco" and not (refine and cfg.refine.first_pass == "baseline"):
             view = self._render_view(frame, prior)
             result.render_from = view.source
             with _timed(timings, "depth"):
                 depth = self._depth(frame, image, view)
-            with _timed(timings, "prior"):
-                prior_map, result.gravity_source = self._prior(frame, depth)
-            if prior_map is not None and self._gated():
-                with _timed(timings, "gate"):
-                    result.depth_gate = self._check_gate(frame, view, prior_map)
-                if result.depth_gate.fired:
-                    prior_map = None
+            with _timed(timings, "covis"):
+                covis_map, result.gravity_source = self._covis_map(frame, depth)
+            if covis_map is not None and self._checks_depth():
+                with _timed(timings, "depth_check"):
+                    result.depth_check = self._check_depth(frame, view, covis_map)
+                if result.depth_check.fired:
+                    covis_map = None
 
         with _timed(timings, "detect"):
             candidates = self._detect_query(image)
@@ -295,14 +295,14 @@ class Localizer:
         r = cfg.refine
         if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
             # a cheaper first pass: its pose only seeds the render and the patch
-            first = self._select(candidates, prior_map, _strongest(reference, r.first_reference_keypoints), timings,
+            first = self._select(candidates, covis_map, _strongest(reference, r.first_reference_keypoints), timings,
                                  top_k=r.first_top_k)
             self._solve(first, frame, prior, timings, matcher=_MNN if r.first_matcher == "mnn" else None)
             if first.error is not None:
                 result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
                 first, suffix = None, "_full"
         if first is None:
-            first = self._select(candidates, prior_map, reference, timings, suffix)
+            first = self._select(candidates, covis_map, reference, timings, suffix)
             self._solve(first, frame, prior, timings, suffix=suffix)
         kept = first
         if refine and first.error is None:
@@ -315,7 +315,7 @@ class Localizer:
         result.fix_pass = "refined" if kept is not first else "first"
         self._record(kept, result)
         if debug:
-            result.debug = LocalizationDebug(depth if kept is first else None, kept.prior, candidates, kept.selection,
+            result.debug = LocalizationDebug(depth if kept is first else None, kept.covis, candidates, kept.selection,
                                              kept.reference, kept.matches, kept.inlier_mask)
         if kept.error is not None:
             raise kept.error
@@ -329,23 +329,23 @@ class Localizer:
         sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
-    def _select(self, candidates: Features | LazyFeatures, prior_map: CovisPrior | None, reference: ReferencePatch,
+    def _select(self, candidates: Features | LazyFeatures, covis_map: CovisMap | None, reference: ReferencePatch,
                 timings: dict, suffix: str = "", top_k: int = 0, covisible: np.ndarray | None = None,
                 covisible_min: float = 0.0) -> "_Pass":
-        """Rank the candidates (DECO with a prior, else by score) and keep ``top_k``
+        """Rank the candidates (DECO with a co-visibility map, else by score) and keep ``top_k``
         (0: covis.top_k) for matching against ``reference``; the kept ones are described
         now when the detector is split (stage ``describe``). ``covisible``: candidates
-        known co-visible where the prior gives them ``covisible_min`` or more (select_deco)."""
+        known co-visible where the map gives them ``covisible_min`` or more (select_deco)."""
         params = replace(self.config.covis, top_k=top_k) if top_k else self.config.covis
         with _timed(timings, "select" + suffix):
-            if prior_map is not None:
-                selection = select_deco(candidates.keypoints_xy, candidates.scores, prior_map, params, covisible,
+            if covis_map is not None:
+                selection = select_deco(candidates.keypoints_xy, candidates.scores, covis_map, params, covisible,
                                         covisible_min)
             else:
                 selection = select_baseline(candidates.scores, params)
         with _timed(timings, "describe" + suffix):
             selected = candidates.subset(selection.indices)
-        return _Pass(prior_map, selection, selected, reference)
+        return _Pass(covis_map, selection, selected, reference)
 
     def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "",
                matcher: Matcher | None = None) -> None:
@@ -401,7 +401,7 @@ class Localizer:
             else:
                 failure = ""
         with _timed(timings, "render_refine"):
-            rendered = self._rendered_prior(R_wc, centre, frame.intrinsics, params.render_scale)
+            rendered = self._rendered_covis(R_wc, centre, frame.intrinsics, params.render_scale)
         if rendered is None or failure:
             second = _Pass(None, first.selection, first.selected, reference)
             second.error = FrameError(Status.DEPTH_FAILED, failure or "the DSM render at the first pose hit no surface")
@@ -428,7 +428,7 @@ class Localizer:
     def _record(self, p: "_Pass", result: LocalizationResult) -> None:
         result.num_selected = len(p.selected)
         result.num_reference = len(p.reference.features)
-        if p.prior is not None:
+        if p.covis is not None:
             result.mean_covis_all = float(np.mean(p.selection.covis))
             result.mean_covis_selected = float(np.mean(p.selection.covis[p.selection.indices]))
         result.num_matches = len(p.matches)
@@ -501,32 +501,32 @@ class Localizer:
             raise FrameError(Status.DEPTH_FAILED, "depth map has no valid pixel")
         return depth
 
-    def _prior(self, frame: Frame, depth: np.ndarray) -> tuple[CovisPrior | None, str]:
+    def _covis_map(self, frame: Frame, depth: np.ndarray) -> tuple[CovisMap | None, str]:
         cfg = self.config
         intr = frame.intrinsics
         if cfg.gravity.source == "attitude" and frame.attitude is not None:
-            return covisibility_prior(depth, intr, gravity_from_attitude(frame.attitude), cfg.covis), "attitude"
+            return covisibility_map(depth, intr, gravity_from_attitude(frame.attitude), cfg.covis), "attitude"
         plane = dominant_plane_gravity(depth, intr)
         if plane.confidence < cfg.gravity.plane_min_confidence:
             log.info("dominant-plane confidence %.2f below %.2f: baseline ranking for this frame",
                      plane.confidence, cfg.gravity.plane_min_confidence)
             return None, "none"
-        return covisibility_prior(depth, intr, plane.gravity_cam, cfg.covis), "plane"
+        return covisibility_map(depth, intr, plane.gravity_cam, cfg.covis), "plane"
 
-    def _gated(self) -> bool:
-        return self.config.depth_gate.enabled and self.config.depth.source == "onnx"
+    def _checks_depth(self) -> bool:
+        return self.config.depth_check.enabled and self.config.depth.source == "onnx"
 
-    def _check_gate(self, frame: Frame, view: "_View", learned: CovisPrior) -> GateCheck:
-        params = self.config.depth_gate
+    def _check_depth(self, frame: Frame, view: "_View", learned: CovisMap) -> DepthCheck:
+        params = self.config.depth_check
         # compared on the coarse grid it was rendered on: the gate uses area statistics only
-        rendered = self._rendered_prior(camera_to_world(view.attitude), view.position, frame.intrinsics,
+        rendered = self._rendered_covis(camera_to_world(view.attitude), view.position, frame.intrinsics,
                                         params.render_scale, full_size=False)
         if rendered is None:
-            return GateCheck(float("nan"), 0.0, False)
-        return check_learned_prior(learned, rendered, params)
+            return DepthCheck(float("nan"), 0.0, False)
+        return check_learned_map(learned, rendered, params)
 
-    def _rendered_prior(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics,
-                        scale: float, full_size: bool = True) -> CovisPrior | None:
+    def _rendered_covis(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics,
+                        scale: float, full_size: bool = True) -> CovisMap | None:
         """The co-visibility prior of the DSM seen from a pose, rendered at ``scale``
         of the image resolution (and brought back to it when ``full_size``); None when
         nothing is hit."""
@@ -534,8 +534,8 @@ class Localizer:
         depth = self.renderer.render(R_wc, centre, small)
         if not np.any(np.isfinite(depth) & (depth > 0)):
             return None
-        rendered = covisibility_prior(depth, small, gravity_in_camera(R_wc), self.config.covis)
-        return resize_prior(rendered, intrinsics.width, intrinsics.height) if full_size else rendered
+        rendered = covisibility_map(depth, small, gravity_in_camera(R_wc), self.config.covis)
+        return resize_covis_map(rendered, intrinsics.width, intrinsics.height) if full_size else rendered
 
     def _reported_covariance(self, cov: np.ndarray, reference_gsd: float) -> np.ndarray:
         c = self.config.covariance

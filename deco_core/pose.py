@@ -2,7 +2,7 @@
 and a first-order covariance of the solution.
 
 PnP returns world->camera (R_cw, t): x_cam = R_cw X_world + t; the camera centre is
-c = -R_cw^T t (ARCHITECTURE.md). World points should be in a local metric frame
+c = -R_cw^T t (README, "Conventions"). World points should be in a local metric frame
 (ENU around the tile), never raw UTM, so that float precision is not lost.
 """
 
@@ -14,22 +14,7 @@ import cv2
 import numpy as np
 
 from deco_core.camera import Intrinsics
-from deco_core.options import check_options, option
-
-
-@dataclass(frozen=True)
-class PnPParams:
-    """Defaults are the paper's (Sec. 4.1.3)."""
-
-    reprojection_error_px: float = option(4.0, "RANSAC inlier threshold, pixels", range=(0.1, 50.0))
-    iterations: int = option(2000, "RANSAC iterations", range=(1, 100000))
-    confidence: float = option(0.999, "RANSAC confidence", range=(0.5, 0.999999))
-    refine: bool = option(True, "Levenberg-Marquardt refinement on the inliers")
-    seed: int = option(0, "seed of OpenCV's RANSAC (cv::theRNG, seeded per call for repeatability)",
-                       range=(0, 2**31 - 1))
-
-    def __post_init__(self) -> None:
-        check_options(self)
+from deco_core.config import PnPConfig
 
 
 @dataclass(frozen=True)
@@ -77,7 +62,7 @@ def solve_pnp(
     points_2d: np.ndarray,
     points_3d: np.ndarray,
     intrinsics: Intrinsics,
-    params: PnPParams = PnPParams(),
+    params: PnPConfig = PnPConfig(),
 ) -> PnPResult:
     """P3P inside RANSAC, then Levenberg-Marquardt refinement on the inliers.
 

@@ -8,7 +8,7 @@ are the cached tile features inside it. Consecutive frames of a flight share mos
 tiles, so only the leading edge is detected. With a map feature database
 (deco_core.mapdb, built before the flight by ``deco map build``) the tiles are read
 from it instead; a tile or sheet it lacks is detected lazily as without one. The
-uncached path (``cache_features: false``) renders and detects the exact patch every
+uncached path (``cache_features: false``) resamples and detects the exact patch every
 frame.
 """
 
@@ -198,15 +198,15 @@ class ReferenceFeatureCache:
         offset = pixel_from_local(sheet.local_from_pixel, A[:, 2])[0]
         return yaw_index, level, sheet, A, offset, width, height
 
-    def render(self, patch: ReferencePatch) -> MapRegion:
+    def resample(self, patch: ReferencePatch) -> MapRegion:
         """The map image under a patch (for visualisation)."""
-        return self.refmap.render_region(patch.local_from_pixel, patch.width_px, patch.height_px, patch.yaw_deg)
+        return self.refmap.resample_region(patch.local_from_pixel, patch.width_px, patch.height_px, patch.yaw_deg)
 
     # -- internals -------------------------------------------------------------
 
     def _detect_patch(self, plan: PatchPlan, limit: int) -> ReferencePatch:
         A = plan.local_from_pixel
-        region = self.refmap.render_region(A, plan.width_px, plan.height_px, plan.yaw_deg)
+        region = self.refmap.resample_region(A, plan.width_px, plan.height_px, plan.yaw_deg)
         feats = _detect_valid(self.detector, region)
         order = np.argsort(-feats.scores, kind="stable")[:limit]
         return ReferencePatch(feats.subset(order), A, plan.width_px, plan.height_px, plan.gsd, plan.yaw_deg, False)
@@ -288,7 +288,7 @@ class ReferenceFeatureCache:
         oc, orow = core_c - self.overlap_px, core_r - self.overlap_px
         A = sheet.local_from_pixel.copy()
         A[:, 2] = sheet.local_from_pixel[:, :2] @ [oc, orow] + sheet.local_from_pixel[:, 2]
-        region = self.refmap.render_region(A, self.tile_px, self.tile_px, sheet.yaw)
+        region = self.refmap.resample_region(A, self.tile_px, self.tile_px, sheet.yaw)
         if region.valid.any():
             f = _detect_valid(self.detector, region)
             kp = f.keypoints_xy + np.array([oc, orow], np.float32)

@@ -516,7 +516,7 @@ class ReferenceMap:
             data = np.repeat(data, 3, axis=0)
         return np.ascontiguousarray(np.moveaxis(data[:3], 0, -1))
 
-    def render_region(self, local_from_pixel: np.ndarray, width: int, height: int, yaw_deg: float = 0.0) -> MapRegion:
+    def resample_region(self, local_from_pixel: np.ndarray, width: int, height: int, yaw_deg: float = 0.0) -> MapRegion:
         """Resample the orthophoto onto a grid (patch px -> local xy affine).
 
         Only the map window under the grid is read; when the grid is coarser than

@@ -10,25 +10,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from deco_core.camera import Intrinsics
-from deco_core.options import check_options, option
+from deco_core.config import PatchConfig
 from deco_core.refmap import grid_affine
-
-
-@dataclass(frozen=True)
-class PatchParams:
-    footprint_scale: float = option(1.5, "reference patch extent = camera footprint extent x this (paper: 1.5)",
-                                    range=(1.0, 10.0))
-    max_range_m: float = option(600.0, "footprint rays are clipped at this horizontal distance (near-horizontal "
-                                       "views, sky)", range=(10.0, 20000.0))
-    max_range_heights: float = option(3.0, "... and at this many heights above ground: farther ground is seen too "
-                                           "coarsely and hazily to match", range=(0.5, 100.0))
-    uncertainty_sigmas: float = option(2.0, "the patch grows by this many prior sigmas on every side",
-                                       range=(0.0, 10.0))
-    max_patch_px: int = option(1024, "longest reference patch side, pixels; the patch GSD coarsens to respect it",
-                               range=(64, 8192))
-
-    def __post_init__(self) -> None:
-        check_options(self)
 
 
 @dataclass(frozen=True)
@@ -84,7 +67,7 @@ def plan_patch(
     intrinsics: Intrinsics,
     ground_z: float,
     map_gsd: float,
-    params: PatchParams = PatchParams(),
+    params: PatchConfig = PatchConfig(),
 ) -> PatchPlan:
     """Rotated patch (yaw up) covering the footprint x scale plus the uncertainty."""
     if not np.isfinite(ground_z):

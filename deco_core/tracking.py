@@ -16,20 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from deco_core.attitude import Attitude, attitude_from_camera_to_world, camera_to_world
-from deco_core.options import check_options, option
-
-
-@dataclass(frozen=True)
-class TrackingParams:
-    enabled: bool = option(True, "render the DSM (dsm_render depth, the depth gate) from the last fixes carried to "
-                                 "the frame time, when that is tighter than the frame's prior (~/status render_from)")
-    max_age_s: float = option(3.0, "fixes older than this are not carried", range=(0.0, 60.0))
-    drift_m_per_s: float = option(1.5, "the carried position's sigma grows by this per second since the last fix "
-                                       "(constant-velocity error of a turning or accelerating UAV)",
-                                  range=(0.0, 100.0))
-
-    def __post_init__(self) -> None:
-        check_options(self)
+from deco_core.config import TrackingConfig
 
 
 @dataclass(frozen=True)
@@ -55,7 +42,7 @@ class CarriedPose:
 class PoseTrack:
     """The last two fixes; ``predict`` carries them to a frame time."""
 
-    def __init__(self, params: TrackingParams = TrackingParams()):
+    def __init__(self, params: TrackingConfig = TrackingConfig()):
         self.params = params
         self._fixes: list[TrackedFix] = []
 

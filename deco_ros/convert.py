@@ -400,7 +400,7 @@ def status_message(header: Header, result: LocalizationResult, prior_source: int
     from deco_msgs.msg import LocalizationStatus
 
     t = result.timings_ms
-    gate = result.depth_gate
+    check = result.depth_check
     return LocalizationStatus(
         header=header, success=bool(result.success), status=int(result.status), reason=result.reason,
         num_candidates=result.num_candidates, num_selected=result.num_selected,
@@ -410,7 +410,7 @@ def status_message(header: Header, result: LocalizationResult, prior_source: int
         stage_names=list(t), stage_ms=[float(v) for v in t.values()], latency_ms=float(latency_ms),
         prior_source=int(prior_source), gravity_source=result.gravity_source, frames_dropped=int(frames_dropped),
         prior_detail=prior_detail, pose_frame=pose_frame,
-        depth_gate_fired=bool(gate is not None and gate.fired),
-        depth_gate_invented_walls=float("nan") if gate is None else float(gate.invented_walls),
+        depth_check_fired=bool(check is not None and check.fired),
+        depth_check_invented_walls=float("nan") if check is None else float(check.invented_walls),
         fix_pass=result.fix_pass, refine_detail=result.refine_detail, render_from=result.render_from,
     )

@@ -62,9 +62,9 @@ class DiagnosticsAggregator:
     time_faults: int = 0
     last_time_fault: str = ""
     """Clock jumps (buffers reset) and far-future stamps (discarded)."""
-    depth_gate_checks: int = 0
-    depth_gate_fired: int = 0
-    """Frames whose learned prior the do-no-harm gate checked / replaced by the baseline ranking."""
+    depth_check_runs: int = 0
+    depth_check_fired: int = 0
+    """Frames whose learned co-visibility map the do-no-harm depth check tested / replaced by the baseline ranking."""
     refined_fixes: int = 0
     """Fixes that came from the refined (second) pass."""
     worker_errors: int = 0
@@ -108,13 +108,13 @@ class DiagnosticsAggregator:
         self.drops.append(now)
 
     def frame(self, now: float, success: bool, status_name: str, reason: str, latency_ms: float,
-              gate_fired: bool | None = None, refined: bool = False) -> None:
-        """``gate_fired``: the depth gate's verdict (None: not run); ``refined``: the
+              check_fired: bool | None = None, refined: bool = False) -> None:
+        """``check_fired``: the depth check's verdict (None: not run); ``refined``: the
         result came from the refined pass."""
         self.frames_total += 1
-        if gate_fired is not None:
-            self.depth_gate_checks += 1
-            self.depth_gate_fired += int(gate_fired)
+        if check_fired is not None:
+            self.depth_check_runs += 1
+            self.depth_check_fired += int(check_fired)
         self.refined_fixes += int(success and refined)
         self.frames.append((now, success, latency_ms))
         if success:
@@ -169,7 +169,7 @@ class DiagnosticsAggregator:
                   "success_rate": f"{rate:.2f}", "latency_median_ms": f"{med:.0f}", "latency_p95_ms": f"{p95:.0f}",
                   "dropped_total": str(self.dropped_total), "dropped_in_window": str(len(self.drops)),
                   "last_failure": self.last_failure, "worker_errors": str(self.worker_errors),
-                  "depth_gate_checks": str(self.depth_gate_checks), "depth_gate_fired": str(self.depth_gate_fired),
+                  "depth_checks": str(self.depth_check_runs), "depth_check_fired": str(self.depth_check_fired),
                   "refined_fixes": str(self.refined_fixes),
                   "last_worker_error": self.last_worker_error}
         if self.worker_error_times:

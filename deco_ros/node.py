@@ -41,13 +41,14 @@ from deco_core.assembly import build_localizer
 from deco_core.attitude import attitude_from_imu, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
-from deco_core.config import ConfigError
+from deco_core.config import ConfigError, inert_options, inert_summary
 from deco_core.localizer import Frame, LocalizationResult, Status
 from deco_core.refmap import MapError, ReferenceMap
 from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params, px4
 from deco_ros.convert import ConversionError, PriorPosition
+from deco_ros.node_parameters import NodeParameters
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
 from deco_ros.worker import Worker
@@ -79,7 +80,7 @@ class DecoNodeBase:
     publishers, timers, the worker), so the plain node does all three at
     construction and the managed one (deco_ros.managed_node) in its transitions."""
 
-    def _declare(self) -> dict:
+    def _declare(self) -> tuple[NodeParameters, dict]:
         try:
             # Missing, the node would die only after the map and the models have loaded.
             importlib.import_module("deco_msgs.msg")
@@ -93,14 +94,16 @@ class DecoNodeBase:
         except (InvalidParameterValueException, params.ParameterError, ConfigError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
 
-    def _load(self, values: dict) -> None:
+    def _load(self, declared: tuple[NodeParameters, dict]) -> None:
         """Map, models and buffers; raises StartupError with the reason."""
+        self.parameters, values = declared
+        p = self.parameters
         try:
-            self.settings = params.settings(values)
+            self.settings = params.settings(p)
             self._check_px4_msgs()
             config = params.localizer_config(values)
             s = self.settings
-            self.refmap = ReferenceMap(s.ortho, s.dsm, config.map.memory_budget_mb,
+            self.refmap = ReferenceMap(p.map.ortho, p.map.dsm, config.map.memory_budget_mb,
                                        config.map.crs_override or None, config.map.geoid_height_m,
                                        origin=s.origin, vertical_datum=config.map.vertical_datum)
             self.localizer = build_localizer(config, self.refmap)
@@ -110,20 +113,23 @@ class DecoNodeBase:
         except (InvalidParameterValueException, InvalidParameterTypeException, params.ParameterError, ConfigError, MapError,
                 FileNotFoundError, ValueError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
-        s = self.settings
-        self.get_logger().info(f"map {s.ortho} ({self.refmap.frame.describe()}; grid north is "
+        self.get_logger().info(f"map {p.map.ortho} ({self.refmap.frame.describe()}; grid north is "
                                f"{-self.refmap.north.convergence_deg:+.3f} deg from true north, applied to the "
                                f"attitude input; DSM heights {self.refmap.vertical_datum}, geoid "
                                f"{self.refmap.geoid_height_m:g} m), models {config.models.detector_name} + "
                                f"{config.models.matcher_name}, mode {config.mode}")
         for warning in self.refmap.warnings:
             self.get_logger().warning(warning)
+        inert = inert_options(config)
+        if inert:
+            self.get_logger().info(f"{len(inert)} localizer parameter(s) change nothing under this configuration: "
+                                   + "; ".join(inert_summary(inert)))
         what = "the gimbal's" if s.gimbal else "the body's (attitude input composed with camera_mount)"
-        self.get_logger().info(f"attitude {s.attitude_type} on {s.attitude_topic}: publishing {what} pose as "
-                               f"frame {s.child_frame} in {s.map_frame}; ~/fix frame_id {s.fix_frame}")
+        self.get_logger().info(f"attitude {p.attitude.type} on {p.topics.attitude}: publishing {what} pose as "
+                               f"frame {s.child_frame} in {p.frames.map}; ~/fix frame_id {s.fix_frame}")
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._lock = threading.Lock()  # priors and the last fix: callbacks write, the worker reads
-        self._priors = StampedBuffer(200, s.jump_reset_s, s.max_future_s)
+        self._priors = StampedBuffer(200, p.pairing.jump_reset_s, p.pairing.max_future_s)
         self._last_fix: PriorPosition | None = None
         self._camera: CameraInput | None = s.camera
         self._calibration: tuple | None = None
@@ -131,16 +137,17 @@ class DecoNodeBase:
         # the image. Held for pairing.timeout_s; touched by executor callbacks only.
         self._held: deque[tuple[float, Paired[np.ndarray]]] = deque()
         self.pairer: ImageAttitudePairer[np.ndarray] = ImageAttitudePairer(
-            s.max_age_s, s.timeout_s, jump_reset_s=s.jump_reset_s, max_future_s=s.max_future_s)
-        self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=s.min_success_rate,
-                                                                max_latency_ms=s.max_latency_ms),
-                                          needs_camera_info=s.use_camera_info)
-        self.prefetcher = Prefetcher(self.localizer) if s.prefetch else None
+            p.pairing.max_age_s, p.pairing.timeout_s, jump_reset_s=p.pairing.jump_reset_s, max_future_s=p.pairing.max_future_s)
+        self.diag = DiagnosticsAggregator(DiagnosticsThresholds(min_success_rate=p.diagnostics.min_success_rate,
+                                                                max_latency_ms=p.diagnostics.max_latency_ms),
+                                          needs_camera_info=p.camera.use_camera_info)
+        self.prefetcher = Prefetcher(self.localizer) if p.prefetch.enabled else None
         self._diag_lock = threading.Lock()
 
     def _open_io(self) -> None:
         """Publishers, subscriptions, timers and a new worker."""
         s = self.settings
+        p = self.parameters
         from deco_msgs.msg import LocalizationStatus
 
         # No QoS event handlers on the outputs: each is a waitable the executor visits on
@@ -153,11 +160,11 @@ class DecoNodeBase:
         self.pub_pose_cov = self.create_publisher(PoseWithCovarianceStamped, "~/pose_cov", **out)
         self.pub_odom = self.create_publisher(Odometry, "~/odometry", **out)
         self.pub_local = self.create_publisher(PoseWithCovarianceStamped, "~/local/pose_cov", **out) \
-            if s.publish_local else None
+            if p.local.publish else None
         self.pub_fix = self.create_publisher(NavSatFix, "~/fix", **out)
         self.pub_status = self.create_publisher(LocalizationStatus, "~/status", **out)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", OUTPUT_QOS, event_callbacks=quiet)
-        self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if s.publish_covis else None
+        self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if p.debug.publish_covis else None
         self.pub_px4_global = self.pub_px4_odom = None
         if s.px4_global_position_topic or s.px4_odometry_topic:
             from px4_msgs.msg import VehicleGlobalPosition, VehicleOdometry
@@ -174,19 +181,19 @@ class DecoNodeBase:
 
         sensor = dict(qos_profile=qos_profile_sensor_data,
                       qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        image_type = CompressedImage if s.compressed else Image
+        image_type = CompressedImage if p.image.compressed else Image
         self._subscriptions_io = [
-            self.create_subscription(image_type, s.image_topic, self._on_image, **sensor),
-            self.create_subscription(self._attitude_type(), s.attitude_topic, self._on_attitude, **sensor)]
-        if s.use_camera_info:
+            self.create_subscription(image_type, p.topics.image, self._on_image, **sensor),
+            self.create_subscription(self._attitude_type(), p.topics.attitude, self._on_attitude, **sensor)]
+        if p.camera.use_camera_info:
             self._subscriptions_io.append(
-                self.create_subscription(CameraInfo, s.camera_info_topic, self._on_camera_info, **sensor))
-        if s.prior_type != "none":
+                self.create_subscription(CameraInfo, p.topics.camera_info, self._on_camera_info, **sensor))
+        if p.prior.type != "none":
             self._subscriptions_io.append(
-                self.create_subscription(self._prior_type(), s.prior_topic, self._on_prior, **sensor))
+                self.create_subscription(self._prior_type(), p.topics.prior, self._on_prior, **sensor))
         # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
         self._timers_io = [self.create_timer(0.05, self._poll_pairing, clock=self._steady),
-                           self.create_timer(s.diagnostics_period_s, self._publish_diagnostics, clock=self._steady)]
+                           self.create_timer(p.diagnostics.period_s, self._publish_diagnostics, clock=self._steady)]
 
     def _close_io(self) -> bool:
         """Stop the worker (no queued frame starts) and drop subscriptions and timers;
@@ -206,7 +213,8 @@ class DecoNodeBase:
 
     def _check_px4_msgs(self) -> None:
         s = self.settings
-        if "px4" in (s.attitude_type, s.prior_type) or s.px4_global_position_topic or s.px4_odometry_topic:
+        p = self.parameters
+        if "px4" in (p.attitude.type, p.prior.type) or s.px4_global_position_topic or s.px4_odometry_topic:
             try:
                 importlib.import_module("px4_msgs.msg")
             except ImportError:
@@ -215,14 +223,15 @@ class DecoNodeBase:
 
     def _initial_prior(self) -> PriorPosition | None:
         s = self.settings
+        p = self.parameters
         if s.initial_position is None:
             return None
         p = np.asarray(s.initial_position, float)
-        local = self.refmap.wgs84_to_local(p)[0] if s.initial_frame == "wgs84" else p
+        local = self.refmap.wgs84_to_local(p)[0] if p.prior.initial_frame == "wgs84" else p
         if not self.refmap.contains(local[:2])[0]:
-            raise params.ParameterError(f"prior.initial_position {s.initial_position} ({s.initial_frame}) is "
+            raise params.ParameterError(f"prior.initial_position {s.initial_position} ({p.prior.initial_frame}) is "
                                         f"outside the map (local {local[:2].round(1).tolist()})")
-        return PriorPosition(0, local, s.initial_sigma_m)
+        return PriorPosition(0, local, p.prior.initial_sigma_m)
 
     def _tangent_to_map(self, origin: tuple[float, float, float]):
         """ENU positions of a true-north tangent frame at ``origin`` -> the map frame."""
@@ -239,12 +248,12 @@ class DecoNodeBase:
         stamp = convert.stamp_to_ns(msg.header.stamp)
         with self._diag_lock:
             self.diag.image(now)
-        s = self.settings
+        p = self.parameters
         intr = self._camera.intrinsics if self._camera is not None else None
         expected = (intr.width, intr.height) if intr is not None else None
         try:
-            image = (convert.compressed_to_array(msg, s.max_pixels, expected) if s.compressed
-                     else convert.image_to_array(msg, s.mono16_max, s.max_pixels, expected))
+            image = (convert.compressed_to_array(msg, p.image.max_pixels, expected) if p.image.compressed
+                     else convert.image_to_array(msg, p.image.mono16_max, p.image.max_pixels, expected))
         except ConversionError as exc:
             self._input_failure(stamp, Status.BAD_INPUT, str(exc))
             return
@@ -253,18 +262,18 @@ class DecoNodeBase:
         self._dispatch(ready)
 
     def _attitude_type(self):
-        if self.settings.attitude_type == "px4":
+        if self.parameters.attitude.type == "px4":
             from px4_msgs.msg import VehicleAttitude
 
             return VehicleAttitude
-        return QuaternionStamped if self.settings.attitude_type == "quaternion" else Imu
+        return QuaternionStamped if self.parameters.attitude.type == "quaternion" else Imu
 
     def _prior_type(self):
-        if self.settings.prior_type == "px4":
+        if self.parameters.prior.type == "px4":
             from px4_msgs.msg import VehicleGlobalPosition
 
             return VehicleGlobalPosition
-        return {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}[self.settings.prior_type]
+        return {"odometry": Odometry, "pose": PoseWithCovarianceStamped, "navsatfix": NavSatFix}[self.parameters.prior.type]
 
     def _on_attitude(self, msg) -> None:
         now = self._now()
@@ -272,7 +281,7 @@ class DecoNodeBase:
             clock_ns = self.get_clock().now().nanoseconds
             # 0: sim time before the first /clock, which nothing can be compared with.
             stamp, q = (px4.attitude_sample(msg, clock_ns or None)
-                        if self.settings.attitude_type == "px4" else convert.attitude_sample(msg))
+                        if self.parameters.attitude.type == "px4" else convert.attitude_sample(msg))
         except ConversionError as exc:
             self.pairer.reject_attitude(str(exc))
             with self._diag_lock:
@@ -297,7 +306,7 @@ class DecoNodeBase:
         calibration = (msg.width, msg.height, msg.distortion_model, tuple(msg.d), tuple(msg.k), tuple(msg.p))
         try:
             if calibration != self._calibration:
-                self._camera = convert.camera_info_to_camera(msg, self.settings.rectified)
+                self._camera = convert.camera_info_to_camera(msg, self.parameters.camera.rectified)
                 self._calibration = calibration
         except ConversionError as exc:
             with self._diag_lock:
@@ -310,16 +319,17 @@ class DecoNodeBase:
 
     def _on_prior(self, msg) -> None:
         s = self.settings
+        p = self.parameters
         try:
-            if s.prior_type == "px4":
-                prior = px4.global_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m,
+            if p.prior.type == "px4":
+                prior = px4.global_prior(msg, self.refmap.wgs84_to_local, p.prior.default_sigma_m,
                                          self.refmap.geoid_height_m)
             elif isinstance(msg, NavSatFix):
-                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, s.prior_default_sigma_m,
-                                             s.accept_no_fix)
+                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, p.prior.default_sigma_m,
+                                             p.prior.accept_no_fix)
             else:
                 prior = convert.pose_prior(convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position,
-                                           msg.pose.covariance, s.prior_default_sigma_m, msg.header.frame_id,
+                                           msg.pose.covariance, p.prior.default_sigma_m, msg.header.frame_id,
                                            s.prior_frame_id, self._prior_to_map)
         except ConversionError as exc:
             with self._diag_lock:
@@ -340,13 +350,13 @@ class DecoNodeBase:
 
     def _poll_pairing(self) -> None:
         now = self._now()
-        while self._held and now - self._held[0][0] >= self.settings.timeout_s:
+        while self._held and now - self._held[0][0] >= self.parameters.pairing.timeout_s:
             self._fail_without_camera_info(self._held.popleft()[1])
         self._dispatch(self.pairer.poll(now))
 
     def _fail_without_camera_info(self, p: Paired[np.ndarray]) -> None:
         self._input_failure(p.stamp_ns, Status.BAD_INPUT, f"no CameraInfo received on "
-                            f"{self.settings.camera_info_topic} within {self.settings.timeout_s:g} s of the image")
+                            f"{self.parameters.topics.camera_info} within {self.parameters.pairing.timeout_s:g} s of the image")
 
     def _dispatch(self, ready: list[Paired[np.ndarray]]) -> None:
         for p in ready:
@@ -370,6 +380,7 @@ class DecoNodeBase:
 
     def _process(self, job: Job) -> None:
         s = self.settings
+        p = self.parameters
         prior, source = self._prior_for(job.stamp_ns)
         detail = prior.detail if prior is not None else ""
         try:
@@ -391,7 +402,7 @@ class DecoNodeBase:
         if self.prefetcher is not None:
             self.prefetcher.observe(frame, result)
         if self.pub_covis is not None and result.debug is not None:
-            self.pub_covis.publish(convert.rgb_image(self._header(job.stamp_ns, s.camera_frame),
+            self.pub_covis.publish(convert.rgb_image(self._header(job.stamp_ns, p.frames.camera),
                                                      covis_heatmap(frame.image if frame.image.ndim == 3 else
                                                                    np.repeat(frame.image[..., None], 3, 2), result)))
 
@@ -408,13 +419,13 @@ class DecoNodeBase:
 
     def _prior_for(self, stamp_ns: int) -> tuple[PriorPosition | None, int]:
         """Estimator prior at or before the image stamp, else the last fix, else the initial position."""
-        s = self.settings
+        p = self.parameters
         with self._lock:
             hit = self._priors.latest_at(stamp_ns)
             last = self._last_fix
-        if hit is not None and (stamp_ns - hit[0]) / 1e9 <= s.prior_max_age_s:
+        if hit is not None and (stamp_ns - hit[0]) / 1e9 <= p.prior.max_age_s:
             return hit[1], PRIOR_ESTIMATOR
-        if last is not None and abs(stamp_ns - last.stamp_ns) / 1e9 <= s.last_fix_max_age_s:
+        if last is not None and abs(stamp_ns - last.stamp_ns) / 1e9 <= p.prior.last_fix_max_age_s:
             return last, PRIOR_LAST_FIX
         if self._initial is not None:
             return self._initial, PRIOR_INITIAL
@@ -425,9 +436,10 @@ class DecoNodeBase:
 
     def _publish(self, result: LocalizationResult, prior_source: int, prior_detail: str = "") -> None:
         s = self.settings
+        p = self.parameters
         if not self.context.ok():
             return  # shutting down while the worker finished a frame: nothing to publish to
-        header = self._header(result.stamp_ns, s.map_frame)
+        header = self._header(result.stamp_ns, p.frames.map)
         if result.success:
             pose = convert.output_pose(result, s.R_bc, s.t_bc)
             llh = self.refmap.local_to_wgs84(pose.position)[0]
@@ -437,14 +449,14 @@ class DecoNodeBase:
             self.pub_fix.publish(convert.nav_sat_fix(self._header(result.stamp_ns, s.fix_frame), llh, pose.covariance))
             self._publish_flight_stack(result, pose, llh)
             with self._lock:
-                self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, s.last_fix_sigma_m)
+                self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, p.prior.last_fix_sigma_m)
         latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
         self.pub_status.publish(convert.status_message(header, result, prior_source, latency_ms,
                                                        self.worker.slot.dropped, prior_detail, s.child_frame))
         with self._diag_lock:
-            gate = result.depth_gate
+            check = result.depth_check
             self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms,
-                            None if gate is None else gate.fired, result.fix_pass == "refined")
+                            None if check is None else check.fired, result.fix_pass == "refined")
 
     def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
                               llh: np.ndarray) -> None:
@@ -458,7 +470,7 @@ class DecoNodeBase:
         if self.pub_local is not None:
             local = convert.PublishedPose(self._local_frame.enu_from_llh(llh)[0], matrix_to_quaternion(R_true),
                                           cov_true)
-            header = self._header(result.stamp_ns, self.settings.local_frame)
+            header = self._header(result.stamp_ns, self.parameters.frames.local)
             self.pub_local.publish(convert.pose_with_covariance(header, local))
         if self.pub_px4_global is not None:
             self.pub_px4_global.publish(px4.global_position(result.stamp_ns, now, llh, cov_true,

@@ -1,4 +1,4 @@
-"""Converters from public dataset formats to the scene folder (ARCHITECTURE.md).
+"""Converters from public dataset formats to the scene folder (docs/synthetic-scenes.md, "Scene folder").
 
 AnyVisLoc (UAV-AVL/Benchmark): ``Lxx_reference.json`` + ``Lxx_NNNN.npz`` samples.
   Their local frame has its origin at the aerial map's upper-left corner, x East,

@@ -30,14 +30,14 @@ from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
-ROW_PARTS = ("gate", "refine", "track")
-ROW_GRAMMAR = ("SOURCE[+gate][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine, "
+ROW_PARTS = ("check", "refine", "track")
+ROW_GRAMMAR = ("SOURCE[+check][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine, "
                "each optionally @CONFIG.yaml")
 
 
 def row_overrides(spec: str) -> dict:
-    """The configuration of a DECO bench row named ``spec``: SOURCE[+gate][+refine]
-    [+track] (the depth source, the do-no-harm gate, the refined second pass, DSM
+    """The configuration of a DECO bench row named ``spec``: SOURCE[+check][+refine]
+    [+track] (the depth source, the do-no-harm depth check, the refined second pass, DSM
     renders from the last fixes carried to the frame) or ``refine`` alone (a
     baseline first pass, then the DSM rendered at its pose). Parts left out are off
     whatever the base configuration says, so a row's name is all of it. SOURCE
@@ -59,7 +59,7 @@ def _part_overrides(spec: str) -> dict:
             raise ValueError(f"bench row {spec!r}: no depth model file {path!r}")
         model = {"onnx_model": path}
     if source == "refine" and not parts:
-        return {"depth": {"source": "dsm_render"}, "depth_gate": {"enabled": False},
+        return {"depth": {"source": "dsm_render"}, "depth_check": {"enabled": False},
                 "refine": {"enabled": True, "first_pass": "baseline"}, "tracking": {"enabled": False}}
     if source not in DEPTH_SOURCES:
         raise ValueError(f"bench row {spec!r}: unknown depth source {source!r}; rows are {ROW_GRAMMAR}")
@@ -67,20 +67,21 @@ def _part_overrides(spec: str) -> dict:
     if unknown or len(set(parts)) != len(parts):
         raise ValueError(f"bench row {spec!r}: unknown or repeated part {(unknown or parts)[0]!r}; rows are "
                          f"{ROW_GRAMMAR}")
-    if "gate" in parts and source != "onnx":
-        raise ValueError(f"bench row {spec!r}: the gate checks a learned prior; it applies to onnx only")
-    return {"depth": {"source": source, **model}, "depth_gate": {"enabled": "gate" in parts},
-            "refine": {"enabled": "refine" in parts, "first_pass": "prior"}, "tracking": {"enabled": "track" in parts}}
+    if "check" in parts and source != "onnx":
+        raise ValueError(f"bench row {spec!r}: the depth check tests a learned co-visibility map; it applies to "
+                         "onnx only")
+    return {"depth": {"source": source, **model}, "depth_check": {"enabled": "check" in parts},
+            "refine": {"enabled": "refine" in parts, "first_pass": "depth"}, "tracking": {"enabled": "track" in parts}}
 
 
 def row_name(config: LocalizerConfig) -> str:
     """The bench row name of a DECO configuration (the inverse of ``row_overrides``)."""
     if config.refine.enabled and config.refine.first_pass == "baseline":
         return "refine"
-    gate = config.depth_gate.enabled and config.depth.source == "onnx"
+    check = config.depth_check.enabled and config.depth.source == "onnx"
     source = f"onnx:{config.depth.onnx_model}" if config.depth.source == "onnx" and config.depth.onnx_model \
         else config.depth.source
-    parts = [source] + ["gate"] * gate + ["refine"] * config.refine.enabled + \
+    parts = [source] + ["check"] * check + ["refine"] * config.refine.enabled + \
         ["track"] * (config.tracking.enabled and config.depth.source == "dsm_render")
     return "+".join(parts)
 
@@ -136,8 +137,8 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
             "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],
         }
         if mode != "baseline":
-            gates = [r.depth_gate for r in res if r.depth_gate is not None]
-            row["depth_gate"] = {"checked": len(gates), "fired": sum(g.fired for g in gates)}
+            checks = [r.depth_check for r in res if r.depth_check is not None]
+            row["depth_check"] = {"checked": len(checks), "fired": sum(c.fired for c in checks)}
             row["refined_fixes"] = sum(r.success and r.fix_pass == "refined" for r in res)
             row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
         rows.append(row)
@@ -208,13 +209,13 @@ def format_table(rows: list[dict]) -> str:
         for r in paired:
             lines.append("  " + format_comparison(f"{r['scene'][-28:]} {r['mode']} {r['depth']}",
                                                   comparison_from_json(r["paired"])))
-    gated = [r for r in rows if r.get("depth_gate", {}).get("checked") or r.get("refined_fixes")]
-    if gated:
+    checked = [r for r in rows if r.get("depth_check", {}).get("checked") or r.get("refined_fixes")]
+    if checked:
         lines.append("")
-        lines.append("do-no-harm gate (frames checked / fired: baseline ranking) and fixes from the refined pass")
-        for r in gated:
-            g = r["depth_gate"]
-            lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: gate fired {g['fired']}/{g['checked']}, "
+        lines.append("do-no-harm depth check (frames checked / fired: baseline ranking) and fixes from the refined pass")
+        for r in checked:
+            g = r["depth_check"]
+            lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: depth check fired {g['fired']}/{g['checked']}, "
                          f"refined fixes {r['refined_fixes']}/{r['localized']}")
     stages = sorted({k for r in rows for k in r["stage_ms"]} - {"total"})
     lines.append("")

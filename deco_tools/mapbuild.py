@@ -45,7 +45,7 @@ from deco_core.models.features import Features
 from deco_core.models.matchers import Matcher, create_matcher
 from deco_core.refcache import ReferenceFeatureCache, Sheet
 from deco_core.refmap import ReferenceMap, pixel_from_local
-from deco_core.refpatch import PatchParams, plan_patch
+from deco_core.refpatch import PatchConfig, plan_patch
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +125,7 @@ class FlightPlan:
                 for p, a, i in self.poses] + [[self.prior_sigma_m, self.offset_m, self.yaw_margin_deg]]
 
 
-def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchParams) -> dict[tuple[int, int], set]:
+def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchConfig) -> dict[tuple[int, int], set]:
     """(yaw bin, level) -> {(row, col)}: every tile a patch planned along the flight reads."""
     out: dict[tuple[int, int], set] = {}
     rings = [np.zeros(2)] + [flight.offset_m * np.array([np.cos(a), np.sin(a)])
@@ -212,7 +212,7 @@ class BuildReport:
         return out
 
 
-def needed_levels(cache: ReferenceFeatureCache, envelope: FlightEnvelope, patch: PatchParams) -> tuple[int, ...]:
+def needed_levels(cache: ReferenceFeatureCache, envelope: FlightEnvelope, patch: PatchConfig) -> tuple[int, ...]:
     """The cache's GSD levels of patches planned over the envelope, one level of margin each side."""
     levels = set()
     for altitude in np.linspace(*envelope.altitude_m, 8):

@@ -41,7 +41,7 @@ from deco_tools.evaluate import MemoDetector, PriorNoise, frame_from_record, hor
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
 
-TIMED_STAGES = ("reference", "depth", "prior", "detect", "select", "match", "lift", "pnp", "total")
+TIMED_STAGES = ("reference", "depth", "covis", "detect", "select", "match", "lift", "pnp", "total")
 
 
 class SweepSpecError(ValueError):

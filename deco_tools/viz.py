@@ -33,7 +33,7 @@ def match_panel(image: np.ndarray, result: LocalizationResult, cache: ReferenceF
     dbg = result.debug
     if dbg is None:
         return _label(image.copy(), f"{title}: {result.status.name}")
-    ref = cache.render(dbg.reference).image
+    ref = cache.resample(dbg.reference).image
     scale = image.shape[0] / ref.shape[0]
     ref = cv2.resize(ref, (max(1, int(ref.shape[1] * scale)), image.shape[0]), interpolation=cv2.INTER_AREA)
     canvas = np.hstack([image, ref])

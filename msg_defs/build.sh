@@ -2,7 +2,8 @@
 # Builds the interface packages under msg_defs/ (deco_msgs, and the px4_msgs v1.16
 # subset) with ament_cmake + rosidl from the ros-jazzy wheels into a venv.
 # Usage: msg_defs/build.sh VENV. Called by `make msgs`, which keys a stamp on
-# msg_defs/ so a second run is a no-op. Workarounds: docs/ros.md "Building deco_msgs".
+# msg_defs/ so a second run is a no-op. The wheels need three workarounds (below);
+# docs/integration.md shows the build for a ROS workspace.
 set -euo pipefail
 VENV="$(cd "${1:?usage: build.sh VENV}" && pwd)"
 HERE="$(cd "$(dirname "$0")" && pwd)"

@@ -10,6 +10,7 @@ import pytest
 from deco_core.assembly import MIN_TILE_CACHE_BYTES, SharedSessions, build_localizer
 from deco_core.config import load_config
 from deco_core.models.dsm_render import DsmRenderDepth
+from deco_core.models.session import ModelLoadError
 from deco_tools.mapbuild import BuildRequest, build_database
 
 SIFT = load_config(overrides={"mode": "baseline", "models": {"pipeline": "sift+mnn", "query_edge": 0},
@@ -90,3 +91,15 @@ def test_shared_sessions_of_another_map_are_refused(refmap):
     other = SharedSessions(object())
     with pytest.raises(ValueError, match="another reference map"):
         build_localizer(SIFT, refmap, other)
+
+
+def test_a_depth_model_the_configuration_never_runs_is_never_loaded(refmap, tmp_path):
+    model = tmp_path / "random.onnx"
+    model.write_bytes(bytes(range(256)) * 20)
+    onnx = {"source": "onnx", "onnx_model": str(model), "onnx_preset": "depth-anything-v2"}
+    # the default's first pass ranks by score: nothing runs the network, so a bad file is not even opened
+    unused = build_localizer(_with(SIFT.with_mode("deco"), depth=onnx), refmap, SharedSessions(refmap))
+    assert unused._depth_source is None
+    with pytest.raises(ModelLoadError, match="random.onnx: onnxruntime cannot load it"):
+        build_localizer(_with(SIFT.with_mode("deco"), depth=onnx, refine={"first_pass": "depth"}), refmap,
+                        SharedSessions(refmap))

@@ -1,4 +1,4 @@
-"""Bench rows name their whole DECO configuration: SOURCE[+gate][+refine] or refine."""
+"""Bench rows name their whole DECO configuration: SOURCE[+check][+refine] or refine."""
 
 import json
 import subprocess
@@ -14,31 +14,31 @@ from deco_tools.metrics import FrameOutcome
 
 def base_with_everything_on() -> LocalizerConfig:
     data = to_dict(LocalizerConfig())
-    data["depth_gate"]["enabled"] = True
+    data["depth_check"]["enabled"] = True
     data["refine"]["enabled"] = True
     data["tracking"]["enabled"] = True
     return from_dict(data)
 
 
-@pytest.mark.parametrize("spec, source, gate, refine, first_pass, track", [
-    ("onnx", "onnx", False, False, "prior", False),
-    ("onnx+gate", "onnx", True, False, "prior", False),
-    ("onnx+gate+refine", "onnx", True, True, "prior", False),
-    ("dsm_render+refine", "dsm_render", False, True, "prior", False),
-    ("dsm_render+track", "dsm_render", False, False, "prior", True),
-    ("oracle", "oracle", False, False, "prior", False),
+@pytest.mark.parametrize("spec, source, check, refine, first_pass, track", [
+    ("onnx", "onnx", False, False, "depth", False),
+    ("onnx+check", "onnx", True, False, "depth", False),
+    ("onnx+check+refine", "onnx", True, True, "depth", False),
+    ("dsm_render+refine", "dsm_render", False, True, "depth", False),
+    ("dsm_render+track", "dsm_render", False, False, "depth", True),
+    ("oracle", "oracle", False, False, "depth", False),
     ("refine", "dsm_render", False, True, "baseline", False),
 ])
-def test_a_row_is_its_name_whatever_the_base_says(spec, source, gate, refine, first_pass, track):
+def test_a_row_is_its_name_whatever_the_base_says(spec, source, check, refine, first_pass, track):
     cfg = row_config(base_with_everything_on(), spec)
     assert cfg.mode == "deco" and cfg.depth.source == source
-    assert (cfg.depth_gate.enabled, cfg.refine.enabled, cfg.refine.first_pass) == (gate, refine, first_pass)
+    assert (cfg.depth_check.enabled, cfg.refine.enabled, cfg.refine.first_pass) == (check, refine, first_pass)
     assert cfg.tracking.enabled == track
 
 
 @pytest.mark.parametrize("spec, words", [
-    ("sonar", "unknown depth source 'sonar'"), ("onnx+fast", "'fast'"), ("onnx+gate+gate", "'gate'"),
-    ("oracle+gate", "onnx only"), ("refine+track", "unknown depth source 'refine'"),
+    ("sonar", "unknown depth source 'sonar'"), ("onnx+fast", "'fast'"), ("onnx+check+check", "'check'"),
+    ("oracle+check", "onnx only"), ("refine+track", "unknown depth source 'refine'"),
 ])
 def test_bad_rows_are_refused_by_name(spec, words):
     with pytest.raises(ValueError, match=words):
@@ -55,10 +55,10 @@ def test_the_bench_command_refuses_a_bad_row_with_exit_code_2():
 def test_a_row_can_name_its_depth_network_so_two_meet_on_the_same_frames(tmp_path):
     model = tmp_path / "v1.onnx"
     model.write_bytes(b"onnx")   # the row only names it; the bench loads it
-    cfg = row_config(LocalizerConfig(), f"onnx:{model}+gate")
-    assert (cfg.depth.source, cfg.depth.onnx_model, cfg.depth_gate.enabled) == ("onnx", str(model), True)
+    cfg = row_config(LocalizerConfig(), f"onnx:{model}+check")
+    assert (cfg.depth.source, cfg.depth.onnx_model, cfg.depth_check.enabled) == ("onnx", str(model), True)
     assert row_config(LocalizerConfig(), "onnx").depth.onnx_model == ""   # the shipped network
-    assert row_name(cfg) == f"onnx:{model}+gate"
+    assert row_name(cfg) == f"onnx:{model}+check"
     with pytest.raises(ValueError, match="no depth model file .*missing.onnx"):
         row_config(LocalizerConfig(), f"onnx:{tmp_path / 'missing.onnx'}")
 

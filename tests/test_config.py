@@ -2,6 +2,8 @@
 the generated config/deco.yaml, named pipelines and the precedence the node uses."""
 
 import dataclasses
+import json
+import re
 import subprocess
 import sys
 
@@ -9,7 +11,7 @@ import pytest
 import yaml
 
 from deco_core.config import (DEFAULT_CONFIG_PATH, ConfigError, LocalizerConfig, effective_config, from_dict,
-                              load_config, node_parameter_overrides, options, schema_yaml, to_dict)
+                              inert_options, inert_summary, load_config, options, schema_yaml, to_dict)
 from deco_core.models import pipelines
 
 
@@ -27,7 +29,7 @@ def test_paper_yaml_is_the_papers_configuration_and_the_default_its_real_time_cu
     assert paper.mode == "deco" and paper.depth.source == "onnx"
     assert paper.covis.top_k == 1024 and paper.covis.num_candidates == 4096 and paper.covis.lam == 1.0
     assert paper.covis.kernel_size == 5 and paper.reference.max_keypoints == 2048
-    assert paper.depth.source == "onnx" and not paper.refine.enabled and not paper.depth_gate.enabled
+    assert paper.depth.source == "onnx" and not paper.refine.enabled and not paper.depth_check.enabled
     assert paper.models.matcher_layers == 0 and paper.models.query_edge == 0
     assert paper.pnp.reprojection_error_px == 4.0 and paper.pnp.iterations == 2000 and paper.pnp.confidence == 0.999
     assert paper.models.detector_name == "aliked-n16" and paper.models.matcher_name == "lightglue-aliked"
@@ -160,19 +162,6 @@ def test_precedence_defaults_file_then_set_parameters(tmp_path):
         effective_config(f, {"covis.lamda": 1.0})
 
 
-def test_node_parameter_file_overrides(tmp_path):
-    f = tmp_path / "node.yaml"
-    f.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
-        "config_file": "/x/user.yaml", "topics.image": "/cam", "map.ortho": "o.tif", "covis.top_k": 256,
-        "map.geoid_height_m": 47.0}}}))
-    config_file, overrides = node_parameter_overrides(f)
-    assert config_file == "/x/user.yaml"
-    assert overrides == {"covis.top_k": 256, "map.geoid_height_m": 47.0}
-    f.write_text(yaml.safe_dump({"deco_node": {"ros__parameters": {"covis.topk": 256}}}))
-    with pytest.raises(ConfigError, match=r"unknown parameter\(s\) \['covis.topk'\]"):
-        node_parameter_overrides(f)
-
-
 def _deco(*args):
     return subprocess.run([sys.executable, "-m", "deco_tools.cli", *args], capture_output=True, text=True, timeout=120)
 
@@ -201,3 +190,75 @@ def test_config_show_rejects_an_invalid_value_with_one_line(tmp_path):
 def test_option_fields_are_frozen_dataclasses():
     for cls in {type(getattr(LocalizerConfig(), f.name)) for f in dataclasses.fields(LocalizerConfig)} - {str}:
         assert dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen
+
+
+# -- options that change nothing, names that changed -------------------------------
+
+
+def test_the_default_marks_what_its_baseline_first_pass_never_runs():
+    inert = inert_options(LocalizerConfig())
+    never = [o.key for o in options() if o.key.split(".")[0] in ("depth", "depth_check", "gravity", "tracking")]
+    assert len(never) == 15 and all("refine.first_pass is baseline" in inert[k] for k in never)
+    assert not any(k.startswith(("covis.", "refine.", "gates.", "pnp.")) for k in inert)
+    assert "depth.*, depth_check.*, tracking.*, gravity.* (refine.first_pass is baseline: no depth source runs)" \
+        in inert_summary(inert)
+
+
+@pytest.mark.parametrize("overrides, inert_key, live_key", [
+    ({"mode": "baseline"}, "covis.lam", "covis.top_k"),
+    ({"refine": {"first_pass": "depth"}, "depth": {"source": "dsm_render"}}, "depth_check.enabled", "depth.source"),
+    ({"refine": {"first_pass": "depth"}, "depth": {"source": "onnx"}}, "gravity.plane_min_confidence",
+     "depth_check.margin_px"),
+    ({"refine": {"enabled": False}}, "refine.render_scale", "depth.source"),
+    ({"refine": {"trust_first_inliers": False}}, "refine.trust_min_covis", "refine.first_matcher"),
+    ({"models": {"pipeline": "sift+mnn"}}, "models.matcher_layers", "models.detector_max_edge"),
+])
+def test_inert_options_follow_the_configuration(overrides, inert_key, live_key):
+    inert = inert_options(from_dict(overrides))
+    assert inert_key in inert and live_key not in inert
+
+
+def test_config_show_marks_inert_options(tmp_path):
+    run = _deco("config", "show")
+    assert run.returncode == 0, run.stderr
+    lines = {line.split(":")[0].strip(): line for line in run.stdout.splitlines()}
+    assert "# inert: refine.first_pass is baseline" in lines["onnx_preset"]
+    assert "inert" not in lines["top_k"]
+    assert from_dict(yaml.safe_load(run.stdout)) == LocalizerConfig()
+    shown = json.loads(_deco("config", "show", "--json").stdout)
+    assert from_dict(shown["config"]) == LocalizerConfig() and shown["inert"] == inert_options(LocalizerConfig())
+
+
+@pytest.mark.parametrize("data, message", [
+    ({"depth_gate": {"enabled": False}}, "depth_gate was renamed to depth_check"),
+    ({"covis": {"min_covis": 0.5}}, "covis.min_covis was removed"),
+    ({"refine": {"first_pass": "prior"}}, "refine.first_pass 'prior' was renamed to 'depth'"),
+])
+def test_old_names_are_refused_with_the_new_one(data, message):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        from_dict(data)
+    with pytest.raises(ConfigError, match="depth_gate.enabled was renamed to depth_check.enabled"):
+        effective_config(None, {"depth_gate.enabled": True})
+
+
+HISTORY = re.compile(r"\b(run \d+|issue \d+|20\d\d-\d\d-\d\d)\b", re.I)
+
+
+def test_option_help_is_a_reference_not_a_history():
+    from deco_ros.node_parameters import NodeParameters
+
+    dated = [o.key for o in options() + options(NodeParameters) if HISTORY.search(o.meta.help)]
+    assert not dated, f"help texts that tell history: {dated}"
+
+
+def test_a_config_file_that_is_not_text_is_one_line_naming_it(tmp_path):
+    f = tmp_path / "x.yaml"
+    f.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(ConfigError, match=f"config file {re.escape(str(f))} is not UTF-8 text"):
+        load_config(f)
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_config(tmp_path)
+    f.write_text("covis:\n  top_k: [1\n  lam: 2\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(f)
+    assert "\n" not in str(err.value) and "line" in str(err.value)

@@ -4,9 +4,9 @@ from analytic import cast_planes, ground_and_wall, make_intrinsics
 
 from deco_core.attitude import Attitude, angle_between_deg, camera_to_world, gravity_from_attitude
 from deco_core.covis import (
-    CovisParams,
-    CovisPrior,
-    covisibility_prior,
+    CovisConfig,
+    CovisMap,
+    covisibility_map,
     dominant_plane_gravity,
     gs_covis_score,
     rank_normalize,
@@ -39,7 +39,7 @@ def test_depth_discontinuity_is_invalid():
     depth = np.full((intr.height, intr.width), 50.0, np.float32)
     depth[:, 160:] = 80.0
     _, valid = surface_normals(depth, intr)
-    d = CovisParams().delta
+    d = CovisConfig().delta
     assert not valid[:, 160 - d:160 + d].any()
     assert valid[d:-d, d:160 - d].all() and valid[d:-d, 160 + d:-d].all()
 
@@ -47,7 +47,7 @@ def test_depth_discontinuity_is_invalid():
 def test_ground_and_wall_prior_at_pitch_45():
     intr = make_intrinsics()
     depth, label = ground_and_wall(intr, pitch=45.0, altitude=100.0, wall_y=150.0)
-    prior = covisibility_prior(depth, intr, gravity_from_attitude(Attitude(0.0, 45.0, 0.0)))
+    prior = covisibility_map(depth, intr, gravity_from_attitude(Attitude(0.0, 45.0, 0.0)))
     a = prior.refined
     # True edge: first image row (from the top) that sees the ground, per column.
     edge_rows = np.argmax(label == 0, axis=0)
@@ -69,8 +69,8 @@ def test_prior_is_invariant_to_depth_scale():
     depth, _ = ground_and_wall(intr, pitch=35.0, wall_y=120.0)
     depth = depth * (1 + 0.01 * np.random.default_rng(0).standard_normal(depth.shape)).astype(np.float32)
     g = gravity_from_attitude(Attitude(0.0, 35.0, 2.0))
-    p1 = covisibility_prior(depth, intr, g)
-    p2 = covisibility_prior(depth * np.float32(7.3), intr, g)
+    p1 = covisibility_map(depth, intr, g)
+    p2 = covisibility_map(depth * np.float32(7.3), intr, g)
     np.testing.assert_array_equal(p1.valid, p2.valid)
     np.testing.assert_allclose(p1.refined, p2.refined, atol=1e-5)
     g1 = dominant_plane_gravity(depth, intr)
@@ -82,12 +82,12 @@ def test_prior_is_invariant_to_depth_scale():
 def test_sky_scores_zero_and_shapes_are_checked():
     intr = make_intrinsics()
     depth = np.full((intr.height, intr.width), np.nan, np.float32)
-    prior = covisibility_prior(depth, intr, (0, 0, 1))
+    prior = covisibility_map(depth, intr, (0, 0, 1))
     assert not prior.valid.any() and prior.refined.max() == 0
     with pytest.raises(ValueError, match="does not match"):
-        covisibility_prior(np.ones((10, 10), np.float32), intr, (0, 0, 1))
+        covisibility_map(np.ones((10, 10), np.float32), intr, (0, 0, 1))
     with pytest.raises(ValueError, match="gravity"):
-        covisibility_prior(np.ones((intr.height, intr.width), np.float32), intr, (0, 0, 0))
+        covisibility_map(np.ones((intr.height, intr.width), np.float32), intr, (0, 0, 0))
 
 
 def test_bilinear_sampling():
@@ -127,13 +127,13 @@ def test_top_k_with_fewer_points_and_ties():
 def test_deco_selection_prefers_covisible_points_and_baseline_ignores_them():
     intr = make_intrinsics()
     depth, label = ground_and_wall(intr, pitch=45.0, wall_y=150.0)
-    prior = covisibility_prior(depth, intr, gravity_from_attitude(Attitude(0.0, 45.0, 0.0)))
+    prior = covisibility_map(depth, intr, gravity_from_attitude(Attitude(0.0, 45.0, 0.0)))
     rng = np.random.default_rng(0)
     kp = np.column_stack([rng.uniform(10, intr.width - 10, 400), rng.uniform(10, intr.height - 10, 400)])
     on_wall = label[kp[:, 1].astype(int), kp[:, 0].astype(int)] == 1
     scores = rng.uniform(0, 1, 400) + on_wall * 1.0  # walls are the most salient
     assert on_wall.sum() > 60
-    params = CovisParams(top_k=60)
+    params = CovisConfig(top_k=60)
     deco = select_deco(kp, scores, prior, params)
     base = select_baseline(scores, params)
     assert len(deco.indices) == len(base.indices) == 60
@@ -144,25 +144,20 @@ def test_deco_selection_prefers_covisible_points_and_baseline_ignores_them():
     assert len(small.indices) == 7
 
 
-def test_min_covis_ranks_what_passes_by_saliency_ahead_of_the_rest():
+def test_eq9_ranks_a_salient_slope_point_ahead_and_other_evidence_overrides_the_map():
     prior_map = np.zeros((10, 40), np.float32)
     prior_map[:, 10:20], prior_map[:, 20:30], prior_map[:, 30:] = 0.3, 0.7, 1.0
-    prior = CovisPrior(valid=np.ones_like(prior_map, bool), raw=prior_map, refined=prior_map)
+    prior = CovisMap(valid=np.ones_like(prior_map, bool), raw=prior_map, refined=prior_map)
     kp = np.array([[5.0, 5.0], [15.0, 5.0], [25.0, 5.0], [35.0, 5.0], [36.0, 5.0], [24.0, 5.0]])
     scores = np.array([9.0, 8.0, 7.0, 1.0, 2.0, 0.5])  # a = 0, 0.3, 0.7, 1, 1, 0.7
-    paper = select_deco(kp, scores, prior, CovisParams(top_k=6))
-    hard = select_deco(kp, scores, prior, CovisParams(top_k=6, min_covis=0.5))
+    paper = select_deco(kp, scores, prior, CovisConfig(top_k=6))
     # eq. 9: the salient point on the slope (a 0.7, rho 0.8) beats the weak level ones
     assert paper.indices.tolist()[:3] == [2, 4, 1]
-    # the test: every candidate with a >= 0.5 by saliency first, then eq. 9 for the rest
-    assert hard.indices.tolist() == [2, 4, 3, 5, 1, 0]
-    np.testing.assert_array_equal(select_deco(kp, scores, prior, CovisParams(top_k=6, min_covis=0.0)).indices,
-                                  paper.indices)
     # other evidence of co-visibility (a first pass's inliers) overrides the prior: a = 1
-    vouched = select_deco(kp, scores, prior, CovisParams(top_k=6), covisible=np.array([0]))
+    vouched = select_deco(kp, scores, prior, CovisConfig(top_k=6), covisible=np.array([0]))
     assert vouched.covis[0] == 1.0 and vouched.indices[0] == 0 and vouched.covis[1] == pytest.approx(0.3)
     # ... where the prior does not call it a wall: below covisible_min the prior's a stands
-    vetted = select_deco(kp, scores, prior, CovisParams(top_k=6), covisible=np.array([0, 1, 2]), covisible_min=0.5)
+    vetted = select_deco(kp, scores, prior, CovisConfig(top_k=6), covisible=np.array([0, 1, 2]), covisible_min=0.5)
     assert vetted.covis[[0, 1]].tolist() == [0.0, pytest.approx(0.3)] and vetted.covis[2] == 1.0
     assert vetted.indices[0] == 2
 
@@ -208,4 +203,4 @@ def _ground_only(intr):
 @pytest.mark.parametrize("kwargs", [dict(delta=0), dict(kernel_size=4), dict(lam=-1.0), dict(top_k=0)])
 def test_invalid_params(kwargs):
     with pytest.raises(ValueError):
-        CovisParams(**kwargs)
+        CovisConfig(**kwargs)

@@ -98,7 +98,9 @@ def test_a_random_bytes_onnx_model_is_named_in_one_line(scene, tmp_path):
     model = tmp_path / "random.onnx"
     model.write_bytes(np.random.default_rng(0).bytes(5000))
     config = tmp_path / "c.yaml"
-    config.write_text(f"mode: deco\ndepth: {{source: onnx, onnx_model: {model}, onnx_preset: depth-anything-v2}}\n")
+    # a first pass ranked by depth runs the model (the default's baseline first pass never loads it)
+    config.write_text(f"mode: deco\nrefine: {{first_pass: depth}}\n"
+                      f"depth: {{source: onnx, onnx_model: {model}, onnx_preset: depth-anything-v2}}\n")
     proc = _deco("localize", "--scene", scene.info.root, "--config", config, "--out", tmp_path / "r.jsonl",
                  "--frames", 1)
     _assert_one_line_error(proc, str(model), "cannot load")
@@ -245,7 +247,8 @@ def test_input_errors_exit_2_but_a_bug_keeps_its_traceback(capsys):
     ("models: {detector: foo}", "models.detector"),
     ("map: {crs_override: 'EPSG:99999'}", "EPSG:99999"),
     ("map: {memory_budget_mb: .inf}", "memory_budget_mb"),
-    ("mode: deco\ndepth: {source: onnx, onnx_model: RANDOM, onnx_preset: depth-anything-v2}", "random.onnx"),
+    ("mode: deco\nrefine: {first_pass: depth}\ndepth: {source: onnx, onnx_model: RANDOM, onnx_preset: depth-anything-v2}",
+     "random.onnx"),
 ], ids=["unknown-detector", "unknown-crs", "inf-budget", "random-onnx"])
 def test_the_node_refuses_the_same_inputs_at_start_up_in_one_line(scene, tmp_path, yaml_text, needle):
     model = tmp_path / "random.onnx"

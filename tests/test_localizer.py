@@ -42,7 +42,7 @@ def test_deco_localizes_most_frames_within_3m(scene, deco_results):
             np.testing.assert_allclose(res.position_wgs84[:2], rec.position_wgs84[:2], atol=1e-4)
             assert res.num_selected <= 1024 and res.num_candidates <= 4096
             assert res.mean_covis_selected > res.mean_covis_all
-            assert {"reference", "depth", "prior", "detect", "select", "match", "lift", "pnp", "total"} <= set(res.timings_ms)
+            assert {"reference", "depth", "covis", "detect", "select", "match", "lift", "pnp", "total"} <= set(res.timings_ms)
 
 
 def test_baseline_uses_no_depth_and_same_k(scene, localizer):
@@ -152,7 +152,7 @@ def test_bench_json_schema(scene):
         assert isinstance(run["stage_ms"], dict) and "total" in run["stage_ms"]
         assert run["mean_inliers"] is None or run["mean_inliers"] >= 0
         if run["mode"] == "deco":
-            assert run["depth_gate"] == {"checked": 0, "fired": 0} and 0 <= run["refined_fixes"] <= 2
+            assert run["depth_check"] == {"checked": 0, "fired": 0} and 0 <= run["refined_fixes"] <= 2
             paired = run["paired"]
             assert paired["frames"] == 2 and [k["threshold_m"] for k in paired["counts"]] == [1.0, 3.0]
             assert all(0.0 <= k["p_value"] <= 1.0 for k in paired["counts"])

@@ -4,7 +4,7 @@ import pytest
 from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
-from deco_core.pose import MIN_CORRESPONDENCES, PnPParams, camera_centre, solve_pnp
+from deco_core.pose import MIN_CORRESPONDENCES, PnPConfig, camera_centre, solve_pnp
 
 
 def _scene(n=300, outlier_fraction=0.5, noise_px=1.0, seed=0, dist=()):
@@ -98,9 +98,9 @@ def test_bad_inputs_and_params():
     with pytest.raises(ValueError, match="non-finite"):
         solve_pnp(np.full((5, 2), np.nan), np.zeros((5, 3)), intr)
     with pytest.raises(ValueError, match="confidence"):
-        PnPParams(confidence=1.5)
+        PnPConfig(confidence=1.5)
     with pytest.raises(ValueError, match="iterations"):
-        PnPParams(iterations=0)
+        PnPConfig(iterations=0)
 
 
 def test_covariance_matches_the_scatter_of_the_centre():

@@ -10,7 +10,7 @@ from deco_core.camera import Intrinsics
 from deco_core.models.detectors import SiftDetector
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
-from deco_core.refpatch import PatchParams, plan_patch
+from deco_core.refpatch import PatchConfig, plan_patch
 
 INTR = Intrinsics(300.0, 300.0, 159.5, 119.5, 320, 240)
 
@@ -34,7 +34,7 @@ def refmap(tmp_path_factory):
 def _plan(yaw, gsd_map=0.5):
     att = Attitude(yaw, 90.0, 0.0)
     return plan_patch(np.array([5.0, -3.0, 600.0]), 2.0, camera_to_world(att), yaw, INTR, 500.0, gsd_map,
-                      PatchParams(max_patch_px=256))
+                      PatchConfig(max_patch_px=256))
 
 
 def test_cached_patch_features_are_where_the_map_is(refmap):
@@ -55,7 +55,7 @@ def test_cached_patch_features_are_where_the_map_is(refmap):
     # keypoint's local xy lies inside the map and the patch's own image shows texture there.
     xy = patch.local_xy(f.keypoints_xy)
     assert refmap.contains(xy).all()
-    region = cache.render(patch)
+    region = cache.resample(patch)
     assert region.valid[np.round(f.keypoints_xy[:, 1]).astype(int), np.round(f.keypoints_xy[:, 0]).astype(int)].all()
 
 

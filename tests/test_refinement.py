@@ -150,20 +150,20 @@ class NoiseDepth:
 
 def test_a_fired_gate_ranks_like_the_baseline(scene, refmap, localizers):
     gate = {"enabled": True, "min_flat_fraction": 0.0, "max_invented_walls": 0.0, "margin_px": 0}
-    config = configured(mode="deco", depth={"source": "onnx"}, depth_gate=gate, refine={"enabled": False})
+    config = configured(mode="deco", depth={"source": "onnx"}, depth_check=gate, refine={"enabled": False})
     gated = localizers(config)
     gated._depth_source = NoiseDepth()
     baseline = localizers(configured(mode="baseline"))
     frame = frame_from_record(scene.frames[1], NOISE)
     res, ref = gated.localize(frame), baseline.localize(frame)
-    assert res.depth_gate is not None and res.depth_gate.fired and res.depth_gate.invented_walls > 0.5
+    assert res.depth_check is not None and res.depth_check.fired and res.depth_check.invented_walls > 0.5
     assert res.success == ref.success and res.num_inliers == ref.num_inliers
     assert np.isnan(res.mean_covis_selected)
     # the same source ungated would have ranked by its noise
-    ungated = localizers(from_dict({**to_dict(config), "depth_gate": {**gate, "enabled": False}}))
+    ungated = localizers(from_dict({**to_dict(config), "depth_check": {**gate, "enabled": False}}))
     ungated._depth_source = NoiseDepth()
     free = ungated.localize(frame)
-    assert free.depth_gate is None and np.isfinite(free.mean_covis_selected)
+    assert free.depth_check is None and np.isfinite(free.mean_covis_selected)
 
 
 class SpyDepth:

@@ -69,7 +69,7 @@ def test_geographic_tile_gets_a_metric_local_frame(tmp_path):
     assert m.dsm_height([[0.0, 0.0]])[0] == pytest.approx(520.0)
     llh = m.local_to_wgs84([[0.0, 0.0, 520.0]])
     assert llh[0, 0] == pytest.approx(lat0 + size * deg / 2, abs=1e-7)  # tile centre
-    region = m.render_region(grid_affine((0, 0), 0.0, 0.5, 64, 64), 64, 64)
+    region = m.resample_region(grid_affine((0, 0), 0.0, 0.5, 64, 64), 64, 64)
     assert region.valid.all()
 
 
@@ -81,7 +81,7 @@ def test_windowed_reads_give_the_same_answers(tmp_path):
     xy = np.array([[1.0, 2.0], [-30.0, 41.0]])
     np.testing.assert_allclose(windowed.dsm_height(xy), full.dsm_height(xy), atol=1e-5)
     A = grid_affine((3.0, -4.0), 30.0, 0.5, 80, 60)
-    a, b = full.render_region(A, 80, 60, 30.0), windowed.render_region(A, 80, 60, 30.0)
+    a, b = full.resample_region(A, 80, 60, 30.0), windowed.resample_region(A, 80, 60, 30.0)
     np.testing.assert_array_equal(a.valid, b.valid)
     assert np.abs(a.image.astype(int) - b.image.astype(int)).max() <= 1
 
@@ -91,21 +91,21 @@ def test_region_is_rotated_with_yaw_up(tmp_path):
     # Grid rotated by yaw 90: patch "up" points East, so moving up in the patch
     # increases the map column (the red channel encodes the column).
     A = grid_affine((0.0, 0.0), 90.0, 0.5, 40, 40)
-    region = m.render_region(A, 40, 40, 90.0)
+    region = m.resample_region(A, 40, 40, 90.0)
     col_at = lambda v: float(region.image[v, 20, 0])
     assert col_at(5) > col_at(35)
     np.testing.assert_allclose(region.local_xy([[19.5, 19.5]]), [[0.0, 0.0]], atol=1e-9)
     uv = np.array([[3.0, 7.0], [30.5, 12.25]])
     np.testing.assert_allclose(region.pixel_of(region.local_xy(uv)), uv, atol=1e-9)
     # Outside the tile is marked invalid, not filled with data.
-    far = m.render_region(grid_affine((50.0, 0.0), 0.0, 0.5, 40, 40), 40, 40)
+    far = m.resample_region(grid_affine((50.0, 0.0), 0.0, 0.5, 40, 40), 40, 40)
     assert not far.valid[:, -5:].any() and far.valid[:, :5].all()
 
 
 def test_coarse_region_is_area_averaged(tmp_path):
     m = ReferenceMap(*utm_tile(tmp_path))
     # The blue channel is an 8 px checkerboard; at 4 m per pixel it averages to grey.
-    region = m.render_region(grid_affine((0.0, 0.0), 0.0, 4.0, 20, 20), 20, 20)
+    region = m.resample_region(grid_affine((0.0, 0.0), 0.0, 4.0, 20, 20), 20, 20)
     blue = region.image[3:-3, 3:-3, 2].astype(float)
     assert 90 < blue.mean() < 165 and blue.std() < 40
 
@@ -139,7 +139,7 @@ def test_uint16_and_gray_orthophotos_are_converted(tmp_path):
     gray = write_raster(tmp_path / "g.tif", (np.arange(400, dtype=np.uint16).reshape(20, 20) * 100),
                         from_origin(E0, N0 + 20, 1, 1), UTM32)
     m = ReferenceMap(gray, dsm)
-    region = m.render_region(grid_affine(m.ortho_pixel_from_local([[0, 0]])[0] * 0, 0.0, 1.0, 20, 20), 20, 20)
+    region = m.resample_region(grid_affine(m.ortho_pixel_from_local([[0, 0]])[0] * 0, 0.0, 1.0, 20, 20), 20, 20)
     assert region.image.dtype == np.uint8 and region.image.shape == (20, 20, 3)
     assert np.array_equal(region.image[..., 0], region.image[..., 1])
     assert region.image[region.valid].max() > 200

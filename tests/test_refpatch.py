@@ -4,7 +4,7 @@ import pytest
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
 from deco_core.refmap import MapRegion
-from deco_core.refpatch import PatchParams, ground_footprint, plan_patch
+from deco_core.refpatch import PatchConfig, ground_footprint, plan_patch
 
 INTR = Intrinsics(640.0, 640.0, 319.5, 239.5, 640, 480)
 
@@ -41,7 +41,7 @@ def test_patch_is_yaw_up_and_grows_with_uncertainty():
     # Footprint x 1.5 fits inside the patch.
     px = region.pixel_of(plan.footprint_xy)
     assert px.min() >= 0 and px[:, 0].max() <= plan.width_px and px[:, 1].max() <= plan.height_px
-    assert max(plan.width_px, plan.height_px) <= PatchParams().max_patch_px
+    assert max(plan.width_px, plan.height_px) <= PatchConfig().max_patch_px
 
 
 def test_patch_rejects_a_prior_below_the_ground():
@@ -51,4 +51,4 @@ def test_patch_rejects_a_prior_below_the_ground():
     with pytest.raises(ValueError, match="finite"):
         plan_patch(np.array([0.0, 0.0, 10.0]), 5.0, R, 0.0, INTR, float("nan"), 0.2)
     with pytest.raises(ValueError, match="footprint_scale"):
-        PatchParams(footprint_scale=0.5)
+        PatchConfig(footprint_scale=0.5)

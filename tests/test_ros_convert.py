@@ -13,13 +13,13 @@ from std_msgs.msg import Header
 
 from deco_core.attitude import Attitude, attitude_from_imu, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.camera import Intrinsics
-from deco_core.depth_gate import GateCheck
+from deco_core.depth_check import DepthCheck
 from deco_core.localizer import LocalizationResult, Status
 from deco_ros import convert
 from deco_ros.convert import ConversionError
 from deco_ros.diagnostics import ERROR, OK, WARN, DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, StampedBuffer
-from deco_ros.params import NADIR_MOUNT_XYZW
+from deco_ros.node_parameters import NADIR_MOUNT_XYZW
 from deco_ros.worker import LatestSlot, Worker
 
 RNG = np.random.default_rng(0)
@@ -321,14 +321,14 @@ def test_status_message_carries_counts_timings_and_reason():
     assert (msg.num_candidates, msg.num_selected, msg.num_matches, msg.num_inliers) == (4096, 1024, 80, 6)
     assert list(msg.stage_names) == ["detect", "total"] and list(msg.stage_ms) == [700.0, 2000.0]
     assert msg.frames_dropped == 3 and msg.prior_source == msg.PRIOR_ESTIMATOR and np.isnan(msg.mean_covis_all)
-    assert not msg.depth_gate_fired and np.isnan(msg.depth_gate_invented_walls) and msg.fix_pass == "first"
+    assert not msg.depth_check_fired and np.isnan(msg.depth_check_invented_walls) and msg.fix_pass == "first"
 
 
 def test_status_message_says_what_the_gate_and_the_refined_pass_did():
-    r = LocalizationResult(True, Status.OK, "", 9, depth_gate=GateCheck(0.62, 0.3, True), fix_pass="refined",
+    r = LocalizationResult(True, Status.OK, "", 9, depth_check=DepthCheck(0.62, 0.3, True), fix_pass="refined",
                            render_from="track")
     msg = convert.status_message(Header(), r, 2, 800.0, 0)
-    assert msg.depth_gate_fired and msg.depth_gate_invented_walls == pytest.approx(0.62)
+    assert msg.depth_check_fired and msg.depth_check_invented_walls == pytest.approx(0.62)
     assert (msg.fix_pass, msg.refine_detail, msg.render_from) == ("refined", "", "track")
 
 
@@ -525,11 +525,11 @@ def test_diagnostics_warn_on_late_fixes_and_error_on_worker_failures():
 
 def test_diagnostics_count_the_depth_gate_and_the_refined_fixes():
     agg = DiagnosticsAggregator()
-    agg.frame(1.0, True, "OK", "", 500.0, gate_fired=True, refined=True)
-    agg.frame(2.0, True, "OK", "", 500.0, gate_fired=False, refined=False)
-    agg.frame(3.0, False, "PNP_FAILED", "x", 500.0, gate_fired=None, refined=True)
+    agg.frame(1.0, True, "OK", "", 500.0, check_fired=True, refined=True)
+    agg.frame(2.0, True, "OK", "", 500.0, check_fired=False, refined=False)
+    agg.frame(3.0, False, "PNP_FAILED", "x", 500.0, check_fired=None, refined=True)
     values = agg.entries(3.5)[1].values
-    assert (values["depth_gate_checks"], values["depth_gate_fired"], values["refined_fixes"]) == ("2", "1", "1")
+    assert (values["depth_checks"], values["depth_check_fired"], values["refined_fixes"]) == ("2", "1", "1")
 
 
 # -- image size limits -----------------------------------------------------------

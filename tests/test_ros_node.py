@@ -7,6 +7,7 @@ import itertools
 import os
 import subprocess
 import sys
+import re
 import threading
 import time
 
@@ -220,7 +221,7 @@ class LiveNode:
 
     def wait_subscribed(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
-        expected = [p for name, p in self.pubs.items() if name != "info" or self.node.settings.use_camera_info]
+        expected = [p for name, p in self.pubs.items() if name != "info" or self.node.parameters.camera.use_camera_info]
         while not all(p.get_subscription_count() for p in expected):
             assert time.monotonic() < deadline, "deco_node did not subscribe"
             time.sleep(0.05)
@@ -534,6 +535,16 @@ def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder)
 ])
 def test_out_of_range_parameters_are_rejected_with_the_reason(scene, name, value, needle):
     with pytest.raises(StartupError, match=needle.replace(".", r"\.")):
+        LiveNode(scene, **{name: value})
+
+
+@pytest.mark.parametrize("name, value, needle", [
+    ("map.featurs", "db", "unknown parameter map.featurs (did you mean map.features?)"),
+    ("topics.imagee", "/cam", "unknown parameter topics.imagee (did you mean topics.image?)"),
+    ("depth_gate.enabled", False, "depth_gate.enabled was renamed to depth_check.enabled"),
+])
+def test_a_parameter_the_node_does_not_have_is_a_startup_error_naming_it(scene, name, value, needle):
+    with pytest.raises(StartupError, match=re.escape(needle)):
         LiveNode(scene, **{name: value})
 
 

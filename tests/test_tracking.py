@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from deco_core.attitude import Attitude, camera_to_world
-from deco_core.tracking import PoseTrack, TrackedFix, TrackingParams, yaw_correction
+from deco_core.tracking import PoseTrack, TrackedFix, TrackingConfig, yaw_correction
 
 S = 1_000_000_000
 
@@ -16,7 +16,7 @@ def fix(t_s, position, attitude_true, attitude_prior, sigma=0.5):
 
 
 def test_position_is_carried_at_the_velocity_of_the_last_two_fixes():
-    track = PoseTrack(TrackingParams(drift_m_per_s=1.5))
+    track = PoseTrack(TrackingConfig(drift_m_per_s=1.5))
     att = Attitude(30.0, 45.0, 2.0)
     track.add(fix(10.0, [0, 0, 100], att, att))
     track.add(fix(11.0, [12, -5, 101], att, att))
@@ -43,7 +43,7 @@ def test_yaw_correction_is_a_turn_about_the_vertical_with_the_attitude_conventio
 
 
 def test_one_fix_is_held_still_and_a_stale_one_is_not_carried():
-    track = PoseTrack(TrackingParams(max_age_s=3.0))
+    track = PoseTrack(TrackingConfig(max_age_s=3.0))
     att = Attitude(0.0, 50.0, 0.0)
     track.add(fix(5.0, [1, 2, 3], att, att))
     np.testing.assert_allclose(track.predict(int(6 * S), att).position, [1, 2, 3])

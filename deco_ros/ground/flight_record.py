@@ -17,7 +17,7 @@ from deco_core.refmap import MapError, ReferenceMap, grid_affine
 from deco_ros import convert
 from deco_ros.ground.bag import BagTopics, bag_metadata
 from deco_ros.ground.bag_eval import read_outputs
-from deco_ros.params import SPECS
+from deco_ros.node_parameters import NodeParameters
 from deco_ros.ground.replay import ReplayError, ReplayOptions, node_parameters, read_message, status_name
 from deco_tools.flight import DROPPED, Flight, FlightFrame, Gates, Pose
 from deco_tools.report_figures import MapBackground
@@ -90,7 +90,7 @@ def read_flight(output_bag: Path | str, input_bag: Path | str | None = None) -> 
     config = record.get("config")
     gates_cfg = from_dict(config).gates if config else load_config().gates
     gates = Gates(gates_cfg.min_inliers, gates_cfg.min_inlier_ratio, gates_cfg.max_reprojection_rmse_px,
-                  float(params.get("diagnostics.max_latency_ms", SPECS["diagnostics.max_latency_ms"].default)))
+                  float(params.get("diagnostics.max_latency_ms", NodeParameters().diagnostics.max_latency_ms)))
     sources = {"input bag": str(input_bag), "output bag": str(output_bag)}
     sources.update({k: str(params[k]) for k in ("map.ortho", "map.dsm") if k in params})
     return Flight(tuple(frames), reference_kind, gates, map_frame=str(params.get("frames.map", "map")),
@@ -135,7 +135,7 @@ def map_background(flight: Flight, parameters: dict, margin_m: float = 40.0,
     gsd = max(refmap.gsd, float(size.max()) / max_side_px)
     w, h = (int(np.ceil(v / gsd)) for v in size)
     centre = (lo + hi) / 2
-    region = refmap.render_region(grid_affine(centre, 0.0, gsd, w, h), w, h)
+    region = refmap.resample_region(grid_affine(centre, 0.0, gsd, w, h), w, h)
     half_w, half_h = w * gsd / 2, h * gsd / 2
     return MapBackground(region.image, (centre[0] - half_w, centre[0] + half_w, centre[1] - half_h,
                                         centre[1] + half_h))

@@ -41,11 +41,13 @@ from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosgraph_msgs.msg import Clock
 
+from deco_core.config import ConfigError
 from deco_core.localizer import Status
 from deco_ros import convert
 from deco_ros.ground.bag import bag_metadata, register_installed_types
 from deco_ros.ground.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
+from deco_ros.node_parameters import read_parameter_file
 from deco_tools import cpu_usage
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -228,25 +230,9 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
 
 def _read_params(path: Path) -> dict:
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ReplayError(f"{path}: cannot read the parameter file: {exc}") from None
-    for key in (NODE_NAME, f"/{NODE_NAME}", "/**"):
-        section = data.get(key)
-        if isinstance(section, dict) and isinstance(section.get("ros__parameters"), dict):
-            return _flatten(section["ros__parameters"])
-    raise ReplayError(f"{path}: no '{NODE_NAME}: ros__parameters:' section")
-
-
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, name + "."))
-        else:
-            out[name] = v
-    return out
+        return read_parameter_file(path)
+    except ConfigError as exc:
+        raise ReplayError(str(exc)) from None
 
 
 def write_params_file(values: dict, path: Path) -> Path:
@@ -593,7 +579,7 @@ def _run_record(values: dict) -> dict[str, str]:
     """What the flight report shows of the run: the node's parameters, the effective
     localizer configuration (as `deco config show --params` prints it), the commit,
     the machine and its load, and the model files."""
-    from deco_core.config import ConfigError, effective_config, options, to_dict
+    from deco_core.config import effective_config, options, to_dict
     from deco_tools.provenance import model_files, run_provenance
 
     record = {"parameters": values, "provenance": run_provenance()}

@@ -10,7 +10,7 @@ import numpy as np
 
 from deco_core.attitude import Attitude, gravity_from_attitude
 from deco_core.camera import Intrinsics
-from deco_core.covis import CovisParams, covisibility_prior
+from deco_core.covis import CovisConfig, covisibility_map
 
 
 def synthetic_depth(size: int, seed: int = 0) -> tuple[np.ndarray, Intrinsics]:
@@ -34,12 +34,12 @@ def synthetic_depth(size: int, seed: int = 0) -> tuple[np.ndarray, Intrinsics]:
 def run(size: int, runs: int) -> dict:
     depth, intr = synthetic_depth(size)
     g = gravity_from_attitude(Attitude(0.0, 45.0, 0.0))
-    params = CovisParams()
-    covisibility_prior(depth, intr, g, params)  # warm-up
+    params = CovisConfig()
+    covisibility_map(depth, intr, g, params)  # warm-up
     times = []
     for _ in range(runs):
         t0 = time.perf_counter()
-        covisibility_prior(depth, intr, g, params)
+        covisibility_map(depth, intr, g, params)
         times.append((time.perf_counter() - t0) * 1e3)
     return {"size": size, "runs": runs, "median_ms": float(np.median(times)), "min_ms": float(np.min(times))}
 

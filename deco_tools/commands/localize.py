@@ -62,7 +62,7 @@ def _localize_record(localizer: Localizer, record, noise, oracle: bool) -> Local
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("localize", help="localize every frame of a scene folder, write JSON lines")
-    p.add_argument("--scene", required=True, help="scene folder (ARCHITECTURE.md format)")
+    p.add_argument("--scene", required=True, help="scene folder (docs/synthetic-scenes.md format)")
     p.add_argument("--mode", choices=("deco", "baseline"), default="deco")
     p.add_argument("--out", required=True, help="results file (JSON lines, one per frame)")
     add_config_arguments(p)

@@ -53,7 +53,7 @@ def median_scaled(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
 
 
 def frame_errors(pred_depth: np.ndarray, gt_depth: np.ndarray, classes: np.ndarray, record: FrameRecord,
-                 params: covis.CovisParams = covis.CovisParams()) -> FrameDepthErrors:
+                 params: covis.CovisConfig = covis.CovisConfig()) -> FrameDepthErrors:
     """pred_depth: (H, W) with NaN or 0 where the source gives nothing."""
     K = record.intrinsics
     gt_ok = covis.depth_valid_mask(gt_depth)
@@ -66,7 +66,7 @@ def frame_errors(pred_depth: np.ndarray, gt_depth: np.ndarray, classes: np.ndarr
     n_true, ok_true = covis.surface_normals(gt_depth, K, params)
     ok = ok_pred & ok_true
     cos = np.clip(np.abs(np.sum(n_pred[ok] * n_true[ok], axis=1)), 0.0, 1.0)
-    a_hat = covis.covisibility_prior(pred_depth, K, gravity_from_attitude(record.attitude), params).refined
+    a_hat = covis.covisibility_map(pred_depth, K, gravity_from_attitude(record.attitude), params).refined
     predicted_top = a_hat > SPLIT_THRESHOLD
     counts = np.array([[np.sum((classes == c) & gt_ok & predicted_top), np.sum((classes == c) & gt_ok & ~predicted_top)]
                        for c in (TOP_CLASS, WALL_CLASS)])

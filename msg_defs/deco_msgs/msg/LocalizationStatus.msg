@@ -47,9 +47,9 @@ uint8 prior_source
 string prior_detail          # how the prior was read, when not plainly (e.g. a NO_FIX NavSatFix accepted)
 string pose_frame            # the frame whose pose ~/pose, ~/pose_cov and ~/odometry give
 string gravity_source        # attitude | plane | none
-bool depth_gate_fired        # the learned depth prior invented walls on ground the DSM says is flat: baseline ranking
-float32 depth_gate_invented_walls  # fraction of the surely-flat surface it called wall (NaN: gate not run or no evidence)
+bool depth_check_fired       # the learned co-visibility map invented walls on ground the DSM says is flat: baseline ranking
+float32 depth_check_invented_walls  # fraction of the surely-flat surface it called wall (NaN: check not run or no evidence)
 string fix_pass              # first | refined: the pass whose selection gave this result (refine.enabled)
 string refine_detail         # why a refined pass was not kept
-string render_from           # prior | track: the pose the depth source and the gate rendered from (empty: no depth)
+string render_from           # prior | track: the pose the depth source and the depth check rendered from (empty: no depth)
 uint32 frames_dropped        # frames replaced in the latest-frame queue so far

@@ -1,0 +1,304 @@
+"""The node's own parameters (topics, camera, pairing, priors, frames, outputs),
+declared once: each is a field with its default, description, range and choices,
+in sections named as the parameters are (``topics.image`` is ``topics.image``).
+
+This module imports no ROS package, so the ground tools check a parameter file
+against the same declaration the node runs (``deco config show --params``, through
+the ``deco.node_parameters`` entry point) without a ROS installation. The
+localizer's options are the other half of the node's parameters and are declared in
+``deco_core.config``; the two sets of names are disjoint (a test keeps them so).
+
+Optional arrays are ``None`` when unset (the node declares them without a value).
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from deco_core.config import (ConfigError, LocalizerConfig, effective_config, from_dict, nested, option_keys, options,
+                              read_config_file, retired_key_message)
+from deco_core.lens import LENS_MODELS
+from deco_core.options import check_options, option
+
+ATTITUDE_MODES = ("imu", "gimbal")
+ATTITUDE_TYPES = ("imu", "quaternion", "px4")
+GIMBAL_FRAMES = ("optical", "gimbal")
+PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
+INITIAL_FRAMES = ("wgs84", "local")
+
+# Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
+# optical y = body -x (image bottom towards the tail).
+NADIR_MOUNT_XYZW = (0.7071067811865476, -0.7071067811865476, 0.0, 0.0)
+
+ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
+"""Parameters rclpy declares on every node itself."""
+ROS_OWN_PREFIXES = ("qos_overrides.",)
+"""... and the ones QoSOverridingOptions declares per topic."""
+
+RENAMED: dict[str, str] = {}
+"""Old node parameter name -> its new name: an old name is refused with the new one."""
+
+
+class _Checked:
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
+@dataclass(frozen=True)
+class TopicsParameters(_Checked):
+    image: str = option("/camera/image_raw", "camera image (sensor_msgs/Image, or CompressedImage with "
+                                             "image.compressed)")
+    camera_info: str = option("/camera/camera_info", "sensor_msgs/CameraInfo (unless camera.use_camera_info is "
+                                                     "false)")
+    attitude: str = option("/imu/data", "orientation against true north (see attitude.type): the body FLU in ENU "
+                                        "(REP-145), or in gimbal mode the gimbal's own (attitude.gimbal_frame)")
+    prior: str = option("/estimator/odom", "optional position prior from an estimator (see prior.type)")
+
+
+@dataclass(frozen=True)
+class ImageParameters(_Checked):
+    compressed: bool = option(False, "subscribe sensor_msgs/CompressedImage instead of Image")
+    mono16_max: float = option(65535.0, "mono16 value mapped to 255 when scaling to 8 bit", range=(1.0, 65535.0))
+    max_pixels: int = option(40_000_000, "images with more pixels are refused before they are decoded or buffered "
+                                         "(and any image whose size differs from CameraInfo's)",
+                             range=(1, 1_000_000_000))
+
+
+@dataclass(frozen=True)
+class MapFilesParameters(_Checked):
+    ortho: str = option("", "orthophoto GeoTIFF (required)")
+    dsm: str = option("", "DSM GeoTIFF (required)")
+    origin: tuple[float, ...] | None = option(None, "local map frame origin [E0, N0, h0] in the map CRS; unset: the "
+                                                    "orthophoto centre at height 0")
+
+
+@dataclass(frozen=True)
+class CameraParameters(_Checked):
+    use_camera_info: bool = option(True, "intrinsics from the camera_info topic; false: from camera.intrinsics")
+    intrinsics: tuple[float, ...] | None = option(None, "[fx, fy, cx, cy] in pixels (camera.use_camera_info "
+                                                        "false)")
+    width: int = option(0, "image width for camera.intrinsics", range=(0, 100000))
+    height: int = option(0, "image height for camera.intrinsics", range=(0, 100000))
+    distortion: tuple[float, ...] | None = option(None, "distortion coefficients for camera.intrinsics, in the "
+                                                        "order of camera.distortion_model")
+    distortion_model: str = option("plumb_bob", "lens model of camera.distortion: plumb_bob (k1 k2 p1 p2 [k3]), "
+                                                "rational_polynomial (k1 k2 p1 p2 k3 k4 k5 k6) or equidistant "
+                                                "(fisheye k1..k4)", choices=LENS_MODELS)
+    rectified: bool = option(False, "the image stream is rectified (image_proc's image_rect): the camera matrix is "
+                                    "CameraInfo's P and no distortion is applied")
+
+
+@dataclass(frozen=True)
+class CameraMountParameters(_Checked):
+    rotation: tuple[float, ...] = option(NADIR_MOUNT_XYZW, "body -> camera_optical rotation as quaternion "
+                                                           "[x, y, z, w] (tf2 is not available: the mount is a "
+                                                           "parameter); default: nadir")
+    translation: tuple[float, ...] = option((0.0, 0.0, 0.0), "camera_optical origin in the body frame, metres")
+
+
+@dataclass(frozen=True)
+class AttitudeParameters(_Checked):
+    type: str = option("imu", "message type of topics.attitude: imu (sensor_msgs/Imu), quaternion "
+                              "(geometry_msgs/QuaternionStamped) or px4 (px4_msgs/VehicleAttitude v1.16: FRD body "
+                              "in NED, w first, timestamp_sample in microseconds of the clock uXRCE-DDS "
+                              "synchronises to this computer's)", choices=ATTITUDE_TYPES)
+    mode: str = option("imu", "imu: topics.attitude is the body IMU, composed with the mount; gimbal: it is the "
+                              "camera's own orientation", choices=ATTITUDE_MODES)
+    gimbal_frame: str = option("optical", "gimbal mode: the frame whose orientation topics.attitude carries: "
+                                          "optical (z along the optical axis, x right, y down) or gimbal (x along "
+                                          "the optical axis, y left, z up: REP-103 camera_link, what gimbal drivers "
+                                          "publish)", choices=GIMBAL_FRAMES)
+
+
+@dataclass(frozen=True)
+class PairingParameters(_Checked):
+    max_age_s: float = option(0.05, "largest |IMU stamp - image stamp| accepted", range=(0.001, 5.0))
+    timeout_s: float = option(0.5, "how long an image waits for an IMU sample after its stamp", range=(0.0, 10.0))
+    jump_reset_s: float = option(1.0, "an IMU or prior stamp this far behind the newest is a clock jump (looped "
+                                      "bag, sim-time reset): the buffers are reset and pairing goes on",
+                                 range=(0.01, 3600.0))
+    max_future_s: float = option(10.0, "IMU and prior stamps this far ahead of the node's clock are discarded",
+                                 range=(0.01, 86400.0))
+
+
+@dataclass(frozen=True)
+class PriorParameters(_Checked):
+    type: str = option("odometry", "message type of topics.prior: none | odometry | pose "
+                                   "(PoseWithCovarianceStamped) | navsatfix | px4 (px4_msgs/VehicleGlobalPosition, "
+                                   "e.g. /fmu/out/vehicle_global_position)", choices=PRIOR_TYPES)
+    max_age_s: float = option(2.0, "an estimator prior older than this (vs the image stamp) is not used",
+                              range=(0.0, 3600.0))
+    default_sigma_m: float = option(10.0, "prior sigma when the prior message has no covariance",
+                                    range=(0.1, 1000.0))
+    last_fix_sigma_m: float = option(10.0, "sigma of the last accepted fix used as prior", range=(0.1, 1000.0))
+    last_fix_max_age_s: float = option(30.0, "the last fix is not used as prior after this long",
+                                       range=(0.0, 3600.0))
+    initial_position: tuple[float, ...] | None = option(None, "first prior before any fix: [lat, lon, h_ellipsoid] "
+                                                              "(prior.initial_frame wgs84) or [x, y, z] local")
+    initial_frame: str = option("wgs84", "frame of prior.initial_position: wgs84 | local", choices=INITIAL_FRAMES)
+    initial_sigma_m: float = option(50.0, "sigma of the initial position", range=(0.1, 10000.0))
+    accept_no_fix: bool = option(False, "accept a NavSatFix prior whose status is NO_FIX when its covariance is "
+                                        "known and finite")
+    frame_id: str = option("", "frame_id an odometry / pose prior must have; empty: frames.map. A prior in another "
+                               "frame is refused with the reason in ~/status and /diagnostics")
+    frame_origin: tuple[float, ...] | None = option(None, "[lat, lon, h_ellipsoid] when odometry / pose priors are "
+                                                          "in a true-north ENU tangent frame at that origin (MAVROS "
+                                                          "local_position, the autopilot's EKF origin) rather than "
+                                                          "the map frame; they are converted")
+
+
+@dataclass(frozen=True)
+class FramesParameters(_Checked):
+    map: str = option("map", "frame id of poses and fixes (REP-105)")
+    body: str = option("base_link", "child frame of the published pose (imu mode)")
+    camera: str = option("camera_optical", "child frame of the published pose in gimbal mode with "
+                                           "attitude.gimbal_frame optical, and of debug images")
+    gimbal: str = option("gimbal_link", "child frame of the published pose in gimbal mode with "
+                                        "attitude.gimbal_frame gimbal")
+    fix: str = option("", "frame_id of ~/fix (navsat_transform looks the antenna offset up from it); empty: the "
+                          "frame whose pose is published")
+    local: str = option("local_enu", "frame_id of ~/local/pose_cov")
+
+
+@dataclass(frozen=True)
+class Px4Parameters(_Checked):
+    publish_global_position: bool = option(False, "publish each fix as px4_msgs/VehicleGlobalPosition on "
+                                                  "px4.global_position_topic (PX4 v1.16 aux global position, "
+                                                  "EKF2_AGP_*)")
+    global_position_topic: str = option("/fmu/in/aux_global_position", "topic of px4.publish_global_position")
+    publish_odometry: bool = option(False, "publish each fix as px4_msgs/VehicleOdometry (NED position and FRD "
+                                           "attitude in the tangent frame at local.origin, variances) on "
+                                           "px4.odometry_topic (EKF2 external vision)")
+    odometry_topic: str = option("/fmu/in/vehicle_visual_odometry", "topic of px4.publish_odometry")
+
+
+@dataclass(frozen=True)
+class LocalOutputParameters(_Checked):
+    origin: tuple[float, ...] | None = option(None, "[lat, lon, h_ellipsoid] of the flight stack's local frame "
+                                                    "(the EKF origin; true-north ENU, or NED for PX4) for "
+                                                    "local.publish and px4.publish_odometry; unset: the map "
+                                                    "frame's origin")
+    publish: bool = option(False, "publish each fix as ~/local/pose_cov (PoseWithCovarianceStamped) in the "
+                                  "true-north ENU frame at local.origin: what MAVROS's vision_pose/pose_cov takes "
+                                  "for PX4 and ArduPilot")
+
+
+@dataclass(frozen=True)
+class DebugParameters(_Checked):
+    publish_covis: bool = option(False, "publish ~/debug/covis (co-visibility heatmap, kept keypoints green, "
+                                        "dropped ones red)")
+
+
+@dataclass(frozen=True)
+class DiagnosticsParameters(_Checked):
+    period_s: float = option(1.0, "period of /diagnostics", range=(0.1, 60.0))
+    min_success_rate: float = option(0.5, "success rate below this: WARN", range=(0.0, 1.0))
+    max_latency_ms: float = option(1000.0, "median latency (image stamp to publish) above this: WARN; 1000 ms is "
+                                           "the most PX4's AuxGlobalPosition fusion accepts", range=(1.0, 600000.0))
+
+
+@dataclass(frozen=True)
+class PrefetchParameters(_Checked):
+    enabled: bool = option(True, "between frames, detect the reference tiles the next frame is expected to need "
+                                 "(no effect where map.features covers them)")
+
+
+@dataclass(frozen=True)
+class NodeParameters(_Checked):
+    """Every parameter of deco_node that is not a localizer option."""
+
+    config_file: str = option("", "optional deco localizer YAML (config/deco.yaml format); localizer parameters "
+                                  "the user sets override it")
+    topics: TopicsParameters = field(default_factory=TopicsParameters)
+    image: ImageParameters = field(default_factory=ImageParameters)
+    map: MapFilesParameters = field(default_factory=MapFilesParameters)
+    camera: CameraParameters = field(default_factory=CameraParameters)
+    camera_mount: CameraMountParameters = field(default_factory=CameraMountParameters)
+    attitude: AttitudeParameters = field(default_factory=AttitudeParameters)
+    pairing: PairingParameters = field(default_factory=PairingParameters)
+    prior: PriorParameters = field(default_factory=PriorParameters)
+    frames: FramesParameters = field(default_factory=FramesParameters)
+    px4: Px4Parameters = field(default_factory=Px4Parameters)
+    local: LocalOutputParameters = field(default_factory=LocalOutputParameters)
+    debug: DebugParameters = field(default_factory=DebugParameters)
+    diagnostics: DiagnosticsParameters = field(default_factory=DiagnosticsParameters)
+    prefetch: PrefetchParameters = field(default_factory=PrefetchParameters)
+
+
+def parameter_names() -> frozenset[str]:
+    """The dotted names of the node's own parameters."""
+    return frozenset(o.key for o in options(NodeParameters))
+
+
+def is_ros_own(name: str) -> bool:
+    return name in ROS_OWN_PARAMETERS or name.startswith(ROS_OWN_PREFIXES)
+
+
+def node_parameters(values: dict[str, object]) -> NodeParameters:
+    """The typed node parameters of dotted ``values`` (any subset; the rest default);
+    raises ConfigError naming the parameter and the value."""
+    unknown = sorted(k for k in values if k not in parameter_names())
+    if unknown:
+        raise ConfigError(f"unknown node parameter(s) {unknown}")
+    return from_dict(nested(values), NodeParameters, renamed=RENAMED)
+
+
+def unknown_parameter_message(names: Iterable[str]) -> str | None:
+    """One line naming the parameters deco_node does not have (typos get the nearest
+    name, old names the new one), None when it has them all."""
+    known = parameter_names() | option_keys()
+    lines = []
+    for name in sorted(set(names)):
+        if name in known or is_ros_own(name):
+            continue
+        retired = retired_key_message(name) or retired_key_message(name, RENAMED)
+        if retired:
+            lines.append(retired)
+            continue
+        near = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+        lines.append(f"unknown parameter {name}" + (f" (did you mean {near[0]}?)" if near else ""))
+    return "; ".join(lines) or None
+
+
+def read_parameter_file(path: str | Path) -> dict[str, object]:
+    """The ``ros__parameters`` of a deco_node parameter file's one node entry (``/**``,
+    ``deco_node`` or a namespaced name), nested sections flattened to dotted names as
+    rclpy flattens them."""
+    data = read_config_file(Path(path))
+    sections = [v["ros__parameters"] for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
+    if len(sections) != 1 or not isinstance(sections[0], dict):
+        raise ConfigError(f"parameter file {path}: expected one node entry with ros__parameters, "
+                          f"found {len(sections)}")
+    return _flattened(sections[0])
+
+
+def _flattened(mapping: dict, prefix: str = "") -> dict[str, object]:
+    out: dict[str, object] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_flattened(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def check_parameter_file(path: str | Path) -> tuple[NodeParameters, LocalizerConfig, dict[str, object]]:
+    """What deco_node would run with from the parameter file ``path``: its node
+    parameters, the localizer configuration (defaults < its config_file < the options
+    it sets) and the options it sets; ConfigError names the file and the parameter."""
+    params = read_parameter_file(path)
+    message = unknown_parameter_message(params)
+    if message:
+        raise ConfigError(f"parameter file {path}: {message}")
+    own = {k: v for k, v in params.items() if k in parameter_names()}
+    localizer = {k: v for k, v in params.items() if k in option_keys()}
+    try:
+        node = node_parameters(own)
+        config = effective_config(node.config_file or None, localizer)
+    except ConfigError as exc:
+        raise ConfigError(f"parameter file {path}: {exc}") from None
+    return node, config, localizer
