@@ -37,6 +37,7 @@ from deco_core.pose import PnPResult, solve_pnp
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
+from deco_core.stages import Pass, Stage, stage_key
 from deco_core.tracking import PoseTrack, TrackedFix
 
 log = logging.getLogger(__name__)
@@ -165,6 +166,7 @@ class _View:
 class _Pass:
     """One selection -> match -> PnP -> gates pass of a frame."""
 
+    run: Pass
     covis: CovisMap | None
     selection: Selection
     selected: Features
@@ -241,7 +243,7 @@ class Localizer:
         except Exception as exc:  # the pipeline must never take its caller down
             log.exception("frame %d: unexpected error", frame.stamp_ns)
             result.status, result.reason = Status.INTERNAL_ERROR, f"{type(exc).__name__}: {exc}"
-        timings["total"] = (time.perf_counter() - t_start) * 1e3
+        timings[stage_key(Stage.TOTAL)] = (time.perf_counter() - t_start) * 1e3
         return result
 
     def _run(self, frame: Frame, mode: str, debug: bool, result: LocalizationResult, timings: dict) -> None:
@@ -258,7 +260,7 @@ class Localizer:
             x0, x1, y0, y1 = self.refmap.bounds_local
             raise FrameError(Status.OUTSIDE_MAP, f"prior position ({prior[0]:.1f}, {prior[1]:.1f}) m is outside the map "
                                                  f"[{x0:.0f}, {x1:.0f}] x [{y0:.0f}, {y1:.0f}]")
-        with _timed(timings, "reference"):
+        with _timed(timings, Stage.REFERENCE):
             try:
                 plan = self._plan(prior, frame.prior_sigma_m, frame.attitude, frame.intrinsics)
             except ValueError as exc:
@@ -275,23 +277,23 @@ class Localizer:
         if mode == "deco" and not (refine and cfg.refine.first_pass == "baseline"):
             view = self._render_view(frame, prior)
             result.render_from = view.source
-            with _timed(timings, "depth"):
+            with _timed(timings, Stage.DEPTH):
                 depth = self._depth(frame, image, view)
-            with _timed(timings, "covis"):
+            with _timed(timings, Stage.COVIS):
                 covis_map, result.gravity_source = self._covis_map(frame, depth)
             if covis_map is not None and self._checks_depth():
-                with _timed(timings, "depth_check"):
+                with _timed(timings, Stage.DEPTH_CHECK):
                     result.depth_check = self._check_depth(frame, view, covis_map)
                 if result.depth_check.fired:
                     covis_map = None
 
-        with _timed(timings, "detect"):
+        with _timed(timings, Stage.DETECT):
             candidates = self._detect_query(image)
         result.num_candidates = len(candidates)
         if len(candidates) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
                                                        "(textureless or blank frame?)")
-        first, suffix = None, ""
+        first, run = None, Pass.FIRST
         r = cfg.refine
         if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
             # a cheaper first pass: its pose only seeds the render and the patch
@@ -300,10 +302,10 @@ class Localizer:
             self._solve(first, frame, prior, timings, matcher=_MNN if r.first_matcher == "mnn" else None)
             if first.error is not None:
                 result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
-                first, suffix = None, "_full"
+                first, run = None, Pass.FULL
         if first is None:
-            first = self._select(candidates, covis_map, reference, timings, suffix)
-            self._solve(first, frame, prior, timings, suffix=suffix)
+            first = self._select(candidates, covis_map, reference, timings, run)
+            self._solve(first, frame, prior, timings)
         kept = first
         if refine and first.error is None:
             second = self._refined_pass(first, candidates, frame, prior, timings)
@@ -330,33 +332,33 @@ class Localizer:
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
     def _select(self, candidates: Features | LazyFeatures, covis_map: CovisMap | None, reference: ReferencePatch,
-                timings: dict, suffix: str = "", top_k: int = 0, covisible: np.ndarray | None = None,
+                timings: dict, run: Pass = Pass.FIRST, top_k: int = 0, covisible: np.ndarray | None = None,
                 covisible_min: float = 0.0) -> "_Pass":
         """Rank the candidates (DECO with a co-visibility map, else by score) and keep ``top_k``
         (0: covis.top_k) for matching against ``reference``; the kept ones are described
         now when the detector is split (stage ``describe``). ``covisible``: candidates
         known co-visible where the map gives them ``covisible_min`` or more (select_deco)."""
         params = replace(self.config.covis, top_k=top_k) if top_k else self.config.covis
-        with _timed(timings, "select" + suffix):
+        with _timed(timings, Stage.SELECT, run):
             if covis_map is not None:
                 selection = select_deco(candidates.keypoints_xy, candidates.scores, covis_map, params, covisible,
                                         covisible_min)
             else:
                 selection = select_baseline(candidates.scores, params)
-        with _timed(timings, "describe" + suffix):
+        with _timed(timings, Stage.DESCRIBE, run):
             selected = candidates.subset(selection.indices)
-        return _Pass(covis_map, selection, selected, reference)
+        return _Pass(run, covis_map, selection, selected, reference)
 
-    def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict, suffix: str = "",
+    def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict,
                matcher: Matcher | None = None) -> None:
         """Match (with ``matcher``, default the pipeline's), lift, PnP and gates of one
         pass; a failure is kept in ``p.error``."""
         cfg = self.config
         reference = p.reference
-        with _timed(timings, "match" + suffix):
+        with _timed(timings, Stage.MATCH, p.run):
             p.matches = (matcher or self.matcher).match(p.selected, reference.features)
         p.inlier_mask = np.zeros(len(p.matches), bool)
-        with _timed(timings, "lift" + suffix):
+        with _timed(timings, Stage.LIFT, p.run):
             uv = p.selected.keypoints_xy[p.matches.indices[:, 0]].astype(np.float64)
             ref_xy = reference.local_xy(reference.features.keypoints_xy[p.matches.indices[:, 1]])
             z = self.refmap.dsm_height(ref_xy)
@@ -368,7 +370,7 @@ class Localizer:
                                  f"{len(p.matches)} matches, {len(pts2d)} with DSM heights: fewer than "
                                  f"min_inliers={cfg.gates.min_inliers}")
             return
-        with _timed(timings, "pnp" + suffix):
+        with _timed(timings, Stage.PNP, p.run):
             p.pnp = solve_pnp(pts2d, pts3d, frame.intrinsics, cfg.pnp)
         if p.pnp.inliers is not None:
             p.inlier_mask[np.flatnonzero(lifted)[p.pnp.inliers]] = True
@@ -387,7 +389,7 @@ class Localizer:
         with a margin of ``refine.patch_sigma_m`` instead of the prior's."""
         params = self.config.refine
         R_wc, centre = first.pnp.R_cw.T, first.pnp.camera_centre
-        with _timed(timings, "reference_refine"):
+        with _timed(timings, Stage.REFERENCE, Pass.REFINED):
             try:
                 plan = self._plan(centre, params.patch_sigma_m, attitude_from_camera_to_world(R_wc), frame.intrinsics)
                 # the first patch's yaw bin and resolution level: its tiles are detected already
@@ -400,17 +402,17 @@ class Localizer:
                 reference, failure = first.reference, f"no reference patch at the first pose: {exc}"
             else:
                 failure = ""
-        with _timed(timings, "render_refine"):
+        with _timed(timings, Stage.RENDER, Pass.REFINED):
             rendered = self._rendered_covis(R_wc, centre, frame.intrinsics, params.render_scale)
         if rendered is None or failure:
-            second = _Pass(None, first.selection, first.selected, reference)
+            second = _Pass(Pass.REFINED, None, first.selection, first.selected, reference)
             second.error = FrameError(Status.DEPTH_FAILED, failure or "the DSM render at the first pose hit no surface")
             return second
         verified = first.selection.indices[first.matches.indices[first.inlier_mask, 0]] \
             if params.trust_first_inliers else None
-        second = self._select(candidates, rendered, reference, timings, "_refine", covisible=verified,
+        second = self._select(candidates, rendered, reference, timings, Pass.REFINED, covisible=verified,
                               covisible_min=params.trust_min_covis)
-        self._solve(second, frame, prior, timings, suffix="_refine")
+        self._solve(second, frame, prior, timings)
         return second
 
     def _arbitrate(self, first: "_Pass", second: "_Pass") -> tuple["_Pass", str]:
@@ -589,12 +591,12 @@ def _strongest(reference: ReferencePatch, n: int) -> ReferencePatch:
 
 
 @contextmanager
-def _timed(timings: dict, stage: str):
+def _timed(timings: dict, stage: Stage, run: Pass = Pass.FIRST):
     t0 = time.perf_counter()
     try:
         yield
     finally:
-        timings[stage] = (time.perf_counter() - t0) * 1e3
+        timings[stage_key(stage, run)] = (time.perf_counter() - t0) * 1e3
 
 
 def _finite_or_none(x: float):

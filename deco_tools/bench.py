@@ -23,6 +23,7 @@ from tqdm import tqdm
 from deco_core.config import (DEPTH_SOURCES, ConfigError, LocalizerConfig, from_dict, merge_config, read_config_file,
                               to_dict)
 from deco_core.assembly import SharedSessions, build_localizer
+from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import (MemoDetector, PriorNoise, frame_from_record, outcome, scene_reference_map,
                                  stage_medians)
@@ -217,7 +218,7 @@ def format_table(rows: list[dict]) -> str:
             g = r["depth_check"]
             lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: depth check fired {g['fired']}/{g['checked']}, "
                          f"refined fixes {r['refined_fixes']}/{r['localized']}")
-    stages = sorted({k for r in rows for k in r["stage_ms"]} - {"total"})
+    stages = sorted({k for r in rows for k in r["stage_ms"]} - {stage_key(Stage.TOTAL)})
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))
     for r in rows:

@@ -35,13 +35,18 @@ from deco_core.config import ConfigError, LocalizerConfig, from_dict, load_confi
 from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.localizer import LocalizationResult
 from deco_core.mapdb import detector_identity
+from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
 from deco_tools.provenance import run_provenance
 from deco_tools.evaluate import MemoDetector, PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_tools.scene_cache import cached_scene
 from deco_tools.synth.options import SynthOptions
 
-TIMED_STAGES = ("reference", "depth", "covis", "detect", "select", "match", "lift", "pnp", "total")
+TIMED_STAGES = tuple(stage_key(s) for s in (Stage.REFERENCE, Stage.DEPTH, Stage.COVIS, Stage.DETECT, Stage.SELECT,
+                                             Stage.MATCH, Stage.LIFT, Stage.PNP, Stage.TOTAL))
+"""The first pass's stages a sweep table reports."""
+REFERENCE_TILES = "reference_tiles"
+"""The sweep's own split of the reference stage: detecting the patch's missing tiles."""
 
 
 class SweepSpecError(ValueError):
@@ -155,13 +160,14 @@ def row_key(cfg: LocalizerConfig, scene: SweepScene, scene_dir: Path, noise: Pri
 
 def _frame_row(result: LocalizationResult, error: float | None, detect_s: float, tile_s: float) -> dict:
     t = dict(result.timings_ms)
-    if "detect" in t:
-        t["total"] += detect_s * 1e3 - t["detect"]
-        t["detect"] = detect_s * 1e3
-    if "reference" in t:
-        t["reference"] -= tile_s * 1e3
-        t["total"] -= tile_s * 1e3
-        t["reference_tiles"] = tile_s * 1e3
+    detect, reference, total = (stage_key(s) for s in (Stage.DETECT, Stage.REFERENCE, Stage.TOTAL))
+    if detect in t:
+        t[total] += detect_s * 1e3 - t[detect]
+        t[detect] = detect_s * 1e3
+    if reference in t:
+        t[reference] -= tile_s * 1e3
+        t[total] -= tile_s * 1e3
+        t[REFERENCE_TILES] = tile_s * 1e3
     return {"stamp_ns": result.stamp_ns, "status": result.status.name, "error_m": error,
             "inlier_ratio": None if not result.reached_pnp else float(result.inlier_ratio),
             "num_inliers": result.num_inliers, "num_matches": result.num_matches, "timings_ms": t}
@@ -283,7 +289,7 @@ def format_markdown(summaries: list[dict]) -> str:
     """The table of docs/performance.md: per-stage medians, end-to-end median / p95,
     and T@1 / T@3 / inlier ratio per group."""
     groups = sorted({g for s in summaries for g in s["groups"]})
-    stages = [st for st in TIMED_STAGES if st != "total" and any(st in s["stages_ms"] for s in summaries)]
+    stages = [st for st in TIMED_STAGES if st != stage_key(Stage.TOTAL) and any(st in s["stages_ms"] for s in summaries)]
     head = ["configuration", "e2e median ms", "e2e p95 ms"] + [f"{st} ms" for st in stages]
     head += [f"{g} {m}" for g in groups for m in ("T@1", "T@3", "IR %")]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

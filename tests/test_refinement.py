@@ -68,7 +68,7 @@ def test_second_pass_renders_at_the_first_pass_pose(scene, refmap, localizers):
         # the same detections, selection and RANSAC seed: the first pass is the baseline
         np.testing.assert_allclose(centre, first.position_enu, atol=1e-9)
         np.testing.assert_allclose(R_wc, first.R_wc, atol=1e-9)
-        assert {"render_refine", "match_refine", "pnp_refine"} <= set(res.timings_ms)
+        assert {"refined.render", "refined.match", "refined.pnp"} <= set(res.timings_ms)
     refined_fixes = [r for r in results if r.success and r.fix_pass == "refined"]
     assert len(refined_fixes) >= len(scene.frames) // 2
     assert all(np.isfinite(r.mean_covis_selected) for r in refined_fixes)
@@ -100,12 +100,12 @@ def test_the_cheap_first_pass_seeds_the_refined_one_and_is_redone_when_it_fails(
                                       "first_reference_keypoints": 512, "first_matcher": ""})
     config = configured(**cheap)
     res = localizers(config).localize(frame)
-    assert res.success and res.fix_pass == "refined" and "match_full" not in res.timings_ms
+    assert res.success and res.fix_pass == "refined" and "full.match" not in res.timings_ms
     assert res.num_selected == config.covis.top_k and res.refine_detail == ""   # the second pass at full K
     # a first pass with next to nothing to match fails, is redone at full size and refined
     starved = dict(mode="deco", refine={**cheap["refine"], "first_top_k": 12, "first_reference_keypoints": 16})
     res = localizers(configured(**starved)).localize(frame)
-    assert "redone at full size" in res.refine_detail and "match_full" in res.timings_ms
+    assert "redone at full size" in res.refine_detail and "full.match" in res.timings_ms
     assert res.success and res.fix_pass == "refined"
 
 

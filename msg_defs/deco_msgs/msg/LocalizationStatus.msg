@@ -37,8 +37,10 @@ float32 reprojection_rmse_px # NaN when PnP was not reached
 float32 mean_covis_selected  # mean co-visibility of the kept keypoints (NaN in baseline mode)
 float32 mean_covis_all       # ... of all candidates
 
-# Per-stage wall times (same length, names: reference, depth, prior, detect, select,
-# match, lift, pnp, total).
+# Per-stage wall times, same length (deco_core/stages.py): the first pass's and the
+# frame's stages by name (reference, depth, covis, depth_check, detect, select,
+# describe, match, lift, pnp, total), another pass's as PASS.stage (refined.match,
+# full.match: the first pass redone at full size).
 string[] stage_names
 float32[] stage_ms
 float32 latency_ms           # image stamp -> this message, in node clock time
