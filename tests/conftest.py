@@ -2,8 +2,9 @@
 
 Tiers (markers, registered in pytest.ini): ``models`` needs the exported ONNX models,
 ``ros`` starts ROS nodes or node processes, ``slow`` generates scenes beyond the small
-cached one or runs the torch export environment. ``make test-fast`` runs what carries
-none of them; ``make test`` runs everything.
+cached one or runs the torch export environment, ``browser`` opens a page in headless
+Chromium. ``make test-fast`` runs what carries none of them (no root, no browser
+install); ``make test`` runs everything.
 
 ROS: every rclpy context and every node subprocess of this session runs on a ROS
 domain of its own, discovered on this host only, so a replay or a node running beside

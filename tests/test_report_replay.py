@@ -48,6 +48,7 @@ def replayed(scene, tmp_path_factory):
     return files, flight, outputs, bag, run.out
 
 
+@pytest.mark.browser
 def test_the_report_of_a_replay_opens_in_chromium_without_console_messages(replayed, tmp_path):
     files, flight, *_ = replayed
     assert len(flight.frames) == FRAMES and flight.reference_kind == "ground truth"
