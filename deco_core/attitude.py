@@ -26,10 +26,12 @@ the camera frame: level camera (0, 1, 0), nadir (0, 0, 1), pitch 45 (0, .707, .7
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from deco_core.north import NorthAlignment
+if TYPE_CHECKING:  # north needs pyproj, which the export and training environment lacks
+    from deco_core.north import NorthAlignment
 
 WORLD_DOWN = np.array([0.0, 0.0, -1.0])
 
@@ -114,12 +116,14 @@ def gravity_from_imu(q_world_body: np.ndarray, R_body_camera: np.ndarray) -> np.
 
 
 def attitude_from_imu(q_world_body: np.ndarray, R_body_camera: np.ndarray,
-                      north: NorthAlignment = NorthAlignment()) -> Attitude:
+                      north: NorthAlignment | None = None) -> Attitude:
     """Camera attitude in the map grid from an orientation against true north (body in
     ENU, or in gimbal mode the gimbal's own) composed with the body -> camera rotation
     (the mount, or the gimbal frame -> optical frame); ``north`` turns true north into
-    the map's grid north (deco_core.north)."""
-    R_wb = north.to_grid(quaternion_to_matrix(q_world_body))
+    the map's grid north (deco_core.north; None: a map whose grid north is true north)."""
+    R_wb = quaternion_to_matrix(q_world_body)
+    if north is not None:
+        R_wb = north.to_grid(R_wb)
     return attitude_from_camera_to_world(R_wb @ _check_rotation(R_body_camera, "R_body_camera"))
 
 
