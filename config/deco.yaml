@@ -63,7 +63,7 @@ gravity:
   plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]
 map:
   crs_override: ''  # CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632
-  geoid_height_m: 0.0  # geoid undulation N: ellipsoidal h = DSM height + N, metres (needed when the DSM is orthometric: see vertical_datum) [-150, 150]
+  geoid_height_m: 0.0  # geoid undulation N at the map, metres (h = H + N; 0: unknown): added to an orthometric DSM's heights for ellipsoidal outputs; with an ellipsoidal DSM it only converts to heights above mean sea level (PX4) [-150, 150]
   vertical_datum: auto  # heights of the DSM: auto (orthometric when its CRS has an orthometric vertical part, else ellipsoidal), ellipsoidal or orthometric; an orthometric DSM with geoid_height_m 0 is warned about (auto | ellipsoidal | orthometric)
   memory_budget_mb: 1024.0  # memory for the map, MiB: rasters larger than this are read in windows, and reference tiles detected in flight share what the rasters leave (at least 64 MiB) [16, 65536]
   features: ''  # map feature database folder from `deco map build` (reference tiles detected before the flight); empty: tiles are detected in flight as first needed

@@ -305,8 +305,9 @@ VERTICAL_DATUMS = ("auto", "ellipsoidal", "orthometric")
 @dataclass(frozen=True)
 class MapConfig:
     crs_override: str = option("", "CRS of rasters without one (or mislabelled ones), e.g. EPSG:32632")
-    geoid_height_m: float = option(0.0, "geoid undulation N: ellipsoidal h = DSM height + N, metres (needed "
-                                        "when the DSM is orthometric: see vertical_datum)",
+    geoid_height_m: float = option(0.0, "geoid undulation N at the map, metres (h = H + N; 0: unknown): added to "
+                                        "an orthometric DSM's heights for ellipsoidal outputs; with an "
+                                        "ellipsoidal DSM it only converts to heights above mean sea level (PX4)",
                                    range=(-150.0, 150.0))
     vertical_datum: str = option("auto", "heights of the DSM: auto (orthometric when its CRS has an orthometric "
                                          "vertical part, else ellipsoidal), ellipsoidal or orthometric; an "

@@ -15,11 +15,14 @@ Local frame (this module owns it):
   * rasters without a CRS, or labelled geographic with coordinates outside
     [-180, 180] x [-90, 90] (local metres mislabelled as EPSG:4326), are refused with
     an error naming the file; ``crs_override`` says what they really are.
-Heights: WGS84 output adds ``geoid_height_m`` (geoid undulation N, h = H + N) to the
-DSM's heights. ``vertical_datum`` says what they are (auto: orthometric when the DSM's
-CRS has an orthometric vertical part). An orthometric DSM with N = 0 puts every
-ellipsoidal altitude off by tens of metres: N is then taken from the vertical CRS's
-geoid grid when PROJ has it installed, else ``warnings`` says so.
+Heights (this module owns them): ``vertical_datum`` says what the DSM's heights are
+(auto: orthometric when its CRS has an orthometric vertical part, else ellipsoidal).
+``geoid_height_m`` is the geoid undulation N at the map (h = H + N): from the caller,
+else from the vertical CRS's geoid grid when PROJ has it installed. WGS84 output is
+ellipsoidal: an orthometric DSM's heights get N added, an ellipsoidal DSM's none, so N
+only converts to AMSL there (``amsl_m``), never shifts the DSM. An orthometric DSM
+without N puts every ellipsoidal altitude off by tens of metres: ``warnings`` says so;
+an ellipsoidal DSM without N has no AMSL (``geoid_known`` is false).
 
 Pixels follow OpenCV (centre of the top-left pixel = (0, 0)); rasterio's affine maps
 pixel *corners*, hence the half-pixel shifts below.
@@ -294,9 +297,6 @@ class ReferenceMap:
             else None
         datum = declared if declared != "auto" else ("orthometric" if vertical is not None else "ellipsoidal")
         if datum == "ellipsoidal":
-            if self.geoid_height_m != 0.0:
-                self.warnings.append(f"map.geoid_height_m is {self.geoid_height_m:g} m but the DSM {self.dsm.path} is "
-                                     "taken as ellipsoidal (map.vertical_datum): altitudes are shifted by it")
             return datum
         if self.geoid_height_m == 0.0 and vertical is not None:
             self.geoid_height_m = self._grid_undulation(vertical.name, lat, lon)
@@ -358,12 +358,29 @@ class ReferenceMap:
 
     # -- conversions -----------------------------------------------------------
 
+    @property
+    def geoid_known(self) -> bool:
+        """N is known (given, or read from a geoid grid); 0 means unknown."""
+        return self.geoid_height_m != 0.0
+
+    @property
+    def _dsm_to_ellipsoid_m(self) -> float:
+        return self.geoid_height_m if self.vertical_datum == "orthometric" else 0.0
+
     def local_to_wgs84(self, xyz: np.ndarray) -> np.ndarray:
         """(N, 3) local -> (N, 3) latitude, longitude (degrees), ellipsoidal height (m)."""
-        return self.frame.to_wgs84(xyz, self.geoid_height_m)
+        return self.frame.to_wgs84(xyz, self._dsm_to_ellipsoid_m)
 
     def wgs84_to_local(self, lat_lon_h: np.ndarray) -> np.ndarray:
-        return self.frame.from_wgs84(lat_lon_h, self.geoid_height_m)
+        return self.frame.from_wgs84(lat_lon_h, self._dsm_to_ellipsoid_m)
+
+    def amsl_m(self, h_ellipsoidal: float) -> float:
+        """Height above mean sea level (the geoid) of an ellipsoidal height: h - N."""
+        return float(h_ellipsoidal) - self.geoid_height_m
+
+    def ellipsoidal_m(self, amsl: float) -> float:
+        """Ellipsoidal height of a height above mean sea level: H + N."""
+        return float(amsl) + self.geoid_height_m
 
     def local_to_crs(self, xyz: np.ndarray) -> np.ndarray:
         """Local -> working CRS coordinates (E, N, h)."""

@@ -177,4 +177,23 @@ def test_an_orthometric_dsm_without_geoid_height_is_warned_about(tmp_path):
     declared = ReferenceMap(*utm_tile(plain), vertical_datum="orthometric")
     assert "declared orthometric" in declared.warnings[0]
     ellipsoidal = ReferenceMap(*utm_tile(plain), geoid_height_m=47.3)
-    assert ellipsoidal.vertical_datum == "ellipsoidal" and "taken as ellipsoidal" in ellipsoidal.warnings[0]
+    assert ellipsoidal.vertical_datum == "ellipsoidal" and ellipsoidal.warnings == []
+
+
+def test_the_geoid_height_shifts_an_orthometric_dsm_and_only_converts_an_ellipsoidal_one_to_amsl(tmp_path):
+    """N (map.geoid_height_m) does one thing per datum: h = H + N for an orthometric DSM,
+    nothing for an ellipsoidal one; AMSL is h - N for both (what PX4's alt is)."""
+    ortho, dsm = utm_tile(tmp_path, dsm_crs="EPSG:32632+5773")
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    orthometric = ReferenceMap(ortho, dsm, geoid_height_m=47.3)
+    ellipsoidal = ReferenceMap(*utm_tile(plain), geoid_height_m=47.3)
+    point = np.array([[10.0, 20.0, 500.0]])
+    h_orthometric = orthometric.local_to_wgs84(point)[0, 2]
+    h_ellipsoidal = ellipsoidal.local_to_wgs84(point)[0, 2]
+    assert (h_orthometric, orthometric.amsl_m(h_orthometric)) == pytest.approx((547.3, 500.0))
+    assert (h_ellipsoidal, ellipsoidal.amsl_m(h_ellipsoidal)) == pytest.approx((500.0, 452.7))   # old: 547.3, 500.0
+    for m in (orthometric, ellipsoidal):
+        np.testing.assert_allclose(m.wgs84_to_local(m.local_to_wgs84(point)), point, atol=1e-6)
+        assert m.geoid_known and m.ellipsoidal_m(m.amsl_m(123.0)) == pytest.approx(123.0)
+    assert not ReferenceMap(*utm_tile(plain)).geoid_known
