@@ -30,7 +30,7 @@
     map.dsm: ""                              # required: DSM GeoTIFF
     # map.origin: [691350.0, 5334720.0, 560.0]   # local map frame origin E0, N0, h0 in the map CRS
     # map.crs_override: ""
-    # map.geoid_height_m: 0.0                  # N at the map (h = H + N): needed for an orthometric DSM
+    # map.geoid_height_m: 0.0                  # N at the map (h = H + N): for an orthometric DSM, and for PX4 (AMSL) with an ellipsoidal one
     # map.vertical_datum: auto                 # auto (from the DSM's CRS) | ellipsoidal | orthometric
     # map.memory_budget_mb: 1024.0
 
@@ -87,6 +87,7 @@
     px4.global_position_topic: /fmu/in/aux_global_position
     px4.publish_odometry: false              # VehicleOdometry (NED) on /fmu/in/vehicle_visual_odometry (EKF2_EV_*)
     px4.odometry_topic: /fmu/in/vehicle_visual_odometry
+    px4.time_sync: hardware                  # hardware: UXRCE_DDS_SYNCT 1; sitl: SYNCT 0, use_sim_time, the simulator's /clock
     local.publish: false                     # ~/local/pose_cov: ENU (true north) at local.origin, for MAVROS vision_pose
     frames.local: local_enu
     # local.origin: [48.1375, 11.5708, 600.0]  # the flight stack's local origin (EKF origin); unset: the map origin

@@ -365,9 +365,18 @@ def odometry(header: Header, child_frame: str, pose: PublishedPose) -> Odometry:
     return msg
 
 
+def horizontal_sigma_m(covariance: np.ndarray) -> float:
+    """1-sigma of the horizontal ellipse's major axis (the largest eigenvalue of the
+    east/north block): a single sigma a consumer applies to both axes must not be
+    smaller than the fix's worst direction, which the larger diagonal term can be."""
+    return float(np.sqrt(max(np.linalg.eigvalsh(np.asarray(covariance, float)[:2, :2])[-1], 0.0)))
+
+
 def nav_sat_fix(header: Header, lat_lon_h: np.ndarray, covariance_enu: np.ndarray) -> NavSatFix:
     """A GNSS-like fix; status and service are set explicitly (the Jazzy default status
-    is STATUS_UNKNOWN, which consumers reject). Altitude: metres above the ellipsoid."""
+    is STATUS_UNKNOWN, which consumers reject). Altitude: metres above the ellipsoid.
+    ``covariance_enu`` is against true north, as NavSatFix defines it (the node rotates
+    the map grid's covariance with deco_core.north)."""
     msg = NavSatFix(header=header)
     msg.status.status = NavSatStatus.STATUS_FIX
     msg.status.service = NavSatStatus.SERVICE_GPS

@@ -106,6 +106,11 @@ class DecoNodeBase:
             self.refmap = ReferenceMap(p.map.ortho, p.map.dsm, config.map.memory_budget_mb,
                                        config.map.crs_override or None, config.map.geoid_height_m,
                                        origin=s.origin, vertical_datum=config.map.vertical_datum)
+            if p.prior.type == "px4" or s.px4_global_position_topic:
+                px4.check_heights(self.refmap)
+            if p.attitude.type == "px4":
+                self.get_logger().info(px4.time_sync_line(p.px4.time_sync,
+                                                          bool(self.get_parameter("use_sim_time").value)))
             self.localizer = build_localizer(config, self.refmap)
             self._initial = self._initial_prior()
             self._prior_to_map = self._tangent_to_map(s.prior_frame_origin) if s.prior_frame_origin else None
@@ -280,7 +285,7 @@ class DecoNodeBase:
         try:
             clock_ns = self.get_clock().now().nanoseconds
             # 0: sim time before the first /clock, which nothing can be compared with.
-            stamp, q = (px4.attitude_sample(msg, clock_ns or None)
+            stamp, q = (px4.attitude_sample(msg, clock_ns or None, self.parameters.px4.time_sync)
                         if self.parameters.attitude.type == "px4" else convert.attitude_sample(msg))
         except ConversionError as exc:
             self.pairer.reject_attitude(str(exc))
@@ -446,8 +451,10 @@ class DecoNodeBase:
             self.pub_pose.publish(convert.pose_stamped(header, pose))
             self.pub_pose_cov.publish(convert.pose_with_covariance(header, pose))
             self.pub_odom.publish(convert.odometry(header, s.child_frame, pose))
-            self.pub_fix.publish(convert.nav_sat_fix(self._header(result.stamp_ns, s.fix_frame), llh, pose.covariance))
-            self._publish_flight_stack(result, pose, llh)
+            # NavSatFix and the flight stacks take covariances against true north, not the grid.
+            cov_true = self.refmap.north.covariance_to_true(pose.covariance)
+            self.pub_fix.publish(convert.nav_sat_fix(self._header(result.stamp_ns, s.fix_frame), llh, cov_true))
+            self._publish_flight_stack(result, pose, llh, cov_true)
             with self._lock:
                 self._last_fix = PriorPosition(result.stamp_ns, result.position_enu, p.prior.last_fix_sigma_m)
         latency_ms = (self.get_clock().now().nanoseconds - result.stamp_ns) / 1e6
@@ -459,13 +466,12 @@ class DecoNodeBase:
                             None if check is None else check.fired, result.fix_pass == "refined")
 
     def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
-                              llh: np.ndarray) -> None:
+                              llh: np.ndarray, cov_true: np.ndarray) -> None:
         """The fix in a flight stack's terms: the true-north tangent frame at local.origin
         (ENU for MAVROS, NED for PX4's odometry) and WGS84 for PX4's aux_global_position."""
         if self.pub_px4_global is None and self.pub_px4_odom is None and self.pub_local is None:
             return
         now = self.get_clock().now().nanoseconds
-        cov_true = self.refmap.north.covariance_to_true(pose.covariance)
         R_true = self.refmap.north.to_true(quaternion_to_matrix(pose.quaternion))
         if self.pub_local is not None:
             local = convert.PublishedPose(self._local_frame.enu_from_llh(llh)[0], matrix_to_quaternion(R_true),

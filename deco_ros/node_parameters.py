@@ -25,6 +25,7 @@ from deco_core.options import check_options, option
 
 ATTITUDE_MODES = ("imu", "gimbal")
 ATTITUDE_TYPES = ("imu", "quaternion", "px4")
+PX4_TIME_SYNC = ("hardware", "sitl")
 GIMBAL_FRAMES = ("optical", "gimbal")
 PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
 INITIAL_FRAMES = ("wgs84", "local")
@@ -103,8 +104,8 @@ class CameraMountParameters(_Checked):
 class AttitudeParameters(_Checked):
     type: str = option("imu", "message type of topics.attitude: imu (sensor_msgs/Imu), quaternion "
                               "(geometry_msgs/QuaternionStamped) or px4 (px4_msgs/VehicleAttitude v1.16: FRD body "
-                              "in NED, w first, timestamp_sample in microseconds of the clock uXRCE-DDS "
-                              "synchronises to this computer's)", choices=ATTITUDE_TYPES)
+                              "in NED, w first, timestamp_sample in microseconds of the time base "
+                              "px4.time_sync names)", choices=ATTITUDE_TYPES)
     mode: str = option("imu", "imu: topics.attitude is the body IMU, composed with the mount; gimbal: it is the "
                               "camera's own orientation", choices=ATTITUDE_MODES)
     gimbal_frame: str = option("optical", "gimbal mode: the frame whose orientation topics.attitude carries: "
@@ -173,6 +174,11 @@ class Px4Parameters(_Checked):
                                            "attitude in the tangent frame at local.origin, variances) on "
                                            "px4.odometry_topic (EKF2 external vision)")
     odometry_topic: str = option("/fmu/in/vehicle_visual_odometry", "topic of px4.publish_odometry")
+    time_sync: str = option("hardware", "time base of PX4's timestamps: hardware (UXRCE_DDS_SYNCT = 1, PX4's "
+                                        "default: the uXRCE-DDS agent shifts them into this computer's clock) or "
+                                        "sitl (UXRCE_DDS_SYNCT = 0 with use_sim_time and the simulator's /clock: "
+                                        "they are sim-time microseconds); logged at start-up",
+                            choices=PX4_TIME_SYNC)
 
 
 @dataclass(frozen=True)

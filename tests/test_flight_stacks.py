@@ -89,10 +89,18 @@ def test_a_px4_bag_gives_aux_global_positions_and_odometry_that_match_the_fixes(
         north_m = np.radians(a.lat - f.fix.latitude) * 6.371e6
         east_m = np.radians(a.lon - f.fix.longitude) * 6.371e6 * np.cos(lat0)
         assert np.hypot(north_m, east_m) < 0.01
+        # Heights: the bag's EKF2 writes alt = h - N and alt_ellipsoid = alt (no GNSS), the node is
+        # told N (map.geoid_height_m); the scene's DSM is ellipsoidal, so N must not shift ~/fix.
+        fix_local = refmap.wgs84_to_local([f.fix.latitude, f.fix.longitude, f.fix.altitude])[0]
+        assert fix_local[2] == pytest.approx(f.pose.pose.position.z, abs=0.01)   # old: 47.5 m high
         assert a.alt_ellipsoid == pytest.approx(f.fix.altitude, abs=0.01)
-        assert a.alt == pytest.approx(f.fix.altitude - refmap.geoid_height_m, abs=0.01)
+        assert a.alt == pytest.approx(f.fix.altitude - bag_module.PX4_GEOID_HEIGHT_M, abs=0.01)
+        # ~/fix's covariance is ENU against true north, the grid pose's rotated (old: the grid's);
+        # eph is its horizontal major axis (old: the larger diagonal term).
         cov = np.asarray(f.fix.position_covariance).reshape(3, 3)
-        assert a.eph == pytest.approx(np.sqrt(max(cov[0, 0], cov[1, 1])), rel=0.01)
+        grid = np.asarray(f.pose_cov.pose.covariance).reshape(6, 6)
+        np.testing.assert_allclose(cov, refmap.north.covariance_to_true(grid)[:3, :3], rtol=1e-6, atol=1e-12)
+        assert a.eph == pytest.approx(np.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]), rel=1e-4)
         # The odometry, NED in the tangent frame at the map origin, back in the map frame:
         assert o.pose_frame == o.POSE_FRAME_NED
         enu, R_enu_flu = px4.enu_from_vehicle_odometry(o)

@@ -648,6 +648,46 @@ def test_px4_vehicle_attitude_is_frd_in_ned_with_w_first():
     assert px4.attitude_sample(msg, now_ns=1_999_000_000 + 10**9)[0] == 1_999_000_000
 
 
+def test_px4_time_sync_modes_hardware_and_sitl():
+    """What PX4 stamps in each mode. The uXRCE-DDS client adds its time offset to every
+    outgoing timestamp and timestamp_sample (PX4-Autopilot Tools/msg/templates/ucdr/msg.h.em);
+    the offset is the agent synchronisation only while UXRCE_DDS_SYNCT > 0
+    (src/modules/uxrce_dds_client/uxrce_dds_client.cpp, _synchronize_timestamps, commit
+    7ce71a1015787c9e5c8c7187f8e2626e97fe3cf4), and in Gazebo SITL PX4's clock is the
+    simulation's (src/modules/simulation/gz_bridge/GZBridge.cpp clockCallback ->
+    px4_clock_settime, commit b850f770eb26f73920fc067702dfb9d004454cf4). PX4's ROS 2 guide
+    (docs/en/ros2/user_guide.md, "ROS, Gazebo and PX4 time synchronization", commit
+    b5b3389343d5f9a7dd458daef39b61eb4912d9f6): nodes on Gazebo's /clock with
+    use_sim_time, UXRCE_DDS_SYNCT = 0."""
+    from px4_msgs.msg import VehicleAttitude
+
+    from deco_ros import px4
+    from deco_ros.node_parameters import PX4_TIME_SYNC
+
+    assert set(PX4_TIME_SYNC) == set(px4.TIME_SYNC_EXPECTS) == set(px4.TIME_SYNC_FIX)
+    q = [1.0, 0.0, 0.0, 0.0]
+    unix_ns = 1_700_000_000 * 10**9
+    sim_ns = 125 * 10**9   # 125 s into the simulation
+    # hardware: SYNCT 1, PX4 stamps in this computer's (Unix) clock.
+    synced = VehicleAttitude(timestamp=unix_ns // 1000 + 5, timestamp_sample=unix_ns // 1000, q=q)
+    assert px4.attitude_sample(synced, unix_ns + 10**7, "hardware")[0] == unix_ns
+    # sitl: SYNCT 0, PX4 stamps sim-time microseconds, the node on /clock.
+    sitl = VehicleAttitude(timestamp=sim_ns // 1000 + 5, timestamp_sample=sim_ns // 1000, q=q)
+    assert px4.attitude_sample(sitl, sim_ns + 10**7, "sitl")[0] == sim_ns
+    # The documented SITL mistake, SYNCT 1 with the node on sim time: OS-clock stamps against
+    # sim time. The advice names SYNCT 0 (old: "set UXRCE_DDS_SYNCT = 1", which it already was).
+    with pytest.raises(ConversionError, match="UXRCE_DDS_SYNCT = 0"):
+        px4.attitude_sample(synced, sim_ns, "sitl")
+    with pytest.raises(ConversionError, match="UXRCE_DDS_SYNCT = 1"):
+        px4.attitude_sample(sitl, unix_ns, "hardware")
+    # The start-up line says the mode and what it expects; sitl off sim time cannot pair.
+    line = px4.time_sync_line("sitl", True)
+    assert "px4.time_sync sitl" in line and "UXRCE_DDS_SYNCT = 0" in line and "sim time" in line
+    assert "UXRCE_DDS_SYNCT = 1" in px4.time_sync_line("hardware", False)
+    with pytest.raises(ValueError, match="use_sim_time"):
+        px4.time_sync_line("sitl", False)
+
+
 def test_px4_outputs_carry_the_fix_in_px4_units_and_frames():
     from deco_ros import px4
 

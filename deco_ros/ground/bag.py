@@ -79,6 +79,9 @@ EKF2 dead reckoning as prior). mavros: MAVROS's (Imu on /mavros/imu/data, the
 GNSS-denied NavSatFix on /mavros/global_position/global: NO_FIX with a covariance)."""
 PX4_ATTITUDE_TOPIC = "/fmu/out/vehicle_attitude"
 PX4_GLOBAL_POSITION_TOPIC = "/fmu/out/vehicle_global_position"
+PX4_GEOID_HEIGHT_M = 47.5
+"""The geoid height N (about Munich's) under the PX4 flavour's EKF2: its alt is h - N, and
+the bag tells the node map.geoid_height_m = N."""
 MAVROS_IMU_TOPIC = "/mavros/imu/data"
 MAVROS_GLOBAL_TOPIC = "/mavros/global_position/global"
 
@@ -298,7 +301,7 @@ PRIOR_TYPES = {"ros": "nav_msgs/msg/Odometry", "px4": "px4_msgs/msg/VehicleGloba
 FLAVOUR_PARAMETERS = {
     "ros": {},
     "px4": {"attitude.type": "px4", "prior.type": "px4", "px4.publish_global_position": True,
-            "px4.publish_odometry": True},
+            "px4.publish_odometry": True, "map.geoid_height_m": PX4_GEOID_HEIGHT_M},
     "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True, "local.publish": True},
 }
 """What the node needs to run on each flavour (beyond the topics), stored in the bag."""
@@ -359,11 +362,14 @@ def _truth_pose(stamp: int, rec: FrameRecord, R_bc: np.ndarray, frame_id: str) -
 
 def _px4_prior(stamp: int, llh: np.ndarray, sigma_m: float):
     """EKF2's global position while dead reckoning (no GNSS): what PX4 publishes on
-    /fmu/out/vehicle_global_position."""
+    /fmu/out/vehicle_global_position. alt is AMSL, and alt_ellipsoid equals it: EKF2
+    (EKF2.cpp PublishGlobalPosition, altAmslToEllipsoid) adds a geoid offset it learns
+    from GPS samples only, which stays 0 without GNSS."""
     from px4_msgs.msg import VehicleGlobalPosition
 
+    amsl = float(llh[2]) - PX4_GEOID_HEIGHT_M
     return VehicleGlobalPosition(timestamp=stamp // 1000, timestamp_sample=stamp // 1000, lat=float(llh[0]),
-                                 lon=float(llh[1]), alt=float(llh[2]), alt_ellipsoid=float(llh[2]),
+                                 lon=float(llh[1]), alt=amsl, alt_ellipsoid=amsl,
                                  lat_lon_valid=True, alt_valid=True, eph=float(sigma_m), epv=float(sigma_m),
                                  terrain_alt=float("nan"), dead_reckoning=True)
 
