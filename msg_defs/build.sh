@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Builds the interface packages under msg_defs/ (deco_msgs, and the px4_msgs v1.16
-# subset) with ament_cmake + rosidl from the ros-jazzy wheels into a venv.
+# Builds the interface packages under msg_defs/ (deco_msgs, and the px4_msgs subset: v1.16
+# and release/1.18's AuxGlobalPosition) with ament_cmake + rosidl from the ros-jazzy wheels
+# into a venv.
 # Usage: msg_defs/build.sh VENV. Called by `make msgs`, which keys a stamp on
 # msg_defs/ so a second run is a no-op. The wheels need three workarounds (below);
 # docs/integration.md shows the build for a ROS workspace.
@@ -36,6 +37,6 @@ build_package deco_msgs
 build_package px4_msgs
 "$PY" -c 'from deco_msgs.msg import LocalizationStatus; LocalizationStatus()' \
   || { echo "deco_msgs built but does not import" >&2; exit 1; }
-"$PY" -c 'from px4_msgs.msg import VehicleAttitude, VehicleGlobalPosition, VehicleOdometry; VehicleOdometry()' \
+"$PY" -c 'from px4_msgs.msg import AuxGlobalPosition, VehicleAttitude, VehicleGlobalPosition, VehicleOdometry; AuxGlobalPosition()' \
   || { echo "px4_msgs built but does not import" >&2; exit 1; }
 echo "deco_msgs and px4_msgs installed into $VENV"

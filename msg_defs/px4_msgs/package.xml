@@ -3,9 +3,10 @@
 <package format="3">
   <name>px4_msgs</name>
   <version>1.16.0</version>
-  <description>The five px4_msgs messages DECO-ROS uses, copied unchanged from PX4/px4_msgs v1.16.0
-    (commit 392e831c1f659429ca83902e66820d7094591410). Skip this package where the real px4_msgs
-    (release/1.16) is built.</description>
+  <description>The px4_msgs messages DECO-ROS uses, copied unchanged: five from PX4/px4_msgs v1.16.0
+    (commit 392e831c1f659429ca83902e66820d7094591410) and AuxGlobalPosition from release/1.18
+    (commit 598c7aad7b2386f9406ebd2a2f841619fddc3c78). Skip this package where the real px4_msgs
+    (release/1.16 or release/1.18) is built.</description>
   <maintainer email="deco-ros@example.org">DECO-ROS team</maintainer>
   <license>BSD-3-Clause</license>
 
