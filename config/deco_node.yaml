@@ -83,8 +83,10 @@
     frames.gimbal: gimbal_link
     frames.fix: ""                           # frame_id of ~/fix; empty: the posed frame (frames.body in imu mode)
 
-    px4.publish_global_position: false       # VehicleGlobalPosition on /fmu/in/aux_global_position (EKF2_AGP_*)
-    px4.global_position_topic: /fmu/in/aux_global_position
+    px4.msgs_version: "1.16"                 # the flight controller's PX4 release: 1.16 | 1.18 (px4_msgs layouts checked)
+    px4.publish_global_position: false       # aux global position: 1.16 VehicleGlobalPosition (EKF2_AGP_*), 1.18 AuxGlobalPosition (EKF2_AGP0_*)
+    px4.global_position_topic: ""            # empty: /fmu/in/aux_global_position (1.16), /fmu/in/aux_global_position_v1 (1.18)
+    px4.global_position_id: 1                # 1.18: AuxGlobalPosition id, which EKF2 maps to an EKF2_AGPn_* slot
     px4.publish_odometry: false              # VehicleOdometry (NED) on /fmu/in/vehicle_visual_odometry (EKF2_EV_*)
     px4.odometry_topic: /fmu/in/vehicle_visual_odometry
     px4.time_sync: hardware                  # hardware: UXRCE_DDS_SYNCT 1; sitl: SYNCT 0, use_sim_time, the simulator's /clock

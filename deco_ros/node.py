@@ -46,7 +46,7 @@ from deco_core.localizer import Frame, LocalizationResult, Status
 from deco_core.refmap import MapError, ReferenceMap
 from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
-from deco_ros import convert, params, px4
+from deco_ros import convert, params, px4, px4_release
 from deco_ros.convert import ConversionError, PriorPosition
 from deco_ros.node_parameters import NodeParameters
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
@@ -172,12 +172,13 @@ class DecoNodeBase:
         self.pub_covis = self.create_publisher(Image, "~/debug/covis", **out) if p.debug.publish_covis else None
         self.pub_px4_global = self.pub_px4_odom = None
         if s.px4_global_position_topic or s.px4_odometry_topic:
-            from px4_msgs.msg import VehicleGlobalPosition, VehicleOdometry
+            from px4_msgs.msg import VehicleOdometry
 
             # PX4's own ROS 2 examples publish to /fmu/in with the default profile (reliable,
             # volatile, depth 10), which its best-effort subscribers accept.
             if s.px4_global_position_topic:
-                self.pub_px4_global = self.create_publisher(VehicleGlobalPosition, s.px4_global_position_topic, **out)
+                aux_type = px4_release.message_class(px4_release.RELEASES[p.px4.msgs_version].aux_type)
+                self.pub_px4_global = self.create_publisher(aux_type, s.px4_global_position_topic, **out)
             if s.px4_odometry_topic:
                 self.pub_px4_odom = self.create_publisher(VehicleOdometry, s.px4_odometry_topic, **out)
         self.worker: Worker[Job] = Worker(self._process, idle=self.prefetcher.step if self.prefetcher else None,
@@ -189,13 +190,15 @@ class DecoNodeBase:
         image_type = CompressedImage if p.image.compressed else Image
         self._subscriptions_io = [
             self.create_subscription(image_type, p.topics.image, self._on_image, **sensor),
-            self.create_subscription(self._attitude_type(), p.topics.attitude, self._on_attitude, **sensor)]
+            self._subscribe(self._attitude_type(), p.topics.attitude, self._on_attitude,
+                            "attitude" if p.attitude.type == "px4" else None, **sensor)]
         if p.camera.use_camera_info:
             self._subscriptions_io.append(
                 self.create_subscription(CameraInfo, p.topics.camera_info, self._on_camera_info, **sensor))
         if p.prior.type != "none":
             self._subscriptions_io.append(
-                self.create_subscription(self._prior_type(), p.topics.prior, self._on_prior, **sensor))
+                self._subscribe(self._prior_type(), p.topics.prior, self._on_prior,
+                                "prior" if p.prior.type == "px4" else None, **sensor))
         # Wall-clock timers: pairing timeouts and health must advance when sim time stalls.
         self._timers_io = [self.create_timer(0.05, self._poll_pairing, clock=self._steady),
                            self.create_timer(p.diagnostics.period_s, self._publish_diagnostics, clock=self._steady)]
@@ -225,6 +228,38 @@ class DecoNodeBase:
             except ImportError:
                 raise params.ParameterError("PX4 input or output is configured but px4_msgs is not installed "
                                             "(msg_defs/px4_msgs, or PX4's px4_msgs release/1.16)") from None
+            release = px4_release.RELEASES[p.px4.msgs_version]
+            types = ((["VehicleAttitude"] if p.attitude.type == "px4" else [])
+                     + (["VehicleGlobalPosition"] if p.prior.type == "px4" else [])
+                     + ([release.aux_type] if s.px4_global_position_topic else [])
+                     + (["VehicleOdometry"] if s.px4_odometry_topic else []))
+            try:
+                px4_release.check_installed(release, types)
+            except ConversionError as exc:
+                raise params.ParameterError(str(exc)) from None
+            self.get_logger().info(f"px4.msgs_version {release.version}: {', '.join(types)} as {release.pinned}, "
+                                   "each message from PX4 checked against its size")
+
+    def _subscribe(self, msg_type, topic: str, callback, px4_input: str | None, **qos):
+        """A subscription; PX4's messages (``px4_input`` attitude or prior) are taken
+        serialized and refused, with the reason logged once and in /diagnostics, when their
+        size is not the pinned layout's (uXRCE-DDS compares no types: px4_release)."""
+        if px4_input is None:
+            return self.create_subscription(msg_type, topic, callback, **qos)
+        decode = px4_release.RawDecoder(msg_type, px4_release.RELEASES[self.parameters.px4.msgs_version])
+
+        def receive(raw: bytes) -> None:
+            try:
+                msg = decode(raw)
+            except ConversionError as exc:
+                self.get_logger().error(str(exc), once=True)
+                if px4_input == "attitude":
+                    self.pairer.reject_attitude(str(exc))
+                with self._diag_lock:
+                    (self.diag.imu_rejection if px4_input == "attitude" else self.diag.input_error)(str(exc))
+                return
+            callback(msg)
+        return self.create_subscription(msg_type, topic, receive, raw=True, **qos)
 
     def _initial_prior(self) -> PriorPosition | None:
         s = self.settings
@@ -479,8 +514,21 @@ class DecoNodeBase:
             header = self._header(result.stamp_ns, self.parameters.frames.local)
             self.pub_local.publish(convert.pose_with_covariance(header, local))
         if self.pub_px4_global is not None:
-            self.pub_px4_global.publish(px4.global_position(result.stamp_ns, now, llh, cov_true,
-                                                           self.refmap.geoid_height_m))
+            release = px4_release.RELEASES[self.parameters.px4.msgs_version]
+            if release.aux_type == "VehicleGlobalPosition":
+                aux = px4.global_position(result.stamp_ns, now, llh, cov_true, self.refmap.geoid_height_m)
+            else:
+                aux = px4.aux_global_position(result.stamp_ns, now, llh, cov_true, self.refmap.geoid_height_m,
+                                              self.parameters.px4.global_position_id)
+            self.pub_px4_global.publish(aux)
+            # The graph shows whom the agent listens to: a v1.16 PX4 never reads the v1.18 topic.
+            mismatch = px4_release.listener_mismatch(
+                release, self.pub_px4_global.topic_name,
+                lambda topic: [info.topic_type for info in self.get_subscriptions_info_by_topic(topic)])
+            if mismatch:
+                self.get_logger().error(mismatch, once=True)
+                with self._diag_lock:
+                    self.diag.input_error(mismatch)
         if self.pub_px4_odom is not None:
             ned = self._local_frame.ned_from_llh(llh)[0]
             self.pub_px4_odom.publish(px4.vehicle_odometry(result.stamp_ns, now, ned, R_true, cov_true,

@@ -28,6 +28,8 @@ ATTITUDE_TYPES = ("imu", "quaternion", "px4")
 PX4_TIME_SYNC = ("hardware", "sitl")
 GIMBAL_FRAMES = ("optical", "gimbal")
 PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
+PX4_MSGS_VERSIONS = ("1.16", "1.18")
+"""The PX4 releases whose messages the node speaks (deco_ros.px4_release.RELEASES)."""
 INITIAL_FRAMES = ("wgs84", "local")
 
 # Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
@@ -166,10 +168,18 @@ class FramesParameters(_Checked):
 
 @dataclass(frozen=True)
 class Px4Parameters(_Checked):
-    publish_global_position: bool = option(False, "publish each fix as px4_msgs/VehicleGlobalPosition on "
-                                                  "px4.global_position_topic (PX4 v1.16 aux global position, "
-                                                  "EKF2_AGP_*)")
-    global_position_topic: str = option("/fmu/in/aux_global_position", "topic of px4.publish_global_position")
+    msgs_version: str = option("1.16", "the PX4 release of the flight controller, whose px4_msgs layouts the node "
+                                       "checks and speaks: 1.16 (the aux global position is a VehicleGlobalPosition) "
+                                       "or 1.18 (an AuxGlobalPosition with source vision)", choices=PX4_MSGS_VERSIONS)
+    publish_global_position: bool = option(False, "publish each fix as PX4's aux global position on "
+                                                  "px4.global_position_topic (EKF2_AGP_* in 1.16, EKF2_AGP0_* in "
+                                                  "1.18)")
+    global_position_topic: str = option("", "topic of px4.publish_global_position; empty: the one the uXRCE-DDS "
+                                            "client of px4.msgs_version subscribes (/fmu/in/aux_global_position, "
+                                            "with 1.18 /fmu/in/aux_global_position_v1)")
+    global_position_id: int = option(1, "AuxGlobalPosition id with px4.msgs_version 1.18: EKF2 gives each id a "
+                                        "slot of EKF2_AGPn_* parameters (a new id takes the first slot whose "
+                                        "EKF2_AGPn_ID is 0 and is written there)", range=(1, 255))
     publish_odometry: bool = option(False, "publish each fix as px4_msgs/VehicleOdometry (NED position and FRD "
                                            "attitude in the tangent frame at local.origin, variances) on "
                                            "px4.odometry_topic (EKF2 external vision)")

@@ -29,6 +29,7 @@ from deco_core.lens import CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
 from deco_ros.node_parameters import NodeParameters, node_parameters, unknown_parameter_message
+from deco_ros.px4_release import RELEASES
 
 
 class ParameterError(ValueError):
@@ -94,6 +95,8 @@ def type_error_message(exc: InvalidParameterTypeException) -> str:
         return f"a parameter has the wrong type: {exc}"
     hint = " (YAML reads 0 as an integer: write 0.0)" if m["got"].startswith("INTEGER") and \
         m["want"].startswith("DOUBLE") else ""
+    if m["got"] in ("DOUBLE", "INTEGER") and m["want"] == "STRING":
+        hint = f" (YAML reads {m['value']} as a number: quote it, \"{m['value']}\")"
     return f"parameter {m['name']} is {m['got']} {m['value']}, expected {m['want']}{hint}"
 
 
@@ -167,7 +170,8 @@ def settings(p: NodeParameters) -> NodeSettings:
         initial_position=_triple("prior.initial_position", p.prior.initial_position),
         prior_frame_origin=_wgs84_triple("prior.frame_origin", p.prior.frame_origin),
         local_origin=_wgs84_triple("local.origin", p.local.origin),
-        px4_global_position_topic=p.px4.global_position_topic if p.px4.publish_global_position else None,
+        px4_global_position_topic=(p.px4.global_position_topic or RELEASES[p.px4.msgs_version].aux_topic)
+        if p.px4.publish_global_position else None,
         px4_odometry_topic=p.px4.odometry_topic if p.px4.publish_odometry else None,
     )
 

@@ -1,6 +1,7 @@
-"""PX4 v1.16 over uXRCE-DDS: VehicleAttitude in, VehicleGlobalPosition (the
-``aux_global_position`` input EKF2 fuses with EKF2_AGP_*) and VehicleOdometry (external
-vision) out. The types are px4_msgs v1.16.0's (msg_defs/px4_msgs).
+"""PX4 over uXRCE-DDS: VehicleAttitude in; the aux global position EKF2 fuses
+(VehicleGlobalPosition in v1.16, EKF2_AGP_*; AuxGlobalPosition in v1.18, EKF2_AGP0_*)
+and VehicleOdometry (external vision) out. The types are px4_msgs v1.16.0's plus
+release/1.18's AuxGlobalPosition (msg_defs/px4_msgs; deco_ros.px4_release pins both).
 
 Frames: PX4 reports the FRD body in NED with the quaternion w first; the node works in
 ENU / FLU with x, y, z, w (deco_core.tangent owns the rotation between them). NED is
@@ -127,6 +128,21 @@ def global_position(stamp_ns: int, now_ns: int, lat_lon_h: np.ndarray, covarianc
         timestamp=_us(now_ns), timestamp_sample=_us(stamp_ns), lat=lat, lon=lon, alt=h - geoid_height_m,
         alt_ellipsoid=h, lat_lon_valid=True, alt_valid=True, eph=horizontal_sigma_m(cov),
         epv=float(np.sqrt(cov[2, 2])), terrain_alt=float("nan"), terrain_alt_valid=False, dead_reckoning=False)
+
+
+def aux_global_position(stamp_ns: int, now_ns: int, lat_lon_h: np.ndarray, covariance_enu: np.ndarray,
+                        geoid_height_m: float, source_id: int):
+    """A fix as PX4 v1.18's AuxGlobalPosition (source vision; ``source_id`` picks the
+    EKF2_AGPn_* slot): eph the horizontal ellipse's major axis and epv 1-sigma metres,
+    alt AMSL (h - N)."""
+    from px4_msgs.msg import AuxGlobalPosition
+
+    cov = np.asarray(covariance_enu, float)[:3, :3]
+    lat, lon, h = (float(v) for v in lat_lon_h)
+    return AuxGlobalPosition(
+        timestamp=_us(now_ns), timestamp_sample=_us(stamp_ns), id=int(source_id),
+        source=AuxGlobalPosition.SOURCE_VISION, lat=lat, lon=lon, alt=h - geoid_height_m,
+        eph=horizontal_sigma_m(cov), epv=float(np.sqrt(cov[2, 2])), lat_lon_reset_counter=0)
 
 
 def vehicle_odometry(stamp_ns: int, now_ns: int, position_ned: np.ndarray, R_enu_flu: np.ndarray,

@@ -38,6 +38,9 @@ FLAVOURS = {
     "ros": (("/imu/data", "sensor_msgs/msg/Imu"), ("/estimator/odom", "nav_msgs/msg/Odometry"), "odometry"),
     "px4": (("/fmu/out/vehicle_attitude", "px4_msgs/msg/VehicleAttitude"),
             ("/fmu/out/vehicle_global_position", "px4_msgs/msg/VehicleGlobalPosition"), "px4"),
+    # PX4 v1.18 sends the same messages on the same topics (tests/test_px4_versions.py)
+    "px4-1.18": (("/fmu/out/vehicle_attitude", "px4_msgs/msg/VehicleAttitude"),
+                 ("/fmu/out/vehicle_global_position", "px4_msgs/msg/VehicleGlobalPosition"), "px4"),
     "mavros": (("/mavros/imu/data", "sensor_msgs/msg/Imu"),
                ("/mavros/global_position/global", "sensor_msgs/msg/NavSatFix"), "navsatfix"),
 }
@@ -56,7 +59,8 @@ def test_each_flavour_the_command_offers_builds_that_flight_stacks_bag(scene, tm
         values = node_parameters(out, ReplayOptions())
         assert (values["topics.attitude"], values["topics.prior"], values["prior.type"]) == \
             (attitude, prior, node_prior_type)
-        assert values.get("attitude.type") == ("px4" if flavour == "px4" else None)
+        assert values.get("attitude.type") == ("px4" if flavour.startswith("px4") else None)
+        assert values.get("px4.msgs_version") == ("1.18" if flavour == "px4-1.18" else None)
     with pytest.raises(SystemExit) as refused:
         deco(["bag", "build", "--scene", str(scene.info.root), "--out", str(tmp_path / "dji"), "--flavour", "dji"])
     assert refused.value.code == 2 and not (tmp_path / "dji").exists()

@@ -72,11 +72,15 @@ class BagTopics:
     truth_fix: str = "/ground_truth/fix"
 
 
-FLAVOURS = ("ros", "px4", "mavros")
+FLAVOURS = ("ros", "px4", "px4-1.18", "mavros")
 """ros: Imu attitude, Odometry prior in the map frame. px4: the topics of a PX4 v1.16
 flight controller over uXRCE-DDS (VehicleAttitude NED/FRD, VehicleGlobalPosition of
 EKF2 dead reckoning as prior). mavros: MAVROS's (Imu on /mavros/imu/data, the
-GNSS-denied NavSatFix on /mavros/global_position/global: NO_FIX with a covariance)."""
+GNSS-denied NavSatFix on /mavros/global_position/global: NO_FIX with a covariance).
+px4-1.18: a PX4 v1.18 flight, the px4 messages on the same topics (px4_msgs
+release/1.18 keeps both layouts and their MESSAGE_VERSION 0), the node told
+px4.msgs_version 1.18 (it answers with AuxGlobalPosition)."""
+PX4_FLAVOURS = ("px4", "px4-1.18")
 PX4_ATTITUDE_TOPIC = "/fmu/out/vehicle_attitude"
 PX4_GLOBAL_POSITION_TOPIC = "/fmu/out/vehicle_global_position"
 PX4_GEOID_HEIGHT_M = 47.5
@@ -137,7 +141,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
     frame = scene_frame(scene.info)
     north = frame.north
     typestore = get_typestore(Stores.ROS2_JAZZY)
-    if options.flavour == "px4":
+    if options.flavour in PX4_FLAVOURS:
         register_installed_types(typestore, "px4_msgs")
     writer = Writer(out, version=9, storage_plugin=STORAGES[options.storage])
     writer.open()
@@ -174,7 +178,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             # A real IMU and gimbal measure yaw against true north, the scene against its grid.
             R_wb = north.to_true(rotation_about_axis(np.array([0.0, 0.0, 1.0]), -yaw_errors[k]) @ quaternion_to_matrix(
                 imu.quaternion[i]))
-            body = _px4_attitude(t0 + s, R_wb) if options.flavour == "px4" else \
+            body = _px4_attitude(t0 + s, R_wb) if options.flavour in PX4_FLAVOURS else \
                 _imu(t0 + s, matrix_to_quaternion(R_wb), imu.gyro[i], imu.accel[i], options.body_frame)
             return (body, _imu(t0 + s, matrix_to_quaternion(R_wb @ R_bc), None, None, options.camera_frame),
                     _quaternion(t0 + s, matrix_to_quaternion(R_wb @ R_bc @ R_GIMBAL_OPTICAL.T), options.gimbal_frame))
@@ -295,20 +299,21 @@ def _imu(stamp: int, q_xyzw: np.ndarray, gyro, accel, frame_id: str) -> Imu:
 
 
 ATTITUDE_TYPES = {"ros": "sensor_msgs/msg/Imu", "px4": "px4_msgs/msg/VehicleAttitude",
-                  "mavros": "sensor_msgs/msg/Imu"}
+                  "px4-1.18": "px4_msgs/msg/VehicleAttitude", "mavros": "sensor_msgs/msg/Imu"}
 PRIOR_TYPES = {"ros": "nav_msgs/msg/Odometry", "px4": "px4_msgs/msg/VehicleGlobalPosition",
-               "mavros": "sensor_msgs/msg/NavSatFix"}
+               "px4-1.18": "px4_msgs/msg/VehicleGlobalPosition", "mavros": "sensor_msgs/msg/NavSatFix"}
 FLAVOUR_PARAMETERS = {
     "ros": {},
     "px4": {"attitude.type": "px4", "prior.type": "px4", "px4.publish_global_position": True,
             "px4.publish_odometry": True, "map.geoid_height_m": PX4_GEOID_HEIGHT_M},
     "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True, "local.publish": True},
 }
+FLAVOUR_PARAMETERS["px4-1.18"] = {**FLAVOUR_PARAMETERS["px4"], "px4.msgs_version": "1.18"}
 """What the node needs to run on each flavour (beyond the topics), stored in the bag."""
 
 
 def flavour_topics(flavour: str) -> BagTopics:
-    if flavour == "px4":
+    if flavour in PX4_FLAVOURS:
         return BagTopics(imu=PX4_ATTITUDE_TOPIC, prior=PX4_GLOBAL_POSITION_TOPIC)
     if flavour == "mavros":
         return BagTopics(imu=MAVROS_IMU_TOPIC, prior=MAVROS_GLOBAL_TOPIC)
@@ -339,7 +344,7 @@ def _truth(stamp: int, rec: FrameRecord, R_bc: np.ndarray, map_frame: str) -> tu
 
 
 def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84) -> tuple:
-    if options.flavour == "px4":
+    if options.flavour in PX4_FLAVOURS:
         return (_px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m),)
     if options.flavour == "mavros":
         return (_mavros_prior(stamp, local_to_wgs84(position)[0], options),)

@@ -47,7 +47,8 @@ from deco_ros import convert
 from deco_ros.ground.bag import bag_metadata, register_installed_types
 from deco_ros.ground.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
 from deco_ros.node import NODE_NAME
-from deco_ros.node_parameters import read_parameter_file
+from deco_ros.node_parameters import Px4Parameters, read_parameter_file
+from deco_ros.px4_release import RELEASES
 from deco_tools import cpu_usage
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
@@ -62,18 +63,16 @@ OUTPUTS = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
-PX4_OUTPUTS = {"px4.global_position_topic": ("px4.publish_global_position", "px4_msgs/msg/VehicleGlobalPosition",
-                                             "/fmu/in/aux_global_position"),
-               "px4.odometry_topic": ("px4.publish_odometry", "px4_msgs/msg/VehicleOdometry",
-                                      "/fmu/in/vehicle_visual_odometry")}
 
 
 def output_topics(values: dict) -> dict[str, str]:
     """Topic -> type of everything the node publishes with these parameters."""
     out = dict(OUTPUTS)
-    for topic_key, (enable_key, msgtype, default) in PX4_OUTPUTS.items():
-        if values.get(enable_key):
-            out[values.get(topic_key, default)] = msgtype
+    release = RELEASES[values.get("px4.msgs_version", "1.16")]
+    if values.get("px4.publish_global_position"):
+        out[values.get("px4.global_position_topic") or release.aux_topic] = f"px4_msgs/msg/{release.aux_type}"
+    if values.get("px4.publish_odometry"):
+        out[values.get("px4.odometry_topic", Px4Parameters().odometry_topic)] = "px4_msgs/msg/VehicleOdometry"
     if values.get("local.publish"):
         out[f"/{NODE_NAME}/local/pose_cov"] = "geometry_msgs/msg/PoseWithCovarianceStamped"
     return out

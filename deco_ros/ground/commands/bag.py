@@ -1,10 +1,11 @@
-"""`deco bag build --scene DIR --out BAG [--storage mcap|sqlite3] [--compressed] [--flavour ros|px4|mavros]`"""
+"""`deco bag build --scene DIR --out BAG [--storage mcap|sqlite3] [--compressed]
+[--flavour ros|px4|px4-1.18|mavros]`"""
 
 from __future__ import annotations
 
 import argparse
 
-FLAVOURS = ("ros", "px4", "mavros")
+FLAVOURS = ("ros", "px4", "px4-1.18", "mavros")
 """deco_ros.ground.bag.FLAVOURS (a test pins them equal), here so that --help needs no rclpy."""
 
 
@@ -41,5 +42,6 @@ def register(subparsers) -> None:
     p.add_argument("--frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--flavour", choices=FLAVOURS, default="ros",
                    help="attitude and prior messages: ros (Imu, Odometry), px4 (VehicleAttitude, "
-                        "VehicleGlobalPosition over uXRCE-DDS), mavros (Imu, a NO_FIX NavSatFix)")
+                        "VehicleGlobalPosition over uXRCE-DDS; px4-1.18: the node answers with "
+                        "AuxGlobalPosition), mavros (Imu, a NO_FIX NavSatFix)")
     p.set_defaults(func=lambda a: run_guarded(_main, a))
