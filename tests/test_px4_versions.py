@@ -128,9 +128,10 @@ def test_a_message_in_another_releases_layout_is_refused_by_its_size():
     release = RELEASES["1.16"]
     msg = VehicleGlobalPosition(timestamp=5, timestamp_sample=4, lat=48.1, lon=11.5, alt=500.0, alt_ellipsoid=547.5,
                                 lat_lon_valid=True, alt_valid=True, eph=2.0, epv=3.0)
-    # The packer writes what rmw serializes for the pinned layout, byte for byte ...
+    # The packer writes what rmw serializes for the pinned layout (the same size and values;
+    # Fast CDR leaves its padding bytes unset, so they are not compared) ...
     ours = cdr([(kind, getattr(msg, name)) for name, kind in msg.get_fields_and_field_types().items()])
-    assert ours == serialize_message(msg)
+    assert len(ours) == len(serialize_message(msg)) and deserialize_message(ours, VehicleGlobalPosition) == msg
     decode = RawDecoder(VehicleGlobalPosition, release)
     assert decode(ours).lat == 48.1
     # ... and a PX4 v1.15 flight controller's VehicleGlobalPosition is 8 bytes shorter.
