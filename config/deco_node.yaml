@@ -25,6 +25,7 @@
     attitude.gimbal_frame: optical           # gimbal mode: optical (z along the axis) | gimbal (x along the axis, REP-103)
     topics.prior: /estimator/odom
     prior.type: odometry                     # none | odometry | pose | navsatfix | px4 (VehicleGlobalPosition)
+    prior.frame: map                         # odometry / pose priors: map (frames.map) | tangent (ENU at prior.frame_origin)
 
     map.ortho: ""                            # required: orthophoto GeoTIFF
     map.dsm: ""                              # required: DSM GeoTIFF
@@ -73,9 +74,8 @@
     # prior.initial_position: [48.1375, 11.5708, 660.0]  # lat, lon, h_ellipsoid (or x, y, z with initial_frame local)
     prior.initial_frame: wgs84
     prior.initial_sigma_m: 50.0
-    prior.accept_no_fix: false               # true: a NO_FIX NavSatFix with a covariance is a prior (MAVROS, no GNSS)
     prior.frame_id: ""                       # frame odometry / pose priors must have; empty: frames.map
-    # prior.frame_origin: [48.1375, 11.5708, 600.0]  # priors are ENU at this origin (MAVROS local_position)
+    # prior.frame_origin: [48.1375, 11.5708, 600.0]  # prior.frame tangent: the EKF origin (MAVROS local_position)
 
     frames.map: map
     frames.body: base_link

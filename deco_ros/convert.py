@@ -246,7 +246,7 @@ class PriorPosition:
     sigma_m: float
     """1-sigma horizontal uncertainty."""
     detail: str = ""
-    """How it was read, when the status should say (a NO_FIX NavSatFix accepted)."""
+    """How it was read, when the status should say (converted from the tangent frame)."""
 
 
 def _sigma_from_cov(cov: np.ndarray, default_sigma_m: float) -> float:
@@ -271,42 +271,38 @@ def pose_prior(stamp_ns: int, position: Point, covariance, default_sigma_m: floa
                expected_frame: str = "", to_map=None) -> PriorPosition:
     """Odometry / PoseWithCovariance position as a map-frame prior. ``frame_id`` of the
     message, when set, must be ``expected_frame``; ``to_map`` converts positions of
-    that frame (a tangent ENU frame) into the map frame (None: it is the map frame)."""
+    the tangent ENU frame of prior.frame tangent into the map frame (None: prior.frame
+    map). A zero covariance (MAVROS's Odometry from LOCAL_POSITION_NED) gets
+    ``default_sigma_m``."""
     if frame_id and expected_frame and frame_id.lstrip("/") != expected_frame.lstrip("/"):
-        raise ConversionError(f"prior is in frame {frame_id!r}, expected {expected_frame!r} (prior.frame_id; a prior "
-                              "in the autopilot's local frame needs prior.frame_origin)")
+        raise ConversionError(f"prior is in frame {frame_id!r}, expected {expected_frame!r} (prior.frame_id)")
     p = np.array([position.x, position.y, position.z], float)
     p = check_local(p if to_map is None else np.asarray(to_map(p), float).reshape(3), "prior position")
     cov = np.asarray(covariance, float).reshape(6, 6)
-    return PriorPosition(stamp_ns, p, _sigma_from_cov(cov, default_sigma_m))
+    sigma = _sigma_from_cov(cov, default_sigma_m)
+    detail = "" if to_map is None else f"ENU in the tangent frame at prior.frame_origin, sigma {sigma:.1f} m"
+    return PriorPosition(stamp_ns, p, sigma, detail)
 
 
-def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float, accept_no_fix: bool = False) -> PriorPosition:
-    """A NavSatFix as prior. NO_FIX is refused unless ``accept_no_fix`` and the
-    covariance is known and finite (an autopilot's dead-reckoned estimate: MAVROS's
-    global_position/global in GNSS-denied flight)."""
-    cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
+def navsat_prior(msg: NavSatFix, wgs84_to_local, default_sigma_m: float) -> PriorPosition:
+    """A NavSatFix with a GNSS fix as prior. NO_FIX is refused: MAVROS's
+    global_position/global copies status and covariance from GPS_RAW_INT (the receiver's,
+    not the EKF's; unknown without a GPS), so it is no dead-reckoning estimate."""
     if msg.status.status < NavSatStatus.STATUS_FIX:
-        if not accept_no_fix:
-            raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status}); a dead-reckoned "
-                                  "estimate with a covariance is accepted with prior.accept_no_fix")
-        if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN or not np.all(np.isfinite(cov)) \
-                or max(cov[0, 0], cov[1, 1]) <= 0:
-            raise ConversionError("prior NavSatFix has no fix and no usable covariance (type "
-                                  f"{msg.position_covariance_type}, diagonal {np.diag(cov).tolist()}): its error "
-                                  "is unknown")
+        raise ConversionError(f"prior NavSatFix has no fix (status {msg.status.status}): its status and covariance "
+                              "are the GPS receiver's; without GNSS use the EKF's local position (prior.type "
+                              "odometry, prior.frame tangent)")
     llh = np.array([msg.latitude, msg.longitude, msg.altitude], float)
     if not np.all(np.isfinite(llh)):
         raise ConversionError(f"prior NavSatFix is not finite: {llh.tolist()}")
     if not (-90.0 <= llh[0] <= 90.0 and -180.0 <= llh[1] <= 180.0):
         raise ConversionError(f"prior NavSatFix latitude {llh[0]:g} / longitude {llh[1]:g} is out of range "
                               "([-90, 90] / [-180, 180] degrees)")
+    cov = np.asarray(msg.position_covariance, float).reshape(3, 3)
     sigma = default_sigma_m if msg.position_covariance_type == NavSatFix.COVARIANCE_TYPE_UNKNOWN else \
         _sigma_from_cov(cov, default_sigma_m)
     local = check_local(np.asarray(wgs84_to_local(llh)[0], float), "prior NavSatFix in the map frame")
-    detail = "" if msg.status.status >= NavSatStatus.STATUS_FIX else \
-        f"NavSatFix without GNSS fix (status {msg.status.status}) accepted by prior.accept_no_fix, sigma {sigma:.1f} m"
-    return PriorPosition(stamp_to_ns(msg.header.stamp), local, sigma, detail)
+    return PriorPosition(stamp_to_ns(msg.header.stamp), local, sigma)
 
 
 # -- outputs -----------------------------------------------------------------

@@ -365,8 +365,7 @@ class DecoNodeBase:
                 prior = px4.global_prior(msg, self.refmap.wgs84_to_local, p.prior.default_sigma_m,
                                          self.refmap.geoid_height_m)
             elif isinstance(msg, NavSatFix):
-                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, p.prior.default_sigma_m,
-                                             p.prior.accept_no_fix)
+                prior = convert.navsat_prior(msg, self.refmap.wgs84_to_local, p.prior.default_sigma_m)
             else:
                 prior = convert.pose_prior(convert.stamp_to_ns(msg.header.stamp), msg.pose.pose.position,
                                            msg.pose.covariance, p.prior.default_sigma_m, msg.header.frame_id,

@@ -31,6 +31,9 @@ PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
 PX4_MSGS_VERSIONS = ("1.16", "1.18")
 """The PX4 releases whose messages the node speaks (deco_ros.px4_release.RELEASES)."""
 INITIAL_FRAMES = ("wgs84", "local")
+PRIOR_FRAMES = ("unset", "map", "tangent")
+POSE_PRIOR_TYPES = ("odometry", "pose")
+"""The prior types whose frame prior.frame names (a frame_id cannot: MAVROS stamps its local frame 'map')."""
 
 # Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
 # optical y = body -x (image bottom towards the tail).
@@ -43,6 +46,12 @@ ROS_OWN_PREFIXES = ("qos_overrides.",)
 
 RENAMED: dict[str, str] = {}
 """Old node parameter name -> its new name: an old name is refused with the new one."""
+REMOVED: dict[str, str] = {
+    "prior.accept_no_fix": "MAVROS's global_position/global carries the GPS receiver's status and covariance, not "
+                           "the EKF's; without GNSS use prior.type odometry on /mavros/local_position/odom with "
+                           "prior.frame tangent",
+}
+"""Node parameters that no longer exist -> why."""
 
 
 class _Checked:
@@ -143,14 +152,15 @@ class PriorParameters(_Checked):
                                                               "(prior.initial_frame wgs84) or [x, y, z] local")
     initial_frame: str = option("wgs84", "frame of prior.initial_position: wgs84 | local", choices=INITIAL_FRAMES)
     initial_sigma_m: float = option(50.0, "sigma of the initial position", range=(0.1, 10000.0))
-    accept_no_fix: bool = option(False, "accept a NavSatFix prior whose status is NO_FIX when its covariance is "
-                                        "known and finite")
+    frame: str = option("unset", "frame of odometry / pose priors, required for those types: map (frames.map, the "
+                                 "map grid) or tangent (true-north ENU at prior.frame_origin: MAVROS "
+                                 "local_position/odom, whose frame_id is also 'map')", choices=PRIOR_FRAMES)
     frame_id: str = option("", "frame_id an odometry / pose prior must have; empty: frames.map. A prior in another "
                                "frame is refused with the reason in ~/status and /diagnostics")
-    frame_origin: tuple[float, ...] | None = option(None, "[lat, lon, h_ellipsoid] when odometry / pose priors are "
-                                                          "in a true-north ENU tangent frame at that origin (MAVROS "
-                                                          "local_position, the autopilot's EKF origin) rather than "
-                                                          "the map frame; they are converted")
+    frame_origin: tuple[float, ...] | None = option(None, "[lat, lon, h_ellipsoid] of the tangent frame of "
+                                                          "prior.frame tangent: the autopilot's EKF origin (what "
+                                                          "MAVROS set_gp_origin was given); priors are converted "
+                                                          "to the map frame")
 
 
 @dataclass(frozen=True)
@@ -270,7 +280,8 @@ def unknown_parameter_message(names: Iterable[str]) -> str | None:
     for name in sorted(set(names)):
         if name in known or is_ros_own(name):
             continue
-        retired = retired_key_message(name) or retired_key_message(name, RENAMED)
+        retired = retired_key_message(name) or retired_key_message(name, RENAMED) or \
+            (f"{name} was removed: {REMOVED[name]}" if name in REMOVED else None)
         if retired:
             lines.append(retired)
             continue

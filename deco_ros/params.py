@@ -28,7 +28,7 @@ from deco_core.attitude import R_GIMBAL_OPTICAL
 from deco_core.lens import CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
-from deco_ros.node_parameters import NodeParameters, node_parameters, unknown_parameter_message
+from deco_ros.node_parameters import POSE_PRIOR_TYPES, NodeParameters, node_parameters, unknown_parameter_message
 from deco_ros.px4_release import RELEASES
 
 
@@ -139,6 +139,24 @@ def _wgs84_triple(name: str, v: tuple[float, ...] | None) -> tuple[float, float,
     return v
 
 
+def _prior_frame_origin(p: NodeParameters) -> tuple[float, float, float] | None:
+    """The tangent frame's origin of an odometry / pose prior (None: the map frame). The
+    frame is said, never guessed: MAVROS stamps its local ENU frame 'map', like frames.map."""
+    prior = p.prior
+    if prior.type not in POSE_PRIOR_TYPES:
+        return None
+    if prior.frame == "unset":
+        raise ParameterError(f"prior.type {prior.type} needs prior.frame: map (the prior is in frames.map, the map "
+                             "grid) or tangent (true-north ENU at prior.frame_origin, e.g. MAVROS "
+                             "local_position/odom)")
+    if prior.frame == "tangent" and prior.frame_origin is None:
+        raise ParameterError("prior.frame tangent needs prior.frame_origin [lat, lon, h_ellipsoid] (the EKF origin)")
+    if prior.frame == "map" and prior.frame_origin is not None:
+        raise ParameterError("prior.frame map with prior.frame_origin set is ambiguous: set prior.frame tangent, or "
+                             "unset prior.frame_origin")
+    return _wgs84_triple("prior.frame_origin", prior.frame_origin)
+
+
 def settings(p: NodeParameters) -> NodeSettings:
     for name, path in (("map.ortho", p.map.ortho), ("map.dsm", p.map.dsm)):
         if not path:
@@ -168,7 +186,7 @@ def settings(p: NodeParameters) -> NodeSettings:
         fix_frame=f.fix or child, prior_frame_id=p.prior.frame_id or f.map,
         origin=_triple("map.origin", p.map.origin),
         initial_position=_triple("prior.initial_position", p.prior.initial_position),
-        prior_frame_origin=_wgs84_triple("prior.frame_origin", p.prior.frame_origin),
+        prior_frame_origin=_prior_frame_origin(p),
         local_origin=_wgs84_triple("local.origin", p.local.origin),
         px4_global_position_topic=(p.px4.global_position_topic or RELEASES[p.px4.msgs_version].aux_topic)
         if p.px4.publish_global_position else None,

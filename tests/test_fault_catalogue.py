@@ -256,8 +256,8 @@ def test_the_node_refuses_the_same_inputs_at_start_up_in_one_line(scene, tmp_pat
     config = tmp_path / "c.yaml"
     config.write_text(yaml_text.replace("RANDOM", str(model)) + "\n")
     proc = subprocess.run([sys.executable, "-m", "deco_ros.node", "--ros-args", "-p", f"config_file:={config}",
-                           "-p", f"map.ortho:={scene.ortho_path}", "-p", f"map.dsm:={scene.dsm_path}"],
-                          capture_output=True, text=True, timeout=300)
+                           "-p", f"map.ortho:={scene.ortho_path}", "-p", f"map.dsm:={scene.dsm_path}",
+                           "-p", "prior.frame:=map"], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     lines = [line for line in proc.stderr.splitlines() if "cannot start" in line]

@@ -1,6 +1,9 @@
 """Flight-stack paths replayed through the live node: a PX4 v1.16 bag (VehicleAttitude
 NED/FRD in, VehicleGlobalPosition on aux_global_position and VehicleOdometry out) and
-a MAVROS bag (Imu, the NO_FIX NavSatFix of GNSS-denied flight as prior)."""
+a MAVROS bag (Imu, and as prior the EKF's local position: local_position/odom as
+mavros 2.12.0, commit f8f462dd742056bfba96ddda33b129a75dc6de46,
+mavros/src/plugins/local_position.cpp publishes it from LOCAL_POSITION_NED: ENU at the
+EKF origin, frame_id 'map', zero covariance)."""
 
 import numpy as np
 import pytest
@@ -42,7 +45,7 @@ FLAVOURS = {
     "px4-1.18": (("/fmu/out/vehicle_attitude", "px4_msgs/msg/VehicleAttitude"),
                  ("/fmu/out/vehicle_global_position", "px4_msgs/msg/VehicleGlobalPosition"), "px4"),
     "mavros": (("/mavros/imu/data", "sensor_msgs/msg/Imu"),
-               ("/mavros/global_position/global", "sensor_msgs/msg/NavSatFix"), "navsatfix"),
+               ("/mavros/local_position/odom", "nav_msgs/msg/Odometry"), "odometry"),
 }
 
 
@@ -122,25 +125,28 @@ def test_a_px4_bag_gives_aux_global_positions_and_odometry_that_match_the_fixes(
 
 @pytest.mark.ros
 @pytest.mark.models
-def test_a_mavros_bag_localizes_from_the_no_fix_prior_of_gnss_denied_flight(scene, refmap, tmp_path):
+def test_a_mavros_bag_localizes_from_the_ekf_local_position_of_gnss_denied_flight(scene, refmap, tmp_path):
     bag = tmp_path / "mavros"
     build_bag(scene.info.root, bag, BagOptions(noise=NOISE, frames=4, flavour="mavros"))
     topics = flavour_topics("mavros")
     priors = _messages(bag, topics.prior)
-    assert priors and all(m.status.status == m.status.STATUS_NO_FIX for m in priors)
+    # What local_position/odom carries: frame_id 'map' (frames.map too), no covariance.
+    assert priors and all(m.header.frame_id == "map" and not any(m.pose.covariance) for m in priors)
+    values = node_parameters(bag, ReplayOptions())
+    assert values["prior.frame"] == "tangent" and values["prior.frame_origin"] == values["local.origin"]
     run = replay(bag, tmp_path / "out", ReplayOptions(lockstep=True))
     outputs, _ = read_outputs(bag, run.out)
     statuses = [f.status for f in outputs.values() if f.status is not None]
     assert len(statuses) == 4
     assert evaluate(bag, run.out).px4_sample_age_ms is None  # nothing went to PX4
     assert sum(st.success for st in statuses) >= 3, [(st.status, st.reason) for st in statuses]
-    assert all(st.prior_source == st.PRIOR_ESTIMATOR and "accepted by prior.accept_no_fix" in st.prior_detail
+    assert all(st.prior_source == st.PRIOR_ESTIMATOR and "tangent frame at prior.frame_origin" in st.prior_detail
                for st in statuses)
     truth = {DEFAULT_START_NS + r.stamp_ns: r for r in scene.frames}
     # What MAVROS's vision_pose/pose_cov takes: ENU with true north at the EKF origin
-    # (here the map origin), so the autopilot's local frame, not the map grid.
+    # (the bag's, 144 m from the map origin), so the autopilot's local frame, not the map grid.
     local = {convert.stamp_to_ns(m.header.stamp): m for m in _messages(run.out, "/deco_node/local/pose_cov")}
-    origin = TangentFrame(*refmap.local_to_wgs84(np.zeros(3))[0])
+    origin = TangentFrame(*values["local.origin"])
     assert len(local) == sum(f.fix is not None for f in outputs.values())
     for stamp, f in outputs.items():
         if f.fix is not None:

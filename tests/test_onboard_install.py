@@ -157,7 +157,7 @@ def test_the_onboard_node_starts_on_the_small_scene_and_is_ready(onboard, scene,
     params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
         "map.ortho": str(scene.ortho_path), "map.dsm": str(scene.dsm_path),
         "map.origin": [info.origin_easting, info.origin_northing, info.origin_height],
-        "diagnostics.period_s": 0.2}}}))
+        "prior.frame": "map", "diagnostics.period_s": 0.2}}}))
     domain = 70 + os.getpid() % 10  # clear of the session's (100-199) and the shutdown tests' (80-99)
     log = tmp_path / "node.log"
     with open(log, "w") as out:

@@ -571,29 +571,7 @@ def test_a_raw_image_of_another_size_than_camera_info_is_refused():
         convert.image_to_array(image_msg(RGB, "rgb8"), max_pixels=7)
 
 
-# -- flight stacks: priors without GNSS, other frames, PX4 messages -----------------
-
-
-def _no_fix_navsat(covariance_type: int, sigma2: float = 144.0) -> NavSatFix:
-    fix = NavSatFix(latitude=48.14, longitude=11.57, altitude=600.0)
-    fix.status.status = NavSatStatus.STATUS_NO_FIX
-    fix.position_covariance = [sigma2, 0.0, 0.0, 0.0, sigma2, 0.0, 0.0, 0.0, sigma2]
-    fix.position_covariance_type = covariance_type
-    return fix
-
-
-def test_a_no_fix_navsat_prior_is_accepted_only_by_option_and_with_a_covariance():
-    to_local = lambda llh: np.array([[12.0, -4.0, 40.0]])  # noqa: E731 - the map frame is not under test
-    known = _no_fix_navsat(NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN)
-    with pytest.raises(ConversionError, match="prior.accept_no_fix"):
-        convert.navsat_prior(known, to_local, 10.0)
-    prior = convert.navsat_prior(known, to_local, 10.0, accept_no_fix=True)
-    assert prior.sigma_m == pytest.approx(12.0) and "accepted by prior.accept_no_fix" in prior.detail
-    with pytest.raises(ConversionError, match="no usable covariance"):
-        convert.navsat_prior(_no_fix_navsat(NavSatFix.COVARIANCE_TYPE_UNKNOWN), to_local, 10.0, accept_no_fix=True)
-    with pytest.raises(ConversionError, match="no usable covariance"):
-        convert.navsat_prior(_no_fix_navsat(NavSatFix.COVARIANCE_TYPE_KNOWN, float("nan")), to_local, 10.0,
-                             accept_no_fix=True)
+# -- flight stacks: priors in other frames, PX4 messages ---------------------------
 
 
 def test_a_prior_in_the_autopilots_tangent_frame_is_converted_to_the_map_frame():
@@ -607,7 +585,7 @@ def test_a_prior_in_the_autopilots_tangent_frame_is_converted_to_the_map_frame()
     cov = np.eye(6).ravel()
     prior = convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, "odom_ned_origin", "odom_ned_origin", to_map)
     np.testing.assert_allclose(prior.position, [31.0, -18.0, 8.0])
-    with pytest.raises(ConversionError, match="expected 'map' .*prior.frame_origin"):
+    with pytest.raises(ConversionError, match=r"expected 'map' \(prior\.frame_id\)"):
         convert.pose_prior(1, Point(x=1.0, y=2.0, z=3.0), cov, 10.0, "odom", "map")
     assert frame.enu_from_llh(frame.llh_from_enu([1.0, 2.0, 3.0]))[0] == pytest.approx([1.0, 2.0, 3.0], abs=1e-6)
 

@@ -182,7 +182,7 @@ class LiveNode:
         values = {
             "map.ortho": str(scene.ortho_path), "map.dsm": str(scene.dsm_path),
             "map.origin": [info.origin_easting, info.origin_northing, info.origin_height],
-            "attitude.mode": "gimbal", "pairing.timeout_s": 0.5, "diagnostics.period_s": 0.2,
+            "attitude.mode": "gimbal", "pairing.timeout_s": 0.5, "diagnostics.period_s": 0.2, "prior.frame": "map",
         }
         values.update(parameters)
         for topic in ("/camera/image_raw", "/camera/camera_info", "/imu/data", "/estimator/odom"):
@@ -532,6 +532,7 @@ def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder)
     ("gates.min_inlier_ratio", 1.5, "gates.min_inlier_ratio"),
     ("mode", "fast", "mode must be one of"),
     ("camera_mount.rotation", [0.0, 0.0, 0.0, 2.0], "unit quaternion"),
+    ("prior.frame", "unset", "prior.type odometry needs prior.frame: map"),
 ])
 def test_out_of_range_parameters_are_rejected_with_the_reason(scene, name, value, needle):
     with pytest.raises(StartupError, match=needle.replace(".", r"\.")):
@@ -542,6 +543,7 @@ def test_out_of_range_parameters_are_rejected_with_the_reason(scene, name, value
     ("map.featurs", "db", "unknown parameter map.featurs (did you mean map.features?)"),
     ("topics.imagee", "/cam", "unknown parameter topics.imagee (did you mean topics.image?)"),
     ("depth_gate.enabled", False, "depth_gate.enabled was renamed to depth_check.enabled"),
+    ("prior.accept_no_fix", True, "prior.accept_no_fix was removed: MAVROS's global_position/global"),
 ])
 def test_a_parameter_the_node_does_not_have_is_a_startup_error_naming_it(scene, name, value, needle):
     with pytest.raises(StartupError, match=re.escape(needle)):
@@ -633,7 +635,8 @@ def test_the_managed_node_refuses_to_configure_without_a_map(tmp_path):
 def test_missing_map_file_exits_non_zero_with_a_clear_error(tmp_path):
     missing = tmp_path / "nope.tif"
     proc = subprocess.run([sys.executable, "-m", "deco_ros.node", "--ros-args", "-p", f"map.ortho:={missing}",
-                           "-p", f"map.dsm:={missing}"], capture_output=True, text=True, timeout=120)
+                           "-p", f"map.dsm:={missing}", "-p", "prior.frame:=map"], capture_output=True, text=True,
+                          timeout=120)
     assert proc.returncode == 2
     assert "cannot start" in proc.stderr and str(missing) in proc.stderr
     assert "Traceback" not in proc.stderr

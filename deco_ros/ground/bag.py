@@ -38,14 +38,14 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-from sensor_msgs.msg import CompressedImage, Imu, NavSatFix, NavSatStatus
+from sensor_msgs.msg import CompressedImage, Imu
 from std_msgs.msg import Header
 
 import cv2
 
 from deco_core.attitude import R_GIMBAL_OPTICAL, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 from deco_core.refmap import LocalFrame
-from deco_core.tangent import ned_frd_from_enu_flu
+from deco_core.tangent import TangentFrame, ned_frd_from_enu_flu
 from deco_tools.dataset import FrameRecord, load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_ros import convert
@@ -75,8 +75,9 @@ class BagTopics:
 FLAVOURS = ("ros", "px4", "px4-1.18", "mavros")
 """ros: Imu attitude, Odometry prior in the map frame. px4: the topics of a PX4 v1.16
 flight controller over uXRCE-DDS (VehicleAttitude NED/FRD, VehicleGlobalPosition of
-EKF2 dead reckoning as prior). mavros: MAVROS's (Imu on /mavros/imu/data, the
-GNSS-denied NavSatFix on /mavros/global_position/global: NO_FIX with a covariance).
+EKF2 dead reckoning as prior). mavros: MAVROS's (Imu on /mavros/imu/data, the EKF's
+local position as prior: Odometry on /mavros/local_position/odom, ENU at the EKF
+origin, frame_id 'map', as mavros 2.12.0 local_position.cpp publishes it).
 px4-1.18: a PX4 v1.18 flight, the px4 messages on the same topics (px4_msgs
 release/1.18 keeps both layouts and their MESSAGE_VERSION 0), the node told
 px4.msgs_version 1.18 (it answers with AuxGlobalPosition)."""
@@ -87,7 +88,10 @@ PX4_GEOID_HEIGHT_M = 47.5
 """The geoid height N (about Munich's) under the PX4 flavour's EKF2: its alt is h - N, and
 the bag tells the node map.geoid_height_m = N."""
 MAVROS_IMU_TOPIC = "/mavros/imu/data"
-MAVROS_GLOBAL_TOPIC = "/mavros/global_position/global"
+MAVROS_LOCAL_TOPIC = "/mavros/local_position/odom"
+MAVROS_EKF_ORIGIN_M = (-120.0, 80.0, 0.0)
+"""The mavros flavour's EKF origin (the take-off point) in the scene's map frame: away
+from the map origin, so that a prior read in the wrong frame is 144 m off."""
 
 
 @dataclass(frozen=True)
@@ -204,7 +208,7 @@ def build_bag(scene_dir: Path | str, out: Path | str, options: BagOptions = BagO
             "deco.compressed": json.dumps(options.compressed),
             "deco.prior": json.dumps(vars(options.noise)),
             "deco.start_ns": str(t0),
-            "deco.node_parameters": json.dumps(FLAVOUR_PARAMETERS[options.flavour]),
+            "deco.node_parameters": json.dumps(flavour_parameters(options.flavour, frame)),
             "deco.orientations": "true_north",
         }
         for key, value in meta.items():
@@ -301,22 +305,32 @@ def _imu(stamp: int, q_xyzw: np.ndarray, gyro, accel, frame_id: str) -> Imu:
 ATTITUDE_TYPES = {"ros": "sensor_msgs/msg/Imu", "px4": "px4_msgs/msg/VehicleAttitude",
                   "px4-1.18": "px4_msgs/msg/VehicleAttitude", "mavros": "sensor_msgs/msg/Imu"}
 PRIOR_TYPES = {"ros": "nav_msgs/msg/Odometry", "px4": "px4_msgs/msg/VehicleGlobalPosition",
-               "px4-1.18": "px4_msgs/msg/VehicleGlobalPosition", "mavros": "sensor_msgs/msg/NavSatFix"}
+               "px4-1.18": "px4_msgs/msg/VehicleGlobalPosition", "mavros": "nav_msgs/msg/Odometry"}
 FLAVOUR_PARAMETERS = {
     "ros": {},
     "px4": {"attitude.type": "px4", "prior.type": "px4", "px4.publish_global_position": True,
             "px4.publish_odometry": True, "map.geoid_height_m": PX4_GEOID_HEIGHT_M},
-    "mavros": {"prior.type": "navsatfix", "prior.accept_no_fix": True, "local.publish": True},
+    "mavros": {"prior.type": "odometry", "prior.frame": "tangent", "local.publish": True},
 }
 FLAVOUR_PARAMETERS["px4-1.18"] = {**FLAVOUR_PARAMETERS["px4"], "px4.msgs_version": "1.18"}
 """What the node needs to run on each flavour (beyond the topics), stored in the bag."""
+
+
+def flavour_parameters(flavour: str, frame: LocalFrame) -> dict:
+    """FLAVOUR_PARAMETERS with the mavros flavour's EKF origin, which both the prior's
+    tangent frame and ~/local/pose_cov are in (MAVROS's local frame on both sides)."""
+    values = dict(FLAVOUR_PARAMETERS[flavour])
+    if flavour == "mavros":
+        origin = [float(v) for v in frame.to_wgs84(np.asarray(MAVROS_EKF_ORIGIN_M))[0]]
+        values.update({"prior.frame_origin": origin, "local.origin": origin})
+    return values
 
 
 def flavour_topics(flavour: str) -> BagTopics:
     if flavour in PX4_FLAVOURS:
         return BagTopics(imu=PX4_ATTITUDE_TOPIC, prior=PX4_GLOBAL_POSITION_TOPIC)
     if flavour == "mavros":
-        return BagTopics(imu=MAVROS_IMU_TOPIC, prior=MAVROS_GLOBAL_TOPIC)
+        return BagTopics(imu=MAVROS_IMU_TOPIC, prior=MAVROS_LOCAL_TOPIC)
     return BagTopics()
 
 
@@ -347,7 +361,7 @@ def _prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84
     if options.flavour in PX4_FLAVOURS:
         return (_px4_prior(stamp, local_to_wgs84(position)[0], options.noise.sigma_m),)
     if options.flavour == "mavros":
-        return (_mavros_prior(stamp, local_to_wgs84(position)[0], options),)
+        return (_mavros_prior(stamp, position, options, local_to_wgs84),)
     msg = Odometry(header=_header(stamp, options.map_frame), child_frame_id=options.body_frame)
     msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in position)
     msg.pose.pose.orientation.w = 1.0
@@ -379,14 +393,15 @@ def _px4_prior(stamp: int, llh: np.ndarray, sigma_m: float):
                                  terrain_alt=float("nan"), dead_reckoning=True)
 
 
-def _mavros_prior(stamp: int, llh: np.ndarray, options: BagOptions) -> NavSatFix:
-    """MAVROS's global_position/global in GNSS-denied flight: the autopilot's estimate,
-    with the GPS fix type NO_FIX and the estimate's covariance."""
-    msg = NavSatFix(header=_header(stamp, options.body_frame))
-    msg.status.status = NavSatStatus.STATUS_NO_FIX
-    msg.status.service = NavSatStatus.SERVICE_GPS
-    msg.latitude, msg.longitude, msg.altitude = (float(v) for v in llh)
-    sigma2 = options.noise.sigma_m ** 2
-    msg.position_covariance = [sigma2, 0.0, 0.0, 0.0, sigma2, 0.0, 0.0, 0.0, sigma2]
-    msg.position_covariance_type = NavSatFix.COVARIANCE_TYPE_DIAGONAL_KNOWN
+def _mavros_prior(stamp: int, position: np.ndarray, options: BagOptions, local_to_wgs84) -> Odometry:
+    """MAVROS's local_position/odom from LOCAL_POSITION_NED (mavros 2.12.0,
+    local_position.cpp handle_local_position_ned): the EKF's position, NED turned ENU, in
+    the true-north tangent frame at the EKF origin, header frame_id the plugin's default
+    'map', child base_link; the covariance is left zero (only LOCAL_POSITION_NED_COV
+    fills its diagonal). The orientation (the IMU's) is not read by the node."""
+    origin = TangentFrame(*local_to_wgs84(np.asarray(MAVROS_EKF_ORIGIN_M))[0])
+    enu = origin.enu_from_llh(local_to_wgs84(position)[0])[0]
+    msg = Odometry(header=_header(stamp, "map"), child_frame_id=options.body_frame)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in enu)
+    msg.pose.pose.orientation.w = 1.0
     return msg

@@ -79,7 +79,8 @@ def read_flight(output_bag: Path | str, input_bag: Path | str | None = None) -> 
     if not truth:
         topic = params.get("topics.prior") or json.loads(bag_metadata(input_bag).get("deco.topics", "{}")).get(
             "prior", BagTopics().prior)
-        priors = _priors(input_bag, topic)
+        # a prior in the autopilot's tangent frame (prior.frame tangent) is no map-frame reference
+        priors = _priors(input_bag, topic) if params.get("prior.frame", "map") == "map" else []
         reference_kind = "estimator prior" if priors else "none"
     frames = []
     for stamp, f in sorted(outputs.items()):

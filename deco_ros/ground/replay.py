@@ -206,7 +206,7 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
             "camera_mount.rotation": field("deco.camera_mount.rotation"),
             "topics.image": topics["image"], "image.compressed": field("deco.compressed"),
             "topics.camera_info": topics["camera_info"], "topics.attitude": topics["imu"],
-            "topics.prior": topics["prior"], "prior.type": "odometry",
+            "topics.prior": topics["prior"], "prior.type": "odometry", "prior.frame": "map",
         })
         if "deco.node_parameters" in meta:
             values.update(field("deco.node_parameters"))

@@ -43,5 +43,5 @@ def register(subparsers) -> None:
     p.add_argument("--flavour", choices=FLAVOURS, default="ros",
                    help="attitude and prior messages: ros (Imu, Odometry), px4 (VehicleAttitude, "
                         "VehicleGlobalPosition over uXRCE-DDS; px4-1.18: the node answers with "
-                        "AuxGlobalPosition), mavros (Imu, a NO_FIX NavSatFix)")
+                        "AuxGlobalPosition), mavros (Imu, local_position/odom)")
     p.set_defaults(func=lambda a: run_guarded(_main, a))
