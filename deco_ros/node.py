@@ -57,6 +57,8 @@ NODE_NAME = "deco_node"
 PRIOR_NONE, PRIOR_ESTIMATOR, PRIOR_LAST_FIX, PRIOR_INITIAL = 0, 1, 2, 3
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 MAX_HELD = 8
+PX4_GRAPH_CHECK_S = 10.0
+"""Seconds between two looks at who subscribes the aux global position topic."""
 """Frames held while waiting for the first CameraInfo."""
 
 
@@ -148,6 +150,7 @@ class DecoNodeBase:
                                           needs_camera_info=p.camera.use_camera_info)
         self.prefetcher = Prefetcher(self.localizer) if p.prefetch.enabled else None
         self._diag_lock = threading.Lock()
+        self._px4_graph_checked = float("-inf")
 
     def _open_io(self) -> None:
         """Publishers, subscriptions, timers and a new worker."""
@@ -520,20 +523,30 @@ class DecoNodeBase:
                 aux = px4.aux_global_position(result.stamp_ns, now, llh, cov_true, self.refmap.geoid_height_m,
                                               self.parameters.px4.global_position_id)
             self.pub_px4_global.publish(aux)
-            # The graph shows whom the agent listens to: a v1.16 PX4 never reads the v1.18 topic.
-            mismatch = px4_release.listener_mismatch(
-                release, self.pub_px4_global.topic_name,
-                lambda topic: [info.topic_type for info in self.get_subscriptions_info_by_topic(topic)])
-            if mismatch:
-                self.get_logger().error(mismatch, once=True)
-                with self._diag_lock:
-                    self.diag.input_error(mismatch)
         if self.pub_px4_odom is not None:
             ned = self._local_frame.ned_from_llh(llh)[0]
             self.pub_px4_odom.publish(px4.vehicle_odometry(result.stamp_ns, now, ned, R_true, cov_true,
                                                            round(100 * result.inlier_ratio)))
 
+    def _check_px4_listener(self) -> None:
+        """The graph shows whom the agent listens to: a v1.16 PX4 never reads the v1.18
+        topic. Graph queries cost tens of milliseconds: asked on the diagnostics timer,
+        every PX4_GRAPH_CHECK_S, never per fix."""
+        now = self._now()
+        if self.pub_px4_global is None or now - self._px4_graph_checked < PX4_GRAPH_CHECK_S:
+            return
+        self._px4_graph_checked = now
+        release = px4_release.RELEASES[self.parameters.px4.msgs_version]
+        mismatch = px4_release.listener_mismatch(
+            release, self.pub_px4_global.topic_name,
+            lambda topic: [info.topic_type for info in self.get_subscriptions_info_by_topic(topic)])
+        if mismatch:
+            self.get_logger().error(mismatch, once=True)
+            with self._diag_lock:
+                self.diag.input_error(mismatch)
+
     def _publish_diagnostics(self) -> None:
+        self._check_px4_listener()
         with self._diag_lock:
             entries = self.diag.entries(self._now())
         header = Header(stamp=self.get_clock().now().to_msg())
