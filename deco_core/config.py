@@ -11,6 +11,7 @@ wrong types and out-of-range values raise ConfigError naming the key and the val
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import types
 import typing
@@ -571,6 +572,7 @@ def effective_config(config_file: str | Path | None, set_parameters: dict[str, o
     return load_config(config_file, nested(set_parameters))
 
 
+@functools.cache
 def option_keys() -> frozenset[str]:
     """The dotted keys of every localizer option."""
     return frozenset(o.key for o in options())

@@ -14,6 +14,7 @@ Optional arrays are ``None`` when unset (the node declares them without a value)
 from __future__ import annotations
 
 import difflib
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -254,6 +255,7 @@ class NodeParameters(_Checked):
     prefetch: PrefetchParameters = field(default_factory=PrefetchParameters)
 
 
+@functools.cache
 def parameter_names() -> frozenset[str]:
     """The dotted names of the node's own parameters."""
     return frozenset(o.key for o in options(NodeParameters))
