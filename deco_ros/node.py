@@ -269,8 +269,8 @@ class DecoNodeBase:
         p = self.parameters
         if s.initial_position is None:
             return None
-        p = np.asarray(s.initial_position, float)
-        local = self.refmap.wgs84_to_local(p)[0] if p.prior.initial_frame == "wgs84" else p
+        given = np.asarray(s.initial_position, float)
+        local = self.refmap.wgs84_to_local(given)[0] if p.prior.initial_frame == "wgs84" else given
         if not self.refmap.contains(local[:2])[0]:
             raise params.ParameterError(f"prior.initial_position {s.initial_position} ({p.prior.initial_frame}) is "
                                         f"outside the map (local {local[:2].round(1).tolist()})")

@@ -640,3 +640,52 @@ def test_missing_map_file_exits_non_zero_with_a_clear_error(tmp_path):
     assert proc.returncode == 2
     assert "cannot start" in proc.stderr and str(missing) in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+# -- the start-up prior and the test-only hook --------------------------------------------
+
+
+def _capturing_node(scene, monkeypatch, **parameters):
+    """A LiveNode (intrinsics from parameters) whose localizer records the frames it is
+    given in ``events`` and fails them."""
+    from deco_core.localizer import LocalizationResult
+
+    live = LiveNode(scene, **{"camera.use_camera_info": False, "camera.intrinsics": [60.0, 60.0, 31.5, 23.5],
+                              "camera.width": 64, "camera.height": 48, **parameters})
+    events = []
+
+    def capture(frame, debug=False):
+        events.append(("localize", frame))
+        return LocalizationResult(False, Status.TOO_FEW_MATCHES, "captured by the test", stamp_ns=frame.stamp_ns)
+
+    monkeypatch.setattr(live.node.localizer, "localize", capture)
+    return live, events
+
+
+def _frame_without_prior(live, feeder) -> int:
+    """Attitude and image of a new stamp, no prior message; returns the stamp."""
+    from deco_core.attitude import Attitude
+
+    stamp = feeder.next_stamp()
+    _, imus, _, _ = live.received()
+    feeder.imu(stamp, matrix_to_quaternion(camera_to_world(Attitude(yaw=0.0, pitch=45.0, roll=0.0))))
+    live.wait_received(lambda r: r[1] > imus)
+    live.pubs["image"].publish(convert.rgb_image(feeder.header(stamp), np.zeros((48, 64, 3), np.uint8)))
+    return stamp
+
+
+@pytest.mark.parametrize("frame", ["local", "wgs84"])
+def test_a_node_started_with_an_initial_position_takes_its_first_prior_from_it(scene, refmap, monkeypatch, frame):
+    local = np.array([12.0, -8.0, 150.0])
+    given = local if frame == "local" else refmap.local_to_wgs84(local)[0]
+    live, events = _capturing_node(scene, monkeypatch, **{"prior.initial_position": [float(v) for v in given],
+                                                          "prior.initial_frame": frame, "prior.initial_sigma_m": 40.0})
+    try:
+        status = live.status(_frame_without_prior(live, Feeder(live, None, [])))
+    finally:
+        live.close()
+    assert status.reason == "captured by the test" and status.prior_source == status.PRIOR_INITIAL
+    ((_, first),) = events
+    np.testing.assert_allclose(first.prior_position, local, atol=1e-3)
+    assert first.prior_sigma_m == 40.0
+
