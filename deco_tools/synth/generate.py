@@ -24,7 +24,7 @@ from deco_tools.synth.textures import facade_table, value_noise
 from deco_tools.synth.trajectory import plan_trajectory
 
 GENERATOR_NAME = "deco_tools.synth"
-GENERATOR_VERSION = "1.1"
+GENERATOR_VERSION = "1.2"
 HAZE_RGB = np.array([0.73, 0.77, 0.83])
 HAZE_DISTANCE_M = 2500.0
 

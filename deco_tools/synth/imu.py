@@ -43,11 +43,14 @@ def simulate_imu(plan: TrajectoryPlan, rate_hz: float, t_end: float, noise: ImuN
     n = int(np.floor(t_end * rate_hz + 1e-9)) + 1
     t = np.arange(n) * dt
     h = 0.5 * dt
-    # derivatives by central differences of the continuous trajectory
-    p_m, a_m = plan.sample(t - h)
+    # derivatives by central differences of the continuous trajectory, taken inside its
+    # keys (the plan holds still beyond them: a sample at 0 would see the flight start
+    # from rest)
+    td = np.clip(t, plan.key_times[0] + h, plan.key_times[-1] - h)
+    p_m, a_m = plan.sample(td - h)
     p_0, a_0 = plan.sample(t)
-    p_p, a_p = plan.sample(t + h)
-    acc_w = (p_p - 2 * p_0 + p_m) / (h * h)
+    p_p, a_p = plan.sample(td + h)
+    acc_w = (p_p - 2 * plan.sample(td)[0] + p_m) / (h * h)
     R_m = np.array([body_rotation(camera_to_world(Attitude(*a))) for a in a_m])
     R_0 = np.array([body_rotation(camera_to_world(Attitude(*a))) for a in a_0])
     R_p = np.array([body_rotation(camera_to_world(Attitude(*a))) for a in a_p])

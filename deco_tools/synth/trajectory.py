@@ -27,14 +27,23 @@ class TrajectoryPlan:
     smooth_stops: bool          # random viewpoints: ease in/out between keys (stop at each)
 
     def sample(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (N, 3) and attitudes (N, 3: yaw, pitch, roll) at ``times``."""
+        """Positions (N, 3) and attitudes (N, 3: yaw, pitch, roll) at ``times``. A
+        flight that does not stop at its keys passes them on a cubic Hermite curve
+        (Catmull-Rom tangents): its velocity is continuous, so the IMU's acceleration
+        is the path's, not spikes at the keys."""
         times = np.asarray(times, float)
         k = np.clip(np.searchsorted(self.key_times, times, side="right") - 1, 0, len(self.key_times) - 2)
         t0, t1 = self.key_times[k], self.key_times[k + 1]
         a = np.clip((times - t0) / (t1 - t0), 0.0, 1.0)
+        p0, p1 = self.key_positions[k], self.key_positions[k + 1]
         if self.smooth_stops:
             a = a * a * a * (a * (6 * a - 15) + 10)  # quintic ease: zero velocity and acceleration at keys
-        pos = self.key_positions[k] + a[:, None] * (self.key_positions[k + 1] - self.key_positions[k])
+            pos = p0 + a[:, None] * (p1 - p0)
+        else:
+            v = np.gradient(self.key_positions, self.key_times, axis=0)
+            span, b = (t1 - t0)[:, None], a[:, None]
+            pos = (p0 * (2 * b**3 - 3 * b**2 + 1) + v[k] * span * (b**3 - 2 * b**2 + b)
+                   + p1 * (3 * b**2 - 2 * b**3) + v[k + 1] * span * (b**3 - b**2))
         att0, att1 = self.key_attitudes[k], self.key_attitudes[k + 1]
         d = att1 - att0
         d[:, 0] = (d[:, 0] + 180.0) % 360.0 - 180.0  # shortest yaw arc
@@ -196,13 +205,13 @@ def _lawnmower(rng, n, dt, inner, cx, cy, alt, pitch, amp, roll_max, speed, terr
     strip = 2 * inner - 2 * turn
     times = np.arange(0.0, (n - 1) * dt + 1e-9 + dt, min(dt, 0.25))
     s = times * speed
-    n_strips = max(1, int(np.floor(2 * inner / spacing)))
+    n_strips = int(np.floor(2 * inner / spacing))   # >= 2: spacing <= inner
     pos = np.zeros((len(s), 3))
     yaw = np.zeros(len(s))
     for i, si in enumerate(s):
         lap = int(si // (strip + np.pi * turn))
         u = si - lap * (strip + np.pi * turn)
-        row = lap % n_strips
+        row, side = _strip_row(lap, n_strips), _strip_row(lap + 1, n_strips) - _strip_row(lap, n_strips)
         direction = 1.0 if (lap % 2 == 0) else -1.0
         y0 = cy - inner + turn + row * spacing
         if u < strip:
@@ -210,18 +219,23 @@ def _lawnmower(rng, n, dt, inner, cx, cy, alt, pitch, amp, roll_max, speed, terr
             y = y0
             heading = 90.0 if direction > 0 else -90.0
         else:
-            ang = (u - strip) / turn  # semicircle towards the next strip
+            ang = (u - strip) / turn  # semicircle towards the next strip, on its side
             x = cx + direction * (0.5 * strip + turn * np.sin(ang))
-            y = y0 + turn * (1 - np.cos(ang))
-            heading = (90.0 if direction > 0 else -90.0) - direction * np.degrees(ang)
-        if (lap // n_strips) % 2 == 1:  # fly back over the same strips
-            y = 2 * cy - y
-            heading = 180.0 - heading
+            y = y0 + side * turn * (1 - np.cos(ang))
+            heading = (90.0 if direction > 0 else -90.0) - direction * side * np.degrees(ang)
         pos[i] = (x, y, terrain_at(x, y) + alt)
         yaw[i] = heading
     att = np.column_stack([(yaw + 180.0) % 360.0 - 180.0, pitch + _oscillation(rng, times, amp, 23.0),
                            _oscillation(rng, times, roll_max, 17.0)])
     return TrajectoryPlan("lawnmower", times, pos, att, smooth_stops=False)
+
+
+def _strip_row(lap: int, n_strips: int) -> int:
+    """The strip flown on ``lap``: up the rows and back down over the same strips
+    (0, 1, .., n-1, n-2, .., 0, 1, ..), so that every turn joins two neighbouring
+    strips and the flight has no jump however long it is."""
+    k = lap % (2 * (n_strips - 1))
+    return k if k < n_strips else 2 * (n_strips - 1) - k
 
 
 def _orbit(rng, n, dt, radius, cx, cy, alt, pitch, amp, roll_max, speed, terrain_at) -> TrajectoryPlan:
