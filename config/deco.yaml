@@ -55,9 +55,25 @@ refine:
   trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept
   trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier) [0, 1]
 tracking:
-  enabled: true  # render the DSM (dsm_render depth, the depth check) from the last fixes carried to the frame time, when that is tighter than the frame's prior (~/status render_from)
+  enabled: true  # use the last fixes carried to the frame time: frame-to-map tracking (tracking.guided), and the DSM renders of the depth source and the depth check when that is tighter than the frame's prior (~/status render_from)
   max_age_s: 3.0  # fixes older than this are not carried [0, 60]
   drift_m_per_s: 1.5  # the carried position's sigma grows by this per second since the last fix (constant-velocity error of a turning or accelerating UAV) [0, 100]
+  max_speed_mps: 30.0  # the fastest the UAV flies: two fixes that imply more give no velocity, and with a single fix the carried position's sigma grows by this per second [0.1, 200]
+  max_sigma_m: 5.0  # a prediction less certain than this is not tracked: the full pipeline runs (the first frame after a single fix, a long gap) [0.1, 1000]
+  guided: true  # track each frame against the map from the pose the last fixes predict: the reference keypoints projected into the image, each query keypoint matched only near its predicted position, then PnP; the full pipeline relocalizes when the track is lost (~/status tracking, track_lost)
+  top_k: 384  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
+  reference_keypoints: 2048  # reference keypoints of a tracked frame's patch, the best by score [16, 100000]
+  query_edge: 0  # tracked frames are detected at this longer image side, pixels (0: models.query_edge; a relocalization then reuses the detection) [0, 8192]
+  render_scale: 0.25  # the DSM is rendered at the predicted pose at this fraction of the image resolution to rank a tracked frame's keypoints (mode deco) [0.05, 1]
+  attitude_sigma_deg: 1.0  # 1-sigma attitude error of the prediction (the IMU's pitch and roll, the heading the last fix corrected) [0, 30]
+  search_sigmas: 3.0  # a query keypoint is matched to reference keypoints predicted within this many sigmas of it (from the position's and the attitude's) [0.5, 20]
+  search_floor_px: 4.0  # ... plus this many pixels (keypoint localisation) [0, 200]
+  ratio: 0.95  # the best reference descriptor within the radius must be closer than this times the second best (1: no ratio test; matches are always mutual) [0.05, 1]
+  min_inliers: 25  # a tracked frame with fewer PnP inliers loses the track [4, 100000]
+  min_inlier_ratio: 0.3  # a tracked frame with a lower inlier ratio loses the track [0, 1]
+  max_innovation_m: 3.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]
+  max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
+  max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]
 gravity:
   source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)
   plane_min_confidence: 0.15  # below this the plane estimate is not trusted and DECO falls back to the baseline ranking [0, 1]

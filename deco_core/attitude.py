@@ -217,6 +217,12 @@ def angle_between_deg(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """The angle of a rotation matrix, degrees in [0, 180]."""
+    c = (np.trace(np.asarray(R, dtype=float)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
 def _extrinsic_rotation(world_to_camera: np.ndarray) -> np.ndarray:
     M = np.asarray(world_to_camera, dtype=float)
     if M.shape not in ((3, 4), (4, 4)):

@@ -111,13 +111,49 @@ class DepthCheckConfig:
 
 @dataclass(frozen=True)
 class TrackingConfig:
-    enabled: bool = option(True, "render the DSM (dsm_render depth, the depth check) from the last fixes carried "
-                                 "to the frame time, when that is tighter than the frame's prior (~/status "
-                                 "render_from)")
+    enabled: bool = option(True, "use the last fixes carried to the frame time: frame-to-map tracking "
+                                 "(tracking.guided), and the DSM renders of the depth source and the depth check "
+                                 "when that is tighter than the frame's prior (~/status render_from)")
     max_age_s: float = option(3.0, "fixes older than this are not carried", range=(0.0, 60.0))
     drift_m_per_s: float = option(1.5, "the carried position's sigma grows by this per second since the last fix "
                                        "(constant-velocity error of a turning or accelerating UAV)",
                                   range=(0.0, 100.0))
+    max_speed_mps: float = option(30.0, "the fastest the UAV flies: two fixes that imply more give no velocity, and "
+                                        "with a single fix the carried position's sigma grows by this per second",
+                                  range=(0.1, 200.0))
+    max_sigma_m: float = option(5.0, "a prediction less certain than this is not tracked: the full pipeline runs "
+                                     "(the first frame after a single fix, a long gap)", range=(0.1, 1000.0))
+    guided: bool = option(True, "track each frame against the map from the pose the last fixes predict: the "
+                                "reference keypoints projected into the image, each query keypoint matched only "
+                                "near its predicted position, then PnP; the full pipeline relocalizes when the "
+                                "track is lost (~/status tracking, track_lost)")
+    top_k: int = option(384, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
+                             "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
+    reference_keypoints: int = option(2048, "reference keypoints of a tracked frame's patch, the best by score",
+                                      range=(16, 100000))
+    query_edge: int = option(0, "tracked frames are detected at this longer image side, pixels (0: "
+                                "models.query_edge; a relocalization then reuses the detection)", range=(0, 8192))
+    render_scale: float = option(0.25, "the DSM is rendered at the predicted pose at this fraction of the image "
+                                       "resolution to rank a tracked frame's keypoints (mode deco)",
+                                 range=(0.05, 1.0))
+    attitude_sigma_deg: float = option(1.0, "1-sigma attitude error of the prediction (the IMU's pitch and roll, "
+                                            "the heading the last fix corrected)", range=(0.0, 30.0))
+    search_sigmas: float = option(3.0, "a query keypoint is matched to reference keypoints predicted within this "
+                                       "many sigmas of it (from the position's and the attitude's)",
+                                  range=(0.5, 20.0))
+    search_floor_px: float = option(4.0, "... plus this many pixels (keypoint localisation)", range=(0.0, 200.0))
+    ratio: float = option(0.95, "the best reference descriptor within the radius must be closer than this times "
+                                "the second best (1: no ratio test; matches are always mutual)",
+                          range=(0.05, 1.0))
+    min_inliers: int = option(25, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
+    min_inlier_ratio: float = option(0.3, "a tracked frame with a lower inlier ratio loses the track",
+                                     range=(0.0, 1.0))
+    max_innovation_m: float = option(3.0, "a tracked fix farther than this (or max_innovation_sigmas of the "
+                                          "prediction, if more) from the predicted position loses the track",
+                                     range=(0.1, 1000.0))
+    max_innovation_sigmas: float = option(4.0, "see max_innovation_m", range=(0.5, 100.0))
+    max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
+                                                "attitude by more than this loses the track", range=(0.1, 180.0))
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -597,12 +633,13 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     m, r = config.models, config.refine
     if config.mode == "baseline":
         why = "mode is baseline: keypoints are ranked by detector score"
-        for section in ("depth", "depth_check", "gravity", "tracking", "refine"):
+        for section in ("depth", "depth_check", "gravity", "refine"):
             inert(section, why)
+        inert("tracking.render_scale", why)
         inert("covis", why, keep=("covis.top_k", "covis.candidate_multiplier"))
     elif not runs_depth(config):
         why = "refine.first_pass is baseline: no depth source runs"
-        for section in ("depth", "depth_check", "gravity", "tracking"):
+        for section in ("depth", "depth_check", "gravity"):
             inert(section, why)
     if config.mode == "deco" and not r.enabled:
         inert("refine", "refine.enabled is false: one pass", keep=("refine.enabled",))
@@ -616,6 +653,14 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
         inert("depth_check", "depth_check.enabled is false", keep=("depth_check.enabled",))
     if not config.tracking.enabled:
         inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",))
+    elif not config.tracking.guided:
+        why = "tracking.guided is false"
+        for o in options():
+            if o.key.startswith("tracking.") and o.key not in ("tracking.enabled", "tracking.guided", "tracking.max_age_s",
+                                                              "tracking.drift_m_per_s", "tracking.max_speed_mps"):
+                inert(o.key, why)
+        if not runs_depth(config):
+            inert("tracking", "tracking.guided is false and no depth source runs", keep=("tracking.guided",))
     if config.gravity.source == "attitude":
         inert("gravity.plane_min_confidence", "gravity.source is attitude (every frame has one)")
     if pipelines.matcher(m.matcher_name).backend != "onnx":

@@ -22,12 +22,13 @@ from typing import Callable
 import numpy as np
 
 from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_to_world, gravity_from_attitude,
-                                gravity_in_camera)
+                                gravity_in_camera, rotation_angle_deg)
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig, runs_depth
 from deco_core.covis import (CovisMap, Selection, covisibility_map, dominant_plane_gravity, resize_covis_map,
                              select_baseline, select_deco, top_k)
 from deco_core.depth_check import DepthCheck, check_learned_map
+from deco_core.guided import GuidedMatcher, project_reference
 from deco_core.models.depth import DepthQuery, DepthSource
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.detectors import Detector, resize_long_edge, to_original_pixels
@@ -38,7 +39,7 @@ from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
 from deco_core.stages import Pass, Stage, stage_key
-from deco_core.tracking import PoseTrack, TrackedFix
+from deco_core.tracking import CarriedPose, PoseTrack, TrackedFix
 
 log = logging.getLogger(__name__)
 
@@ -110,11 +111,17 @@ class LocalizationResult:
     depth_check: DepthCheck | None = None
     """The do-no-harm check of a learned co-visibility map (None: not run)."""
     fix_pass: str = "first"
-    """first | refined: the pass whose selection gave the reported result."""
+    """first | refined | track: the pass whose selection gave the reported result."""
     refine_detail: str = ""
     """Why a refined pass was not kept (empty when it was, or was not run)."""
     render_from: str = ""
     """prior | track: the pose the depth source and the depth check saw (empty: no depth ran)."""
+    tracking: str = "full"
+    """tracked: fixed by frame-to-map tracking from the predicted pose; relocalized: there
+    was a track, this frame could not be tracked (``track_lost``) and the full pipeline
+    ran; full: no track to try (no fix yet, a reset, tracking.guided off)."""
+    track_lost: str = ""
+    """Why the track was lost on this frame (relocalized only)."""
     reached_pnp: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
@@ -135,6 +142,7 @@ class LocalizationResult:
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
             "depth_check": None if self.depth_check is None else self.depth_check.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
+            "tracking": self.tracking, "track_lost": self.track_lost,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -247,10 +255,60 @@ class Localizer:
         return result
 
     def _run(self, frame: Frame, mode: str, debug: bool, result: LocalizationResult, timings: dict) -> None:
-        cfg = self.config
         if mode not in ("deco", "baseline"):
             raise FrameError(Status.BAD_INPUT, f"unknown mode {mode!r}")
         image = _check_image(frame)
+        candidates = None
+        carried, result.track_lost = self._prediction(frame)
+        if carried is not None:
+            edge = self.config.tracking.query_edge
+            with _timed(timings, Stage.DETECT, Pass.TRACK):
+                detected = self._detect_query(image, edge)
+            try:
+                tracked = self._track(frame, mode, detected, carried, timings)
+            except FrameError as exc:
+                lost = exc
+            else:
+                if tracked.error is None:
+                    result.tracking, result.fix_pass = "tracked", Pass.TRACK.value
+                    self._finish(tracked, frame, result, debug, None, detected)
+                    return
+                lost = tracked.error
+            result.track_lost = f"{lost.status.name.lower()}: {lost.reason}"
+            if not edge or edge == self.config.models.query_edge:
+                candidates = detected
+        if result.track_lost:
+            # the fixes stay: a relocalized fix with the last one gives the velocity again
+            # (PoseTrack refuses an implausible one, e.g. from a wrong fix before)
+            result.tracking = "relocalized"
+            log.info("frame %d: track lost (%s): relocalizing", frame.stamp_ns, result.track_lost)
+        self._run_full(frame, mode, image, debug, result, timings, candidates)
+
+    def _prediction(self, frame: Frame) -> tuple[CarriedPose | None, str]:
+        """The pose the last fixes predict for a frame to be tracked from, or None and
+        why not when there was a track ("" when there was none to try)."""
+        t = self.config.tracking
+        if not (t.enabled and t.guided) or frame.attitude is None:
+            return None, ""
+        age = self.track.age_s(int(frame.stamp_ns))
+        if age is None:
+            return None, ""
+        carried = self.track.predict(int(frame.stamp_ns), frame.attitude)
+        if carried is None:
+            return None, (f"the last fix is {age:.1f} s old (tracking.max_age_s {t.max_age_s})" if age >= 0
+                          else f"the frame is {-age:.1f} s older than the last fix")
+        if carried.sigma_m > t.max_sigma_m:
+            return None, (f"the prediction's sigma {carried.sigma_m:.1f} m > tracking.max_sigma_m {t.max_sigma_m} "
+                          f"({'one fix: no velocity yet' if carried.fixes == 1 else 'the last fix is too old'})")
+        if not self.refmap.contains(carried.position[:2])[0]:
+            return None, "the predicted position is outside the map"
+        return carried, ""
+
+    def _run_full(self, frame: Frame, mode: str, image: np.ndarray, debug: bool, result: LocalizationResult,
+                  timings: dict, candidates: Features | LazyFeatures | None) -> None:
+        """The full pipeline from the frame's prior (``candidates``: the frame's detection
+        when a lost track made it already)."""
+        cfg = self.config
         if frame.prior_position is None or frame.attitude is None:
             raise FrameError(Status.NO_PRIOR, "a prior position and a camera attitude are needed to pick the map patch")
         prior = np.asarray(frame.prior_position, float).reshape(3)
@@ -287,8 +345,9 @@ class Localizer:
                 if result.depth_check.fired:
                     covis_map = None
 
-        with _timed(timings, Stage.DETECT):
-            candidates = self._detect_query(image)
+        if candidates is None:
+            with _timed(timings, Stage.DETECT):
+                candidates = self._detect_query(image)
         result.num_candidates = len(candidates)
         if len(candidates) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
@@ -315,10 +374,16 @@ class Localizer:
                 kept, detail = self._arbitrate(first, second)
             result.refine_detail = "; ".join(filter(None, [result.refine_detail, detail]))
         result.fix_pass = "refined" if kept is not first else "first"
+        self._finish(kept, frame, result, debug, depth if kept is first else None, candidates)
+
+    def _finish(self, kept: "_Pass", frame: Frame, result: LocalizationResult, debug: bool,
+                depth: np.ndarray | None, candidates: Features | LazyFeatures) -> None:
+        """Report the kept pass: its failure, or the fix (which the track then carries)."""
         self._record(kept, result)
+        result.num_candidates = len(candidates)
         if debug:
-            result.debug = LocalizationDebug(depth if kept is first else None, kept.covis, candidates, kept.selection,
-                                             kept.reference, kept.matches, kept.inlier_mask)
+            result.debug = LocalizationDebug(depth, kept.covis, candidates, kept.selection, kept.reference,
+                                             kept.matches, kept.inlier_mask)
         if kept.error is not None:
             raise kept.error
         pnp = kept.pnp
@@ -350,9 +415,10 @@ class Localizer:
         return _Pass(run, covis_map, selection, selected, reference)
 
     def _solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, timings: dict,
-               matcher: Matcher | None = None) -> None:
+               matcher: Matcher | None = None, prior_sigma_m: float | None = None) -> None:
         """Match (with ``matcher``, default the pipeline's), lift, PnP and gates of one
-        pass; a failure is kept in ``p.error``."""
+        pass against ``prior`` (of ``prior_sigma_m``, default the frame's); a failure is
+        kept in ``p.error``."""
         cfg = self.config
         reference = p.reference
         with _timed(timings, Stage.MATCH, p.run):
@@ -378,9 +444,67 @@ class Localizer:
             p.error = FrameError(Status.PNP_FAILED, p.pnp.reason)
             return
         try:
-            self._gate(p.pnp, prior, frame.prior_sigma_m)
+            self._gate(p.pnp, prior, frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m)
         except FrameError as exc:
             p.error = exc
+
+    def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
+               timings: dict) -> "_Pass":
+        """Frame-to-map tracking of the frame's ``candidates``: the reference patch at the
+        predicted pose, its keypoints projected into the image, the query keypoints
+        (ranked by the DSM rendered there in mode deco) matched only near their
+        predictions, PnP, the pipeline's gates against the prediction and the tracking
+        gates. The pass, its failure in ``error`` (FrameError: nothing to match)."""
+        t = self.config.tracking
+        R_wc, centre = camera_to_world(carried.attitude), carried.position
+        with _timed(timings, Stage.REFERENCE, Pass.TRACK):
+            try:
+                plan = self._plan(centre, carried.sigma_m, carried.attitude, frame.intrinsics)
+            except ValueError as exc:
+                raise FrameError(Status.BAD_INPUT, f"no reference patch at the prediction: {exc}") from None
+            reference = self.reference.patch(plan, t.reference_keypoints)
+        covis_map = None
+        if mode == "deco":
+            with _timed(timings, Stage.RENDER, Pass.TRACK):
+                covis_map = self._rendered_covis(R_wc, centre, frame.intrinsics, t.render_scale)
+        p = self._select(candidates, covis_map, reference, timings, Pass.TRACK, top_k=t.top_k)
+        with _timed(timings, Stage.LIFT, Pass.TRACK):
+            ref_xy = reference.local_xy(reference.features.keypoints_xy)
+            points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])
+            projected = project_reference(points, R_wc, centre, frame.intrinsics, carried.sigma_m,
+                                          np.radians(t.attitude_sigma_deg), t.search_sigmas, t.search_floor_px)
+        if len(candidates) < t.min_inliers or projected.num_visible < t.min_inliers:
+            raise FrameError(Status.TOO_FEW_KEYPOINTS, f"{len(candidates)} keypoints detected, "
+                                                       f"{projected.num_visible} reference keypoints predicted in the "
+                                                       f"image (tracking.min_inliers {t.min_inliers})")
+        self._solve(p, frame, centre, timings, matcher=GuidedMatcher(projected, t.ratio),
+                    prior_sigma_m=carried.sigma_m)
+        if p.error is None:
+            try:
+                self._gate_track(p.pnp, carried)
+            except FrameError as exc:
+                p.error = exc
+        return p
+
+    def _gate_track(self, pnp: PnPResult, carried: CarriedPose) -> None:
+        """The tracking gates: a tracked fix needs more support than a relocalization
+        (its matches were found near the prediction, so few of them prove little) and
+        must agree with the prediction it came from."""
+        t = self.config.tracking
+        if pnp.num_inliers < t.min_inliers:
+            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < tracking.min_inliers={t.min_inliers}")
+        if pnp.inlier_ratio < t.min_inlier_ratio:
+            raise FrameError(Status.REJECTED_INLIER_RATIO, f"inlier ratio {pnp.inlier_ratio:.3f} < "
+                                                           f"tracking.min_inlier_ratio={t.min_inlier_ratio}")
+        innovation = float(np.linalg.norm(pnp.camera_centre - carried.position))
+        limit = max(t.max_innovation_m, t.max_innovation_sigmas * carried.sigma_m)
+        if innovation > limit:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE,
+                             f"fix {innovation:.1f} m from the prediction (limit {limit:.1f} m)")
+        turn = rotation_angle_deg(pnp.R_cw.T @ camera_to_world(carried.attitude).T)
+        if turn > t.max_attitude_error_deg:
+            raise FrameError(Status.REJECTED_IMPLAUSIBLE, f"fix orientation {turn:.1f} deg from the predicted attitude "
+                                                          f"(tracking.max_attitude_error_deg {t.max_attitude_error_deg})")
 
     def _refined_pass(self, first: "_Pass", candidates: Features | LazyFeatures, frame: Frame, prior: np.ndarray,
                       timings: dict) -> "_Pass":
@@ -462,11 +586,12 @@ class Localizer:
         return plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
                           self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
 
-    def _detect_query(self, image: np.ndarray) -> Features | LazyFeatures:
-        """The camera image's candidates, detected at ``models.query_edge`` when set
-        (the reference tiles keep their own scale), in the image's own pixels; with a
-        split detector, only the ones a pass selects are described."""
-        edge = self.config.models.query_edge
+    def _detect_query(self, image: np.ndarray, edge: int = 0) -> Features | LazyFeatures:
+        """The camera image's candidates, detected at a longer side of ``edge`` pixels
+        (0: ``models.query_edge``; the reference tiles keep their own scale), in the
+        image's own pixels; with a split detector, only the ones a pass selects are
+        described."""
+        edge = edge or self.config.models.query_edge
         h, w = image.shape[:2]
         if not edge or edge == max(h, w):
             return self.detector.detect_candidates(image)

@@ -2,7 +2,8 @@
 
 ``LocalizationResult.timings_ms`` is keyed by ``stage_key``: the stage's name for the
 first pass and the frame as a whole ("match"), ``PASS.stage`` for the others
-("refined.match", "full.match" for the first pass redone at full size), so every
+("refined.match", "full.match" for the first pass redone at full size, "track.match"
+for a tracked frame), so every
 consumer (~/status stage_names, bench rows, sweeps) splits a key the same way.
 """
 
@@ -38,6 +39,8 @@ class Pass(str, enum.Enum):
     FULL = "full"
     """The first pass redone at full size after its cheap version failed."""
     REFINED = "refined"
+    TRACK = "track"
+    """A frame tracked against the map from the predicted pose (guided matching)."""
 
 
 def stage_key(stage: Stage, run: Pass = Pass.FIRST) -> str:

@@ -197,10 +197,11 @@ def test_option_fields_are_frozen_dataclasses():
 
 def test_the_default_marks_what_its_baseline_first_pass_never_runs():
     inert = inert_options(LocalizerConfig())
-    never = [o.key for o in options() if o.key.split(".")[0] in ("depth", "depth_check", "gravity", "tracking")]
-    assert len(never) == 15 and all("refine.first_pass is baseline" in inert[k] for k in never)
-    assert not any(k.startswith(("covis.", "refine.", "gates.", "pnp.")) for k in inert)
-    assert "depth.*, depth_check.*, tracking.*, gravity.* (refine.first_pass is baseline: no depth source runs)" \
+    never = [o.key for o in options() if o.key.split(".")[0] in ("depth", "depth_check", "gravity")]
+    assert len(never) == 12 and all("refine.first_pass is baseline" in inert[k] for k in never)
+    # frame-to-map tracking runs under the default, depth source or not
+    assert not any(k.startswith(("covis.", "refine.", "gates.", "pnp.", "tracking.")) for k in inert)
+    assert "depth.*, depth_check.*, gravity.* (refine.first_pass is baseline: no depth source runs)" \
         in inert_summary(inert)
 
 
@@ -212,6 +213,9 @@ def test_the_default_marks_what_its_baseline_first_pass_never_runs():
     ({"refine": {"enabled": False}}, "refine.render_scale", "depth.source"),
     ({"refine": {"trust_first_inliers": False}}, "refine.trust_min_covis", "refine.first_matcher"),
     ({"models": {"pipeline": "sift+mnn"}}, "models.matcher_layers", "models.detector_max_edge"),
+    ({"tracking": {"guided": False}}, "tracking.search_sigmas", "tracking.guided"),
+    ({"tracking": {"guided": False}, "refine": {"first_pass": "depth"}}, "tracking.ratio", "tracking.max_age_s"),
+    ({"mode": "baseline"}, "tracking.render_scale", "tracking.top_k"),
 ])
 def test_inert_options_follow_the_configuration(overrides, inert_key, live_key):
     inert = inert_options(from_dict(overrides))

@@ -60,3 +60,33 @@ def test_a_stamp_before_the_last_fix_empties_the_track():
     track.add(fix(7.0, [0, 0, 100], att, att))
     track.add(fix(3.0, [9, 9, 100], att, att))             # out of order: starts over from it
     np.testing.assert_allclose(track.predict(int(3.5 * S), att).position, [9, 9, 100])
+
+
+def test_a_velocity_faster_than_the_vehicle_flies_is_not_carried():
+    """Two fixes 100 m apart in 1 s: one of them is wrong, so the prediction holds the
+    last one still with the single fix's sigma (tracking.max_speed_mps)."""
+    track = PoseTrack(TrackingConfig(max_speed_mps=30.0, drift_m_per_s=1.5))
+    att = Attitude(0.0, 50.0, 0.0)
+    track.add(fix(1.0, [0, 0, 100], att, att))
+    track.add(fix(2.0, [100, 0, 100], att, att))
+    carried = track.predict(int(2.2 * S), att)
+    np.testing.assert_allclose(carried.position, [100, 0, 100])
+    assert carried.fixes == 1 and carried.sigma_m == pytest.approx(0.5 + 30.0 * 0.2)
+    track.add(fix(2.2, [103, 0, 100], att, att))
+    carried = track.predict(int(2.4 * S), att)
+    assert carried.fixes == 2 and carried.sigma_m == pytest.approx(0.5 + 1.5 * 0.2)
+    np.testing.assert_allclose(carried.position, [106, 0, 100])
+
+
+def test_a_displaced_track_predicts_the_displaced_pose():
+    track = PoseTrack()
+    att = Attitude(40.0, 60.0, 0.0)
+    track.add(fix(1.0, [0, 0, 100], att, att))
+    track.add(fix(2.0, [10, 0, 100], att, att))
+    track.displace(np.array([0.0, 20.0, 0.0]), 30.0)
+    carried = track.predict(int(3 * S), att)
+    np.testing.assert_allclose(carried.position, [20, 20, 100])
+    # the heading measured at the fix turns by the injected 30 degrees
+    np.testing.assert_allclose(camera_to_world(carried.attitude), camera_to_world(Attitude(70.0, 60.0, 0.0)),
+                               atol=1e-9)
+    assert track.age_s(int(3 * S)) == pytest.approx(1.0) and PoseTrack().age_s(0) is None
