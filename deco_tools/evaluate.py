@@ -39,6 +39,9 @@ def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
     return refmap
 
 
+YAW_MODES = ("per_frame", "constant")
+
+
 @dataclass(frozen=True)
 class PriorNoise:
     offset_m: float = 0.0
@@ -48,10 +51,16 @@ class PriorNoise:
     sigma_m: float = 10.0
     """The uncertainty the prior claims (sizes the reference patch)."""
     seed: int = 0
+    yaw_mode: str = "per_frame"
+    """per_frame: the yaw error's sign is drawn per frame (frames as independent
+    trials); constant: one sign for the whole flight, the slowly varying heading bias
+    of a real IMU (what a tracker, carrying the heading from frame to frame, meets)."""
 
     def __post_init__(self) -> None:
         if self.offset_m < 0 or self.yaw_deg < 0 or self.sigma_m <= 0:
             raise ValueError(f"prior offset and yaw error must be >= 0 and sigma > 0, got {self}")
+        if self.yaw_mode not in YAW_MODES:
+            raise ValueError(f"yaw_mode must be one of {', '.join(YAW_MODES)}, got {self.yaw_mode!r}")
 
 
 class MemoDetector:
@@ -92,6 +101,8 @@ def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[
     rng = np.random.default_rng([noise.seed, record.id])
     angle = rng.uniform(0.0, 2.0 * np.pi)
     sign = rng.choice([-1.0, 1.0])
+    if noise.yaw_mode == "constant":
+        sign = np.random.default_rng([noise.seed]).choice([-1.0, 1.0])
     prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
     att = record.attitude
     return prior, Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)

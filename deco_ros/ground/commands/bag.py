@@ -15,7 +15,7 @@ def _main(args: argparse.Namespace) -> int:
     from deco_ros.ground.bag import BagOptions, build_bag
 
     noise = PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m,
-                       seed=args.prior_seed)
+                       seed=args.prior_seed, yaw_mode=args.prior_yaw_mode)
     summary = build_bag(args.scene, args.out, BagOptions(storage=args.storage, compressed=args.compressed,
                                                          noise=noise, frames=args.frames, flavour=args.flavour),
                         force=args.force)
@@ -26,6 +26,7 @@ def _main(args: argparse.Namespace) -> int:
 
 def register(subparsers) -> None:
     from deco_tools.commands.common import run_guarded
+    from deco_tools.evaluate import YAW_MODES
 
     bag = subparsers.add_parser("bag", help="rosbag2 tools")
     sub = bag.add_subparsers(dest="bag_command", required=True)
@@ -38,6 +39,9 @@ def register(subparsers) -> None:
     p.add_argument("--prior-offset-m", type=float, default=10.0, help="horizontal error of the estimator prior")
     p.add_argument("--prior-yaw-deg", type=float, default=5.0, help="yaw error injected into the orientations")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="sigma the estimator prior claims")
+    p.add_argument("--prior-yaw-mode", choices=YAW_MODES, default="per_frame",
+                   help="per_frame: the yaw error's sign is drawn per frame; constant: one sign for the flight, "
+                        "an IMU's heading bias (what frame-to-map tracking meets)")
     p.add_argument("--prior-seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--flavour", choices=FLAVOURS, default="ros",
