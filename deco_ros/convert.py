@@ -418,4 +418,5 @@ def status_message(header: Header, result: LocalizationResult, prior_source: int
         depth_check_fired=bool(check is not None and check.fired),
         depth_check_invented_walls=float("nan") if check is None else float(check.invented_walls),
         fix_pass=result.fix_pass, refine_detail=result.refine_detail, render_from=result.render_from,
+        tracking=result.tracking, track_lost=result.track_lost,
     )

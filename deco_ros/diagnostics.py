@@ -1,7 +1,8 @@
 """Aggregation of the node's health into diagnostic_msgs entries (published at 1 Hz).
 
 Two entries: ``inputs`` (image / IMU / camera_info rates and rejections) and
-``localization`` (success rate, latency, drops, last failure reason). Times are
+``localization`` (success rate, latency, drops, last failure reason, tracked and
+relocalized frames, why the last track was lost). Times are
 monotonic seconds passed in by the caller, so the aggregation is testable offline.
 """
 
@@ -67,6 +68,10 @@ class DiagnosticsAggregator:
     """Frames whose learned co-visibility map the do-no-harm depth check tested / replaced by the baseline ranking."""
     refined_fixes: int = 0
     """Fixes that came from the refined (second) pass."""
+    tracked_frames: int = 0
+    relocalized_frames: int = 0
+    """Frames localized by frame-to-map tracking / whose track was lost (the full pipeline ran)."""
+    last_track_lost: str = ""
     worker_errors: int = 0
     last_worker_error: str = ""
     worker_error_times: deque = field(default_factory=deque)
@@ -108,10 +113,16 @@ class DiagnosticsAggregator:
         self.drops.append(now)
 
     def frame(self, now: float, success: bool, status_name: str, reason: str, latency_ms: float,
-              check_fired: bool | None = None, refined: bool = False) -> None:
+              check_fired: bool | None = None, refined: bool = False, tracking: str = "",
+              track_lost: str = "") -> None:
         """``check_fired``: the depth check's verdict (None: not run); ``refined``: the
-        result came from the refined pass."""
+        result came from the refined pass; ``tracking``: tracked | relocalized | full
+        (the localizer's), with ``track_lost`` the reason of a relocalization."""
         self.frames_total += 1
+        self.tracked_frames += int(tracking == "tracked")
+        if tracking == "relocalized":
+            self.relocalized_frames += 1
+            self.last_track_lost = track_lost
         if check_fired is not None:
             self.depth_check_runs += 1
             self.depth_check_fired += int(check_fired)
@@ -170,7 +181,8 @@ class DiagnosticsAggregator:
                   "dropped_total": str(self.dropped_total), "dropped_in_window": str(len(self.drops)),
                   "last_failure": self.last_failure, "worker_errors": str(self.worker_errors),
                   "depth_checks": str(self.depth_check_runs), "depth_check_fired": str(self.depth_check_fired),
-                  "refined_fixes": str(self.refined_fixes),
+                  "refined_fixes": str(self.refined_fixes), "tracked_frames": str(self.tracked_frames),
+                  "relocalized_frames": str(self.relocalized_frames), "last_track_lost": self.last_track_lost,
                   "last_worker_error": self.last_worker_error}
         if self.worker_error_times:
             return Entry("localization", ERROR, f"{len(self.worker_error_times)} worker errors in {t.window_s:g} s: "

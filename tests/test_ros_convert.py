@@ -332,6 +332,14 @@ def test_status_message_says_what_the_gate_and_the_refined_pass_did():
     assert (msg.fix_pass, msg.refine_detail, msg.render_from) == ("refined", "", "track")
 
 
+def test_status_message_says_whether_the_frame_was_tracked_and_why_a_track_was_lost():
+    r = LocalizationResult(True, Status.OK, "", 9, tracking="relocalized", track_lost="rejected_inliers: 6 < 25")
+    msg = convert.status_message(Header(), r, 2, 80.0, 0)
+    assert (msg.tracking, msg.track_lost) == ("relocalized", "rejected_inliers: 6 < 25")
+    failed = convert.status_message(Header(), LocalizationResult(False, Status.BAD_INPUT, "x", 9), 0, 1.0, 0)
+    assert (failed.tracking, failed.track_lost) == ("full", "")
+
+
 def test_status_constants_mirror_the_core_status():
     from deco_msgs.msg import LocalizationStatus
 
@@ -530,6 +538,18 @@ def test_diagnostics_count_the_depth_gate_and_the_refined_fixes():
     agg.frame(3.0, False, "PNP_FAILED", "x", 500.0, check_fired=None, refined=True)
     values = agg.entries(3.5)[1].values
     assert (values["depth_checks"], values["depth_check_fired"], values["refined_fixes"]) == ("2", "1", "1")
+
+
+def test_diagnostics_count_tracked_and_relocalized_frames_and_the_last_track_lost():
+    agg = DiagnosticsAggregator()
+    agg.frame(1.0, True, "OK", "", 90.0, tracking="full")
+    agg.frame(1.2, True, "OK", "", 90.0, tracking="tracked")
+    agg.frame(1.4, True, "OK", "", 90.0, tracking="relocalized", track_lost="rejected_innovation: 9 m")
+    agg.frame(1.6, False, "PNP_FAILED", "x", 90.0, tracking="relocalized", track_lost="pnp_failed: y")
+    agg.frame(1.8, True, "OK", "", 90.0, tracking="tracked")
+    values = agg.entries(2.0)[1].values
+    assert (values["tracked_frames"], values["relocalized_frames"]) == ("2", "2")
+    assert values["last_track_lost"] == "pnp_failed: y"
 
 
 # -- image size limits -----------------------------------------------------------

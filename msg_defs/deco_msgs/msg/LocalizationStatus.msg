@@ -40,7 +40,8 @@ float32 mean_covis_all       # ... of all candidates
 # Per-stage wall times, same length (deco_core/stages.py): the first pass's and the
 # frame's stages by name (reference, depth, covis, depth_check, detect, select,
 # describe, match, lift, pnp, total), another pass's as PASS.stage (refined.match,
-# full.match: the first pass redone at full size).
+# full.match: the first pass redone at full size); a tracked frame's as track.stage
+# (track.detect, track.match).
 string[] stage_names
 float32[] stage_ms
 float32 latency_ms           # image stamp -> this message, in node clock time
@@ -54,4 +55,7 @@ float32 depth_check_invented_walls  # fraction of the surely-flat surface it cal
 string fix_pass              # first | refined: the pass whose selection gave this result (refine.enabled)
 string refine_detail         # why a refined pass was not kept
 string render_from           # prior | track: the pose the depth source and the depth check rendered from (empty: no depth)
+string tracking              # tracked (frame-to-map tracking from the predicted pose) | relocalized (a track was
+                             # tried and lost on this frame: the full pipeline ran) | full (no track to try)
+string track_lost            # why the track was lost on this frame (empty unless relocalized)
 uint32 frames_dropped        # frames replaced in the latest-frame queue so far
