@@ -98,3 +98,4 @@
     diagnostics.min_success_rate: 0.5
     diagnostics.max_latency_ms: 1000.0       # median latency above this: WARN (PX4 aux global position: 1000 ms)
     prefetch.enabled: true                   # detect the next frame's reference tiles between frames
+    # test.displace_track: [20.0, 0.0, 0.0, 10.0]  # test-only hook, never in flight: set at run time (deco replay --fault wrong-prediction), moves the tracker's prediction once

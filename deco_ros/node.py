@@ -29,6 +29,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -48,7 +49,7 @@ from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params, px4, px4_release
 from deco_ros.convert import ConversionError, PriorPosition
-from deco_ros.node_parameters import NodeParameters
+from deco_ros.node_parameters import HookParameters, NodeParameters
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
 from deco_ros.worker import Worker
@@ -90,11 +91,16 @@ class DecoNodeBase:
             raise StartupError("the interface package deco_msgs is not installed (build msg_defs/deco_msgs: "
                                "`make msgs`, or colcon as docs/integration.md shows)") from None
         try:
-            return params.declare(self)
+            declared = params.declare(self)
         except InvalidParameterTypeException as exc:
             raise StartupError(params.type_error_message(exc)) from None
         except (InvalidParameterValueException, params.ParameterError, ConfigError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
+        self._hook_lock = threading.Lock()  # the parameter callbacks write, the worker reads
+        self._displace_pending = declared[0].test.displace_track
+        self.add_on_set_parameters_callback(self._check_hook)
+        self.add_post_set_parameters_callback(self._set_hook)
+        return declared
 
     def _load(self, declared: tuple[NodeParameters, dict]) -> None:
         """Map, models and buffers; raises StartupError with the reason."""
@@ -242,6 +248,23 @@ class DecoNodeBase:
                 raise params.ParameterError(str(exc)) from None
             self.get_logger().info(f"px4.msgs_version {release.version}: {', '.join(types)} as {release.pinned}, "
                                    "each message from PX4 checked against its size")
+
+    def _check_hook(self, changed: list) -> SetParametersResult:
+        """The test-only hook (test.displace_track) is the one parameter set at run time;
+        rclpy refuses the read-only others itself."""
+        for param in changed:
+            if param.name == "test.displace_track" and param.value is not None:
+                try:
+                    HookParameters(displace_track=tuple(param.value))
+                except ConfigError as exc:
+                    return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _set_hook(self, changed: list) -> None:
+        for param in changed:
+            if param.name == "test.displace_track":
+                with self._hook_lock:
+                    self._displace_pending = None if param.value is None else tuple(param.value)
 
     def _subscribe(self, msg_type, topic: str, callback, px4_input: str | None, **qos):
         """A subscription; PX4's messages (``px4_input`` attitude or prior) are taken
@@ -439,6 +462,7 @@ class DecoNodeBase:
         # The body/camera lever arm (centimetres) is negligible against the prior's sigma.
         frame = Frame(job.camera.image(job.image), job.camera.intrinsics, job.stamp_ns, attitude, prior.position,
                       prior.sigma_m)
+        self._apply_hook()
         result = self.localizer.localize(frame, debug=self.pub_covis is not None)
         self._publish(result, source, detail)
         if self.prefetcher is not None:
@@ -447,6 +471,16 @@ class DecoNodeBase:
             self.pub_covis.publish(convert.rgb_image(self._header(job.stamp_ns, p.frames.camera),
                                                      covis_heatmap(frame.image if frame.image.ndim == 3 else
                                                                    np.repeat(frame.image[..., None], 3, 2), result)))
+
+    def _apply_hook(self) -> None:
+        """test.displace_track, once per value set: the wrong prediction of `deco replay
+        --fault wrong-prediction`."""
+        with self._hook_lock:
+            displace, self._displace_pending = self._displace_pending, None
+        if displace is not None:
+            self.get_logger().warning(f"test.displace_track: the tracker's prediction moved by {list(displace[:3])} m "
+                                      f"and turned by {displace[3]:g} deg (test-only hook)")
+            self.localizer.track.displace(np.asarray(displace[:3], float), float(displace[3]))
 
     def _worker_failed(self, job: Job, exc: Exception) -> None:
         """A bug outside the localizer's own guard: the frame still gets its status,
@@ -500,7 +534,8 @@ class DecoNodeBase:
         with self._diag_lock:
             check = result.depth_check
             self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms,
-                            None if check is None else check.fired, result.fix_pass == "refined")
+                            None if check is None else check.fired, result.fix_pass == "refined",
+                            result.tracking, result.track_lost)
 
     def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
                               llh: np.ndarray, cov_true: np.ndarray) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import difflib
 import functools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -39,6 +40,10 @@ POSE_PRIOR_TYPES = ("odometry", "pose")
 # Nadir camera on a FLU body: optical z = body -z (down), optical x = body -y (right),
 # optical y = body -x (image bottom towards the tail).
 NADIR_MOUNT_XYZW = (0.7071067811865476, -0.7071067811865476, 0.0, 0.0)
+
+RUNTIME_PARAMETERS = ("test.displace_track",)
+"""Node parameters that may be set while the node runs (every other one is read-only:
+the map, the models and the caches are built once from them)."""
 
 ROS_OWN_PARAMETERS = ("use_sim_time", "start_type_description_service")
 """Parameters rclpy declares on every node itself."""
@@ -234,6 +239,21 @@ class PrefetchParameters(_Checked):
 
 
 @dataclass(frozen=True)
+class HookParameters(_Checked):
+    displace_track: tuple[float, ...] | None = option(None, "test-only hook, never set in flight (deco replay "
+                                                            "--fault wrong-prediction sets it while the node runs): "
+                                                            "[east, north, up, yaw_deg] moves the tracker's "
+                                                            "prediction by that many metres and turns it by yaw_deg, "
+                                                            "once, before the next frame localized")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        v = self.displace_track
+        if v is not None and (len(v) != 4 or not all(math.isfinite(x) for x in v)):
+            raise ConfigError(f"test.displace_track must be 4 finite numbers [east, north, up, yaw_deg], got {list(v)}")
+
+
+@dataclass(frozen=True)
 class NodeParameters(_Checked):
     """Every parameter of deco_node that is not a localizer option."""
 
@@ -253,6 +273,7 @@ class NodeParameters(_Checked):
     debug: DebugParameters = field(default_factory=DebugParameters)
     diagnostics: DiagnosticsParameters = field(default_factory=DiagnosticsParameters)
     prefetch: PrefetchParameters = field(default_factory=PrefetchParameters)
+    test: HookParameters = field(default_factory=HookParameters)
 
 
 @functools.cache

@@ -6,8 +6,8 @@ Precedence: built-in defaults < ``config_file`` < parameters the user set. The
 localizer parameters are declared with the ``config_file`` value as their default, so
 one the user left alone reports, and runs with, what the file says.
 
-Every parameter is read-only: the map, the models and the reference cache are built
-once at start-up from them. Out-of-range values are rejected by rclpy with the range
+Every parameter but the test-only hook (``RUNTIME_PARAMETERS``) is read-only: the map,
+the models and the reference cache are built once at start-up from them. Out-of-range values are rejected by rclpy with the range
 in the reason; a name the node does not know (a typo, an old name), a value rclpy
 cannot check (choices, array lengths) raise ParameterError naming the parameter.
 """
@@ -28,7 +28,8 @@ from deco_core.attitude import R_GIMBAL_OPTICAL
 from deco_core.lens import CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
-from deco_ros.node_parameters import POSE_PRIOR_TYPES, NodeParameters, node_parameters, unknown_parameter_message
+from deco_ros.node_parameters import (POSE_PRIOR_TYPES, RUNTIME_PARAMETERS, NodeParameters, node_parameters,
+                                     unknown_parameter_message)
 from deco_ros.px4_release import RELEASES
 
 
@@ -37,7 +38,7 @@ class ParameterError(ValueError):
 
 
 def _descriptor(o: Option) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=o.key, description=o.meta.help, read_only=True)
+    d = ParameterDescriptor(name=o.key, description=o.meta.help, read_only=o.key not in RUNTIME_PARAMETERS)
     if o.meta.choices:
         d.additional_constraints = "one of: " + ", ".join(c or '""' for c in o.meta.choices)
     if o.meta.range is not None:

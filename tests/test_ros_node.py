@@ -689,3 +689,24 @@ def test_a_node_started_with_an_initial_position_takes_its_first_prior_from_it(s
     np.testing.assert_allclose(first.prior_position, local, atol=1e-3)
     assert first.prior_sigma_m == 40.0
 
+
+def test_the_displace_track_hook_moves_the_prediction_once_before_the_next_frame(scene, monkeypatch):
+    live, events = _capturing_node(scene, monkeypatch, **{"prior.initial_position": [0.0, 0.0, 150.0],
+                                                          "prior.initial_frame": "local"})
+    try:
+        node = live.node
+        monkeypatch.setattr(node.localizer.track, "displace",
+                            lambda offset, yaw: events.append(("displace", list(offset), yaw)))
+        (bad,) = node.set_parameters([Parameter("test.displace_track", value=[1.0, 2.0])])
+        assert not bad.successful and "4 finite numbers" in bad.reason
+        (read_only,) = node.set_parameters([Parameter("covis.top_k", value=64)])
+        assert not read_only.successful, "every other parameter is read-only"
+        (ok,) = node.set_parameters([Parameter("test.displace_track", value=[20.0, 0.0, 0.0, 10.0])])
+        assert ok.successful, ok.reason
+        feeder = Feeder(live, None, [])
+        for _ in range(2):
+            live.status(_frame_without_prior(live, feeder))
+    finally:
+        live.close()
+    assert [e[0] for e in events] == ["displace", "localize", "localize"]
+    assert events[0][1:] == ([20.0, 0.0, 0.0], 10.0)
