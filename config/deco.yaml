@@ -73,6 +73,8 @@ tracking:
   min_inlier_ratio: 0.3  # a tracked frame with a lower inlier ratio loses the track [0, 1]
   max_innovation_m: 3.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]
   max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
+  full_top_k: 0  # K of the frames that are not tracked (relocalizations, the first frame): tracked frames are cheap, so these may spend more; 0: covis.top_k [0, 4096]
+  full_reference_keypoints: 0  # reference keypoints of those frames (0: reference.max_keypoints) [0, 100000]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]
 gravity:
   source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)

@@ -152,6 +152,11 @@ class TrackingConfig:
                                           "prediction, if more) from the predicted position loses the track",
                                      range=(0.1, 1000.0))
     max_innovation_sigmas: float = option(4.0, "see max_innovation_m", range=(0.5, 100.0))
+    full_top_k: int = option(0, "K of the frames that are not tracked (relocalizations, the first frame): "
+                                "tracked frames are cheap, so these may spend more; 0: covis.top_k",
+                             range=(0, 4096))
+    full_reference_keypoints: int = option(0, "reference keypoints of those frames (0: reference.max_keypoints)",
+                                           range=(0, 100000))
     max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
                                                 "attitude by more than this loses the track", range=(0.1, 180.0))
 
@@ -433,6 +438,9 @@ class LocalizerConfig:
     def __post_init__(self) -> None:
         check_options(self)
         detector = pipelines.detector(self.models.detector_name)
+        if self.tracking.full_top_k > self.covis.num_candidates:
+            raise ValueError(f"tracking.full_top_k {self.tracking.full_top_k} exceeds the {self.covis.num_candidates} "
+                             f"candidates detected (covis.top_k x covis.candidate_multiplier)")
         if self.covis.num_candidates > detector.max_candidates:
             raise ValueError(
                 f"covis.top_k x covis.candidate_multiplier = {self.covis.num_candidates} candidates, but detector "

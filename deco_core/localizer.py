@@ -323,7 +323,7 @@ class Localizer:
                 plan = self._plan(prior, frame.prior_sigma_m, frame.attitude, frame.intrinsics)
             except ValueError as exc:
                 raise FrameError(Status.BAD_INPUT, str(exc)) from None
-            reference = self.reference.patch(plan, cfg.reference.max_keypoints)
+            reference = self.reference.patch(plan, self._full_budget()[1])
         result.num_reference = len(reference.features)
         if len(reference.features) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS,
@@ -363,7 +363,7 @@ class Localizer:
                 result.refine_detail = f"cheap first pass failed ({first.error.reason}): redone at full size"
                 first, run = None, Pass.FULL
         if first is None:
-            first = self._select(candidates, covis_map, reference, timings, run)
+            first = self._select(candidates, covis_map, reference, timings, run, top_k=self._full_budget()[0])
             self._solve(first, frame, prior, timings)
         kept = first
         if refine and first.error is None:
@@ -395,6 +395,15 @@ class Localizer:
         result.success, result.status, result.reason = True, Status.OK, ""
         sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
+
+    def _full_budget(self) -> tuple[int, int]:
+        """K and the reference keypoints of a frame run through the full pipeline: with
+        tracking, tracked frames are cheap, so the others may spend more
+        (tracking.full_top_k, tracking.full_reference_keypoints)."""
+        t, cfg = self.config.tracking, self.config
+        tracking = t.enabled and t.guided
+        return (t.full_top_k if tracking and t.full_top_k else cfg.covis.top_k,
+                t.full_reference_keypoints if tracking and t.full_reference_keypoints else cfg.reference.max_keypoints)
 
     def _select(self, candidates: Features | LazyFeatures, covis_map: CovisMap | None, reference: ReferencePatch,
                 timings: dict, run: Pass = Pass.FIRST, top_k: int = 0, covisible: np.ndarray | None = None,
@@ -521,7 +530,7 @@ class Localizer:
                 plan = replace(plan, yaw_deg=first_ref.yaw_deg, gsd=first_ref.gsd,
                                width_px=max(16, int(np.ceil(plan.width_px * plan.gsd / first_ref.gsd))),
                                height_px=max(16, int(np.ceil(plan.height_px * plan.gsd / first_ref.gsd))))
-                reference = self.reference.patch(plan, self.config.reference.max_keypoints)
+                reference = self.reference.patch(plan, self._full_budget()[1])
             except ValueError as exc:
                 reference, failure = first.reference, f"no reference patch at the first pose: {exc}"
             else:
@@ -534,7 +543,8 @@ class Localizer:
             return second
         verified = first.selection.indices[first.matches.indices[first.inlier_mask, 0]] \
             if params.trust_first_inliers else None
-        second = self._select(candidates, rendered, reference, timings, Pass.REFINED, covisible=verified,
+        second = self._select(candidates, rendered, reference, timings, Pass.REFINED, top_k=self._full_budget()[0],
+                              covisible=verified,
                               covisible_min=params.trust_min_covis)
         self._solve(second, frame, prior, timings)
         return second

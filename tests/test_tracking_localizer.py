@@ -1,0 +1,121 @@
+"""Frame-to-map tracking through the localizer on a small 5 Hz flight (the exported
+models, reference tiles detected as first needed): frames after the first two are
+tracked from the predicted pose, and every way a prediction goes wrong (a wrong
+prediction injected, a heading that jumps, a gap in the frames) ends in a
+relocalization, never in a wrong fix accepted as tracked."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from deco_core.assembly import SharedSessions, build_localizer
+from deco_core.attitude import Attitude
+from deco_core.config import LocalizerConfig, from_dict
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
+from deco_tools.scene_cache import cached_scene
+from scenes import SMALL_SEQUENCE, SMALL_SEQUENCE_NAME
+
+pytestmark = pytest.mark.models
+NOISE = PriorNoise(offset_m=10.0, yaw_deg=5.0, sigma_m=10.0, yaw_mode="constant")
+MAX_TRACKED_ERROR_M = 3.0
+
+
+@pytest.fixture(scope="module")
+def flight():
+    scene = load_scene(cached_scene(SMALL_SEQUENCE, SMALL_SEQUENCE_NAME))
+    refmap = scene_reference_map(scene, LocalizerConfig())
+    return scene, refmap, SharedSessions(refmap)
+
+
+def _fly(flight, config=LocalizerConfig(), frames=None, change=None):
+    """The frames in order through one localizer; ``change(i, localizer, frame)`` may
+    alter the frame (or the localizer) before frame i. Pairs (result, record)."""
+    scene, refmap, shared = flight
+    loc = build_localizer(config, refmap, shared)
+    out = []
+    for i, record in enumerate(scene.frames[:frames]):
+        frame = frame_from_record(record, NOISE)
+        if change is not None:
+            frame = change(i, loc, frame)
+        out.append((loc.localize(frame), record))
+    return out
+
+
+def _assert_no_wrong_tracked_fix(results):
+    for r, rec in results:
+        if r.tracking == "tracked":
+            assert r.success and horizontal_error(r, rec) <= MAX_TRACKED_ERROR_M, (rec.id, horizontal_error(r, rec))
+
+
+@pytest.fixture(scope="module")
+def tracked_flight(flight):
+    return _fly(flight)
+
+
+def test_frames_after_the_first_two_are_tracked_and_accurate(tracked_flight):
+    states = [r.tracking for r, _ in tracked_flight]
+    # the first has no track; the second has one fix only (no velocity yet)
+    assert states[:2] == ["full", "relocalized"], [r.track_lost for r, _ in tracked_flight[:2]]
+    assert "one fix: no velocity yet" in tracked_flight[1][0].track_lost
+    assert states[2:].count("tracked") >= len(states[2:]) - 1, [(r.tracking, r.track_lost) for r, _ in tracked_flight]
+    for r, rec in tracked_flight:
+        assert r.success and horizontal_error(r, rec) < 1.5, (rec.id, r.reason, horizontal_error(r, rec))
+    _assert_no_wrong_tracked_fix(tracked_flight)
+    tracked = [r for r, _ in tracked_flight if r.tracking == "tracked"]
+    assert all(r.fix_pass == "track" and r.track_lost == "" for r in tracked)
+    assert all({"track.detect", "track.match", "track.pnp"} <= set(r.timings_ms) for r in tracked)
+    assert all(not any(k.startswith("refined.") for k in r.timings_ms) for r in tracked)
+    assert all(r.to_json()["tracking"] == "tracked" for r in tracked)
+
+
+def test_without_guided_tracking_every_frame_runs_the_full_pipeline(flight, tracked_flight):
+    results = _fly(flight, from_dict({"tracking": {"guided": False}}), frames=4)
+    assert [r.tracking for r, _ in results] == ["full"] * 4
+    # the full pipeline's fixes do not depend on tracking having run before
+    for (r, _), (t, _) in zip(results[:2], tracked_flight[:2]):
+        np.testing.assert_allclose(r.position_enu, t.position_enu)
+
+
+@pytest.mark.parametrize("offset, yaw", [((20.0, 0.0, 0.0), 0.0), ((0.0, 0.0, 0.0), 30.0), ((6.0, -6.0, 0.0), 10.0)])
+def test_a_wrong_prediction_is_lost_and_relocalized(flight, offset, yaw):
+    inject_at = 4
+
+    def displace(i, loc, frame):
+        if i == inject_at:
+            loc.track.displace(np.array(offset), yaw)
+        return frame
+
+    results = _fly(flight, change=displace, frames=8)
+    r, rec = results[inject_at]
+    assert r.tracking == "relocalized" and r.track_lost, (r.tracking, r.track_lost)
+    assert r.success and horizontal_error(r, rec) < 1.5
+    _assert_no_wrong_tracked_fix(results)
+    assert results[-1][0].tracking == "tracked"
+
+
+def test_a_heading_that_jumps_30_degrees_never_gives_a_wrong_tracked_fix(flight):
+    """The attitude the localizer receives turns by 30 degrees from frame 4 on (an EKF
+    yaw reset): the prediction is 30 degrees off, so the track is lost."""
+    def jump(i, loc, frame):
+        if i < 4:
+            return frame
+        a = frame.attitude
+        return dataclasses.replace(frame, attitude=Attitude(a.yaw + 30.0, a.pitch, a.roll))
+
+    results = _fly(flight, change=jump, frames=7)
+    assert results[4][0].tracking == "relocalized"
+    _assert_no_wrong_tracked_fix(results)
+
+
+def test_a_gap_longer_than_the_track_keeps_is_relocalized(flight):
+    """3 s without frames (a camera blackout): the next frame's prediction is too old."""
+    def gap(i, loc, frame):
+        return dataclasses.replace(frame, stamp_ns=frame.stamp_ns + (3_200_000_000 if i >= 4 else 0))
+
+    results = _fly(flight, change=gap, frames=6)
+    r = results[4][0]
+    assert r.tracking == "relocalized" and "s old (tracking.max_age_s 3.0)" in r.track_lost
+    assert r.success
+    _assert_no_wrong_tracked_fix(results)
