@@ -140,6 +140,57 @@ def test_image_burst_repeats_images_at_the_rate_with_their_own_stamps():
     assert np.allclose(np.diff(stamps), S // 10)
 
 
+def test_yaw_jump_turns_every_later_attitude_about_the_vertical():
+    from deco_core.attitude import quaternion_to_matrix
+
+    _, emits = _inject("yaw-jump@4:degrees=30")
+    imu = _msgs(emits, "/imu")
+    assert len(imu) == 1000, "no attitude message added or lost"
+    for e, m in imu[::50]:
+        q = m.orientation
+        R = quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w]))
+        heading = np.degrees(np.arctan2(R[1, 0], R[0, 0]))  # body x against east, counter-clockwise
+        assert heading == pytest.approx(30.0 if e.sched_ns >= T0 + 4 * S else 0.0, abs=1e-6)
+        assert R[2, 2] == pytest.approx(1.0), "pitch and roll untouched"
+
+
+def test_yaw_jump_of_a_px4_attitude_turns_it_the_same_way_in_ned():
+    from px4_msgs.msg import VehicleAttitude
+
+    from deco_core.attitude import quaternion_to_matrix
+    from deco_ros.ground.faults import _yawed
+
+    msg = VehicleAttitude(q=np.array([1.0, 0.0, 0.0, 0.0], np.float32))  # FRD nose north
+    _yawed(msg, 30.0)
+    w, x, y, z = msg.q
+    R = quaternion_to_matrix(np.array([x, y, z, w]))
+    # counter-clockwise seen from above: the nose turns from north towards west
+    assert np.degrees(np.arctan2(R[1, 0], R[0, 0])) == pytest.approx(-30.0, abs=1e-4)
+
+
+def test_wrong_prediction_hands_out_its_node_parameter_once_at_its_start():
+    inj = FaultInjector([parse_fault("wrong-prediction@3:metres=15,yaw=-5")], {t: r for t, (r, _) in TOPICS.items()},
+                        {t: c for t, (_, c) in TOPICS.items()}, T0)
+    handed = []
+    for topic, log_ns, raw in _stream():
+        assert len(inj.apply(topic, log_ns, raw)) == 1, "no message altered, added or lost"
+        handed += [(log_ns, p) for p in inj.take_parameters()]
+    assert handed == [(T0 + 3 * S, ("test.displace_track", [15.0, 0.0, 0.0, -5.0]))]
+    assert inj.window_ns(inj.faults[0]) == (T0 + 3 * S, T0 + 3 * S)
+
+
+def test_fault_outcomes_count_the_frames_to_the_relocalization():
+    inj = FaultInjector([parse_fault("yaw-jump@2"), parse_fault("blank-image@5:count=1")], {}, {}, T0)
+    inj.state["blank-image@5:count=1"].end_ns = T0 + 5 * S + 1
+    published = [(T0 + k * S, T0 + k * S) for k in range(8)]
+    statuses = {T0 + k * S: (True, "OK") for k in range(8)}
+    tracking = {T0 + k * S: "tracked" for k in range(8)}
+    tracking[T0 + 3 * S] = "relocalized"  # the yaw jump at 2 s loses the track on the second frame after it
+    yaw, blank = fault_outcomes(inj, published, statuses, tracking)
+    assert yaw.frames_to_relocalization == 2 and yaw.frames_during == 0
+    assert blank.frames_to_relocalization is None, "no relocalization from its start on"
+
+
 def test_fault_outcomes_count_frames_and_recovery():
     inj = FaultInjector([parse_fault("imu-dropout@2:duration=2")], {}, {}, T0)
     published = [(T0 + k * S, T0 + k * S) for k in range(8)]

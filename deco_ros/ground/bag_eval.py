@@ -23,6 +23,11 @@ from deco_ros.node import NODE_NAME
 from deco_ros.ground.replay import IMAGE_TYPES, read_message
 
 
+WRONG_TRACKED_M = 3.0
+"""A tracked fix farther than this from the truth (horizontally) is a wrong fix the
+tracker accepted: the fault replays must show none."""
+
+
 @dataclass(frozen=True)
 class Latency:
     median: float
@@ -47,6 +52,13 @@ class ReplayReport:
     around_localizer_ms: Latency | None = None
     """Latency minus the localizer's time, per fix: transport, the wait in the
     latest-frame queue, conversion and publishing (what the node adds)."""
+    tracking: dict[str, int] | None = None
+    """Frames per the tracking their status reports (tracked, relocalized, full);
+    None when the statuses predate the field."""
+    tracked_max_error_m: float | None = None
+    """The largest horizontal error of a tracked fix (None: no tracked fix)."""
+    tracked_wrong: int = 0
+    """Tracked fixes farther than WRONG_TRACKED_M from the truth."""
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -102,9 +114,16 @@ def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
     frames, published = read_outputs(input_bag, output_bag)
     images = {s: f for s, f in frames.items() if f.truth_xy is not None}
     outcomes, latencies, totals, around, dropped = [], [], [], [], 0
+    tracking: dict[str, int] | None = None
+    tracked_errors = []
     for stamp, f in sorted(images.items()):
         st = f.status
         est = (f.pose.pose.position.x, f.pose.pose.position.y) if f.pose is not None else None
+        if st is not None and hasattr(st, "tracking"):
+            tracking = tracking if tracking is not None else {"tracked": 0, "relocalized": 0, "full": 0}
+            tracking[st.tracking] = tracking.get(st.tracking, 0) + 1
+            if st.tracking == "tracked" and est is not None:
+                tracked_errors.append(float(np.hypot(est[0] - f.truth_xy[0], est[1] - f.truth_xy[1])))
         cov = None if f.pose_cov is None else np.asarray(f.pose_cov.pose.covariance).reshape(6, 6)[:2, :2]
         outcomes.append(FrameOutcome(success=est is not None, estimate_xy=est, truth_xy=f.truth_xy,
                                      reached_pnp=bool(st is not None and np.isfinite(st.inlier_ratio)),
@@ -124,7 +143,9 @@ def evaluate(input_bag: Path | str, output_bag: Path | str) -> ReplayReport:
         frames=len(images), fixes=sum(o.success for o in outcomes), t1=s.t1, t3=s.t3,
         inlier_ratio=s.inlier_ratio, median_error_m=s.median_error_m, latency_ms=_latency(latencies),
         dropped=dropped, px4_sample_age_ms=_latency(ages) if ages else None,
-        localizer_ms=_latency(totals) if totals else None, around_localizer_ms=_latency(around) if around else None)
+        localizer_ms=_latency(totals) if totals else None, around_localizer_ms=_latency(around) if around else None,
+        tracking=tracking, tracked_max_error_m=max(tracked_errors) if tracked_errors else None,
+        tracked_wrong=sum(e > WRONG_TRACKED_M for e in tracked_errors))
 
 
 def _stage_ms(status, name: str) -> float | None:
@@ -162,6 +183,12 @@ def format_report(r: ReplayReport) -> str:
     if r.localizer_ms is not None and r.around_localizer_ms is not None:
         rows.append(("of which localizer / around it", f"{r.localizer_ms.median:.0f} / "
                                                       f"{r.around_localizer_ms.median:.0f} ms (medians)"))
+    if r.tracking is not None:
+        t = r.tracking
+        worst = "" if r.tracked_max_error_m is None else f", worst tracked fix {r.tracked_max_error_m:.2f} m"
+        rows.append(("tracked / relocalized / full", f"{t['tracked']} / {t['relocalized']} / {t['full']}{worst}"))
+        if r.tracked_wrong:
+            rows.append((f"tracked fixes > {WRONG_TRACKED_M:g} m", f"{r.tracked_wrong} (WRONG FIXES ACCEPTED)"))
     if r.px4_sample_age_ms is not None:
         rows.append(("PX4 sample age median / p95", f"{r.px4_sample_age_ms.median:.0f} / "
                                                    f"{r.px4_sample_age_ms.p95:.0f} ms"))

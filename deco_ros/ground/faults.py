@@ -17,9 +17,19 @@ A spec is ``KIND@START[:key=value,...]``, START in seconds from the bag's first 
   prior-jump@10:duration=5,metres=50 the estimator prior displaced 50 m east
   prior-outside@10:duration=5        the estimator prior 5 km away, off the map
   image-burst@10:duration=2,rate=30  images at 30 Hz (each one repeated at new stamps)
+  yaw-jump@10:degrees=30             the attitude turned by 30 degrees about the vertical (counter-clockwise
+                                     seen from above) from 10 s on, as an EKF yaw reset turns it
+  wrong-prediction@10:metres=20,yaw=10
+                                     the tracker's prediction moved 20 m east and turned by 10 degrees, once,
+                                     before the next frame (the node's test-only parameter test.displace_track,
+                                     set while it runs)
 
-A fault ends at START + duration (count faults: after their last image); the report
-counts the frames until the node's first fix after that.
+A camera blackout is blank-image with a count (at 5 Hz, count=15 is 3 s of black frames).
+
+A fault ends at START + duration (count faults: after their last image; clock-jump,
+yaw-jump and wrong-prediction at START); the report counts the frames until the
+node's first fix after that, and from START to the first frame the node reported
+relocalized (its track lost, the full pipeline run).
 """
 
 from __future__ import annotations
@@ -31,6 +41,7 @@ import cv2
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
+from deco_core.attitude import matrix_to_quaternion, quaternion_to_matrix
 from deco_ros import convert
 
 KINDS = {
@@ -47,7 +58,11 @@ KINDS = {
     "prior-jump": {"duration": 5.0, "metres": 50.0},
     "prior-outside": {"duration": 5.0},
     "image-burst": {"duration": 2.0, "rate": 30.0},
+    "yaw-jump": {"degrees": 30.0},
+    "wrong-prediction": {"metres": 20.0, "yaw": 10.0},
 }
+AT_START = ("clock-jump", "yaw-jump", "wrong-prediction")
+"""Faults that happen at START (from then on, or once): their window is empty."""
 RECOVERY_FRAMES = 3
 """The node must fix again within this many frames of a fault's end (where the input allows)."""
 
@@ -118,6 +133,8 @@ class _State:
     end_ns: int | None = None
     held: Emit | None = None
     """out-of-order: the attitude message waiting for its successor."""
+    fired: bool = False
+    """wrong-prediction: its parameter was handed out."""
 
 
 class FaultInjector:
@@ -134,12 +151,20 @@ class FaultInjector:
         """Per topic: the bag's interval between its last two messages (burst spacing)."""
         self._previous_ns: dict[str, int] = {}
         self.shift_ns = 0
+        self._parameters: list[tuple[str, list[float]]] = []
 
     def _active(self, fault: Fault, log_ns: int) -> bool:
         t0 = self.start_ns + int(fault.start_s * 1e9)
         if fault.count:
             return log_ns >= t0 and self.state[fault.spec].images_hit < fault.count
+        if fault.kind in AT_START:
+            return log_ns >= t0
         return t0 <= log_ns < t0 + int(fault.duration_s * 1e9)
+
+    def take_parameters(self) -> list[tuple[str, list[float]]]:
+        """Node parameters to set now, before the next message is published (name, value)."""
+        out, self._parameters = self._parameters, []
+        return out
 
     def window_ns(self, fault: Fault) -> tuple[int, int]:
         """[start, end) of the fault on the bag's time line (a count fault ends after its last image)."""
@@ -147,7 +172,7 @@ class FaultInjector:
         if fault.count:
             end = self.state[fault.spec].end_ns
             return t0, end if end is not None else t0
-        if fault.kind == "clock-jump":
+        if fault.kind in AT_START:
             return t0, t0
         return t0, t0 + int(fault.duration_s * 1e9)
 
@@ -206,6 +231,11 @@ class FaultInjector:
             return [self._edit(e, lambda m: _displaced(m, offset))]
         if kind == "image-burst" and role == "image":
             return self._image_burst(e, p["rate"])
+        if kind == "yaw-jump" and role == "attitude":
+            return [self._edit(e, lambda m: _yawed(m, p["degrees"]))]
+        if kind == "wrong-prediction" and not state.fired:
+            state.fired = True
+            self._parameters.append(("test.displace_track", [p["metres"], 0.0, 0.0, p["yaw"]]))
         return [e]
 
     def _edit(self, e: Emit, change) -> Emit:
@@ -285,6 +315,24 @@ def _set_pixels(msg, change) -> None:
     msg.data = data.tobytes()
 
 
+def _yawed(msg, degrees: float) -> None:
+    """Turn an orientation about the vertical by ``degrees``, counter-clockwise seen from
+    above: sensor_msgs/Imu, QuaternionStamped (ENU) or px4_msgs/VehicleAttitude (NED, w
+    first: the same turn is negative about its z, which points down)."""
+    def turn(a: float) -> np.ndarray:
+        c, s = np.cos(np.radians(a)), np.sin(np.radians(a))
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+    if hasattr(msg, "q"):
+        w, x, y, z = (float(v) for v in msg.q)
+        x, y, z, w = matrix_to_quaternion(turn(-degrees) @ quaternion_to_matrix(np.array([x, y, z, w])))
+        msg.q = np.array([w, x, y, z], np.float32)
+        return
+    q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
+    turned = matrix_to_quaternion(turn(degrees) @ quaternion_to_matrix(np.array([q.x, q.y, q.z, q.w])))
+    q.x, q.y, q.z, q.w = (float(v) for v in turned)
+
+
 def _displaced(msg, metres: float) -> None:
     pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
     pose.position.x += metres
@@ -302,12 +350,17 @@ class FaultOutcome:
     """Frames after the fault's end up to and including the first fix (None: no fix)."""
     recovered: bool = False
     """A fix within RECOVERY_FRAMES frames of the end."""
+    frames_to_relocalization: int | None = None
+    """Frames from the fault's start up to and including the first the node reported
+    relocalized (None: none)."""
 
 
 def fault_outcomes(injector: FaultInjector, published: list[tuple[int, int]],
-                   statuses: dict[int, tuple[bool, str]]) -> list[FaultOutcome]:
+                   statuses: dict[int, tuple[bool, str]], tracking: dict[int, str] | None = None) -> list[FaultOutcome]:
     """``published``: (image stamp, schedule time ns) in publication order; ``statuses``:
-    stamp -> (success, status name) of what the node reported."""
+    stamp -> (success, status name) of what the node reported; ``tracking``: stamp ->
+    its tracking (tracked | relocalized | full)."""
+    tracking = tracking or {}
     out = []
     for fault in injector.faults:
         start, end = injector.window_ns(fault)
@@ -315,7 +368,9 @@ def fault_outcomes(injector: FaultInjector, published: list[tuple[int, int]],
         after = [s for s, t in published if t >= end]
         counts = Counter(statuses[s][1] if s in statuses else "DROPPED" for s in during)
         to_fix = next((i + 1 for i, s in enumerate(after) if statuses.get(s, (False, ""))[0]), None)
+        to_reloc = next((i + 1 for i, s in enumerate(s for s, t in published if t >= start)
+                         if tracking.get(s) == "relocalized"), None)
         out.append(FaultOutcome(fault.spec, (start - injector.start_ns) / 1e9, (end - injector.start_ns) / 1e9,
                                 len(during), dict(counts), sum(statuses.get(s, (False, ""))[0] for s in during),
-                                to_fix, to_fix is not None and to_fix <= RECOVERY_FRAMES))
+                                to_fix, to_fix is not None and to_fix <= RECOVERY_FRAMES, to_reloc))
     return out

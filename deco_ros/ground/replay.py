@@ -12,6 +12,10 @@ is measurable from the files alone (deco_ros.ground.bag_eval).
 Before playback the bag's first CameraInfo, attitude and prior messages are repeated
 until the node's /diagnostics confirm each (discovery; see ``_prime_inputs``).
 
+A fault that acts on the node rather than on its inputs (wrong-prediction) sets a
+node parameter through the node's parameter service, and the player waits for the
+answer before it publishes the next message.
+
 ``lockstep`` publishes an image only once the node has reported the previous one (the
 sim clock waits meanwhile): no frame is dropped, for evaluations that must see every
 frame on a slow machine. Without it the bag plays at ``rate`` and a slow node drops
@@ -34,7 +38,9 @@ from pathlib import Path
 
 import rclpy
 import yaml
+from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
@@ -303,6 +309,8 @@ class _Recorder:
     status_stamps: set = field(default_factory=set)
     outcomes: dict = field(default_factory=dict)
     """Image stamp -> (success, status name) as the node reported it."""
+    tracking: dict = field(default_factory=dict)
+    """Image stamp -> the status's tracking (tracked | relocalized | full)."""
     memory_detail: dict = field(default_factory=dict)
     """Statuses received -> memory_breakdown_mb of the node then."""
     published: list = field(default_factory=list)
@@ -326,6 +334,7 @@ class _Recorder:
                     stamp = convert.stamp_to_ns(msg.header.stamp)
                     self.status_stamps.add(stamp)
                     self.outcomes[stamp] = (bool(msg.success), status_name(msg.status))
+                    self.tracking[stamp] = msg.tracking
                     self.dropped = max(self.dropped, msg.frames_dropped)
                 if diag_cls is not None:
                     for st in deserialize_message(raw, diag_cls).status:
@@ -382,7 +391,8 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
                                          reader.start_time)
             pids = {"node": proc.pid, "player": os.getpid()}
             cpu0 = cpu_usage.snapshot(pids)
-            images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options, injector)
+            images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options, injector,
+                                   _parameter_setter(node, proc))
         _drain(recorder, clock, images, proc, options, memory)
         cpu = cpu_usage.usage(cpu0, cpu_usage.snapshot(pids))
     finally:
@@ -394,7 +404,8 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
         _close_outputs(recorder, bag, options, run_record)
     if code not in (0, -signal.SIGINT):
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
-    outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes) if injector is not None else []
+    outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes, recorder.tracking) \
+        if injector is not None else []
     fixes = sum(ok for ok, _ in recorder.outcomes.values())
     return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes,
                      recorder.memory_detail, cpu)
@@ -460,10 +471,35 @@ def _publish_clock(clock, recorder: _Recorder, sim_ns: int) -> None:
     clock.publish(Clock(clock=convert.ns_to_stamp(sim_ns)))
 
 
+def _parameter_setter(node, proc, timeout_s: float = 30.0):
+    """``set(name, value)``: one parameter of the running deco_node, through its
+    set_parameters service (answered on the replay's spin thread); ReplayError when the
+    node refuses it or does not answer."""
+    client = None
+
+    def set_parameter(name: str, value) -> None:
+        nonlocal client
+        if client is None:
+            client = node.create_client(SetParameters, f"/{NODE_NAME}/set_parameters")
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise ReplayError(f"deco_node offers no set_parameters service within {timeout_s:g} s")
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        deadline = time.monotonic() + timeout_s
+        while not future.done():
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise ReplayError(f"deco_node did not answer setting {name} within {timeout_s:g} s")
+            time.sleep(0.005)
+        (result,) = future.result().results
+        if not result.successful:
+            raise ReplayError(f"deco_node refused {name} = {value}: {result.reason}")
+    return set_parameter
+
+
 def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, options: ReplayOptions,
-          injector: FaultInjector | None):
+          injector: FaultInjector | None, set_parameter=None):
     """Publish every message at its log time scaled by the rate, /clock at 100 Hz between;
-    through ``injector`` when faults are asked for. Returns (distinct image stamps
+    through ``injector`` when faults are asked for (and the node parameters it hands out
+    set with ``set_parameter`` before the next message). Returns (distinct image stamps
     published, memory samples)."""
     memory: dict[int, float] = {}
     start_ns = reader.start_time
@@ -498,6 +534,8 @@ def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, opt
             _publish_clock(clock, recorder, start_ns + shift + int((now - wall0) * options.rate * 1e9))
             time.sleep(min(0.01, due - now))
         _publish_clock(clock, recorder, e.clock_ns)
+        for name, value in injector.take_parameters() if injector is not None else ():
+            set_parameter(name, value)
         if is_image:
             stamp = convert.stamp_to_ns(deserialize_message(e.raw, image_types[e.topic]).header.stamp)
             with recorder.lock:

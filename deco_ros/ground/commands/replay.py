@@ -51,8 +51,10 @@ def _main(args: argparse.Namespace) -> int:
         for f in run.faults:
             after = "no fix after it" if f.frames_to_fix_after is None else \
                 f"first fix {f.frames_to_fix_after} frame(s) after it"
+            reloc = "" if f.frames_to_relocalization is None else \
+                f", relocalized {f.frames_to_relocalization} frame(s) from its start"
             print(f"fault {f.fault} ({f.start_s:g}-{f.end_s:g} s): {f.frames_during} frame(s) during "
-                  f"{f.statuses_during}, {after}{'' if f.recovered else ' (NOT RECOVERED)'}")
+                  f"{f.statuses_during}, {after}{'' if f.recovered else ' (NOT RECOVERED)'}{reloc}")
         print(cpu_line(run.cpu))
         print(f"outputs: {run.out} (node log {run.log})")
         if args.report:
