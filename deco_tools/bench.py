@@ -8,6 +8,11 @@ depth source; rows that run the same models share them, one reference-feature ca
 and the frame's detections (deco_core.assembly), so reference tiles and the image are
 detected once, in the baseline row: compare the other stages across modes, and read
 "reference" and "detect" from the baseline row.
+
+Each frame is localized from its own prior draw (tracking.guided off) unless the run
+is a sequence: then every row tracks frame to frame from the pose its own last fixes
+predict (tracking.guided on), the prior draw serving when it relocalizes, and reports
+how many frames were tracked, relocalized and fully localized.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +32,17 @@ from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import (MemoDetector, PriorNoise, frame_from_record, outcome, scene_reference_map,
-                                 stage_medians)
+                                 stage_medians, tracked_stage_medians)
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
 
 ROW_PARTS = ("check", "refine", "track")
+TRACKING = ("tracked", "relocalized", "full")
+"""LocalizationResult.tracking: the counts a sequence row reports."""
+DETECTIONS_PER_FRAME = 4
+"""The images a frame's rows detect (models.query_edge, the full-size first pass,
+tracking.query_edge): all remembered until the next frame."""
 ROW_GRAMMAR = ("SOURCE[+check][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine, "
                "each optionally @CONFIG.yaml")
 
@@ -105,6 +116,17 @@ class BenchRun:
     noise: PriorNoise = PriorNoise()
     frames: int = 0
     """Use only the first N frames (0: all)."""
+    sequence: bool = False
+    """Track frame to frame (tracking.enabled and tracking.guided on in every row);
+    otherwise frames are independent (tracking.guided off)."""
+
+
+def sequence_config(config: LocalizerConfig, sequence: bool) -> LocalizerConfig:
+    """``config`` with the tracking a bench run needs: frame-to-map tracking in a
+    sequence, none otherwise (tracking.enabled, the DSM renders from carried fixes, as
+    the row says)."""
+    tracking = {"enabled": True, "guided": True} if sequence else {"guided": False}
+    return from_dict(merge_config(to_dict(config), {"tracking": tracking}))
 
 
 def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
@@ -115,9 +137,10 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     records = scene.frames[: run.frames] if run.frames else scene.frames
     refmap = scene_reference_map(scene, base_config)
     # every row of a frame runs before the next frame: the memo needs only that frame
-    shared = SharedSessions(refmap, query_detector=MemoDetector)
-    baseline = build_localizer(base_config.with_mode("baseline"), refmap, shared)
-    decos = {spec: build_localizer(row_config(base_config, spec) if run.rows else own, refmap, shared)
+    shared = SharedSessions(refmap, query_detector=partial(MemoDetector, keep=DETECTIONS_PER_FRAME))
+    baseline = build_localizer(sequence_config(base_config.with_mode("baseline"), run.sequence), refmap, shared)
+    decos = {spec: build_localizer(sequence_config(row_config(base_config, spec) if run.rows else own, run.sequence),
+                                   refmap, shared)
              for spec in specs}
     noise = run.noise
     results: dict[tuple[str, str], list] = {("baseline", "none"): []}
@@ -133,10 +156,13 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     for (mode, depth), res in results.items():
         row = {
             "scene": str(scene_dir), "mode": mode, "depth": depth, **_summary_json(summarize(outcomes[(mode, depth)])),
-            "stage_ms": stage_medians(res),
+            "stage_ms": tracked_stage_medians(res) if run.sequence else stage_medians(res),
             "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
             "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],
         }
+        if run.sequence:
+            row.update({t: sum(r.tracking == t for r in res) for t in TRACKING})
+            row["track_lost"] = [r.track_lost for r in res if r.tracking == "relocalized"]
         if mode != "baseline":
             checks = [r.depth_check for r in res if r.depth_check is not None]
             row["depth_check"] = {"checked": len(checks), "fired": sum(c.fired for c in checks)}
@@ -184,6 +210,8 @@ def pooled_rows(rows: list[dict]) -> list[dict]:
     for key in keys:
         row = {"scene": f"pooled ({len(scenes)} scenes)", "scenes": scenes, "mode": key[0], "depth": key[1],
                **_summary_json(summarize(frames[key])), "stage_ms": {}, "mean_inliers": None}
+        if all(TRACKING[0] in r for r in by_key[key]):
+            row.update({t: sum(r[t] for r in by_key[key]) for t in TRACKING})
         if key[0] != "baseline" and ("baseline", "none") in frames:
             row["paired"] = _json_safe(compare(frames[("baseline", "none")], frames[key]).to_json())
         pooled.append(row)
@@ -218,6 +246,16 @@ def format_table(rows: list[dict]) -> str:
             g = r["depth_check"]
             lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: depth check fired {g['fired']}/{g['checked']}, "
                          f"refined fixes {r['refined_fixes']}/{r['localized']}")
+    sequence = [r for r in rows if TRACKING[0] in r]
+    if sequence:
+        lines.append("")
+        lines.append("sequence (frames in order, tracked from the row's own last fixes): frames tracked / relocalized "
+                     "(track lost, full pipeline) / full (no track to try), median ms of a tracked frame and of the others")
+        for r in sequence:
+            ms = r["stage_ms"]
+            lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: tracked {r['tracked']}, relocalized "
+                         f"{r['relocalized']}, full {r['full']}; ms tracked {fmt(ms.get('track.total'), '.0f').strip()}, "
+                         f"others {fmt(ms.get('total'), '.0f').strip()}")
     stages = sorted({k for r in rows for k in r["stage_ms"]} - {stage_key(Stage.TOTAL)})
     lines.append("")
     lines.append("median stage times (ms): " + ", ".join(stages))

@@ -7,6 +7,7 @@ and seeded sign), so baseline and DECO see exactly the same inputs.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from deco_core.localizer import Frame, LocalizationResult
 from deco_core.models.features import fresh_view
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_core.refmap import MapError, ReferenceMap
+from deco_core.stages import Pass
 
 
 def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
@@ -64,13 +66,15 @@ class PriorNoise:
 
 
 class MemoDetector:
-    """One query detector shared by the rows of a run (bench, sweep): a camera image
-    array seen again is not detected again (the detector is deterministic; only the
-    selection differs between rows), and ``last_seconds`` is what its detection took
-    when it ran, so a row that reused it can be charged that. A split detector's
-    descriptions are each row's own (fresh_view). The last ``keep`` images are
-    remembered; the memo holds their arrays, so an id is never reused for another
-    image while it is remembered."""
+    """One query detector shared by the rows of a run (bench, sweep): an image seen
+    again is not detected again (the detector is deterministic; only the selection
+    differs between rows), and ``last_seconds`` is what its detection took when it
+    ran, so a row that reused it can be charged that. A split detector's descriptions
+    are each row's own (fresh_view). Images are known by their content, not their
+    array: each row resizes the camera image itself (models.query_edge, and
+    tracking.query_edge for a tracked frame), so the same pixels come in new arrays.
+    The last ``keep`` images are remembered (a frame detected at several sizes is
+    several images)."""
 
     def __init__(self, detector, keep: int = 1):
         if keep < 1:
@@ -78,22 +82,25 @@ class MemoDetector:
         self.detector = detector
         self.name = detector.name
         self.keep = keep
-        self._memo: OrderedDict[int, tuple[np.ndarray, object, float]] = OrderedDict()
+        self._memo: OrderedDict[tuple, tuple[object, float]] = OrderedDict()
         self.last_seconds = 0.0
 
     def detect(self, image):
         return self.detector.detect(image)
 
     def detect_candidates(self, image):
-        hit = self._memo.get(id(image))
-        if hit is None or hit[0] is not image:
+        key = (image.shape, image.dtype.str, hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).digest())
+        hit = self._memo.get(key)
+        if hit is None:
             t0 = time.perf_counter()
             features = self.detector.detect_candidates(image)
-            hit = self._memo[id(image)] = (image, features, time.perf_counter() - t0)
+            hit = self._memo[key] = (features, time.perf_counter() - t0)
             while len(self._memo) > self.keep:
                 self._memo.popitem(last=False)
-        self.last_seconds = hit[2]
-        return fresh_view(hit[1])
+        else:
+            self._memo.move_to_end(key)
+        self.last_seconds = hit[1]
+        return fresh_view(hit[0])
 
 
 def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:
@@ -151,3 +158,14 @@ def stage_medians(results: list[LocalizationResult]) -> dict[str, float]:
         for k, v in r.timings_ms.items():
             stages.setdefault(k, []).append(v)
     return {k: float(np.median(v)) for k, v in stages.items()}
+
+
+def tracked_stage_medians(results: list[LocalizationResult]) -> dict[str, float]:
+    """Stage medians with the tracked frames apart: theirs under "track." keys (their
+    total as "track.total"), the other frames' as ``stage_medians`` gives them, less a
+    relocalized frame's lost track attempt (its total includes it)."""
+    track = f"{Pass.TRACK.value}."
+    tracked = stage_medians([r for r in results if r.tracking == "tracked"])
+    others = stage_medians([r for r in results if r.tracking != "tracked"])
+    return {**{k: v for k, v in others.items() if not k.startswith(track)},
+            **{k if k.startswith(track) else track + k: v for k, v in tracked.items()}}

@@ -26,7 +26,6 @@ def spec_file(tmp_path, monkeypatch):
         "configurations": [
             {"name": "sift-k1024", "config": {**SIFT, "covis": {"top_k": 1024}}},
             {"name": "sift-k256-ref512", "config": {**SIFT, "covis": {"top_k": 256}, "reference": {"max_keypoints": 512}}},
-            # native-size queries: a resized one is a new array per row, detected again
         ],
     }
     path = tmp_path / "spec.yaml"

@@ -15,7 +15,8 @@ from deco_tools.commands.common import (add_config_arguments, config_from_args, 
 
 def bench_run(args: argparse.Namespace) -> BenchRun:
     """The typed run the bench options describe."""
-    return BenchRun(config_from_args(args), tuple(args.depth or ()), prior_noise_from_args(args), args.frames)
+    return BenchRun(config_from_args(args), tuple(args.depth or ()), prior_noise_from_args(args), args.frames,
+                    args.sequence)
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -36,6 +37,8 @@ def _sweep(args: argparse.Namespace) -> int:
 def _main(args: argparse.Namespace) -> int:
     setup_logging(args)
     if args.sweep:
+        if args.sequence:
+            raise ValueError("--sequence runs --scene folders; a sweep's configurations say their own tracking")
         return _sweep(args)
     if not args.scene:
         raise ValueError("give --scene FOLDER (repeatable), or --sweep SPEC.yaml")
@@ -54,6 +57,9 @@ def register(subparsers) -> None:
     p.add_argument("--plot", metavar="PNG", help="with --sweep: write the end-to-end time vs T@3 plot here")
     p.add_argument("--rerun", action="store_true", help="with --sweep: recompute rows already cached")
     p.add_argument("--markdown", action="store_true", help="with --sweep: print the table as Markdown")
+    p.add_argument("--sequence", action="store_true", help="run the frames in order with frame-to-map tracking "
+                   "(tracking.guided) in every row, each tracked from its own last fixes, and report frames tracked, "
+                   "relocalized and full; without it each frame is localized from its own prior (tracking.guided off)")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")
     add_config_arguments(p, bench_rows=True)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

@@ -9,7 +9,7 @@ import sys
 from deco_core.config import DEPTH_SOURCES, ConfigError, LocalizerConfig, load_config
 from deco_core.models import pipelines
 from deco_tools.bench import ROW_GRAMMAR, row_overrides
-from deco_tools.evaluate import PriorNoise
+from deco_tools.evaluate import YAW_MODES, PriorNoise
 
 
 def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = False, bench_rows: bool = False) -> None:
@@ -34,6 +34,9 @@ def add_config_arguments(p: argparse.ArgumentParser, repeatable_depth: bool = Fa
     p.add_argument("--prior-offset-m", type=float, default=0.0, help="horizontal error of the position prior")
     p.add_argument("--prior-yaw-deg", type=float, default=0.0, help="yaw error of the attitude prior")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="uncertainty the prior claims")
+    p.add_argument("--prior-yaw-mode", choices=YAW_MODES, default="per_frame",
+                   help="per_frame: the yaw error's sign is drawn per frame; constant: one sign for the flight, "
+                        "an IMU's heading bias (what frame-to-map tracking meets)")
     p.add_argument("--frames", type=non_negative_int, default=0, help="use only the first N frames (0: all)")
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
 
@@ -76,7 +79,8 @@ def config_from_args(args: argparse.Namespace) -> LocalizerConfig:
 
 
 def prior_noise_from_args(args: argparse.Namespace) -> PriorNoise:
-    return PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m)
+    return PriorNoise(offset_m=args.prior_offset_m, yaw_deg=args.prior_yaw_deg, sigma_m=args.prior_sigma_m,
+                      yaw_mode=args.prior_yaw_mode)
 
 
 def setup_logging(args: argparse.Namespace) -> None:
