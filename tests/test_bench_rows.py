@@ -1,4 +1,5 @@
-"""Bench rows name their whole DECO configuration: SOURCE[+check][+refine] or refine."""
+"""Bench rows name their whole DECO configuration: SOURCE[+check][+refine] or refine;
+the rows' shared detection memo, pooling and sequence summaries."""
 
 import json
 import subprocess
@@ -8,7 +9,10 @@ import numpy as np
 import pytest
 
 from deco_core.config import LocalizerConfig, from_dict, to_dict
+from deco_core.localizer import LocalizationResult, Status
+from deco_core.models.features import Features
 from deco_tools.bench import frame_from_json, frame_json, pooled_rows, row_config, row_name
+from deco_tools.evaluate import MemoDetector, tracked_stage_medians
 from deco_tools.metrics import FrameOutcome
 
 
@@ -110,3 +114,45 @@ def test_a_frame_survives_its_json():
     np.testing.assert_array_equal(back.covariance_xy, o.covariance_xy)
     missing = frame_from_json(frame_json(FrameOutcome(False, truth_xy=(0.0, 0.0))))
     assert not missing.success and missing.estimate_xy is None and np.isnan(missing.inlier_ratio)
+
+
+def test_the_memo_knows_an_image_by_its_pixels():
+    class Counting:
+        name = "counting"
+        calls = 0
+
+        def detect_candidates(self, image):
+            Counting.calls += 1
+            return Features(np.array([[float(image[0, 0, 0]), 0.0]], np.float32), np.ones(1, np.float32),
+                            np.ones((1, 4), np.float32), (image.shape[1], image.shape[0]))
+
+    memo = MemoDetector(Counting(), keep=2)
+    image = np.zeros((8, 8, 3), np.uint8)
+    memo.detect_candidates(image)
+    memo.detect_candidates(image.copy())   # each row resizes the camera image into an array of its own
+    assert Counting.calls == 1
+    other = image.copy()
+    other[0, 0, 0] = 7
+    assert memo.detect_candidates(other).keypoints_xy[0, 0] == 7.0 and Counting.calls == 2
+    memo.detect_candidates(np.zeros((4, 4, 3), np.uint8))   # a third image: the oldest is forgotten
+    memo.detect_candidates(image)
+    assert Counting.calls == 4
+
+
+def test_sequence_stage_times_keep_the_tracked_frames_apart():
+    def result(tracking, **timings):
+        return LocalizationResult(True, Status.OK, "", tracking=tracking, timings_ms=timings)
+
+    tracked = [result("tracked", **{"track.detect": 50.0 + i, "total": 90.0}) for i in range(3)]
+    lost = result("relocalized", **{"track.detect": 999.0, "detect": 300.0, "total": 1500.0})
+    full = result("full", detect=310.0, total=600.0)
+    assert tracked_stage_medians(tracked + [lost, full]) == \
+        {"track.detect": 51.0, "track.total": 90.0, "detect": 305.0, "total": 1050.0}
+
+
+def test_pooled_sequence_rows_sum_their_counts():
+    rows = [{**_rows(s, d, [0.5, 0.5]), "tracked": 1, "relocalized": 1, "full": 0}
+            for s in ("a", "b") for d in ("none", "refine")]
+    for row in pooled_rows(rows):
+        assert (row["tracked"], row["relocalized"], row["full"]) == (2, 2, 0)
+    assert all("tracked" not in r for r in pooled_rows([_rows(s, "none", [0.5]) for s in ("a", "b")]))
