@@ -29,7 +29,10 @@ def _run(flight, sequence: bool) -> list[dict]:
 
 
 def test_a_sequence_row_counts_its_frames_tracked_relocalized_and_full(flight):
-    rows = _run(flight, sequence=True)
+    out = subprocess.run([sys.executable, "-m", "deco_tools.cli", "bench", "--scene", str(flight), "--sequence",
+                          "--frames", str(FRAMES), "--prior-offset-m", "10", "--prior-yaw-deg", "5",
+                          "--prior-yaw-mode", "constant", "--json"], capture_output=True, text=True, check=True)
+    rows = json.loads(out.stdout)["runs"]
     assert [(r["mode"], r["frames"]) for r in rows] == [("baseline", FRAMES), ("deco", FRAMES)]
     for r in rows:
         assert r["tracked"] + r["relocalized"] + r["full"] == FRAMES
@@ -38,7 +41,6 @@ def test_a_sequence_row_counts_its_frames_tracked_relocalized_and_full(flight):
         assert len(r["track_lost"]) == r["relocalized"] and all(r["track_lost"])
         ms = r["stage_ms"]
         assert "track.total" in ms and "track.detect" in ms and "total" in ms, ms
-    json.dumps({"runs": rows})
     table = format_table(rows)
     assert f"tracked {rows[1]['tracked']}, relocalized {rows[1]['relocalized']}, full {rows[1]['full']}" in table
 
