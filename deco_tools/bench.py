@@ -31,8 +31,8 @@ from deco_core.config import (DEPTH_SOURCES, ConfigError, LocalizerConfig, from_
 from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
-from deco_tools.evaluate import (MemoDetector, PriorNoise, frame_from_record, outcome, scene_reference_map,
-                                 stage_medians, tracked_stage_medians)
+from deco_tools.evaluate import (MemoDetector, PriorNoise, charge_reused_detections, frame_from_record, outcome,
+                                 scene_reference_map, stage_medians, tracked_stage_medians)
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
@@ -147,9 +147,9 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
     results.update({("deco", d): [] for d in specs})
     for record in tqdm(records, desc=f"bench {scene_dir}", unit="frame", file=sys.stderr):
         frame = frame_from_record(record, noise, with_depth=any(s.split("+")[0] == "oracle" for s in specs))
-        results[("baseline", "none")].append(baseline.localize(frame))
+        results[("baseline", "none")].append(charge_reused_detections(baseline.localize(frame), baseline.detector))
         for spec, loc in decos.items():
-            results[("deco", spec)].append(loc.localize(frame))
+            results[("deco", spec)].append(charge_reused_detections(loc.localize(frame), loc.detector))
     rows = []
     by_stamp = {r.stamp_ns: r for r in scene.frames}
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}

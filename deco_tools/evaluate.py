@@ -22,7 +22,7 @@ from deco_core.localizer import Frame, LocalizationResult
 from deco_core.models.features import fresh_view
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_core.refmap import MapError, ReferenceMap
-from deco_core.stages import Pass
+from deco_core.stages import Pass, Stage, stage_key
 
 
 def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
@@ -84,6 +84,7 @@ class MemoDetector:
         self.keep = keep
         self._memo: OrderedDict[tuple, tuple[object, float]] = OrderedDict()
         self.last_seconds = 0.0
+        self._reused: list[float] = []
 
     def detect(self, image):
         return self.detector.detect(image)
@@ -97,10 +98,35 @@ class MemoDetector:
             hit = self._memo[key] = (features, time.perf_counter() - t0)
             while len(self._memo) > self.keep:
                 self._memo.popitem(last=False)
+            self._reused.append(0.0)
         else:
             self._memo.move_to_end(key)
+            self._reused.append(hit[1])
         self.last_seconds = hit[1]
         return fresh_view(hit[0])
+
+    def pop_reused(self) -> list[float]:
+        """Per detection asked for since the last call, in order: the seconds its
+        detection took when it was reused from the memo, 0 when it ran."""
+        out, self._reused = self._reused, []
+        return out
+
+
+DETECT_KEYS = (stage_key(Stage.DETECT, Pass.TRACK), stage_key(Stage.DETECT))
+"""A frame's detections in the order the localizer asks for them."""
+
+
+def charge_reused_detections(result: LocalizationResult, detector) -> LocalizationResult:
+    """A row that reused another row's detection is charged what that detection took,
+    in its detect stage and its total, so that each row's times are those it would
+    have alone (a detector without a memo charges nothing)."""
+    if not isinstance(detector, MemoDetector):
+        return result
+    timings = result.timings_ms
+    for key, seconds in zip([k for k in DETECT_KEYS if k in timings], detector.pop_reused()):
+        timings[key] += seconds * 1e3
+        timings[stage_key(Stage.TOTAL)] += seconds * 1e3
+    return result
 
 
 def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:

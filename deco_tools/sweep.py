@@ -76,6 +76,9 @@ class SweepSpec:
     noise: PriorNoise
 
 
+INDEPENDENT_FRAMES = {"tracking": {"guided": False}}
+
+
 def load_spec(path: str | Path, base: LocalizerConfig | None = None) -> SweepSpec:
     path = Path(path)
     try:
@@ -107,7 +110,8 @@ def load_spec(path: str | Path, base: LocalizerConfig | None = None) -> SweepSpe
             raise SweepSpecError(f"{path}: configurations[{i}] needs a name")
         overrides = item.get("config") or {}
         try:
-            config = from_dict(_merge(_merge(to_dict(base), pinned), overrides))
+            # a sweep's frames are independent trials: no frame-to-map tracking unless a spec asks
+            config = from_dict(_merge(_merge(_merge(to_dict(base), INDEPENDENT_FRAMES), pinned), overrides))
         except (ConfigError, ValueError, TypeError) as exc:
             raise SweepSpecError(f"{path}: configurations[{i}] ({item['name']}): {exc}") from None
         configs.append(SweepConfig(str(item["name"]), overrides, config))

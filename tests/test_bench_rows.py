@@ -5,6 +5,8 @@ import json
 import subprocess
 import sys
 
+import time
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,7 @@ from deco_core.config import LocalizerConfig, from_dict, to_dict
 from deco_core.localizer import LocalizationResult, Status
 from deco_core.models.features import Features
 from deco_tools.bench import frame_from_json, frame_json, pooled_rows, row_config, row_name
-from deco_tools.evaluate import MemoDetector, tracked_stage_medians
+from deco_tools.evaluate import MemoDetector, charge_reused_detections, tracked_stage_medians
 from deco_tools.metrics import FrameOutcome
 
 
@@ -137,6 +139,30 @@ def test_the_memo_knows_an_image_by_its_pixels():
     memo.detect_candidates(np.zeros((4, 4, 3), np.uint8))   # a third image: the oldest is forgotten
     memo.detect_candidates(image)
     assert Counting.calls == 4
+
+
+def test_a_row_that_reuses_a_detection_is_charged_what_it_took():
+    class Slow:
+        name = "slow"
+
+        def detect_candidates(self, image):
+            time.sleep(0.05)
+            return Features(np.zeros((1, 2), np.float32), np.ones(1, np.float32), np.ones((1, 4), np.float32),
+                            (image.shape[1], image.shape[0]))
+
+    memo = MemoDetector(Slow())
+    image = np.zeros((8, 8, 3), np.uint8)
+    memo.detect_candidates(image)
+    first = charge_reused_detections(LocalizationResult(True, Status.OK, "", timings_ms={"detect": 51.0,
+                                                                                         "total": 80.0}), memo)
+    assert first.timings_ms == {"detect": 51.0, "total": 80.0}          # it ran: its own time stands
+    memo.detect_candidates(image.copy())
+    tracked = charge_reused_detections(LocalizationResult(True, Status.OK, "", timings_ms={"track.detect": 0.5,
+                                                                                           "total": 20.0}), memo)
+    took = memo.last_seconds * 1e3
+    assert took >= 50.0
+    assert tracked.timings_ms == pytest.approx({"track.detect": 0.5 + took, "total": 20.0 + took})
+    assert memo.pop_reused() == []
 
 
 def test_sequence_stage_times_keep_the_tracked_frames_apart():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 import yaml
@@ -92,3 +93,8 @@ def test_a_bad_spec_names_the_key(spec_file, edit, needle):
     with pytest.raises(sweep.SweepSpecError, match=__import__("re").escape(needle)) as err:
         sweep.load_spec(spec_file)
     assert str(spec_file) in str(err.value)
+
+
+def test_sweep_frames_are_independent_unless_a_configuration_tracks():
+    spec = sweep.load_spec(Path(__file__).resolve().parents[1] / "config" / "sweeps" / "realtime.yaml")
+    assert spec.configs and not any(c.config.tracking.guided for c in spec.configs)
