@@ -250,8 +250,12 @@ class PriorPosition:
 
 
 def _sigma_from_cov(cov: np.ndarray, default_sigma_m: float) -> float:
-    var = max(cov[0, 0], cov[1, 1])
-    return float(np.sqrt(var)) if np.isfinite(var) and var > 0 else default_sigma_m
+    """The prior's horizontal 1-sigma, its ellipse's major axis (as the fixes report
+    theirs, horizontal_sigma_m); ``default_sigma_m`` without a usable covariance."""
+    block = np.asarray(cov, float)[:2, :2]
+    if not np.all(np.isfinite(block)) or block[0, 0] <= 0 or block[1, 1] <= 0:
+        return default_sigma_m
+    return horizontal_sigma_m(block)
 
 
 MAX_PRIOR_DISTANCE_M = 100_000.0

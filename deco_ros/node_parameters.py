@@ -336,6 +336,23 @@ def _flattened(mapping: dict, prefix: str = "") -> dict[str, object]:
     return out
 
 
+def prior_frame_problem(p: NodeParameters) -> str | None:
+    """Why the prior's frame parameters cannot be used together, None when they can. The
+    frame of an odometry / pose prior is said, never guessed: MAVROS stamps its local
+    ENU frame 'map', like frames.map."""
+    prior = p.prior
+    if prior.type not in POSE_PRIOR_TYPES:
+        return None
+    if prior.frame == "unset":
+        return (f"prior.type {prior.type} needs prior.frame: map (the prior is in frames.map, the map grid) or "
+                "tangent (true-north ENU at prior.frame_origin, e.g. MAVROS local_position/odom)")
+    if prior.frame == "tangent" and prior.frame_origin is None:
+        return "prior.frame tangent needs prior.frame_origin [lat, lon, h_ellipsoid] (the EKF origin)"
+    if prior.frame == "map" and prior.frame_origin is not None:
+        return "prior.frame map with prior.frame_origin set is ambiguous: set prior.frame tangent, or unset prior.frame_origin"
+    return None
+
+
 def check_parameter_file(path: str | Path) -> tuple[NodeParameters, LocalizerConfig, dict[str, object]]:
     """What deco_node would run with from the parameter file ``path``: its node
     parameters, the localizer configuration (defaults < its config_file < the options
@@ -351,4 +368,7 @@ def check_parameter_file(path: str | Path) -> tuple[NodeParameters, LocalizerCon
         config = effective_config(node.config_file or None, localizer)
     except ConfigError as exc:
         raise ConfigError(f"parameter file {path}: {exc}") from None
+    problem = prior_frame_problem(node)
+    if problem:
+        raise ConfigError(f"parameter file {path}: {problem}")
     return node, config, localizer

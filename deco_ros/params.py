@@ -29,7 +29,7 @@ from deco_core.lens import CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
 from deco_ros.node_parameters import (POSE_PRIOR_TYPES, RUNTIME_PARAMETERS, NodeParameters, node_parameters,
-                                     unknown_parameter_message)
+                                     prior_frame_problem, unknown_parameter_message)
 from deco_ros.px4_release import RELEASES
 
 
@@ -141,21 +141,13 @@ def _wgs84_triple(name: str, v: tuple[float, ...] | None) -> tuple[float, float,
 
 
 def _prior_frame_origin(p: NodeParameters) -> tuple[float, float, float] | None:
-    """The tangent frame's origin of an odometry / pose prior (None: the map frame). The
-    frame is said, never guessed: MAVROS stamps its local ENU frame 'map', like frames.map."""
-    prior = p.prior
-    if prior.type not in POSE_PRIOR_TYPES:
+    """The tangent frame's origin of an odometry / pose prior (None: the map frame)."""
+    problem = prior_frame_problem(p)
+    if problem:
+        raise ParameterError(problem)
+    if p.prior.type not in POSE_PRIOR_TYPES:
         return None
-    if prior.frame == "unset":
-        raise ParameterError(f"prior.type {prior.type} needs prior.frame: map (the prior is in frames.map, the map "
-                             "grid) or tangent (true-north ENU at prior.frame_origin, e.g. MAVROS "
-                             "local_position/odom)")
-    if prior.frame == "tangent" and prior.frame_origin is None:
-        raise ParameterError("prior.frame tangent needs prior.frame_origin [lat, lon, h_ellipsoid] (the EKF origin)")
-    if prior.frame == "map" and prior.frame_origin is not None:
-        raise ParameterError("prior.frame map with prior.frame_origin set is ambiguous: set prior.frame tangent, or "
-                             "unset prior.frame_origin")
-    return _wgs84_triple("prior.frame_origin", prior.frame_origin)
+    return _wgs84_triple("prior.frame_origin", p.prior.frame_origin)
 
 
 def settings(p: NodeParameters) -> NodeSettings:

@@ -88,6 +88,19 @@ def test_a_name_the_node_does_not_have_is_refused_by_config_show_with_one_line(t
     assert "Traceback" not in run.stderr
 
 
+@pytest.mark.parametrize("params, needle", [
+    ({"prior.type": "odometry"}, "prior.type odometry needs prior.frame: map"),
+    ({"prior.type": "pose", "prior.frame": "tangent"}, "prior.frame tangent needs prior.frame_origin"),
+    ({"prior.type": "odometry", "prior.frame": "map", "prior.frame_origin": [48.0, 11.0, 500.0]},
+     "prior.frame map with prior.frame_origin set is ambiguous"),
+])
+def test_config_show_refuses_a_prior_frame_the_node_would_refuse(tmp_path, params, needle):
+    f = _params_file(tmp_path, params)
+    run = _deco("config", "show", "--params", str(f))
+    assert run.returncode == 2, run.stdout
+    assert run.stderr.strip().count("\n") == 0 and needle in run.stderr and str(f) in run.stderr
+
+
 def test_the_checker_and_the_node_share_one_declaration():
     assert unknown_parameter_message(["use_sim_time", "qos_overrides./fmu/in/x.publisher.depth", "mode",
                                       "topics.image", "config_file"]) is None
@@ -101,7 +114,7 @@ def test_a_parameter_file_is_read_into_typed_node_parameters_and_the_localizer_c
     # rclpy flattens nested sections; the checker reads both spellings alike
     f.write_text(yaml.safe_dump({"/**": {"ros__parameters": {
         "config_file": str(user), "topics": {"image": "/cam"}, "map.ortho": "o.tif", "covis.top_k": 256,
-        "camera_mount.translation": [0.1, 0.0, -0.2], "map": {"geoid_height_m": 47.0}}}}))
+        "camera_mount.translation": [0.1, 0.0, -0.2], "map": {"geoid_height_m": 47.0}, "prior.frame": "map"}}}))
     node, config, localizer = check_parameter_file(f)
     assert node.topics.image == "/cam" and node.map.ortho == "o.tif" and node.config_file == str(user)
     assert node.camera_mount.translation == (0.1, 0.0, -0.2) and node.map.origin is None

@@ -266,6 +266,10 @@ def test_priors_from_pose_and_navsatfix():
     p = convert.pose_prior(5, Point(x=1.0, y=2.0, z=3.0), cov, default_sigma_m=10.0)
     assert p.position.tolist() == [1.0, 2.0, 3.0] and p.sigma_m == 3.0
     assert convert.pose_prior(5, Point(), np.zeros(36), 7.0).sigma_m == 7.0
+    # a tilted ellipse: its major axis, sqrt(7) = 2.65 m, not the larger diagonal term (2.0 m)
+    tilted = np.zeros((6, 6))
+    tilted[:2, :2] = [[4.0, 3.0], [3.0, 4.0]]
+    assert convert.pose_prior(5, Point(), tilted.ravel(), 10.0).sigma_m == pytest.approx(np.sqrt(7.0))
     fix = NavSatFix(latitude=48.0, longitude=11.0, altitude=600.0)
     fix.status.status = NavSatStatus.STATUS_FIX
     prior = convert.navsat_prior(fix, lambda llh: np.asarray(llh).reshape(1, 3) * 2, default_sigma_m=12.0)
