@@ -20,7 +20,7 @@ models:
   graph_optimization: all  # onnxruntime graph optimisation level (all | extended | basic | disabled)
   memory_arena: true  # onnxruntime keeps freed tensors for the next run (off: memory goes back between frames, a lower resident size)
   shared_arena: true  # with memory_arena: one CPU arena for every session, grown by what is asked (the detector and the matcher peak at different times: less memory at the same speed)
-  thread_spinning: true  # onnxruntime threads busy-wait after each run (faster back-to-back runs of one model; steals cores from the next model's session)
+  thread_spinning: false  # onnxruntime threads busy-wait after each run (faster back-to-back runs of one model; on 2 cores it steals them from the next model's session: a tracked frame's detection 92 ms with it, 59 ms without)
   gpu_fp16: true  # TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 graph)
   engine_cache_dir: ''  # TensorRT engine cache folder (engines are built once per model and GPU); empty: $XDG_CACHE_HOME/deco/trt
 depth:
@@ -61,9 +61,9 @@ tracking:
   max_speed_mps: 30.0  # the fastest the UAV flies: two fixes that imply more give no velocity, and with a single fix the carried position's sigma grows by this per second [0.1, 200]
   max_sigma_m: 5.0  # a prediction less certain than this is not tracked: the full pipeline runs (the first frame after a single fix, a long gap) [0.1, 1000]
   guided: true  # track each frame against the map from the pose the last fixes predict: the reference keypoints projected into the image, each query keypoint matched only near its predicted position, then PnP; the full pipeline relocalizes when the track is lost (~/status tracking, track_lost)
-  top_k: 384  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
+  top_k: 256  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
   reference_keypoints: 2048  # reference keypoints of a tracked frame's patch, the best by score [16, 100000]
-  query_edge: 0  # tracked frames are detected at this longer image side, pixels (0: models.query_edge; a relocalization then reuses the detection) [0, 8192]
+  query_edge: 320  # tracked frames are detected at this longer image side, pixels (0: models.query_edge, which a relocalization then reuses; the detection is most of a tracked frame's time) [0, 8192]
   render_scale: 0.25  # the DSM is rendered at the predicted pose at this fraction of the image resolution to rank a tracked frame's keypoints (mode deco) [0.05, 1]
   attitude_sigma_deg: 1.0  # 1-sigma attitude error of the prediction (the IMU's pitch and roll, the heading the last fix corrected) [0, 30]
   search_sigmas: 3.0  # a query keypoint is matched to reference keypoints predicted within this many sigmas of it (from the position's and the attitude's) [0.5, 20]

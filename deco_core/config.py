@@ -127,12 +127,13 @@ class TrackingConfig:
                                 "reference keypoints projected into the image, each query keypoint matched only "
                                 "near its predicted position, then PnP; the full pipeline relocalizes when the "
                                 "track is lost (~/status tracking, track_lost)")
-    top_k: int = option(384, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
+    top_k: int = option(256, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
                              "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
     reference_keypoints: int = option(2048, "reference keypoints of a tracked frame's patch, the best by score",
                                       range=(16, 100000))
-    query_edge: int = option(0, "tracked frames are detected at this longer image side, pixels (0: "
-                                "models.query_edge; a relocalization then reuses the detection)", range=(0, 8192))
+    query_edge: int = option(320, "tracked frames are detected at this longer image side, pixels (0: "
+                                  "models.query_edge, which a relocalization then reuses; the detection is most "
+                                  "of a tracked frame's time)", range=(0, 8192))
     render_scale: float = option(0.25, "the DSM is rendered at the predicted pose at this fraction of the image "
                                        "resolution to rank a tracked frame's keypoints (mode deco)",
                                  range=(0.05, 1.0))
@@ -232,8 +233,9 @@ class ModelsConfig:
     shared_arena: bool = option(True, "with memory_arena: one CPU arena for every session, grown by what is asked "
                                       "(the detector and the matcher peak at different times: less memory at the "
                                       "same speed)")
-    thread_spinning: bool = option(True, "onnxruntime threads busy-wait after each run (faster back-to-back runs of "
-                                         "one model; steals cores from the next model's session)")
+    thread_spinning: bool = option(False, "onnxruntime threads busy-wait after each run (faster back-to-back runs "
+                                          "of one model; on 2 cores it steals them from the next model's session: "
+                                          "a tracked frame's detection 92 ms with it, 59 ms without)")
     gpu_fp16: bool = option(True, "TensorRT builds fp16 engines where the GPU supports them (CUDA runs the fp32 "
                                   "graph)")
     engine_cache_dir: str = option("", "TensorRT engine cache folder (engines are built once per model and GPU); "

@@ -170,7 +170,7 @@ def test_config_show_prints_the_effective_configuration(tmp_path):
     user = tmp_path / "user.yaml"
     user.write_text("covis:\n  top_k: 512\nmodels:\n  pipeline: sift+mnn\n")
     params = tmp_path / "node.yaml"
-    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"config_file": str(user), "covis.lam": 3.0}}}))
+    params.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"config_file": str(user), "covis.lam": 3.0, "prior.frame": "map"}}}))
     run = _deco("config", "show", "--params", str(params))
     assert run.returncode == 0, run.stderr
     shown = yaml.safe_load(run.stdout)
