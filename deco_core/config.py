@@ -146,10 +146,10 @@ class TrackingConfig:
     ratio: float = option(0.95, "the best reference descriptor within the radius must be closer than this times "
                                 "the second best (1: no ratio test; matches are always mutual)",
                           range=(0.05, 1.0))
-    min_inliers: int = option(25, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
+    min_inliers: int = option(15, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
     min_inlier_ratio: float = option(0.3, "a tracked frame with a lower inlier ratio loses the track",
                                      range=(0.0, 1.0))
-    max_innovation_m: float = option(3.0, "a tracked fix farther than this (or max_innovation_sigmas of the "
+    max_innovation_m: float = option(5.0, "a tracked fix farther than this (or max_innovation_sigmas of the "
                                           "prediction, if more) from the predicted position loses the track",
                                      range=(0.1, 1000.0))
     max_innovation_sigmas: float = option(4.0, "see max_innovation_m", range=(0.5, 100.0))

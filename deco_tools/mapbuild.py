@@ -125,27 +125,43 @@ class FlightPlan:
                 for p, a, i in self.poses] + [[self.prior_sigma_m, self.offset_m, self.yaw_margin_deg]]
 
 
-def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchConfig) -> dict[tuple[int, int], set]:
-    """(yaw bin, level) -> {(row, col)}: every tile a patch planned along the flight reads."""
+def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchConfig,
+                 tracked_sigmas_m: tuple[float, ...] = ()) -> dict[tuple[int, int], set]:
+    """(yaw bin, level) -> {(row, col)}: every tile a patch planned along the flight reads:
+    those of its priors (prior_sigma_m, the offsets around each pose) and, at each pose,
+    those of tracked frames, whose patches are planned with the prediction's smaller
+    sigmas (``tracked_sigmas_m``), so smaller and at finer levels."""
     out: dict[tuple[int, int], set] = {}
     rings = [np.zeros(2)] + [flight.offset_m * np.array([np.cos(a), np.sin(a)])
                              for a in np.radians(np.arange(0, 360, 45))]
+    plans = [(ring, flight.prior_sigma_m) for ring in rings] + [(rings[0], s) for s in tracked_sigmas_m]
     for position, attitude, intrinsics in flight.poses:
         for dyaw in (-flight.yaw_margin_deg, 0.0, flight.yaw_margin_deg):
             att = Attitude(attitude.yaw + dyaw, attitude.pitch, attitude.roll)
             R = camera_to_world(att)
-            for ring in rings:
+            for ring, sigma in plans:
                 centre = np.asarray(position, float) + np.array([ring[0], ring[1], 0.0])
                 if not cache.refmap.contains(centre[:2])[0]:
                     continue
                 try:
-                    plan = plan_patch(centre, flight.prior_sigma_m, R, att.yaw, intrinsics,
+                    plan = plan_patch(centre, sigma, R, att.yaw, intrinsics,
                                       cache.refmap.ground_height(centre[:2]), cache.refmap.gsd, patch)
                 except ValueError:
                     continue
                 key, tiles = cache.tiles_for(plan)
                 out.setdefault(key, set()).update(tiles)
     return out
+
+
+def tracked_sigmas(config: LocalizerConfig) -> tuple[float, ...]:
+    """The prediction sigmas a tracked frame's patch is planned with, from a fresh fix's
+    to the largest tracked (tracking.max_sigma_m); none without tracking."""
+    t = config.tracking
+    return (TRACKED_SIGMA_MIN_M, t.max_sigma_m) if t.enabled and t.guided else ()
+
+
+TRACKED_SIGMA_MIN_M = 0.3
+"""About the sigma of a fix (covariance floor included) carried one frame at 5 Hz."""
 
 
 @dataclass(frozen=True)
@@ -233,7 +249,7 @@ def build_database(request: BuildRequest) -> BuildReport:
     _check_output(request.out, request.force)
     detector = configured_detector(cfg)
     cache = ReferenceFeatureCache(refmap, detector, cfg.reference.yaw_bin_deg)
-    along = flight_tiles(cache, request.flight, cfg.patch) if request.flight else None
+    along = flight_tiles(cache, request.flight, cfg.patch, tracked_sigmas(cfg)) if request.flight else None
     if along is not None:
         levels = request.levels or tuple(sorted({lv for _, lv in along}))
         yaw_bins = request.yaw_bins or tuple(sorted({y for y, _ in along}))

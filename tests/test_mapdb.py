@@ -16,12 +16,13 @@ import rasterio
 
 from deco_core import mapdb
 from deco_core.assembly import build_localizer
+from deco_core.attitude import camera_to_world
 from deco_core.config import load_config
 from deco_core.mapdb import RowFile, MapDatabase, MapDatabaseError, detector_identity
 from deco_core.models.detectors import SiftDetector
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
-from deco_core.refpatch import PatchPlan
+from deco_core.refpatch import PatchPlan, plan_patch
 from deco_tools.evaluate import PriorNoise, frame_from_record
 from deco_tools import mapbuild
 from deco_tools.mapbuild import BuildRequest, MapBuildError, build_database
@@ -289,6 +290,30 @@ def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters
     assert cache.tiles_not_in_database == 0 and cache.tiles_detected == 0
     with pytest.raises(MapBuildError, match="no pose"):
         mapbuild.FlightPlan(())
+
+
+def test_a_flight_plan_holds_the_finer_patches_of_tracked_frames(scene, rasters):
+    """A tracked frame's patch is planned with the prediction's sigma (a fraction of a
+    metre to tracking.max_sigma_m): smaller, so it may sit at a finer level than any
+    prior's patch; the flight's tiles include it."""
+    refmap = _map(scene, rasters)
+    cache = ReferenceFeatureCache(refmap, SiftDetector(), 15.0)
+    config = load_config(overrides={"models": {"pipeline": "sift+mnn"}})
+    flight = mapbuild.FlightPlan.from_scene(scene, prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
+    sigmas = mapbuild.tracked_sigmas(config)
+    assert sigmas == (mapbuild.TRACKED_SIGMA_MIN_M, config.tracking.max_sigma_m)
+    built = mapbuild.flight_tiles(cache, flight, config.patch, sigmas)
+    priors_only = mapbuild.flight_tiles(cache, flight, config.patch)
+    for position, attitude, intrinsics in flight.poses:
+        for sigma in sigmas:
+            plan = plan_patch(position, sigma, camera_to_world(attitude), attitude.yaw, intrinsics,
+                              refmap.ground_height(position[:2]), refmap.gsd, config.patch)
+            key, tiles = cache.tiles_for(plan)
+            assert set(tiles) <= built.get(key, set()), (sigma, key)
+    assert all(tiles <= built[key] for key, tiles in priors_only.items())
+    # the priors' patches alone miss some of them (the finer level)
+    assert sum(len(t) for t in built.values()) > sum(len(t) for t in priors_only.values())
+    assert mapbuild.tracked_sigmas(load_config(overrides={"tracking": {"guided": False}})) == ()
 
 
 def test_an_open_database_survives_a_rebuild_and_a_rebuild_waits_for_an_opening_reader(scene, rasters, sift_db,
