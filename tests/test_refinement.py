@@ -180,7 +180,7 @@ class SpyDepth:
 
 
 def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradicts(scene, refmap, localizers):
-    loc = localizers(configured(mode="deco", depth={"source": "dsm_render"}, tracking={"enabled": True},
+    loc = localizers(configured(mode="deco", depth={"source": "dsm_render"}, tracking={"enabled": True, "guided": False},
                                 refine={"enabled": False}))
     spy = SpyDepth(DsmRenderDepth(refmap))
     loc._depth_source = spy
@@ -189,11 +189,13 @@ def test_tracking_renders_from_the_last_fix_and_drops_a_track_the_prior_contradi
     frames = [replace(f, stamp_ns=f.stamp_ns + k * 1_000_000_000) for k, f in enumerate(frames)]
     results = [loc.localize(f) for f in frames]
     assert all(r.success for r in results), [r.reason for r in results]
-    assert [r.render_from for r in results] == ["prior", "track", "track"]
+    # one fix gives no velocity (its sigma grows by tracking.max_speed_mps: looser than the
+    # prior's); two fixes carry the pose
+    assert [r.render_from for r in results] == ["prior", "prior", "track"]
     truth = hover.position_enu
-    assert np.hypot(*(spy.positions[0][:2] - truth[:2])) == pytest.approx(10.0, abs=1e-6)
-    for carried in spy.positions[1:]:
-        assert np.hypot(*(carried[:2] - truth[:2])) < 1.0
+    for prior in spy.positions[:2]:
+        assert np.hypot(*(prior[:2] - truth[:2])) == pytest.approx(10.0, abs=1e-6)
+    assert np.hypot(*(spy.positions[2][:2] - truth[:2])) < 1.0
     # a frame elsewhere: its prior is far beyond both sigmas of the carried pose
     far = next(r for r in scene.frames if np.hypot(*(r.position_enu[:2] - truth[:2])) > 80.0)
     jump = frame_from_record(far, NOISE)
