@@ -300,6 +300,12 @@ class Localizer:
         if carried.sigma_m > t.max_sigma_m:
             return None, (f"the prediction's sigma {carried.sigma_m:.1f} m > tracking.max_sigma_m {t.max_sigma_m} "
                           f"({'one fix: no velocity yet' if carried.fixes == 1 else 'the last fix is too old'})")
+        if frame.prior_position is not None and np.all(np.isfinite(frame.prior_position)):
+            # the estimator disagrees beyond both sigmas: its prior, not the track, decides
+            gap = float(np.hypot(*(carried.position[:2] - np.asarray(frame.prior_position, float)[:2])))
+            limit = 3.0 * (frame.prior_sigma_m + carried.sigma_m)
+            if gap > limit:
+                return None, f"the prediction is {gap:.0f} m from the frame's prior (3 sigmas of both: {limit:.0f} m)"
         if not self.refmap.contains(carried.position[:2])[0]:
             return None, "the predicted position is outside the map"
         return carried, ""

@@ -119,3 +119,17 @@ def test_a_gap_longer_than_the_track_keeps_is_relocalized(flight):
     assert r.tracking == "relocalized" and "s old (tracking.max_age_s 3.0)" in r.track_lost
     assert r.success
     _assert_no_wrong_tracked_fix(results)
+
+
+def test_a_prior_that_contradicts_the_prediction_decides(flight):
+    """The estimator's prior 200 m from the prediction (beyond 3 sigmas of both): the
+    frame is not tracked but localized from its prior."""
+    def far(i, loc, frame):
+        if i != 4:
+            return frame
+        return dataclasses.replace(frame, prior_position=frame.prior_position + np.array([200.0, 0.0, 0.0]))
+
+    results = _fly(flight, change=far, frames=5)
+    r = results[4][0]
+    assert r.tracking == "relocalized" and "m from the frame's prior" in r.track_lost, r.track_lost
+
