@@ -11,7 +11,9 @@ wrong types and out-of-range values raise ConfigError naming the key and the val
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import functools
+import math
 import sys
 import types
 import typing
@@ -26,6 +28,7 @@ from deco_core.models.registry import PRECISIONS
 from deco_core.models.session import GRAPH_OPTIMIZATIONS
 from deco_core.models.depth import PRESETS, SHIPPED_MODEL, SHIPPED_PRESET
 from deco_core.options import OptionMeta, check_options, meta_of, option
+from deco_core.yaml_input import key_line, read_yaml
 
 MODES = ("deco", "baseline")
 DEPTH_SOURCES = ("onnx", "dsm_render", "oracle")
@@ -46,7 +49,12 @@ DEFAULT_CONFIG_PATH = _default_config_path()
 
 
 class ConfigError(ValueError):
-    """A configuration value that cannot be used."""
+    """A configuration value that cannot be used; ``key`` is the dotted option it
+    concerns, when one does (so a file's loader can name the line)."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
 
 
 @dataclass(frozen=True)
@@ -127,6 +135,11 @@ class TrackingConfig:
                                 "reference keypoints projected into the image, each query keypoint matched only "
                                 "near its predicted position, then PnP; the full pipeline relocalizes when the "
                                 "track is lost (~/status tracking, track_lost)")
+    detector: str = option("", "detector of the tracked frames (empty: the pipeline's); its reference tiles come "
+                               "from tracking.features, or are detected in flight: xfeat detects a 320-px image "
+                               "about 4x faster than ALIKED", choices=("",) + tuple(pipelines.DETECTORS))
+    features: str = option("", "map feature database of tracking.detector (`deco map build --detector xfeat`); "
+                               "empty: its tiles are detected in flight as first needed")
     top_k: int = option(256, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
                              "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
     reference_keypoints: int = option(2048, "reference keypoints of a tracked frame's patch, the best by score",
@@ -526,16 +539,17 @@ def from_dict(data: dict, cls=LocalizerConfig, path: str = "", renamed: dict[str
     """Build ``cls`` from a (partial) mapping, checking keys and types; ``renamed``
     maps old dotted keys of this schema to new ones (default: the localizer's)."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{path or 'config'}: expected a mapping, got {type(data).__name__} {data!r}")
+        raise ConfigError(f"{path or 'config'}: expected a mapping, got {type(data).__name__} {data!r}", path or None)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names, key=str)
-    for name in unknown:
-        message = retired_key_message(f"{path}.{name}" if path else str(name), renamed)
+    for name in sorted(set(data) - names, key=str):
+        key = f"{path}.{name}" if path else str(name)
+        message = retired_key_message(key, renamed)
         if message:
-            raise ConfigError(message)
-    if unknown:
-        raise ConfigError(f"{path or 'config'}: unknown key(s) {unknown}; valid keys are {sorted(names)}")
+            raise ConfigError(message, key)
+        near = difflib.get_close_matches(str(name), names, n=1, cutoff=0.6)
+        hint = f"did you mean {path + '.' if path else ''}{near[0]}?" if near else f"valid keys are {sorted(names)}"
+        raise ConfigError(f"{key}: unknown key ({hint})", key)
     kwargs = {}
     for name, value in data.items():
         key = f"{path}.{name}" if path else name
@@ -544,9 +558,11 @@ def from_dict(data: dict, cls=LocalizerConfig, path: str = "", renamed: dict[str
         return cls(**kwargs)
     except ValueError as exc:
         message = str(exc)
-        if path and message.split(" ", 1)[0] in names:
-            raise ConfigError(f"{path}.{message}") from None
-        raise ConfigError(f"{path}: {message}" if path else message) from None
+        head = message.split(" ", 1)[0]
+        if head in names:
+            key = f"{path}.{head}" if path else head
+            raise ConfigError(f"{path}.{message}" if path else message, key) from None
+        raise ConfigError(f"{path}: {message}" if path else message, path or None) from None
 
 
 def _coerce(value, hint, key: str, renamed: dict[str, str] | None = None):
@@ -560,36 +576,61 @@ def _coerce(value, hint, key: str, renamed: dict[str, str] | None = None):
     if origin is tuple:
         (item,) = set(typing.get_args(hint)) - {Ellipsis}
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
-        return tuple(_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value))
+            raise ConfigError(f"{key}: expected a list, got {value!r}", key)
+        try:
+            return tuple(_coerce(v, item, f"{key}[{i}]") for i, v in enumerate(value))
+        except ConfigError as exc:
+            raise ConfigError(str(exc), key) from None
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{key}: expected true or false, got {value!r}")
+            raise ConfigError(f"{key}: expected true or false, got {value!r}", key)
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{key}: expected an integer, got {value!r}")
+            raise ConfigError(f"{key}: expected an integer, got {value!r}", key)
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}: expected a number, got {value!r}")
+            raise ConfigError(f"{key}: expected a number, got {value!r}", key)
+        if not math.isfinite(value):
+            raise ConfigError(f"{key}: expected a finite number, got {value!r}", key)
         return float(value)
     if hint is str:
         if value is None:
             return ""
         if not isinstance(value, str):
-            raise ConfigError(f"{key}: expected a string, got {value!r}")
+            raise ConfigError(f"{key}: expected a string, got {value!r}", key)
         return value
-    raise ConfigError(f"{key}: unsupported configuration type {hint!r}")
+    raise ConfigError(f"{key}: unsupported configuration type {hint!r}", key)
 
 
 def load_config(path: str | Path | None = None, overrides: dict | None = None) -> LocalizerConfig:
     """The built-in defaults, updated by the file ``path`` (if any) and then by the
-    nested mapping ``overrides``."""
+    nested mapping ``overrides``; an error the file's content causes names the file
+    and the line of its key."""
     merged = read_config_file(Path(path)) if path is not None else {}
+    from_file = merged
     if overrides:
         merged = merge_config(merged, overrides)
-    return from_dict(merged)
+    try:
+        return from_dict(merged)
+    except ConfigError as exc:
+        if path is None:
+            raise
+        keys = tuple(exc.key.split(".")) if exc.key else ()
+        if keys and _holds(overrides or {}, keys) and not _holds(from_file, keys):
+            raise
+        line = key_line(path, keys) if keys and _holds(from_file, keys[:1]) else None
+        raise ConfigError(f"{path}{f':{line}' if line else ''}: {exc}", exc.key) from None
+
+
+def _holds(mapping: dict, keys: tuple[str, ...]) -> bool:
+    """``mapping`` has the nested key ``keys``."""
+    for key in keys:
+        if not isinstance(mapping, dict) or key not in mapping:
+            return False
+        mapping = mapping[key]
+    return True
 
 
 def nested(flat: dict[str, object]) -> dict:
@@ -622,6 +663,18 @@ def effective_config(config_file: str | Path | None, set_parameters: dict[str, o
 def option_keys() -> frozenset[str]:
     """The dotted keys of every localizer option."""
     return frozenset(o.key for o in options())
+
+
+def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
+    """The configuration of the tracked frames' detector and reference tiles: the
+    pipeline's own unless tracking.detector names another (with its own database,
+    tracking.features; guided matching needs no matcher, so mnn pairs with any)."""
+    t = config.tracking
+    if not t.detector or t.detector == config.models.detector_name:
+        return config
+    return dataclasses.replace(config, models=dataclasses.replace(config.models, pipeline="", detector=t.detector,
+                                                                   matcher="mnn", detector_precision="fp32"),
+                               map=dataclasses.replace(config.map, features=t.features))
 
 
 def runs_depth(config: LocalizerConfig) -> bool:
@@ -748,21 +801,11 @@ def schema_yaml() -> str:
 
 def read_config_file(path: Path) -> dict:
     """The mapping of a localizer YAML file, unvalidated (``from_dict`` checks it)."""
-    if path.is_dir():
-        raise ConfigError(f"config file {path} is a directory")
-    if not path.is_file():
-        raise ConfigError(f"config file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_bytes().decode("utf-8")) or {}
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"config file {path} is not UTF-8 text (byte {exc.start})") from None
-    except yaml.YAMLError as exc:
-        where = getattr(exc, "problem_mark", None)
-        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
-        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"config file {path} is not valid YAML{at}: {what}") from None
+    data = read_yaml(path, "config file", ConfigError)
+    if data is None:
+        return {}
     if not isinstance(data, dict):
-        raise ConfigError(f"config file {path} must hold a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{path}: config file must hold a mapping of options, got {type(data).__name__}")
     return data
 
 

@@ -32,6 +32,7 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -43,18 +44,18 @@ from deco_core.attitude import attitude_from_imu, matrix_to_quaternion, quaterni
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
 from deco_core.config import ConfigError, inert_options, inert_summary
+from deco_core.yaml_input import one_line
 from deco_core.localizer import Frame, LocalizationResult, Status
 from deco_core.refmap import MapError, ReferenceMap
 from deco_core.prefetch import Prefetcher
 from deco_core.debug_image import covis_heatmap
 from deco_ros import convert, params, px4, px4_release
 from deco_ros.convert import ConversionError, PriorPosition
-from deco_ros.node_parameters import HookParameters, NodeParameters
+from deco_ros.node_parameters import NODE_NAME, HookParameters, NodeParameters
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
 from deco_ros.worker import Worker
 
-NODE_NAME = "deco_node"
 PRIOR_NONE, PRIOR_ESTIMATOR, PRIOR_LAST_FIX, PRIOR_INITIAL = 0, 1, 2, 3
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 MAX_HELD = 8
@@ -611,11 +612,30 @@ def ignore_further_signals() -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+def _init_rclpy(argv: list[str]) -> str | None:
+    """rclpy.init after the parameter files are checked; the one-line reason the node
+    cannot start, None when it can."""
+    try:
+        for warning in params.check_parameter_files(argv):
+            print(f"{NODE_NAME}: warning: {warning}", file=sys.stderr)
+        rclpy.init(args=argv)
+    except params.ParameterError as exc:
+        return str(exc)
+    except RCLError as exc:
+        # what the file check cannot see (rcl's own YAML rules, bad --ros-args); rcl
+        # appends its source locations
+        return one_line(str(exc).split(", at ")[0])
+    return None
+
+
 def run(make_node, argv: list[str] | None = None) -> int:
     """Start, spin and stop a deco node: 2 with the reason when it cannot start, else 0
     (after SIGINT, SIGTERM or a shutdown request)."""
     try:
-        rclpy.init(args=sys.argv if argv is None else argv)
+        reason = _init_rclpy(sys.argv if argv is None else argv)
+        if reason:
+            print(f"{NODE_NAME}: cannot start: {reason}", file=sys.stderr)
+            return 2
         node = make_node()
     except StartupError as exc:
         print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)

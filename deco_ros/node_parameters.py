@@ -16,14 +16,20 @@ from __future__ import annotations
 import difflib
 import functools
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
 
+import yaml
+
 from deco_core.config import (ConfigError, LocalizerConfig, effective_config, from_dict, nested, option_keys, options,
-                              read_config_file, retired_key_message)
+                              retired_key_message)
 from deco_core.lens import LENS_MODELS
 from deco_core.options import check_options, option
+from deco_core.yaml_input import key_line, read_yaml
+
+NODE_NAME = "deco_node"
 
 ATTITUDE_MODES = ("imu", "gimbal")
 ATTITUDE_TYPES = ("imu", "quaternion", "px4")
@@ -313,16 +319,82 @@ def unknown_parameter_message(names: Iterable[str]) -> str | None:
     return "; ".join(lines) or None
 
 
-def read_parameter_file(path: str | Path) -> dict[str, object]:
-    """The ``ros__parameters`` of a deco_node parameter file's one node entry (``/**``,
-    ``deco_node`` or a namespaced name), nested sections flattened to dotted names as
-    rclpy flattens them."""
-    data = read_config_file(Path(path))
-    sections = [v["ros__parameters"] for v in data.values() if isinstance(v, dict) and "ros__parameters" in v]
-    if len(sections) != 1 or not isinstance(sections[0], dict):
-        raise ConfigError(f"parameter file {path}: expected one node entry with ros__parameters, "
-                          f"found {len(sections)}")
-    return _flattened(sections[0])
+def read_parameter_file(path: str | Path, node: str | None = None) -> dict[str, object]:
+    """The ``ros__parameters`` that a parameter file gives the node ``node`` (fully
+    qualified; default /deco_node): every entry whose name matches it as rcl matches
+    (``/**``, ``deco_node``, ``/ns/*``), later entries over earlier ones, nested
+    sections flattened to dotted names as rclpy flattens them. A file with no entry
+    for the node is an error: the node would ignore it."""
+    node = node or f"/{NODE_NAME}"
+    entries = parameter_file_entries(path)
+    matching = [name for name in entries if entry_matches(name, node)]
+    if not matching:
+        raise ConfigError(no_entry_message(path, entries, node))
+    out: dict[str, object] = {}
+    for name in matching:
+        out.update(_flattened(entries[name]))
+    return out
+
+
+def parameter_file_entries(path: str | Path) -> dict[str, dict]:
+    """Node name (as written, namespaces joined by /) -> its ``ros__parameters``, of the
+    ROS 2 parameter file ``path``; ConfigError names the file and what is wrong."""
+    data = read_yaml(path, "parameter file", ConfigError)
+    if not isinstance(data, dict) or not data:
+        raise ConfigError(f"{path}: parameter file must map node names to ros__parameters, got "
+                          f"{type(data).__name__} {str(data)[:60]!r}")
+    entries: dict[str, dict] = {}
+
+    def walk(mapping: dict, keys: tuple[str, ...]) -> None:
+        for key, value in mapping.items():
+            name = "/".join(keys + (str(key),))
+            line = key_line(path, keys + (str(key),))
+            where = f"{path}:{line}" if line else str(path)
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where}: {name}: a node entry must be a mapping with ros__parameters, got "
+                                  f"{type(value).__name__} {str(value)[:60]!r}")
+            if "ros__parameters" in value:
+                if not isinstance(value["ros__parameters"], dict):
+                    raise ConfigError(f"{where}: {name}.ros__parameters must be a mapping of parameters")
+                entries[name] = value["ros__parameters"]
+                for key_, v in _flattened(entries[name]).items():
+                    problem = _rcl_value_problem(v)
+                    if problem:
+                        raise ConfigError(f"{_where(path, key_)}: {key_}: {problem}", key_)
+            else:
+                walk(value, keys + (str(key),))
+
+    walk(data, ())
+    return entries
+
+
+def _rcl_value_problem(value: object) -> str | None:
+    """Why rcl's parameter file parser refuses ``value`` (a traceback in rclpy.init)."""
+    if not isinstance(value, list):
+        return None
+    kinds = {type(v).__name__ for v in value}
+    if kinds & {"list", "dict"}:
+        return f"an array of arrays or mappings is not a ROS parameter: {str(value)[:60]}"
+    if len(kinds) > 1:
+        return (f"an array's items must share one type (write 1.0, not 1, among numbers), got "
+                f"{', '.join(sorted(kinds))}: {str(value)[:60]}")
+    return None
+
+
+def entry_matches(entry: str, node: str) -> bool:
+    """rcl's rule for a parameter file's node name against the node's fully qualified
+    name: a leading / is implied, ``*`` matches within one name token, ``**`` any
+    number of tokens."""
+    tokens = [t for t in entry.strip("/").split("/") if t]
+    pattern = ""
+    for token in tokens:
+        pattern += "(/[^/]+)*" if token == "**" else "/" + re.escape(token).replace(r"\*", "[^/]*")
+    return re.fullmatch(pattern, node) is not None
+
+
+def no_entry_message(path: str | Path, entries: Iterable[str], node: str) -> str:
+    return (f"{path}: parameter file has no entry for {node} (it has {', '.join(sorted(entries))}): the node "
+            f"ignores its parameters; name the entry {node.rsplit('/', 1)[-1]} or /**")
 
 
 def _flattened(mapping: dict, prefix: str = "") -> dict[str, object]:
@@ -356,19 +428,50 @@ def prior_frame_problem(p: NodeParameters) -> str | None:
 def check_parameter_file(path: str | Path) -> tuple[NodeParameters, LocalizerConfig, dict[str, object]]:
     """What deco_node would run with from the parameter file ``path``: its node
     parameters, the localizer configuration (defaults < its config_file < the options
-    it sets) and the options it sets; ConfigError names the file and the parameter."""
+    it sets) and the options it sets; ConfigError names the file, the line and the
+    parameter."""
     params = read_parameter_file(path)
     message = unknown_parameter_message(params)
     if message:
-        raise ConfigError(f"parameter file {path}: {message}")
+        first = sorted(k for k in params if k not in parameter_names() | option_keys() and not is_ros_own(k))[0]
+        raise ConfigError(f"{_where(path, first)}: {message}", first)
     own = {k: v for k, v in params.items() if k in parameter_names()}
     localizer = {k: v for k, v in params.items() if k in option_keys()}
     try:
         node = node_parameters(own)
         config = effective_config(node.config_file or None, localizer)
     except ConfigError as exc:
-        raise ConfigError(f"parameter file {path}: {exc}") from None
+        # the parameter the file sets, else its config_file (whose own errors name that file)
+        key = exc.key if exc.key in params or "config_file" not in params else "config_file"
+        raise ConfigError(f"{_where(path, key)}: {exc}", exc.key) from None
     problem = prior_frame_problem(node)
     if problem:
-        raise ConfigError(f"parameter file {path}: {problem}")
+        raise ConfigError(f"{_where(path, 'prior.frame' if 'prior.frame' in params else 'prior.type')}: {problem}")
     return node, config, localizer
+
+
+def _where(path: str | Path, key: str | None) -> str:
+    """``path:line`` of the parameter ``key`` (nested sections or a dotted name) in a
+    parameter file, ``path`` when it is not written there."""
+    if key is None:
+        return str(path)
+    try:
+        root = yaml.compose(Path(path).read_bytes().decode("utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, RecursionError):
+        return str(path)
+
+    def find(node, rest: str) -> int | None:
+        if not isinstance(node, yaml.MappingNode):
+            return None
+        for k, v in node.value:
+            name = str(k.value)
+            if name == rest:
+                return k.start_mark.line + 1
+            # a section of the dotted name, or a node name / ros__parameters above it
+            found = (find(v, rest[len(name) + 1:]) if rest.startswith(name + ".") else None) or find(v, rest)
+            if found:
+                return found
+        return None
+
+    line = find(root, key)
+    return f"{path}:{line}" if line else str(path)

@@ -28,8 +28,9 @@ from deco_core.attitude import R_GIMBAL_OPTICAL
 from deco_core.lens import CameraInput
 from deco_core.config import ConfigError, LocalizerConfig, Option, from_dict, load_config, nested, options
 from deco_ros.convert import ConversionError, camera_from_parameters, mount_rotation
-from deco_ros.node_parameters import (POSE_PRIOR_TYPES, RUNTIME_PARAMETERS, NodeParameters, node_parameters,
-                                     prior_frame_problem, unknown_parameter_message)
+from deco_ros.node_parameters import (NODE_NAME, POSE_PRIOR_TYPES, RUNTIME_PARAMETERS, NodeParameters, entry_matches,
+                                     no_entry_message, node_parameters, parameter_file_entries, prior_frame_problem,
+                                     unknown_parameter_message)
 from deco_ros.px4_release import RELEASES
 
 
@@ -83,6 +84,40 @@ def declare(node: Node) -> tuple[NodeParameters, dict[str, object]]:
         raise ParameterError(f"config_file: {exc}") from None
     localizer = {o.key: _declared(node, o) for o in options(instance=from_file)}
     return parameters, localizer
+
+
+_REMAP = re.compile(rf"(?:{NODE_NAME}:)?(?P<what>__node|__name|__ns):=(?P<value>.+)")
+
+
+def check_parameter_files(argv: list[str]) -> list[str]:
+    """Before rclpy parses them (its error is a traceback): every ``--params-file`` of
+    ``argv`` must be a readable parameter file (ParameterError naming the file and the
+    line); returns a warning for each file with no entry for this node, which rclpy
+    would silently ignore."""
+    files, name, namespace, ros = [], NODE_NAME, "", False
+    for i, arg in enumerate(argv):
+        if arg == "--ros-args":
+            ros = True
+        elif arg == "--":
+            ros = False
+        elif ros and i + 1 < len(argv) and arg == "--params-file":
+            files.append(argv[i + 1])
+        elif ros and i + 1 < len(argv) and arg in ("-r", "--remap"):
+            m = _REMAP.fullmatch(argv[i + 1])
+            if m and m["what"] == "__ns":
+                namespace = m["value"].rstrip("/")
+            elif m:
+                name = m["value"]
+    node = f"{namespace if namespace.startswith('/') or not namespace else '/' + namespace}/{name}"
+    warnings = []
+    for path in files:
+        try:
+            entries = parameter_file_entries(path)
+        except ConfigError as exc:
+            raise ParameterError(str(exc)) from None
+        if not any(entry_matches(entry, node) for entry in entries):
+            warnings.append(no_entry_message(path, entries, node))
+    return warnings
 
 
 _TYPE_ERROR = re.compile(r"parameter '(?P<name>[^']+)' to '(?P<value>.*)' of type '(?P<got>\w+)', expecting type '(?:Type\.)?(?P<want>\w+)'")

@@ -69,15 +69,16 @@ def test_user_file_overrides_a_subset(tmp_path):
         ({"mode": "fast"}, r"mode must be one of \['deco', 'baseline'\], got 'fast'"),
         ({"covis": {"top_k": 0}}, r"covis.top_k must be in \[1, 4096\], got 0"),
         ({"covis": {"top_k": "many"}}, "covis.top_k: expected an integer, got 'many'"),
-        ({"covis": {"lamda": 1.0}}, r"covis: unknown key\(s\) \['lamda'\]"),
+        ({"covis": {"lamda": 1.0}}, r"covis.lamda: unknown key \(did you mean covis.lam\?\)"),
+        ({"tracking": {"zzz": 1}}, r"tracking.zzz: unknown key \(valid keys are \['attitude_sigma_deg'"),
         ({"covis": {"kernel_size": 4}}, "covis.kernel_size must be odd, got 4"),
         ({"pnp": {"confidence": 2.0}}, r"pnp.confidence must be in \[0.5, 0.999999\], got 2.0"),
         ({"pnp": {"iterations": 1e11}}, "pnp.iterations: expected an integer, got 100000000000.0"),
         ({"pnp": {"iterations": 10**11}}, r"pnp.iterations must be in \[1, 100000\]"),
         ({"gates": {"min_inliers": 2}}, r"gates.min_inliers must be in \[4, 100000\], got 2"),
         ({"patch": {"footprint_scale": 1e300}}, r"patch.footprint_scale must be in \[1, 10\]"),
-        ({"covariance": {"scale": float("inf")}}, "covariance.scale must be in"),
-        ({"map": {"geoid_height_m": float("nan")}}, "map.geoid_height_m must be in"),
+        ({"covariance": {"scale": float("inf")}}, "covariance.scale: expected a finite number, got inf"),
+        ({"map": {"geoid_height_m": float("nan")}}, "map.geoid_height_m: expected a finite number, got nan"),
         ({"models": {"intra_op_threads": 100000}}, r"models.intra_op_threads must be in \[0, 256\]"),
         ({"models": {"providers": "cuda"}}, "models.providers: expected a list"),
         ({"models": {"providers": ["gpu"]}}, "models.providers must be one of"),
@@ -258,11 +259,11 @@ def test_option_help_is_a_reference_not_a_history():
 def test_a_config_file_that_is_not_text_is_one_line_naming_it(tmp_path):
     f = tmp_path / "x.yaml"
     f.write_bytes(bytes(range(256)) * 4)
-    with pytest.raises(ConfigError, match=f"config file {re.escape(str(f))} is not UTF-8 text"):
+    with pytest.raises(ConfigError, match=f"^{re.escape(str(f))}: config file is not UTF-8 text"):
         load_config(f)
     with pytest.raises(ConfigError, match="is a directory"):
         load_config(tmp_path)
     f.write_text("covis:\n  top_k: [1\n  lam: 2\n")
     with pytest.raises(ConfigError) as err:
         load_config(f)
-    assert "\n" not in str(err.value) and "line" in str(err.value)
+    assert "\n" not in str(err.value) and str(err.value).startswith(f"{f}:3: ")
