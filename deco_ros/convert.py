@@ -65,6 +65,13 @@ def stamp_to_ns(stamp: Time) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def check_stamp(stamp: Time, what: str) -> None:
+    """A nanosec field of a second or more is no time: read as it is, the stamp would
+    name another instant than the sender's (and the status another frame)."""
+    if not 0 <= int(stamp.nanosec) < 1_000_000_000:
+        raise ConversionError(f"{what} stamp nanosec {int(stamp.nanosec)} is not below 1e9 (sec {int(stamp.sec)})")
+
+
 def ns_to_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
@@ -78,6 +85,7 @@ def image_to_array(msg: Image, mono16_max: float = 65535.0, max_pixels: int = 1 
 
     16-bit data (mono16, 16UC1, bayer_*16) is scaled linearly so that ``mono16_max``
     maps to 255 (clipped), before demosaicing."""
+    check_stamp(msg.header.stamp, "image")
     name = msg.encoding.lower()
     enc = ENCODINGS.get(name)
     if enc is None:
@@ -148,6 +156,7 @@ def check_image_size(width: int, height: int, max_pixels: int, expected: tuple[i
 def compressed_to_array(msg: CompressedImage, max_pixels: int = 1 << 30,
                         expected: tuple[int, int] | None = None) -> np.ndarray:
     """sensor_msgs/CompressedImage (jpeg, png, ...) -> RGB or gray uint8."""
+    check_stamp(msg.header.stamp, "compressed image")
     raw = bytes(msg.data)
     if not raw:
         raise ConversionError(f"compressed image ({msg.format!r}) has no data")
@@ -174,10 +183,29 @@ def camera_info_to_camera(msg: CameraInfo, rectified: bool = False) -> CameraInp
     if not rectified and (K[0, 0] <= 0 or K[1, 1] <= 0):
         raise ConversionError(f"CameraInfo K has no focal length (fx={K[0, 0]}, fy={K[1, 1]}): uncalibrated camera")
     try:
-        return camera_input(K, int(msg.width), int(msg.height), msg.distortion_model, msg.d, np.asarray(msg.p, float),
-                            rectified)
+        camera = camera_input(K, int(msg.width), int(msg.height), msg.distortion_model, msg.d,
+                              np.asarray(msg.p, float), rectified)
     except LensError as exc:
         raise ConversionError(f"CameraInfo: {exc}") from None
+    check_plausible(camera.intrinsics, "CameraInfo")
+    return camera
+
+
+MAX_FOCAL_PER_PIXEL = 1000.0
+"""A focal length over this many times the image's longer side is a field of view
+under 0.06 degrees: no camera that sees a map tile, a unit or parsing error."""
+
+
+def check_plausible(intr: Intrinsics, what: str) -> None:
+    """Finite and positive is not enough: fx = 1e308 or a principal point a kilometre
+    of pixels off the image passes every other check and localizes nothing."""
+    longest = max(intr.width, intr.height)
+    if max(intr.fx, intr.fy) > MAX_FOCAL_PER_PIXEL * longest:
+        raise ConversionError(f"{what}: focal length fx={intr.fx:g}, fy={intr.fy:g} is more than "
+                              f"{MAX_FOCAL_PER_PIXEL:g} x the {longest}-pixel image side: not a camera's")
+    if not (0.0 <= intr.cx <= intr.width and 0.0 <= intr.cy <= intr.height):
+        raise ConversionError(f"{what}: principal point ({intr.cx:g}, {intr.cy:g}) is outside the "
+                              f"{intr.width}x{intr.height} image")
 
 
 def camera_from_parameters(values: list[float], width: int, height: int, model: str, dist: list[float]) -> CameraInput:
@@ -187,9 +215,11 @@ def camera_from_parameters(values: list[float], width: int, height: int, model: 
         raise ConversionError(f"camera.intrinsics must be [fx, fy, cx, cy], got {list(values)}")
     fx, fy, cx, cy = values
     try:
-        return camera_input(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], float), width, height, model, dist)
+        camera = camera_input(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], float), width, height, model, dist)
     except LensError as exc:
         raise ConversionError(f"camera.intrinsics / camera.distortion: {exc}") from None
+    check_plausible(camera.intrinsics, "camera.intrinsics")
+    return camera
 
 
 def unit_quaternion(v, what: str = "orientation quaternion") -> np.ndarray:
@@ -214,8 +244,10 @@ def attitude_sample(msg) -> tuple[int, np.ndarray]:
     """(stamp ns, orientation x, y, z, w) of an Imu or QuaternionStamped; PX4's
     VehicleAttitude goes through deco_ros.px4."""
     if isinstance(msg, Imu):
+        check_stamp(msg.header.stamp, "attitude")
         return stamp_to_ns(msg.header.stamp), imu_orientation(msg)
     if isinstance(msg, QuaternionStamped):
+        check_stamp(msg.header.stamp, "attitude")
         return stamp_to_ns(msg.header.stamp), quaternion_from_msg(msg.quaternion)
     raise ConversionError(f"attitude message of type {type(msg).__name__} is not supported")
 
