@@ -31,7 +31,7 @@ RUNTIME_REQUIRES = [
 ]
 
 EXTRAS = {
-    "tools": ["numba", "tqdm", "scikit-image", "rosbags", "matplotlib", "onnx"],
+    "tools": ["numba", "tqdm", "scikit-image", "rosbags", "matplotlib", "onnx", "dask", "distributed"],
     "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
 }
 

@@ -15,6 +15,13 @@ manifest), else as float32.
 Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
 in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
 finished sheets, and MAPDIR appears only when the finished folder is renamed to it.
+
+Distributed (``BuildRequest.cluster``): the tiles are detected by Dask workers
+(deco_tools.distributed), a task per ``tiles_per_task`` tiles of one sheet, and come
+back to this process, which alone writes each sheet once all its tiles are in, laid
+out in tile order; the same inputs give the same bytes whatever the number of workers
+and the order tasks finish in. The database therefore holds no time: the build's
+timings are in its BuildReport (``--json``).
 """
 
 from __future__ import annotations
@@ -24,21 +31,19 @@ import json
 import logging
 import os
 import shutil
-import sys
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 from pyproj import Transformer
-from tqdm import tqdm
 
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.assembly import configured_detector, session_config
-from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity,
+from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity, TileFeatures,
                              database_lock, detector_identity, map_identity, sheet_name)
 from deco_core.models import pipelines
 from deco_core.models.features import Features
@@ -46,6 +51,7 @@ from deco_core.models.matchers import Matcher, create_matcher
 from deco_core.refcache import ReferenceFeatureCache, Sheet
 from deco_core.refmap import ReferenceMap, pixel_from_local
 from deco_core.refpatch import PatchConfig, plan_patch
+from deco_tools.distributed import ClusterSpec, dask_client, fan_out, on_worker, run_one, worker_config
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +61,9 @@ BUILD_STATE = "build.json"
 # elsewhere), which PnP RANSAC over hundreds of inliers does not feel.
 PARITY_AGREEMENT = 0.995
 SHEET_DONE = "sheet.json"
+TILES_PER_TASK = 2
+"""Tiles a task detects: a 512-pixel ALIKED tile takes about 0.5 s, the scheduler's
+round trip a few milliseconds (docs/performance.md, "Distributed map build")."""
 
 
 class MapBuildError(ValueError):
@@ -187,6 +196,46 @@ class BuildRequest:
     flight: FlightPlan | None = None
     """Only the tiles the patches along this flight read (with its margins); it then
     decides the levels and yaw bins too, unless they are given."""
+    cluster: ClusterSpec | None = None
+    """Detect on this Dask cluster (deco_tools.distributed); None: here, in this process."""
+    tiles_per_task: int = TILES_PER_TASK
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.tiles_per_task <= 10000:
+            raise MapBuildError(f"tiles per task must be in [1, 10000], got {self.tiles_per_task!r}")
+
+
+@dataclass(frozen=True)
+class TileSource:
+    """What detects a map's tiles in any process (this one, or a worker's): the
+    rasters, the local frame origin and the configuration."""
+
+    ortho: Path
+    dsm: Path
+    config: LocalizerConfig
+    origin: tuple[float, float, float] | None
+
+    def open_map(self) -> ReferenceMap:
+        m = self.config.map
+        return ReferenceMap(self.ortho, self.dsm, m.memory_budget_mb, m.crs_override or None, m.geoid_height_m,
+                            origin=self.origin)
+
+    def cache(self, refmap: ReferenceMap, detector) -> ReferenceFeatureCache:
+        return ReferenceFeatureCache(refmap, detector, self.config.reference.yaw_bin_deg)
+
+    def worker_cache(self) -> ReferenceFeatureCache:
+        """A worker's cache: the map opened and the detector loaded there, single-threaded."""
+        return self.cache(self.open_map(), configured_detector(worker_config(self.config)))
+
+
+@dataclass(frozen=True)
+class TileBatch:
+    """What one task detected: tiles of one sheet, their features (None: no map pixel)."""
+
+    key: tuple[int, int]
+    tiles: tuple[tuple[int, int], ...]
+    features: tuple[TileFeatures | None, ...]
+    seconds: float
 
 
 @dataclass(frozen=True)
@@ -221,6 +270,12 @@ class BuildReport:
     """Parity check and sheet detection, summed over the runs that built the database."""
     descriptor_dtype: str
     parity: Fp16Parity
+    workers: int = 0
+    """Dask workers this run detected on (0: in this process)."""
+    tasks: int = 0
+    """Tasks this run ran (the parity check's included)."""
+    task_seconds: float = 0.0
+    """What those tasks took, summed as each measured itself (no scheduling, no transfer)."""
 
     def to_json(self) -> dict:
         out = asdict(self)
@@ -244,11 +299,12 @@ def build_database(request: BuildRequest) -> BuildReport:
     """Write the database ``request.out`` (resuming a partial build of the same map and pipeline)."""
     t0 = time.perf_counter()
     cfg = request.config
-    refmap = ReferenceMap(request.ortho, request.dsm, cfg.map.memory_budget_mb, cfg.map.crs_override or None,
-                          cfg.map.geoid_height_m, origin=request.origin)
+    source = TileSource(request.ortho, request.dsm, cfg, request.origin)
+    refmap = source.open_map()
     _check_output(request.out, request.force)
-    detector = configured_detector(cfg)
-    cache = ReferenceFeatureCache(refmap, detector, cfg.reference.yaw_bin_deg)
+    # with a cluster, the workers detect: this process only cuts the sheets into tiles
+    cache = source.cache(refmap, configured_detector(cfg) if request.cluster is None
+                         else _DetectorElsewhere(cfg.models.detector_name))
     along = flight_tiles(cache, request.flight, cfg.patch, tracked_sigmas(cfg)) if request.flight else None
     if along is not None:
         levels = request.levels or tuple(sorted({lv for _, lv in along}))
@@ -272,32 +328,114 @@ def build_database(request: BuildRequest) -> BuildReport:
 
     partial = request.out.with_name(request.out.name + ".partial")
     state = _open_partial(partial, identity, request.force)
-    if "descriptors" not in state:
-        t_parity = time.perf_counter()
-        matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
-        parity = fp16_parity(cache, matcher, keys[0], cfg.covis.top_k)
-        state["descriptors"] = {"dtype": "float16" if parity.holds else "float32", "parity": asdict(parity),
-                                "parity_seconds": round(time.perf_counter() - t_parity, 2)}
-        _write_json(partial / BUILD_STATE, state)
-        log.info("fp16 descriptor parity: %s", parity)
-    dtype = np.dtype(state["descriptors"]["dtype"])
-
     done = {k for k in keys if (partial / "sheets" / sheet_name(*k) / SHEET_DONE).is_file()}
     todo = [k for k in keys if k not in done]
     plans = {k: _tiles_to_detect(cache, cache.sheet(*k), bounds_local, along and along[k]) for k in todo}
-    detected_before = cache.tiles_detected
-    with tqdm(total=sum(int(m.sum()) for m in plans.values()), desc="map features", unit="tile", file=sys.stderr,
-              disable=not request.progress) as bar:
+    tasks = [(k, tuple(batch)) for k in todo
+             for batch in _batches([(int(r), int(c)) for r, c in np.argwhere(plans[k])], request.tiles_per_task)]
+    run = _Run()
+    distributed = request.cluster is not None and (tasks or "descriptors" not in state)
+    with dask_client(request.cluster) if distributed else nullcontext() as client:
+        run.workers = len(client.scheduler_info()["workers"]) if client is not None else 0
+        if "descriptors" not in state:
+            state["descriptors"], state["parity_seconds"] = _check_parity(client, source, cache, keys[0], run)
+            _write_json(partial / BUILD_STATE, state)
+        dtype = np.dtype(state["descriptors"]["dtype"])
+        if client is None:
+            detect, args = (lambda *task: detect_batch(cache, *task)), [(*t, dtype.name) for t in tasks]
+        else:
+            detect, args = _detect_on_worker, [(source, *t, dtype.name) for t in tasks]
+        received: dict[tuple[int, int], dict] = {k: {} for k in todo}
+        seconds = {k: 0.0 for k in todo}
         for key in todo:
-            bar.set_postfix_str(f"yaw {key[0] * cache.yaw_bin_deg:.0f} deg, {cache.level_gsd(key[1]):.2f} m/px")
-            _build_sheet(cache, key, plans[key], dtype, partial / "sheets", bar)
+            if not plans[key].any():
+                _write_sheet(cache, key, plans[key], {}, dtype, partial, state, 0.0)
+        for _, batch in fan_out(client, detect, args, [len(t[1]) for t in tasks], "map features", "tile",
+                                request.progress):
+            run.add(batch.seconds, len(batch.tiles))
+            key = batch.key
+            received[key].update(zip(batch.tiles, batch.features))
+            seconds[key] += batch.seconds
+            if len(received[key]) == int(plans[key].sum()):
+                _write_sheet(cache, key, plans[key], received.pop(key), dtype, partial, state, seconds[key])
     entries = [json.loads((partial / "sheets" / sheet_name(*k) / SHEET_DONE).read_text()) for k in keys]
-    work_seconds = state["descriptors"]["parity_seconds"] + sum(e["seconds"] for e in entries)
-    size = _finish(partial, request.out, identity, state, entries, work_seconds, time.perf_counter() - t0)
+    work_seconds = state.get("parity_seconds", 0.0) + sum(state.get("sheet_seconds", {}).get(e["name"], 0.0) for e in entries)
+    size = _finish(partial, request.out, identity, state, entries)
     return BuildReport(request.out, tuple(sorted(set(levels))), tuple(sorted(set(yaw_bins))), len(keys), len(done),
-                       sum(e["tile_rows"] * e["tile_cols"] for e in entries), cache.tiles_detected - detected_before,
+                       sum(e["tile_rows"] * e["tile_cols"] for e in entries), run.tiles,
                        sum(e["features"] for e in entries), size, time.perf_counter() - t0, work_seconds,
-                       dtype.name, Fp16Parity(**state["descriptors"]["parity"]))
+                       dtype.name, Fp16Parity(**state["descriptors"]["parity"]), run.workers, run.tasks,
+                       run.task_seconds)
+
+
+class _DetectorElsewhere:
+    """The detector of a cache that only cuts sheets into tiles: workers detect them."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def detect(self, image):
+        raise RuntimeError("this process does not detect: the build's workers do")
+
+
+class _Run:
+    """What this run's tasks did."""
+
+    def __init__(self):
+        self.workers = self.tasks = self.tiles = 0
+        self.task_seconds = 0.0
+
+    def add(self, seconds: float, tiles: int = 0) -> None:
+        self.tasks += 1
+        self.tiles += tiles
+        self.task_seconds += seconds
+
+
+def _batches(items: list, size: int) -> list[list]:
+    return [items[i:i + size] for i in range(0, len(items), size)]
+
+
+def _check_parity(client, source: TileSource, cache: ReferenceFeatureCache, key: tuple[int, int],
+                  run: _Run) -> tuple[dict, float]:
+    """The descriptor dtype and its fp16 parity (on a worker with a cluster); the seconds it took."""
+    t0 = time.perf_counter()
+    if client is None:
+        cfg = source.config
+        matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
+        parity = fp16_parity(cache, matcher, key, cfg.covis.top_k)
+    else:
+        parity = run_one(client, _parity_on_worker, source, key)
+    seconds = round(time.perf_counter() - t0, 2)
+    run.add(seconds)
+    log.info("fp16 descriptor parity: %s", parity)
+    return {"dtype": "float16" if parity.holds else "float32", "parity": asdict(parity)}, seconds
+
+
+def detect_batch(cache: ReferenceFeatureCache, key: tuple[int, int], tiles: tuple[tuple[int, int], ...],
+                 dtype: str) -> TileBatch:
+    """Detect ``tiles`` of sheet ``key``, descriptors as ``dtype`` (what the database stores)."""
+    t0 = time.perf_counter()
+    sheet = cache.sheet(*key)
+    out = []
+    for r, c in tiles:
+        tile = cache.detect_tile(sheet, r, c)
+        out.append(None if tile is None else
+                   TileFeatures(tile.keypoints_xy, tile.scores, tile.descriptors.astype(dtype, copy=False)))
+    return TileBatch(key, tuple(tiles), tuple(out), time.perf_counter() - t0)
+
+
+def _detect_on_worker(source: TileSource, key: tuple[int, int], tiles: tuple[tuple[int, int], ...],
+                      dtype: str) -> TileBatch:
+    return on_worker(("mapbuild", source), source.worker_cache, lambda cache: detect_batch(cache, key, tiles, dtype))
+
+
+def _parity_on_worker(source: TileSource, key: tuple[int, int]) -> Fp16Parity:
+    def check(cache: ReferenceFeatureCache) -> Fp16Parity:
+        cfg = worker_config(source.config)
+        matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
+        return fp16_parity(cache, matcher, key, cfg.covis.top_k)
+
+    return on_worker(("mapbuild", source), source.worker_cache, check)
 
 
 def fp16_parity(cache: ReferenceFeatureCache, matcher: Matcher, key: tuple[int, int], query_size: int) -> Fp16Parity:
@@ -384,9 +522,12 @@ def _tiles_to_detect(cache: ReferenceFeatureCache, sheet: Sheet, bounds_local, o
     return (xy[..., 0].max(0) >= x0) & (xy[..., 0].min(0) <= x1) & (xy[..., 1].max(0) >= y0) & (xy[..., 1].min(0) <= y1)
 
 
-def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.ndarray, dtype: np.dtype,
-                 sheets_dir: Path, bar: tqdm) -> None:
-    t0 = time.perf_counter()
+def _write_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.ndarray,
+                 features: dict[tuple[int, int], TileFeatures | None], dtype: np.dtype, partial: Path,
+                 state: dict, seconds: float) -> None:
+    """Lay the detected ``features`` of sheet ``key`` out in tile order and move the
+    finished sheet into ``partial``'s sheets; the ``seconds`` its detection took go to
+    the build state first (the database itself holds no time)."""
     sheet = cache.sheet(*key)
     rows, cols = wanted.shape
     tiles = np.empty((rows, cols, 2), np.int64)
@@ -397,8 +538,7 @@ def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.
             if not wanted[r, c]:
                 tiles[r, c] = (n, NOT_BUILT)
                 continue
-            tile = cache.detect_tile(sheet, r, c)
-            bar.update(1)
+            tile = features[(r, c)]
             if tile is None:
                 tiles[r, c] = (n, NO_MAP)
                 continue
@@ -406,7 +546,7 @@ def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.
             n += len(tile.scores)
             kps.append(tile.keypoints_xy)
             scores.append(tile.scores)
-            descs.append(tile.descriptors.astype(dtype))
+            descs.append(tile.descriptors.astype(dtype, copy=False))
     dim = pipelines.detector(cache.detector.name).descriptor_dim
     arrays = {
         "keypoints": np.concatenate(kps) if kps else np.zeros((0, 2), np.float32),
@@ -415,6 +555,7 @@ def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.
         "tiles": tiles,
     }
     name = sheet_name(*key)
+    sheets_dir = partial / "sheets"
     tmp = sheets_dir / (name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -426,9 +567,11 @@ def _build_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.
     entry = {"name": name, "yaw_index": key[0], "yaw_deg": sheet.yaw, "level": key[1],
              "gsd": cache.level_gsd(key[1]), "width": sheet.width, "height": sheet.height,
              "local_from_pixel": sheet.local_from_pixel.tolist(), "tile_rows": rows, "tile_cols": cols,
-             "features": n, "tiles_built": int(wanted.sum()), "seconds": round(time.perf_counter() - t0, 2),
+             "features": n, "tiles_built": int(wanted.sum()),
              "arrays": {k: {"shape": list(v.shape), "dtype": v.dtype.name} for k, v in arrays.items()}}
     _write_json(tmp / SHEET_DONE, entry)
+    state.setdefault("sheet_seconds", {})[name] = round(seconds, 3)
+    _write_json(partial / BUILD_STATE, state)
     os.rename(tmp, sheets_dir / name)
     _fsync_dir(sheets_dir)
 
@@ -477,18 +620,14 @@ def _open_partial(partial: Path, identity: dict, force: bool) -> dict:
     return state
 
 
-def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list[dict], work_seconds: float,
-            run_seconds: float) -> int:
+def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list[dict]) -> int:
     """Write the manifest and move the finished folder to ``out``; returns its size in bytes."""
     (partial / BUILD_STATE).unlink()
     size = sum(f.stat().st_size for f in partial.rglob("*") if f.is_file())
     manifest = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "map": identity["map"], "pipeline": identity["pipeline"],
         "descriptors": state["descriptors"], "bounds": identity["bounds"], "flight": identity["flight"],
-        "sheets": entries,
-        "build": {"created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                  "work_seconds": round(work_seconds, 1), "last_run_seconds": round(run_seconds, 1), "bytes": size,
-                  "features": sum(e["features"] for e in entries)},
+        "sheets": entries, "build": {"bytes": size, "features": sum(e["features"] for e in entries)},
     }
     _write_json(partial / MANIFEST, manifest)
     _fsync_dir(partial)

@@ -22,7 +22,8 @@ ROOT = Path(__file__).resolve().parent.parent
 NODE_FILES = sorted((ROOT / "deco_ros").glob("*.py"))
 GROUND = "deco_ros.ground"
 LAUNCH_FILE = ROOT / "deco_ros" / "launch" / "deco_node.launch.py"
-TOOLS_ONLY = {"numba", "torch", "tqdm", "skimage", "rosbags", "onnx", "onnxscript", "kornia", "scipy", "matplotlib"}
+TOOLS_ONLY = {"numba", "torch", "tqdm", "skimage", "rosbags", "onnx", "onnxscript", "kornia", "scipy", "matplotlib",
+              "dask", "distributed"}
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs", "geometry_msgs",
                 "nav_msgs", "diagnostic_msgs", "rosgraph_msgs", "deco_msgs", "px4_msgs", "launch", "launch_ros",
                 "ament_index_python"}

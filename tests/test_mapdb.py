@@ -171,21 +171,21 @@ def test_truncated_or_unfinished_database_is_refused(scene, rasters, sift_db, tm
 def test_interrupted_build_resumes_and_never_leaves_a_database(scene, rasters, sift_db, tmp_path, monkeypatch):
     out = tmp_path / "db"
     request = BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS, progress=False)
-    build_sheet = mapbuild._build_sheet
+    write_sheet = mapbuild._write_sheet
 
-    def crash_in_the_second_sheet(cache, key, wanted, dtype, sheets_dir, bar):
-        if any(sheets_dir.iterdir()):
-            (sheets_dir / "y001-l3.tmp").mkdir()  # half written when the power went
+    def crash_in_the_second_sheet(cache, key, wanted, features, dtype, partial, state, seconds):
+        if any((partial / "sheets").iterdir()):
+            (partial / "sheets" / "y001-l3.tmp").mkdir()  # half written when the power went
             raise KeyboardInterrupt
-        build_sheet(cache, key, wanted, dtype, sheets_dir, bar)
+        write_sheet(cache, key, wanted, features, dtype, partial, state, seconds)
 
-    monkeypatch.setattr(mapbuild, "_build_sheet", crash_in_the_second_sheet)
+    monkeypatch.setattr(mapbuild, "_write_sheet", crash_in_the_second_sheet)
     with pytest.raises(KeyboardInterrupt):
         build_database(request)
     assert not out.exists()
     done = [p.name for p in (tmp_path / "db.partial" / "sheets").iterdir() if (p / "sheet.json").exists()]
     assert done == ["y000-l3"]
-    monkeypatch.setattr(mapbuild, "_build_sheet", build_sheet)
+    monkeypatch.setattr(mapbuild, "_write_sheet", write_sheet)
     report = build_database(request)
     assert report.sheets_resumed == 1 and report.features == sift_db[1].features
     for name in ("y000-l3", "y001-l3"):

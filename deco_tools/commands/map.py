@@ -1,6 +1,8 @@
 """`deco map build (--ortho O --dsm D [--origin E N H] | --scene DIR) --out MAPDIR
 [--altitude-range MIN MAX] [--pitch-range MIN MAX] [--bounds W S E N] [--pipeline P]
-[--config F] [--force] [--json]`: the map feature database (deco_tools.mapbuild)."""
+[--config F] [--workers N | --scheduler ADDRESS] [--tiles-per-task K] [--force] [--json]`:
+the map feature database (deco_tools.mapbuild), detected on a Dask cluster
+(deco_tools.distributed)."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from deco_tools.commands.common import run_guarded, setup_logging
 def _build(args: argparse.Namespace) -> int:
     from deco_core.config import load_config
     from deco_tools.dataset import load_scene
+    from deco_tools.distributed import ClusterSpec
     from deco_tools.mapbuild import BuildRequest, FlightEnvelope, FlightPlan, MapBuildError, build_database
 
     setup_logging(args)
@@ -40,7 +43,8 @@ def _build(args: argparse.Namespace) -> int:
                                        args.flight_yaw_margin_deg)
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
                            tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
-                           flight=flight)
+                           flight=flight, cluster=ClusterSpec(args.workers, args.scheduler or ""),
+                           **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task else {}))
     report = build_database(request)
     if args.json:
         print(json.dumps(report.to_json()))
@@ -49,7 +53,8 @@ def _build(args: argparse.Namespace) -> int:
         print(f"{report.path}: {report.sheets} sheets ({report.sheets_resumed} resumed), levels "
               f"{list(report.levels)}, {len(report.yaw_bins)} yaw bins, {report.tiles} tiles "
               f"({report.tiles_detected} detected now), {report.features} features, {report.bytes / 2**20:.1f} MiB, "
-              f"{report.seconds:.1f} s ({report.work_seconds:.1f} s of detection over all runs); descriptors "
+              f"{report.seconds:.1f} s on {report.workers} workers ({report.work_seconds:.1f} s of detection over "
+              f"all runs); descriptors "
               f"{report.descriptor_dtype} (fp16 parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
               f"equal{'' if p.holds else ', not held'})")
     return 0
@@ -62,6 +67,12 @@ def _image_size(text: str) -> tuple[int, int]:
     if len(parts) != 2 or not all(p.isdigit() for p in parts):
         raise MapBuildError(f"--camera must be WIDTHxHEIGHT, got {text!r}")
     return int(parts[0]), int(parts[1])
+
+
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return int(text)
 
 
 def register(subparsers) -> None:
@@ -100,6 +111,14 @@ def register(subparsers) -> None:
                    help="yaw bin indices to build (bin I is I x reference.yaw_bin_deg); default: all")
     p.add_argument("--config", help="localizer YAML (its models, covis, reference, patch and map options count)")
     p.add_argument("--pipeline", help="override models.pipeline")
+    p.add_argument("--workers", type=_positive_int, default=0,
+                   help="detect on a local Dask cluster of N worker processes (default: one per CPU core)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="detect on the running Dask cluster whose scheduler is at ADDRESS (tcp://HOST:8786; "
+                        "`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, which must see "
+                        "the rasters and the models at the same paths)")
+    p.add_argument("--tiles-per-task", type=_positive_int,
+                   help="tiles a Dask task detects (default: deco_tools.mapbuild.TILES_PER_TASK)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
                    "partial build of another map or pipeline")
     p.add_argument("--json", action="store_true", help="print one JSON summary")
