@@ -49,6 +49,11 @@ from deco_core.north import NorthAlignment, convergence_deg
 log = logging.getLogger(__name__)
 
 
+PLAUSIBLE_HEIGHT_M = (-1000.0, 9000.0)
+"""DSM heights outside this (the Dead Sea shore, the geoid's lowest undulation, Everest)
+are no ground: an undeclared nodata value such as -9999 or -32768."""
+
+
 class MapError(ValueError):
     """A reference raster that cannot be used, with the file and the reason."""
 
@@ -423,9 +428,24 @@ class ReferenceMap:
             log.warning("DSM %s covers only %.0f%% of the orthophoto %s", self.dsm.path, 100 * share, self.ortho.path)
 
     def _check_dsm(self) -> None:
-        heights = self._as_heights(self.dsm.overview())
-        if not np.isfinite(heights).any():
+        # the whole raster when it is in memory: an overview averages a small hole away
+        data = self.dsm.read_window(0, 0, self.dsm.width, self.dsm.height) if self.dsm.in_memory else \
+            self.dsm.overview()
+        band = data[0]
+        valid = np.isfinite(band)
+        if self.dsm.nodata is not None and np.isfinite(self.dsm.nodata):
+            valid &= band != self.dsm.nodata
+        n_valid = int(np.count_nonzero(valid))
+        if n_valid == 0:
             raise MapError(f"DSM {self.dsm.path} holds no valid height (every value is nodata={self.dsm.nodata!r})")
+        lo, hi = PLAUSIBLE_HEIGHT_M
+        wrong = band[valid & ((band < lo) | (band > hi))]
+        if wrong.size:
+            values, counts = np.unique(wrong, return_counts=True)
+            value = float(values[np.argmax(counts)])
+            raise MapError(f"DSM {self.dsm.path}: {100 * wrong.size / n_valid:.2g} % of its heights are "
+                           f"implausible (no ground lies outside [{lo:g}, {hi:g}] m), most often {value:g}: an "
+                           f"undeclared nodata value? declare it (gdal_edit.py -a_nodata {value:g} FILE)")
 
     def _as_heights(self, data: np.ndarray) -> np.ndarray:
         """DSM values -> local z (float32, NaN on nodata)."""

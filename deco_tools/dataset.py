@@ -13,10 +13,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
+from pyproj import CRS
+from pyproj.exceptions import CRSError
 
 from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
+from deco_core.yaml_input import one_line, read_yaml
 
 SCENE_FORMAT = "deco-scene/1"
 IMU_COLUMNS = ("stamp_ns", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az")
@@ -118,6 +120,8 @@ def load_scene(path: Path | str) -> Scene:
         raise ValueError(f"{root}: scene folder does not exist")
     info = _read_info(root)
     frames = tuple(_read_frames(root))
+    if not frames:
+        raise ValueError(f"{root / 'frames.jsonl'}: frames.jsonl holds no frames")
     for ref in ("ortho.tif", "dsm.tif"):
         if not (root / "reference" / ref).is_file():
             raise ValueError(f"{root / 'reference' / ref}: reference raster is missing")
@@ -130,25 +134,61 @@ def load_imu(info: SceneInfo) -> ImuTable:
     path = info.imu_path
     if not path.is_file():
         raise ValueError(f"{path}: IMU file named in scene.yaml imu.file is missing")
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
+    try:
+        lines = path.read_bytes().decode("utf-8").splitlines()
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    header = lines[0].strip().split(",") if lines else []
     if tuple(header) != IMU_COLUMNS:
-        raise ValueError(f"{path}: header must be {','.join(IMU_COLUMNS)}, got {','.join(header)}")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64, ndmin=2)
-    stamps = np.loadtxt(path, delimiter=",", skiprows=1, usecols=0, dtype=np.int64, ndmin=1)
-    if data.shape[1] != len(IMU_COLUMNS):
-        raise ValueError(f"{path}: rows must have {len(IMU_COLUMNS)} columns, got {data.shape[1]}")
+        raise ValueError(f"{path}:1: header must be {','.join(IMU_COLUMNS)}, got {one_line(','.join(header))[:200]}")
+    line_of = [i for i, text in enumerate(lines[1:], 2) if text.strip()]
+    """The file line of each sample (blank lines are skipped)."""
+    if not line_of:
+        raise ValueError(f"{path}: holds no IMU samples")
+    rows = [lines[i - 1] for i in line_of]
+    try:
+        data = np.loadtxt(rows, delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+        stamps = np.loadtxt(rows, delimiter=",", usecols=0, dtype=np.int64, ndmin=1, comments=None)
+    except ValueError:
+        raise ValueError(_first_bad_imu_row(path, rows, line_of)) from None
+    bad = ~np.isfinite(data).all(axis=1)
+    if bad.any():
+        k = int(np.argmax(bad))
+        column = IMU_COLUMNS[int(np.argmax(~np.isfinite(data[k])))]
+        raise ValueError(f"{path}:{line_of[k]}: {column} is {data[k, IMU_COLUMNS.index(column)]}, not a finite number")
+    norm = np.linalg.norm(data[:, 1:5], axis=1)
+    bad = np.abs(norm - 1.0) > 1e-3
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(f"{path}:{line_of[k]}: quaternion qx qy qz qw has norm {norm[k]:.6g}, not 1")
+    bad = np.diff(stamps) <= 0
+    if bad.any():
+        k = int(np.argmax(bad)) + 1
+        raise ValueError(f"{path}:{line_of[k]}: stamp_ns {stamps[k]} does not follow {stamps[k - 1]} (stamps must "
+                         "increase)")
     return ImuTable(stamp_ns=stamps, quaternion=data[:, 1:5], gyro=data[:, 5:8], accel=data[:, 8:11])
+
+
+def _first_bad_imu_row(path: Path, rows: list[str], line_of: list[int]) -> str:
+    """The one-line error of the first imu.csv row numpy could not read."""
+    for text, line in zip(rows, line_of):
+        fields = text.split(",")
+        if len(fields) != len(IMU_COLUMNS):
+            return f"{path}:{line}: {len(fields)} columns, expected {len(IMU_COLUMNS)} ({','.join(IMU_COLUMNS)})"
+        for column, field_ in zip(IMU_COLUMNS, fields):
+            try:
+                int(field_) if column == "stamp_ns" else float(field_)
+            except ValueError:
+                kind = "an integer (nanoseconds)" if column == "stamp_ns" else "a number"
+                return f"{path}:{line}: {column} is {one_line(field_)[:40]!r}, not {kind}"
+    return f"{path}: cannot be read as CSV numbers"
 
 
 def _read_info(root: Path) -> SceneInfo:
     path = root / "scene.yaml"
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"{path}: scene.yaml is missing")
-    try:
-        meta = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{path}: invalid YAML: {exc}") from None
+    meta = read_yaml(path, "scene metadata")
     if not isinstance(meta, dict):
         raise ValueError(f"{path}: top level must be a mapping, got {type(meta).__name__}")
     if meta.get("format") != SCENE_FORMAT:
@@ -160,18 +200,24 @@ def _read_info(root: Path) -> SceneInfo:
         if not isinstance(imu, dict):
             raise ValueError(f"{path}: field 'imu' must be a mapping")
         imu_path = root / str(_field(imu, "file", str, path, "imu."))
-        rate = float(_field(imu, "rate_hz", (int, float), path, "imu."))
-        R_bc = np.asarray(_field(imu, "camera_mount_R_bc", list, path, "imu."), dtype=float)
-        if R_bc.shape != (3, 3):
-            raise ValueError(f"{path}: field 'imu.camera_mount_R_bc' must be 3x3, got shape {R_bc.shape}")
+        rate = _positive(imu, "rate_hz", path, "imu.")
+        R_bc = _rotation(_field(imu, "camera_mount_R_bc", list, path, "imu."), path, "imu.camera_mount_R_bc")
+    crs = str(_field(meta, "crs", str, path))
+    try:
+        CRS.from_user_input(crs)
+    except CRSError:
+        raise ValueError(f"{path}: field 'crs' is not a coordinate reference system: {one_line(crs)[:80]!r}") from None
+    generator = meta.get("generator") or {}
+    if not isinstance(generator, dict):
+        raise ValueError(f"{path}: field 'generator' must be a mapping, got {type(generator).__name__}")
     return SceneInfo(
         root=root.resolve(),
-        crs=str(_field(meta, "crs", str, path)),
-        origin_easting=float(_field(origin, "easting", (int, float), path, "local_origin.")),
-        origin_northing=float(_field(origin, "northing", (int, float), path, "local_origin.")),
-        origin_height=float(_field(origin, "height", (int, float), path, "local_origin.")),
-        frame_rate_hz=float(_field(meta, "frame_rate_hz", (int, float), path)),
-        generator=dict(meta.get("generator") or {}),
+        crs=crs,
+        origin_easting=_finite(origin, "easting", path, "local_origin."),
+        origin_northing=_finite(origin, "northing", path, "local_origin."),
+        origin_height=_finite(origin, "height", path, "local_origin."),
+        frame_rate_hz=_positive(meta, "frame_rate_hz", path),
+        generator=dict(generator),
         imu_rate_hz=rate,
         imu_path=imu_path,
         R_body_camera=R_bc,
@@ -183,16 +229,27 @@ def _read_frames(root: Path):
     path = root / "frames.jsonl"
     if not path.is_file():
         raise ValueError(f"{path}: frames.jsonl is missing")
-    with open(path) as fh:
-        for line_no, line in enumerate(fh, 1):
+    first_line_of: dict[int, int] = {}
+    with open(path, "rb") as fh:
+        for line_no, raw in enumerate(fh, 1):
+            where = f"{path}:{line_no}"
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise ValueError(f"{where}: not UTF-8 text (byte {exc.start})") from None
             if not line.strip():
                 continue
-            where = f"{path}:{line_no}"
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise ValueError(f"{where}: invalid JSON: {exc}") from None
-            yield _frame(root, rec, where)
+            except RecursionError:
+                raise ValueError(f"{where}: invalid JSON: nested too deeply") from None
+            frame = _frame(root, rec, where)
+            if frame.id in first_line_of:
+                raise ValueError(f"{where}: frame id {frame.id} repeats line {first_line_of[frame.id]}'s")
+            first_line_of[frame.id] = line_no
+            yield frame
 
 
 def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
@@ -202,8 +259,11 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     dist = _field(rec, "distortion", list, where)
     try:
         K = Intrinsics.from_dict({**intr, "dist": dist})
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise ValueError(f"{where}: field 'intrinsics': {exc}") from None
+    problem = intrinsics_problem(K)
+    if problem:
+        raise ValueError(f"{where}: field 'intrinsics': {problem}")
     att = _field(rec, "attitude", dict, where)
     try:
         attitude = Attitude(float(_field(att, "yaw", (int, float), where, "attitude.")),
@@ -238,6 +298,56 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     )
 
 
+MAX_IMAGE_SIDE = 100_000
+FOCAL_RANGE = (0.01, 100.0)
+"""Focal lengths in image sides: a field of view from 176 to 0.6 degrees."""
+
+
+def intrinsics_problem(K: Intrinsics) -> str | None:
+    """Why ``K`` cannot be a real camera's (None when it can): an image size, focal
+    length or principal point no camera has, which would otherwise localize nothing
+    and say only that it failed."""
+    side = max(K.width, K.height)
+    if not (float(K.width).is_integer() and float(K.height).is_integer()) or side > MAX_IMAGE_SIDE:
+        return f"image size {K.width}x{K.height} is not whole pixels up to {MAX_IMAGE_SIDE}"
+    lo, hi = FOCAL_RANGE
+    for name, f in (("fx", K.fx), ("fy", K.fy)):
+        if not lo * side <= f <= hi * side:
+            return (f"{name} = {f:g} px is implausible for a {K.width}x{K.height} image (expected {lo:g} to {hi:g} "
+                    f"times its longer side, {lo * side:g} to {hi * side:g} px)")
+    if not 0.5 <= K.fx / K.fy <= 2.0:
+        return f"fx / fy = {K.fx / K.fy:g} is implausible (pixels that much longer than wide)"
+    if not (0.0 <= K.cx <= K.width and 0.0 <= K.cy <= K.height):
+        return f"principal point ({K.cx:g}, {K.cy:g}) lies outside the {K.width}x{K.height} image"
+    return None
+
+
+def _finite(d: dict, key: str, where, prefix: str = "") -> float:
+    value = float(_field(d, key, (int, float), where, prefix))
+    if not np.isfinite(value):
+        raise ValueError(f"{where}: field '{prefix}{key}' must be finite, got {value!r}")
+    return value
+
+
+def _positive(d: dict, key: str, where, prefix: str = "") -> float:
+    value = _finite(d, key, where, prefix)
+    if value <= 0.0:
+        raise ValueError(f"{where}: field '{prefix}{key}' must be positive, got {value!r}")
+    return value
+
+
+def _rotation(value: list, where, key: str) -> np.ndarray:
+    try:
+        R = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: field '{key}' is not a 3x3 matrix of numbers: {str(value)[:80]}") from None
+    if R.shape != (3, 3) or not np.isfinite(R).all():
+        raise ValueError(f"{where}: field '{key}' must be 3x3 and finite, got {str(value)[:80]}")
+    if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
+        raise ValueError(f"{where}: field '{key}' is not a rotation (orthonormal, determinant +1): {R.tolist()}")
+    return R
+
+
 def _optional(d: dict, key: str, kind, where):
     """An optional field: None when absent or null, else of ``kind``."""
     if d.get(key) is None:
@@ -250,7 +360,8 @@ def _field(d: dict, key: str, kind, where, prefix: str = ""):
         raise ValueError(f"{where}: field '{prefix}{key}' is missing")
     value = d[key]
     if isinstance(value, bool) or not isinstance(value, kind):
-        raise ValueError(f"{where}: field '{prefix}{key}' has the wrong type {type(value).__name__}: {value!r}")
+        raise ValueError(f"{where}: field '{prefix}{key}' has the wrong type {type(value).__name__}: "
+                         f"{one_line(repr(value))[:80]}")
     return value
 
 

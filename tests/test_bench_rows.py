@@ -80,7 +80,7 @@ def test_a_row_can_carry_a_config_file_applied_last(tmp_path):
     bad.write_text("covis: {lamda: 0.5}\n")
     with pytest.raises(ValueError, match=r"refine@.*bad.yaml.*lamda"):
         row_config(LocalizerConfig(), f"refine@{bad}")
-    with pytest.raises(ValueError, match="missing.yaml does not exist"):
+    with pytest.raises(ValueError, match="missing.yaml: config file does not exist"):
         row_config(LocalizerConfig(), f"refine@{tmp_path / 'missing.yaml'}")
 
 

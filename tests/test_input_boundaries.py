@@ -182,3 +182,163 @@ def test_deco_node_warns_that_a_parameter_file_for_another_node_is_ignored(tmp_p
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert lines[0].startswith(f"deco_node: warning: {f}: parameter file has no entry for /deco_node")
+
+
+# -- the scene folder ---------------------------------------------------------------------
+
+@pytest.fixture
+def scene_copy(scene, tmp_path):
+    """The small cached scene with its own scene.yaml, frames.jsonl, imu.csv and
+    reference rasters (the frames, depth and classes linked)."""
+    import shutil
+
+    src, dst = scene.info.root, tmp_path / "scene"
+    dst.mkdir()
+    for name in ("frames", "depth", "classes"):
+        (dst / name).symlink_to(src / name)
+    for name in ("scene.yaml", "frames.jsonl", "imu.csv"):
+        shutil.copy(src / name, dst / name)
+    shutil.copytree(src / "reference", dst / "reference")
+    return dst
+
+
+def _edit_frame(scene_copy: Path, index: int, edit) -> None:
+    import json
+
+    path = scene_copy / "frames.jsonl"
+    lines = path.read_text().splitlines()
+    rec = json.loads(lines[index])
+    edit(rec)
+    lines[index] = json.dumps(rec)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _load_error(scene_copy: Path) -> str:
+    from deco_tools.dataset import load_scene
+
+    with pytest.raises(ValueError) as err:
+        load_scene(scene_copy).load_imu()
+    return _one_line(str(err.value))
+
+
+def test_an_empty_frames_file_is_refused_by_every_command_that_reads_it(scene_copy, tmp_path, capsys):
+    (scene_copy / "frames.jsonl").write_text("\n")
+    needle = f"{scene_copy / 'frames.jsonl'}: frames.jsonl holds no frames"
+    out = tmp_path / "bag"
+    code, err = _run(capsys, "bag", "build", "--scene", str(scene_copy), "--out", str(out))
+    assert code == 2 and _one_line(err, needle) and not out.exists()
+    code, err = _run(capsys, "localize", "--scene", str(scene_copy), "--out", str(tmp_path / "r.jsonl"))
+    assert code == 2 and _one_line(err, needle) and not (tmp_path / "r.jsonl").exists()
+    code, err = _run(capsys, "bench", "--scene", str(scene_copy))
+    assert code == 2 and _one_line(err, needle)
+
+
+def test_a_repeated_frame_id_names_both_lines(scene_copy):
+    _edit_frame(scene_copy, 5, lambda rec: rec.update(id=2))
+    assert _load_error(scene_copy) == f"{scene_copy / 'frames.jsonl'}:6: frame id 2 repeats line 3's"
+
+
+@pytest.mark.parametrize("intrinsics, needle", [
+    ({"fx": 1e308}, "fx = 1e+308 px is implausible for a 640x480 image"),
+    ({"fy": 0.5}, "fy = 0.5 px is implausible"),
+    ({"fy": 2000.0}, "fx / fy = 0.384 is implausible"),
+    ({"cx": -300.0}, "principal point (-300, 239.5) lies outside the 640x480 image"),
+    ({"width": 10**9}, "image size 1000000000x480 is not whole pixels up to 100000"),
+    ({"fx": "768"}, "field 'intrinsics'"),
+])
+def test_implausible_intrinsics_are_refused_naming_the_line(scene_copy, intrinsics, needle):
+    _edit_frame(scene_copy, 3, lambda rec: rec["intrinsics"].update(intrinsics))
+    assert _load_error(scene_copy).startswith(f"{scene_copy / 'frames.jsonl'}:4: field 'intrinsics': ")
+    assert needle in _load_error(scene_copy)
+
+
+@pytest.mark.parametrize("content, needle", [
+    (RANDOM, "scene.yaml: scene metadata is not UTF-8 text"),
+    (b"format: deco-scene/1\ncrs: [EPSG\n", "scene.yaml:3: scene metadata is not valid YAML"),
+    (b"- format\n", "scene.yaml: top level must be a mapping, got list"),
+])
+def test_a_garbage_scene_yaml_is_one_line_naming_it(scene_copy, content, needle):
+    (scene_copy / "scene.yaml").write_bytes(content)
+    assert _load_error(scene_copy).startswith(f"{scene_copy}/{needle}")
+
+
+@pytest.mark.parametrize("old, new, needle", [
+    ("crs: EPSG:32632", "crs: EPSG:99999", "field 'crs' is not a coordinate reference system: 'EPSG:99999'"),
+    ("frame_rate_hz: 1.0", "frame_rate_hz: -1.0", "field 'frame_rate_hz' must be positive, got -1.0"),
+    ("height: 560.0", "height: .nan", "field 'local_origin.height' must be finite, got nan"),
+    ("  - [0.0, 0.0, 1.0]", "  - [0.0, 0.0, 2.0]", "field 'imu.camera_mount_R_bc' is not a rotation"),
+    ("generator:", "generator: 3\nold_generator:", "field 'generator' must be a mapping, got int"),
+])
+def test_a_wrong_scene_yaml_field_is_named(scene_copy, old, new, needle):
+    path = scene_copy / "scene.yaml"
+    assert old in path.read_text()
+    path.write_text(path.read_text().replace(old, new, 1))
+    assert _load_error(scene_copy) == f"{path}: {needle}" or _load_error(scene_copy).startswith(f"{path}: {needle}")
+
+
+def _edit_imu(scene_copy: Path, line: int, column: int, value: str) -> Path:
+    path = scene_copy / "imu.csv"
+    lines = path.read_text().splitlines()
+    fields = lines[line - 1].split(",")
+    fields[column] = value
+    lines[line - 1] = ",".join(fields)
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("line, column, value, needle", [
+    (7, 2, "nan", ":7: qy is nan, not a finite number"),
+    (9, 4, "0.2", ":9: quaternion qx qy qz qw has norm"),
+    (5, 6, "fast", ":5: wy is 'fast', not a number"),
+    (4, 0, "1.5e7", ":4: stamp_ns is '1.5e7', not an integer (nanoseconds)"),
+    (6, 0, "0", ":6: stamp_ns 0 does not follow 15000000 (stamps must increase)"),
+    (1, 0, "time", ":1: header must be stamp_ns,qx"),
+])
+def test_a_bad_imu_sample_names_the_file_and_line(scene_copy, line, column, value, needle):
+    path = _edit_imu(scene_copy, line, column, value)
+    assert _load_error(scene_copy).startswith(f"{path}{needle}")
+
+
+def test_an_imu_file_of_random_bytes_fails_bag_build_in_one_line(scene_copy, tmp_path, capsys):
+    (scene_copy / "imu.csv").write_bytes(RANDOM)
+    code, err = _run(capsys, "bag", "build", "--scene", str(scene_copy), "--out", str(tmp_path / "bag"))
+    assert code == 2 and _one_line(err, f"{scene_copy / 'imu.csv'}: not UTF-8 text")
+
+
+# -- the DSM ----------------------------------------------------------------------------------
+
+def test_an_undeclared_nodata_value_in_the_dsm_is_named_not_localized_around(scene_copy, tmp_path, capsys):
+    import rasterio
+
+    dsm = scene_copy / "reference" / "dsm.tif"
+    with rasterio.open(dsm) as ds:
+        profile, data = ds.profile, ds.read()
+    data[:, 100:130, 200:260] = -9999.0
+    profile.update(nodata=None)
+    with rasterio.open(dsm, "w", **profile) as ds:
+        ds.write(data)
+    code, err = _run(capsys, "localize", "--scene", str(scene_copy), "--out", str(tmp_path / "r.jsonl"))
+    assert code == 2
+    _one_line(err, f"DSM {dsm}: ", "implausible", "most often -9999", "undeclared nodata")
+
+
+# -- deco report's bags ---------------------------------------------------------------------------
+
+def test_report_on_an_input_bag_says_it_holds_no_node_output(scene, tmp_path, capsys):
+    bag, out = tmp_path / "bag", tmp_path / "report"
+    assert deco(["bag", "build", "--scene", str(scene.info.root), "--out", str(bag), "--frames", "2"]) == 0
+    capsys.readouterr()
+    code, err = _run(capsys, "report", "--replay", str(bag), "--bag", str(bag), "--out", str(out))
+    assert code == 2 and not out.exists()
+    _one_line(err, f"{bag}: holds no output of deco_node", "pass the output bag of `deco replay` as --replay")
+
+
+# -- deco synth's output ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("where", ["under-a-file", "proc"])
+def test_synth_refuses_an_unwritable_out_before_rendering(tmp_path, capsys, where):
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "file" / "scene" if where == "under-a-file" else Path("/proc/deco-synth-test/scene")
+    code, err = _run(capsys, "synth", "--out", str(out), "--frames", "1", "--camera", "160x120", "--tile-m", "160",
+                     "--cell-m", "0.4", "--tex-factor", "1", "--max-range", "150", "--dsm-gsd", "0.8")
+    assert code == 2 and _one_line(err, f"--out {out}")

@@ -17,7 +17,7 @@ from deco_core.refmap import MapError, ReferenceMap, grid_affine
 from deco_ros import convert
 from deco_ros.ground.bag import BagTopics, bag_metadata
 from deco_ros.ground.bag_eval import read_outputs
-from deco_ros.node_parameters import NodeParameters
+from deco_ros.node_parameters import NODE_NAME, NodeParameters
 from deco_ros.ground.replay import ReplayError, ReplayOptions, node_parameters, read_message, status_name
 from deco_tools.flight import DROPPED, Flight, FlightFrame, Gates, Pose
 from deco_tools.report_figures import MapBackground
@@ -68,6 +68,14 @@ def read_flight(output_bag: Path | str, input_bag: Path | str | None = None) -> 
     output_bag = Path(output_bag)
     if not (output_bag / "metadata.yaml").is_file():
         raise ReplayError(f"{output_bag}: not a rosbag2 folder (metadata.yaml is missing)")
+    with Reader(output_bag) as reader:
+        topics = {c.topic for c in reader.connections}
+    # a replay whose node published nothing still says it is one
+    replayed = any(key.startswith("deco.replay.") for key in bag_metadata(output_bag))
+    if f"/{NODE_NAME}/status" not in topics and not replayed:
+        raise ReplayError(f"{output_bag}: holds no output of {NODE_NAME} (no /{NODE_NAME}/status topic; its topics: "
+                          f"{', '.join(sorted(topics)) or 'none'}): pass the output bag of `deco replay` as --replay, "
+                          "and the bag it replayed as --bag")
     input_bag = Path(input_bag) if input_bag is not None else input_bag_of(output_bag)
     if input_bag is None or not (input_bag / "metadata.yaml").is_file():
         raise ReplayError(f"{output_bag}: its input bag {input_bag} is not readable; pass --bag INPUTBAG")

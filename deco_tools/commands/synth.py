@@ -61,6 +61,21 @@ def options_from_args(args) -> SynthOptions:
     )
 
 
+def check_writable(out: Path) -> None:
+    """Refuse, before minutes of rendering, a --out the scene cannot be written to: a
+    probe file is created and removed in ``out``, or in the nearest folder above it
+    that exists (nothing else is created)."""
+    out = Path(out)
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not existing.is_dir():
+        raise ValueError(f"--out {out}: {existing} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot write in {existing} ({exc.strerror})") from None
+
+
 def run(args) -> int:
     from deco_tools.commands.common import check_output_folder
     from deco_tools.synth.generate import generate_scene
@@ -76,6 +91,7 @@ def run(args) -> int:
     if args.out is not None:
         try:
             check_output_folder(args.out, args.force)
+            check_writable(args.out)
         except ValueError as exc:
             print(f"deco synth: error: {exc}", file=sys.stderr)
             return 2
