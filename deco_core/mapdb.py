@@ -161,12 +161,19 @@ class MapDatabase:
         path = Path(path)
         with database_lock(path, exclusive=False):
             manifest = read_manifest(path)
-            _check_map(path, manifest, refmap)
-            _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
-            sheets = {}
-            for entry in manifest["sheets"]:
-                sheet = _open_sheet(path, entry)
-                sheets[(sheet.yaw_index, sheet.level)] = sheet
+            try:
+                _check_map(path, manifest, refmap)
+                _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
+                sheets = {}
+                for entry in manifest["sheets"]:
+                    sheet = _open_sheet(path, entry)
+                    sheets[(sheet.yaw_index, sheet.level)] = sheet
+            except MapDatabaseError:
+                raise
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+                # a damaged manifest that still parses: a missing or mistyped field
+                raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is damaged "
+                                       f"({type(exc).__name__}: {exc})") from None
         return cls(path, manifest, sheets)
 
     def has_sheet(self, yaw_index: int, level: int) -> bool:
