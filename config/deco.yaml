@@ -61,6 +61,9 @@ tracking:
   max_speed_mps: 30.0  # the fastest the UAV flies: two fixes that imply more give no velocity, and with a single fix the carried position's sigma grows by this per second [0.1, 200]
   max_sigma_m: 5.0  # a prediction less certain than this is not tracked: the full pipeline runs (the first frame after a single fix, a long gap) [0.1, 1000]
   guided: true  # track each frame against the map from the pose the last fixes predict: the reference keypoints projected into the image, each query keypoint matched only near its predicted position, then PnP; the full pipeline relocalizes when the track is lost (~/status tracking, track_lost)
+  detector: ''  # detector of the tracked frames (empty: the pipeline's); its reference tiles come from tracking.features, or are detected in flight: xfeat detects a 320-px image about 4x faster than ALIKED ("" | aliked-n16 | disk | xfeat | sift)
+  retrack: true  # when tracking.detector's attempt loses the track, track the frame again with the pipeline's detector before relocalizing
+  features: ''  # map feature database of tracking.detector; empty: the one `deco map build` nests in map.features (tracking-DETECTOR), else its tiles are detected in flight as first needed
   top_k: 256  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
   reference_keypoints: 2048  # reference keypoints of a tracked frame's patch, the best by score [16, 100000]
   query_edge: 320  # tracked frames are detected at this longer image side, pixels (0: models.query_edge, which a relocalization then reuses; the detection is most of a tracked frame's time) [0, 8192]
@@ -73,6 +76,7 @@ tracking:
   min_inlier_ratio: 0.3  # a tracked frame with a lower inlier ratio loses the track [0, 1]
   max_innovation_m: 5.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]
   max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
+  relocalize_sigma_m: 0.0  # a lost track relocalizes first from the prediction, with this sigma (or the prediction's, if larger): a smaller patch for the global matcher and tighter gates than the frame's prior; when that fails, from the frame's prior (0: from the frame's prior only) [0, 100]
   full_top_k: 0  # K of the frames that are not tracked (relocalizations, the first frame): tracked frames are cheap, so these may spend more; 0: covis.top_k [0, 4096]
   full_reference_keypoints: 0  # reference keypoints of those frames (0: reference.max_keypoints) [0, 100000]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]

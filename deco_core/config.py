@@ -138,8 +138,11 @@ class TrackingConfig:
     detector: str = option("", "detector of the tracked frames (empty: the pipeline's); its reference tiles come "
                                "from tracking.features, or are detected in flight: xfeat detects a 320-px image "
                                "about 4x faster than ALIKED", choices=("",) + tuple(pipelines.DETECTORS))
-    features: str = option("", "map feature database of tracking.detector (`deco map build --detector xfeat`); "
-                               "empty: its tiles are detected in flight as first needed")
+    retrack: bool = option(True, "when tracking.detector's attempt loses the track, track the frame again with "
+                                 "the pipeline's detector before relocalizing")
+    features: str = option("", "map feature database of tracking.detector; empty: the one `deco map build` "
+                               "nests in map.features (tracking-DETECTOR), else its tiles are detected in flight "
+                               "as first needed")
     top_k: int = option(256, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
                              "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
     reference_keypoints: int = option(2048, "reference keypoints of a tracked frame's patch, the best by score",
@@ -166,6 +169,11 @@ class TrackingConfig:
                                           "prediction, if more) from the predicted position loses the track",
                                      range=(0.1, 1000.0))
     max_innovation_sigmas: float = option(4.0, "see max_innovation_m", range=(0.5, 100.0))
+    relocalize_sigma_m: float = option(0.0, "a lost track relocalizes first from the prediction, with this sigma "
+                                            "(or the prediction's, if larger): a smaller patch for the global "
+                                            "matcher and tighter gates than the frame's prior; when that fails, "
+                                            "from the frame's prior (0: from the frame's prior only)",
+                                       range=(0.0, 100.0))
     full_top_k: int = option(0, "K of the frames that are not tracked (relocalizations, the first frame): "
                                 "tracked frames are cheap, so these may spend more; 0: covis.top_k",
                              range=(0, 4096))
@@ -665,16 +673,27 @@ def option_keys() -> frozenset[str]:
     return frozenset(o.key for o in options())
 
 
+def tracking_database_name(detector: str) -> str:
+    """The folder inside a map feature database where `deco map build` puts the
+    database of tracking.detector."""
+    return f"tracking-{detector}"
+
+
 def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
     """The configuration of the tracked frames' detector and reference tiles: the
-    pipeline's own unless tracking.detector names another (with its own database,
-    tracking.features; guided matching needs no matcher, so mnn pairs with any)."""
+    pipeline's own unless tracking.detector names another, with its own database
+    (tracking.features, else the one `deco map build` nests in map.features; guided
+    matching needs no matcher, so mnn pairs with any detector)."""
     t = config.tracking
     if not t.detector or t.detector == config.models.detector_name:
         return config
+    features = t.features
+    if not features and config.map.features:
+        nested = Path(config.map.features) / tracking_database_name(t.detector)
+        features = str(nested) if nested.is_dir() else ""
     return dataclasses.replace(config, models=dataclasses.replace(config.models, pipeline="", detector=t.detector,
                                                                    matcher="mnn", detector_precision="fp32"),
-                               map=dataclasses.replace(config.map, features=t.features))
+                               map=dataclasses.replace(config.map, features=features))
 
 
 def runs_depth(config: LocalizerConfig) -> bool:

@@ -122,6 +122,9 @@ class LocalizationResult:
     ran; full: no track to try (no fix yet, a reset, tracking.guided off)."""
     track_lost: str = ""
     """Why the track was lost on this frame (relocalized only)."""
+    relocalized_from: str = ""
+    """prediction: a relocalization from the tracker's prediction (tracking.relocalize_sigma_m);
+    else why it was not kept (the frame's prior then decided)."""
     reached_pnp: bool = False
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
@@ -142,7 +145,7 @@ class LocalizationResult:
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
             "depth_check": None if self.depth_check is None else self.depth_check.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
-            "tracking": self.tracking, "track_lost": self.track_lost,
+            "tracking": self.tracking, "track_lost": self.track_lost, "relocalized_from": self.relocalized_from,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -205,16 +208,20 @@ class Localizer:
         reference: ReferenceFeatureCache,
         depth_source: Callable[[], DepthSource],
         renderer: Callable[[], DsmRenderDepth],
+        tracking: tuple[Detector, ReferenceFeatureCache] | None = None,
     ):
         """Assembled by deco_core.assembly.build_localizer. ``detector`` detects the
         camera images, ``reference`` holds the map's features; ``depth_source`` and
         ``renderer`` make (or hand out shared) what ``config.depth`` names and the DSM
-        renderer of the depth check and the refined pass, each asked for once."""
+        renderer of the depth check and the refined pass, each asked for once.
+        ``tracking``: the detector and reference features of the tracked frames when
+        they are not the pipeline's (tracking.detector)."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
         self.matcher = matcher
         self.reference = reference
+        self.track_detector, self.track_reference = tracking or (detector, reference)
         self._make_depth_source = depth_source
         self._make_renderer = renderer
         # A configuration that runs the depth source loads it now (a bad model fails at
@@ -261,27 +268,50 @@ class Localizer:
         candidates = None
         carried, result.track_lost = self._prediction(frame)
         if carried is not None:
-            edge = self.config.tracking.query_edge
-            with _timed(timings, Stage.DETECT, Pass.TRACK):
-                detected = self._detect_query(image, edge)
-            try:
-                tracked = self._track(frame, mode, detected, carried, timings)
-            except FrameError as exc:
-                lost = exc
-            else:
-                if tracked.error is None:
-                    result.tracking, result.fix_pass = "tracked", Pass.TRACK.value
-                    self._finish(tracked, frame, result, debug, None, detected)
-                    return
-                lost = tracked.error
-            result.track_lost = f"{lost.status.name.lower()}: {lost.reason}"
-            if not edge or edge == self.config.models.query_edge:
-                candidates = detected
+            t = self.config.tracking
+            attempts = [(Pass.TRACK, self.track_detector, self.track_reference)]
+            if self.track_detector is not self.detector and t.retrack:
+                attempts.append((Pass.RETRACK, self.detector, self.reference))
+            losses = []
+            for run, detector, reference in attempts:
+                with _timed(timings, Stage.DETECT, run):
+                    detected = self._detect_query(image, t.query_edge, detector)
+                try:
+                    tracked = self._track(frame, mode, detected, carried, timings, run, reference)
+                except FrameError as exc:
+                    lost = exc
+                else:
+                    if tracked.error is None:
+                        result.tracking, result.fix_pass = "tracked", run.value
+                        self._finish(tracked, frame, result, debug, None, detected)
+                        return
+                    lost = tracked.error
+                losses.append(f"{lost.status.name.lower()}: {lost.reason}" if len(attempts) == 1 else
+                              f"{detector.name} {lost.status.name.lower()}: {lost.reason}")
+                if detector is self.detector and (not t.query_edge or t.query_edge == self.config.models.query_edge):
+                    candidates = detected
+            result.track_lost = "; ".join(losses)
         if result.track_lost:
             # the fixes stay: a relocalized fix with the last one gives the velocity again
             # (PoseTrack refuses an implausible one, e.g. from a wrong fix before)
             result.tracking = "relocalized"
             log.info("frame %d: track lost (%s): relocalizing", frame.stamp_ns, result.track_lost)
+            sigma = self.config.tracking.relocalize_sigma_m
+            if carried is not None and sigma:
+                # the prediction is tighter than the frame's prior: a smaller patch for the
+                # global matcher and tighter gates; a wrong prediction fails them, and the
+                # frame's prior decides
+                at_prediction = replace(frame, prior_position=carried.position,
+                                        prior_sigma_m=max(sigma, carried.sigma_m))
+                if candidates is None:
+                    with _timed(timings, Stage.DETECT):
+                        candidates = self._detect_query(image)
+                try:
+                    self._run_full(at_prediction, mode, image, debug, result, timings, candidates)
+                    result.relocalized_from = "prediction"
+                    return
+                except FrameError as exc:
+                    result.relocalized_from = f"prior (from the prediction: {exc.reason})"
         self._run_full(frame, mode, image, debug, result, timings, candidates)
 
     def _prediction(self, frame: Frame) -> tuple[CarriedPose | None, str]:
@@ -464,26 +494,26 @@ class Localizer:
             p.error = exc
 
     def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
-               timings: dict) -> "_Pass":
-        """Frame-to-map tracking of the frame's ``candidates``: the reference patch at the
-        predicted pose, its keypoints projected into the image, the query keypoints
-        (ranked by the DSM rendered there in mode deco) matched only near their
-        predictions, PnP, the pipeline's gates against the prediction and the tracking
-        gates. The pass, its failure in ``error`` (FrameError: nothing to match)."""
+               timings: dict, run: Pass, features: ReferenceFeatureCache) -> "_Pass":
+        """Frame-to-map tracking of the frame's ``candidates``: the reference patch of
+        ``features`` at the predicted pose, its keypoints projected into the image, the
+        query keypoints (ranked by the DSM rendered there in mode deco) matched only near
+        their predictions, PnP, the pipeline's gates against the prediction and the
+        tracking gates. The pass, its failure in ``error`` (FrameError: nothing to match)."""
         t = self.config.tracking
         R_wc, centre = camera_to_world(carried.attitude), carried.position
-        with _timed(timings, Stage.REFERENCE, Pass.TRACK):
+        with _timed(timings, Stage.REFERENCE, run):
             try:
                 plan = self._plan(centre, carried.sigma_m, carried.attitude, frame.intrinsics)
             except ValueError as exc:
                 raise FrameError(Status.BAD_INPUT, f"no reference patch at the prediction: {exc}") from None
-            reference = self.reference.patch(plan, t.reference_keypoints)
+            reference = features.patch(plan, t.reference_keypoints)
         covis_map = None
         if mode == "deco":
-            with _timed(timings, Stage.RENDER, Pass.TRACK):
+            with _timed(timings, Stage.RENDER, run):
                 covis_map = self._rendered_covis(R_wc, centre, frame.intrinsics, t.render_scale)
-        p = self._select(candidates, covis_map, reference, timings, Pass.TRACK, top_k=t.top_k)
-        with _timed(timings, Stage.LIFT, Pass.TRACK):
+        p = self._select(candidates, covis_map, reference, timings, run, top_k=t.top_k)
+        with _timed(timings, Stage.LIFT, run):
             ref_xy = reference.local_xy(reference.features.keypoints_xy)
             points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])
             projected = project_reference(points, R_wc, centre, frame.intrinsics, carried.sigma_m,
@@ -602,17 +632,19 @@ class Localizer:
         return plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
                           self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
 
-    def _detect_query(self, image: np.ndarray, edge: int = 0) -> Features | LazyFeatures:
+    def _detect_query(self, image: np.ndarray, edge: int = 0, detector: Detector | None = None
+                      ) -> Features | LazyFeatures:
         """The camera image's candidates, detected at a longer side of ``edge`` pixels
         (0: ``models.query_edge``; the reference tiles keep their own scale), in the
         image's own pixels; with a split detector, only the ones a pass selects are
         described."""
         edge = edge or self.config.models.query_edge
+        detector = detector or self.detector
         h, w = image.shape[:2]
         if not edge or edge == max(h, w):
-            return self.detector.detect_candidates(image)
+            return detector.detect_candidates(image)
         resized, sx, sy = resize_long_edge(image, edge)
-        f = self.detector.detect_candidates(resized)
+        f = detector.detect_candidates(resized)
         return f.relocated(to_original_pixels(f.keypoints_xy, sx, sy), (w, h))
 
     def _render_view(self, frame: Frame, prior: np.ndarray) -> "_View":

@@ -41,6 +41,8 @@ class Pass(str, enum.Enum):
     REFINED = "refined"
     TRACK = "track"
     """A frame tracked against the map from the predicted pose (guided matching)."""
+    RETRACK = "retrack"
+    """The same with the pipeline's detector, after tracking.detector's attempt lost the track."""
 
 
 def stage_key(stage: Stage, run: Pass = Pass.FIRST) -> str:

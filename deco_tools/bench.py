@@ -149,7 +149,8 @@ def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
         frame = frame_from_record(record, noise, with_depth=any(s.split("+")[0] == "oracle" for s in specs))
         results[("baseline", "none")].append(charge_reused_detections(baseline.localize(frame), baseline.detector))
         for spec, loc in decos.items():
-            results[("deco", spec)].append(charge_reused_detections(loc.localize(frame), loc.detector))
+            results[("deco", spec)].append(charge_reused_detections(loc.localize(frame), loc.detector,
+                                                                         loc.track_detector))
     rows = []
     by_stamp = {r.stamp_ns: r for r in scene.frames}
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}

@@ -112,16 +112,26 @@ class MemoDetector:
         return out
 
 
-DETECT_KEYS = (stage_key(Stage.DETECT, Pass.TRACK), stage_key(Stage.DETECT))
+TRACK_DETECT_KEY = stage_key(Stage.DETECT, Pass.TRACK)
+DETECT_KEYS = (TRACK_DETECT_KEY, stage_key(Stage.DETECT, Pass.RETRACK), stage_key(Stage.DETECT))
 """A frame's detections in the order the localizer asks for them."""
 
 
-def charge_reused_detections(result: LocalizationResult, detector) -> LocalizationResult:
+def charge_reused_detections(result: LocalizationResult, detector, track_detector=None) -> LocalizationResult:
     """A row that reused another row's detection is charged what that detection took,
     in its detect stage and its total, so that each row's times are those it would
-    have alone (a detector without a memo charges nothing)."""
-    if not isinstance(detector, MemoDetector):
-        return result
+    have alone (a detector without a memo charges nothing). ``track_detector``: the
+    tracked frames' own (tracking.detector), when it is not ``detector``."""
+    timings = result.timings_ms
+    own = track_detector is not None and track_detector is not detector
+    for memo, keys in ((detector, [k for k in DETECT_KEYS if not (own and k == TRACK_DETECT_KEY)]),
+                       (track_detector if own else None, [TRACK_DETECT_KEY])):
+        if not isinstance(memo, MemoDetector):
+            continue
+        for key, seconds in zip([k for k in keys if k in timings], memo.pop_reused()):
+            timings[key] += seconds * 1e3
+            timings[stage_key(Stage.TOTAL)] += seconds * 1e3
+    return result
     timings = result.timings_ms
     for key, seconds in zip([k for k in DETECT_KEYS if k in timings], detector.pop_reused()):
         timings[key] += seconds * 1e3

@@ -133,3 +133,46 @@ def test_a_prior_that_contradicts_the_prediction_decides(flight):
     r = results[4][0]
     assert r.tracking == "relocalized" and "m from the frame's prior" in r.track_lost, r.track_lost
 
+
+
+@pytest.mark.parametrize("offset, yaw, relocalized_from", [((6.0, -6.0, 0.0), 10.0, "prediction"),
+                                                           ((40.0, 0.0, 0.0), 0.0, "prior")])
+def test_a_lost_track_relocalizes_from_the_prediction_first_and_from_the_prior_when_that_fails(
+        flight, offset, yaw, relocalized_from):
+    """tracking.relocalize_sigma_m: the full pipeline runs from the prediction (a patch
+    of 8 m sigma around it) before the frame's prior; a prediction 40 m off finds no fix
+    there, and the prior decides."""
+    config = from_dict({"tracking": {"relocalize_sigma_m": 8.0}})
+    inject_at = 4
+
+    def displace(i, loc, frame):
+        if i == inject_at:
+            loc.track.displace(np.array(offset), yaw)
+        return frame
+
+    results = _fly(flight, config, change=displace, frames=8)
+    r, rec = results[inject_at]
+    assert r.tracking == "relocalized" and r.relocalized_from.startswith(relocalized_from), r.relocalized_from
+    assert r.success and horizontal_error(r, rec) < 1.5, (r.reason, horizontal_error(r, rec))
+    assert r.to_json()["relocalized_from"] == r.relocalized_from
+    _assert_no_wrong_tracked_fix(results)
+    assert results[-1][0].tracking == "tracked"
+    untouched = _fly(flight, config, frames=3)
+    assert all(r.relocalized_from == "" for r, _ in untouched if r.tracking != "relocalized")
+
+
+def test_a_tracking_detector_of_its_own_tracks_with_its_own_reference_features(flight, tracked_flight):
+    """tracking.detector xfeat: tracked frames are detected by XFeat and matched against
+    XFeat reference tiles; the full pipeline (the first frames) keeps the pipeline's."""
+    config = from_dict({"tracking": {"detector": "xfeat", "top_k": 512}})
+    scene, refmap, shared = flight
+    loc = build_localizer(config, refmap, shared)
+    assert loc.track_detector is not loc.detector and loc.track_reference is not loc.reference
+    assert loc.track_detector.name == "xfeat" and loc.detector.name == "aliked-n16"
+    results = _fly(flight, config, frames=10)
+    for (r, rec), (aliked, _) in zip(results[:2], tracked_flight[:2]):
+        np.testing.assert_allclose(r.position_enu, aliked.position_enu)
+    states = [r.tracking for r, _ in results]
+    assert states[2:].count("tracked") >= 6, [(r.tracking, r.track_lost) for r, _ in results]
+    _assert_no_wrong_tracked_fix(results)
+    assert all(r.success and horizontal_error(r, rec) < 1.5 for r, rec in results)

@@ -14,7 +14,9 @@ from deco_tools.commands.common import run_guarded, setup_logging
 
 
 def _build(args: argparse.Namespace) -> int:
-    from deco_core.config import load_config
+    from dataclasses import replace
+
+    from deco_core.config import load_config, tracking_config, tracking_database_name
     from deco_tools.dataset import load_scene
     from deco_tools.distributed import ClusterSpec
     from deco_tools.mapbuild import BuildRequest, FlightEnvelope, FlightPlan, MapBuildError, build_database
@@ -46,8 +48,12 @@ def _build(args: argparse.Namespace) -> int:
                            flight=flight, cluster=ClusterSpec(args.workers, args.scheduler or ""),
                            **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task else {}))
     report = build_database(request)
+    # tracked frames detected by another detector (tracking.detector) read its own tiles
+    tracked = tracking_config(config)
+    track_report = None if tracked is config else build_database(
+        replace(request, out=request.out / tracking_database_name(config.tracking.detector), config=tracked))
     if args.json:
-        print(json.dumps(report.to_json()))
+        print(json.dumps({**report.to_json(), **({"tracking": track_report.to_json()} if track_report else {})}))
     else:
         p = report.parity
         print(f"{report.path}: {report.sheets} sheets ({report.sheets_resumed} resumed), levels "
@@ -57,6 +63,9 @@ def _build(args: argparse.Namespace) -> int:
               f"all runs); descriptors "
               f"{report.descriptor_dtype} (fp16 parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
               f"equal{'' if p.holds else ', not held'})")
+        if track_report is not None:
+            print(f"{track_report.path}: the tracked frames' {config.tracking.detector} tiles, {track_report.tiles} "
+                  f"tiles, {track_report.bytes / 2**20:.1f} MiB, {track_report.seconds:.1f} s")
     return 0
 
 
