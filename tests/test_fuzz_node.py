@@ -13,7 +13,6 @@ import random
 import time
 from collections import Counter
 
-import numpy as np
 import pytest
 
 from deco_core.attitude import camera_to_world, matrix_to_quaternion

@@ -15,6 +15,7 @@ import json
 import os
 import random
 import resource
+import selectors
 import shutil
 import signal
 import subprocess
@@ -157,8 +158,6 @@ class Worker:
             self._start()
         self.requests.write(json.dumps({"argv": argv, "cwd": str(cwd), "out": str(out), "err": str(err)}) + "\n")
         self.requests.flush()
-        import selectors
-
         with selectors.DefaultSelector() as sel:
             sel.register(self.answers, selectors.EVENT_READ)
             ready = sel.select(timeout_s)

@@ -17,7 +17,7 @@ from std_msgs.msg import Header
 
 INT32_MAX = 2**31 - 1
 UINT32_MAX = 2**32 - 1
-ENCODINGS_RGB = ("rgb8", "bgr8", "mono8", "rgba8", "mono16", "yuv422", "bayer_rggb8")
+GOOD_ENCODINGS = ("rgb8", "bgr8", "mono8", "rgba8", "mono16", "yuv422", "bayer_rggb8")
 BYTES_PER_PIXEL = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "mono16": 2, "yuv422": 2, "bayer_rggb8": 1}
 
 
@@ -47,7 +47,7 @@ def _image(rng: random.Random, stamp_ns: int, width: int, height: int, encoding:
 def bad_image(rng: random.Random, stamp_ns: int, camera: tuple[int, int]) -> BadMessage:
     """An image the node must refuse with a BAD_INPUT status stamped like it."""
     w, h = camera
-    enc = rng.choice(ENCODINGS_RGB)
+    enc = rng.choice(GOOD_ENCODINGS)
     kind = rng.choice(["encoding", "zero", "short_data", "long_data", "step", "huge", "odd_yuv", "other_size"])
     if kind == "encoding":
         name = rng.choice(["yuv444", "", "32FC1", "jpeg", "RGB8 ", "bgr16", "\u00e9nc", "rgb8\x00"])
