@@ -281,9 +281,12 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     depth = _optional(rec, "depth", str, where)
     classes = _optional(rec, "surface_class", str, where)
     hag = _optional(rec, "height_above_ground_m", (int, float), where)
+    stamp_ns = int(_field(rec, "stamp_ns", int, where))
+    if not 0 <= stamp_ns < MAX_STAMP_NS:
+        raise ValueError(f"{where}: field 'stamp_ns' must be in [0, 2^62) nanoseconds, got {stamp_ns}")
     return FrameRecord(
         id=int(_field(rec, "id", int, where)),
-        stamp_ns=int(_field(rec, "stamp_ns", int, where)),
+        stamp_ns=stamp_ns,
         image_path=image.resolve(),
         intrinsics=K,
         attitude=attitude,
@@ -298,6 +301,8 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     )
 
 
+MAX_STAMP_NS = 2**62
+"""Stamps are int64 nanoseconds (a bag adds its start time to them): year 2116 at most."""
 MAX_IMAGE_SIDE = 100_000
 FOCAL_RANGE = (0.01, 100.0)
 """Focal lengths in image sides: a field of view from 176 to 0.6 degrees."""

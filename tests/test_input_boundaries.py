@@ -176,6 +176,15 @@ def test_deco_node_on_an_unreadable_parameter_file_exits_2_with_one_line(tmp_pat
 
 
 @pytest.mark.ros
+def test_deco_node_on_a_config_file_of_random_bytes_exits_2_naming_it(tmp_path):
+    cfg = tmp_path / "x.yaml"
+    cfg.write_bytes(RANDOM)
+    run = _node("--ros-args", "--params-file", str(_params(tmp_path, {"config_file": str(cfg)})))
+    assert run.returncode == 2
+    _one_line(run.stderr, "deco_node: cannot start: ", f"{cfg}: config file is not UTF-8 text")
+
+
+@pytest.mark.ros
 def test_deco_node_warns_that_a_parameter_file_for_another_node_is_ignored(tmp_path):
     f = _params(tmp_path, {"map.ortho": "o.tif"}, entry="other_node")
     run = _node("--ros-args", "--params-file", str(f))
@@ -231,6 +240,13 @@ def test_an_empty_frames_file_is_refused_by_every_command_that_reads_it(scene_co
     assert code == 2 and _one_line(err, needle) and not (tmp_path / "r.jsonl").exists()
     code, err = _run(capsys, "bench", "--scene", str(scene_copy))
     assert code == 2 and _one_line(err, needle)
+
+
+@pytest.mark.parametrize("stamp", [-1, 2**64])
+def test_a_stamp_out_of_int64_nanoseconds_is_refused(scene_copy, stamp):
+    _edit_frame(scene_copy, 1, lambda rec: rec.update(stamp_ns=stamp))
+    assert _load_error(scene_copy) == (f"{scene_copy / 'frames.jsonl'}:2: field 'stamp_ns' must be in [0, 2^62) "
+                                       f"nanoseconds, got {stamp}")
 
 
 def test_a_repeated_frame_id_names_both_lines(scene_copy):
