@@ -28,6 +28,8 @@ LOCALIZE = ("localize", "--scene", "{ws}/scene", "--out", "{out}", *FAST)
 BOUNDS = ("--bounds", "691300", "5334670", "691400", "5334770", "--levels", "0", "--yaw-bins", "0",
           "--pipeline", "sift+mnn")
 
+GARBAGE_METADATA = pytest.mark.xfail(strict=True, reason="issue 32 item 6, garbage bag metadata.yaml (being fixed): "
+                                     "rosbags' ReaderError, YAML errors and an empty file escape as tracebacks")
 TARGETS = [
     Target("config", "config show", "config.yaml", "yaml", ("config", "show", "--config", "{ws}/config.yaml")),
     Target("config", "localize", "config.yaml", "yaml", (*LOCALIZE, "--config", "{ws}/config.yaml")),
@@ -58,12 +60,12 @@ TARGETS = [
            names=("{ws}/mapdb",)),
     pytest.param(Target("bag-metadata", "report", "bag/metadata.yaml", "yaml",
                         ("report", "--replay", "{ws}/bag", "--out", "{out}"), names=("{ws}/bag",)),
-                 marks=pytest.mark.xfail(strict=True, reason="issue 32 item 6, garbage bag metadata.yaml: rosbags' "
-                                                             "ReaderError and YAML errors escape as tracebacks")),
+                 marks=GARBAGE_METADATA),
 ]
 SLOW_TARGETS = [
-    Target("bag-metadata", "replay", "bag/metadata.yaml", "yaml",
-           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=300, names=("{ws}/bag",)),
+    pytest.param(Target("bag-metadata", "replay", "bag/metadata.yaml", "yaml",
+                        ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=300,
+                        names=("{ws}/bag",)), marks=GARBAGE_METADATA),
     Target("bag", "replay", "bag/bag.mcap", "binary",
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=300, names=("{ws}/bag",)),
     Target("params", "replay", "params.yaml", "yaml",
