@@ -13,13 +13,16 @@ Each frame is localized from its own prior draw (tracking.guided off) unless the
 is a sequence: then every row tracks frame to frame from the pose its own last fixes
 predict (tracking.guided on), the prior draw serving when it relocalizes, and reports
 how many frames were tracked, relocalized and fully localized.
+
+``run_scenes`` fans the frames of many scenes out over a Dask cluster
+(deco_tools.distributed): the same rows as the serial run, but for their times.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
@@ -31,6 +34,7 @@ from deco_core.config import (DEPTH_SOURCES, ConfigError, LocalizerConfig, from_
 from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
+from deco_tools.distributed import ClusterSpec, dask_client, fan_out, on_worker, worker_config
 from deco_tools.evaluate import (MemoDetector, PriorNoise, charge_reused_detections, frame_from_record, outcome,
                                  scene_reference_map, stage_medians, tracked_stage_medians)
 from deco_tools.metrics import FrameOutcome, Summary, summarize
@@ -43,6 +47,8 @@ TRACKING = ("tracked", "relocalized", "full")
 DETECTIONS_PER_FRAME = 4
 """The images a frame's rows detect (models.query_edge, the full-size first pass,
 tracking.query_edge): all remembered until the next frame."""
+FRAMES_PER_TASK = 4
+"""Consecutive frames share reference tiles, which each worker detects once for itself."""
 ROW_GRAMMAR = ("SOURCE[+check][+refine][+track] (SOURCE: onnx, onnx:MODEL.onnx, dsm_render, oracle), or refine, "
                "each optionally @CONFIG.yaml")
 
@@ -130,33 +136,101 @@ def sequence_config(config: LocalizerConfig, sequence: bool) -> LocalizerConfig:
 
 
 def run_scene(scene_dir: str | Path, run: BenchRun) -> list[dict]:
-    base_config = run.config
-    own = base_config.with_mode("deco")
-    specs = list(run.rows) or [row_name(own)]
+    """The rows of one scene, its frames localized here, in order."""
     scene = load_scene(scene_dir)
-    records = scene.frames[: run.frames] if run.frames else scene.frames
-    refmap = scene_reference_map(scene, base_config)
-    # every row of a frame runs before the next frame: the memo needs only that frame
-    shared = SharedSessions(refmap, query_detector=partial(MemoDetector, keep=DETECTIONS_PER_FRAME))
-    baseline = build_localizer(sequence_config(base_config.with_mode("baseline"), run.sequence), refmap, shared)
-    decos = {spec: build_localizer(sequence_config(row_config(base_config, spec) if run.rows else own, run.sequence),
-                                   refmap, shared)
-             for spec in specs}
-    noise = run.noise
-    results: dict[tuple[str, str], list] = {("baseline", "none"): []}
-    results.update({("deco", d): [] for d in specs})
-    for record in tqdm(records, desc=f"bench {scene_dir}", unit="frame", file=sys.stderr):
-        frame = frame_from_record(record, noise, with_depth=any(s.split("+")[0] == "oracle" for s in specs))
-        results[("baseline", "none")].append(charge_reused_detections(baseline.localize(frame), baseline.detector))
-        for spec, loc in decos.items():
-            results[("deco", spec)].append(charge_reused_detections(loc.localize(frame), loc.detector,
+    bench = _SceneBench(scene, run)
+    results = _merge(part for _, part in fan_out(None, bench.localize, [(r,) for r in bench.records],
+                                                 [1] * len(bench.records), f"bench {scene_dir}", "frame"))
+    return _rows(str(scene_dir), scene, run, results)
+
+
+def run_scenes(scene_dirs: list[str | Path], run: BenchRun, cluster: ClusterSpec | None = None,
+               frames_per_task: int = FRAMES_PER_TASK) -> list[dict]:
+    """The rows of every scene, in order. With a cluster the frames fan out over its
+    workers, ``frames_per_task`` consecutive frames a task (a sequence's frames depend
+    on each other: one task each), and the client puts the results back in frame order:
+    the rows are those of ``run_scene``, their times excepted (each worker runs on one
+    thread, beside the others)."""
+    if cluster is None:
+        return [row for scene_dir in scene_dirs for row in run_scene(scene_dir, run)]
+    scenes = [load_scene(d) for d in scene_dirs]
+    tasks, owner = [], []
+    for i, (scene_dir, scene) in enumerate(zip(scene_dirs, scenes)):
+        n = len(_records(scene, run))
+        size = n if run.sequence else frames_per_task
+        for start in range(0, n, size):
+            tasks.append((str(scene_dir), run, start, min(start + size, n)))
+            owner.append(i)
+    parts: list = [None] * len(tasks)
+    with dask_client(cluster) as client:
+        for i, part in fan_out(client, _localize_on_worker, tasks, [t[3] - t[2] for t in tasks], "bench", "frame"):
+            parts[i] = part
+    return [row for i, (scene_dir, scene) in enumerate(zip(scene_dirs, scenes))
+            for row in _rows(str(scene_dir), scene, run, _merge(p for p, o in zip(parts, owner) if o == i))]
+
+
+def _records(scene, run: BenchRun) -> list:
+    return scene.frames[: run.frames] if run.frames else scene.frames
+
+
+class _SceneBench:
+    """The baseline and DECO localizers of one scene's run, sharing models and caches,
+    and the frames they run."""
+
+    def __init__(self, scene, run: BenchRun):
+        base_config = run.config
+        own = base_config.with_mode("deco")
+        self.specs = list(run.rows) or [row_name(own)]
+        self.records = _records(scene, run)
+        self.noise = run.noise
+        refmap = scene_reference_map(scene, base_config)
+        # every row of a frame runs before the next frame: the memo needs only that frame
+        shared = SharedSessions(refmap, query_detector=partial(MemoDetector, keep=DETECTIONS_PER_FRAME))
+        self.baseline = build_localizer(sequence_config(base_config.with_mode("baseline"), run.sequence), refmap,
+                                        shared)
+        self.decos = {spec: build_localizer(sequence_config(row_config(base_config, spec) if run.rows else own,
+                                                            run.sequence), refmap, shared)
+                      for spec in self.specs}
+
+    def localize(self, *records) -> dict[tuple[str, str], list]:
+        """Each row's results of ``records``, frame by frame."""
+        results: dict[tuple[str, str], list] = {("baseline", "none"): []}
+        results.update({("deco", d): [] for d in self.specs})
+        with_depth = any(s.split("+")[0] == "oracle" for s in self.specs)
+        for record in records:
+            frame = frame_from_record(record, self.noise, with_depth=with_depth)
+            results[("baseline", "none")].append(charge_reused_detections(self.baseline.localize(frame),
+                                                                         self.baseline.detector))
+            for spec, loc in self.decos.items():
+                results[("deco", spec)].append(charge_reused_detections(loc.localize(frame), loc.detector,
                                                                          loc.track_detector))
+        return results
+
+
+def _localize_on_worker(scene_dir: str, run: BenchRun, start: int, stop: int) -> dict[tuple[str, str], list]:
+    """Frames [start, stop) of a scene's run, on a worker that keeps its localizers for the next task."""
+    def make() -> _SceneBench:
+        return _SceneBench(load_scene(scene_dir), replace(run, config=worker_config(run.config)))
+
+    return on_worker(("bench", scene_dir, run), make, lambda bench: bench.localize(*bench.records[start:stop]))
+
+
+def _merge(parts) -> dict[tuple[str, str], list]:
+    """Consecutive frames' results, row by row."""
+    results: dict[tuple[str, str], list] = {}
+    for part in parts:
+        for key, res in part.items():
+            results.setdefault(key, []).extend(res)
+    return results
+
+
+def _rows(scene_name: str, scene, run: BenchRun, results: dict[tuple[str, str], list]) -> list[dict]:
     rows = []
     by_stamp = {r.stamp_ns: r for r in scene.frames}
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}
     for (mode, depth), res in results.items():
         row = {
-            "scene": str(scene_dir), "mode": mode, "depth": depth, **_summary_json(summarize(outcomes[(mode, depth)])),
+            "scene": scene_name, "mode": mode, "depth": depth, **_summary_json(summarize(outcomes[(mode, depth)])),
             "stage_ms": tracked_stage_medians(res) if run.sequence else stage_medians(res),
             "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
             "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],

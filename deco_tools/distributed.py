@@ -49,6 +49,28 @@ class ClusterSpec:
         return self.workers or os.cpu_count() or 1
 
 
+def add_cluster_arguments(parser, what: str, default: str) -> None:
+    """--workers and --scheduler of a command that fans ``what`` out; ``default``: where it runs without them."""
+    parser.add_argument("--workers", type=_positive_int, default=0, metavar="N",
+                        help=f"{what} on a local Dask cluster of N single-threaded worker processes ({default})")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help=f"{what} on the running Dask cluster whose scheduler is at ADDRESS (tcp://HOST:8786; "
+                             "`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, which must "
+                             "see the input files and the exported models at the same paths)")
+
+
+def cluster_from_args(args) -> ClusterSpec:
+    return ClusterSpec(args.workers, args.scheduler or "")
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return int(text)
+
+
 @contextmanager
 def dask_client(spec: ClusterSpec):
     """A distributed.Client on the cluster ``spec`` names, closed (a LocalCluster

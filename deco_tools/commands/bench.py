@@ -1,6 +1,7 @@
 """`deco bench`: baseline and DECO on the same frames in one run, side by side
-(the harness is deco_tools.bench); `deco bench --sweep SPEC` runs the speed/accuracy
-sweep of deco_tools.sweep instead."""
+(the harness is deco_tools.bench), here or fanned out over Dask (--workers,
+--scheduler); `deco bench --sweep SPEC` runs the speed/accuracy sweep of
+deco_tools.sweep instead."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ import argparse
 import json
 from pathlib import Path
 
-from deco_tools.bench import BenchRun, format_table, pooled_rows, run_scene
+from deco_tools.bench import BenchRun, format_table, pooled_rows, run_scenes
 from deco_tools.commands.common import (add_config_arguments, config_from_args, prior_noise_from_args, run_guarded,
                                         setup_logging)
+from deco_tools.distributed import add_cluster_arguments, cluster_from_args
 
 
 def bench_run(args: argparse.Namespace) -> BenchRun:
@@ -39,11 +41,14 @@ def _main(args: argparse.Namespace) -> int:
     if args.sweep:
         if args.sequence:
             raise ValueError("--sequence runs --scene folders; a sweep's configurations say their own tracking")
+        if args.workers or args.scheduler:
+            raise ValueError("--workers and --scheduler fan --scene folders out; a sweep runs here")
         return _sweep(args)
     if not args.scene:
         raise ValueError("give --scene FOLDER (repeatable), or --sweep SPEC.yaml")
     run = bench_run(args)
-    rows = [row for scene in args.scene for row in run_scene(scene, run)]
+    cluster = cluster_from_args(args) if args.workers or args.scheduler else None
+    rows = run_scenes(args.scene, run, cluster)
     rows += pooled_rows(rows)
     print(json.dumps({"runs": rows}) if args.json else format_table(rows))
     return 0
@@ -60,6 +65,8 @@ def register(subparsers) -> None:
     p.add_argument("--sequence", action="store_true", help="run the frames in order with frame-to-map tracking "
                    "(tracking.guided) in every row, each tracked from its own last fixes, and report frames tracked, "
                    "relocalized and full; without it each frame is localized from its own prior (tracking.guided off)")
+    add_cluster_arguments(p, "fan the frames out", "the rows are the serial run's, their stage times share the "
+                          "CPUs; default: run here, in order")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")
     add_config_arguments(p, bench_rows=True)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 
 from deco_tools.commands.common import run_guarded, setup_logging
+from deco_tools.distributed import add_cluster_arguments
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -18,7 +19,7 @@ def _build(args: argparse.Namespace) -> int:
 
     from deco_core.config import load_config, tracking_config, tracking_database_name
     from deco_tools.dataset import load_scene
-    from deco_tools.distributed import ClusterSpec
+    from deco_tools.distributed import cluster_from_args
     from deco_tools.mapbuild import BuildRequest, FlightEnvelope, FlightPlan, MapBuildError, build_database
 
     setup_logging(args)
@@ -45,8 +46,8 @@ def _build(args: argparse.Namespace) -> int:
                                        args.flight_yaw_margin_deg)
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
                            tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
-                           flight=flight, cluster=ClusterSpec(args.workers, args.scheduler or ""),
-                           **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task else {}))
+                           flight=flight, cluster=cluster_from_args(args),
+                           **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task is not None else {}))
     report = build_database(request)
     # tracked frames detected by another detector (tracking.detector) read its own tiles
     tracked = tracking_config(config)
@@ -76,12 +77,6 @@ def _image_size(text: str) -> tuple[int, int]:
     if len(parts) != 2 or not all(p.isdigit() for p in parts):
         raise MapBuildError(f"--camera must be WIDTHxHEIGHT, got {text!r}")
     return int(parts[0]), int(parts[1])
-
-
-def _positive_int(text: str) -> int:
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return int(text)
 
 
 def register(subparsers) -> None:
@@ -120,13 +115,8 @@ def register(subparsers) -> None:
                    help="yaw bin indices to build (bin I is I x reference.yaw_bin_deg); default: all")
     p.add_argument("--config", help="localizer YAML (its models, covis, reference, patch and map options count)")
     p.add_argument("--pipeline", help="override models.pipeline")
-    p.add_argument("--workers", type=_positive_int, default=0,
-                   help="detect on a local Dask cluster of N worker processes (default: one per CPU core)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="detect on the running Dask cluster whose scheduler is at ADDRESS (tcp://HOST:8786; "
-                        "`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, which must see "
-                        "the rasters and the models at the same paths)")
-    p.add_argument("--tiles-per-task", type=_positive_int,
+    add_cluster_arguments(p, "detect the tiles", "default: one per CPU core")
+    p.add_argument("--tiles-per-task", type=int,
                    help="tiles a Dask task detects (default: deco_tools.mapbuild.TILES_PER_TASK)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
                    "partial build of another map or pipeline")
