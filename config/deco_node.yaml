@@ -13,7 +13,6 @@
 /**:
   ros__parameters:
     use_sim_time: false
-    executor.type: events                    # events (rclpy EventsExecutor: no wait set per message) | single_threaded
 
     topics.image: /camera/image_raw          # sensor_msgs/Image (rgb8, bgr8, rgba8, bgra8, mono8, mono16, yuv422, bayer_*)
     image.compressed: false                  # true: topics.image is sensor_msgs/CompressedImage

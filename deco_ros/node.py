@@ -30,7 +30,6 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.experimental import EventsExecutor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy._rclpy_pybind11 import RCLError
@@ -98,7 +97,6 @@ class DecoNodeBase:
             raise StartupError(params.type_error_message(exc)) from None
         except (InvalidParameterValueException, params.ParameterError, ConfigError) as exc:
             raise StartupError(f"{type(exc).__name__}: {exc}") from None
-        self.executor_type = declared[0].executor.type  # run() picks it before a managed node configures
         self._hook_lock = threading.Lock()  # the parameter callbacks write, the worker reads
         self._displace_pending = declared[0].test.displace_track
         self.add_on_set_parameters_callback(self._check_hook)
@@ -648,9 +646,7 @@ def run(make_node, argv: list[str] | None = None) -> int:
         print(f"{NODE_NAME}: interrupted during start-up", file=sys.stderr)
         rclpy.try_shutdown()
         return 0
-    # 200 Hz IMU and 100 Hz /clock: the single-threaded executor rebuilds its wait set in
-    # Python for each, on the cores the localizer needs
-    executor = EventsExecutor() if node.executor_type == "events" else SingleThreadedExecutor()
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     finished = True
     try:

@@ -36,7 +36,6 @@ ATTITUDE_TYPES = ("imu", "quaternion", "px4")
 PX4_TIME_SYNC = ("hardware", "sitl")
 GIMBAL_FRAMES = ("optical", "gimbal")
 PRIOR_TYPES = ("none", "odometry", "pose", "navsatfix", "px4")
-EXECUTORS = ("events", "single_threaded")
 PX4_MSGS_VERSIONS = ("1.16", "1.18")
 """The PX4 releases whose messages the node speaks (deco_ros.px4_release.RELEASES)."""
 INITIAL_FRAMES = ("wgs84", "local")
@@ -261,19 +260,11 @@ class HookParameters(_Checked):
 
 
 @dataclass(frozen=True)
-class ExecutorParameters(_Checked):
-    type: str = option("events", "rclpy executor of the node's callbacks: events (rclpy's EventsExecutor: "
-                                 "callbacks dispatched from C++, no wait set rebuilt in Python per message) or "
-                                 "single_threaded (rclpy's SingleThreadedExecutor)", choices=EXECUTORS)
-
-
-@dataclass(frozen=True)
 class NodeParameters(_Checked):
     """Every parameter of deco_node that is not a localizer option."""
 
     config_file: str = option("", "optional deco localizer YAML (config/deco.yaml format); localizer parameters "
                                   "the user sets override it")
-    executor: ExecutorParameters = field(default_factory=ExecutorParameters)
     topics: TopicsParameters = field(default_factory=TopicsParameters)
     image: ImageParameters = field(default_factory=ImageParameters)
     map: MapFilesParameters = field(default_factory=MapFilesParameters)

@@ -136,12 +136,12 @@ def test_a_prior_that_contradicts_the_prediction_decides(flight):
 
 
 @pytest.mark.parametrize("offset, yaw, relocalized_from", [((6.0, -6.0, 0.0), 10.0, "prediction"),
-                                                           ((40.0, 0.0, 0.0), 0.0, "prior")])
+                                                           ((0.0, 0.0, 200.0), 0.0, "prior")])
 def test_a_lost_track_relocalizes_from_the_prediction_first_and_from_the_prior_when_that_fails(
         flight, offset, yaw, relocalized_from):
     """tracking.relocalize_sigma_m: the full pipeline runs from the prediction (a patch
-    of 8 m sigma around it) before the frame's prior; a prediction 40 m off finds no fix
-    there, and the prior decides."""
+    of 8 m sigma around it) before the frame's prior; from a prediction 200 m too high
+    the fix fails the height gate, and the prior decides."""
     config = from_dict({"tracking": {"relocalize_sigma_m": 8.0}})
     inject_at = 4
 
