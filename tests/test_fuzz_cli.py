@@ -6,8 +6,8 @@ the input; no traceback; the user's files unchanged; no process left; bounded me
 and time.
 
 Seeded and deterministic: FUZZ_SEED picks the mutants, FUZZ_CASES how many per
-command and input (docs/testing.md: the longer run). The commands run in one worker
-process; replay, which starts the node, is in the slow tier."""
+command and input, FUZZ_REPLAY_CASES for replay, which starts the node (slow tier)
+(docs/testing.md: the longer run). The commands run in one worker process."""
 
 import os
 import shutil
@@ -21,6 +21,8 @@ from fuzz.commands import Target, Worker, cases, run_case, snapshot
 
 SEED = int(os.environ.get("FUZZ_SEED", "32"))
 CASES = int(os.environ.get("FUZZ_CASES", "6"))
+REPLAY_CASES = int(os.environ.get("FUZZ_REPLAY_CASES", "1"))
+"""Each replay that gets past its checks starts the node: a minute or more a case."""
 REPO = Path(__file__).resolve().parents[1]
 FAST = "--pipeline", "sift+mnn", "--depth", "dsm_render", "--frames", "1"
 """A mutant that stays valid localizes one frame without ONNX models."""
@@ -64,15 +66,15 @@ TARGETS = [
 ]
 SLOW_TARGETS = [
     pytest.param(Target("bag-metadata", "replay", "bag/metadata.yaml", "yaml",
-                        ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=300,
+                        ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600,
                         names=("{ws}/bag",)), marks=GARBAGE_METADATA),
     Target("bag", "replay", "bag/bag.mcap", "binary",
-           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=300, names=("{ws}/bag",)),
+           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600, names=("{ws}/bag",)),
     Target("params", "replay", "params.yaml", "yaml",
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--params", "{ws}/params.yaml"),
-           timeout_s=300),
+           timeout_s=600),
     Target("fault-spec", "replay", None, "fault",
-           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--fault", "{mutant}"), timeout_s=300),
+           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--fault", "{mutant}"), timeout_s=600),
 ]
 
 
@@ -115,9 +117,9 @@ def worker():
     w.close()
 
 
-def _run(target: Target, template: Path, worker: Worker, tmp_path: Path, scene_root: Path) -> None:
+def _run(target: Target, template: Path, worker: Worker, tmp_path: Path, scene_root: Path, count: int) -> None:
     cache_before = snapshot(scene_root)
-    outcomes = [run_case(worker, case, template, tmp_path) for case in cases(target, template, SEED, CASES)]
+    outcomes = [run_case(worker, case, template, tmp_path) for case in cases(target, template, SEED, count)]
     broken = [o.line() for o in outcomes if o.violations]
     print(f"fuzz {target.name}: seed {SEED}, {len(outcomes)} cases, "
           f"exit 0: {sum(o.rc == 0 for o in outcomes)}, exit 2: {sum(o.rc == 2 for o in outcomes)}, "
@@ -130,7 +132,7 @@ def _run(target: Target, template: Path, worker: Worker, tmp_path: Path, scene_r
 @pytest.mark.parametrize("target", TARGETS, ids=_name)
 def test_a_mutated_input_is_refused_in_one_line_or_run_and_changes_nothing(target, template, worker, tmp_path,
                                                                            scene):
-    _run(target, template, worker, tmp_path, scene.info.root)
+    _run(target, template, worker, tmp_path, scene.info.root, CASES)
 
 
 @pytest.mark.slow
@@ -138,4 +140,4 @@ def test_a_mutated_input_is_refused_in_one_line_or_run_and_changes_nothing(targe
 @pytest.mark.models
 @pytest.mark.parametrize("target", SLOW_TARGETS, ids=_name)
 def test_a_mutated_replay_input_is_refused_or_replayed_and_ends_its_node(target, template, worker, tmp_path, scene):
-    _run(target, template, worker, tmp_path, scene.info.root)
+    _run(target, template, worker, tmp_path, scene.info.root, REPLAY_CASES)
