@@ -340,13 +340,37 @@ def test_an_undeclared_nodata_value_in_the_dsm_is_named_not_localized_around(sce
 
 # -- deco report's bags ---------------------------------------------------------------------------
 
-def test_report_on_an_input_bag_says_it_holds_no_node_output(scene, tmp_path, capsys):
-    bag, out = tmp_path / "bag", tmp_path / "report"
+@pytest.fixture(scope="module")
+def input_bag(scene, tmp_path_factory):
+    bag = tmp_path_factory.mktemp("bags") / "bag"
     assert deco(["bag", "build", "--scene", str(scene.info.root), "--out", str(bag), "--frames", "2"]) == 0
-    capsys.readouterr()
-    code, err = _run(capsys, "report", "--replay", str(bag), "--bag", str(bag), "--out", str(out))
+    return bag
+
+
+def test_report_on_an_input_bag_says_it_holds_no_node_output(input_bag, tmp_path, capsys):
+    out = tmp_path / "report"
+    code, err = _run(capsys, "report", "--replay", str(input_bag), "--bag", str(input_bag), "--out", str(out))
     assert code == 2 and not out.exists()
-    _one_line(err, f"{bag}: holds no output of deco_node", "pass the output bag of `deco replay` as --replay")
+    _one_line(err, f"{input_bag}: holds no output of deco_node", "pass the output bag of `deco replay` as --replay")
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda text: RANDOM, "metadata.yaml: bag metadata is not UTF-8 text"),
+    (lambda text: text[:200].encode(), ""),
+    (lambda text: b"- 1\n", "metadata.yaml: bag metadata has no rosbag2_bagfile_information mapping"),
+    (lambda text: text.replace("serialization_format: cdr", "serialization_format: nan", 1).encode(),
+     "not a readable rosbag2"),
+])
+def test_report_on_a_bag_with_garbage_metadata_is_one_line(input_bag, tmp_path, capsys, edit, needle):
+    import shutil
+
+    bag, out = tmp_path / "bag", tmp_path / "report"
+    shutil.copytree(input_bag, bag)
+    meta = bag / "metadata.yaml"
+    meta.write_bytes(edit(meta.read_text()))
+    code, err = _run(capsys, "report", "--replay", str(bag), "--out", str(out))
+    assert code == 2 and not out.exists()
+    _one_line(err, str(bag), needle)
 
 
 # -- deco synth's output ----------------------------------------------------------------------------

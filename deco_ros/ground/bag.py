@@ -46,6 +46,7 @@ import cv2
 from deco_core.attitude import R_GIMBAL_OPTICAL, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 from deco_core.refmap import LocalFrame
 from deco_core.tangent import TangentFrame, ned_frd_from_enu_flu
+from deco_core.yaml_input import read_yaml
 from deco_tools.dataset import FrameRecord, load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_ros import convert
@@ -250,8 +251,14 @@ def bag_metadata(bag: Path | str) -> dict[str, str]:
     path = Path(bag) / "metadata.yaml"
     if not path.is_file():
         raise ValueError(f"{bag}: not a rosbag2 folder (metadata.yaml is missing)")
-    info = yaml.safe_load(path.read_text()).get("rosbag2_bagfile_information", {})
-    return {k: v for k, v in (info.get("custom_data") or {}).items() if k.startswith("deco.")}
+    data = read_yaml(path, "bag metadata")
+    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        raise ValueError(f"{path}: bag metadata has no rosbag2_bagfile_information mapping")
+    custom = info.get("custom_data") or {}
+    if not isinstance(custom, dict):
+        raise ValueError(f"{path}: rosbag2_bagfile_information.custom_data must be a mapping")
+    return {k: v for k, v in custom.items() if str(k).startswith("deco.")}
 
 
 def _clear_output(out: Path, force: bool) -> None:

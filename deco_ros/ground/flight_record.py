@@ -11,9 +11,11 @@ from pathlib import Path
 
 import numpy as np
 from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
 
 from deco_core.config import from_dict, load_config
 from deco_core.refmap import MapError, ReferenceMap, grid_affine
+from deco_core.yaml_input import one_line
 from deco_ros import convert
 from deco_ros.ground.bag import BagTopics, bag_metadata
 from deco_ros.ground.bag_eval import read_outputs
@@ -68,10 +70,15 @@ def read_flight(output_bag: Path | str, input_bag: Path | str | None = None) -> 
     output_bag = Path(output_bag)
     if not (output_bag / "metadata.yaml").is_file():
         raise ReplayError(f"{output_bag}: not a rosbag2 folder (metadata.yaml is missing)")
-    with Reader(output_bag) as reader:
-        topics = {c.topic for c in reader.connections}
+    meta = bag_metadata(output_bag)  # metadata.yaml's own errors name it
+    try:
+        with Reader(output_bag) as reader:
+            topics = {c.topic for c in reader.connections}
+    except (ReaderError, OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise ReplayError(f"{output_bag}: not a readable rosbag2: {one_line(str(exc)) or type(exc).__name__}") \
+            from None
     # a replay whose node published nothing still says it is one
-    replayed = any(key.startswith("deco.replay.") for key in bag_metadata(output_bag))
+    replayed = any(key.startswith("deco.replay.") for key in meta)
     if f"/{NODE_NAME}/status" not in topics and not replayed:
         raise ReplayError(f"{output_bag}: holds no output of {NODE_NAME} (no /{NODE_NAME}/status topic; its topics: "
                           f"{', '.join(sorted(topics)) or 'none'}): pass the output bag of `deco replay` as --replay, "
