@@ -141,8 +141,7 @@ def load_imu(info: SceneInfo) -> ImuTable:
     header = lines[0].strip().split(",") if lines else []
     if tuple(header) != IMU_COLUMNS:
         raise ValueError(f"{path}:1: header must be {','.join(IMU_COLUMNS)}, got {one_line(','.join(header))[:200]}")
-    line_of = [i for i, text in enumerate(lines[1:], 2) if text.strip()]
-    """The file line of each sample (blank lines are skipped)."""
+    line_of = [i for i, text in enumerate(lines[1:], 2) if text.strip()]  # each sample's file line
     if not line_of:
         raise ValueError(f"{path}: holds no IMU samples")
     rows = [lines[i - 1] for i in line_of]
