@@ -72,6 +72,14 @@ def check_stamp(stamp: Time, what: str) -> None:
         raise ConversionError(f"{what} stamp nanosec {int(stamp.nanosec)} is not below 1e9 (sec {int(stamp.sec)})")
 
 
+def check_clock(stamp: Time) -> None:
+    """A /clock time rclpy can hold: its TimeSource raises on negative seconds inside
+    the executor (a time past int32 seconds arrives wrapped to a negative one)."""
+    check_stamp(stamp, "/clock")
+    if int(stamp.sec) < 0:
+        raise ConversionError(f"/clock stamp {int(stamp.sec)}.{int(stamp.nanosec):09d} s is negative")
+
+
 def ns_to_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 

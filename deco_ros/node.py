@@ -36,6 +36,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
 from std_msgs.msg import Header
 
@@ -101,6 +102,7 @@ class DecoNodeBase:
         self._displace_pending = declared[0].test.displace_track
         self.add_on_set_parameters_callback(self._check_hook)
         self.add_post_set_parameters_callback(self._set_hook)
+        self._guard_clock()
         return declared
 
     def _load(self, declared: tuple[NodeParameters, dict]) -> None:
@@ -359,6 +361,30 @@ class DecoNodeBase:
         ready = self.pairer.add_attitude(stamp, q, now, clock_ns)
         self._report_time_faults()
         self._dispatch(ready)
+
+    def _guard_clock(self) -> None:
+        """rclpy's TimeSource raises inside the executor on a /clock it cannot hold (a
+        negative time), which ends the node: its subscription is replaced by one that
+        drops such a message as an input error (/rosout once, /diagnostics time_faults
+        each) and hands every other to it."""
+        source = self._time_source
+        if source._clock_sub is None:
+            return  # wall time: no /clock
+        qos = source._clock_sub.qos_profile
+        self.destroy_subscription(source._clock_sub)
+
+        def on_clock(msg: ClockMessage) -> None:
+            try:
+                convert.check_clock(msg.clock)
+            except ConversionError as exc:
+                fault = f"{exc}: ignored, the clock keeps its last time"
+                self.get_logger().warning(fault, once=True)
+                if hasattr(self, "diag"):  # the managed node hears /clock before it is configured
+                    with self._diag_lock:
+                        self.diag.time_fault(fault)
+                return
+            source.clock_callback(msg)
+        source._clock_sub = self.create_subscription(ClockMessage, "/clock", on_clock, qos)
 
     def _report_time_faults(self) -> None:
         """Clock jumps and far-future stamps: logged (/rosout) and counted in /diagnostics."""

@@ -60,7 +60,7 @@ def _in(e, a, b):
     ("imu-dropout", "give the start time"),
     ("imu-dropout@x", "'x' is not a number"),
     ("imu-dropout@3:length=2", "'length=2' is not one of ['duration']"),
-    ("imu-dropout@3:duration=-1", "duration must be > 0"),
+    ("imu-dropout@3:duration=-1", "duration must be in (0, 3600], got -1"),
     ("blank-image@3:count=1.5", "count must be a whole number"),
 ])
 def test_a_bad_fault_spec_is_one_line_naming_it(spec, needle):

@@ -36,7 +36,8 @@ from pyproj import CRS
 from geometry_msgs.msg import PoseStamped, QuaternionStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import CompressedImage, Imu
 from std_msgs.msg import Header
@@ -259,6 +260,46 @@ def bag_metadata(bag: Path | str) -> dict[str, str]:
     if not isinstance(custom, dict):
         raise ValueError(f"{path}: rosbag2_bagfile_information.custom_data must be a mapping")
     return {k: v for k, v in custom.items() if str(k).startswith("deco.")}
+
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+
+
+@dataclass(frozen=True)
+class BagContents:
+    """What a readable bag holds, from its index (no message is decoded)."""
+
+    topics: dict[str, str]
+    """Topic -> message type."""
+    counts: dict[str, int]
+    """Topic -> messages."""
+    start_ns: int
+    end_ns: int
+
+    @property
+    def images(self) -> int:
+        return sum(n for t, n in self.counts.items() if self.topics[t] in IMAGE_TYPES)
+
+
+def read_bag_contents(bag: Path | str) -> BagContents:
+    """Open ``bag`` as a replay would and list it; ValueError in one line naming the bag
+    when it cannot be read (a truncated mcap, an sqlite3 bag without its .db3, garbage)
+    or holds no message."""
+    bag = Path(bag)
+    bag_metadata(bag)  # a folder without metadata.yaml says so
+    try:
+        with Reader(bag) as reader:
+            topics = {c.topic: c.msgtype for c in reader.connections}
+            counts: dict[str, int] = {}
+            for c in reader.connections:
+                counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+            start_ns, end_ns = reader.start_time, reader.end_time
+    except (ReaderError, OSError, ValueError, KeyError, TypeError, AttributeError, yaml.YAMLError) as exc:
+        raise ValueError(f"{bag}: not a readable rosbag2: {' '.join(str(exc).split()) or type(exc).__name__}") \
+            from None
+    if not sum(counts.values()):
+        raise ValueError(f"{bag}: the bag holds no message")
+    return BagContents(topics, counts, start_ns, end_ns)
 
 
 def _clear_output(out: Path, force: bool) -> None:

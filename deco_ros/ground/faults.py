@@ -34,6 +34,7 @@ relocalized (its track lost, the full pipeline run).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -61,6 +62,24 @@ KINDS = {
     "yaw-jump": {"degrees": 30.0},
     "wrong-prediction": {"metres": 20.0, "yaw": 10.0},
 }
+BOUNDS = {
+    "duration": (0.0, 3600.0, False),
+    "count": (1.0, 10000.0, True),
+    "factor": (1.0, 100.0, True),
+    "scale": (0.1, 4.0, True),
+    "rate": (0.0, 60.0, False),
+    "metres": (-100000.0, 100000.0, True),
+    "degrees": (-360.0, 360.0, True),
+    "yaw": (-360.0, 360.0, True),
+    "by": (-float(2**32), float(2**32), True),
+}
+"""Option -> (low, high, low included): what a fault may ask for. Beyond them a fault
+stops being a fault of the input and becomes one of the player (image-burst at 1e9 Hz
+queued a billion copies of each image); ``by`` spans every stamp builtin_interfaces/Time
+holds, and check_fault_times fits it to the bag."""
+MAX_START_S = 10.0**6
+TIME_SEC_RANGE = (-(2**31), 2**31 - 1)
+"""builtin_interfaces/Time.sec is an int32: beyond it a stamp wraps silently on the wire."""
 AT_START = ("clock-jump", "yaw-jump", "wrong-prediction")
 """Faults that happen at START (from then on, or once): their window is empty."""
 RECOVERY_FRAMES = 3
@@ -107,14 +126,34 @@ def parse_fault(spec: str) -> Fault:
             params[key] = float(value)
         except ValueError:
             raise FaultSpecError(f"--fault {spec!r}: {key}={value!r} is not a number") from None
-    if not np.isfinite(start_s) or start_s < 0 or not all(np.isfinite(v) for v in params.values()):
-        raise FaultSpecError(f"--fault {spec!r}: start and values must be finite, start >= 0")
-    for key in ("duration", "count", "factor", "rate", "scale"):
-        if key in params and params[key] <= 0:
-            raise FaultSpecError(f"--fault {spec!r}: {key} must be > 0, got {params[key]:g}")
-    if "count" in params and params["count"] != int(params["count"]):
-        raise FaultSpecError(f"--fault {spec!r}: count must be a whole number, got {params['count']:g}")
+    if not np.isfinite(start_s) or not 0 <= start_s <= MAX_START_S:
+        raise FaultSpecError(f"--fault {spec!r}: start must be in [0, {MAX_START_S:g}] s, got {start!r}")
+    for key, value in params.items():
+        low, high, closed = BOUNDS[key]
+        if not (np.isfinite(value) and (low <= value if closed else low < value) and value <= high):
+            raise FaultSpecError(f"--fault {spec!r}: {key} must be in {'[' if closed else '('}{low:g}, {high:g}], "
+                                 f"got {value:g}")
+    for key in ("count", "factor"):
+        if key in params and params[key] != int(params[key]):
+            raise FaultSpecError(f"--fault {spec!r}: {key} must be a whole number, got {params[key]:g}")
     return Fault(spec, kind, start_s, params)
+
+
+def check_fault_times(faults: list[Fault], start_ns: int, end_ns: int, loops: int = 1) -> None:
+    """FaultSpecError when a fault starts after the bag's last message (it would never
+    act) or a clock jump moves a stamp outside builtin_interfaces/Time."""
+    span_s = (end_ns - start_ns) / 1e9
+    last_ns = end_ns + (loops - 1) * (end_ns - start_ns + 10**9)
+    for f in faults:
+        if f.start_s > span_s * loops + (loops - 1):
+            raise FaultSpecError(f"--fault {f.spec!r}: start must be in [0, {span_s * loops + loops - 1:g}] s, the "
+                                 f"bag's span, got {f.start_s:g}")
+        if f.kind == "clock-jump":
+            low = math.ceil(TIME_SEC_RANGE[0] - start_ns / 1e9)
+            high = math.floor(TIME_SEC_RANGE[1] - last_ns / 1e9)
+            if not low <= f.params["by"] <= high:
+                raise FaultSpecError(f"--fault {f.spec!r}: by must be in [{low}, {high}] s for this bag "
+                                     f"(stamps are int32 seconds), got {f.params['by']:g}")
 
 
 @dataclass(frozen=True)

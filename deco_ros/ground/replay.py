@@ -24,11 +24,15 @@ frames by design (latest-frame queue).
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import json
 import os
 import queue
+import random
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -44,18 +48,21 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosgraph_msgs.msg import Clock
 
 from deco_core.config import ConfigError
 from deco_core.localizer import Status
 from deco_ros import convert
-from deco_ros.ground.bag import bag_metadata, register_installed_types
-from deco_ros.ground.faults import Emit, FaultInjector, FaultOutcome, fault_outcomes, parse_fault, restamped
+from deco_ros.ground.bag import IMAGE_TYPES, BagContents, bag_metadata, read_bag_contents, register_installed_types
+from deco_ros.ground.faults import (Emit, FaultInjector, FaultOutcome, FaultSpecError, check_fault_times,
+                                    fault_outcomes, parse_fault, restamped)
 from deco_ros.node import NODE_NAME
 from deco_ros.node_parameters import Px4Parameters, read_parameter_file
 from deco_ros.px4_release import RELEASES
 from deco_tools import cpu_usage
+from deco_tools.commands.common import check_outputs
 
 RELIABLE = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                       durability=DurabilityPolicy.VOLATILE)
@@ -68,7 +75,19 @@ OUTPUTS = {
     f"/{NODE_NAME}/debug/covis": "sensor_msgs/msg/Image",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
-IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+NODE_LAUNCHER = (
+    "import ctypes, os, runpy, signal, sys\n"
+    "ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    sys.exit('deco_node: the replay that started it has gone')\n"
+    "sys.argv = ['deco_node', *sys.argv[2:]]\n"
+    "runpy.run_module('deco_ros.node', run_name='__main__', alter_sys=True)\n")
+"""``python -c`` that runs deco_node with SIGTERM due when the player dies, however it
+dies (a SIGKILL or the OOM killer leaves no finally to stop the node); set in the
+child itself, as a preexec_fn is unsafe in the player's threaded process."""
+ISOLATED_DOMAINS = range(1, 100)
+"""Where an isolated replay looks for a free ROS domain: the ids every RMW accepts on
+Linux (ROS 2 docs: 0-101), less 0 (everyone's default) and 100-101 (the test suite's)."""
 
 
 def output_topics(values: dict) -> dict[str, str]:
@@ -104,8 +123,14 @@ class ReplayOptions:
     """Record the node's resident memory when this many statuses have arrived."""
     lockstep: bool = False
     domain_id: int | None = None
-    """ROS_DOMAIN_ID of the player and the node (None: the environment's). A replay
-    publishes /clock: keep it off the domain of a live system."""
+    """ROS_DOMAIN_ID of the player and the node (None: a free one on this host, or the
+    environment's with ``system_network``)."""
+    system_network: bool = False
+    """Publish on the environment's ROS network (its ROS_DOMAIN_ID and discovery range):
+    a live system then hears the replay's /clock and sensor topics, and the replay hears
+    any other publisher of them. Off: discovery stays on this host
+    (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) on a domain no other participant here
+    uses, so two replays, or a replay and a live node, never hear each other."""
     faults: tuple[str, ...] = ()
     """Fault specs (deco_ros.ground.faults) applied to the bag's messages on their way to the node."""
     loops: int = 1
@@ -316,6 +341,8 @@ class _Recorder:
     published: list = field(default_factory=list)
     """(image stamp, bag time ns) of each distinct image, in publication order."""
     dropped: int = 0
+    images_sent: int = 0
+    """Image messages published (every copy a fault adds or repeats)."""
     image_wall_ns: dict = field(default_factory=dict)
     """Image stamp -> wall time of its publication."""
     inputs: dict = field(default_factory=dict)
@@ -343,26 +370,43 @@ class _Recorder:
         return on_message
 
 
-def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOptions()) -> ReplayRun:
+def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOptions(),
+           force: bool = False) -> ReplayRun:
+    """Replay ``bag`` through a new deco_node, recording into ``out`` (beside it
+    OUT.params.yaml and OUT.node.log). The bag, the faults and the parameters are
+    checked, and the outputs claimed (deco_tools.commands.common.check_outputs: with
+    ``force`` an earlier replay's output bag and any OUT.params.yaml / OUT.node.log are
+    replaced), before anything is written: a refused replay leaves nothing behind."""
     bag, out = Path(bag), Path(out)
-    if out.exists():
-        raise ReplayError(f"{out} exists: choose another output bag or remove it")
-    out.parent.mkdir(parents=True, exist_ok=True)
+    contents = _check_input(bag, options)
+    params_path, log_path = out.with_name(out.name + ".params.yaml"), out.with_name(out.name + ".node.log")
+    if force and out.exists() and not _is_replay_output(out):
+        raise ReplayError(f"{out} exists and is not an output bag of deco replay: not replacing it, even with "
+                          "--force; choose another --out")
+    try:
+        check_outputs([out, params_path, log_path], force)
+    except ValueError as exc:
+        raise ReplayError(str(exc)) from None
     values = node_parameters(bag, options)
-    params_path = write_params_file(values, out.with_name(out.name + ".params.yaml"))
     run_record = _run_record(values)
+    outputs = output_topics(values)
+    store = deco_typestore()
+    for msgtype in outputs.values():
+        msg_class(msgtype)
+    if out.is_dir():
+        shutil.rmtree(out)  # empty, or a replay's output bag with force
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_params_file(values, params_path)
     inputs = {values[k] for k in ("topics.image", "topics.camera_info", "topics.attitude") if k in values}
     if values.get("prior.type", "odometry") != "none" and "topics.prior" in values:
         inputs.add(values["topics.prior"])
-    log_path = out.with_name(out.name + ".node.log")
+    network = _network(options)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **network.env)
     context = rclpy.context.Context()
-    rclpy.init(context=context, args=[], domain_id=options.domain_id)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    if options.domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(options.domain_id)
-    node = rclpy.create_node("deco_replay", context=context)
-    outputs = output_topics(values)
-    recorder = _Recorder(BagSink(out, options.storage, deco_typestore(), outputs))
+    with _environment(network.env):
+        rclpy.init(context=context, args=[], domain_id=network.domain_id)
+        node = rclpy.create_node("deco_replay", context=context)
+    recorder = _Recorder(BagSink(out, options.storage, store, outputs))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
@@ -376,8 +420,8 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
                 node.create_subscription(msg_class(msgtype), topic, recorder.callback(topic), RELIABLE, raw=True)
             spin.start()
             with open(log_path, "w") as log:
-                proc = subprocess.Popen([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file",
-                                         str(params_path)], stdout=log, stderr=subprocess.STDOUT,
+                proc = subprocess.Popen([sys.executable, "-c", NODE_LAUNCHER, str(os.getpid()), "--ros-args",
+                                         "--params-file", str(params_path)], stdout=log, stderr=subprocess.STDOUT,
                                         env=env)
             _wait_for_node(node, proc, [pubs[t] for t in inputs if t in pubs], options.startup_timeout_s, log_path)
             _prime_inputs(reader, pubs, values, recorder, proc, log_path)
@@ -394,21 +438,123 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
             images, memory = _play(reader, pubs, clock, recorder, image_types, proc, options, injector,
                                    _parameter_setter(node, proc))
         _drain(recorder, clock, images, proc, options, memory)
+        received = _images_received(recorder, proc, 3.0 * float(values.get("diagnostics.period_s", 1.0)) + 2.0)
         cpu = cpu_usage.usage(cpu0, cpu_usage.snapshot(pids))
+    except ReaderError as exc:
+        raise ReplayError(f"{bag}: reading the bag failed: {exc}") from None
     finally:
         code = _stop(proc)
         executor.shutdown()
-        spin.join(timeout=10.0)
+        if spin.is_alive():
+            spin.join(timeout=10.0)
         node.destroy_node()
         rclpy.shutdown(context=context)
         _close_outputs(recorder, bag, options, run_record)
     if code not in (0, -signal.SIGINT):
         raise ReplayError(f"deco_node exited with code {code}; see {log_path}:\n{_tail(log_path)}")
+    if received != recorder.images_sent:
+        raise ReplayError(f"deco_node received {received} image message(s), the player published "
+                          f"{recorder.images_sent}: " + ("another publisher of the image topic on the domain"
+                                                         if received > recorder.images_sent else "images were lost")
+                          + f" ({network.describe}); the replay is not valid")
     outcomes = fault_outcomes(injector, recorder.published, recorder.outcomes, recorder.tracking) \
         if injector is not None else []
     fixes = sum(ok for ok, _ in recorder.outcomes.values())
     return ReplayRun(out, images, len(recorder.status_stamps), code, memory, log_path, outcomes, fixes,
                      recorder.memory_detail, cpu)
+
+
+def _check_input(bag: Path, options: ReplayOptions) -> BagContents:
+    """The bag is readable, holds images of installed types, and every fault fits it."""
+    try:
+        contents = read_bag_contents(bag)
+        check_fault_times([parse_fault(f) for f in options.faults], contents.start_ns, contents.end_ns,
+                          options.loops)
+    except (ValueError, FaultSpecError) as exc:
+        raise ReplayError(str(exc)) from None
+    if not contents.images:
+        raise ReplayError(f"{bag}: the bag holds no sensor_msgs Image or CompressedImage message: nothing to replay")
+    for msgtype in set(contents.topics.values()):
+        msg_class(msgtype)
+    return contents
+
+
+def _is_replay_output(path: Path) -> bool:
+    try:
+        return "deco.replay.input" in bag_metadata(path)
+    except (ValueError, OSError, yaml.YAMLError, AttributeError):
+        return False
+
+
+@dataclass(frozen=True)
+class Network:
+    domain_id: int | None
+    """None: the environment's."""
+    env: dict[str, str]
+    """What the player and the node run with beyond the environment."""
+
+    @property
+    def describe(self) -> str:
+        if "ROS_AUTOMATIC_DISCOVERY_RANGE" in self.env:
+            return f"ROS domain {self.domain_id} on this host only"
+        domain = os.environ.get("ROS_DOMAIN_ID", "0") if self.domain_id is None else self.domain_id
+        return f"the system's ROS network, domain {domain}"
+
+
+def _network(options: ReplayOptions) -> Network:
+    """Isolated (default): discovery on this host only, on ``domain_id`` or a domain no
+    participant here uses; ``system_network``: the environment's, or ``domain_id``."""
+    if options.system_network:
+        domain = options.domain_id
+        return Network(domain, {} if domain is None else {"ROS_DOMAIN_ID": str(domain)})
+    domain = options.domain_id if options.domain_id is not None else free_domain_id()
+    return Network(domain, {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+
+
+def free_domain_id() -> int:
+    """A ROS domain no DDS participant on this host uses. Fast DDS's first participant
+    on domain d binds UDP 7410 + 250 d (RTPS well-known ports) exclusively: a port that
+    cannot be bound is a domain in use. The search starts at a random domain, so two
+    replays starting together rarely race for one; the image count after the replay
+    catches the rest."""
+    ids = list(ISOLATED_DOMAINS)
+    first = random.randrange(len(ids))
+    for domain in ids[first:] + ids[:first]:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("0.0.0.0", 7410 + 250 * domain))
+            except OSError:
+                continue
+        return domain
+    raise ReplayError(f"every ROS domain in [{ids[0]}, {ids[-1]}] has a participant on this host: pass --domain-id "
+                      "or --system-network")
+
+
+@contextlib.contextmanager
+def _environment(values: dict[str, str]):
+    """os.environ with ``values`` while rclpy reads it (the discovery range is read at init)."""
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def _images_received(recorder: "_Recorder", proc, timeout_s: float) -> int:
+    """The node's count of received images (/diagnostics ``images_received``) once it
+    has reached what the player sent, or after ``timeout_s`` (diagnostics periods)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with recorder.lock:
+            received = int(recorder.inputs.get("images_received", "0"))
+        if received >= recorder.images_sent or time.monotonic() > deadline or proc.poll() is not None:
+            return received
+        time.sleep(0.05)
 
 
 def _wait_for_node(node, proc, inputs: list, timeout_s: float, log_path: Path) -> None:
@@ -543,6 +689,8 @@ def _play(reader, pubs, clock, recorder: _Recorder, image_types: dict, proc, opt
                     recorder.image_wall_ns[stamp] = time.time_ns()
                     recorder.published.append((stamp, e.sched_ns))
         pubs[e.topic].publish(e.raw)
+        if is_image:
+            recorder.images_sent += 1
         _sample_memory(proc, recorder, options, memory)
         if proc.poll() is not None:
             raise ReplayError(f"deco_node exited during the replay with code {proc.returncode}")

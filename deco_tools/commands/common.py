@@ -88,19 +88,31 @@ def setup_logging(args: argparse.Namespace) -> None:
                         format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
 
 
+def check_outputs(paths, force: bool = False, ours=None) -> None:
+    """The output rule of every command that writes files: an existing file or
+    non-empty folder among ``paths`` is refused (ValueError naming it) unless ``force``,
+    or unless ``ours(path)`` recognises what this command wrote there before. Call it
+    before anything is written; nothing is deleted here either way."""
+    from pathlib import Path
+
+    for path in map(Path, paths):
+        if not path.exists() and not path.is_symlink():
+            continue
+        if (path.is_dir() and not any(path.iterdir())) or force or (ours is not None and ours(path)):
+            continue
+        what = "exists and is not empty" if path.is_dir() else "exists"
+        raise ValueError(f"{path} {what}: not replacing what this command did not write; choose another --out or "
+                         "pass --force")
+
+
 def check_output_folder(out, force: bool = False, ours=None) -> None:
-    """Refuse to write into an existing non-empty folder (a scene, someone's data)
-    unless ``force``, or unless ``ours(out)`` recognises what this command wrote
-    there before. Nothing is deleted here either way."""
+    """:func:`check_outputs` for a folder to write into (a scene, a report)."""
     from pathlib import Path
 
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
-    if not out.is_dir() or not any(out.iterdir()) or force or (ours is not None and ours(out)):
-        return
-    raise ValueError(f"--out {out} exists and is not empty; choose another folder or pass --force to write "
-                     "into it")
+    check_outputs([out], force, ours)
 
 
 class Interrupted(Exception):

@@ -8,8 +8,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from deco_tools.commands.common import (Interrupted, add_config_arguments, config_from_args, prior_noise_from_args,
-                                        run_guarded, setup_logging)
+from deco_tools.commands.common import (Interrupted, add_config_arguments, check_outputs, config_from_args,
+                                        prior_noise_from_args, run_guarded, setup_logging)
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import frame_from_record, horizontal_error, scene_reference_map, summarize_results
 from deco_core.assembly import build_localizer
@@ -25,12 +25,13 @@ def _main(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out} is a folder; name the results file (JSON lines)")
     records = scene.frames[: args.frames] if args.frames else scene.frames
     localizer = build_localizer(config, scene_reference_map(scene, config))
+    partial = out.with_name(out.name + ".partial")
+    check_outputs([out, partial], args.force)  # a results file, or the frames an interrupted run kept
     noise = prior_noise_from_args(args)
     oracle = config.depth.source == "oracle"
     results = []
     # Written beside the target and renamed at the end: an interrupted run leaves
     # ``<out>.partial`` with the frames done so far, never a results file that looks whole.
-    partial = out.with_name(out.name + ".partial")
     with open(partial, "w") as handle:
         try:
             for record in tqdm(records, desc=f"localize {args.mode}", unit="frame"):
@@ -64,6 +65,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("localize", help="localize every frame of a scene folder, write JSON lines")
     p.add_argument("--scene", required=True, help="scene folder (docs/synthetic-scenes.md format)")
     p.add_argument("--mode", choices=("deco", "baseline"), default="deco")
-    p.add_argument("--out", required=True, help="results file (JSON lines, one per frame)")
+    p.add_argument("--out", required=True, help="results file (JSON lines, one per frame; it and OUT.partial must "
+                   "not exist, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing results file and OUT.partial")
     add_config_arguments(p)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

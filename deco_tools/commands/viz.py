@@ -6,7 +6,8 @@ import argparse
 
 import cv2
 
-from deco_tools.commands.common import add_config_arguments, config_from_args, prior_noise_from_args, run_guarded, setup_logging
+from deco_tools.commands.common import (add_config_arguments, check_outputs, config_from_args, prior_noise_from_args,
+                                        run_guarded, setup_logging)
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import frame_from_record, horizontal_error, scene_reference_map
 from deco_core.assembly import build_localizer
@@ -21,6 +22,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.frame not in by_id:
         raise ValueError(f"frame {args.frame} is not in {args.scene} (ids {min(by_id)}..{max(by_id)})")
     record = by_id[args.frame]
+    check_outputs([args.out], args.force)
     localizer = build_localizer(config, scene_reference_map(scene, config))
     frame = frame_from_record(record, prior_noise_from_args(args), with_depth=config.depth.source == "oracle")
     base = localizer.localize(frame, mode="baseline", debug=True)
@@ -37,6 +39,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("viz", help="write the paper-style panel of one frame")
     p.add_argument("--scene", required=True)
     p.add_argument("--frame", type=int, required=True, help="frame id")
-    p.add_argument("--out", required=True, help="PNG path")
+    p.add_argument("--out", required=True, help="PNG path (must not exist, unless --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
     add_config_arguments(p)
     p.set_defaults(func=lambda a: run_guarded(_main, a))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 from dataclasses import asdict
 import sys
 from pathlib import Path
@@ -21,12 +22,16 @@ def _main(args: argparse.Namespace) -> int:
         overrides["map.features"] = str(Path(args.map_features).resolve())
     options = ReplayOptions(rate=args.rate, params=args.params, overrides=overrides, storage=args.storage,
                             memory_at=tuple(args.memory_at), lockstep=args.lockstep, domain_id=args.domain_id,
-                            faults=tuple(args.fault), loops=args.loops)
+                            system_network=args.system_network, faults=tuple(args.fault), loops=args.loops)
+    # SIGTERM (a supervisor, a timeout) unwinds like Ctrl-C: the node is stopped and the outputs closed.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        run = replay(args.bag, args.out, options)
+        run = replay(args.bag, args.out, options, force=args.force)
     except ReplayError as exc:
         print(f"deco replay: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     report = evaluate(args.bag, run.out)
     if args.report:
         from deco_ros.ground.commands.report import build_report
@@ -75,7 +80,10 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("replay", help="replay a bag through the live deco_node, record and evaluate")
     p.add_argument("--bag", required=True, help="input rosbag2 (from `deco bag build`, or any bag with the topics)")
-    p.add_argument("--out", required=True, help="output bag with every node output (must not exist)")
+    p.add_argument("--out", required=True, help="output bag with every node output; it, OUT.params.yaml and "
+                   "OUT.node.log must not exist, unless --force")
+    p.add_argument("--force", action="store_true", help="replace an earlier replay's output bag and any "
+                   "OUT.params.yaml / OUT.node.log")
     p.add_argument("--params", help="deco_node parameter file applied over the bag's defaults")
     p.add_argument("--rate", type=float, default=1.0, help="playback rate (1 = real time)")
     p.add_argument("--gimbal", action="store_true", help="gimbal mode: attitude from the camera orientation topic")
@@ -86,8 +94,10 @@ def register(subparsers) -> None:
                    help="record the node's resident memory after this many frames (repeatable)")
     p.add_argument("--lockstep", action="store_true",
                    help="publish each image only after the node reported the previous one (no drops)")
-    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: the "
-                   "environment's); the replay publishes /clock, so keep it off a live system's domain")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID for the player and the node (default: a free one "
+                   "on this host; with --system-network the environment's)")
+    p.add_argument("--system-network", action="store_true", help="publish on the environment's ROS network "
+                   "instead of an isolated one (a live system hears the replay's /clock and sensor topics)")
     p.add_argument("--loops", type=int, default=1, help="play the bag N times, each pass later than the last "
                    "(a soak; with --memory-at to sample the node's memory)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",

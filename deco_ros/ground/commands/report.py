@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def build_report(output_bag: Path, out: Path, input_bag: Path | None = None, tum: bool = False,
-                 kitti: bool = False):
+                 kitti: bool = False, force: bool = False):
     """(ReportFiles, Flight); an unreadable map leaves the trajectory without its
     background and says so on the page and on stderr."""
     from deco_core.refmap import MapError
@@ -19,7 +19,7 @@ def build_report(output_bag: Path, out: Path, input_bag: Path | None = None, tum
     from deco_tools.commands.common import check_output_folder
     from deco_tools.report import write_report
 
-    check_output_folder(out, ours=lambda d: (d / "report.html").is_file())  # a report's folder is rewritten
+    check_output_folder(out, force, ours=lambda d: (d / "report.html").is_file())  # a report's folder is rewritten
     flight = read_flight(output_bag, input_bag)
     notes, background = [], None
     params = replay_parameters(output_bag, input_bag)
@@ -41,7 +41,7 @@ def _main(args: argparse.Namespace) -> int:
 
     try:
         files, flight = build_report(Path(args.replay), Path(args.out), Path(args.bag) if args.bag else None,
-                                     args.tum, args.kitti)
+                                     args.tum, args.kitti, args.force)
     except ReplayError as exc:
         print(f"deco report: error: {exc}", file=sys.stderr)
         return 2
@@ -61,6 +61,7 @@ def register(subparsers) -> None:
     p.add_argument("--replay", required=True, metavar="OUTBAG", help="output bag of `deco replay`")
     p.add_argument("--bag", metavar="INPUTBAG", help="the replayed input bag (default: the one OUTBAG records)")
     p.add_argument("--out", required=True, metavar="DIR", help="folder for report.html, the figures and frames.csv")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out that is not a report's folder")
     p.add_argument("--tum", action="store_true", help="also fixes.tum and reference.tum (t x y z qx qy qz qw)")
     p.add_argument("--kitti", action="store_true", help="also fixes.kitti, reference.kitti and times.txt")
     p.add_argument("--json", action="store_true", help="print the report's numbers as one JSON object")
