@@ -44,7 +44,7 @@ from deco_core.assembly import build_localizer
 from deco_core.attitude import attitude_from_imu, matrix_to_quaternion, quaternion_to_matrix
 from deco_core.lens import CameraInput
 from deco_core.tangent import TangentFrame
-from deco_core.config import ConfigError, inert_options, inert_summary
+from deco_core.config import ConfigError, inert_options, inert_summary, tracking_config, tracking_database_name
 from deco_core.yaml_input import one_line
 from deco_core.localizer import Frame, LocalizationResult, Status
 from deco_core.refmap import MapError, ReferenceMap
@@ -136,6 +136,16 @@ class DecoNodeBase:
                                f"{config.models.matcher_name}, mode {config.mode}")
         for warning in self.refmap.warnings:
             self.get_logger().warning(warning)
+        if not config.map.features:
+            self.get_logger().warning(
+                "no map feature database (map.features): every reference tile is detected in flight when a frame "
+                "first needs it, seconds per tile on a CPU, and the frame waits (a 1 Hz oblique flight without one "
+                "made 6 fixes of 40); build one before the flight with `deco map build --flight`")
+        elif tracking_config(config) is not config and not tracking_config(config).map.features:
+            self.get_logger().warning(
+                f"tracking.detector {config.tracking.detector} has no database (tracking.features, or "
+                f"{config.map.features}/{tracking_database_name(config.tracking.detector)}): its tiles are detected "
+                "in flight")
         inert = inert_options(config)
         if inert:
             self.get_logger().info(f"{len(inert)} localizer parameter(s) change nothing under this configuration: "

@@ -121,6 +121,8 @@ def test_real_rate_replay_stamps_every_output_with_its_image_and_counts_drops(sc
         assert report.around_localizer_ms.median > 0, report
     # the node did the work of the run, in its own process, over about the bag's length
     assert run.cpu["process"]["node"]["cpu_s"] > 0 and run.cpu["wall_s"] >= 4.0, run.cpu
+    # no map.features: one warning at start-up says so and what it costs
+    assert run.log.read_text().count("no map feature database (map.features)") == 1
 
 
 def test_sqlite3_bag_with_compressed_images(scene, refmap, tmp_path):
