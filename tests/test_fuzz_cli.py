@@ -28,10 +28,9 @@ FAST = "--pipeline", "sift+mnn", "--depth", "dsm_render", "--frames", "1"
 """A mutant that stays valid localizes one frame without ONNX models."""
 LOCALIZE = ("localize", "--scene", "{ws}/scene", "--out", "{out}", *FAST)
 BOUNDS = ("--bounds", "691300", "5334670", "691400", "5334770", "--levels", "0", "--yaw-bins", "0",
-          "--pipeline", "sift+mnn")
+          "--pipeline", "sift+mnn", "--workers", "1")
+"""A small database: one sheet's tiles in a 100 m square, on one Dask worker."""
 
-GARBAGE_METADATA = pytest.mark.xfail(strict=True, reason="issue 32 item 6, garbage bag metadata.yaml (being fixed): "
-                                     "rosbags' ReaderError, YAML errors and an empty file escape as tracebacks")
 TARGETS = [
     Target("config", "config show", "config.yaml", "yaml", ("config", "show", "--config", "{ws}/config.yaml")),
     Target("config", "localize", "config.yaml", "yaml", (*LOCALIZE, "--config", "{ws}/config.yaml")),
@@ -51,7 +50,7 @@ TARGETS = [
             "--depth", "dsm_render")),
     Target("frames", "map build", "scene/frames.jsonl", "jsonl",
            ("map", "build", "--scene", "{ws}/scene", "--flight", "{ws}/scene", "--out", "{out}", *BOUNDS[:5],
-            "--pipeline", "sift+mnn")),
+            *BOUNDS[-4:])),
     Target("imu", "bag build", "scene/imu.csv", "csv",
            ("bag", "build", "--scene", "{ws}/scene", "--out", "{out}", "--frames", "2")),
     Target("dsm", "localize", "scene/reference/dsm.tif", "binary", LOCALIZE),
@@ -60,14 +59,12 @@ TARGETS = [
     Target("ortho", "localize", "scene/reference/ortho.tif", "binary", LOCALIZE),
     Target("mapdb", "localize", "mapdb/manifest.json", "jsonl", (*LOCALIZE, "--map-features", "{ws}/mapdb"),
            names=("{ws}/mapdb",)),
-    pytest.param(Target("bag-metadata", "report", "bag/metadata.yaml", "yaml",
-                        ("report", "--replay", "{ws}/bag", "--out", "{out}"), names=("{ws}/bag",)),
-                 marks=GARBAGE_METADATA),
+    Target("bag-metadata", "report", "bag/metadata.yaml", "yaml", ("report", "--replay", "{ws}/bag", "--out", "{out}"),
+           names=("{ws}/bag",)),
 ]
 SLOW_TARGETS = [
-    pytest.param(Target("bag-metadata", "replay", "bag/metadata.yaml", "yaml",
-                        ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600,
-                        names=("{ws}/bag",)), marks=GARBAGE_METADATA),
+    Target("bag-metadata", "replay", "bag/metadata.yaml", "yaml",
+           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600, names=("{ws}/bag",)),
     Target("bag", "replay", "bag/bag.mcap", "binary",
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600, names=("{ws}/bag",)),
     Target("params", "replay", "params.yaml", "yaml",

@@ -155,4 +155,5 @@ def test_the_node_survives_generated_bad_streams_reports_each_message_and_fixes_
         else:
             pytest.fail(f"burst {b}: no fix within 3 good frames: {reasons}")
         assert live.thread.is_alive()
-    print(f"node fuzz: seed {SEED}, {BURSTS} bursts, {sum(kinds.values())} generated messages: {dict(sorted(kinds.items()))}")
+    print(f"node fuzz: seed {SEED}, {BURSTS} bursts, {sum(kinds.values())} generated messages: "
+          f"{dict(sorted(kinds.items()))}")
