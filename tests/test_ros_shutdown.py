@@ -130,10 +130,15 @@ def test_a_signal_during_start_up_exits_cleanly(bag, tmp_path, sig):
     with open(log, "w") as handle:
         proc = subprocess.Popen([sys.executable, "-m", "deco_ros.node", "--ros-args", "--params-file", str(params)],
                                 stdout=handle, stderr=subprocess.STDOUT, env=env)
-    time.sleep(2.0)  # imports done, rclpy initialised, the map and models loading
-    assert proc.poll() is None, log.read_text()[-2000:]
-    proc.send_signal(sig)
-    code = proc.wait(timeout=60)
+    try:
+        time.sleep(2.0)  # imports done, rclpy initialised, the map and models loading
+        assert proc.poll() is None, log.read_text()[-2000:]
+        proc.send_signal(sig)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:  # a failed test leaves no node running
+            proc.kill()
+            proc.wait()
     text = log.read_text()
     assert code == 0, text[-3000:]
     assert "Traceback" not in text, text[-3000:]
