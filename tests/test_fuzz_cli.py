@@ -67,12 +67,9 @@ SLOW_TARGETS = [
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600, names=("{ws}/bag",)),
     Target("bag", "replay", "bag/bag.mcap", "binary",
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep"), timeout_s=600, names=("{ws}/bag",)),
-    pytest.param(Target("params", "replay", "params.yaml", "yaml",
-                        ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--params",
-                         "{ws}/params.yaml"), timeout_s=600),
-                 marks=pytest.mark.xfail(strict=True, reason="issue 32 item 1 (replay helper): a params file the "
-                                         "node refuses at start-up (map.ortho '' over the bag's) leaves OUT/, "
-                                         "OUT.node.log and OUT.params.yaml, in 2 lines naming no file")),
+    Target("params", "replay", "params.yaml", "yaml",
+           ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--params", "{ws}/params.yaml"),
+           timeout_s=600),
     Target("fault-spec", "replay", None, "fault",
            ("replay", "--bag", "{ws}/bag", "--out", "{out}", "--lockstep", "--fault", "{mutant}"), timeout_s=600),
 ]

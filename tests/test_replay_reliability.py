@@ -107,6 +107,26 @@ def test_a_fault_that_does_not_fit_the_bag_is_refused_before_anything_is_written
         assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("params, needle", [
+    ({"map.ortho": ""}, "parameter map.ortho is required"),
+    ({"map.dsm": "/nonexistent/dsm.tif"}, "map.dsm '/nonexistent/dsm.tif': no such file"),
+    ({"mode": "nope"}, "mode"),
+])
+def test_parameters_the_node_would_refuse_are_refused_before_anything_is_written(bags, tmp_path, deco, params,
+                                                                                  needle):
+    """A params file that overrides the bag's map with nothing, names a missing raster or
+    sets a bad option: the node would exit at start-up; the replay says so in one line
+    naming the file and writes nothing."""
+    import yaml
+
+    user = tmp_path / "user.yaml"
+    user.write_text(yaml.safe_dump({"/**": {"ros__parameters": params}}))
+    before = set(tmp_path.iterdir())
+    proc = deco("replay", "--bag", bags / "mcap", "--out", tmp_path / "out", "--params", user)
+    _one_line_error(proc, str(user), needle)
+    assert set(tmp_path.iterdir()) == before, "the refused replay left files behind"
+
+
 # -- fault options are bounded ---------------------------------------------------------
 
 

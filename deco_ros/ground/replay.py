@@ -52,14 +52,17 @@ from rosbags.rosbag2.errors import ReaderError
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosgraph_msgs.msg import Clock
 
-from deco_core.config import ConfigError
+from deco_core.config import ConfigError, effective_config, option_keys
+from deco_core.yaml_input import one_line
 from deco_core.localizer import Status
 from deco_ros import convert
 from deco_ros.ground.bag import IMAGE_TYPES, BagContents, bag_metadata, read_bag_contents, register_installed_types
 from deco_ros.ground.faults import (Emit, FaultInjector, FaultOutcome, FaultSpecError, check_fault_times,
                                     fault_outcomes, parse_fault, restamped)
 from deco_ros.node import NODE_NAME
-from deco_ros.node_parameters import Px4Parameters, read_parameter_file
+from deco_ros.node_parameters import (Px4Parameters, parameter_names, prior_frame_problem, read_parameter_file,
+                                     node_parameters as typed_node_parameters)
+from deco_ros.params import ParameterError, settings
 from deco_ros.px4_release import RELEASES
 from deco_tools import cpu_usage
 from deco_tools.commands.common import check_outputs
@@ -258,6 +261,26 @@ def node_parameters(bag: Path, options: ReplayOptions) -> dict:
     return values
 
 
+def _check_node_values(values: dict, source: Path) -> None:
+    """Refuse, before anything is written, what deco_node would refuse at start-up
+    (a required map file unset or missing, a bad config_file or value); ``source``:
+    the file that set them (the user's params file, else the bag's metadata)."""
+    own = {k: v for k, v in values.items() if k in parameter_names()}
+    localizer = {k: v for k, v in values.items() if k in option_keys()}
+    try:
+        node = typed_node_parameters(own)
+        effective_config(node.config_file or None, localizer)
+        settings(node)
+        problem = prior_frame_problem(node)
+    except (ConfigError, ParameterError, ValueError) as exc:
+        raise ReplayError(f"{source}: {one_line(str(exc))}") from None
+    if problem:
+        raise ReplayError(f"{source}: {problem}")
+    for name in ("map.ortho", "map.dsm"):
+        if not Path(str(values.get(name, ""))).is_file():
+            raise ReplayError(f"{source}: {name} {values.get(name)!r}: no such file")
+
+
 def _read_params(path: Path) -> dict:
     try:
         return read_parameter_file(path)
@@ -388,6 +411,7 @@ def replay(bag: Path | str, out: Path | str, options: ReplayOptions = ReplayOpti
     except ValueError as exc:
         raise ReplayError(str(exc)) from None
     values = node_parameters(bag, options)
+    _check_node_values(values, Path(options.params) if options.params is not None else bag / "metadata.yaml")
     run_record = _run_record(values)
     outputs = output_topics(values)
     store = deco_typestore()
