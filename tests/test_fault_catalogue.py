@@ -285,17 +285,34 @@ def test_a_parameter_of_the_wrong_type_or_value_is_one_line_and_exit_2(tmp_path,
     assert len(lines) == 1 and needle in lines[0], proc.stderr[-2000:]
 
 
+@pytest.fixture(scope="module")
+def one_frame_bag(scene, tmp_path_factory):
+    from deco_ros.ground.bag import BagOptions, build_bag
+
+    path = tmp_path_factory.mktemp("metadata") / "bag"
+    build_bag(scene.info.root, path, BagOptions(frames=1))
+    return path
+
+
 @pytest.mark.parametrize("custom, needle", [
-    ({"deco.topics": "{not json", "deco.map.ortho": "o.tif"}, "'deco.topics' is not JSON"),
-    ({"deco.topics": '{"image": "/i"}', "deco.map.ortho": "o.tif"}, "'deco.topics' lacks"),
-    ({"deco.map.ortho": "o.tif"}, "lacks 'deco.topics'"),
+    ({"deco.topics": "{not json"}, "'deco.topics' is not JSON"),
+    ({"deco.topics": '{"image": "/i"}'}, "'deco.topics' lacks"),
+    ({"deco.topics": None}, "lacks 'deco.topics'"),
 ], ids=["bad-json", "missing-topics", "missing-key"])
-def test_bad_bag_metadata_is_one_line_naming_the_key(tmp_path, custom, needle):
+def test_bad_bag_metadata_is_one_line_naming_the_key(one_frame_bag, tmp_path, custom, needle):
+    """A readable bag whose deco custom_data is damaged (the bag itself checks out)."""
     import yaml
 
     bag = tmp_path / "bag"
-    bag.mkdir()
-    (bag / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {"custom_data": custom}}))
+    shutil.copytree(one_frame_bag, bag)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    data = meta["rosbag2_bagfile_information"]["custom_data"]
+    for key, value in custom.items():
+        if value is None:
+            del data[key]
+        else:
+            data[key] = value
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
     proc = _deco("replay", "--bag", bag, "--out", tmp_path / "out")
     _assert_one_line_error(proc, "metadata.yaml", needle)
     assert not (tmp_path / "out").exists()
