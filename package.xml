@@ -22,6 +22,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>deco_msgs</exec_depend>
   <exec_depend>px4_msgs</exec_depend>
   <exec_depend>launch</exec_depend>
