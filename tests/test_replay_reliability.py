@@ -314,21 +314,22 @@ def test_a_replay_is_isolated_by_default_and_on_the_system_network_on_request():
 
 @pytest.mark.ros
 def test_the_free_domain_skips_one_a_participant_on_this_host_uses(monkeypatch):
-    import rclpy
-
     from deco_ros.ground import replay as replay_module
 
     busy = next(d for d in replay_module.ISOLATED_DOMAINS[:-1] if _port_free(d) and _port_free(d + 1))
-    context = rclpy.context.Context()
-    rclpy.init(context=context, domain_id=busy)
-    node = rclpy.create_node("squatter", context=context)
+    # the squatter in a process of its own: in this one, participants earlier tests left
+    # on other domains change which ports Fast DDS gives the next one
+    squatter = subprocess.Popen([sys.executable, "-c", "import sys, time, rclpy; rclpy.init(domain_id=int(sys.argv[1])); "
+                                 "n = rclpy.create_node('squatter'); print('up', flush=True); time.sleep(120)",
+                                 str(busy)], stdout=subprocess.PIPE, text=True)
     try:
+        assert squatter.stdout.readline().strip() == "up"
         monkeypatch.setattr(replay_module, "ISOLATED_DOMAINS", range(busy, busy + 2))
         monkeypatch.setattr(replay_module.random, "randrange", lambda n: 0)
         assert replay_module.free_domain_id() == busy + 1
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+        squatter.kill()
+        squatter.wait()
 
 
 def _port_free(domain: int) -> bool:
