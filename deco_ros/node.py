@@ -141,7 +141,7 @@ class DecoNodeBase:
                 "no map feature database (map.features): every reference tile is detected in flight when a frame "
                 "first needs it, seconds per tile on a CPU, and the frame waits (a 1 Hz oblique flight without one "
                 "made 6 fixes of 40); build one before the flight with `deco map build --flight`")
-        elif tracking_config(config) is not config and not tracking_config(config).map.features:
+        elif (tracked := tracking_config(config)) is not config and not tracked.map.features:
             self.get_logger().warning(
                 f"tracking.detector {config.tracking.detector} has no database (tracking.features, or "
                 f"{config.map.features}/{tracking_database_name(config.tracking.detector)}): its tiles are detected "
