@@ -27,14 +27,18 @@ def cache_root() -> Path:
 def _generator_sources() -> list[Path]:
     """The generator's files and the deco_core modules they import (the ray caster,
     the camera model, ...): a change in any of them can change the rendered scene."""
-    sources = sorted(_SYNTH_DIR.glob("*.py"))
+    return with_core_imports(sorted(_SYNTH_DIR.glob("*.py")))
+
+
+def with_core_imports(sources: list[Path]) -> list[Path]:
+    """``sources`` and the deco_core modules they import."""
     core = set()
     for source in sources:
         for node in ast.walk(ast.parse(source.read_text())):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("deco_core."):
                 core.add(node.module)
     root = _SYNTH_DIR.parent.parent
-    return sources + sorted(root / (m.replace(".", "/") + ".py") for m in core)
+    return list(sources) + sorted(root / (m.replace(".", "/") + ".py") for m in core)
 
 
 def scene_key(options: SynthOptions) -> str:

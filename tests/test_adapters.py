@@ -1,141 +1,404 @@
-"""AnyVisLoc and OrthoLoC samples written in their published formats from one of our
-generated scenes, converted back, and compared with the original scene."""
+"""The public datasets' own layouts, written here from one textured flat world with
+known camera poses, converted by deco_tools.adapters and benched by `deco bench
+--dataset`. Each writer follows its dataset's published layout:
+
+AnyVisLoc   github.com/UAV-AVL/Benchmark README.md "Dataset Format", avl_data.py,
+            docs/GROUND_TRUTH.md "Coordinate Sanitization" (heights minus the DSM mean)
+OrthoLoC    github.com/deepscenario/OrthoLoC README.md "Structure of the Dataset", "Sample",
+            ortholoc/dataset/OrthoLoC.py (dsm holds pixel centres, NaN where empty)
+UAV-VisLoc  github.com/IntelliSensing/UAV-VisLoc README.md "More detailed file structure"
+            (columns num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2, issue 3)
+
+Images are the world's texture seen through each pose (a camera over a plane sees a
+homography of it), so a pose the converter gets wrong is a frame that does not match
+its map.
+"""
+
+from __future__ import annotations
 
 import json
+import os
 
 import cv2
 import numpy as np
 import pytest
 import rasterio
+from pyproj import Transformer
+from rasterio.transform import from_origin
+from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from deco_tools.adapters import AdapterError, convert_anyvisloc, convert_ortholoc
-from deco_core.attitude import extrinsic_from_pose
+from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose
+from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
+from deco_tools.adapters import (AdapterError, DatasetOptions, convert_anyvisloc, convert_ortholoc,
+                                 convert_uavvisloc, prepare_dataset)
+from deco_tools.cli import main as deco
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import scene_reference_map
-from deco_tools.scene_cache import cached_scene
-from deco_tools.synth.options import SynthOptions
 
-pytestmark = pytest.mark.slow
-
-TINY = SynthOptions(preset="oblique", frames=2, seed=5, tile_m=200.0, altitude_min_m=80.0, altitude_max_m=120.0)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene(cached_scene(TINY, "test-adapters"))
+GSD = 0.25
+SIZE = 1200                     # texture pixels: a 300 m square world
+GROUND = 12.0                   # absolute height of the flat ground
+CAMERA = Intrinsics(260.0, 260.0, 159.5, 119.5, 320, 240)
+# Local ENU, origin at the world's upper-left corner: x East in [0, 300], y North in [-300, 0].
+POSES = [((150.0, -150.0, GROUND + 80.0), Attitude(30.0, 90.0, 0.0)),
+         ((130.0, -165.0, GROUND + 70.0), Attitude(200.0, 75.0, 2.0)),
+         ((170.0, -140.0, GROUND + 85.0), Attitude(100.0, 65.0, -3.0))]
 
 
-def _rasters(scene):
-    with rasterio.open(scene.ortho_path) as o, rasterio.open(scene.dsm_path) as d:
-        return np.moveaxis(o.read(), 0, -1), o.transform, d.read(1).astype(np.float32), d.transform
+def _texture(seed: int = 7) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = np.zeros((SIZE, SIZE, 3), np.float32)
+    for cells, weight in ((8, 0.35), (30, 0.3), (120, 0.2), (400, 0.15)):
+        img += weight * cv2.resize(rng.random((cells, cells, 3), dtype=np.float32), (SIZE, SIZE),
+                                   interpolation=cv2.INTER_CUBIC)
+    img = np.clip(img * 255, 0, 255).astype(np.uint8)
+    for _ in range(900):
+        x, y = rng.integers(0, SIZE, 2)
+        w, h = rng.integers(4, 40, 2)
+        cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), tuple(int(c) for c in rng.integers(0, 256, 3)),
+                      -1 if rng.random() < 0.6 else 2)
+    return img
 
 
-def _write_anyvisloc(scene, root):
-    ortho, ot, dsm, dt = _rasters(scene)
-    info = scene.info
-    west, north = ot.c - info.origin_easting, ot.f - info.origin_northing  # map corner, local ENU
-    mean = float(np.nanmean(dsm))
-    cv2.imwrite(str(root / "L01_map.png"), ortho[..., ::-1])
-    np.save(root / "L01_dsm.npy", dsm)
-    ref = {"modes": {"aerial": {
-        "map_path": "L01_map.png", "dsm_path": "L01_dsm.npy",
-        "map_resolution": [ot.a, ot.a], "dsm_resolution": [dt.a, dt.a], "map_origin_local": [0.0, 0.0],
-        "dsm_origin_local": [dt.c - ot.c, ot.f - dt.f]}}}
-    (root / "L01_reference.json").write_text(json.dumps(ref))
-    samples = []
-    for rec in scene.frames:
-        c = rec.position_enu
-        z = c[2] + info.origin_height - mean
-        xyz = np.array([c[0] - west, north - c[1], z])  # their x East, y South
-        M = extrinsic_from_pose(rec.attitude, [xyz[0], -xyz[1], xyz[2]])
-        path = root / f"L01_{rec.id:04d}.npz"
-        np.savez(path, image=rec.load_image(), K=rec.intrinsics.K, K_original=rec.intrinsics.K, dist=np.zeros(5),
-                 uav_downsample=1, image_size=[rec.intrinsics.height, rec.intrinsics.width],
-                 pose_c2w=np.linalg.inv(np.vstack([M, [0, 0, 0, 1]])), pose_w2c=np.vstack([M, [0, 0, 0, 1]]),
-                 xyz=xyz, euler_deg=[rec.attitude.roll, -rec.attitude.pitch, rec.attitude.yaw], scene_id=1,
-                 sample_id=rec.id)
-        samples.append(path)
-    return root / "L01_reference.json", samples, (info.origin_easting + west, info.origin_northing + north)
+TEXTURE = _texture()
 
 
-def test_anyvisloc_round_trip(scene, tmp_path):
-    ref, samples, corner = _write_anyvisloc(scene, tmp_path)
-    out = convert_anyvisloc(ref, samples, tmp_path / "scene", crs=scene.info.crs, map_corner_en=corner)
-    conv = load_scene(out)
-    assert len(conv.frames) == len(scene.frames)
-    for a, b in zip(conv.frames, scene.frames):
-        np.testing.assert_allclose(a.position_crs, b.position_crs, atol=1e-3)
-        np.testing.assert_allclose(a.R_wc, b.R_wc, atol=1e-9)
-        np.testing.assert_allclose(a.position_wgs84[:2], b.position_wgs84[:2], atol=1e-8)
-    cfg = LocalizerConfig()
-    m_conv, m_orig = scene_reference_map(conv, cfg), scene_reference_map(scene, cfg)
-    # Same world point, same height and same map pixel through both frames.
-    p = np.array([10.0, -15.0])
-    p_conv = m_conv.crs_to_local(m_orig.local_to_crs([[*p, 0.0]]))[0, :2]
-    assert m_conv.dsm_height([p_conv])[0] + conv.info.origin_height == pytest.approx(
-        m_orig.dsm_height([p])[0] + scene.info.origin_height, abs=1e-3)
-    np.testing.assert_allclose(m_conv.ortho_pixel_from_local([p_conv]), m_orig.ortho_pixel_from_local([p]), atol=1e-6)
+def _render(centre, attitude: Attitude, K: Intrinsics = CAMERA):
+    """The image (RGB) and z-depth of a camera at local ``centre`` over the flat world."""
+    u, v = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1) @ camera_to_world(attitude).T
+    s = (GROUND - centre[2]) / rays[..., 2]
+    x, y = centre[0] + s * rays[..., 0], centre[1] + s * rays[..., 1]
+    col, row = (x / GSD - 0.5).astype(np.float32), (-y / GSD - 0.5).astype(np.float32)
+    image = cv2.remap(TEXTURE, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return image, s.astype(np.float32), np.stack([x, y, np.full_like(x, GROUND)], axis=-1)
 
 
-def test_anyvisloc_rejects_inconsistent_pose(scene, tmp_path):
-    ref, samples, corner = _write_anyvisloc(scene, tmp_path)
+# -- AnyVisLoc ----------------------------------------------------------------------------
+
+SAT_OFFSET_PX = (40, 80)         # the satellite map starts 10 m East, 20 m South of the aerial one
+
+
+def _dsm_abs() -> np.ndarray:
+    dsm = np.full((300, 300), GROUND, np.float32)   # 1 m cells over the aerial map
+    dsm[:25, :25] += 20.0                           # a block in a corner, outside every view: mean != ground
+    return dsm
+
+
+def write_anyvisloc(root, relpath_sample: int | None = 2):
+    """ROOT/Scene_01/ as the release has it; returns (scene folder, the DSM mean)."""
+    scene = root / "Scene_01"
+    scene.mkdir(parents=True)
+    dsm = _dsm_abs()
+    mean = float(dsm.mean())
+    cv2.imwrite(str(scene / "aerial_map.png"), TEXTURE[..., ::-1])
+    np.save(scene / "aerial_dsm.npy", dsm - mean)
+    r0, c0 = SAT_OFFSET_PX[1], SAT_OFFSET_PX[0]
+    sat = cv2.resize(TEXTURE[r0:, c0:], None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    cv2.imwrite(str(scene / "satellite_map.png"), sat[..., ::-1])
+    np.save(scene / "satellite_dsm.npy", np.full((11, 11, 1), GROUND - mean, np.float32))  # 30 m, H x W x 1
+    origin_sat = [c0 * GSD, r0 * GSD]
+    ref = {"modes": {
+        "aerial": {"map_path": "aerial_map.png", "dsm_path": "aerial_dsm.npy", "map_resolution": [GSD, GSD],
+                   "dsm_resolution": [1.0, 1.0], "map_origin_local": [0.0, 0.0], "dsm_origin_local": [0.0, 0.0]},
+        "satellite": {"map_path": "satellite_map.png", "dsm_path": "satellite_dsm.npy",
+                      "map_resolution": [2 * GSD, 2 * GSD], "dsm_resolution": [30.0, 30.0],
+                      "map_origin_local": origin_sat, "dsm_origin_local": [-15.0, -15.0]}}}
+    (scene / "L01_reference.json").write_text(json.dumps(ref))
+    (scene / "images").mkdir()
+    for i, (c, att) in enumerate(POSES):
+        image, _, _ = _render(c, att)
+        enu = np.array([c[0], c[1], c[2] - mean])          # their z: height minus the DSM mean
+        M = np.vstack([extrinsic_from_pose(att, enu), [0, 0, 0, 1]])   # in their PnP frame (x, -y, z)
+        fields = dict(image=image, K=CAMERA.K, K_original=CAMERA.K, dist=np.zeros(5), uav_downsample=1.0,
+                      image_size=np.array([CAMERA.height, CAMERA.width]), pose_w2c=M, pose_c2w=np.linalg.inv(M),
+                      xyz=np.array([enu[0], -enu[1], enu[2]]), euler_deg=np.array([att.roll, 90 - att.pitch, att.yaw]),
+                      scene_id=1, sample_id=f"L01_{i + 1:04d}")
+        if i == relpath_sample:   # the release's other form: the image beside the sample
+            cv2.imwrite(str(scene / "images" / f"L01_{i + 1:04d}.png"), image[..., ::-1])
+            fields.update(image=np.zeros((0,), np.uint8), image_relpath=f"images/L01_{i + 1:04d}.png")
+        np.savez(scene / f"L01_{i + 1:04d}.npz", **fields)
+    return scene, mean
+
+
+def test_anyvisloc_converted_poses_are_the_known_ones_with_heights_above_the_published_dsm(tmp_path):
+    scene_dir, mean = write_anyvisloc(tmp_path / "AnyVisLoc")
+    samples = sorted(scene_dir.glob("L01_????.npz"))
+    conv = load_scene(convert_anyvisloc(scene_dir / "L01_reference.json", samples, tmp_path / "scene"))
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    assert len(conv.frames) == len(POSES)
+    for frame, (c, att) in zip(conv.frames, POSES):
+        np.testing.assert_allclose(frame.position_enu, [c[0], c[1], c[2] - mean], atol=1e-6)
+        np.testing.assert_allclose(frame.R_wc, camera_to_world(att), atol=1e-9)
+        # the DSM and the camera share one height origin: the camera flies c_z - GROUND above the ground
+        ground = refmap.dsm_height(np.array([[c[0] + 5.0, c[1] + 5.0]]))[0]
+        assert frame.position_enu[2] - ground == pytest.approx(c[2] - GROUND, abs=1e-4)
+        # the map's upper-left corner is the local origin (GDAL's corner convention)
+        np.testing.assert_allclose(refmap.ortho_pixel_from_local(np.array([[c[0], c[1]]]))[0],
+                                   [c[0] / GSD - 0.5, -c[1] / GSD - 0.5], atol=1e-6)
+        np.testing.assert_array_equal(frame.load_image(), _render(c, att)[0])
+
+
+def test_anyvisloc_satellite_mode_places_its_own_map_and_3d_dsm(tmp_path):
+    scene_dir, mean = write_anyvisloc(tmp_path / "AnyVisLoc")
+    samples = sorted(scene_dir.glob("L01_????.npz"))
+    conv = load_scene(convert_anyvisloc(scene_dir / "L01_reference.json", samples, tmp_path / "sat", mode="satellite"))
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    c = POSES[0][0]
+    col, row = refmap.ortho_pixel_from_local(np.array([[c[0], c[1]]]))[0]
+    assert (col, row) == pytest.approx(((c[0] - 10.0) / (2 * GSD) - 0.5, (-c[1] - 20.0) / (2 * GSD) - 0.5), abs=1e-6)
+    assert conv.frames[0].position_enu[2] - refmap.dsm_height(np.array([c[:2]]))[0] == pytest.approx(c[2] - GROUND)
+
+
+def test_anyvisloc_rejects_a_pose_that_is_not_at_xyz_and_names_missing_fields(tmp_path):
+    scene_dir, _ = write_anyvisloc(tmp_path / "AnyVisLoc")
+    samples = sorted(scene_dir.glob("L01_????.npz"))
     d = dict(np.load(samples[0]))
     d["xyz"] = d["xyz"] * [1, -1, 1]  # y read the wrong way round
     np.savez(samples[0], **d)
     with pytest.raises(AdapterError, match="does not match xyz"):
-        convert_anyvisloc(ref, samples, tmp_path / "scene", crs=scene.info.crs, map_corner_en=corner)
-    bad = tmp_path / "bad.npz"
-    np.savez(bad, image=np.zeros((4, 4, 3), np.uint8))
-    with pytest.raises(AdapterError, match="missing field"):
-        convert_anyvisloc(ref, [bad], tmp_path / "scene2", crs=scene.info.crs, map_corner_en=corner)
+        convert_anyvisloc(scene_dir / "L01_reference.json", samples, tmp_path / "scene")
+    np.savez(samples[0], image=np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(AdapterError, match=r"L01_0001\.npz: missing field\(s\) \['K', 'dist', 'pose_w2c', 'xyz'\]"):
+        convert_anyvisloc(scene_dir / "L01_reference.json", samples, tmp_path / "scene2")
+    ref = json.loads((scene_dir / "L01_reference.json").read_text())
+    del ref["modes"]["aerial"]["dsm_resolution"]
+    (scene_dir / "L01_reference.json").write_text(json.dumps(ref))
+    with pytest.raises(AdapterError, match="L01_reference.json: missing field 'dsm_resolution'"):
+        convert_anyvisloc(scene_dir / "L01_reference.json", samples[1:], tmp_path / "scene3")
 
 
-def _write_ortholoc(scene, path, size=256):
-    ortho, ot, _, _ = _rasters(scene)
-    rec = scene.frames[0]
-    info = scene.info
-    cfg = LocalizerConfig()
-    refmap = scene_reference_map(scene, cfg)
-    r0 = c0 = (ortho.shape[0] - size) // 2
-    dop = ortho[r0:r0 + size, c0:c0 + size]
-    cols, rows = np.meshgrid(np.arange(c0, c0 + size), np.arange(r0, r0 + size))
-    E = ot.c + (cols + 0.5) * ot.a
-    N = ot.f + (rows + 0.5) * ot.e
-    h = refmap.dsm_height(np.column_stack([E.ravel() - info.origin_easting, N.ravel() - info.origin_northing]))
-    dsm = np.stack([E, N, h.reshape(size, size) + info.origin_height], axis=-1)
-    depth = rec.load_depth()
-    pts_cam = rec.intrinsics.backproject_depth_map(np.nan_to_num(depth, nan=1.0))
-    world_local = pts_cam @ rec.R_wc.T + rec.position_enu
-    point_map = world_local + [info.origin_easting, info.origin_northing, info.origin_height]
-    point_map[~np.isfinite(depth)] = np.nan
-    M = extrinsic_from_pose(rec.attitude, rec.position_crs)
-    np.savez(path, image_query=rec.load_image(), point_map=point_map, image_dop=dop, dsm=dsm, scale=ot.a,
-             extrinsics=M, intrinsics=rec.intrinsics.K)
-    return rec
+# -- OrthoLoC -----------------------------------------------------------------------------
+
+WORLD_EN = (691_000.0, 5_334_000.0)   # OrthoLoC's world: metric, z up, large offsets
 
 
-def test_ortholoc_round_trip(scene, tmp_path):
-    rec = _write_ortholoc(scene, tmp_path / "sample.npz")
-    conv = load_scene(convert_ortholoc(tmp_path / "sample.npz", tmp_path / "scene", crs=scene.info.crs))
+def write_ortholoc(root, pose_index: int, name: str, dop_px: int = 640):
+    """One sample .npz with every published key; the DOP/DSM window is centred on the view."""
+    c, att = POSES[pose_index]
+    image, depth, ground = _render(c, att)
+    c0 = r0 = (SIZE - dop_px) // 2
+    cols, rows = np.meshgrid(np.arange(c0, c0 + dop_px), np.arange(r0, r0 + dop_px))
+    x, y = (cols + 0.5) * GSD + WORLD_EN[0], -(rows + 0.5) * GSD + WORLD_EN[1]   # pixel centres, north up
+    dsm = np.stack([x, y, np.full(x.shape, GROUND)], axis=-1)
+    dsm[:3, 1:40] = np.nan                     # no data in the first row, beside dsm[0, 0]
+    centre = np.array([c[0] + WORLD_EN[0], c[1] + WORLD_EN[1], c[2]])
+    point_map = ground + [WORLD_EN[0], WORLD_EN[1], 0.0]
+    path = root / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, sample_id=path.stem, image_query=image, point_map=point_map, image_dop=TEXTURE[r0:r0 + dop_px,
+             c0:c0 + dop_px], dsm=dsm, scale=np.array([GSD, GSD]), extrinsics=extrinsic_from_pose(att, centre),
+             intrinsics=CAMERA.K, keypoints=np.zeros((0, 3)), vertices=np.zeros((0, 3)),
+             faces=np.zeros((0, 3), np.int64), extrinsics_refined=extrinsic_from_pose(att, centre + [0.3, 0, 0]))
+    return path, centre, depth
+
+
+def test_ortholoc_converted_pose_and_depth_are_the_known_ones_despite_nodata_cells(tmp_path):
+    path, centre, depth = write_ortholoc(tmp_path / "full" / "test_inPlace", 1, "L01_R0000.npz")
+    conv = load_scene(convert_ortholoc(path, tmp_path / "scene"))
     (frame,) = conv.frames
-    np.testing.assert_allclose(frame.position_crs, rec.position_crs, atol=1e-3)
-    np.testing.assert_allclose(frame.R_wc, rec.R_wc, atol=1e-9)
-    d0, d1 = rec.load_depth(), frame.load_depth()
-    both = np.isfinite(d0) & np.isfinite(d1)
-    assert both.mean() > 0.5
-    np.testing.assert_allclose(d1[both], d0[both], rtol=1e-4)
-    m = scene_reference_map(conv, LocalizerConfig())
-    assert m.gsd == pytest.approx(0.2)
+    np.testing.assert_allclose(frame.position_crs, centre, atol=1e-6)
+    np.testing.assert_allclose(frame.R_wc, camera_to_world(POSES[1][1]), atol=1e-9)
+    np.testing.assert_allclose(frame.load_depth(), depth, rtol=1e-5)
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    assert refmap.gsd == pytest.approx(GSD)
+    local = refmap.crs_to_local(np.array([[centre[0], centre[1], GROUND]]))[0]
+    assert frame.position_enu[2] - refmap.dsm_height(np.array([local[:2]]))[0] == pytest.approx(centre[2] - GROUND)
 
 
-def test_ortholoc_rejects_malformed_dsm(scene, tmp_path):
-    _write_ortholoc(scene, tmp_path / "sample.npz")
-    d = dict(np.load(tmp_path / "sample.npz"))
+def test_ortholoc_names_a_malformed_sample(tmp_path):
+    path, _, _ = write_ortholoc(tmp_path, 0, "L01_R0000.npz")
+    d = dict(np.load(path))
     d["dsm"] = d["dsm"][:10]
     np.savez(tmp_path / "broken.npz", **d)
     with pytest.raises(AdapterError, match="dsm must be"):
         convert_ortholoc(tmp_path / "broken.npz", tmp_path / "scene")
+    d = dict(np.load(path))
+    d["scale"] = np.array([0.5, 0.5])
+    np.savez(tmp_path / "scale.npz", **d)
+    with pytest.raises(AdapterError, match=r"scale \[0.5, 0.5\] m/px disagrees"):
+        convert_ortholoc(tmp_path / "scale.npz", tmp_path / "scene2")
+    del d["extrinsics"]
+    np.savez(tmp_path / "noext.npz", **d)
+    with pytest.raises(AdapterError, match=r"missing field\(s\) \['extrinsics'\]"):
+        convert_ortholoc(tmp_path / "noext.npz", tmp_path / "scene3")
     (tmp_path / "junk.npz").write_bytes(b"junk")
     with pytest.raises(AdapterError, match="not a readable"):
-        convert_ortholoc(tmp_path / "junk.npz", tmp_path / "scene2")
+        convert_ortholoc(tmp_path / "junk.npz", tmp_path / "scene4")
+
+
+# -- UAV-VisLoc ---------------------------------------------------------------------------
+
+UTM51 = "EPSG:32651"
+VISLOC_EN = (235_000.0, 3_584_000.0)   # near Taizhou (flight 03 of the sample release)
+HFOV = 60.0
+VISLOC_CAMERA = Intrinsics(200 / np.tan(np.radians(HFOV / 2)), 200 / np.tan(np.radians(HFOV / 2)), 199.5, 149.5,
+                           400, 300)
+VISLOC_POSES = [((150.0, -150.0, GROUND + 100.0), 35.0), ((140.0, -160.0, GROUND + 110.0), 215.0),
+                ((160.0, -145.0, GROUND + 95.0), 300.0)]
+
+
+def _visloc_lonlat(c):
+    lon, lat = Transformer.from_crs(UTM51, "EPSG:4326", always_xy=True).transform(c[0] + VISLOC_EN[0],
+                                                                                  c[1] + VISLOC_EN[1])
+    return lon, lat
+
+
+def write_uavvisloc(root):
+    """ROOT/03/ as README.md draws it: drone/03_000N.JPG, satellite03.tif (WGS84), 03.csv."""
+    flight = root / "03"
+    (flight / "drone").mkdir(parents=True)
+    src_transform = from_origin(VISLOC_EN[0], VISLOC_EN[1], GSD, GSD)
+    dst_transform, w, h = calculate_default_transform(UTM51, "EPSG:4326", SIZE, SIZE,
+                                                      *rasterio.transform.array_bounds(SIZE, SIZE, src_transform))
+    sat = np.zeros((3, h, w), np.uint8)
+    reproject(np.moveaxis(TEXTURE, -1, 0), sat, src_transform=src_transform, src_crs=UTM51,
+              dst_transform=dst_transform, dst_crs="EPSG:4326", resampling=Resampling.bilinear)
+    with rasterio.open(flight / "satellite03.tif", "w", driver="GTiff", width=w, height=h, count=3, dtype="uint8",
+                       crs="EPSG:4326", transform=dst_transform) as dst:
+        dst.write(sat)
+    west, north = dst_transform.c, dst_transform.f
+    (root / "satellite_coordinates_range.csv").write_text(
+        "mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map,region\n"
+        f"satellite03.tif,{north},{west},{north + h * dst_transform.e},{west + w * dst_transform.a},Taizhou\n")
+    lines = ["num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2"]
+    for i, (c, yaw) in enumerate(VISLOC_POSES, 1):
+        image, _, _ = _render(c, Attitude(yaw, 90.0, 0.0), VISLOC_CAMERA)
+        cv2.imwrite(str(flight / "drone" / f"03_{i:04d}.JPG"), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 97])
+        lon, lat = _visloc_lonlat(c)
+        phi1 = "" if i == 2 else f"{yaw:.6f}"          # a blank Phi1: Phi2 stands in
+        lines.append(f"{i},03_{i:04d}.JPG,2018-10-23T10:0{i}:00,{lat:.10f},{lon:.10f},{c[2]:.3f},1.2,-0.8,"
+                     f"{phi1},{yaw:.6f}")
+    lines.append("4,03_0004.JPG,2018-10-23T10:09:00,32.35,120.05,466.0,0.1,0.2,,")   # no heading at all
+    (flight / "03.csv").write_text("\n".join(lines) + "\n")
+    return flight
+
+
+def test_uavvisloc_converted_poses_are_the_known_ones_on_a_flat_dsm(tmp_path):
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV, max_side=1024))
+    assert conv.info.crs == UTM51 and len(conv.frames) == 3
+    assert "flat DSM at 0 m" in conv.info.notes and "1 row(s) without a heading" in conv.info.notes
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    for frame, (c, yaw) in zip(conv.frames, VISLOC_POSES):
+        np.testing.assert_allclose(frame.position_crs, [c[0] + VISLOC_EN[0], c[1] + VISLOC_EN[1], c[2]], atol=1e-3)
+        np.testing.assert_allclose(frame.R_wc, camera_to_world(Attitude(yaw, 90.0, 0.0)), atol=1e-9)
+        assert frame.intrinsics.fx == pytest.approx(VISLOC_CAMERA.fx)
+        assert frame.position_enu[2] - refmap.dsm_height(np.array([frame.position_enu[:2]]))[0] == pytest.approx(c[2])
+        # the map carries the world where the frame says it flies
+        col, row = refmap.ortho_pixel_from_local(np.array([frame.position_enu[:2]]))[0]
+        c_world = (c[0] / GSD - 0.5, -c[1] / GSD - 0.5)
+        patch = lambda img, x, y: img[int(y) - 8:int(y) + 8, int(x) - 8:int(x) + 8].astype(float)
+        with rasterio.open(conv.ortho_path) as o:
+            ortho = np.moveaxis(o.read(), 0, -1)
+        assert np.abs(patch(ortho, col, row) - patch(TEXTURE, *c_world)).mean() < 20
+    assert [f.stamp_ns for f in conv.frames] == sorted(f.stamp_ns for f in conv.frames)
+
+
+def test_uavvisloc_dem_replaces_the_flat_ground(tmp_path):
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    lon0, lat0 = _visloc_lonlat((0.0, 0.0))
+    dem_path = tmp_path / "dem.tif"
+    cols = np.arange(400)
+    dem = np.tile(5.0 + 0.05 * cols, (400, 1)).astype(np.float32)   # rises 0.05 m per 1e-5 degree East
+    with rasterio.open(dem_path, "w", driver="GTiff", width=400, height=400, count=1, dtype="float32",
+                       crs="EPSG:4326", transform=from_origin(lon0 - 0.001, lat0 + 0.001, 1e-5, 1e-5)) as dst:
+        dst.write(dem[None])
+    from deco_tools.adapters import Terrain
+    conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV, Terrain(dem=dem_path)))
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    frame = conv.frames[0]
+    lon, lat = frame.position_wgs84[1], frame.position_wgs84[0]
+    expected = 5.0 + 0.05 * ((lon - (lon0 - 0.001)) / 1e-5 - 0.5)
+    height = refmap.dsm_height(np.array([frame.position_enu[:2]]))[0] + conv.info.origin_height
+    assert height == pytest.approx(expected, abs=0.1)
+    assert "terrain DEM" in conv.info.notes
+
+
+def test_uavvisloc_needs_the_field_of_view_and_names_a_missing_map(tmp_path):
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    with pytest.raises(AdapterError, match="needs --hfov DEG: UAV-VisLoc publishes no camera intrinsics"):
+        prepare_dataset("uav-visloc", flight, DatasetOptions(), tmp_path / "out")
+    (flight / "satellite03.tif").unlink()
+    with pytest.raises(AdapterError, match=r"satellite03\.tif: the flight's satellite map is missing"):
+        convert_uavvisloc(flight, tmp_path / "scene", HFOV)
+    (flight / "03.csv").unlink()
+    with pytest.raises(AdapterError, match="no flight folder NN/ holding NN.csv"):
+        prepare_dataset("uav-visloc", flight.parent, DatasetOptions(hfov_deg=HFOV), tmp_path / "out")
+
+
+# -- prepare_dataset: the cache and --scene-out -------------------------------------------
+
+def test_a_conversion_is_made_once_keyed_by_its_inputs_and_options(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    root = tmp_path / "AnyVisLoc"
+    write_anyvisloc(root)
+    first = prepare_dataset("anyvisloc", root)
+    assert not first.reused and first.root.parent == tmp_path / "cache" / "deco" / "scenes"
+    assert [s.name for s in first.scenes] == ["Scene_01-aerial"]
+    again = prepare_dataset("anyvisloc", root)
+    assert again.reused and again.root == first.root
+    satellite = prepare_dataset("anyvisloc", root, DatasetOptions(map_mode="satellite"))
+    assert satellite.root != first.root and satellite.scenes[0].name == "Scene_01-satellite"
+    sample = root / "Scene_01" / "L01_0001.npz"
+    os.utime(sample, ns=(sample.stat().st_atime_ns, sample.stat().st_mtime_ns + 10**9))
+    assert prepare_dataset("anyvisloc", root).root != first.root
+
+
+def test_scene_out_is_never_a_folder_of_someone_elses(tmp_path):
+    root = tmp_path / "OrthoLoC"
+    write_ortholoc(root / "test_inPlace", 0, "L01_R0000.npz")
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "keep.txt").write_text("mine")
+    with pytest.raises(AdapterError, match="--scene-out exists and holds something other than this conversion"):
+        prepare_dataset("ortholoc", root, out=theirs)
+    assert (theirs / "keep.txt").read_text() == "mine"
+    made = prepare_dataset("ortholoc", root, out=tmp_path / "new")
+    assert [s.name for s in made.scenes] == ["test_inPlace-L01_R0000"]
+    assert prepare_dataset("ortholoc", root, out=tmp_path / "new").reused
+    with pytest.raises(AdapterError, match="--map-mode applies to --dataset anyvisloc, not ortholoc"):
+        prepare_dataset("ortholoc", root, DatasetOptions(map_mode="aerial"), out=tmp_path / "other")
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--dataset", "visloc", "{root}"], "KIND must be one of anyvisloc, uav-visloc, ortholoc"),
+    (["--dataset", "uav-visloc", "{root}"], "needs --hfov DEG"),
+    (["--dataset", "anyvisloc", "{root}", "--dem", "x.tif"], "--dem applies to --dataset uav-visloc, not anyvisloc"),
+    (["--dataset", "anyvisloc", "{root}"], "no L??_reference.json found"),
+    (["--scene", "x", "--hfov", "60"], "--hfov applies to --dataset KIND PATH only"),
+])
+def test_bench_refuses_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys, argv, words):
+    (tmp_path / "empty").mkdir()
+    assert deco(["bench"] + [a.format(root=tmp_path / "empty") for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert words in err and len(err.strip().splitlines()) == 1
+
+
+# -- deco bench --dataset, end to end -----------------------------------------------------
+
+@pytest.mark.models
+@pytest.mark.slow
+@pytest.mark.parametrize("kind, write, extra, note", [
+    ("anyvisloc", lambda root: write_anyvisloc(root), [], "their (x, -y, z)"),
+    ("ortholoc", lambda root: [write_ortholoc(root / "test_inPlace", i, f"L01_R000{i}.npz") for i in range(2)], [],
+     "OrthoLoC L01_R0000"),
+    ("uav-visloc", lambda root: write_uavvisloc(root), ["--hfov", str(HFOV), "--ground-height", str(GROUND)],
+     f"flat DSM at {GROUND:g} m"),
+])
+def test_bench_dataset_converts_and_benches_each_layout(tmp_path, capsys, kind, write, extra, note):
+    root = tmp_path / kind
+    write(root)
+    out = tmp_path / "scenes"
+    assert deco(["bench", "--dataset", kind, str(root), "--scene-out", str(out), "--json"] + extra) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert any(note in n for n in result["dataset"]["notes"])
+    rows = [r for r in result["runs"] if not r["scene"].startswith("pooled")]
+    assert {r["mode"] for r in rows} == {"baseline", "deco"}
+    assert sum(r["frames"] for r in rows if r["mode"] == "baseline") == (2 if kind == "ortholoc" else 3)
+    # the fixtures' frames are the map seen from the known pose: the baseline finds them
+    assert all(r["t3"] > 0 for r in rows if r["mode"] == "baseline")
+    assert deco(["bench", "--dataset", kind, str(root), "--scene-out", str(out), "--frames", "1"] + extra) == 0
+    text = capsys.readouterr().out
+    assert "(converted before)" in text and note in text
