@@ -2,7 +2,11 @@
 [--altitude-range MIN MAX] [--pitch-range MIN MAX] [--bounds W S E N] [--pipeline P]
 [--config F] [--workers N | --scheduler ADDRESS] [--tiles-per-task K] [--force] [--json]`:
 the map feature database (deco_tools.mapbuild), detected on a Dask cluster
-(deco_tools.distributed)."""
+(deco_tools.distributed).
+
+`deco map import-odm PROJECT_DIR --out DIR [--world-frame auto|projected|topocentric]
+[--force] [--json]`: an OpenDroneMap project's orthophoto and DSM as the map, and its
+posed photos as a scene folder (deco_tools.odm, docs/real-maps.md)."""
 
 from __future__ import annotations
 
@@ -10,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from deco_tools.commands.common import run_guarded, setup_logging
+from deco_tools.commands.common import check_output_folder, run_guarded, setup_logging
 from deco_tools.distributed import add_cluster_arguments
 
 
@@ -70,6 +74,24 @@ def _build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_odm(args: argparse.Namespace) -> int:
+    from deco_tools.odm import ImportRequest, import_odm
+
+    setup_logging(args)
+    check_output_folder(args.out, args.force)
+    report = import_odm(ImportRequest(Path(args.project), Path(args.out), args.world_frame))
+    if args.json:
+        print(json.dumps(report.to_json()))
+    else:
+        scene = f"a scene of {report.frames} frames" if report.frames else "no scene (no photo in images/ has a pose)"
+        cameras = ", ".join(f"{k} ({v})" for k, v in report.cameras.items()) or "none"
+        print(f"{report.out}: the map (reference/ortho.tif, reference/dsm.tif: {report.dsm_nodata_cells} nodata "
+              f"cells) and {scene}; {report.crs}, origin {list(report.origin)}; poses from {report.reconstruction} "
+              f"({report.world_frame}); cameras {cameras}; {len(report.shots_without_image)} shots without a photo, "
+              f"{len(report.images_without_shot)} photos without a pose")
+    return 0
+
+
 def _image_size(text: str) -> tuple[int, int]:
     from deco_tools.mapbuild import MapBuildError
 
@@ -123,3 +145,20 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
     p.set_defaults(func=lambda a: run_guarded(_build, a))
+
+    from deco_tools.odm import WORLD_FRAMES
+
+    p = sub.add_parser("import-odm", help="an OpenDroneMap project's orthophoto and DSM as the map, and its photos "
+                                          "with the reconstruction's poses as a scene folder for `deco bench`")
+    p.add_argument("project", metavar="PROJECT_DIR", help="the ODM project (odm_orthophoto/, odm_dem/, opensfm/, "
+                                                          "images/)")
+    p.add_argument("--out", required=True, help="folder to write: reference/ortho.tif, reference/dsm.tif and, when "
+                                                "photos have poses, scene.yaml, frames.jsonl, frames/")
+    p.add_argument("--world-frame", choices=WORLD_FRAMES, default="auto",
+                   help="the frame of the shots' poses: projected (reconstruction.json as ODM exports it, offsets "
+                        "from odm_georeferencing/coords.txt), topocentric (at reference_lla); auto: projected when "
+                        "opensfm/reconstruction.topocentric.json is beside it (default %(default)s)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--json", action="store_true", help="print one JSON summary")
+    p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
+    p.set_defaults(func=lambda a: run_guarded(_import_odm, a))
