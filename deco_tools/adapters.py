@@ -58,6 +58,7 @@ import json
 import math
 import os
 import shutil
+import warnings
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -68,7 +69,7 @@ import rasterio
 import yaml
 from pyproj import CRS, Transformer
 from rasterio.enums import Resampling
-from rasterio.errors import RasterioIOError
+from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.transform import array_bounds, from_bounds, from_origin
 from rasterio.vrt import WarpedVRT
 from rasterio.warp import transform_bounds
@@ -380,6 +381,7 @@ def ortholoc_samples(path: Path) -> list[Path]:
 # -- UAV-VisLoc ------------------------------------------------------------------------
 
 UAVVISLOC_COLUMNS = ("filename", "lat", "lon", "height")
+HEADINGS_UNKNOWN = "the flight's headings are unknown"
 RANGE_FILES = ("satellite_coordinates_range.csv", "satellite_ coordinates_range.csv")
 MAP_MARGIN_M = 1000.0
 """The orthophoto is cut to the flight's extent plus this much: far more than any
@@ -456,10 +458,10 @@ def _uavvisloc_rows(flight: Path) -> tuple[list[dict], int]:
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise AdapterError(f"{path}: not a readable CSV ({exc})") from None
     missing = [c for c in UAVVISLOC_COLUMNS if c not in header]
-    if missing or not ({"Phi1", "Phi2"} & set(header)):
-        need = missing or ["Phi1"]
-        raise AdapterError(f"{path}: missing column(s) {need} (header: {','.join(header)[:200]}); "
-                           "without Phi1 the flight's headings are unknown")
+    if missing:
+        raise AdapterError(f"{path}: missing column(s) {missing} (header: {','.join(header)[:200]})")
+    if not {"Phi1", "Phi2"} & set(header):
+        raise AdapterError(f"{path}: no Phi1 column (header: {','.join(header)[:200]}): {HEADINGS_UNKNOWN}")
     rows, skipped = [], 0
     for i, r in enumerate(table):
         line = i + 2
@@ -520,7 +522,7 @@ def _uavvisloc_maps(flight: Path) -> list[_SourceMap]:
     maps = []
     for tif in tifs:
         try:
-            with rasterio.open(tif) as src:
+            with _open_map(tif) as src:
                 crs, transform, width, height = src.crs, src.transform, src.width, src.height
         except RasterioIOError as exc:
             raise AdapterError(f"{tif}: cannot be read as a raster ({exc})") from None
@@ -530,6 +532,14 @@ def _uavvisloc_maps(flight: Path) -> list[_SourceMap]:
             transform = from_bounds(lt_lon, rb_lat, rb_lon, lt_lat, width, height)
         maps.append(_SourceMap(tif, CRS.from_user_input(crs), transform, width, height))
     return maps
+
+
+def _open_map(path: Path):
+    """The map opened without the warning an ungeoreferenced one raises: the range
+    file georeferences it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NotGeoreferencedWarning)
+        return rasterio.open(path)
 
 
 def _range_corners(root: Path, tif: Path) -> tuple[float, float, float, float]:
@@ -574,7 +584,7 @@ def _warp_ortho(maps: list[_SourceMap], utm: CRS, bounds: tuple[float, float, fl
     strip = 1024
     with rasterio.open(path, "w", **profile) as dst:
         for i, m in enumerate(maps):
-            with rasterio.open(m.path) as src:
+            with _open_map(m.path) as src:
                 if src.count not in (1, 3, 4):
                     raise AdapterError(f"{m.path}: {src.count} bands; a satellite map has 1, 3 or 4")
                 bands = [1, 1, 1] if src.count == 1 else [1, 2, 3]
@@ -767,7 +777,7 @@ def _plan(kind: str, source: Path, options: DatasetOptions) -> _Plan:
         try:
             rows, _ = _uavvisloc_rows(flight)
         except AdapterError as exc:
-            if "headings are unknown" not in str(exc):
+            if HEADINGS_UNKNOWN not in str(exc):
                 raise
             skipped.append(f"flight {flight.name} skipped: {exc}")
             continue
@@ -777,7 +787,8 @@ def _plan(kind: str, source: Path, options: DatasetOptions) -> _Plan:
             f, out, options.hfov_deg, terrain, options.max_side)))
     if not scenes:
         raise AdapterError(f"{source}: no flight has headings; " + "; ".join(skipped))
-    inputs += [source / n for n in RANGE_FILES if (source / n).is_file()]
+    parents = dict.fromkeys(f.parent for f in flights)
+    inputs += [p / n for p in parents for n in RANGE_FILES if (p / n).is_file()]
     inputs += [options.dem] if options.dem is not None else []
     return _Plan(tuple(scenes), tuple(inputs), tuple(skipped))
 

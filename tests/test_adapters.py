@@ -316,6 +316,38 @@ def test_uavvisloc_dem_replaces_the_flat_ground(tmp_path):
     assert "terrain DEM" in conv.info.notes
 
 
+def test_uavvisloc_an_ungeoreferenced_map_takes_the_range_files_corners(tmp_path):
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    with rasterio.open(flight / "satellite03.tif") as src:
+        data = src.read()
+    (flight / "satellite03.tif").unlink()
+    with pytest.warns(rasterio.errors.NotGeoreferencedWarning):
+        with rasterio.open(flight / "satellite03.tif", "w", driver="GTiff", width=data.shape[2], height=data.shape[1],
+                           count=3, dtype="uint8") as dst:
+            dst.write(data)
+    # the spelling some downloads carry
+    (flight.parent / "satellite_coordinates_range.csv").rename(flight.parent / "satellite_ coordinates_range.csv")
+    conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV))
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    c = VISLOC_POSES[0][0]
+    col, row = refmap.ortho_pixel_from_local(np.array([conv.frames[0].position_enu[:2]]))[0]
+    with rasterio.open(conv.ortho_path) as o:
+        ortho = np.moveaxis(o.read(), 0, -1)
+    patch = lambda img, x, y: img[int(y) - 8:int(y) + 8, int(x) - 8:int(x) + 8].astype(float)
+    assert np.abs(patch(ortho, col, row) - patch(TEXTURE, c[0] / GSD - 0.5, -c[1] / GSD - 0.5)).mean() < 20
+
+
+def test_uavvisloc_a_flight_without_headings_is_skipped_and_said(tmp_path):
+    root = tmp_path / "UAV-VisLoc"
+    write_uavvisloc(root)
+    other = root / "07"
+    (other / "drone").mkdir(parents=True)
+    (other / "07.csv").write_text("num,filename,date,lat,lon,height\n1,07_0001.JPG,2019-01-01,32.3,120.0,500\n")
+    made = prepare_dataset("uav-visloc", root, DatasetOptions(hfov_deg=HFOV), tmp_path / "out")
+    assert [s.name for s in made.scenes] == ["flight-03"]
+    assert any(n.startswith("flight 07 skipped:") and "headings are unknown" in n for n in made.notes)
+
+
 def test_uavvisloc_needs_the_field_of_view_and_names_a_missing_map(tmp_path):
     flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
     with pytest.raises(AdapterError, match="needs --hfov DEG: UAV-VisLoc publishes no camera intrinsics"):
