@@ -389,8 +389,11 @@ def check_map(ortho: Path, dsm: Path, origin) -> ReferenceMap:
         raise OdmError(str(exc)) from None
     if not refmap.frame.crs.is_projected:
         raise OdmError(f"{ortho}: {refmap.frame.crs.to_string()} is not a projected CRS (ODM writes UTM)")
+    if refmap.dsm.crs.is_compound:
+        raise OdmError(f"{dsm}: declares the vertical CRS {refmap.dsm.crs.sub_crs_list[-1].name!r}, but the camera "
+                       "heights are the reconstruction's altitudes, which ODM's own DSM shares: import the DSM ODM wrote")
     if not refmap.dsm.crs.equals(refmap.frame.crs, ignore_axis_order=True):
-        raise OdmError(f"{dsm}: CRS is not the orthophoto's {refmap.frame.crs.to_string()}")
+        raise OdmError(f"{dsm}: CRS {refmap.dsm.crs.to_string()} is not the orthophoto's {refmap.frame.crs.to_string()}")
     return refmap
 
 

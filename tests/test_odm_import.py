@@ -347,6 +347,15 @@ def test_unsupported_model_is_one_line(projects, tmp_path, capsys):
         opensfm_camera("c", {"projection_type": "spherical", "width": 640, "height": 480}, 640, 480, "r")
 
 
+def _compound_dsm(project):
+    path = project / "odm_dem/dsm.tif"
+    with rasterio.open(path) as src:
+        data, profile = src.read(), src.profile
+    profile.update(crs=CRS.from_user_input("EPSG:32632+5773").to_wkt())
+    with rasterio.open(path, "w", **profile) as dst:
+        dst.write(data)
+
+
 def _drop_translation(rec):
     del rec["shots"]["DJI_0002.JPG"]["translation"]
 
@@ -365,6 +374,8 @@ def _sink(rec):
     (lambda p: edit_reconstruction(p, _drop_translation), "shots.DJI_0002.JPG.translation: must be 3 finite numbers"),
     (lambda p: edit_reconstruction(p, _sink),
      ("shots.DJI_0001.JPG: the camera is", "m below the DSM", "not in one vertical datum")),
+    (_compound_dsm, ("odm_dem/dsm.tif: declares the vertical CRS", "EGM96", "reconstruction's altitudes")),
+    (lambda p: (p / "images/DJI_0003.JPG").write_bytes(b"not a photo"), "images/DJI_0003.JPG: cannot read the photo"),
 ])
 def test_bad_project_is_one_line(projects, tmp_path, capsys, break_it, expected):
     project = copy_project(projects, tmp_path)
