@@ -252,6 +252,7 @@ def convert_anyvisloc(reference_json: str | Path, samples: list[str | Path], out
         centre = camera_centre_from_extrinsic(M)
         xyz = np.asarray(d["xyz"], float).reshape(3)
         enu = np.array([xyz[0], -xyz[1], xyz[2]])
+        # a check of the frame, not of precision: a y read the wrong way is off by 2|y|
         if np.linalg.norm(centre - enu) > 0.05 * max(1.0, np.linalg.norm(enu)):
             raise AdapterError(f"{sample}: pose_w2c centre {centre.round(2).tolist()} does not match xyz "
                                f"{xyz.round(2).tolist()} read as (x, -y, z)")
@@ -395,6 +396,9 @@ class Terrain:
     ground_height_m: float = 0.0
     dem: Path | None = None
 
+    def source(self) -> str:
+        return f"--ground-height {self.ground_height_m:g}" if self.dem is None else f"--dem {self.dem}"
+
     def describe(self) -> str:
         if self.dem is None:
             return (f"flat DSM at {self.ground_height_m:g} m (no DSM published; the CSV height read as above that "
@@ -422,6 +426,14 @@ def convert_uavvisloc(flight_dir: str | Path, out_dir: str | Path, hfov_deg: flo
     if not (west <= e.min() and e.max() <= west + width * gsd and north - height * gsd <= n.min() and n.max() <= north):
         raise AdapterError(f"{flight}: the flight's frames lie outside its satellite map {maps[0].path.name}")
     origin_h = _write_terrain(terrain, utm, (west, north, width * gsd, height * gsd), out / "reference" / "dsm.tif")
+    with rasterio.open(out / "reference" / "dsm.tif") as dsm:
+        ground = np.array([v[0] for v in dsm.sample(zip(e, n))], float)
+    low = np.flatnonzero(~(np.array([r["height"] for r in rows]) > ground))
+    if low.size:
+        r = rows[low[0]]
+        raise AdapterError(f"{flight / f'{flight.name}.csv'}: frame {r['id']} flies at height {r['height']:g} m, not "
+                           f"above the ground under it ({ground[low[0]]:g} m, {terrain.source()}): the heights are "
+                           "in another datum than the ground's")
     geo = _Georef(utm.to_string(), float(np.round(west + width * gsd / 2)), float(np.round(north - height * gsd / 2)),
                   origin_h)
     folder = _SceneFolder(out, geo, image_ext=".jpg")
@@ -720,7 +732,11 @@ def prepare_dataset(kind: str, path: str | Path, options: DatasetOptions = Datas
         root.parent.mkdir(parents=True, exist_ok=True)
         tmp = root.with_name(root.name + f".tmp{os.getpid()}")
         shutil.rmtree(tmp, ignore_errors=True)
-        build(tmp)
+        try:
+            build(tmp)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         if root.exists():
             root.rmdir()  # empty, checked above
         tmp.rename(root)

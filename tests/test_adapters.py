@@ -348,10 +348,14 @@ def test_uavvisloc_a_flight_without_headings_is_skipped_and_said(tmp_path):
     assert any(n.startswith("flight 07 skipped:") and "headings are unknown" in n for n in made.notes)
 
 
-def test_uavvisloc_needs_the_field_of_view_and_names_a_missing_map(tmp_path):
+def test_uavvisloc_refuses_what_it_cannot_convert_in_one_line_naming_it(tmp_path):
     flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
     with pytest.raises(AdapterError, match="needs --hfov DEG: UAV-VisLoc publishes no camera intrinsics"):
         prepare_dataset("uav-visloc", flight, DatasetOptions(), tmp_path / "out")
+    with pytest.raises(AdapterError, match=r"03\.csv: frame 1 flies at height 112 m, not above the ground under it "
+                                           r"\(200 m, --ground-height 200\)"):
+        prepare_dataset("uav-visloc", flight, DatasetOptions(hfov_deg=HFOV, ground_height_m=200.0), tmp_path / "out")
+    assert not list(tmp_path.glob("out*"))   # nothing half-made left behind
     (flight / "satellite03.tif").unlink()
     with pytest.raises(AdapterError, match=r"satellite03\.tif: the flight's satellite map is missing"):
         convert_uavvisloc(flight, tmp_path / "scene", HFOV)
