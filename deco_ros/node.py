@@ -34,7 +34,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rosgraph_msgs.msg import Clock as ClockMessage
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu, NavSatFix
@@ -55,14 +55,18 @@ from deco_ros.convert import ConversionError, PriorPosition
 from deco_ros.node_parameters import NODE_NAME, HookParameters, NodeParameters
 from deco_ros.diagnostics import DiagnosticsAggregator, DiagnosticsThresholds, diagnostic_array
 from deco_ros.pairing import Added, ImageAttitudePairer, Paired, StampedBuffer
+from deco_ros.polled_inputs import PolledGroup
 from deco_ros.worker import Worker
 
 PRIOR_NONE, PRIOR_ESTIMATOR, PRIOR_LAST_FIX, PRIOR_INITIAL = 0, 1, 2, 3
 OUTPUT_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 MAX_HELD = 8
+"""Frames held while waiting for the first CameraInfo."""
 PX4_GRAPH_CHECK_S = 10.0
 """Seconds between two looks at who subscribes the aux global position topic."""
-"""Frames held while waiting for the first CameraInfo."""
+ATTITUDE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""Attitude is drained in batches (deco_ros.polled_inputs): 100 samples are 0.4 s at 250 Hz,
+eight times the longest time between two drains (the 20 Hz pairing timer)."""
 
 
 class StartupError(RuntimeError):
@@ -210,10 +214,13 @@ class DecoNodeBase:
         sensor = dict(qos_profile=qos_profile_sensor_data,
                       qos_overriding_options=QoSOverridingOptions.with_default_policies())
         image_type = CompressedImage if p.image.compressed else Image
+        self._attitude_inputs = PolledGroup()
         self._subscriptions_io = [
             self.create_subscription(image_type, p.topics.image, self._on_image, **sensor),
             self._subscribe(self._attitude_type(), p.topics.attitude, self._on_attitude,
-                            "attitude" if p.attitude.type == "px4" else None, **sensor)]
+                            "attitude" if p.attitude.type == "px4" else None, polled=self._attitude_inputs,
+                            qos_profile=ATTITUDE_QOS,
+                            qos_overriding_options=QoSOverridingOptions.with_default_policies())]
         if p.camera.use_camera_info:
             self._subscriptions_io.append(
                 self.create_subscription(CameraInfo, p.topics.camera_info, self._on_camera_info, **sensor))
@@ -279,12 +286,17 @@ class DecoNodeBase:
                 with self._hook_lock:
                     self._displace_pending = None if param.value is None else tuple(param.value)
 
-    def _subscribe(self, msg_type, topic: str, callback, px4_input: str | None, **qos):
+    def _subscribe(self, msg_type, topic: str, callback, px4_input: str | None,
+                   polled: PolledGroup | None = None, **qos):
         """A subscription; PX4's messages (``px4_input`` attitude or prior) are taken
         serialized and refused, with the reason logged once and in /diagnostics, when their
-        size is not the pinned layout's (uXRCE-DDS compares no types: px4_release)."""
+        size is not the pinned layout's (uXRCE-DDS compares no types: px4_release).
+        ``polled``: taken in batches by that group (deco_ros.polled_inputs)."""
+        if polled is not None:
+            qos["callback_group"] = polled
         if px4_input is None:
-            return self.create_subscription(msg_type, topic, callback, **qos)
+            return self.create_subscription(msg_type, topic, polled.then_drain(callback) if polled else callback,
+                                            **qos)
         decode = px4_release.RawDecoder(msg_type, px4_release.RELEASES[self.parameters.px4.msgs_version])
 
         def receive(raw: bytes) -> None:
@@ -298,7 +310,8 @@ class DecoNodeBase:
                     (self.diag.imu_rejection if px4_input == "attitude" else self.diag.input_error)(str(exc))
                 return
             callback(msg)
-        return self.create_subscription(msg_type, topic, receive, raw=True, **qos)
+        return self.create_subscription(msg_type, topic, polled.then_drain(receive) if polled else receive,
+                                        raw=True, **qos)
 
     def _initial_prior(self) -> PriorPosition | None:
         s = self.settings
@@ -323,6 +336,7 @@ class DecoNodeBase:
         return time.monotonic()
 
     def _on_image(self, msg) -> None:
+        self._attitude_inputs.drain()  # the samples queued since the last callback pair this image
         now = self._now()
         stamp = convert.stamp_to_ns(msg.header.stamp)
         with self._diag_lock:
@@ -451,6 +465,7 @@ class DecoNodeBase:
             self.diag.prior()
 
     def _poll_pairing(self) -> None:
+        self._attitude_inputs.drain()
         now = self._now()
         while self._held and now - self._held[0][0] >= self.parameters.pairing.timeout_s:
             self._fail_without_camera_info(self._held.popleft()[1])
@@ -461,6 +476,8 @@ class DecoNodeBase:
                             f"{self.parameters.topics.camera_info} within {self.parameters.pairing.timeout_s:g} s of the image")
 
     def _dispatch(self, ready: list[Paired[np.ndarray]]) -> None:
+        # An image waiting for the sample after its stamp: wake on the next one.
+        self._attitude_inputs.armed = self.pairer.pending > 0
         for p in ready:
             if p.orientation is None:
                 self._input_failure(p.stamp_ns, Status.NO_PRIOR, p.reason)

@@ -463,3 +463,25 @@ def test_a_killed_replay_ends_its_node(bags, tmp_path, how):
             player.kill()
         if node is not None and _alive(node):
             os.kill(node, signal.SIGKILL)
+
+
+def test_the_replay_clock_is_published_at_most_every_period_and_on_every_jump_back():
+    """One /clock before each 200 Hz IMU sample cost the node an executor wake-up each;
+    the sim time is still tracked for every message, and a jump back goes out at once."""
+    from deco_ros.ground.replay import CLOCK_PERIOD_NS, _publish_clock, _Recorder
+
+    class Sent:
+        def __init__(self):
+            self.stamps = []
+
+        def publish(self, msg):
+            self.stamps.append(msg.clock.sec * 10**9 + msg.clock.nanosec)
+
+    sent, recorder = Sent(), _Recorder(sink=None)
+    sim = [10**9 + i * 5_000_000 for i in range(40)]  # 200 Hz for 0.2 s
+    for ns in sim:
+        _publish_clock(sent, recorder, ns)
+        assert recorder.sim_ns == ns
+    assert sent.stamps == sim[::CLOCK_PERIOD_NS // 5_000_000]
+    _publish_clock(sent, recorder, 5 * 10**8)
+    assert sent.stamps[-1] == 5 * 10**8

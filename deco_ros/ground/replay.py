@@ -89,6 +89,9 @@ NODE_LAUNCHER = (
 dies (a SIGKILL or the OOM killer leaves no finally to stop the node); set in the
 child itself, as a preexec_fn is unsafe in the player's threaded process."""
 ISOLATED_DOMAINS = range(1, 100)
+CLOCK_PERIOD_NS = 10_000_000
+"""/clock at 100 Hz at most: one message before each IMU sample (200 Hz) cost the node
+an executor wake-up each, a fifth of a core, which no flight on wall time pays."""
 """Where an isolated replay looks for a free ROS domain: the ids every RMW accepts on
 Linux (ROS 2 docs: 0-101), less 0 (everyone's default) and 100-101 (the test suite's)."""
 
@@ -354,6 +357,7 @@ class _Recorder:
     sink: BagSink
     """The output bag, written as messages arrive (memory does not grow with the replay)."""
     sim_ns: int = 0
+    clock_sent_ns: int | None = None
     status_stamps: set = field(default_factory=set)
     outcomes: dict = field(default_factory=dict)
     """Image stamp -> (success, status name) as the node reported it."""
@@ -636,8 +640,14 @@ def status_name(code: int) -> str:
 
 
 def _publish_clock(clock, recorder: _Recorder, sim_ns: int) -> None:
+    """The sim time; published when CLOCK_PERIOD_NS has passed since the last one sent,
+    or when it went back (a clock-jump fault)."""
     with recorder.lock:
         recorder.sim_ns = sim_ns
+        sent = recorder.clock_sent_ns
+        if sent is not None and sent <= sim_ns < sent + CLOCK_PERIOD_NS:
+            return
+        recorder.clock_sent_ns = sim_ns
     clock.publish(Clock(clock=convert.ns_to_stamp(sim_ns)))
 
 
