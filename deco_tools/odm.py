@@ -64,6 +64,7 @@ import json
 import shutil
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import cv2
@@ -122,26 +123,32 @@ class WorldFrame:
     offset: tuple[float, float] = (0.0, 0.0)
     reference: tuple[float, float, float] | None = None
 
+    @cached_property
+    def _transformers(self) -> dict[str, Transformer]:
+        pairs = {"grid->lla": (self.crs, 4326), "lla->grid": (4326, self.crs), "llh->ecef": (4979, 4978),
+                 "ecef->llh": (4978, 4979)}
+        return {k: Transformer.from_crs(CRS.from_user_input(a), CRS.from_user_input(b), always_xy=True)
+                for k, (a, b) in pairs.items()}
+
     def to_grid(self, centre: np.ndarray, R_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
         """A camera centre and camera -> world rotation as (E, N, h) in ``crs``, camera
         -> grid ENU rotation, latitude and longitude."""
+        tr = self._transformers
         if self.kind == "projected":
             enh = np.array([centre[0] + self.offset[0], centre[1] + self.offset[1], centre[2]])
-            lon, lat = Transformer.from_crs(self.crs, CRS.from_epsg(4326), always_xy=True).transform(enh[0], enh[1])
+            lon, lat = tr["grid->lla"].transform(enh[0], enh[1])
             return enh, R_wc, float(lat), float(lon)
         lat0, lon0, alt0 = self.reference
-        to_ecef = Transformer.from_crs(CRS.from_epsg(4979), CRS.from_epsg(4978), always_xy=True)
-        origin = np.array(to_ecef.transform(lon0, lat0, alt0))
-        ecef = origin + _ecef_from_enu(lat0, lon0) @ centre
-        lon, lat, h = Transformer.from_crs(CRS.from_epsg(4978), CRS.from_epsg(4979), always_xy=True).transform(*ecef)
-        e, n = Transformer.from_crs(CRS.from_epsg(4326), self.crs, always_xy=True).transform(lon, lat)
+        ecef = np.array(tr["llh->ecef"].transform(lon0, lat0, alt0)) + _ecef_from_enu(lat0, lon0) @ centre
+        lon, lat, h = tr["ecef->llh"].transform(*ecef)
+        e, n = tr["lla->grid"].transform(lon, lat)
         R_enu = _ecef_from_enu(lat, lon).T @ _ecef_from_enu(lat0, lon0) @ R_wc
         R_grid = NorthAlignment(convergence_deg(self.crs, lat, lon)).to_grid(R_enu)
         return np.array([e, n, h]), R_grid, float(lat), float(lon)
 
     def describe(self) -> str:
         if self.kind == "projected":
-            return f"offsets in {self.crs.to_string()} from ({self.offset[0]:g}, {self.offset[1]:g})"
+            return f"offsets in {self.crs.to_string()} from ({self.offset[0]:.3f}, {self.offset[1]:.3f})"
         return "topocentric at lat {:.9f} lon {:.9f} alt {:.3f}".format(*self.reference)
 
 
