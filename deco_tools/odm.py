@@ -14,7 +14,7 @@ Upstream sources this follows (mapillary/OpenSfM at 238744c, OpenDroneMap/ODM at
   (default perspective), ``focal`` or ``focal_x``/``focal_y``, ``c_x``/``c_y``,
   ``k1 k2 [k3 k4] p1 p2``, ``width``/``height``. They are normalised by the image's
   longer side: ``features.py`` ``denormalized_image_coordinates`` (l. 334-341) and
-  ``src/geometry/src/camera.cc`` ``NormalizedToPixelCoordinates`` (l. 378-383) give
+  ``src/geometry/src/camera.cc`` ``NormalizedToPixelCoordinates`` (l. 379-384) give
   ``u = x size + (width - 1) / 2`` with ``size = max(width, height)``, in OpenCV's
   pixel-centre convention. The models are ``src/geometry/camera_instances.h``
   (l. 181-193): perspective = pinhole, Disto24 (k1, k2), one focal; brown = pinhole,
@@ -24,24 +24,25 @@ Upstream sources this follows (mapillary/OpenSfM at 238744c, OpenDroneMap/ODM at
   ``camera_projections_functions.h`` l. 8-20) with Disto24 on theta: OpenCV's
   equidistant model with k3 = k4 = 0; fisheye_opencv the same with k1..k4, Affine;
   radial and simple_radial: pinhole, Disto24 / Disto2, Affine.
-* Shots, ``io.py`` ``pose_from_json`` / ``shot_to_json``: ``rotation`` is the
+* Shots, ``io.py`` ``pose_from_json`` (l. 163) / ``shot_to_json`` (l. 498): ``rotation`` is the
   angle-axis of R_cw (world -> camera), ``translation`` t with x_cam = R x_world + t,
-  so the centre is -R^T t (``src/geometry/pose.h`` ``GetOrigin``). The file is a list
-  of reconstructions (``reconstructions_from_json``).
+  so the centre is -R^T t (``src/geometry/pose.h`` ``GetOrigin``, l. 53-57). The file
+  is a list of reconstructions (``reconstructions_from_json``, l. 347).
 * World frames. OpenSfM reconstructs in the topocentric frame at ``reference_lla``
-  (``geo.py`` ``ecef_from_topocentric_transform``: x East, y North, z along the
+  (``geo.py`` ``ecef_from_topocentric_transform``, l. 80: x East, y North, z along the
   ellipsoid normal at the reference; written in the reconstruction and in
-  ``opensfm/reference_lla.json``). A georeferenced ODM project then runs
+  ``opensfm/reference_lla.json``, which ODM writes from the offset with altitude 0:
+  ``opendm/osfm.py`` ``write_reference_lla``, l. 586). A georeferenced ODM project then runs
   ``export_geocoords --reconstruction --proj P --offset-x X --offset-y Y``
   (ODM ``stages/run_opensfm.py`` l. 72-76) and moves the topocentric file to
   ``reconstruction.topocentric.json`` and the exported one to ``reconstruction.json``:
   there a shot's centre is (E - X, N - Y, altitude) in the projected CRS and its
   rotation R_cw A^-1, A the linear map of the frame at the reference
-  (OpenDroneMap/OpenSfM ``actions/export_geocoords.py`` ``_get_transformation``,
-  ``_transform_reconstruction``). X, Y and the CRS are lines 1-2 of
+  (OpenDroneMap/OpenSfM ``actions/export_geocoords.py`` ``_get_transformation``
+  l. 72, ``_transform_reconstruction`` l. 121). X, Y and the CRS are lines 1-2 of
   ``odm_georeferencing/coords.txt`` (ODM ``opendm/location.py`` ``extract_utm_coords``,
-  ``opendm/types.py`` ``ODM_GeoRef.FromCoordsFile``); ``proj.txt`` holds the same CRS
-  as PROJ text (``save_proj_srs``). The rest of coords.txt is the photos' GNSS
+  l. 6-57, ``opendm/types.py`` ``ODM_GeoRef.FromCoordsFile``, l. 285); ``proj.txt``
+  holds the same CRS as PROJ text (``save_proj_srs``, l. 261). The rest of coords.txt is the photos' GNSS
   positions, which this module does not read.
   Detection: a ``reconstruction.topocentric.json`` beside ``reconstruction.json``
   means the latter is the projected export; without it the reconstruction is
@@ -51,7 +52,8 @@ Upstream sources this follows (mapillary/OpenSfM at 238744c, OpenDroneMap/ODM at
 * Heights: the export writes OpenSfM's altitude (``geo.py`` ``lla_from_ecef``: above
   the WGS84 ellipsoid, from the reference altitude ODM sets to 0), and ODM's DSM is
   made from the same points, so camera heights and the DSM share the DSM's vertical
-  datum; a camera below the DSM under it says they do not. ODM marks DSM holes with
+  datum; a camera below the DSM under it says they do not, and a DSM that declares a
+  vertical CRS is not ODM's (its DSM has the 2-D CRS of proj.txt). ODM marks DSM holes with
   nodata -9999 (declared in the file); they become NaN.
 
 The photos' GNSS metadata (EXIF, and the shots' ``gps_position`` the reconstruction
@@ -340,7 +342,8 @@ def read_coords(project: Path) -> tuple[CRS, tuple[float, float]]:
         else:
             crs = CRS.from_user_input(header.strip("'"))
     except (CRSError, ValueError):
-        raise OdmError(f"{path}:1: not a CRS ODM writes ('WGS84 UTM 32N', PROJ text, EPSG:N): {header[:80]!r}") from None
+        raise OdmError(f"{path}:1: not a CRS ODM writes ('WGS84 UTM 32N', PROJ text, EPSG:N): "
+                       f"{header[:80]!r}") from None
     if not crs.is_projected:
         raise OdmError(f"{path}:1: {crs.to_string()} is not a projected CRS")
     epsg = crs.to_epsg()
@@ -398,9 +401,11 @@ def check_map(ortho: Path, dsm: Path, origin) -> ReferenceMap:
         raise OdmError(f"{ortho}: {refmap.frame.crs.to_string()} is not a projected CRS (ODM writes UTM)")
     if refmap.dsm.crs.is_compound:
         raise OdmError(f"{dsm}: declares the vertical CRS {refmap.dsm.crs.sub_crs_list[-1].name!r}, but the camera "
-                       "heights are the reconstruction's altitudes, which ODM's own DSM shares: import the DSM ODM wrote")
+                       "heights are the reconstruction's altitudes, which ODM's own DSM shares: import the DSM ODM "
+                       "wrote")
     if not refmap.dsm.crs.equals(refmap.frame.crs, ignore_axis_order=True):
-        raise OdmError(f"{dsm}: CRS {refmap.dsm.crs.to_string()} is not the orthophoto's {refmap.frame.crs.to_string()}")
+        raise OdmError(f"{dsm}: CRS {refmap.dsm.crs.to_string()} is not the orthophoto's "
+                       f"{refmap.frame.crs.to_string()}")
     return refmap
 
 
@@ -482,8 +487,8 @@ def import_odm(request: ImportRequest) -> ImportReport:
     holes = write_dsm(dsm, out / "reference" / "dsm.tif")
     if frames:
         _write_scene(out, frames, images, refmap, origin, project, path, frame)
-    return ImportReport(out, refmap.frame.crs.to_string(), frame.describe(), path, origin, len(frames),
-                        {k: cameras[k].get("projection_type", "perspective") for k in sorted({s.camera for s in posed})},
+    models = {k: cameras[k].get("projection_type", "perspective") for k in sorted({s.camera for s in posed})}
+    return ImportReport(out, refmap.frame.crs.to_string(), frame.describe(), path, origin, len(frames), models,
                         tuple(sorted(s.name for s in shots if s.name not in images)),
                         tuple(sorted(set(images) - {s.name for s in shots})), holes)
 
@@ -498,8 +503,8 @@ def _stamps(shots: list[Shot]) -> tuple[list[int], float]:
     return [i * 1_000_000_000 for i in range(len(shots))], 1.0
 
 
-def _write_scene(out: Path, frames: list[PosedPhoto], images: dict[str, Path], refmap: ReferenceMap, origin, project: Path,
-                 reconstruction: Path, frame: WorldFrame) -> None:
+def _write_scene(out: Path, frames: list[PosedPhoto], images: dict[str, Path], refmap: ReferenceMap, origin,
+                 project: Path, reconstruction: Path, frame: WorldFrame) -> None:
     (out / "frames").mkdir(exist_ok=True)
     stamps, rate = _stamps([f.shot for f in frames])
     with open(out / "frames.jsonl", "w", newline="\n") as fh:

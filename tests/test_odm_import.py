@@ -127,7 +127,7 @@ def write_project(root, scene, variant="projected"):
     (root / "odm_georeferencing/proj.txt").write_text("+proj=utm +zone=32 +datum=WGS84 +units=m +no_defs")
     gnss_lines = [f"{f.position_crs[0] - OFFSET[0] + GNSS_ERROR_M} {f.position_crs[1] - OFFSET[1]} 0.0"
                   for f in scene.frames]
-    (root / "odm_georeferencing/coords.txt").write_text("WGS84 UTM 32N\n%d %d\n" % OFFSET + "\n".join(gnss_lines) + "\n")
+    (root / "odm_georeferencing/coords.txt").write_text("WGS84 UTM 32N\n%d %d\n" % OFFSET + "\n".join(gnss_lines))
     topo = Topocentric(crs, (lat0, lon0, 0.0))
     cam = _perspective(scene)
     frames = {"projected": {}, "topocentric": {}}
