@@ -428,7 +428,7 @@ def convert_uavvisloc(flight_dir: str | Path, out_dir: str | Path, hfov_deg: flo
     origin_h = _write_terrain(terrain, utm, (west, north, width * gsd, height * gsd), out / "reference" / "dsm.tif")
     with rasterio.open(out / "reference" / "dsm.tif") as dsm:
         ground = np.array([v[0] for v in dsm.sample(zip(e, n))], float)
-    low = np.flatnonzero(~(np.array([r["height"] for r in rows]) > ground))
+    low = np.flatnonzero(np.isfinite(ground) & (np.array([r["height"] for r in rows]) <= ground))
     if low.size:
         r = rows[low[0]]
         raise AdapterError(f"{flight / f'{flight.name}.csv'}: frame {r['id']} flies at height {r['height']:g} m, not "
