@@ -54,6 +54,7 @@ class FrameRecord:
     depth_path: Path | None
     classes_path: Path | None
     height_above_ground_m: float | None
+    prior_attitude: Attitude | None = None   # the IMU's attitude when it errs (the truth is ``attitude``)
 
     def load_image(self) -> np.ndarray:
         """RGB uint8 (H, W, 3)."""
@@ -263,13 +264,8 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
     problem = intrinsics_problem(K)
     if problem:
         raise ValueError(f"{where}: field 'intrinsics': {problem}")
-    att = _field(rec, "attitude", dict, where)
-    try:
-        attitude = Attitude(float(_field(att, "yaw", (int, float), where, "attitude.")),
-                            float(_field(att, "pitch", (int, float), where, "attitude.")),
-                            float(_field(att, "roll", (int, float), where, "attitude.")))
-    except ValueError as exc:
-        raise ValueError(f"{where}: field 'attitude': {exc}") from None
+    attitude = _attitude(_field(rec, "attitude", dict, where), "attitude", where)
+    prior_att = _optional(rec, "prior_attitude", dict, where)
     pose = _field(rec, "pose", dict, where)
     R_wc = _array(pose, "R_wc", (3, 3), where)
     if not np.allclose(R_wc, camera_to_world(attitude), atol=1e-5):
@@ -297,6 +293,7 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
         depth_path=(root / depth).resolve() if depth else None,
         classes_path=(root / classes).resolve() if classes else None,
         height_above_ground_m=float(hag) if hag is not None else None,
+        prior_attitude=_attitude(prior_att, "prior_attitude", where) if prior_att is not None else None,
     )
 
 
@@ -350,6 +347,15 @@ def _rotation(value: list, where, key: str) -> np.ndarray:
     if not (np.allclose(R @ R.T, np.eye(3), atol=1e-3) and np.linalg.det(R) > 0):
         raise ValueError(f"{where}: field '{key}' is not a rotation (orthonormal, determinant +1): {R.tolist()}")
     return R
+
+
+def _attitude(att: dict, key: str, where) -> Attitude:
+    try:
+        return Attitude(float(_field(att, "yaw", (int, float), where, f"{key}.")),
+                        float(_field(att, "pitch", (int, float), where, f"{key}.")),
+                        float(_field(att, "roll", (int, float), where, f"{key}.")))
+    except ValueError as exc:
+        raise ValueError(f"{where}: field '{key}': {exc}") from None
 
 
 def _optional(d: dict, key: str, kind, where):

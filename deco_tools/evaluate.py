@@ -49,7 +49,8 @@ class PriorNoise:
     offset_m: float = 0.0
     """Horizontal distance of the prior from the true camera centre."""
     yaw_deg: float = 0.0
-    """Yaw error of the attitude prior (pitch and roll come from the IMU: exact)."""
+    """Yaw error added to the attitude prior (the IMU's: the truth, unless the scene
+    records the IMU's own errors as ``prior_attitude``)."""
     sigma_m: float = 10.0
     """The uncertainty the prior claims (sizes the reference patch)."""
     seed: int = 0
@@ -147,7 +148,7 @@ def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[
     if noise.yaw_mode == "constant":
         sign = np.random.default_rng([noise.seed]).choice([-1.0, 1.0])
     prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
-    att = record.attitude
+    att = getattr(record, "prior_attitude", None) or record.attitude   # the IMU's, errors included, where recorded
     return prior, Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)
 
 

@@ -10,7 +10,17 @@ import tempfile
 import time
 from pathlib import Path
 
-from deco_tools.synth.options import CAMERA_PRESETS, DISTRICTS, PITCH_PRESETS, TRAJECTORIES, SynthOptions
+from deco_tools.synth.options import (CAMERA_PRESETS, DISTRICTS, DSM_SOURCES, ERROR_PRESETS, PITCH_PRESETS,
+                                      TRAJECTORIES, SynthOptions)
+
+# the real world's errors: argparse dest -> SynthOptions field; a flag not given takes
+# the --errors preset's value, else the default
+_ERROR_FLAGS = {"dsm_source": "dsm_source", "dsm_gsd": "dsm_gsd_m", "dsm_holes": "dsm_holes",
+                "terrain_gsd": "terrain_gsd_m", "ortho_shift": "ortho_shift_m", "ortho_lean_height": "ortho_lean_height_m",
+                "ortho_photo_spacing": "ortho_photo_spacing_m", "ortho_seams": "ortho_seams",
+                "ortho_holes": "ortho_holes", "time_gap": "time_gap", "distortion": "distortion",
+                "motion_blur": "motion_blur_px", "exposure_ev": "exposure_ev", "jpeg_quality": "jpeg_quality",
+                "imu_tilt_error": "imu_tilt_error_deg", "imu_yaw_error": "imu_yaw_error_deg"}
 
 
 def register(subparsers) -> None:
@@ -34,11 +44,36 @@ def register(subparsers) -> None:
     p.add_argument("--cell-m", type=float, default=d.cell_m)
     p.add_argument("--tex-factor", type=int, default=d.tex_factor)
     p.add_argument("--ortho-gsd", type=float, default=d.ortho_gsd_m)
-    p.add_argument("--dsm-gsd", type=float, default=d.dsm_gsd_m)
-    p.add_argument("--dsm-holes", type=int, default=d.dsm_holes)
+    p.add_argument("--dsm-gsd", type=float, default=argparse.SUPPRESS, help=f"DSM cell (default {d.dsm_gsd_m}; 0.8 in --errors real)")
+    p.add_argument("--dsm-holes", type=int, default=argparse.SUPPRESS, help=f"nodata blobs in the DSM (default {d.dsm_holes})")
     p.add_argument("--camera", default=d.camera, help=f"{sorted(CAMERA_PRESETS)} or WIDTHxHEIGHT")
     p.add_argument("--fx-factor", type=float, default=d.fx_factor, help="fx = factor * width")
-    p.add_argument("--distortion", type=float, nargs="*", default=list(d.distortion), help="k1 k2 p1 p2 [k3]")
+    p.add_argument("--distortion", type=float, nargs="*", default=argparse.SUPPRESS, help="k1 k2 p1 p2 [k3] (default none)")
+    e = p.add_argument_group("the real world's errors (docs/synthetic-scenes.md); each is off by default, "
+                             "--errors real sets them all, a flag given overrides the preset")
+    e.add_argument("--errors", choices=sorted(ERROR_PRESETS), default="none", help="error preset")
+    e.add_argument("--dsm-source", choices=DSM_SOURCES, default=argparse.SUPPRESS,
+                   help="exact top surface, photogrammetric (edges smoothed, noise, nodata under trees and at "
+                        "the borders) or terrain (a coarse DEM without buildings or trees, as Copernicus GLO-30; default exact)")
+    e.add_argument("--terrain-gsd", type=float, default=argparse.SUPPRESS, help=f"terrain DEM cell (default {d.terrain_gsd_m})")
+    e.add_argument("--ortho-shift", type=float, default=argparse.SUPPRESS, metavar="M",
+                   help="misregister the ortho against the DSM by M metres (seeded direction; default 0)")
+    e.add_argument("--ortho-lean-height", type=float, default=argparse.SUPPRESS, metavar="M",
+                   help="conventional ortho from photos M above ground: buildings lean (0: true ortho)")
+    e.add_argument("--ortho-photo-spacing", type=float, default=argparse.SUPPRESS, metavar="M",
+                   help=f"between the conventional ortho's photos (default {d.ortho_photo_spacing_m})")
+    e.add_argument("--ortho-seams", action="store_const", const=True, default=argparse.SUPPRESS,
+                   help="mosaic seams: photos of differing exposure and colour")
+    e.add_argument("--ortho-holes", type=int, default=argparse.SUPPRESS, help="nodata blobs in the ortho (default 0)")
+    e.add_argument("--time-gap", action="store_const", const=True, default=argparse.SUPPRESS,
+                   help="map from an earlier year: construction sites, younger and fewer trees, winter")
+    e.add_argument("--motion-blur", type=float, default=argparse.SUPPRESS, metavar="PX", help="longest motion blur of a frame (default 0: none)")
+    e.add_argument("--exposure-ev", type=float, default=argparse.SUPPRESS, help="per-frame exposure error, uniform in +-EV (default 0)")
+    e.add_argument("--jpeg-quality", type=int, default=argparse.SUPPRESS, help="JPEG-compress the frames (0: lossless)")
+    e.add_argument("--imu-tilt-error", type=float, nargs=2, default=argparse.SUPPRESS, metavar=("LO", "HI"),
+                   help="IMU roll and pitch error, degrees, each in [LO, HI] (prior and imu.csv, not the truth; default 0 0)")
+    e.add_argument("--imu-yaw-error", type=float, nargs=2, default=argparse.SUPPRESS, metavar=("LO", "HI"),
+                   help="IMU heading error, degrees, in [LO, HI] (default 0 0)")
     p.add_argument("--altitude", type=float, nargs=2, default=[d.altitude_min_m, d.altitude_max_m],
                    metavar=("MIN", "MAX"))
     p.add_argument("--max-range", type=float, default=d.max_range_m)
@@ -51,13 +86,17 @@ def register(subparsers) -> None:
 
 
 def options_from_args(args) -> SynthOptions:
+    errors = dict(ERROR_PRESETS[args.errors])
+    for flag, field in _ERROR_FLAGS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            errors[field] = tuple(value) if isinstance(value, list) else value
     return SynthOptions(
         preset=args.preset, district=args.district or "", frames=args.frames, seed=args.seed, trajectory=args.trajectory,
         cross_domain=args.cross_domain, tile_m=args.tile_m, cell_m=args.cell_m, tex_factor=args.tex_factor,
-        ortho_gsd_m=args.ortho_gsd, dsm_gsd_m=args.dsm_gsd, dsm_holes=args.dsm_holes, camera=args.camera,
-        fx_factor=args.fx_factor, distortion=tuple(args.distortion), altitude_min_m=args.altitude[0],
+        ortho_gsd_m=args.ortho_gsd, camera=args.camera, fx_factor=args.fx_factor, altitude_min_m=args.altitude[0],
         altitude_max_m=args.altitude[1], max_range_m=args.max_range, supersample=args.supersample,
-        frame_rate_hz=args.frame_rate, imu_rate_hz=args.imu_rate,
+        frame_rate_hz=args.frame_rate, imu_rate_hz=args.imu_rate, **errors,
     )
 
 

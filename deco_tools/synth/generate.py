@@ -10,11 +10,14 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from deco_core.attitude import Attitude, camera_to_world
+from deco_core.attitude import Attitude, attitude_from_camera_to_world, camera_to_world
 from deco_core.camera import Intrinsics
 from deco_tools.synth import ortho
+from deco_tools.synth.camera_errors import CameraErrors, apply_camera_errors
 from deco_tools.synth.city import CityLayout, draw_cars, generate_layout
-from deco_tools.synth.imu import R_BODY_CAMERA, ImuNoise, simulate_imu, write_imu_csv
+from deco_tools.synth.conventional import conventional_ortho, plan_mosaic, seam_gains
+from deco_tools.synth.epoch import earlier_world, paint_sites, winter_sun
+from deco_tools.synth.imu import R_BODY_CAMERA, AttitudeError, ImuNoise, simulate_imu, write_imu_csv
 from deco_tools.synth.options import SynthOptions
 from deco_tools.synth.raycast import FastHeightfieldTracer, HeightRaster
 from deco_tools.synth.render import SceneRenderer, Shading
@@ -31,7 +34,8 @@ HAZE_DISTANCE_M = 2500.0
 # Independent random streams per stage, so that changing one stage's draws does not
 # shift the others.
 _STREAMS = {"terrain": 1, "layout": 2, "cars": 3, "surface": 4, "facades": 5, "trajectory": 6, "imu": 7,
-            "ref_cars": 8, "ref_look": 9, "dsm_holes": 10}
+            "ref_cars": 8, "ref_look": 9, "dsm_holes": 10, "ortho_shift": 11, "mosaic": 12, "seams": 13,
+            "ortho_holes": 14, "time_gap": 15, "dsm_errors": 16, "frame_errors": 17, "attitude": 18}
 
 
 @dataclass(frozen=True)
@@ -91,28 +95,98 @@ def build_scene(options: SynthOptions) -> SceneModel:
     return SceneModel(o, layout, tracer, renderer, K, geo, sun)
 
 
-def write_reference(scene: SceneModel, out_dir: Path) -> None:
+def write_reference(scene: SceneModel, out_dir: Path) -> dict:
     """reference/ortho.tif and reference/dsm.tif (cross-domain: another epoch, season
-    and source: cars parked elsewhere, leaf-off vegetation, other sun, colours, blur)."""
+    and source: cars parked elsewhere, leaf-off vegetation, other sun, colours, blur;
+    time gap: an earlier year; and the real world's map errors of the options).
+    Returns what the map is, for scene.yaml's ``reference``."""
     o = scene.options
-    heights = scene.tracer.raster.heights
-    lit = scene.renderer.lit_texture
-    if o.cross_domain:
-        look = rng_for(o.seed, "ref_look")
-        ref_cars = draw_cars(rng_for(o.seed, "ref_cars"), scene.layout.car_slots, o.car_occupancy)
+    geo = scene.geo
+    tex_gsd = o.cell_m / o.tex_factor
+    layout, heights, renderer = scene.layout, scene.tracer.raster.heights, scene.renderer
+    lit = renderer.lit_texture
+    errors: dict = {}
+    look = rng_for(o.seed, "ref_look") if o.cross_domain else None
+    if o.cross_domain or o.time_gap:
+        sites: tuple = ()
+        if o.time_gap:
+            gap = rng_for(o.seed, "time_gap")
+            earlier = earlier_world(layout, gap)
+            layout, sites = earlier.layout, earlier.sites
+            errors["time_gap"] = {"buildings_built_since": len(sites), "trees_planted_since": earlier.trees_missing}
+        ref_cars = draw_cars(rng_for(o.seed, "ref_cars"), layout.car_slots, o.car_occupancy)
         # another season too: bare trees and winter lawns in the reference
-        ref_surface = rasterize(scene.layout, ref_cars, rng_for(o.seed, "surface"), o.tex_factor, leaf_off=True)
-        ref_sun = Sun((o.sun_azimuth_deg + look.uniform(40.0, 120.0)) % 360.0, float(look.uniform(28.0, 62.0)))
-        lit, _ = bake_lighting(ref_surface, o.cell_m, ref_sun)
+        ref_surface = rasterize(layout, ref_cars, rng_for(o.seed, "surface"), o.tex_factor, leaf_off=True)
+        if sites:
+            paint_sites(ref_surface.albedo, sites, o.tex_factor, gap)
+        if o.cross_domain:
+            ref_sun = Sun((o.sun_azimuth_deg + look.uniform(40.0, 120.0)) % 360.0, float(look.uniform(28.0, 62.0)))
+        else:
+            ref_sun = winter_sun(scene.sun, gap)
+        lit, shadow = bake_lighting(ref_surface, o.cell_m, ref_sun)
         heights = ref_surface.heights
-    rgb = ortho.resample_texture(lit, o.cell_m / o.tex_factor, o.ortho_gsd_m, scene.geo.size_m)
+        if o.ortho_lean_height_m > 0:
+            shading = Shading(ref_sun.direction, ref_sun.intensity, ref_sun.ambient, HAZE_RGB, HAZE_DISTANCE_M,
+                              o.max_range_m)
+            tracer = FastHeightfieldTracer(HeightRaster(heights, geo.west, geo.north, o.cell_m))
+            renderer = SceneRenderer(tracer, ref_surface.building_id, renderer.facades, lit, tex_gsd, shadow, shading,
+                                     o.supersample)
+    rgb = _ortho_rgb(scene, layout, lit, renderer, errors)
+    if o.ortho_shift_m > 0:
+        a = rng_for(o.seed, "ortho_shift").uniform(0.0, 2.0 * np.pi)
+        shift = (o.ortho_shift_m * float(np.cos(a)), o.ortho_shift_m * float(np.sin(a)))
+        rgb = ortho.shift_ortho(rgb.astype(np.float32), shift, o.ortho_gsd_m)
+        errors["ortho_shift_en_m"] = [round(v, 6) for v in shift]
     rgb = ortho.cross_domain(rgb, look) if o.cross_domain else ortho.to_uint8(rgb)
+    nodata = None
+    if o.ortho_holes:
+        rgb = ortho.ortho_with_holes(rgb, o.ortho_holes, o.ortho_gsd_m, rng_for(o.seed, "ortho_holes"))
+        nodata = ortho.ORTHO_NODATA
     ref = Path(out_dir) / "reference"
     ref.mkdir(parents=True, exist_ok=True)
-    ortho.write_ortho(ref / "ortho.tif", rgb, scene.geo, o.ortho_gsd_m)
-    dsm = ortho.dsm_from_heights(heights, o.cell_m, o.dsm_gsd_m, scene.geo.size_m, o.dsm_holes,
-                                 rng_for(o.seed, "dsm_holes"))
-    ortho.write_dsm(ref / "dsm.tif", dsm, scene.geo, o.dsm_gsd_m)
+    ortho.write_ortho(ref / "ortho.tif", rgb, geo, o.ortho_gsd_m, nodata)
+    dsm_gsd = o.dsm_gsd_m
+    if o.dsm_source == "terrain":
+        dsm_gsd = o.terrain_gsd_m
+        dsm = ortho.terrain_dem(layout.terrain, o.cell_m, dsm_gsd, geo.size_m)
+    elif o.dsm_source == "photogrammetric":
+        dsm = ortho.photogrammetric_dsm(heights, o.cell_m, dsm_gsd, geo.size_m, layout.trees, o.dsm_holes,
+                                        rng_for(o.seed, "dsm_errors"))
+    else:
+        dsm = ortho.dsm_from_heights(heights, o.cell_m, dsm_gsd, geo.size_m, o.dsm_holes,
+                                     rng_for(o.seed, "dsm_holes"))
+    ortho.write_dsm(ref / "dsm.tif", dsm, geo, dsm_gsd, o.dsm_kind)
+    meta = {"ortho": "reference/ortho.tif", "dsm": "reference/dsm.tif", "ortho_gsd_m": o.ortho_gsd_m,
+            "dsm_gsd_m": dsm_gsd, "cross_domain": o.cross_domain, "dsm_kind": o.dsm_kind, "dsm_source": o.dsm_source}
+    if nodata is not None:
+        meta["ortho_nodata"] = nodata
+    if errors:
+        meta["errors"] = errors
+    return meta
+
+
+def _ortho_rgb(scene: SceneModel, layout: CityLayout, lit: np.ndarray, renderer: SceneRenderer,
+               errors: dict) -> np.ndarray:
+    """The ortho's float RGB: the true ortho (the sunlit top texture), or the
+    conventional one, and the mosaic's exposure seams."""
+    o = scene.options
+    geo = scene.geo
+    if not (o.ortho_lean_height_m > 0 or o.ortho_seams):
+        return ortho.resample_texture(lit, o.cell_m / o.tex_factor, o.ortho_gsd_m, geo.size_m)
+    mosaic = plan_mosaic(geo.west, geo.north, geo.size_m, o.ortho_gsd_m, o.ortho_photo_spacing_m,
+                         rng_for(o.seed, "mosaic"))
+    if o.ortho_lean_height_m > 0:
+        n = mosaic.labels.shape[0]
+        idx = np.clip(np.floor((np.arange(n) + 0.5) * o.ortho_gsd_m / o.cell_m).astype(int), 0,
+                      layout.terrain.shape[0] - 1)
+        ground = layout.terrain[np.ix_(idx, idx)].astype(np.float64)
+        rgb = conventional_ortho(renderer, ground, geo.west, geo.north, o.ortho_gsd_m, mosaic, o.ortho_lean_height_m)
+        errors["ortho_photos"] = len(mosaic.centres)
+    else:
+        rgb = ortho.resample_texture(lit, o.cell_m / o.tex_factor, o.ortho_gsd_m, geo.size_m)
+    if o.ortho_seams:
+        rgb = rgb * seam_gains(len(mosaic.centres), rng_for(o.seed, "seams"))[mosaic.labels]
+    return rgb
 
 
 def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = False) -> SceneSummary:
@@ -124,7 +198,7 @@ def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = 
     out_dir = Path(out_dir)
     scene = build_scene(o)
     t_world = time.perf_counter()
-    write_reference(scene, out_dir)
+    reference = write_reference(scene, out_dir)
     t_ref = time.perf_counter()
     terrain = scene.layout.terrain
     raster = scene.tracer.raster
@@ -139,25 +213,41 @@ def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = 
     times = np.arange(o.frames) / o.frame_rate_hz
     positions, attitudes = plan.sample(times)
     writer = SceneWriter(out_dir, scene.geo)
+    camera_errors = CameraErrors(o.exposure_ev, o.motion_blur_px, o.jpeg_quality)
+    attitude_error = (AttitudeError.draw(o.imu_tilt_error_deg, o.imu_yaw_error_deg, rng_for(o.seed, "attitude"))
+                      if o.attitude_errors else AttitudeError())
     render_s = []
     for i in tqdm(range(o.frames), desc="render", unit="frame", disable=not progress):
         att = Attitude(*attitudes[i])
         t0 = time.perf_counter()
-        frame = scene.renderer.render(camera_to_world(att), positions[i], scene.intrinsics)
+        R_wc = camera_to_world(att)
+        frame = scene.renderer.render(R_wc, positions[i], scene.intrinsics)
         render_s.append(time.perf_counter() - t0)
-        writer.add_frame(i, int(round(times[i] * 1e9)), scene.intrinsics, att, positions[i], frame.rgb,
+        rgb = frame.rgb
+        if camera_errors.any:
+            rgb = apply_camera_errors(rgb, camera_errors, np.random.default_rng([o.seed, _STREAMS["frame_errors"], i]))
+        prior = (attitude_from_camera_to_world(attitude_error.matrix(times[i]) @ R_wc) if o.attitude_errors
+                 else None)
+        writer.add_frame(i, int(round(times[i] * 1e9)), scene.intrinsics, att, positions[i], rgb,
                          frame.geometry.depth, frame.geometry.surface_class,
-                         positions[i][2] - terrain_at(positions[i][0], positions[i][1]))
+                         positions[i][2] - terrain_at(positions[i][0], positions[i][1]), prior)
     imu = simulate_imu(plan, o.imu_rate_hz, times[-1], ImuNoise(o.gyro_noise_rad_s, o.accel_noise_m_s2,
-                                                                 o.orientation_noise_deg), rng_for(o.seed, "imu"))
+                                                                 o.orientation_noise_deg), rng_for(o.seed, "imu"),
+                       attitude_error)
+    imu_meta = {"rate_hz": o.imu_rate_hz, "file": "imu.csv", "camera_mount_R_bc": R_BODY_CAMERA.tolist()}
+    if o.attitude_errors:
+        imu_meta["attitude_error"] = {k: round(v, 6) for k, v in (
+            ("tilt_east_deg", attitude_error.tilt_east_deg), ("tilt_north_deg", attitude_error.tilt_north_deg),
+            ("yaw_deg", attitude_error.yaw_deg), ("period_s", attitude_error.period_s))}
     write_imu_csv(out_dir / "imu.csv", imu)
     writer.finish({
         "frame_rate_hz": o.frame_rate_hz,
         "generator": {"name": GENERATOR_NAME, "version": GENERATOR_VERSION, "seed": o.seed, "preset": o.preset,
                       "options": o.to_dict()},
-        "imu": {"rate_hz": o.imu_rate_hz, "file": "imu.csv", "camera_mount_R_bc": R_BODY_CAMERA.tolist()},
-        "reference": {"ortho": "reference/ortho.tif", "dsm": "reference/dsm.tif", "ortho_gsd_m": o.ortho_gsd_m,
-                      "dsm_gsd_m": o.dsm_gsd_m, "cross_domain": o.cross_domain},
+        "imu": imu_meta,
+        "reference": reference,
+        **({"camera_errors": {"exposure_ev": o.exposure_ev, "motion_blur_px": o.motion_blur_px,
+                              "jpeg_quality": o.jpeg_quality}} if camera_errors.any else {}),
         "notes": ("Synthetic DECO scene. Depth is z-depth along the optical axis in metres, float32, NaN where "
                   "nothing is hit (sky or beyond max_range_m); it is aligned with the (distorted) image. "
                   "Surface classes: 0 sky, 1 horizontal-ish top surface, 2 vertical wall. "

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from deco_core.attitude import Attitude, camera_to_world, matrix_to_quaternion, quaternion_to_matrix
+from deco_core.attitude import Attitude, camera_to_world, matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis
 from deco_tools.synth.trajectory import TrajectoryPlan
 
 GRAVITY = 9.80665
@@ -24,6 +24,38 @@ class ImuNoise:
 
 
 @dataclass(frozen=True)
+class AttitudeError:
+    """The error of the IMU's orientation (an AHRS's tilt and heading), applied in
+    the world frame: R_measured = E(t) R_true. Each angle is a bias that wanders by a
+    quarter of itself over a slow period; 0 everywhere is no error."""
+
+    tilt_east_deg: float = 0.0      # about the east axis
+    tilt_north_deg: float = 0.0     # about the north axis
+    yaw_deg: float = 0.0            # about up (heading)
+    period_s: float = 120.0
+    phase: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def draw(cls, tilt_range_deg: tuple[float, float], yaw_range_deg: tuple[float, float],
+             rng: np.random.Generator) -> "AttitudeError":
+        """Each tilt axis and the heading of magnitude uniform in its range, of random sign."""
+        mags = rng.uniform(*tilt_range_deg, 2), rng.uniform(*yaw_range_deg)
+        signs = rng.choice([-1.0, 1.0], 3)
+        return cls(float(signs[0] * mags[0][0]), float(signs[1] * mags[0][1]), float(signs[2] * mags[1]),
+                   float(rng.uniform(60.0, 240.0)), tuple(float(p) for p in rng.uniform(0.0, 2 * np.pi, 3)))
+
+    def angles(self, t: float) -> tuple[float, float, float]:
+        w = 2.0 * np.pi * t / self.period_s
+        return tuple(a * (1.0 + 0.25 * np.sin(w + p))
+                     for a, p in zip((self.tilt_east_deg, self.tilt_north_deg, self.yaw_deg), self.phase))
+
+    def matrix(self, t: float) -> np.ndarray:
+        e, n, u = self.angles(t)
+        return (rotation_about_axis([0.0, 0.0, 1.0], u) @ rotation_about_axis([0.0, 1.0, 0.0], n)
+                @ rotation_about_axis([1.0, 0.0, 0.0], e))
+
+
+@dataclass(frozen=True)
 class ImuSamples:
     stamp_ns: np.ndarray     # (N,) int64
     quaternion: np.ndarray   # (N, 4) x, y, z, w of R_wb
@@ -37,8 +69,9 @@ def body_rotation(R_wc: np.ndarray) -> np.ndarray:
 
 
 def simulate_imu(plan: TrajectoryPlan, rate_hz: float, t_end: float, noise: ImuNoise,
-                 rng: np.random.Generator) -> ImuSamples:
-    """Sample the IMU at ``rate_hz`` over ``[0, t_end]`` (stamps in ns from 0)."""
+                 rng: np.random.Generator, error: AttitudeError = AttitudeError()) -> ImuSamples:
+    """Sample the IMU at ``rate_hz`` over ``[0, t_end]`` (stamps in ns from 0); its
+    orientation carries ``error`` (the rates and forces are the true ones)."""
     dt = 1.0 / rate_hz
     n = int(np.floor(t_end * rate_hz + 1e-9)) + 1
     t = np.arange(n) * dt
@@ -58,7 +91,10 @@ def simulate_imu(plan: TrajectoryPlan, rate_hz: float, t_end: float, noise: ImuN
     f_w = acc_w + np.array([0.0, 0.0, GRAVITY])
     accel = np.einsum("nji,nj->ni", R_0, f_w)
     quats = []
-    for R in R_0:
+    with_error = error != AttitudeError()
+    for ti, R in zip(t, R_0):
+        if with_error:
+            R = error.matrix(ti) @ R
         if noise.orientation_deg > 0:
             R = R @ _exp_so3(rng.normal(0.0, np.radians(noise.orientation_deg), 3))
         quats.append(matrix_to_quaternion(R))

@@ -82,6 +82,20 @@ class SceneRenderer:
         img = np.clip(rgb.reshape(H, W, 3) * 255.0 + 0.5, 0, 255).astype(np.uint8)
         return Frame(rgb=img, geometry=self.tracer.images(hits, H, W))
 
+    def render_rays(self, origin: np.ndarray, directions: np.ndarray, f_px: float, shading: Shading) -> np.ndarray:
+        """Colours (N, 3) float32 of world rays from ``origin``, one sample each;
+        ``f_px`` sizes the ray footprint (footprint = distance / f_px)."""
+        rays = np.ascontiguousarray(directions, np.float64)
+        rgb = np.empty((len(rays), 3), np.float32)
+        r = self.tracer.raster
+        _render(np.asarray(origin, np.float64).reshape(3), np.eye(3), rays, 1, float(f_px), r.west, r.north, r.gsd,
+                self.tracer.mip_flat, self.tracer.mip_offset, self.tracer.mip_shape, self.tracer.zmax,
+                shading.max_range_m, self.tracer.slope_step_m, self.building_id, self.facades, self.tex_flat,
+                self.tex_offset, self.tex_shape, self.tex_gsd, self.shadow, np.asarray(shading.sun_direction, np.float64),
+                shading.sun_intensity, shading.ambient, np.asarray(shading.haze_rgb, np.float64),
+                shading.haze_distance_m, ZENITH, rgb)
+        return rgb
+
 
 @njit(cache=True, inline="always")
 def _tex_level(tex_flat, off, shape, level, u, v, out, wgt):

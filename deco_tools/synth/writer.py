@@ -29,7 +29,9 @@ class SceneWriter:
 
     def add_frame(self, frame_id: int, stamp_ns: int, intrinsics: Intrinsics, attitude: Attitude,
                   position_enu: np.ndarray, rgb: np.ndarray, depth: np.ndarray, classes: np.ndarray,
-                  height_above_ground: float) -> None:
+                  height_above_ground: float, prior_attitude: Attitude | None = None) -> None:
+        """``prior_attitude``: what the IMU says the camera's attitude is, when it errs
+        (written as ``prior_attitude``; ``attitude`` stays the truth)."""
         name = f"{frame_id:06d}"
         if not cv2.imwrite(str(self.root / "frames" / f"{name}.png"), rgb[..., ::-1]):
             raise OSError(f"could not write {self.root / 'frames' / (name + '.png')}")
@@ -41,7 +43,7 @@ class SceneWriter:
         p = np.asarray(position_enu, float)
         e, n, h = p[0] + self.geo.easting, p[1] + self.geo.northing, p[2] + self.geo.height
         lon, lat = self._to_wgs84.transform(e, n)
-        self._records.append({
+        record = {
             "id": int(frame_id),
             "image": f"frames/{name}.png",
             "stamp_ns": int(stamp_ns),
@@ -58,7 +60,11 @@ class SceneWriter:
             "depth": f"depth/{name}.npy",
             "surface_class": f"classes/{name}.png",
             "height_above_ground_m": _r(height_above_ground),
-        })
+        }
+        if prior_attitude is not None:
+            record["prior_attitude"] = {"yaw": _r(prior_attitude.yaw, 9), "pitch": _r(prior_attitude.pitch, 9),
+                                        "roll": _r(prior_attitude.roll, 9)}
+        self._records.append(record)
 
     def finish(self, scene_meta: dict) -> None:
         with open(self.root / "frames.jsonl", "w", newline="\n") as fh:
