@@ -102,7 +102,8 @@ def _write_geotiff(path: Path, data: np.ndarray, west: float, north: float, gsd:
                    nodata: float | None = None) -> None:
     data = data if data.ndim == 3 else data[..., None]
     profile = dict(driver="GTiff", width=data.shape[1], height=data.shape[0], count=data.shape[2],
-                   dtype=data.dtype, crs=CRS.from_user_input(crs), transform=from_origin(west, north, gsd, gsd))
+                   dtype=data.dtype, crs=CRS.from_user_input(crs), transform=from_origin(west, north, gsd, gsd),
+                   compress="deflate")  # thousands of OrthoLoC samples: a cache of GB, not tens of GB
     if nodata is not None:
         profile["nodata"] = nodata
     path.parent.mkdir(parents=True, exist_ok=True)
