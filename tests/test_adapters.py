@@ -30,7 +30,7 @@ from rasterio.warp import Resampling, calculate_default_transform, reproject
 from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
-from deco_tools.adapters import (AdapterError, DatasetOptions, convert_anyvisloc, convert_ortholoc,
+from deco_tools.adapters import (AdapterError, DatasetOptions, Terrain, convert_anyvisloc, convert_ortholoc,
                                  convert_uavvisloc, prepare_dataset)
 from deco_tools.cli import main as deco
 from deco_tools.dataset import load_scene
@@ -305,7 +305,6 @@ def test_uavvisloc_dem_replaces_the_flat_ground(tmp_path):
     with rasterio.open(dem_path, "w", driver="GTiff", width=400, height=400, count=1, dtype="float32",
                        crs="EPSG:4326", transform=from_origin(lon0 - 0.001, lat0 + 0.001, 1e-5, 1e-5)) as dst:
         dst.write(dem[None])
-    from deco_tools.adapters import Terrain
     conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV, Terrain(dem=dem_path)))
     refmap = scene_reference_map(conv, LocalizerConfig())
     frame = conv.frames[0]
