@@ -754,6 +754,8 @@ def _checked_options(kind: str, options: DatasetOptions) -> DatasetOptions:
         if options.hfov_deg is None:
             raise AdapterError("--dataset uav-visloc needs --hfov DEG: UAV-VisLoc publishes no camera intrinsics "
                                "(github.com/IntelliSensing/UAV-VisLoc issues 4 and 8)")
+        if options.ground_height_m is not None and not math.isfinite(options.ground_height_m):
+            raise AdapterError(f"--ground-height {options.ground_height_m}: must be a finite height in metres")
         if options.dem is not None and options.ground_height_m is not None:
             raise AdapterError("--ground-height is the flat DSM's height; with --dem the DEM gives the ground")
         if options.dem is not None:

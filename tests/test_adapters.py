@@ -403,6 +403,8 @@ def test_scene_out_is_never_a_folder_of_someone_elses(tmp_path):
     (["--dataset", "anyvisloc", "{root}", "--dem", "x.tif"], "--dem applies to --dataset uav-visloc, not anyvisloc"),
     (["--dataset", "anyvisloc", "{root}"], "no L??_reference.json found"),
     (["--scene", "x", "--hfov", "60"], "--hfov applies to --dataset KIND PATH only"),
+    (["--dataset", "uav-visloc", "{root}", "--hfov", "60", "--ground-height", "nan"], "--ground-height nan: must be"),
+    (["--dataset", "uav-visloc", "{root}", "--hfov", "60", "--dem", "{root}/none.tif"], "the --dem file does not exist"),
 ])
 def test_bench_refuses_a_bad_dataset_in_one_line_with_exit_code_2(tmp_path, capsys, argv, words):
     (tmp_path / "empty").mkdir()
