@@ -126,6 +126,9 @@ class LocalizationResult:
     """prediction: a relocalization from the tracker's prediction (tracking.relocalize_sigma_m);
     else why it was not kept (the frame's prior then decided)."""
     reached_pnp: bool = False
+    reference_substitute: str = ""
+    """What answered where the map feature database lacked tiles of the patch's own yaw
+    bin and level (ReferencePatch.substitute_note); empty when nothing was missing."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: "LocalizationDebug | None" = None
 
@@ -146,6 +149,7 @@ class LocalizationResult:
             "depth_check": None if self.depth_check is None else self.depth_check.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
             "tracking": self.tracking, "track_lost": self.track_lost, "relocalized_from": self.relocalized_from,
+            "reference_substitute": self.reference_substitute,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -361,6 +365,7 @@ class Localizer:
                 raise FrameError(Status.BAD_INPUT, str(exc)) from None
             reference = self.reference.patch(plan, self._full_budget()[1])
         result.num_reference = len(reference.features)
+        result.reference_substitute = reference.substitute_note
         if len(reference.features) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS,
                              f"only {len(reference.features)} reference keypoints in the map patch")
@@ -600,6 +605,7 @@ class Localizer:
     def _record(self, p: "_Pass", result: LocalizationResult) -> None:
         result.num_selected = len(p.selected)
         result.num_reference = len(p.reference.features)
+        result.reference_substitute = p.reference.substitute_note
         if p.covis is not None:
             result.mean_covis_all = float(np.mean(p.selection.covis))
             result.mean_covis_selected = float(np.mean(p.selection.covis[p.selection.indices]))

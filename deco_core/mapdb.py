@@ -8,7 +8,9 @@ A database is a folder::
     sheets/y<yaw bin>-l<level>/     one sheet of the reference cache (refcache.py)
         keypoints.npy    (N, 2) float32, sheet pixels
         scores.npy       (N,) float32
-        descriptors.npy  (N, D) float16 (or float32 where fp16 matching parity failed)
+        descriptors.npy  (N, D) float16 (or float32 where fp16 matching parity failed),
+                         or int8 (``deco map build --descriptors int8``, format version 2)
+        descriptor_scales.npy  (N,) float32, int8 only: descriptor = int8 row x its scale
         tiles.npy        (rows, cols, 2) int64: start, count of each tile's features;
                          count NO_MAP: the tile holds no map pixel; NOT_BUILT: outside
                          the build's bounds (detected lazily when a patch needs it)
@@ -38,8 +40,13 @@ from deco_core.refmap import ReferenceMap
 
 FORMAT = "deco-map-features"
 FORMAT_VERSION = 1
+FORMAT_VERSION_INT8 = 2
+"""Version 2 adds int8 descriptors with their scales; a database of float descriptors
+stays version 1, which readers from before int8 still open."""
+READABLE_VERSIONS = (FORMAT_VERSION, FORMAT_VERSION_INT8)
 MANIFEST = "manifest.json"
 ARRAYS = ("keypoints", "scores", "descriptors", "tiles")
+SCALES = "descriptor_scales"
 NO_MAP = -1
 NOT_BUILT = -2
 
@@ -98,6 +105,8 @@ class StoredSheet:
     keypoints: np.ndarray
     scores: np.ndarray
     descriptors: "RowFile"
+    descriptor_scales: np.ndarray | None = None
+    """Per-descriptor scales of int8 descriptors; None for float ones."""
 
 
 @contextmanager
@@ -191,7 +200,23 @@ class MapDatabase:
         if count == NO_MAP:
             return None
         end = start + count
-        return TileFeatures(sheet.keypoints[start:end], sheet.scores[start:end], sheet.descriptors[start:end])
+        descriptors = sheet.descriptors[start:end]
+        if sheet.descriptor_scales is not None:
+            descriptors = dequantise_int8(descriptors, sheet.descriptor_scales[start:end])
+        return TileFeatures(sheet.keypoints[start:end], sheet.scores[start:end], descriptors)
+
+
+def quantise_int8(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(int8 rows, float32 scales): each descriptor scaled so that its largest
+    component is 127, then rounded (symmetric, per descriptor)."""
+    d = np.asarray(descriptors, np.float32)
+    scales = np.abs(d).max(axis=1, initial=0.0) / 127.0
+    scales[scales == 0] = 1.0
+    return np.clip(np.rint(d / scales[:, None]), -127, 127).astype(np.int8), scales.astype(np.float32)
+
+
+def dequantise_int8(rows: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    return rows.astype(np.float32) * np.asarray(scales, np.float32)[:, None]
 
 
 def read_manifest(path: Path) -> dict:
@@ -205,9 +230,10 @@ def read_manifest(path: Path) -> dict:
         raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is not valid JSON ({exc})") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is not a {FORMAT} manifest")
-    if manifest.get("format_version") != FORMAT_VERSION:
+    if manifest.get("format_version") not in READABLE_VERSIONS:
         raise MapDatabaseError(f"map feature database {path}: format_version is {manifest.get('format_version')!r} "
-                               f"in the database, {FORMAT_VERSION} in this reader; rebuild it with `deco map build`")
+                               f"in the database, this reader reads {' and '.join(map(str, READABLE_VERSIONS))}; "
+                               "rebuild it with `deco map build`")
     return manifest
 
 
@@ -230,14 +256,19 @@ def _check_fields(path: Path, section: str, stored: dict, actual: dict) -> None:
 
 def _open_sheet(path: Path, entry: dict) -> StoredSheet:
     folder = path / "sheets" / entry["name"]
-    arrays = {name: _open_array(folder / f"{name}.npy", entry["arrays"][name]) for name in ARRAYS}
+    int8 = np.dtype(entry["arrays"]["descriptors"]["dtype"]) == np.int8
+    names = ARRAYS + ((SCALES,) if int8 else ())
+    arrays = {name: _open_array(folder / f"{name}.npy", entry["arrays"][name]) for name in names}
     rows, cols = entry["tile_rows"], entry["tile_cols"]
     if arrays["tiles"].shape != (rows, cols, 2):
         raise MapDatabaseError(f"map feature database {path}: {folder / 'tiles.npy'} is {arrays['tiles'].shape}, "
                                f"the sheet has {rows} x {cols} tiles")
+    if int8 and arrays[SCALES].shape != (len(arrays["descriptors"]),):
+        raise MapDatabaseError(f"map feature database {path}: {folder / (SCALES + '.npy')} holds "
+                               f"{arrays[SCALES].shape} scales for {len(arrays['descriptors'])} descriptors")
     return StoredSheet(entry["name"], entry["yaw_index"], entry["level"], entry["width"], entry["height"],
                        np.asarray(entry["local_from_pixel"], float), arrays["tiles"], arrays["keypoints"],
-                       arrays["scores"], arrays["descriptors"])
+                       arrays["scores"], arrays["descriptors"], arrays.get(SCALES))
 
 
 def _open_array(file: Path, expected: dict) -> np.ndarray:

@@ -1,7 +1,9 @@
 """Reference tiles detected ahead of the flight while the localizer is idle.
 
 Without a map feature database a frame whose patch reaches uncached tiles waits
-seconds for their detection. Between frames the node has idle time; this module
+seconds for their detection (with one, a frame never detects: a nearby yaw bin or
+level of the database answers, and only tiles that none of those holds are left here).
+Between frames the node has idle time; this module
 spends it on the tiles of the patch the next frame is expected to need: the last fix
 carried forward at the velocity of the last two fixes to the next frame time (the
 last frame interval ahead), seen with the last frame's attitude. One tile per step,

@@ -7,9 +7,13 @@ frame's patch touches them; a patch is a rectangle of its sheet, and its feature
 are the cached tile features inside it. Consecutive frames of a flight share most
 tiles, so only the leading edge is detected. With a map feature database
 (deco_core.mapdb, built before the flight by ``deco map build``) the tiles are read
-from it instead; a tile or sheet it lacks is detected lazily as without one. The
-uncached path (``cache_features: false``) resamples and detects the exact patch every
-frame.
+from it instead and a frame never detects: where the database lacks a tile of the
+patch's own (yaw bin, level), the patch is cut from the nearest bin or level that holds
+all of its tiles (at most ``max_substitute_yaw_deg`` from the plan's yaw and
+``max_substitute_levels`` away), else from the one that holds most of them; only where
+none of those is complete are the missing tiles of the patch's own key detected, between
+frames (``prefetch``). The uncached path (``cache_features: false``) resamples and
+detects the exact patch every frame.
 """
 
 from __future__ import annotations
@@ -32,6 +36,26 @@ log = logging.getLogger(__name__)
 
 # Features closer than this to the map's edge (or to nodata) see a cut texture.
 _EDGE_MARGIN_PX = 4
+MAX_SUBSTITUTE_YAW_DEG = 30.0
+"""A database's bin this far from the plan's yaw still answers for a missing one (two
+bins of the default 15 degrees; docs/performance.md, "Map feature database")."""
+MAX_SUBSTITUTE_LEVELS = 2
+"""... and a level this many half-octaves from the plan's (a factor 2 in GSD)."""
+
+
+@dataclass(frozen=True)
+class Substitute:
+    """A patch the database answered from another yaw bin or level than the plan's own
+    (``yaw_deg``, ``gsd``), which lacks some of its tiles."""
+
+    yaw_deg: float
+    gsd: float
+    missing: int
+    """Tiles of the plan's own key under the patch that nothing holds."""
+    tiles: int
+    """Tiles of the answering key under the patch ..."""
+    tiles_answered: int
+    """... and those the database (or the tiles detected between frames) holds."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +70,19 @@ class ReferencePatch:
     gsd: float
     yaw_deg: float
     from_cache: bool
+    substitute: Substitute | None = None
+    """Set where the patch's own (yaw bin, level) was not complete in the database."""
+
+    @property
+    def substitute_note(self) -> str:
+        """What answered instead of the plan's own key ("" when nothing was substituted)."""
+        s = self.substitute
+        if s is None:
+            return ""
+        used = f"{s.tiles_answered} of {s.tiles} tiles at yaw {self.yaw_deg:.0f} deg, {self.gsd:.2f} m/px"
+        if (self.yaw_deg, self.gsd) == (s.yaw_deg, s.gsd):
+            return used
+        return f"{used} for yaw {s.yaw_deg:.0f} deg, {s.gsd:.2f} m/px"
 
     def local_xy(self, uv: np.ndarray) -> np.ndarray:
         uv = np.asarray(uv, float).reshape(-1, 2)
@@ -75,11 +112,14 @@ class ReferenceFeatureCache:
         max_tiles: int = 256,
         database: MapDatabase | None = None,
         max_bytes: int = 1 << 40,
+        max_substitute_yaw_deg: float = MAX_SUBSTITUTE_YAW_DEG,
+        max_substitute_levels: int = MAX_SUBSTITUTE_LEVELS,
     ):
         """``database``: tiles detected before the flight, for exactly this map,
-        detector and tiling (checked here: MapDatabaseError otherwise). Tiles detected
-        in flight are kept up to ``max_tiles`` and ``max_bytes`` of features, the least
-        recently used going first."""
+        detector and tiling (checked here: MapDatabaseError otherwise); what a patch
+        may be cut from where it lacks the patch's own key: ``max_substitute_*``.
+        Tiles detected in flight are kept up to ``max_tiles`` and ``max_bytes`` of
+        features, the least recently used going first."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
@@ -99,7 +139,14 @@ class ReferenceFeatureCache:
         self.tiles_detected = 0
         self.detect_seconds = 0.0
         self.database = database
+        self.max_substitute_yaw_deg = float(max_substitute_yaw_deg)
+        self.max_substitute_levels = int(max_substitute_levels)
         self.tiles_not_in_database = 0
+        """Tiles of patches' own keys the database lacked (answered by a substitute, or not at all)."""
+        self.patches_substituted = 0
+        """Patches cut from another key than their own."""
+        self.tiles_unanswered = 0
+        """Tiles of the answering keys nothing held: those patches lack their features."""
         self._reported_missing: set[tuple[int, int]] = set()
         if database is not None:
             self._check_database(database)
@@ -139,14 +186,26 @@ class ReferenceFeatureCache:
     # -- public ----------------------------------------------------------------
 
     def patch(self, plan: PatchPlan, max_features: int | None = None) -> ReferencePatch:
-        """The best ``max_features`` (default: the cache's) keypoints under the plan."""
+        """The best ``max_features`` (default: the cache's) keypoints under the plan;
+        with a database, from the key ``answering`` picks, never detected here."""
         limit = self.max_features if max_features is None else int(max_features)
         if not self.enabled:
             return self._detect_patch(plan, limit)
-        yaw_index, level, sheet, A, offset, width, height = self._layout(plan)
+        key, substitute = self.answering(plan) if self.database is not None else (None, None)
+        if substitute is not None:
+            self._count_missing(plan, key, substitute)
+        yaw_index, level, sheet, A, offset, width, height = self._layout(plan, key)
         gsd, yaw = self.level_gsd(level), sheet.yaw
+        indices = self._tile_indices(sheet, offset, width, height)
+        if self.database is None:
+            tiles = [self._tile(yaw_index, level, sheet, tr, tc) for tr, tc in indices]
+        else:
+            tiles = [self._held(yaw_index, level, tr, tc) for tr, tc in indices
+                     if self._holds(yaw_index, level, tr, tc)]
         kps, scores, descs = [], [], []
-        for tile in self._tiles_under(yaw_index, level, sheet, offset, width, height):
+        for tile in tiles:
+            if tile is None:
+                continue
             kp = tile.keypoints_xy - offset.astype(np.float32)
             inside = (kp[:, 0] >= 0) & (kp[:, 1] >= 0) & (kp[:, 0] <= width - 1) & (kp[:, 1] <= height - 1)
             kps.append(kp[inside])
@@ -155,18 +214,47 @@ class ReferenceFeatureCache:
         if not kps:
             empty = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, 0), np.float32),
                              (width, height))
-            return ReferencePatch(empty, A, width, height, gsd, yaw, True)
+            return ReferencePatch(empty, A, width, height, gsd, yaw, True, substitute)
         kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
         keep = np.argsort(-sc, kind="stable")[:limit]
         # A database may store fp16 descriptors; matchers take float32.
         feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32, copy=False), (width, height))
-        return ReferencePatch(feats, A, width, height, gsd, yaw, True)
+        return ReferencePatch(feats, A, width, height, gsd, yaw, True, substitute)
+
+    def answering(self, plan: PatchPlan) -> tuple[tuple[int, int], Substitute | None]:
+        """The (yaw bin, level) a database patch of ``plan`` is cut from: its own when
+        the database (with the tiles detected between frames) holds all its tiles, else
+        the nearest key within the substitute limits that does, else the one of those
+        holding the largest share of its tiles (its own first). Nearest: in yaw bins
+        from the plan's yaw (wrapping at 360) plus half-octave levels from its GSD."""
+        own = (self.yaw_bin(plan.yaw_deg)[0], self.gsd_level(plan.gsd)[0])
+        own_held, own_total = self._coverage(plan, own)
+        if own_held == own_total:
+            return own, None
+        plan_level = 2.0 * np.log2(max(plan.gsd, self.refmap.gsd) / self.refmap.gsd)
+        candidates = []
+        for key in set(self.database.sheets) - {own}:
+            yaw_off = abs((key[0] * self.yaw_bin_deg - plan.yaw_deg + 180.0) % 360.0 - 180.0)
+            if yaw_off <= self.max_substitute_yaw_deg and abs(key[1] - own[1]) <= self.max_substitute_levels:
+                candidates.append((yaw_off / self.yaw_bin_deg + abs(key[1] - plan_level), key))
+        best, (held, total) = own, (own_held, own_total)
+        for _, key in sorted(candidates):
+            key_held, key_total = self._coverage(plan, key)
+            if key_total and (key_held == key_total or key_held * total > held * key_total):
+                best, held, total = key, key_held, key_total
+            if held == total:
+                break
+        return best, Substitute(self.sheet(*own).yaw, self.level_gsd(own[1]), own_total - own_held, total, held)
 
     def prefetch(self, plan: PatchPlan, max_tiles: int = 1) -> int:
         """Detect up to ``max_tiles`` tiles under ``plan`` that are neither cached nor
         in the database (a frame expected there will then find them); the number
-        detected. Small steps keep a frame that arrives meanwhile from waiting long."""
+        detected. With a database, only where no key within the substitute limits
+        holds the whole patch (a frame would get a partial one). Small steps keep a
+        frame that arrives meanwhile from waiting long."""
         if not self.enabled:
+            return 0
+        if self.database is not None and self._substitute_complete(plan):
             return 0
         (yaw_index, level), tiles = self.tiles_for(plan)
         sheet = self.sheet(yaw_index, level)
@@ -174,8 +262,7 @@ class ReferenceFeatureCache:
         for tr, tc in tiles:
             if done >= max_tiles:
                 break
-            key = (yaw_index, level, tr, tc)
-            if key in self._tiles or (self.database is not None and self.database.covers(*key)):
+            if self._holds(yaw_index, level, tr, tc):
                 continue
             self._tile(yaw_index, level, sheet, tr, tc)
             done += 1
@@ -186,11 +273,16 @@ class ReferenceFeatureCache:
         yaw_index, level, sheet, _, offset, width, height = self._layout(plan)
         return (yaw_index, level), self._tile_indices(sheet, offset, width, height)
 
-    def _layout(self, plan: PatchPlan):
-        """(yaw bin, level, sheet, patch affine, patch offset in the sheet, width, height)."""
-        yaw_index, yaw = self.yaw_bin(plan.yaw_deg)
-        level, gsd = self.gsd_level(plan.gsd)
+    def _layout(self, plan: PatchPlan, key: tuple[int, int] | None = None):
+        """(yaw bin, level, sheet, patch affine, patch offset in the sheet, width, height)
+        of the plan's patch cut from its own key, or from ``key``: the same ground at
+        that key's yaw and GSD."""
+        if key is None:
+            yaw_index, level = self.yaw_bin(plan.yaw_deg)[0], self.gsd_level(plan.gsd)[0]
+        else:
+            yaw_index, level = key
         sheet = self.sheet(yaw_index, level)
+        yaw, gsd = sheet.yaw, self.level_gsd(level)
         width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
         height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
         A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
@@ -239,26 +331,54 @@ class ReferenceFeatureCache:
         r1 = min(int(np.floor((offset[1] + height) / step)), rows - 1)
         return [(tr, tc) for tr in range(r0, r1 + 1) for tc in range(c0, c1 + 1)]
 
-    def _tiles_under(self, yaw_index: int, level: int, sheet: Sheet, offset: np.ndarray, width: int, height: int):
-        for tr, tc in self._tile_indices(sheet, offset, width, height):
-            tile = self._tile(yaw_index, level, sheet, tr, tc)
-            if tile is not None:
-                yield tile
+    def _holds(self, yaw_index: int, level: int, tr: int, tc: int) -> bool:
+        """The database or the tiles detected in flight hold this tile."""
+        db = self.database
+        return (yaw_index, level, tr, tc) in self._tiles or (db is not None and db.covers(yaw_index, level, tr, tc))
 
-    def _tile(self, yaw_index: int, level: int, sheet: Sheet, tr: int, tc: int) -> TileFeatures | None:
+    def _held(self, yaw_index: int, level: int, tr: int, tc: int) -> TileFeatures | None:
         db = self.database
         if db is not None and db.covers(yaw_index, level, tr, tc):
             return db.tile(yaw_index, level, tr, tc)
         key = (yaw_index, level, tr, tc)
-        if key in self._tiles:
-            self._tiles.move_to_end(key)
-            return self._tiles[key]
-        if db is not None:
-            self.tiles_not_in_database += 1
-            if (yaw_index, level) not in self._reported_missing:
-                self._reported_missing.add((yaw_index, level))
-                log.warning("map feature database %s lacks tiles of yaw bin %.0f deg, %.2f m/px: detecting them "
-                            "in flight", db.path, sheet.yaw, self.level_gsd(level))
+        self._tiles.move_to_end(key)
+        return self._tiles[key]
+
+    def _coverage(self, plan: PatchPlan, key: tuple[int, int]) -> tuple[int, int]:
+        """(tiles held, tiles) of the plan's patch cut from ``key``."""
+        _, _, sheet, _, offset, width, height = self._layout(plan, key)
+        indices = self._tile_indices(sheet, offset, width, height)
+        return sum(self._holds(*key, tr, tc) for tr, tc in indices), len(indices)
+
+    def _substitute_complete(self, plan: PatchPlan) -> bool:
+        substitute = self.answering(plan)[1]
+        return substitute is None or substitute.tiles_answered == substitute.tiles
+
+    def _count_missing(self, plan: PatchPlan, used: tuple[int, int], substitute: Substitute) -> None:
+        """Count a patch whose own key lacks tiles, and say so once per key."""
+        own = (self.yaw_bin(plan.yaw_deg)[0], self.gsd_level(plan.gsd)[0])
+        s = substitute
+        self.tiles_not_in_database += s.missing
+        self.tiles_unanswered += s.tiles - s.tiles_answered
+        self.patches_substituted += used != own
+        if own in self._reported_missing:
+            return
+        self._reported_missing.add(own)
+        if used == own:
+            how = (f"{s.missing} of the patch's {s.tiles} tiles are left out (no bin or level within "
+                   f"{self.max_substitute_yaw_deg:.0f} deg and {self.max_substitute_levels} levels holds them all; "
+                   "they are detected between frames)")
+        else:
+            how = (f"answered from yaw bin {self.sheet(*used).yaw:.0f} deg at {self.level_gsd(used[1]):.2f} m/px, the "
+                   f"nearest it holds ({s.tiles_answered} of {s.tiles} tiles)")
+        log.warning("map feature database %s lacks tiles of yaw bin %.0f deg at %.2f m/px: %s", self.database.path,
+                    s.yaw_deg, s.gsd, how)
+
+    def _tile(self, yaw_index: int, level: int, sheet: Sheet, tr: int, tc: int) -> TileFeatures | None:
+        """A tile from the database or the in-flight cache, else detected now (and cached)."""
+        key = (yaw_index, level, tr, tc)
+        if self._holds(*key):
+            return self._held(*key)
         tile = self._tiles[key] = self.detect_tile(sheet, tr, tc)
         self.cached_bytes += _nbytes(tile)
         while len(self._tiles) > 1 and (len(self._tiles) > self.max_tiles or self.cached_bytes > self.max_bytes):

@@ -10,7 +10,9 @@ planning (refpatch.plan_patch), plus one level of margin on each side.
 Descriptors are stored as float16 when the configured matcher gives the same matches
 from fp16-rounded reference descriptors as from float32 ones on real tiles of this
 map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
-manifest), else as float32.
+manifest), else as float32. Asked for int8 (``BuildRequest.descriptors``), they are
+stored as int8 with a scale per descriptor (deco_core.mapdb.quantise_int8) where the
+same check holds for int8-rounded ones, else as without.
 
 Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
 in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
@@ -43,8 +45,9 @@ from deco_core.attitude import Attitude, camera_to_world
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.assembly import configured_detector, session_config
-from deco_core.mapdb import (ARRAYS, FORMAT, FORMAT_VERSION, MANIFEST, NO_MAP, NOT_BUILT, MapIdentity, TileFeatures,
-                             database_lock, detector_identity, map_identity, sheet_name)
+from deco_core.mapdb import (FORMAT, FORMAT_VERSION, FORMAT_VERSION_INT8, MANIFEST, NO_MAP, NOT_BUILT, SCALES,
+                             MapIdentity, TileFeatures, database_lock, dequantise_int8, detector_identity, map_identity,
+                             quantise_int8, sheet_name)
 from deco_core.models import pipelines
 from deco_core.models.features import Features
 from deco_core.models.matchers import Matcher, create_matcher
@@ -109,47 +112,78 @@ class FlightPlan:
 
     poses: tuple[tuple[np.ndarray, Attitude, Intrinsics], ...]
     prior_sigma_m: float = 10.0
-    """The sigma the priors claim (it sizes the patch)."""
-    offset_m: float = 15.0
-    """Patches are also planned this far from each pose in 8 directions."""
-    yaw_margin_deg: float = 10.0
-    """... and with the yaw off by this much either way."""
+    """The sigma the priors claim (it sizes the patch), and that of their position error."""
+    prior_yaw_sigma_deg: float = 5.0
+    """The sigma of the attitude prior's yaw error."""
+    offset_m: float | None = None
+    """Patches are planned from priors up to this far from each pose; None:
+    PLAN_SIGMAS x prior_sigma_m."""
+    yaw_margin_deg: float | None = None
+    """... and with the yaw off by up to this much either way; None: PLAN_SIGMAS x
+    prior_yaw_sigma_deg."""
 
     def __post_init__(self) -> None:
         if not self.poses:
             raise MapBuildError("the flight plan has no pose")
-        if not (0 < self.prior_sigma_m <= 1e4 and 0 <= self.offset_m <= 1e4 and 0 <= self.yaw_margin_deg <= 90):
-            raise MapBuildError(f"flight margins out of range: sigma {self.prior_sigma_m!r} m, offset "
-                                f"{self.offset_m!r} m, yaw {self.yaw_margin_deg!r} deg")
+        # the margins follow from the priors' errors unless given
+        if self.offset_m is None:
+            object.__setattr__(self, "offset_m", PLAN_SIGMAS * self.prior_sigma_m)
+        if self.yaw_margin_deg is None:
+            object.__setattr__(self, "yaw_margin_deg", PLAN_SIGMAS * self.prior_yaw_sigma_deg)
+        if not (0 < self.prior_sigma_m <= 1e4 and 0 <= self.prior_yaw_sigma_deg <= 60 and 0 <= self.offset_m <= 1e4
+                and 0 <= self.yaw_margin_deg <= 180):
+            raise MapBuildError(f"flight margins out of range: sigma {self.prior_sigma_m!r} m, yaw sigma "
+                                f"{self.prior_yaw_sigma_deg!r} deg, offset {self.offset_m!r} m, yaw "
+                                f"{self.yaw_margin_deg!r} deg")
 
     @classmethod
-    def from_scene(cls, scene, prior_sigma_m: float = 10.0, offset_m: float = 15.0,
-                   yaw_margin_deg: float = 10.0) -> "FlightPlan":
+    def from_scene(cls, scene, prior_sigma_m: float = 10.0, prior_yaw_sigma_deg: float = 5.0,
+                   offset_m: float | None = None, yaw_margin_deg: float | None = None) -> "FlightPlan":
         """The poses of a dataset folder's frames (deco_tools.dataset.Scene) as the plan."""
-        return cls(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames), prior_sigma_m, offset_m,
-                   yaw_margin_deg)
+        return cls(tuple((r.position_enu, r.attitude, r.intrinsics) for r in scene.frames), prior_sigma_m,
+                   prior_yaw_sigma_deg, offset_m, yaw_margin_deg)
 
     def digest(self) -> list:
         return [[round(float(v), 3) for v in (*p, a.yaw, a.pitch, a.roll, i.fx, i.width, i.height)]
                 for p, a, i in self.poses] + [[self.prior_sigma_m, self.offset_m, self.yaw_margin_deg]]
 
+    def prior_offsets(self) -> np.ndarray:
+        """(n, 2) horizontal offsets of the priors planned around each pose: the centre,
+        and rings at half and all of ``offset_m`` (dense enough that a tile boundary
+        between two samples is rare next to a tile's 90 m or more)."""
+        rings = [np.zeros((1, 2))]
+        for radius, directions in ((self.offset_m / 2.0, 8), (self.offset_m, 16)):
+            if radius > 0:
+                a = np.radians(np.arange(directions) * 360.0 / directions)
+                rings.append(radius * np.column_stack([np.cos(a), np.sin(a)]))
+        return np.concatenate(rings)
+
+    def yaw_offsets(self, yaw_bin_deg: float) -> np.ndarray:
+        """Yaw errors planned for each pose: -yaw_margin_deg to +yaw_margin_deg at most
+        half a bin apart, so every bin the range reaches is planned."""
+        steps = int(np.ceil(self.yaw_margin_deg / (yaw_bin_deg / 2.0)))
+        return np.linspace(-self.yaw_margin_deg, self.yaw_margin_deg, 2 * steps + 1)
+
+
+PLAN_SIGMAS = 3.0
+"""A flight's tiles cover the priors within this many sigmas of its poses (position and yaw)."""
+
 
 def flight_tiles(cache: ReferenceFeatureCache, flight: FlightPlan, patch: PatchConfig,
                  tracked_sigmas_m: tuple[float, ...] = ()) -> dict[tuple[int, int], set]:
     """(yaw bin, level) -> {(row, col)}: every tile a patch planned along the flight reads:
-    those of its priors (prior_sigma_m, the offsets around each pose) and, at each pose,
-    those of tracked frames, whose patches are planned with the prediction's smaller
-    sigmas (``tracked_sigmas_m``), so smaller and at finer levels."""
+    those of its priors (prior_sigma_m, the offsets and yaw errors around each pose) and,
+    at each pose and yaw error, those of tracked frames, whose patches are planned with
+    the prediction's smaller sigmas (``tracked_sigmas_m``), so smaller and at finer levels."""
     out: dict[tuple[int, int], set] = {}
-    rings = [np.zeros(2)] + [flight.offset_m * np.array([np.cos(a), np.sin(a)])
-                             for a in np.radians(np.arange(0, 360, 45))]
-    plans = [(ring, flight.prior_sigma_m) for ring in rings] + [(rings[0], s) for s in tracked_sigmas_m]
+    offsets = flight.prior_offsets()
+    plans = [(offset, flight.prior_sigma_m) for offset in offsets] + [(offsets[0], s) for s in tracked_sigmas_m]
     for position, attitude, intrinsics in flight.poses:
-        for dyaw in (-flight.yaw_margin_deg, 0.0, flight.yaw_margin_deg):
-            att = Attitude(attitude.yaw + dyaw, attitude.pitch, attitude.roll)
+        for dyaw in flight.yaw_offsets(cache.yaw_bin_deg):
+            att = Attitude(attitude.yaw + float(dyaw), attitude.pitch, attitude.roll)
             R = camera_to_world(att)
-            for ring, sigma in plans:
-                centre = np.asarray(position, float) + np.array([ring[0], ring[1], 0.0])
+            for offset, sigma in plans:
+                centre = np.asarray(position, float) + np.array([offset[0], offset[1], 0.0])
                 if not cache.refmap.contains(centre[:2])[0]:
                     continue
                 try:
@@ -188,21 +222,27 @@ class BuildRequest:
     """Yaw bin indices to build; empty: all."""
     bounds: tuple[float, float, float, float] | None = None
     """(west, south, east, north) in the orthophoto's CRS: only tiles that cut it are
-    detected (the area the flights' reference patches cover); others are left to the
-    in-flight cache."""
+    detected (the area the flights' reference patches cover); a frame's patch outside
+    gets the tiles held (deco_core.refcache), the others are detected between frames."""
     force: bool = False
     """Replace an existing database and discard a partial build of another map or pipeline."""
     progress: bool = True
     flight: FlightPlan | None = None
-    """Only the tiles the patches along this flight read (with its margins); it then
-    decides the levels and yaw bins too, unless they are given."""
+    """Only the tiles the patches along this flight read (of priors within its margins);
+    it then decides the levels and yaw bins too, unless they are given."""
     cluster: ClusterSpec | None = None
     """Detect on this Dask cluster (deco_tools.distributed); None: here, in this process."""
     tiles_per_task: int = TILES_PER_TASK
+    descriptors: str = "float16"
+    """float16: fp16 where its parity holds, else float32; int8: int8 where its parity
+    holds, else as float16 (DESCRIPTOR_STORAGE)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.tiles_per_task <= 10000:
             raise MapBuildError(f"tiles per task must be in [1, 10000], got {self.tiles_per_task!r}")
+        if self.descriptors not in DESCRIPTOR_STORAGE:
+            raise MapBuildError(f"descriptors must be one of {', '.join(DESCRIPTOR_STORAGE)}, got "
+                                f"{self.descriptors!r}")
 
 
 @dataclass(frozen=True)
@@ -238,14 +278,19 @@ class TileBatch:
     seconds: float
 
 
-@dataclass(frozen=True)
-class Fp16Parity:
-    """fp16-rounded vs float32 reference descriptors, matched by the configured matcher."""
+DESCRIPTOR_STORAGE = ("float16", "int8")
+"""What a build may store descriptors as (float32 where the parity of either fails)."""
 
+
+@dataclass(frozen=True)
+class DescriptorParity:
+    """Reference descriptors rounded to ``dtype`` vs float32, matched by the configured matcher."""
+
+    dtype: str
     matcher: str
     pairs: int
     matches_fp32: int
-    matches_fp16: int
+    matches_rounded: int
     common: int
     max_score_change: float
     """Largest confidence change of a match found both ways."""
@@ -269,7 +314,8 @@ class BuildReport:
     work_seconds: float
     """Parity check and sheet detection, summed over the runs that built the database."""
     descriptor_dtype: str
-    parity: Fp16Parity
+    parity: DescriptorParity
+    """The check that decided the dtype (fp16's where float32 is stored)."""
     workers: int = 0
     """Dask workers this run detected on (0: in this process)."""
     tasks: int = 0
@@ -325,6 +371,9 @@ def build_database(request: BuildRequest) -> BuildReport:
                 "pipeline": {**asdict(detector_identity(cfg.models, cfg.covis.num_candidates)), **asdict(cache.tiling)},
                 "keys": [list(k) for k in keys], "bounds": list(request.bounds) if request.bounds else None,
                 "flight": request.flight.digest() if request.flight else None}
+    if request.descriptors != "float16":
+        # only then: a partial build of the default storage from before int8 still resumes
+        identity["descriptor_storage"] = request.descriptors
 
     partial = request.out.with_name(request.out.name + ".partial")
     state = _open_partial(partial, identity, request.force)
@@ -334,17 +383,22 @@ def build_database(request: BuildRequest) -> BuildReport:
     tasks = [(k, tuple(batch)) for k in todo
              for batch in _batches([(int(r), int(c)) for r, c in np.argwhere(plans[k])], request.tiles_per_task)]
     run = _Run()
-    distributed = request.cluster is not None and (tasks or "descriptors" not in state)
+    # no descriptor check yet, or one from before int8 (without its dtype)
+    needs_parity = "dtype" not in state.get("descriptors", {}).get("parity", {})
+    distributed = request.cluster is not None and (tasks or needs_parity)
     with dask_client(request.cluster) if distributed else nullcontext() as client:
         run.workers = len(client.scheduler_info()["workers"]) if client is not None else 0
-        if "descriptors" not in state:
-            state["descriptors"], state["parity_seconds"] = _check_parity(client, source, cache, keys[0], run)
+        if needs_parity:
+            state["descriptors"], state["parity_seconds"] = _check_parity(client, source, cache, keys[0], run,
+                                                                          request.descriptors)
             _write_json(partial / BUILD_STATE, state)
         dtype = np.dtype(state["descriptors"]["dtype"])
+        # int8 is quantised here, when the sheet is written: the tiles come as float32
+        carried = "float32" if dtype == np.int8 else dtype.name
         if client is None:
-            detect, args = (lambda *task: detect_batch(cache, *task)), [(*t, dtype.name) for t in tasks]
+            detect, args = (lambda *task: detect_batch(cache, *task)), [(*t, carried) for t in tasks]
         else:
-            detect, args = _detect_on_worker, [(source, *t, dtype.name) for t in tasks]
+            detect, args = _detect_on_worker, [(source, *t, carried) for t in tasks]
         received: dict[tuple[int, int], dict] = {k: {} for k in todo}
         seconds = {k: 0.0 for k in todo}
         for key in todo:
@@ -364,7 +418,7 @@ def build_database(request: BuildRequest) -> BuildReport:
     return BuildReport(request.out, tuple(sorted(set(levels))), tuple(sorted(set(yaw_bins))), len(keys), len(done),
                        sum(e["tile_rows"] * e["tile_cols"] for e in entries), run.tiles,
                        sum(e["features"] for e in entries), size, time.perf_counter() - t0, work_seconds,
-                       dtype.name, Fp16Parity(**state["descriptors"]["parity"]), run.workers, run.tasks,
+                       dtype.name, DescriptorParity(**state["descriptors"]["parity"]), run.workers, run.tasks,
                        run.task_seconds)
 
 
@@ -396,19 +450,26 @@ def _batches(items: list, size: int) -> list[list]:
 
 
 def _check_parity(client, source: TileSource, cache: ReferenceFeatureCache, key: tuple[int, int],
-                  run: _Run) -> tuple[dict, float]:
-    """The descriptor dtype and its fp16 parity (on a worker with a cluster); the seconds it took."""
+                  run: _Run, storage: str) -> tuple[dict, float]:
+    """The descriptor dtype and the parity that decided it (on a worker with a cluster);
+    the seconds it took. ``storage`` int8 checks int8 first, then fp16 (the same tiles)."""
     t0 = time.perf_counter()
+    dtypes = ("int8", "float16") if storage == "int8" else ("float16",)
     if client is None:
         cfg = source.config
         matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
-        parity = fp16_parity(cache, matcher, key, cfg.covis.top_k)
+        checks = descriptor_parity(cache, matcher, key, cfg.covis.top_k, dtypes)
     else:
-        parity = run_one(client, _parity_on_worker, source, key)
+        checks = run_one(client, _parity_on_worker, source, key, dtypes)
     seconds = round(time.perf_counter() - t0, 2)
     run.add(seconds)
-    log.info("fp16 descriptor parity: %s", parity)
-    return {"dtype": "float16" if parity.holds else "float32", "parity": asdict(parity)}, seconds
+    for parity in checks:
+        log.info("%s descriptor parity: %s", parity.dtype, parity)
+    decided = next((p for p in checks if p.holds), checks[-1])
+    out = {"dtype": decided.dtype if decided.holds else "float32", "parity": asdict(decided)}
+    if decided is not checks[0]:
+        out["rejected"] = [asdict(p) for p in checks[:checks.index(decided)]]
+    return out, seconds
 
 
 def detect_batch(cache: ReferenceFeatureCache, key: tuple[int, int], tiles: tuple[tuple[int, int], ...],
@@ -429,42 +490,58 @@ def _detect_on_worker(source: TileSource, key: tuple[int, int], tiles: tuple[tup
     return on_worker(("mapbuild", source), source.worker_cache, lambda cache: detect_batch(cache, key, tiles, dtype))
 
 
-def _parity_on_worker(source: TileSource, key: tuple[int, int]) -> Fp16Parity:
-    def check(cache: ReferenceFeatureCache) -> Fp16Parity:
+def _parity_on_worker(source: TileSource, key: tuple[int, int],
+                      dtypes: tuple[str, ...]) -> tuple[DescriptorParity, ...]:
+    def check(cache: ReferenceFeatureCache) -> tuple[DescriptorParity, ...]:
         cfg = worker_config(source.config)
         matcher = create_matcher(cfg.models.matcher_name, cfg.models.match_threshold, session_config(cfg))
-        return fp16_parity(cache, matcher, key, cfg.covis.top_k)
+        return descriptor_parity(cache, matcher, key, cfg.covis.top_k, dtypes)
 
     return on_worker(("mapbuild", source), source.worker_cache, check)
 
 
-def fp16_parity(cache: ReferenceFeatureCache, matcher: Matcher, key: tuple[int, int], query_size: int) -> Fp16Parity:
+def stored_descriptors(descriptors: np.ndarray, dtype: str) -> np.ndarray:
+    """float32 descriptors as a database of ``dtype`` gives them back."""
+    if dtype == "int8":
+        return dequantise_int8(*quantise_int8(descriptors))
+    return descriptors.astype(dtype).astype(np.float32)
+
+
+def descriptor_parity(cache: ReferenceFeatureCache, matcher: Matcher, key: tuple[int, int], query_size: int,
+                      dtypes: tuple[str, ...] = ("float16",)) -> tuple[DescriptorParity, ...]:
     """Match the map-centre tile of ``key``'s sheet (its best ``query_size`` features,
     as a frame's selection) against the same ground in the next yaw bin and in the next
-    level (their best max_features, as a patch), with float32 and with fp16-rounded
-    descriptors on that second, database side."""
+    level (their best max_features, as a patch), with float32 and with descriptors
+    rounded to each of ``dtypes`` on that second, database side."""
     yaw_index, level = key
     x0, x1, y0, y1 = cache.refmap.bounds_local
     centre = np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0])
     first = _tile_at(cache, key, centre, query_size)
-    counts = np.zeros(3, int)
-    max_change = 0.0
+    counts = {d: np.zeros(3, int) for d in dtypes}
+    max_change = dict.fromkeys(dtypes, 0.0)
     pairs = 0
     for other in ((yaw_index + 1) % cache.num_yaw_bins, level), (yaw_index, level + 1):
         second = _tile_at(cache, other, centre, cache.max_features)
         if first is None or second is None:
             continue
-        rounded = Features(second.keypoints_xy, second.scores, second.descriptors.astype(np.float16).astype(np.float32),
-                           second.image_size)
-        a, b = matcher.match(first, second), matcher.match(first, rounded)
-        pa, pb = set(map(tuple, a.indices.tolist())), set(map(tuple, b.indices.tolist()))
-        counts += (len(pa), len(pb), len(pa & pb))
+        a = matcher.match(first, second)
+        pa = set(map(tuple, a.indices.tolist()))
         score_a = dict(zip(map(tuple, a.indices.tolist()), a.scores.tolist()))
-        score_b = dict(zip(map(tuple, b.indices.tolist()), b.scores.tolist()))
-        max_change = max([max_change] + [abs(score_a[k] - score_b[k]) for k in pa & pb])
+        for d in dtypes:
+            rounded = Features(second.keypoints_xy, second.scores, stored_descriptors(second.descriptors, d),
+                               second.image_size)
+            b = matcher.match(first, rounded)
+            pb = set(map(tuple, b.indices.tolist()))
+            counts[d] += (len(pa), len(pb), len(pa & pb))
+            score_b = dict(zip(map(tuple, b.indices.tolist()), b.scores.tolist()))
+            max_change[d] = max([max_change[d]] + [abs(score_a[k] - score_b[k]) for k in pa & pb])
         pairs += 1
-    holds = bool(pairs > 0 and counts[2] >= PARITY_AGREEMENT * max(counts[0], counts[1], 1) and counts[0] > 0)
-    return Fp16Parity(matcher.name, pairs, *map(int, counts), max_change, holds)
+    out = []
+    for d in dtypes:
+        c = counts[d]
+        holds = bool(pairs > 0 and c[2] >= PARITY_AGREEMENT * max(c[0], c[1], 1) and c[0] > 0)
+        out.append(DescriptorParity(d, matcher.name, pairs, *map(int, c), max_change[d], holds))
+    return tuple(out)
 
 
 def _tile_at(cache: ReferenceFeatureCache, key: tuple[int, int], xy: np.ndarray, keep: int) -> Features | None:
@@ -546,20 +623,23 @@ def _write_sheet(cache: ReferenceFeatureCache, key: tuple[int, int], wanted: np.
             n += len(tile.scores)
             kps.append(tile.keypoints_xy)
             scores.append(tile.scores)
-            descs.append(tile.descriptors.astype(dtype, copy=False))
+            descs.append(tile.descriptors)
     dim = pipelines.detector(cache.detector.name).descriptor_dim
+    descriptors = np.concatenate(descs) if descs else np.zeros((0, dim), np.float32)
     arrays = {
         "keypoints": np.concatenate(kps) if kps else np.zeros((0, 2), np.float32),
         "scores": np.concatenate(scores) if scores else np.zeros(0, np.float32),
-        "descriptors": np.concatenate(descs) if descs else np.zeros((0, dim), dtype),
+        "descriptors": descriptors.astype(dtype, copy=False),
         "tiles": tiles,
     }
+    if dtype == np.int8:
+        arrays["descriptors"], arrays[SCALES] = quantise_int8(descriptors)
     name = sheet_name(*key)
     sheets_dir = partial / "sheets"
     tmp = sheets_dir / (name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for array_name in ARRAYS:
+    for array_name in arrays:
         with open(tmp / f"{array_name}.npy", "wb") as f:
             np.save(f, arrays[array_name])
             f.flush()
@@ -625,7 +705,8 @@ def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list
     (partial / BUILD_STATE).unlink()
     size = sum(f.stat().st_size for f in partial.rglob("*") if f.is_file())
     manifest = {
-        "format": FORMAT, "format_version": FORMAT_VERSION, "map": identity["map"], "pipeline": identity["pipeline"],
+        "format": FORMAT, "format_version": FORMAT_VERSION_INT8 if state["descriptors"]["dtype"] == "int8" else
+        FORMAT_VERSION, "map": identity["map"], "pipeline": identity["pipeline"],
         "descriptors": state["descriptors"], "bounds": identity["bounds"], "flight": identity["flight"],
         "sheets": entries, "build": {"bytes": size, "features": sum(e["features"] for e in entries)},
     }
@@ -660,10 +741,11 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma_m: float = 10.0) -> Path:
-    """The database of a scene's own flight (its frames as the flight plan) for this
-    configuration's detector, in $XDG_CACHE_HOME/deco/mapdb: built once (resuming an
-    interrupted build), then reused while it opens for this map and pipeline."""
+def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma_m: float = 10.0,
+                           prior_yaw_sigma_deg: float = 5.0) -> Path:
+    """The database of a scene's own flight (its frames as the flight plan, its priors'
+    sigmas) for this configuration's detector, in $XDG_CACHE_HOME/deco/mapdb: built once
+    (resuming an interrupted build), then reused while it opens for this map and pipeline."""
     from deco_core.mapdb import MapDatabase, MapDatabaseError
     from deco_tools.dataset import load_scene
     from deco_tools.scene_cache import cache_root
@@ -672,8 +754,9 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
     info = scene.info
     origin = (info.origin_easting, info.origin_northing, info.origin_height)
     detector = detector_identity(config.models, config.covis.num_candidates)
+    flight = FlightPlan.from_scene(scene, prior_sigma_m, prior_yaw_sigma_deg)
     identity = json.dumps(asdict(detector), sort_keys=True)
-    identity += repr(config.reference.yaw_bin_deg) + repr(config.patch) + repr(prior_sigma_m)
+    identity += repr(config.reference.yaw_bin_deg) + repr(config.patch) + json.dumps(flight.digest())
     key = hashlib.sha256(identity.encode()).hexdigest()[:12]
     out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
     if out.is_dir():
@@ -683,7 +766,6 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
             return out
         except MapDatabaseError as exc:
             log.warning("rebuilding %s: %s", out, exc)
-    flight = FlightPlan.from_scene(scene, prior_sigma_m)
     build_database(BuildRequest(scene.ortho_path, scene.dsm_path, out, config, origin, flight=flight,
                                 force=out.is_dir()))
     return out

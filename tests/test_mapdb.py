@@ -106,9 +106,13 @@ def test_round_trip_gives_the_lazy_cache_patch(scene, rasters, sift_db):
         assert a.features.descriptors.dtype == np.float32
         np.testing.assert_array_equal(a.local_from_pixel, b.local_from_pixel)
     assert with_db.tiles_detected == 0 and lazy.tiles_detected > 0
-    # A sheet the database lacks is detected in flight, as without a database.
-    a, b = with_db.patch(_plan(with_db, 45.0, LEVEL)), lazy.patch(_plan(lazy, 45.0, LEVEL))
-    assert with_db.tiles_not_in_database == with_db.tiles_detected > 0
+    assert with_db.patches_substituted == 0 and with_db.tiles_not_in_database == 0
+    # A bin the database lacks (45 deg): the patch is cut from the nearest it holds (15
+    # deg), not detected in flight.
+    a, b = with_db.patch(_plan(with_db, 45.0, LEVEL)), lazy.patch(_plan(lazy, 15.0, LEVEL))
+    assert with_db.tiles_detected == 0 and with_db.patches_substituted == 1 and with_db.tiles_not_in_database > 0
+    assert a.yaw_deg == 15.0 and a.substitute.yaw_deg == 45.0 and a.substitute.tiles_answered == a.substitute.tiles
+    assert "for yaw 45 deg" in a.substitute_note
     np.testing.assert_array_equal(a.features.keypoints_xy, b.features.keypoints_xy)
 
 
@@ -124,7 +128,165 @@ def test_bounds_build_only_the_tiles_that_cut_them(scene, rasters, tmp_path):
     inside = PatchPlan(np.array([-150.0, -150.0]), 0.0, cache.level_gsd(LEVEL), 100, 100, np.zeros((4, 2)))
     assert len(cache.patch(inside).features) > 50 and cache.tiles_detected == 0
     outside = PatchPlan(np.array([100.0, 100.0]), 0.0, cache.level_gsd(LEVEL), 100, 100, np.zeros((4, 2)))
-    assert len(cache.patch(outside).features) > 50 and cache.tiles_not_in_database == cache.tiles_detected == 1
+    # no bin or level holds it: the frame gets what there is (nothing), never waits for a detection ...
+    patch = cache.patch(outside)
+    assert len(patch.features) == 0 and patch.substitute.tiles_answered == 0 and cache.tiles_detected == 0
+    assert cache.tiles_not_in_database == cache.tiles_unanswered == 1 and cache.patches_substituted == 0
+    # ... which the prefetcher does between frames
+    assert cache.prefetch(outside) == 1 and cache.prefetch(outside) == 0
+    patch = cache.patch(outside)
+    assert len(patch.features) > 50 and patch.substitute is None and cache.tiles_detected == 1
+
+
+class _Counting:
+    """A detector that counts its calls."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.calls = inner, inner.name, 0
+
+    def detect(self, image):
+        self.calls += 1
+        return self.inner.detect(image)
+
+
+@pytest.fixture(scope="module")
+def gap_db(scene, rasters, tmp_path_factory):
+    """Yaw bins 1 (15 deg) and 22 (330 deg) at levels 3 and 4: bins 0 and 23 missing."""
+    out = tmp_path_factory.mktemp("gap") / "db"
+    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL, LEVEL + 1), yaw_bins=(1, 22),
+                                progress=False))
+    return out
+
+
+@pytest.mark.parametrize("yaw, level, answered", [
+    (356.0, LEVEL, (1, LEVEL)),  # bin 0 missing: 15 deg is 19 deg away across 360, 330 deg 26
+    (-4.0, LEVEL, (1, LEVEL)),
+    (343.0, LEVEL, (22, LEVEL)),  # bin 23 missing: 330 deg is 13 deg away, 15 deg 32 (beyond 30)
+    (15.0, LEVEL - 1, (1, LEVEL)),  # a missing level: the nearest one
+    (15.0, LEVEL + 2, (1, LEVEL + 1)),
+])
+def test_a_missing_bin_or_level_is_answered_by_the_nearest_without_detecting(scene, rasters, gap_db, yaw, level,
+                                                                               answered):
+    refmap = _map(scene, rasters)
+    detector = _Counting(SiftDetector(4096))
+    cache = ReferenceFeatureCache(refmap, detector, database=_open(gap_db, refmap))
+    plan = _plan(cache, yaw, level)
+    patch = cache.patch(plan)
+    assert detector.calls == 0 and cache.tiles_detected == 0
+    assert (cache.yaw_bin(patch.yaw_deg)[0], cache.gsd_level(patch.gsd)[0]) == answered
+    assert patch.substitute.tiles_answered == patch.substitute.tiles > 0 and cache.patches_substituted == 1
+    # the same ground and features as a plan of the answering key's own
+    expected = cache.patch(replace(plan, yaw_deg=answered[0] * 15.0, gsd=cache.level_gsd(answered[1]),
+                                   width_px=patch.width_px, height_px=patch.height_px))
+    assert expected.substitute is None and len(expected.features) > 50
+    np.testing.assert_array_equal(patch.features.keypoints_xy, expected.features.keypoints_xy)
+    np.testing.assert_array_equal(patch.local_from_pixel, expected.local_from_pixel)
+    # a substitute holds the whole patch: nothing to detect between frames
+    assert cache.prefetch(plan) == 0 and detector.calls == 0
+
+
+def test_a_bin_beyond_the_substitute_limit_is_left_out_and_said_once(scene, rasters, gap_db, caplog):
+    refmap = _map(scene, rasters)
+    detector = _Counting(SiftDetector(4096))
+    cache = ReferenceFeatureCache(refmap, detector, database=_open(gap_db, refmap))
+    plan = _plan(cache, 180.0, LEVEL)  # 165 deg from the nearest bin it holds
+    with caplog.at_level("WARNING", logger="deco_core.refcache"):
+        first, second = cache.patch(plan), cache.patch(plan)
+    assert len(first.features) == len(second.features) == 0 and detector.calls == 0
+    assert first.yaw_deg == 180.0 and first.substitute.tiles_answered == 0 and cache.patches_substituted == 0
+    assert cache.tiles_unanswered == 2 * first.substitute.tiles
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 1 and "lacks tiles of yaw bin 180 deg" in warnings[0], warnings
+
+
+def test_the_localizer_reports_the_substitute_and_detects_no_tile(scene, rasters, tmp_path):
+    """Frame 3 of the small scene plans its patch at yaw 88 deg (bin 6), level 1; the
+    database holds bin 5 (75 deg) only."""
+    refmap = _map(scene, rasters)
+    out = tmp_path / "db"
+    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(1,), yaw_bins=(5,), progress=False))
+    loc = build_localizer(_with_features(SIFT, out), refmap)
+    result = loc.localize(frame_from_record(scene.frames[3]))
+    assert result.reference_substitute.endswith("tiles at yaw 75 deg, 0.28 m/px for yaw 90 deg, 0.28 m/px")
+    assert result.to_json()["reference_substitute"] == result.reference_substitute
+    assert loc.reference.tiles_detected == 0 and loc.reference.patches_substituted >= 1
+    assert result.num_reference > 100
+
+
+def test_a_flight_plan_covers_the_priors_within_three_sigmas(scene, rasters):
+    """A prior up to 3 sigmas off in position and yaw reads only planned tiles: with a
+    yaw sigma of 5 deg, a pose at 3 deg plans bins 345, 0 and 15 deg."""
+    refmap = _map(scene, rasters)
+    cache = ReferenceFeatureCache(refmap, SiftDetector(), 15.0)
+    config = load_config(overrides={"models": {"pipeline": "sift+mnn"}})
+    record = scene.frames[3]
+    attitude = replace(record.attitude, yaw=3.0)
+    flight = mapbuild.FlightPlan(((record.position_enu, attitude, record.intrinsics),), prior_sigma_m=10.0,
+                                 prior_yaw_sigma_deg=5.0)
+    assert flight.offset_m == 30.0 and flight.yaw_margin_deg == 15.0
+    built = mapbuild.flight_tiles(cache, flight, config.patch)
+    assert {y for y, _ in built} == {23, 0, 1}
+    for dyaw, distance, angle in ((14.0, 28.0, 100.0), (-14.5, 29.0, 200.0), (-8.0, 18.0, 333.0), (6.0, 9.0, 20.0)):
+        a = np.radians(angle)
+        position = record.position_enu + distance * np.array([np.cos(a), np.sin(a), 0.0])
+        att = replace(attitude, yaw=attitude.yaw + dyaw)
+        plan = plan_patch(position, 10.0, camera_to_world(att), att.yaw, record.intrinsics,
+                          refmap.ground_height(position[:2]), refmap.gsd, config.patch)
+        key, tiles = cache.tiles_for(plan)
+        assert set(tiles) <= built.get(key, set()), (dyaw, distance, angle, key)
+    narrow = mapbuild.FlightPlan(flight.poses, prior_yaw_sigma_deg=1.0, offset_m=0.0)
+    assert {y for y, _ in mapbuild.flight_tiles(cache, narrow, config.patch)} == {0}
+
+
+def test_int8_descriptors_are_stored_where_their_parity_holds(scene, rasters, sift_db, tmp_path):
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+                                         progress=False, descriptors="int8"))
+    assert report.descriptor_dtype == "int8" and report.parity.dtype == "int8" and report.parity.holds
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format_version"] == mapdb.FORMAT_VERSION_INT8 and manifest["descriptors"]["dtype"] == "int8"
+    assert report.features == sift_db[1].features
+    sheet = out / "sheets" / "y000-l3"
+    q, scales = np.load(sheet / "descriptors.npy"), np.load(sheet / "descriptor_scales.npy")
+    assert q.dtype == np.int8 and scales.shape == (len(q),) and np.abs(q).max(axis=1).min() == 127
+    fp16 = sift_db[0] / "sheets" / "y000-l3" / "descriptors.npy"
+    assert (sheet / "descriptors.npy").stat().st_size + (sheet / "descriptor_scales.npy").stat().st_size \
+        < 0.54 * fp16.stat().st_size
+    refmap = _map(scene, rasters)
+    with_db = ReferenceFeatureCache(refmap, SiftDetector(4096), database=_open(out, refmap))
+    lazy = ReferenceFeatureCache(refmap, SiftDetector(4096))
+    a, b = with_db.patch(_plan(with_db, 16.0, LEVEL)), lazy.patch(_plan(lazy, 16.0, LEVEL))
+    assert len(a.features) > 100 and a.features.descriptors.dtype == np.float32 and with_db.tiles_detected == 0
+    np.testing.assert_array_equal(a.features.keypoints_xy, b.features.keypoints_xy)
+    np.testing.assert_array_equal(a.features.descriptors, mapbuild.stored_descriptors(b.features.descriptors, "int8"))
+    # int8 keeps each descriptor within half a step of its largest component
+    step = np.abs(b.features.descriptors).max(axis=1, keepdims=True) / 127
+    assert np.all(np.abs(a.features.descriptors - b.features.descriptors) <= 0.5 * step + 1e-6)
+    (sheet / "descriptor_scales.npy").unlink()
+    with pytest.raises(MapDatabaseError, match=re.escape(str(sheet / "descriptor_scales.npy")) + " is missing"):
+        _open(out, refmap)
+
+
+def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_path, monkeypatch):
+    stored = mapbuild.stored_descriptors
+
+    def garbled_int8(descriptors, dtype):
+        """Each int8 descriptor given to its neighbour's keypoint: few matches stay."""
+        out = stored(descriptors, dtype)
+        return np.roll(out, 1, axis=0) if dtype == "int8" else out
+
+    monkeypatch.setattr(mapbuild, "stored_descriptors", garbled_int8)
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,),
+                                         progress=False, descriptors="int8"))
+    assert report.descriptor_dtype == "float16" and report.parity.dtype == "float16" and report.parity.holds
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format_version"] == 1
+    rejected = manifest["descriptors"]["rejected"]
+    assert [r["dtype"] for r in rejected] == ["int8"] and not rejected[0]["holds"]
+    assert np.load(out / "sheets" / "y000-l3" / "descriptors.npy").dtype == np.float16
+    with pytest.raises(MapBuildError, match="descriptors must be one of float16, int8, got 'int4'"):
+        BuildRequest(*rasters, out, SIFT, descriptors="int4")
 
 
 def test_a_changed_map_is_refused(scene, rasters, sift_db, tmp_path):

@@ -46,11 +46,11 @@ def _build(args: argparse.Namespace) -> int:
                               args.prior_sigma_m)
     flight = None
     if args.flight:
-        flight = FlightPlan.from_scene(load_scene(args.flight), args.prior_sigma_m, args.flight_offset_m,
-                                       args.flight_yaw_margin_deg)
+        flight = FlightPlan.from_scene(load_scene(args.flight), args.prior_sigma_m, args.prior_yaw_sigma_deg,
+                                       args.flight_offset_m, args.flight_yaw_margin_deg)
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
                            tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
-                           flight=flight, cluster=cluster_from_args(args),
+                           flight=flight, cluster=cluster_from_args(args), descriptors=args.descriptors,
                            **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task is not None else {}))
     report = build_database(request)
     # tracked frames detected by another detector (tracking.detector) read its own tiles
@@ -66,7 +66,7 @@ def _build(args: argparse.Namespace) -> int:
               f"({report.tiles_detected} detected now), {report.features} features, {report.bytes / 2**20:.1f} MiB, "
               f"{report.seconds:.1f} s on {report.workers} workers ({report.work_seconds:.1f} s of detection over "
               f"all runs); descriptors "
-              f"{report.descriptor_dtype} (fp16 parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
+              f"{report.descriptor_dtype} ({p.dtype} parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
               f"equal{'' if p.holds else ', not held'})")
         if track_report is not None:
             print(f"{track_report.path}: the tracked frames' {config.tracking.detector} tiles, {track_report.tiles} "
@@ -124,13 +124,17 @@ def register(subparsers) -> None:
     p.add_argument("--flight", metavar="SCENE",
                    help="planned flight: a folder in the dataset format (frames.jsonl poses and intrinsics); only the "
                         "tiles its patches read are built, with the margins below, and the levels and yaw bins follow")
-    p.add_argument("--flight-offset-m", type=float, default=15.0,
-                   help="with --flight: plan patches this far from each pose too (default %(default)s)")
-    p.add_argument("--flight-yaw-margin-deg", type=float, default=10.0,
-                   help="with --flight: and with the yaw off by this much either way (default %(default)s)")
+    p.add_argument("--prior-yaw-sigma-deg", type=float, default=5.0,
+                   help="with --flight: yaw error of the flight's attitude priors, one sigma (default %(default)s)")
+    p.add_argument("--flight-offset-m", type=float,
+                   help="with --flight: plan patches from priors up to this far from each pose (default: 3 x "
+                        "--prior-sigma-m)")
+    p.add_argument("--flight-yaw-margin-deg", type=float,
+                   help="with --flight: and with the yaw off by up to this much either way (default: 3 x "
+                        "--prior-yaw-sigma-deg)")
     p.add_argument("--bounds", type=float, nargs=4, metavar=("WEST", "SOUTH", "EAST", "NORTH"),
-                   help="only the area the reference patches cover, in the orthophoto's CRS; tiles outside are "
-                        "detected in flight")
+                   help="only the area the reference patches cover, in the orthophoto's CRS; a frame outside gets "
+                        "only the tiles held, the node detecting the others between frames")
     p.add_argument("--levels", type=int, nargs="+", metavar="L",
                    help="GSD levels to build (map GSD x 2^(L/2)) instead of those the ranges need")
     p.add_argument("--yaw-bins", type=int, nargs="+", metavar="I",
@@ -140,6 +144,10 @@ def register(subparsers) -> None:
     add_cluster_arguments(p, "detect the tiles", "default: one per CPU core")
     p.add_argument("--tiles-per-task", type=int,
                    help="tiles a Dask task detects (default: deco_tools.mapbuild.TILES_PER_TASK)")
+    p.add_argument("--descriptors", choices=("float16", "int8"), default="float16",
+                   help="descriptor storage: float16 (where its matching parity holds, else float32) or int8 with a "
+                        "scale per descriptor (where its parity holds, else as float16), about 46 %% smaller "
+                        "(default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
                    "partial build of another map or pipeline")
     p.add_argument("--json", action="store_true", help="print one JSON summary")
