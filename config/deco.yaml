@@ -58,6 +58,8 @@ tracking:
   enabled: true  # use the last fixes carried to the frame time: frame-to-map tracking (tracking.guided), and the DSM renders of the depth source and the depth check when that is tighter than the frame's prior (~/status render_from)
   max_age_s: 3.0  # fixes older than this are not carried [0, 60]
   drift_m_per_s: 1.5  # the carried position's sigma grows by this per second since the last fix (constant-velocity error of a turning or accelerating UAV) [0, 100]
+  acceleration_mps2: 2.0  # 1-sigma acceleration of the UAV between two frames: the process noise of the constant-velocity filter over the fixes (turns, wind) [0.01, 100]
+  fix_sigma_floor_m: 0.5  # the filter takes a fix as at least this uncertain (the covariance PnP reports is often optimistic; one fix a metre off must not throw the velocity) [0.01, 100]
   max_speed_mps: 30.0  # the fastest the UAV flies: two fixes that imply more give no velocity, and with a single fix the carried position's sigma grows by this per second [0.1, 200]
   max_sigma_m: 5.0  # a prediction less certain than this is not tracked: the full pipeline runs (the first frame after a single fix, a long gap) [0.1, 1000]
   guided: true  # track each frame against the map from the pose the last fixes predict: the reference keypoints projected into the image, each query keypoint matched only near its predicted position, then PnP; the full pipeline relocalizes when the track is lost (~/status tracking, track_lost)
@@ -77,6 +79,7 @@ tracking:
   max_innovation_m: 5.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]
   max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
   relocalize_sigma_m: 0.0  # a lost track relocalizes first from the prediction, with this sigma (or the prediction's, if larger): a smaller patch for the global matcher and tighter gates than the frame's prior; when that fails, from the frame's prior (0: from the frame's prior only) [0, 100]
+  escalate_top_k: 512  # a track lost for want of support (too few keypoints, matches or inliers) is tried once more at models.query_edge with this many keypoints before relocalizing, which then reuses that detection (0: relocalize at once) [0, 4096]
   full_top_k: 0  # K of the frames that are not tracked (relocalizations, the first frame): tracked frames are cheap, so these may spend more; 0: covis.top_k [0, 4096]
   full_reference_keypoints: 0  # reference keypoints of those frames (0: reference.max_keypoints) [0, 100000]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]

@@ -126,6 +126,12 @@ class TrackingConfig:
     drift_m_per_s: float = option(1.5, "the carried position's sigma grows by this per second since the last fix "
                                        "(constant-velocity error of a turning or accelerating UAV)",
                                   range=(0.0, 100.0))
+    acceleration_mps2: float = option(2.0, "1-sigma acceleration of the UAV between two frames: the process noise of "
+                                           "the constant-velocity filter over the fixes (turns, wind)",
+                                      range=(0.01, 100.0))
+    fix_sigma_floor_m: float = option(0.5, "the filter takes a fix as at least this uncertain (the covariance PnP "
+                                           "reports is often optimistic; one fix a metre off must not throw the "
+                                           "velocity)", range=(0.01, 100.0))
     max_speed_mps: float = option(30.0, "the fastest the UAV flies: two fixes that imply more give no velocity, and "
                                         "with a single fix the carried position's sigma grows by this per second",
                                   range=(0.1, 200.0))
@@ -174,6 +180,10 @@ class TrackingConfig:
                                             "matcher and tighter gates than the frame's prior; when that fails, "
                                             "from the frame's prior (0: from the frame's prior only)",
                                        range=(0.0, 100.0))
+    escalate_top_k: int = option(512, "a track lost for want of support (too few keypoints, matches or inliers) "
+                                      "is tried once more at models.query_edge with this many keypoints before "
+                                      "relocalizing, which then reuses that detection (0: relocalize at once)",
+                                 range=(0, 4096))
     full_top_k: int = option(0, "K of the frames that are not tracked (relocalizations, the first frame): "
                                 "tracked frames are cheap, so these may spend more; 0: covis.top_k",
                              range=(0, 4096))

@@ -66,6 +66,12 @@ class Status(enum.IntEnum):
     INTERNAL_ERROR = 12
 
 
+SUPPORT_LOSSES = (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED, Status.REJECTED_INLIERS,
+                  Status.REJECTED_INLIER_RATIO)
+"""A track lost for want of support, which more keypoints may give (tracking.escalate_top_k);
+a fix that disagrees with the prediction or the attitude is a relocalization's case."""
+
+
 @dataclass(frozen=True)
 class Frame:
     """One camera frame with its priors, in the map's local ENU frame."""
@@ -277,11 +283,18 @@ class Localizer:
             if self.track_detector is not self.detector and t.retrack:
                 attempts.append((Pass.RETRACK, self.detector, self.reference))
             losses = []
-            for run, detector, reference in attempts:
-                with _timed(timings, Stage.DETECT, run):
-                    detected = self._detect_query(image, t.query_edge, detector)
+            attempt = 0
+            while attempt < len(attempts):
+                run, detector, reference = attempts[attempt]
+                attempt += 1
+                if run is Pass.ESCALATE and candidates is not None:
+                    detected, top_k = candidates, t.escalate_top_k
+                else:
+                    edge, top_k = (0, t.escalate_top_k) if run is Pass.ESCALATE else (t.query_edge, t.top_k)
+                    with _timed(timings, Stage.DETECT, run):
+                        detected = self._detect_query(image, edge, detector)
                 try:
-                    tracked = self._track(frame, mode, detected, carried, timings, run, reference)
+                    tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k)
                 except FrameError as exc:
                     lost = exc
                 else:
@@ -291,9 +304,13 @@ class Localizer:
                         return
                     lost = tracked.error
                 losses.append(f"{lost.status.name.lower()}: {lost.reason}" if len(attempts) == 1 else
-                              f"{detector.name} {lost.status.name.lower()}: {lost.reason}")
-                if detector is self.detector and (not t.query_edge or t.query_edge == self.config.models.query_edge):
+                              f"{run.value} {detector.name} {lost.status.name.lower()}: {lost.reason}")
+                full_size = run is Pass.ESCALATE or not t.query_edge or t.query_edge == self.config.models.query_edge
+                if detector is self.detector and full_size:
                     candidates = detected
+                if (attempt == len(attempts) and run is not Pass.ESCALATE and lost.status in SUPPORT_LOSSES
+                        and (t.escalate_top_k > t.top_k or (t.escalate_top_k and not full_size))):
+                    attempts.append((Pass.ESCALATE, self.detector, self.reference))
             result.track_lost = "; ".join(losses)
         if result.track_lost:
             # the fixes stay: a relocalized fix with the last one gives the velocity again
@@ -339,7 +356,9 @@ class Localizer:
             gap = float(np.hypot(*(carried.position[:2] - np.asarray(frame.prior_position, float)[:2])))
             limit = 3.0 * (frame.prior_sigma_m + carried.sigma_m)
             if gap > limit:
-                return None, f"the prediction is {gap:.0f} m from the frame's prior (3 sigmas of both: {limit:.0f} m)"
+                return None, (f"the prediction {np.round(carried.position[:2], 1).tolist()} is {gap:.0f} m from the "
+                              f"frame's prior {np.round(np.asarray(frame.prior_position, float)[:2], 1).tolist()} "
+                              f"(3 sigmas of both: {limit:.0f} m)")
         if not self.refmap.contains(carried.position[:2])[0]:
             return None, "the predicted position is outside the map"
         return carried, ""
@@ -499,7 +518,7 @@ class Localizer:
             p.error = exc
 
     def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
-               timings: dict, run: Pass, features: ReferenceFeatureCache) -> "_Pass":
+               timings: dict, run: Pass, features: ReferenceFeatureCache, top_k: int) -> "_Pass":
         """Frame-to-map tracking of the frame's ``candidates``: the reference patch of
         ``features`` at the predicted pose, its keypoints projected into the image, the
         query keypoints (ranked by the DSM rendered there in mode deco) matched only near
@@ -517,7 +536,7 @@ class Localizer:
         if mode == "deco":
             with _timed(timings, Stage.RENDER, run):
                 covis_map = self._rendered_covis(R_wc, centre, frame.intrinsics, t.render_scale)
-        p = self._select(candidates, covis_map, reference, timings, run, top_k=t.top_k)
+        p = self._select(candidates, covis_map, reference, timings, run, top_k=top_k)
         with _timed(timings, Stage.LIFT, run):
             ref_xy = reference.local_xy(reference.features.keypoints_xy)
             points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])

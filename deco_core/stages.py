@@ -43,6 +43,10 @@ class Pass(str, enum.Enum):
     """A frame tracked against the map from the predicted pose (guided matching)."""
     RETRACK = "retrack"
     """The same with the pipeline's detector, after tracking.detector's attempt lost the track."""
+    ESCALATE = "escalate"
+    """The same at the pipeline's image size and tracking.escalate_top_k keypoints, after
+    the attempts at tracking.query_edge found too little support (the relocalization
+    reuses its detection)."""
 
 
 def stage_key(stage: Stage, run: Pass = Pass.FIRST) -> str:

@@ -114,7 +114,8 @@ class MemoDetector:
 
 
 TRACK_DETECT_KEY = stage_key(Stage.DETECT, Pass.TRACK)
-DETECT_KEYS = (TRACK_DETECT_KEY, stage_key(Stage.DETECT, Pass.RETRACK), stage_key(Stage.DETECT))
+DETECT_KEYS = (TRACK_DETECT_KEY, stage_key(Stage.DETECT, Pass.RETRACK), stage_key(Stage.DETECT, Pass.ESCALATE),
+               stage_key(Stage.DETECT))
 """A frame's detections in the order the localizer asks for them."""
 
 
@@ -132,11 +133,6 @@ def charge_reused_detections(result: LocalizationResult, detector, track_detecto
         for key, seconds in zip([k for k in keys if k in timings], memo.pop_reused()):
             timings[key] += seconds * 1e3
             timings[stage_key(Stage.TOTAL)] += seconds * 1e3
-    return result
-    timings = result.timings_ms
-    for key, seconds in zip([k for k in DETECT_KEYS if k in timings], detector.pop_reused()):
-        timings[key] += seconds * 1e3
-        timings[stage_key(Stage.TOTAL)] += seconds * 1e3
     return result
 
 

@@ -70,7 +70,7 @@ def test_user_file_overrides_a_subset(tmp_path):
         ({"covis": {"top_k": 0}}, r"covis.top_k must be in \[1, 4096\], got 0"),
         ({"covis": {"top_k": "many"}}, "covis.top_k: expected an integer, got 'many'"),
         ({"covis": {"lamda": 1.0}}, r"covis.lamda: unknown key \(did you mean covis.lam\?\)"),
-        ({"tracking": {"zzz": 1}}, r"tracking.zzz: unknown key \(valid keys are \['attitude_sigma_deg'"),
+        ({"tracking": {"zzz": 1}}, r"tracking.zzz: unknown key \(valid keys are \['acceleration_mps2'"),
         ({"covis": {"kernel_size": 4}}, "covis.kernel_size must be odd, got 4"),
         ({"pnp": {"confidence": 2.0}}, r"pnp.confidence must be in \[0.5, 0.999999\], got 2.0"),
         ({"pnp": {"iterations": 1e11}}, "pnp.iterations: expected an integer, got 100000000000.0"),

@@ -176,3 +176,20 @@ def test_a_tracking_detector_of_its_own_tracks_with_its_own_reference_features(f
     assert states[2:].count("tracked") >= 6, [(r.tracking, r.track_lost) for r, _ in results]
     _assert_no_wrong_tracked_fix(results)
     assert all(r.success and horizontal_error(r, rec) < 1.5 for r, rec in results)
+
+
+def test_a_track_short_of_support_is_tried_at_full_size_before_relocalizing(flight):
+    """tracking.top_k 16 leaves the 320-px attempt short of inliers: the frame is tracked
+    again at models.query_edge with tracking.escalate_top_k keypoints, and that detection
+    is the one a relocalization would have run; with escalate_top_k 0 it relocalizes."""
+    results = _fly(flight, from_dict({"tracking": {"top_k": 16}}), frames=6)
+    escalated = [r for r, _ in results[2:] if r.fix_pass == "escalate"]
+    assert len(escalated) >= 3, [(r.tracking, r.fix_pass, r.track_lost) for r, _ in results]
+    for r in escalated:
+        assert r.tracking == "tracked" and r.track_lost == ""
+        assert {"track.detect", "escalate.detect", "escalate.match", "escalate.pnp"} <= set(r.timings_ms)
+        assert "detect" not in r.timings_ms and r.num_selected > 16
+    _assert_no_wrong_tracked_fix(results)
+    plain = _fly(flight, from_dict({"tracking": {"top_k": 16, "escalate_top_k": 0}}), frames=4)
+    assert [r.tracking for r, _ in plain[2:]] == ["relocalized"] * 2, [r.track_lost for r, _ in plain]
+    assert all("escalate" not in r.track_lost for r, _ in plain)

@@ -25,6 +25,7 @@ frames by design (latest-frame queue).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import importlib
 import json
 import os
@@ -89,6 +90,21 @@ NODE_LAUNCHER = (
 dies (a SIGKILL or the OOM killer leaves no finally to stop the node); set in the
 child itself, as a preexec_fn is unsafe in the player's threaded process."""
 ISOLATED_DOMAINS = range(1, 100)
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_writer profile_name="deco_replay_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
+  </profiles>
+</dds>
+"""
+"""The replay's inputs and outputs are reliable (nothing lost for the evaluation): a sample
+the local transport drops (a 0.9 MB image beside small messages) is repaired at the
+writer's next heartbeat, every 3 s by Fast DDS's default, which held priors and IMU
+samples back 2-3 s and handed them over in bursts. Every 50 ms in the player and the node."""
 CLOCK_PERIOD_NS = 10_000_000
 """/clock at 100 Hz at most: one message before each IMU sample (200 Hz) cost the node
 an executor wake-up each, a fifth of a core, which no flight on wall time pays."""
@@ -532,11 +548,28 @@ class Network:
 def _network(options: ReplayOptions) -> Network:
     """Isolated (default): discovery on this host only, on ``domain_id`` or a domain no
     participant here uses; ``system_network``: the environment's, or ``domain_id``."""
+    profile = fastdds_profile_env()
     if options.system_network:
         domain = options.domain_id
-        return Network(domain, {} if domain is None else {"ROS_DOMAIN_ID": str(domain)})
+        return Network(domain, profile | ({} if domain is None else {"ROS_DOMAIN_ID": str(domain)}))
     domain = options.domain_id if options.domain_id is not None else free_domain_id()
-    return Network(domain, {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    return Network(domain, profile | {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+
+
+def fastdds_profile_env() -> dict[str, str]:
+    """FASTRTPS_DEFAULT_PROFILES_FILE with FASTDDS_PROFILE (content-keyed in the cache),
+    unless the environment names a profiles file of its own."""
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        return {}
+    digest = hashlib.sha256(FASTDDS_PROFILE.encode()).hexdigest()[:12]
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "deco" / "fastdds"
+    path = base / f"replay-{digest}.xml"
+    if not path.is_file() or path.read_text() != FASTDDS_PROFILE:
+        base.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(f".{os.getpid()}.partial")
+        partial.write_text(FASTDDS_PROFILE)
+        partial.replace(path)
+    return {"FASTRTPS_DEFAULT_PROFILES_FILE": str(path)}
 
 
 def free_domain_id() -> int:
