@@ -146,8 +146,8 @@ def register(subparsers) -> None:
                    help="tiles a Dask task detects (default: deco_tools.mapbuild.TILES_PER_TASK)")
     p.add_argument("--descriptors", choices=("float16", "int8"), default="float16",
                    help="descriptor storage: float16 (where its matching parity holds, else float32) or int8 with a "
-                        "scale per descriptor (where its parity holds, else as float16), about 46 %% smaller "
-                        "(default %(default)s)")
+                        "scale per descriptor (where its parity holds, else as float16): 46 %% smaller, T@1 "
+                        "1.7 points lower on the demo set (docs/performance.md; default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
                    "partial build of another map or pipeline")
     p.add_argument("--json", action="store_true", help="print one JSON summary")
