@@ -38,7 +38,9 @@ log = logging.getLogger(__name__)
 _EDGE_MARGIN_PX = 4
 MAX_SUBSTITUTE_YAW_DEG = 30.0
 """A database's bin this far from the plan's yaw still answers for a missing one (two
-bins of the default 15 degrees; docs/performance.md, "Map feature database")."""
+bins of the default 15 degrees; on the demo flight the default matcher still localized
+frames 25 to 32 degrees from their bin: docs/performance.md, "Map database: missing
+tiles, flight planning, int8, fewer yaw bins")."""
 MAX_SUBSTITUTE_LEVELS = 2
 """... and a level this many half-octaves from the plan's (a factor 2 in GSD)."""
 
