@@ -485,3 +485,19 @@ def test_the_replay_clock_is_published_at_most_every_period_and_on_every_jump_ba
     assert sent.stamps == sim[::CLOCK_PERIOD_NS // 5_000_000]
     _publish_clock(sent, recorder, 5 * 10**8)
     assert sent.stamps[-1] == 5 * 10**8
+
+
+def test_the_replay_gives_its_writers_a_short_heartbeat_unless_the_environment_names_a_profile(tmp_path,
+                                                                                              monkeypatch):
+    """Fast DDS repairs a dropped sample of a reliable writer at its next heartbeat, every
+    3 s by default: the replay's profile makes it 50 ms, in the player and the node."""
+    from deco_ros.ground.replay import FASTDDS_PROFILE, fastdds_profile_env
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
+    env = fastdds_profile_env()
+    path = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
+    assert path.is_relative_to(tmp_path / "deco") and path.read_text() == FASTDDS_PROFILE
+    assert "<nanosec>50000000</nanosec>" in FASTDDS_PROFILE and fastdds_profile_env() == env
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(tmp_path / "theirs.xml"))
+    assert fastdds_profile_env() == {}
