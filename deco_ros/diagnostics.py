@@ -72,6 +72,10 @@ class DiagnosticsAggregator:
     relocalized_frames: int = 0
     """Frames localized by frame-to-map tracking / whose track was lost (the full pipeline ran)."""
     last_track_lost: str = ""
+    reference_substitutes: int = 0
+    """Frames whose reference patch came from another yaw bin or level than their own (the
+    map feature database lacked those tiles: LocalizationResult.reference_substitute)."""
+    last_reference_substitute: str = ""
     worker_errors: int = 0
     last_worker_error: str = ""
     worker_error_times: deque = field(default_factory=deque)
@@ -114,11 +118,15 @@ class DiagnosticsAggregator:
 
     def frame(self, now: float, success: bool, status_name: str, reason: str, latency_ms: float,
               check_fired: bool | None = None, refined: bool = False, tracking: str = "",
-              track_lost: str = "") -> None:
+              track_lost: str = "", reference_substitute: str = "") -> None:
         """``check_fired``: the depth check's verdict (None: not run); ``refined``: the
         result came from the refined pass; ``tracking``: tracked | relocalized | full
-        (the localizer's), with ``track_lost`` the reason of a relocalization."""
+        (the localizer's), with ``track_lost`` the reason of a relocalization;
+        ``reference_substitute``: what answered for tiles the database lacks."""
         self.frames_total += 1
+        if reference_substitute:
+            self.reference_substitutes += 1
+            self.last_reference_substitute = reference_substitute
         self.tracked_frames += int(tracking == "tracked")
         if tracking == "relocalized":
             self.relocalized_frames += 1
@@ -183,6 +191,8 @@ class DiagnosticsAggregator:
                   "depth_checks": str(self.depth_check_runs), "depth_check_fired": str(self.depth_check_fired),
                   "refined_fixes": str(self.refined_fixes), "tracked_frames": str(self.tracked_frames),
                   "relocalized_frames": str(self.relocalized_frames), "last_track_lost": self.last_track_lost,
+                  "reference_substitutes": str(self.reference_substitutes),
+                  "last_reference_substitute": self.last_reference_substitute,
                   "last_worker_error": self.last_worker_error}
         if self.worker_error_times:
             return Entry("localization", ERROR, f"{len(self.worker_error_times)} worker errors in {t.window_s:g} s: "

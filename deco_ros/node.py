@@ -589,7 +589,7 @@ class DecoNodeBase:
             check = result.depth_check
             self.diag.frame(self._now(), result.success, result.status.name, result.reason, latency_ms,
                             None if check is None else check.fired, result.fix_pass == "refined",
-                            result.tracking, result.track_lost)
+                            result.tracking, result.track_lost, result.reference_substitute)
 
     def _publish_flight_stack(self, result: LocalizationResult, pose: convert.PublishedPose,
                               llh: np.ndarray, cov_true: np.ndarray) -> None:

@@ -556,6 +556,16 @@ def test_diagnostics_count_tracked_and_relocalized_frames_and_the_last_track_los
     assert values["last_track_lost"] == "pnp_failed: y"
 
 
+def test_diagnostics_count_frames_answered_by_another_bin_or_level():
+    agg = DiagnosticsAggregator()
+    agg.frame(1.0, True, "OK", "", 90.0, tracking="tracked")
+    agg.frame(1.2, True, "OK", "", 90.0, tracking="tracked", reference_substitute="yaw bin 3 answered for bin 4")
+    agg.frame(1.4, True, "OK", "", 90.0, tracking="tracked")
+    values = agg.entries(2.0)[1].values
+    assert values["reference_substitutes"] == "1"
+    assert values["last_reference_substitute"] == "yaw bin 3 answered for bin 4"
+
+
 # -- image size limits -----------------------------------------------------------
 
 
