@@ -80,8 +80,8 @@ tracking:
   max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
   relocalize_sigma_m: 0.0  # a lost track relocalizes first from the prediction, with this sigma (or the prediction's, if larger): a smaller patch for the global matcher and tighter gates than the frame's prior; when that fails, from the frame's prior (0: from the frame's prior only) [0, 100]
   escalate_top_k: 512  # a track lost for want of support (too few keypoints, matches or inliers) is tried once more at models.query_edge with this many keypoints before relocalizing, which then reuses that detection (0: relocalize at once) [0, 4096]
-  full_top_k: 0  # K of the frames that are not tracked (relocalizations, the first frame): tracked frames are cheap, so these may spend more; 0: covis.top_k [0, 4096]
-  full_reference_keypoints: 0  # reference keypoints of those frames (0: reference.max_keypoints) [0, 100000]
+  full_top_k: 768  # K of the frames that are not tracked (relocalizations, the first frame), at least covis.top_k and at most covis.num_candidates: tracked frames are cheap, so these may spend more (on a map from another time 768 localized 75 % of a 1 Hz flight within 3 m through the node, 512 65 %, inside the 1 s period) [0, 4096]
+  full_reference_keypoints: 1536  # reference keypoints of those frames, at least reference.max_keypoints [0, 100000]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]
 gravity:
   source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)

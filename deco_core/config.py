@@ -184,11 +184,13 @@ class TrackingConfig:
                                       "is tried once more at models.query_edge with this many keypoints before "
                                       "relocalizing, which then reuses that detection (0: relocalize at once)",
                                  range=(0, 4096))
-    full_top_k: int = option(0, "K of the frames that are not tracked (relocalizations, the first frame): "
-                                "tracked frames are cheap, so these may spend more; 0: covis.top_k",
+    full_top_k: int = option(768, "K of the frames that are not tracked (relocalizations, the first frame), at "
+                                  "least covis.top_k and at most covis.num_candidates: tracked frames are cheap, so these may spend more (on a map "
+                                  "from another time 768 localized 75 % of a 1 Hz flight within 3 m through the "
+                                  "node, 512 65 %, inside the 1 s period)",
                              range=(0, 4096))
-    full_reference_keypoints: int = option(0, "reference keypoints of those frames (0: reference.max_keypoints)",
-                                           range=(0, 100000))
+    full_reference_keypoints: int = option(1536, "reference keypoints of those frames, at least "
+                                                 "reference.max_keypoints", range=(0, 100000))
     max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
                                                 "attitude by more than this loses the track", range=(0.1, 180.0))
 
@@ -471,9 +473,6 @@ class LocalizerConfig:
     def __post_init__(self) -> None:
         check_options(self)
         detector = pipelines.detector(self.models.detector_name)
-        if self.tracking.full_top_k > self.covis.num_candidates:
-            raise ValueError(f"tracking.full_top_k {self.tracking.full_top_k} exceeds the {self.covis.num_candidates} "
-                             f"candidates detected (covis.top_k x covis.candidate_multiplier)")
         if self.covis.num_candidates > detector.max_candidates:
             raise ValueError(
                 f"covis.top_k x covis.candidate_multiplier = {self.covis.num_candidates} candidates, but detector "

@@ -459,11 +459,13 @@ class Localizer:
     def _full_budget(self) -> tuple[int, int]:
         """K and the reference keypoints of a frame run through the full pipeline: with
         tracking, tracked frames are cheap, so the others may spend more
-        (tracking.full_top_k, tracking.full_reference_keypoints)."""
+        (tracking.full_top_k, tracking.full_reference_keypoints), never less than a
+        configuration's own (covis.top_k, reference.max_keypoints)."""
         t, cfg = self.config.tracking, self.config
-        tracking = t.enabled and t.guided
-        return (t.full_top_k if tracking and t.full_top_k else cfg.covis.top_k,
-                t.full_reference_keypoints if tracking and t.full_reference_keypoints else cfg.reference.max_keypoints)
+        if not (t.enabled and t.guided):
+            return cfg.covis.top_k, cfg.reference.max_keypoints
+        top_k = min(max(t.full_top_k, cfg.covis.top_k), cfg.covis.num_candidates)
+        return top_k, max(t.full_reference_keypoints, cfg.reference.max_keypoints)
 
     def _select(self, candidates: Features | LazyFeatures, covis_map: CovisMap | None, reference: ReferencePatch,
                 timings: dict, run: Pass = Pass.FIRST, top_k: int = 0, covisible: np.ndarray | None = None,

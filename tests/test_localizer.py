@@ -199,6 +199,6 @@ def test_describing_only_the_selected_keypoints_gives_the_same_fixes(scene, loca
         if a.success:
             fixes += 1
             np.testing.assert_allclose(a.position_enu, b.position_enu, atol=0.01)
-        assert a.debug.candidates.num_described <= 2 * split_config.covis.top_k
+        assert a.debug.candidates.num_described <= 2 * split._full_budget()[0]  # a frame not tracked spends more
         assert "describe" in a.timings_ms
     assert fixes >= 6

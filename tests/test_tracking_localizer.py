@@ -70,11 +70,13 @@ def test_frames_after_the_first_two_are_tracked_and_accurate(tracked_flight):
     assert all(r.to_json()["tracking"] == "tracked" for r in tracked)
 
 
-def test_without_guided_tracking_every_frame_runs_the_full_pipeline(flight, tracked_flight):
+def test_without_guided_tracking_every_frame_runs_the_full_pipeline(flight):
     results = _fly(flight, from_dict({"tracking": {"guided": False}}), frames=4)
     assert [r.tracking for r, _ in results] == ["full"] * 4
-    # the full pipeline's fixes do not depend on tracking having run before
-    for (r, _), (t, _) in zip(results[:2], tracked_flight[:2]):
+    # the full pipeline's fixes do not depend on tracking having run before (at the
+    # budget of the frames not tracked, tracking.full_top_k, set to the configuration's)
+    same_budget = _fly(flight, from_dict({"tracking": {"full_top_k": 0, "full_reference_keypoints": 0}}), frames=2)
+    for (r, _), (t, _) in zip(results[:2], same_budget):
         np.testing.assert_allclose(r.position_enu, t.position_enu)
 
 
@@ -193,3 +195,14 @@ def test_a_track_short_of_support_is_tried_at_full_size_before_relocalizing(flig
     plain = _fly(flight, from_dict({"tracking": {"top_k": 16, "escalate_top_k": 0}}), frames=4)
     assert [r.tracking for r, _ in plain[2:]] == ["relocalized"] * 2, [r.track_lost for r, _ in plain]
     assert all("escalate" not in r.track_lost for r, _ in plain)
+
+
+def test_the_frames_not_tracked_spend_the_full_budget_but_never_less_than_the_configuration(flight):
+    scene, refmap, shared = flight
+    assert build_localizer(LocalizerConfig(), refmap, shared)._full_budget() == (768, 1536)
+    untracked = from_dict({"tracking": {"guided": False}})
+    assert build_localizer(untracked, refmap, shared)._full_budget() == (512, 1024)
+    larger = from_dict({"covis": {"top_k": 1024, "candidate_multiplier": 4}, "reference": {"max_keypoints": 2048}})
+    assert build_localizer(larger, refmap, shared)._full_budget() == (1024, 2048)
+    few = from_dict({"covis": {"top_k": 64, "candidate_multiplier": 4}})
+    assert build_localizer(few, refmap, shared)._full_budget()[0] == 256  # no more than were detected
