@@ -82,6 +82,7 @@ tracking:
   escalate_top_k: 512  # a track lost for want of support (too few keypoints, matches or inliers) is tried once more at models.query_edge with this many keypoints before relocalizing, which then reuses that detection (0: relocalize at once) [0, 4096]
   full_top_k: 768  # K of the frames that are not tracked (relocalizations, the first frame), at least covis.top_k and at most covis.num_candidates: tracked frames are cheap, so these may spend more (on a map from another time 768 localized 75 % of a 1 Hz flight within 3 m through the node, 512 65 %, inside the 1 s period) [0, 4096]
   full_reference_keypoints: 1536  # reference keypoints of those frames, at least reference.max_keypoints [0, 100000]
+  full_budget_period_s: 0.5  # those frames spend full_top_k and full_reference_keypoints only where the camera's period (the shortest interval between its last frames) is at least this: at 5 Hz on 2 cores a relocalization at K 768 took 1.1-2.2 s, and the frames it dropped lost the track again [0, 60]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]
 gravity:
   source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)

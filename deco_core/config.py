@@ -191,6 +191,11 @@ class TrackingConfig:
                              range=(0, 4096))
     full_reference_keypoints: int = option(1536, "reference keypoints of those frames, at least "
                                                  "reference.max_keypoints", range=(0, 100000))
+    full_budget_period_s: float = option(0.5, "those frames spend full_top_k and full_reference_keypoints only "
+                                              "where the camera's period (the shortest interval between its last "
+                                              "frames) is at least this: at 5 Hz on 2 cores a relocalization at K "
+                                              "768 took 1.1-2.2 s, and the frames it dropped lost the track again",
+                                         range=(0.0, 60.0))
     max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
                                                 "attitude by more than this loses the track", range=(0.1, 180.0))
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import enum
 import logging
 import time
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -66,6 +67,8 @@ class Status(enum.IntEnum):
     INTERNAL_ERROR = 12
 
 
+CAMERA_PERIOD_FRAMES = 10
+"""Frames whose stamps give the camera's period (Localizer.camera_period_s)."""
 SUPPORT_LOSSES = (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED, Status.REJECTED_INLIERS,
                   Status.REJECTED_INLIER_RATIO)
 """A track lost for want of support, which more keypoints may give (tracking.escalate_top_k);
@@ -239,6 +242,7 @@ class Localizer:
         self._depth_source = depth_source() if runs_depth(config) else None
         self._renderer: DsmRenderDepth | None = None
         self.track = PoseTrack(config.tracking)
+        self._stamps: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
 
     @property
@@ -261,6 +265,7 @@ class Localizer:
         result = LocalizationResult(False, Status.INTERNAL_ERROR, "", stamp_ns=int(frame.stamp_ns))
         timings = result.timings_ms
         t_start = time.perf_counter()
+        self.note_frame_stamp(int(frame.stamp_ns))
         try:
             self._run(frame, mode, debug, result, timings)
         except FrameError as exc:
@@ -456,13 +461,29 @@ class Localizer:
         sigma = float(np.sqrt(max(result.covariance[0, 0], result.covariance[1, 1])))
         self.track.add(TrackedFix(int(frame.stamp_ns), centre, result.R_wc, sigma, frame.attitude))
 
+    def note_frame_stamp(self, stamp_ns: int) -> None:
+        """A camera frame's stamp, localized or not: a caller that drops frames (the node's
+        latest-frame slot) notes every frame, so the period is the camera's."""
+        self._stamps.append(int(stamp_ns))
+
+    @property
+    def camera_period_s(self) -> float | None:
+        """The shortest interval between the last frames' stamps (the camera's period: frames
+        the node dropped only lengthen the others); None before two frames."""
+        stamps = np.sort(np.asarray(self._stamps, np.int64))
+        steps = np.diff(stamps)
+        steps = steps[steps > 0]
+        return float(steps.min()) / 1e9 if len(steps) else None
+
     def _full_budget(self) -> tuple[int, int]:
         """K and the reference keypoints of a frame run through the full pipeline: with
-        tracking, tracked frames are cheap, so the others may spend more
-        (tracking.full_top_k, tracking.full_reference_keypoints), never less than a
+        tracking, tracked frames are cheap, so the others may spend more where the
+        camera's period allows (tracking.full_top_k, tracking.full_reference_keypoints,
+        tracking.full_budget_period_s), never less than a
         configuration's own (covis.top_k, reference.max_keypoints)."""
         t, cfg = self.config.tracking, self.config
-        if not (t.enabled and t.guided):
+        period = self.camera_period_s
+        if not (t.enabled and t.guided) or period is None or period < t.full_budget_period_s:
             return cfg.covis.top_k, cfg.reference.max_keypoints
         top_k = min(max(t.full_top_k, cfg.covis.top_k), cfg.covis.num_candidates)
         return top_k, max(t.full_reference_keypoints, cfg.reference.max_keypoints)

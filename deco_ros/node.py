@@ -479,6 +479,7 @@ class DecoNodeBase:
         # An image waiting for the sample after its stamp: wake on the next one.
         self._attitude_inputs.armed = self.pairer.pending > 0
         for p in ready:
+            self.localizer.note_frame_stamp(p.stamp_ns)  # the camera's period, frames dropped included
             if p.orientation is None:
                 self._input_failure(p.stamp_ns, Status.NO_PRIOR, p.reason)
             elif self._camera is None:

@@ -197,12 +197,24 @@ def test_a_track_short_of_support_is_tried_at_full_size_before_relocalizing(flig
     assert all("escalate" not in r.track_lost for r, _ in plain)
 
 
-def test_the_frames_not_tracked_spend_the_full_budget_but_never_less_than_the_configuration(flight):
+def test_the_frames_not_tracked_spend_the_full_budget_where_the_camera_period_allows(flight):
+    """tracking.full_top_k / full_reference_keypoints at a 1 Hz camera, the configuration's
+    own at 5 Hz (a relocalization at K 768 outlasts several 0.2 s periods); never less than
+    the configuration's, never more keypoints than it detects."""
     scene, refmap, shared = flight
-    assert build_localizer(LocalizerConfig(), refmap, shared)._full_budget() == (768, 1536)
-    untracked = from_dict({"tracking": {"guided": False}})
-    assert build_localizer(untracked, refmap, shared)._full_budget() == (512, 1024)
+
+    def budget(config, stamps_s):
+        loc = build_localizer(config, refmap, shared)
+        for t in stamps_s:
+            loc.note_frame_stamp(int(t * 1e9))
+        return loc._full_budget()
+
+    one_hz, five_hz = (10.0, 11.0, 12.0), (10.0, 10.2, 11.0, 12.0)  # 5 Hz with frames dropped
+    assert budget(LocalizerConfig(), ()) == (512, 1024)  # the first frame: no period yet
+    assert budget(LocalizerConfig(), one_hz) == (768, 1536)
+    assert budget(LocalizerConfig(), five_hz) == (512, 1024)
+    assert budget(from_dict({"tracking": {"guided": False}}), one_hz) == (512, 1024)
     larger = from_dict({"covis": {"top_k": 1024, "candidate_multiplier": 4}, "reference": {"max_keypoints": 2048}})
-    assert build_localizer(larger, refmap, shared)._full_budget() == (1024, 2048)
+    assert budget(larger, one_hz) == (1024, 2048)
     few = from_dict({"covis": {"top_k": 64, "candidate_multiplier": 4}})
-    assert build_localizer(few, refmap, shared)._full_budget()[0] == 256  # no more than were detected
+    assert budget(few, one_hz)[0] == 256
