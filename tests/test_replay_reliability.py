@@ -300,16 +300,22 @@ def test_the_node_drops_a_negative_clock_and_keeps_spinning():
 # -- isolation -------------------------------------------------------------------------
 
 
-def test_a_replay_is_isolated_by_default_and_on_the_system_network_on_request():
+def test_a_replay_is_isolated_by_default_and_on_the_system_network_on_request(monkeypatch):
     from deco_ros.ground.replay import ISOLATED_DOMAINS, ReplayOptions, _network
+
+    monkeypatch.delenv("FASTRTPS_DEFAULT_PROFILES_FILE", raising=False)
+
+    def network_env(options):
+        env = dict(_network(options).env)
+        assert env.pop("FASTRTPS_DEFAULT_PROFILES_FILE")  # the 50 ms heartbeat, on every network
+        return env
 
     isolated = _network(ReplayOptions())
     assert isolated.env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert isolated.domain_id in ISOLATED_DOMAINS and isolated.env["ROS_DOMAIN_ID"] == str(isolated.domain_id)
-    assert _network(ReplayOptions(domain_id=7)).env == {"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE":
-                                                        "LOCALHOST"}
-    assert _network(ReplayOptions(system_network=True)).env == {}
-    assert _network(ReplayOptions(system_network=True, domain_id=7)).env == {"ROS_DOMAIN_ID": "7"}
+    assert network_env(ReplayOptions(domain_id=7)) == {"ROS_DOMAIN_ID": "7", "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    assert network_env(ReplayOptions(system_network=True)) == {}
+    assert network_env(ReplayOptions(system_network=True, domain_id=7)) == {"ROS_DOMAIN_ID": "7"}
 
 
 @pytest.mark.ros
