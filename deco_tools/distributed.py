@@ -87,10 +87,19 @@ def dask_client(spec: ClusterSpec):
         with client:
             yield client
         return
-    # processes, not threads: the detector and the rasters are not shared between threads
-    with LocalCluster(n_workers=spec.local_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
-        yield client
+    # The scheduler runs in this process: its INFO lines, and a closed comm's traceback
+    # at shutdown (distributed.batched), are not the user's; held at ERROR until the
+    # cluster is gone, as LocalCluster's own silence_logs is lifted before its last words.
+    quiet = logging.getLogger("distributed")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        # processes, not threads: the detector and the rasters are not shared between threads
+        with LocalCluster(n_workers=spec.local_workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+            yield client
+    finally:
+        quiet.setLevel(level)
 
 
 def fan_out(client, fn: Callable, tasks: Sequence[tuple], weights: Sequence[int], desc: str, unit: str,

@@ -89,12 +89,14 @@ def test_replayed_mcap_bag_matches_offline_localization(scene, refmap, offline, 
     assert run.images == n and run.node_returncode in (0, -2)
     fixed_offline = sum(r.success for r in offline)
     assert fixed_offline >= 0.75 * n, [r.reason for r in offline if not r.success]
-    # lockstep: the node sees every frame with the offline inputs, so it fixes as many
-    _check_outputs(bag, run.out, refmap, n, min_fixes=fixed_offline)
+    # lockstep: the node sees every frame with the offline inputs but the attitude, which
+    # is the IMU sample paired with the image (the scene's own offline): a frame at the
+    # gates' edge (11 inliers against 12) may go either way, no more than one
+    _check_outputs(bag, run.out, refmap, n, min_fixes=fixed_offline - 1)
     report = evaluate(bag, run.out)
     assert report.frames == n and report.dropped == 0
     offline_t3 = summarize_results(offline, scene).t3
-    assert abs(report.t3 - offline_t3) <= 2.0, (report, offline_t3)
+    assert abs(report.t3 - offline_t3) <= 100.0 / n + 1e-9, (report, offline_t3)  # that one frame at most
     assert report.latency_ms.median > 0
 
 
