@@ -185,9 +185,9 @@ class TrackingConfig:
                                       "relocalizing, which then reuses that detection (0: relocalize at once)",
                                  range=(0, 4096))
     full_top_k: int = option(768, "K of the frames that are not tracked (relocalizations, the first frame), at "
-                                  "least covis.top_k and at most covis.num_candidates: tracked frames are cheap, so these may spend more (on a map "
-                                  "from another time 768 localized 75 % of a 1 Hz flight within 3 m through the "
-                                  "node, 512 65 %, inside the 1 s period)",
+                                  "least covis.top_k and at most covis.num_candidates: tracked frames are cheap, "
+                                  "so these may spend more (on a map from another time 768 localized 75 % of a "
+                                  "1 Hz flight within 3 m through the node, 512 65 %, inside the 1 s period)",
                              range=(0, 4096))
     full_reference_keypoints: int = option(1536, "reference keypoints of those frames, at least "
                                                  "reference.max_keypoints", range=(0, 100000))

@@ -61,8 +61,10 @@ class _ConstantVelocity:
         G = np.array([[0.5 * dt * dt], [dt]])
         return F @ self.state, F @ self.P @ F.T + acceleration ** 2 * (G @ G.T)
 
-    def update(self, stamp_ns: int, position: np.ndarray, sigma_m: float, acceleration: float) -> None:
-        state, P = self.predicted(stamp_ns, acceleration)
+    def update(self, stamp_ns: int, position: np.ndarray, sigma_m: float,
+               predicted: tuple[np.ndarray, np.ndarray]) -> None:
+        """The fix at ``stamp_ns``, given ``predicted(stamp_ns, ...)`` (the caller gates on it)."""
+        state, P = predicted
         gain = P[:, 0] / (P[0, 0] + sigma_m ** 2)
         self.state = state + np.outer(gain, np.asarray(position, float) - state[0])
         self.P = P - np.outer(gain, P[0])
@@ -97,7 +99,7 @@ class PoseTrack:
                 # (a wrong fix, an injected displacement), not the speed it learnt
                 self._restart(fix, sigma, (state[1], float(np.sqrt(P[1, 1]))))
             else:
-                self._filter.update(fix.stamp_ns, fix.position, sigma, t.acceleration_mps2)
+                self._filter.update(fix.stamp_ns, fix.position, sigma, (state, P))
                 self._updates += 1
         self._last = fix
 
