@@ -22,11 +22,13 @@ from deco_tools.commands.synth import options_from_args
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import PriorNoise, noisy_prior
 from deco_tools.synth.camera_errors import CameraErrors, apply_camera_errors, motion_kernel
+from deco_tools.synth.city import draw_cars
 from deco_tools.synth.conventional import plan_mosaic
 from deco_tools.synth.epoch import earlier_world
 from deco_tools.synth.generate import build_scene, generate_scene, rng_for
 from deco_tools.synth.imu import R_BODY_CAMERA
 from deco_tools.synth.options import DJI_DISTORTION, ERROR_PRESETS, SynthOptions, with_errors
+from deco_tools.synth.surface import rasterize
 
 TINY = SynthOptions(tile_m=200.0, cell_m=0.5, dsm_gsd_m=0.5, tex_factor=1, ortho_gsd_m=0.25, frames=2,
                     camera="160x120", altitude_min_m=50.0, altitude_max_m=120.0, max_range_m=250.0, seed=3)
@@ -219,6 +221,39 @@ def test_time_gap_map_is_older_than_the_flight(scenes):
     assert raised(z_gap) < raised(z_clean)
     assert np.abs(_gray(_ortho(gap)) - _gray(_ortho(clean))).mean() > 5.0
     assert _truth(gap) == _truth(clean) and _frames_equal(gap, clean)
+
+
+def test_time_gap_map_keeps_the_roofs_of_the_buildings_standing_then(scenes):
+    """The buildings put up since are razed, not left out of the surface's draws:
+    leaving them out repainted every roof drawn after the first of them."""
+    clean, gap = _ortho(scenes()).astype(np.float64), _ortho(scenes(time_gap=True)).astype(np.float64)
+    model = build_scene(TINY)
+    earlier = earlier_world(model.layout, rng_for(TINY.seed, "time_gap"))
+    px = TINY.cell_m / TINY.ortho_gsd_m
+    kept = [b for b in model.layout.buildings if b.id not in earlier.built_since]
+    assert len(kept) >= 5 and len(earlier.built_since) == len(earlier.sites) >= 1
+    for b in kept:                             # the same colour, under the winter sun's dimmer light
+        r0, c0, r1, c1 = b.rect
+        sl = np.s_[int((r0 + 2) * px):int((r1 - 2) * px), int((c0 + 2) * px):int((c1 - 2) * px)]
+        now, then = clean[sl].reshape(-1, 3), gap[sl].reshape(-1, 3)
+        def chroma(rgb):
+            return np.median(rgb / np.maximum(rgb.sum(1, keepdims=True), 1.0), 0)
+        assert np.abs(chroma(then) - chroma(now)).max() < 0.005, b.id
+        assert np.median(then.sum(1)) < np.median(now.sum(1)), b.id
+    # the surface: the kept roofs' albedo the flight's (but where a crown of another size
+    # overhangs), the razed footprints bare terrain
+    flight = rasterize(model.layout, draw_cars(rng_for(TINY.seed, "cars"), model.layout.car_slots,
+                                               TINY.car_occupancy), rng_for(TINY.seed, "surface"), TINY.tex_factor)
+    ref = rasterize(earlier.drawn, (), rng_for(TINY.seed, "surface"), TINY.tex_factor, leaf_off=True,
+                    razed=earlier.built_since)
+    for b in model.layout.buildings:
+        roof = flight.building_id == b.id
+        if b.id in earlier.built_since:
+            assert (ref.building_id[roof] == 0).all()
+            assert np.array_equal(ref.heights[roof], model.layout.terrain[roof])
+        else:
+            assert (ref.building_id[roof] == b.id).all()
+            assert (ref.albedo[roof] == flight.albedo[roof]).all(1).mean() > 0.99, b.id
 
 
 # -- the camera's and the IMU's errors --------------------------------------------

@@ -23,6 +23,8 @@ class EarlierWorld:
     layout: CityLayout
     sites: tuple[tuple[int, int, int, int], ...]   # footprints (cells) of the buildings built since
     trees_missing: int
+    drawn: CityLayout            # the earlier layout with the buildings built since, for rasterize(razed=)
+    built_since: frozenset[int]  # their ids
 
 
 def earlier_world(layout: CityLayout, rng: np.random.Generator) -> EarlierWorld:
@@ -36,7 +38,8 @@ def earlier_world(layout: CityLayout, rng: np.random.Generator) -> EarlierWorld:
     earlier = replace(layout, buildings=tuple(b for b in buildings if b.id not in gone),
                       roof_details=tuple(d for d in layout.roof_details if d.building not in gone), trees=trees)
     sites = tuple(b.rect for b in buildings if b.id in gone)
-    return EarlierWorld(earlier, sites, int(len(layout.trees) - len(trees)))
+    drawn = replace(earlier, buildings=buildings, roof_details=layout.roof_details)
+    return EarlierWorld(earlier, sites, int(len(layout.trees) - len(trees)), drawn, frozenset(gone))
 
 
 def paint_sites(albedo: np.ndarray, sites, tex_factor: int, rng: np.random.Generator) -> None:

@@ -4,10 +4,12 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+import rasterio
+from rasterio.io import DatasetWriter
 from tqdm import tqdm
 
 from deco_core.attitude import Attitude, attitude_from_camera_to_world, camera_to_world
@@ -95,11 +97,12 @@ def build_scene(options: SynthOptions) -> SceneModel:
     return SceneModel(o, layout, tracer, renderer, K, geo, sun)
 
 
-def write_reference(scene: SceneModel, out_dir: Path) -> dict:
+def write_reference(scene: SceneModel, out_dir: Path, into: _MapTile | None = None) -> dict:
     """reference/ortho.tif and reference/dsm.tif (cross-domain: another epoch, season
     and source: cars parked elsewhere, leaf-off vegetation, other sun, colours, blur;
-    time gap: an earlier year; and the real world's map errors of the options).
-    Returns what the map is, for scene.yaml's ``reference``."""
+    time gap: an earlier year; and the real world's map errors of the options), or
+    ``into`` a tile's windows of a map of tiles. Returns what the map is, for
+    scene.yaml's ``reference``."""
     o = scene.options
     geo = scene.geo
     tex_gsd = o.cell_m / o.tex_factor
@@ -109,14 +112,17 @@ def write_reference(scene: SceneModel, out_dir: Path) -> dict:
     look = rng_for(o.seed, "ref_look") if o.cross_domain else None
     if o.cross_domain or o.time_gap:
         sites: tuple = ()
+        drawn, razed = layout, frozenset()
         if o.time_gap:
             gap = rng_for(o.seed, "time_gap")
             earlier = earlier_world(layout, gap)
             layout, sites = earlier.layout, earlier.sites
+            drawn, razed = earlier.drawn, earlier.built_since
             errors["time_gap"] = {"buildings_built_since": len(sites), "trees_planted_since": earlier.trees_missing}
         ref_cars = draw_cars(rng_for(o.seed, "ref_cars"), layout.car_slots, o.car_occupancy)
         # another season too: bare trees and winter lawns in the reference
-        ref_surface = rasterize(layout, ref_cars, rng_for(o.seed, "surface"), o.tex_factor, leaf_off=True)
+        ref_surface = rasterize(drawn, ref_cars, rng_for(o.seed, "surface"), o.tex_factor, leaf_off=True,
+                                razed=razed)
         if sites:
             paint_sites(ref_surface.albedo, sites, o.tex_factor, gap)
         if o.cross_domain:
@@ -142,9 +148,6 @@ def write_reference(scene: SceneModel, out_dir: Path) -> dict:
     if o.ortho_holes:
         rgb = ortho.ortho_with_holes(rgb, o.ortho_holes, o.ortho_gsd_m, rng_for(o.seed, "ortho_holes"))
         nodata = ortho.ORTHO_NODATA
-    ref = Path(out_dir) / "reference"
-    ref.mkdir(parents=True, exist_ok=True)
-    ortho.write_ortho(ref / "ortho.tif", rgb, geo, o.ortho_gsd_m, nodata)
     dsm_gsd = o.dsm_gsd_m
     if o.dsm_source == "terrain":
         dsm_gsd = o.terrain_gsd_m
@@ -155,7 +158,13 @@ def write_reference(scene: SceneModel, out_dir: Path) -> dict:
     else:
         dsm = ortho.dsm_from_heights(heights, o.cell_m, dsm_gsd, geo.size_m, o.dsm_holes,
                                      rng_for(o.seed, "dsm_holes"))
-    ortho.write_dsm(ref / "dsm.tif", dsm, geo, dsm_gsd, o.dsm_kind)
+    if into is None:
+        ref = Path(out_dir) / "reference"
+        ref.mkdir(parents=True, exist_ok=True)
+        ortho.write_ortho(ref / "ortho.tif", rgb, geo, o.ortho_gsd_m, nodata)
+        ortho.write_dsm(ref / "dsm.tif", dsm, geo, dsm_gsd, o.dsm_kind)
+    else:
+        into.write(rgb, dsm)
     meta = {"ortho": "reference/ortho.tif", "dsm": "reference/dsm.tif", "ortho_gsd_m": o.ortho_gsd_m,
             "dsm_gsd_m": dsm_gsd, "cross_domain": o.cross_domain, "dsm_kind": o.dsm_kind, "dsm_source": o.dsm_source}
     if nodata is not None:
@@ -163,6 +172,79 @@ def write_reference(scene: SceneModel, out_dir: Path) -> dict:
     if errors:
         meta["errors"] = errors
     return meta
+
+
+@dataclass(frozen=True)
+class _MapTile:
+    """Where one tile's rasters go in the reference rasters of a map of tiles."""
+
+    ortho: DatasetWriter
+    dsm: DatasetWriter
+    row: int
+    col: int
+    tiles: int
+    geo: ortho.GeoFrame
+    """The map's frame (the DSM's heights are written against its origin height)."""
+
+    def write(self, rgb: np.ndarray, dsm: np.ndarray) -> None:
+        px, cells = self.ortho.height // self.tiles, self.dsm.height // self.tiles
+        if rgb.shape[:2] != (px, px) or min(dsm.shape) < cells:
+            raise ValueError(f"a map tile's rasters are {rgb.shape[:2]} and {dsm.shape}, not its share of the "
+                             f"map ({px} and {cells} px)")
+        ortho.write_ortho_window(self.ortho, rgb, self.row * px, self.col * px)
+        ortho.write_dsm_window(self.dsm, dsm[:cells, :cells], self.geo, self.row * cells, self.col * cells)
+
+
+def map_tile_options(options: SynthOptions, map_tiles: int, row: int, col: int) -> SynthOptions:
+    """The options of tile (row, col) of a map of ``map_tiles`` x ``map_tiles`` tiles:
+    its own world (seed) centred where it lies."""
+    c = map_tiles // 2
+    seed = int(np.random.default_rng([int(options.seed), 1000, row, col]).integers(2**31))
+    return replace(options, seed=seed, origin_easting=options.origin_easting + (col - c) * options.tile_m,
+                   origin_northing=options.origin_northing - (row - c) * options.tile_m)
+
+
+def map_tile_cells(options: SynthOptions, map_tiles: int) -> tuple[int, int, float]:
+    """A tile's orthophoto pixels and DSM cells per side, and the DSM's cell; a
+    ValueError when the map cannot be cut into whole tiles."""
+    if map_tiles < 1 or map_tiles % 2 == 0:
+        raise ValueError(f"map_tiles must be an odd number >= 1, got {map_tiles!r}")
+    o = options
+    dsm_gsd = o.terrain_gsd_m if o.dsm_source == "terrain" else o.dsm_gsd_m
+    px, cells = o.tile_m / o.ortho_gsd_m, o.tile_m / dsm_gsd
+    if abs(px - round(px)) > 1e-6 or abs(cells - round(cells)) > 1e-6:
+        raise ValueError(f"a map of tiles needs tile_m ({o.tile_m:g}) to be a whole number of orthophoto "
+                         f"({o.ortho_gsd_m:g} m) and DSM ({dsm_gsd:g} m) cells")
+    return round(px), round(cells), dsm_gsd
+
+
+def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int,
+                    progress: bool = False) -> tuple[SceneModel, dict]:
+    """reference/ortho.tif and dsm.tif of a map of ``map_tiles`` x ``map_tiles`` tiles
+    (odd), each tile's world built, written into its window and dropped before the
+    next (the memory of one tile, whatever the map's size); the frames are flown over
+    the centre tile, which is built last and returned with its reference metadata."""
+    o = options
+    px, cells, dsm_gsd = map_tile_cells(o, map_tiles)
+    half = 0.5 * map_tiles * o.tile_m
+    geo = ortho.GeoFrame(o.crs, o.origin_easting, o.origin_northing, o.origin_height, -half, half, 2 * half)
+    ref = Path(out_dir) / "reference"
+    ref.mkdir(parents=True, exist_ok=True)
+    nodata = ortho.ORTHO_NODATA if o.ortho_holes else None
+    side, dsm_side = map_tiles * px, map_tiles * cells
+    c = map_tiles // 2
+    others = [(r, k) for r in range(map_tiles) for k in range(map_tiles) if (r, k) != (c, c)]
+    with rasterio.open(ref / "ortho.tif", "w", **ortho.ortho_profile(side, side, geo, o.ortho_gsd_m, nodata)) as odst, \
+            rasterio.open(ref / "dsm.tif", "w", **ortho.dsm_profile(dsm_side, dsm_side, geo, dsm_gsd)) as ddst:
+        for row, col in tqdm(others, desc="map tiles", unit="tile", disable=not progress):
+            # a temporary: the tile's world is gone before the next is built
+            write_reference(build_scene(map_tile_options(o, map_tiles, row, col)), out_dir,
+                            _MapTile(odst, ddst, row, col, map_tiles, geo))
+        scene = build_scene(o)
+        meta = write_reference(scene, out_dir, _MapTile(odst, ddst, c, c, map_tiles, geo))
+        ortho.finish_ortho(odst)
+        ortho.finish_dsm(ddst, o.dsm_kind)
+    return scene, {**meta, "map_tiles": map_tiles}
 
 
 def _ortho_rgb(scene: SceneModel, layout: CityLayout, lit: np.ndarray, renderer: SceneRenderer,
@@ -189,16 +271,23 @@ def _ortho_rgb(scene: SceneModel, layout: CityLayout, lit: np.ndarray, renderer:
     return rgb
 
 
-def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = False) -> SceneSummary:
-    """Generate a complete scene folder; same options and seed give identical files."""
+def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = False,
+                   map_tiles: int = 1) -> SceneSummary:
+    """Generate a complete scene folder; same options and seed give identical files.
+    ``map_tiles`` > 1: the reference map is ``map_tiles`` x ``map_tiles`` tiles of
+    ``tile_m`` (write_map_tiles), the frames flown over its centre tile."""
     from deco_tools.synth.writer import SceneWriter
 
     t_start = time.perf_counter()
     o = options
     out_dir = Path(out_dir)
-    scene = build_scene(o)
-    t_world = time.perf_counter()
-    reference = write_reference(scene, out_dir)
+    if map_tiles == 1:
+        scene = build_scene(o)
+        t_world = time.perf_counter()
+        reference = write_reference(scene, out_dir)
+    else:
+        scene, reference = write_map_tiles(o, out_dir, map_tiles, progress)
+        t_world = t_start  # the tiles' worlds and rasters are built together: all reference time
     t_ref = time.perf_counter()
     terrain = scene.layout.terrain
     raster = scene.tracer.raster

@@ -41,9 +41,12 @@ BRANCH_RGB = np.array([0.36, 0.31, 0.26], np.float32)
 
 
 def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generator, tex_factor: int,
-              leaf_off: bool = False) -> Surface:
+              leaf_off: bool = False, razed: frozenset[int] = frozenset()) -> Surface:
     """``leaf_off``: bare crowns (branches over the ground they no longer hide) and
-    winter lawns, the look of a reference flown in another season."""
+    winter lawns, the look of a reference flown in another season. ``razed``: ids of
+    buildings drawn and then taken down to the terrain (their albedo is left for the
+    caller to paint): each building's look is the next draws of ``rng``, so leaving one
+    out of ``layout`` would repaint every roof drawn after it."""
     n = layout.shape[0]
     f = int(tex_factor)
     N = n * f
@@ -91,6 +94,14 @@ def rasterize(layout: CityLayout, cars: tuple[Car, ...], rng: np.random.Generato
             cv2.circle(A, (cx, cy), rad, (0.15, 0.15, 0.16), -1)
         else:
             _paint(A, sl, (0.66, 0.67, 0.7), fine, 0.08)
+    if razed:
+        gone = np.isin(bid, list(razed))
+        for d in layout.roof_details:
+            if d.building in razed:
+                r0, c0, r1, c1 = d.rect
+                gone[r0:r1, c0:c1] = True
+        heights[gone] = layout.terrain[gone]
+        bid[gone] = 0
     for hedge in layout.hedges:
         _raster_hedge(heights, A, hedge, f, rng)
     for tree in layout.trees:
