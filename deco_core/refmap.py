@@ -31,6 +31,7 @@ pixel *corners*, hence the half-pixel shifts below.
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from dataclasses import dataclass
 from functools import cached_property
@@ -41,12 +42,21 @@ import numpy as np
 import rasterio
 from affine import Affine
 from pyproj import CRS, Transformer
+from rasterio.env import set_gdal_config
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.windows import Window
 
 from deco_core.north import NorthAlignment, convergence_deg
+from deco_core.rasterlayout import TILE_PX
+from deco_core.tilecache import TileCache
 
 log = logging.getLogger(__name__)
+
+TILE_CACHE_SHARE = 4
+"""A windowed raster's tile cache holds a quarter of the map's memory budget."""
+GDAL_CACHE_MB = 64
+"""GDAL's own block cache (its default, 5 % of the RAM, would hold decoded blocks
+beside ours); a GDAL_CACHEMAX in the environment wins."""
 
 
 PLAUSIBLE_HEIGHT_M = (-1000.0, 9000.0)
@@ -98,6 +108,11 @@ class LocalFrame:
         return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f}, {self.origin_h:.3f})"
 
 
+def _bound_gdal_cache() -> None:
+    if "GDAL_CACHEMAX" not in os.environ:
+        set_gdal_config("GDAL_CACHEMAX", GDAL_CACHE_MB)
+
+
 class _Raster:
     """One raster file: georeferencing, and reads of whole or windowed data."""
 
@@ -142,19 +157,72 @@ class _Raster:
         size = self.width * self.height * self.count * self.dtype.itemsize
         self.in_memory = size <= memory_budget_bytes
         self._data: np.ndarray | None = None
+        self.cache: TileCache | None = None
         if self.in_memory:
             self._data = self._read(None)
             ds.close()
         else:
-            log.info("%s %s (%d MB) exceeds the memory budget: reading windows", role, self.path, size >> 20)
+            _bound_gdal_cache()
+            self.cache = TileCache(memory_budget_bytes // TILE_CACHE_SHARE, self._load_tile)
+            log.info("%s %s (%d MB) exceeds the memory budget: reading %d px tiles through a %d MB cache", role,
+                     self.path, size >> 20, TILE_PX, self.cache.budget_bytes >> 20)
+            self._advise_layout()
             self._check_every_block()
 
+    def _advise_layout(self) -> None:
+        """One line when the file's layout makes windows slow: strips (a window reads
+        every strip it cuts, whole) or no overviews (a coarse level reads every pixel)."""
+        block_rows, block_cols = self._ds.block_shapes[0]
+        striped = block_cols >= self.width and self.width > TILE_PX
+        bare = not self._ds.overviews(1) and max(self.width, self.height) > 4 * TILE_PX
+        if striped or bare:
+            what = " and ".join(w for w, on in (("striped (not tiled)", striped), ("without overviews", bare)) if on)
+            log.warning("%s %s is %s: windows read slower than from a tiled copy with overviews "
+                        "(deco map tile %s OUT)", self.role, self.path, what, self.path)
+
     def _check_every_block(self) -> None:
-        """Read the whole raster once, window by window, so a truncated or corrupt file
-        fails at load with its name instead of mid-flight (bounded memory: one block row)."""
+        """A truncated or corrupt file fails at load with its name instead of mid-flight.
+        A GeoTIFF's every block must lie inside the file (cheap: its offsets, not its
+        pixels); any other format is read once, window by window (one block row)."""
+        if self._ds.driver == "GTiff" and self._check_tiff_blocks():
+            return
         rows = max(1, min(self.height, (64 << 20) // max(1, self.width * self.count * self.dtype.itemsize)))
         for r0 in range(0, self.height, rows):
             self._read(Window(0, r0, self.width, min(rows, self.height - r0)))
+
+    def _check_tiff_blocks(self) -> bool:
+        """False when GDAL does not report the blocks' offsets (then the pixels are read)."""
+        file_size = self.path.stat().st_size
+        block_rows, block_cols = self._ds.block_shapes[0]
+        bands = (1,) if self._ds.interleaving != rasterio.enums.Interleaving.band else range(1, self.count + 1)
+        for band in bands:
+            for by in range(-(-self.height // block_rows)):
+                for bx in range(-(-self.width // block_cols)):
+                    offset = self._ds.get_tag_item(f"BLOCK_OFFSET_{bx}_{by}", "TIFF", bidx=band)
+                    size = self._ds.get_tag_item(f"BLOCK_SIZE_{bx}_{by}", "TIFF", bidx=band)
+                    if offset is None or size is None:
+                        return False
+                    if int(offset) + int(size) > file_size:
+                        raise MapError(f"{self.role} {self.path} is truncated: its block ({bx}, {by}) of band "
+                                       f"{band} ends at byte {int(offset) + int(size)}, past the file's end "
+                                       f"({file_size} bytes)")
+        return True
+
+    def _load_tile(self, tile_row: int, tile_col: int) -> np.ndarray:
+        r0, c0 = tile_row * TILE_PX, tile_col * TILE_PX
+        return self._read(Window(c0, r0, min(TILE_PX, self.width - c0), min(TILE_PX, self.height - r0)))
+
+    def _tiled_read(self, c0: int, r0: int, c1: int, r1: int) -> np.ndarray:
+        """[r0:r1, c0:c1] (inside the raster) assembled from cached tiles."""
+        out = np.empty((self.count, r1 - r0, c1 - c0), self.dtype)
+        for tr in range(r0 // TILE_PX, (r1 - 1) // TILE_PX + 1):
+            for tc in range(c0 // TILE_PX, (c1 - 1) // TILE_PX + 1):
+                tile = self.cache.get(tr, tc)
+                ty, tx = tr * TILE_PX, tc * TILE_PX
+                ys, ye = max(r0, ty), min(r1, ty + tile.shape[1])
+                xs, xe = max(c0, tx), min(c1, tx + tile.shape[2])
+                out[:, ys - r0:ye - r0, xs - c0:xe - c0] = tile[:, ys - ty:ye - ty, xs - tx:xe - tx]
+        return out
 
     def _read(self, window: Window | None, out_shape: tuple[int, int] | None = None) -> np.ndarray:
         try:
@@ -180,9 +248,10 @@ class _Raster:
                 out = (max(1, (r1 - r0) // decimation), max(1, (c1 - c0) // decimation))
                 data = np.stack([cv2.resize(b, out[::-1], interpolation=cv2.INTER_AREA) for b in data])
             return data
-        out_shape = None
-        if decimation > 1:
-            out_shape = (max(1, (r1 - r0) // decimation), max(1, (c1 - c0) // decimation))
+        if decimation == 1:
+            return self._tiled_read(c0, r0, c1, r1)
+        # coarse reads come from the file's overviews, when it has them, through GDAL
+        out_shape = (max(1, (r1 - r0) // decimation), max(1, (c1 - c0) // decimation))
         return self._read(Window(c0, r0, c1 - c0, r1 - r0), out_shape)
 
     def overview(self, max_side: int = 512) -> np.ndarray:
@@ -344,8 +413,9 @@ class ReferenceMap:
 
     @property
     def resident_bytes(self) -> int:
-        """Memory of the rasters held whole (those within the memory budget)."""
-        return sum(r._data.nbytes for r in (self.ortho, self.dsm) if r._data is not None)
+        """Memory of the rasters: those held whole (within the memory budget) and the
+        tile cache budgets of those read by windows."""
+        return sum(r._data.nbytes if r._data is not None else r.cache.budget_bytes for r in (self.ortho, self.dsm))
 
     @property
     def gsd(self) -> float:

@@ -78,6 +78,7 @@ from rasterio.windows import Window
 from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_centre_from_extrinsic,
                                 camera_to_world, matrix_to_quaternion)
 from deco_core.camera import Intrinsics
+from deco_core.rasterlayout import add_overviews, tiled
 from deco_tools.scene_cache import cache_root, cached_build, with_core_imports
 
 SCENE_FORMAT = "deco-scene/1"
@@ -101,14 +102,15 @@ class _Georef:
 def _write_geotiff(path: Path, data: np.ndarray, west: float, north: float, gsd: float, crs: str,
                    nodata: float | None = None) -> None:
     data = data if data.ndim == 3 else data[..., None]
-    profile = dict(driver="GTiff", width=data.shape[1], height=data.shape[0], count=data.shape[2],
-                   dtype=data.dtype, crs=CRS.from_user_input(crs), transform=from_origin(west, north, gsd, gsd),
-                   compress="deflate")  # thousands of OrthoLoC samples: a cache of GB, not tens of GB
+    profile = tiled(dict(driver="GTiff", width=data.shape[1], height=data.shape[0], count=data.shape[2],
+                         dtype=data.dtype, crs=CRS.from_user_input(crs), transform=from_origin(west, north, gsd, gsd),
+                         compress="deflate"))  # thousands of OrthoLoC samples: a cache of GB, not tens of GB
     if nodata is not None:
         profile["nodata"] = nodata
     path.parent.mkdir(parents=True, exist_ok=True)
     with rasterio.open(path, "w", **profile) as dst:
         dst.write(np.moveaxis(data, -1, 0))
+        add_overviews(dst)
 
 
 class _SceneFolder:
@@ -592,8 +594,8 @@ def _warp_ortho(maps: list[_SourceMap], utm: CRS, bounds: tuple[float, float, fl
     width, height = int(math.ceil((x1 - x0) / gsd)), int(math.ceil((y1 - y0) / gsd))
     transform = from_origin(x0, y1, gsd, gsd)
     path.parent.mkdir(parents=True, exist_ok=True)
-    profile = dict(driver="GTiff", width=width, height=height, count=3, dtype="uint8", crs=utm, transform=transform,
-                   tiled=True, blockxsize=512, blockysize=512, compress="deflate", BIGTIFF="IF_SAFER")
+    profile = tiled(dict(driver="GTiff", width=width, height=height, count=3, dtype="uint8", crs=utm,
+                         transform=transform, compress="deflate"))
     strip = 1024
     with rasterio.open(path, "w", **profile) as dst:
         for i, m in enumerate(maps):
@@ -610,6 +612,7 @@ def _warp_ortho(maps: list[_SourceMap], utm: CRS, bounds: tuple[float, float, fl
                             have = dst.read(window=win)
                             data = np.where((have == 0).all(axis=0), data, have)
                         dst.write(data, window=win)
+        add_overviews(dst)
     return x0, y1, gsd, width, height
 
 

@@ -81,6 +81,7 @@ from rasterio.windows import Window
 from deco_core.attitude import attitude_from_camera_to_world, camera_to_world, matrix_to_quaternion
 from deco_core.lens import CameraInput, LensError, camera_input
 from deco_core.north import NorthAlignment, convergence_deg
+from deco_core.rasterlayout import add_overviews, tiled
 from deco_core.refmap import MapError, ReferenceMap
 from deco_tools.dataset import SCENE_FORMAT, intrinsics_problem
 
@@ -414,9 +415,8 @@ def write_dsm(src: Path, dst: Path) -> int:
     returns the nodata cell count."""
     holes = 0
     with rasterio.open(src) as ds:
-        profile = ds.profile.copy()
-        profile.update(driver="GTiff", count=1, dtype="float32", nodata=float("nan"), compress="deflate",
-                       predictor=3, tiled=True, blockxsize=256, blockysize=256)
+        profile = tiled({**ds.profile, "driver": "GTiff", "count": 1, "dtype": "float32", "nodata": float("nan"),
+                         "compress": "deflate", "predictor": 3})
         rows = max(1, (32 << 20) // max(1, 4 * ds.width))
         with rasterio.open(dst, "w", **profile) as out:
             for row0 in range(0, ds.height, rows):
@@ -427,6 +427,7 @@ def write_dsm(src: Path, dst: Path) -> int:
                 holes += int(np.count_nonzero(np.isnan(block)))
                 out.write(block, 1, window=window)
             out.update_tags(**ds.tags(), SOURCE=str(src))
+            add_overviews(out)
     return holes
 
 

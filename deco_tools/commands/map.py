@@ -1,12 +1,16 @@
 """`deco map build (--ortho O --dsm D [--origin E N H] | --scene DIR) --out MAPDIR
 [--altitude-range MIN MAX] [--pitch-range MIN MAX] [--bounds W S E N] [--pipeline P]
-[--config F] [--workers N | --scheduler ADDRESS] [--tiles-per-task K] [--force] [--json]`:
+[--config F] [--workers N | --scheduler ADDRESS] [--tiles-per-task K] [--descriptors D]
+[--tile-features K] [--tile-selection score|spread] [--force] [--json]`:
 the map feature database (deco_tools.mapbuild), detected on a Dask cluster
 (deco_tools.distributed).
 
 `deco map import-odm PROJECT_DIR --out DIR [--world-frame auto|projected|topocentric]
 [--force] [--json]`: an OpenDroneMap project's orthophoto and DSM as the map, and its
-posed photos as a scene folder (deco_tools.odm, docs/real-maps.md)."""
+posed photos as a scene folder (deco_tools.odm, docs/real-maps.md).
+
+`deco map tile IN OUT [--force]`: a tiled copy of a raster with overviews, which the
+map reads by windows faster than a striped file (deco_core.rasterlayout)."""
 
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ def _build(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from deco_core.config import load_config, tracking_config, tracking_database_name
+    from deco_core.mapdb import TileKeep
     from deco_tools.dataset import load_scene
     from deco_tools.distributed import cluster_from_args
     from deco_tools.mapbuild import BuildRequest, FlightEnvelope, FlightPlan, MapBuildError, build_database
@@ -51,6 +56,7 @@ def _build(args: argparse.Namespace) -> int:
     request = BuildRequest(ortho, dsm, Path(args.out), config, origin, envelope, tuple(args.levels or ()),
                            tuple(args.yaw_bins or ()), tuple(args.bounds) if args.bounds else None, args.force,
                            flight=flight, cluster=cluster_from_args(args), descriptors=args.descriptors,
+                           tile_keep=TileKeep(args.tile_features, args.tile_selection),
                            **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task is not None else {}))
     report = build_database(request)
     # tracked frames detected by another detector (tracking.detector) read its own tiles
@@ -89,6 +95,14 @@ def _import_odm(args: argparse.Namespace) -> int:
               f"cells) and {scene}; {report.crs}, origin {list(report.origin)}; poses from {report.reconstruction} "
               f"({report.world_frame}); cameras {cameras}; {len(report.shots_without_image)} shots without a photo, "
               f"{len(report.images_without_shot)} photos without a pose")
+    return 0
+
+
+def _tile(args: argparse.Namespace) -> int:
+    from deco_core.rasterlayout import tile_copy
+
+    width, height = tile_copy(Path(args.input), Path(args.output), args.force)
+    print(f"{args.output}: {width} x {height} px in 512 px tiles, with overviews")
     return 0
 
 
@@ -148,6 +162,11 @@ def register(subparsers) -> None:
                    help="descriptor storage: float16 (where its matching parity holds, else float32) or int8 with a "
                         "scale per descriptor (where its parity holds, else as float16): 46 %% smaller, T@1 "
                         "1.7 points lower on the demo set (docs/performance.md; default %(default)s)")
+    p.add_argument("--tile-features", type=int, default=0, metavar="K",
+                   help="features a tile keeps (0: all the detector finds in its core; default %(default)s)")
+    p.add_argument("--tile-selection", choices=("score", "spread"), default="score",
+                   help="with --tile-features: the K best by detector score, or the best of each cell of a 4 x 4 grid "
+                        "of the tile's core first (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
                    "partial build of another map or pipeline")
     p.add_argument("--json", action="store_true", help="print one JSON summary")
@@ -170,3 +189,10 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
     p.set_defaults(func=lambda a: run_guarded(_import_odm, a))
+
+    p = sub.add_parser("tile", help="a tiled copy of a raster, with overviews (a striped orthophoto or DSM is read "
+                                    "by windows more slowly)")
+    p.add_argument("input", metavar="IN", help="the raster (GeoTIFF or anything GDAL reads)")
+    p.add_argument("output", metavar="OUT", help="the GeoTIFF to write")
+    p.add_argument("--force", action="store_true", help="replace an existing OUT")
+    p.set_defaults(func=lambda a: run_guarded(_tile, a))

@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     p.add_argument("--cross-domain", action="store_true", help="reference from another epoch, season and source "
                    "(cars moved, leaf-off trees and winter lawns, other sun and colours, blur, JPEG)")
     p.add_argument("--tile-m", type=float, default=d.tile_m)
+    p.add_argument("--map-tiles", type=int, default=1, metavar="N",
+                   help="reference map of N x N tiles of --tile-m (N odd), generated tile by tile in the memory of "
+                        "one; the frames fly over the centre tile (default 1)")
     p.add_argument("--cell-m", type=float, default=d.cell_m)
     p.add_argument("--tex-factor", type=int, default=d.tex_factor)
     p.add_argument("--ortho-gsd", type=float, default=d.ortho_gsd_m)
@@ -117,10 +120,11 @@ def check_writable(out: Path) -> None:
 
 def run(args) -> int:
     from deco_tools.commands.common import check_output_folder
-    from deco_tools.synth.generate import generate_scene
+    from deco_tools.synth.generate import generate_scene, map_tile_cells
 
     try:
         options = options_from_args(args)
+        map_tile_cells(options, args.map_tiles)
     except ValueError as exc:
         print(f"deco synth: {exc}", file=sys.stderr)
         return 2
@@ -137,10 +141,11 @@ def run(args) -> int:
     if args.bench:
         with tempfile.TemporaryDirectory(prefix="deco-synth-bench-") as tmp:
             t0 = time.perf_counter()
-            summary = generate_scene(options, args.out or Path(tmp), progress=not args.json)
+            summary = generate_scene(options, args.out or Path(tmp), progress=not args.json,
+                                     map_tiles=args.map_tiles)
             wall = time.perf_counter() - t0
     else:
-        summary = generate_scene(options, args.out, progress=not args.json)
+        summary = generate_scene(options, args.out, progress=not args.json, map_tiles=args.map_tiles)
         wall = summary.total_s
     times = summary.frame_render_s
     report = {

@@ -12,6 +12,9 @@ import cv2
 import numpy as np
 import rasterio
 from rasterio.transform import from_origin
+from rasterio.windows import Window
+
+from deco_core.rasterlayout import add_overviews, tiled
 
 
 @dataclass(frozen=True)
@@ -148,25 +151,50 @@ def ortho_with_holes(rgb: np.ndarray, holes: int, gsd: float, rng: np.random.Gen
     return out
 
 
-def write_ortho(path: Path, rgb: np.ndarray, geo: GeoFrame, gsd: float, nodata: int | None = None) -> None:
-    h, w = rgb.shape[:2]
-    profile = dict(driver="GTiff", width=w, height=h, count=3, dtype="uint8", crs=geo.crs,
-                   transform=geo.transform(gsd), compress="deflate", tiled=True, blockxsize=256,
-                   blockysize=256, photometric="RGB", interleave="pixel")
+def ortho_profile(width: int, height: int, geo: GeoFrame, gsd: float, nodata: int | None = None) -> dict:
+    profile = tiled(dict(driver="GTiff", width=width, height=height, count=3, dtype="uint8", crs=geo.crs,
+                         transform=geo.transform(gsd), compress="deflate", photometric="RGB", interleave="pixel"))
     if nodata is not None:
         profile["nodata"] = nodata
-    with rasterio.open(path, "w", **profile) as dst:
-        dst.write(np.moveaxis(rgb, -1, 0))
-        dst.update_tags(AREA_OR_POINT="Area")
+    return profile
+
+
+def dsm_profile(width: int, height: int, geo: GeoFrame, gsd: float) -> dict:
+    return tiled(dict(driver="GTiff", width=width, height=height, count=1, dtype="float32", crs=geo.crs,
+                      transform=geo.transform(gsd), compress="deflate", nodata=float("nan"), predictor=3))
+
+
+def write_ortho_window(dst, rgb: np.ndarray, row0: int = 0, col0: int = 0) -> None:
+    h, w = rgb.shape[:2]
+    dst.write(np.moveaxis(rgb, -1, 0), window=Window(col0, row0, w, h))
+
+
+def write_dsm_window(dst, dsm_local: np.ndarray, geo: GeoFrame, row0: int = 0, col0: int = 0) -> None:
+    """Heights are written ellipsoidal (local + origin height), NaN nodata."""
+    h, w = dsm_local.shape
+    dst.write((dsm_local + np.float32(geo.height)).astype(np.float32)[None], window=Window(col0, row0, w, h))
+
+
+def finish_ortho(dst) -> None:
+    dst.update_tags(AREA_OR_POINT="Area")
+    add_overviews(dst)
+
+
+def finish_dsm(dst, kind: str = "surface") -> None:
+    """``kind`` (surface | terrain) goes into the tag DSM_KIND."""
+    dst.update_tags(AREA_OR_POINT="Area", VERTICAL_DATUM="WGS84 ellipsoid", DSM_KIND=kind)
+    add_overviews(dst)
+
+
+def write_ortho(path: Path, rgb: np.ndarray, geo: GeoFrame, gsd: float, nodata: int | None = None) -> None:
+    h, w = rgb.shape[:2]
+    with rasterio.open(path, "w", **ortho_profile(w, h, geo, gsd, nodata)) as dst:
+        write_ortho_window(dst, rgb)
+        finish_ortho(dst)
 
 
 def write_dsm(path: Path, dsm_local: np.ndarray, geo: GeoFrame, gsd: float, kind: str = "surface") -> None:
-    """Heights are written ellipsoidal (local + origin height), NaN nodata; ``kind``
-    (surface | terrain) goes into the tag DSM_KIND."""
     h, w = dsm_local.shape
-    profile = dict(driver="GTiff", width=w, height=h, count=1, dtype="float32", crs=geo.crs,
-                   transform=geo.transform(gsd), compress="deflate", tiled=True, blockxsize=256,
-                   blockysize=256, nodata=float("nan"), predictor=3)
-    with rasterio.open(path, "w", **profile) as dst:
-        dst.write((dsm_local + np.float32(geo.height)).astype(np.float32)[None])
-        dst.update_tags(AREA_OR_POINT="Area", VERTICAL_DATUM="WGS84 ellipsoid", DSM_KIND=kind)
+    with rasterio.open(path, "w", **dsm_profile(w, h, geo, gsd)) as dst:
+        write_dsm_window(dst, dsm_local, geo)
+        finish_dsm(dst, kind)
