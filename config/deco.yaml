@@ -54,6 +54,15 @@ refine:
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
   trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept
   trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier) [0, 1]
+terrain:
+  dsm_kind: auto  # what the map's DSM is: surface (buildings and trees in it), terrain (a bare DEM such as Copernicus GLO-30); auto: the DSM GeoTIFF's DSM_KIND tag, else terrain when its cells are min_cell_m or coarser (auto | surface | terrain)
+  min_cell_m: 10.0  # with dsm_kind auto and no DSM_KIND tag, a DSM with cells this coarse is a terrain DEM [0.01, 10000]
+  ground_prior: true  # on a terrain map the refined pass ranks keypoints by the rendered co-visibility times the ground prior: a learned depth (depth.source; DECO-MDE where it is dsm_render) against the terrain rendered at the first pass's pose, keypoints on what the DEM lacks (roofs, trees) last
+  margin: 0.06  # a learned depth shorter than the terrain's by this fraction of it (after its scale) starts to lose the ground prior, by twice this it has none [0.001, 0.5]
+  envelope_quantile: 0.8  # the learned depth's scale per image row band is this quantile of its ratio to the terrain's (the ground is the upper envelope) [0.5, 1]
+  min_band_pixels: 200  # a row band with fewer comparable pixels sets no scale (render grid) [1, 1e+06]
+  min_comparable_fraction: 0.2  # with less of the image where both depths are valid the ground prior is not applied [0, 1]
+  render_scale: 0.25  # the terrain is rendered at this fraction of the image resolution for the ground prior [0.05, 1]
 tracking:
   enabled: true  # use the last fixes carried to the frame time: frame-to-map tracking (tracking.guided), and the DSM renders of the depth source and the depth check when that is tighter than the frame's prior (~/status render_from)
   max_age_s: 3.0  # fixes older than this are not carried [0, 60]

@@ -27,6 +27,7 @@ from deco_core.models.matchers import Matcher, create_matcher
 from deco_core.models.session import SessionConfig
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
+from deco_core.terrain import configure_for_map, dsm_kind
 
 MIN_TILE_CACHE_BYTES = 64 << 20
 """The reference-tile cache keeps at least this much, whatever the rasters take."""
@@ -154,11 +155,13 @@ class SharedSessions:
 
 def build_localizer(config: LocalizerConfig, refmap: ReferenceMap, shared: SharedSessions | None = None) -> Localizer:
     """The localizer ``config`` describes over ``refmap``, wired as the node runs it
-    (ONNX models from the export cache). ``shared``: the sessions and caches it shares
+    (ONNX models from the export cache), configured for what its DSM is
+    (deco_core.terrain). ``shared``: the sessions and caches it shares
     with other localizers over the same map (default: its own)."""
     shared = shared or SharedSessions(refmap)
     if shared.refmap is not refmap:
         raise ValueError("the shared sessions belong to another reference map")
+    config = configure_for_map(config, dsm_kind(refmap.dsm.path, refmap.dsm.gsd, config.terrain))
     tracked = tracking_config(config)
     tracking = None if tracked is config else (shared.query_detector(tracked), shared.reference(tracked))
     return Localizer(config, refmap, shared.query_detector(config), shared.matcher(config), shared.reference(config),

@@ -381,6 +381,37 @@ class RefinementConfig:
         check_options(self)
 
 
+@dataclass(frozen=True)
+class TerrainConfig:
+    """Maps whose DSM is a terrain DEM without buildings (deco_core.terrain)."""
+
+    dsm_kind: str = option("auto", "what the map's DSM is: surface (buildings and trees in it), terrain (a bare "
+                                   "DEM such as Copernicus GLO-30); auto: the DSM GeoTIFF's DSM_KIND tag, else "
+                                   "terrain when its cells are min_cell_m or coarser",
+                           choices=("auto", "surface", "terrain"))
+    min_cell_m: float = option(10.0, "with dsm_kind auto and no DSM_KIND tag, a DSM with cells this coarse is a "
+                                     "terrain DEM", range=(0.01, 10000.0))
+    ground_prior: bool = option(True, "on a terrain map the refined pass ranks keypoints by the rendered "
+                                      "co-visibility times the ground prior: a learned depth (depth.source; "
+                                      "DECO-MDE where it is dsm_render) against the terrain rendered at the first "
+                                      "pass's pose, keypoints on what the DEM lacks (roofs, trees) last")
+    margin: float = option(0.06, "a learned depth shorter than the terrain's by this fraction of it (after its "
+                                 "scale) starts to lose the ground prior, by twice this it has none",
+                           range=(0.001, 0.5))
+    envelope_quantile: float = option(0.8, "the learned depth's scale per image row band is this quantile of its "
+                                           "ratio to the terrain's (the ground is the upper envelope)",
+                                      range=(0.5, 1.0))
+    min_band_pixels: int = option(200, "a row band with fewer comparable pixels sets no scale (render grid)",
+                                  range=(1, 1000000))
+    min_comparable_fraction: float = option(0.2, "with less of the image where both depths are valid the ground "
+                                                 "prior is not applied", range=(0.0, 1.0))
+    render_scale: float = option(0.25, "the terrain is rendered at this fraction of the image resolution for the "
+                                       "ground prior", range=(0.05, 1.0))
+
+    def __post_init__(self) -> None:
+        check_options(self)
+
+
 VERTICAL_DATUMS = ("auto", "ellipsoidal", "orthometric")
 
 
@@ -466,6 +497,7 @@ class LocalizerConfig:
     covis: CovisConfig = field(default_factory=CovisConfig)
     depth_check: DepthCheckConfig = field(default_factory=DepthCheckConfig)
     refine: RefinementConfig = field(default_factory=RefinementConfig)
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     map: MapConfig = field(default_factory=MapConfig)
@@ -729,7 +761,7 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     m, r = config.models, config.refine
     if config.mode == "baseline":
         why = "mode is baseline: keypoints are ranked by detector score"
-        for section in ("depth", "depth_check", "gravity", "refine"):
+        for section in ("depth", "depth_check", "gravity", "refine", "terrain"):
             inert(section, why)
         inert("tracking.render_scale", why)
         inert("covis", why, keep=("covis.top_k", "covis.candidate_multiplier"))
@@ -739,6 +771,10 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
             inert(section, why)
     if config.mode == "deco" and not r.enabled:
         inert("refine", "refine.enabled is false: one pass", keep=("refine.enabled",))
+        inert("terrain", "refine.enabled is false: the ground prior ranks the refined pass")
+    if config.terrain.dsm_kind == "surface" or not config.terrain.ground_prior:
+        why = ("terrain.dsm_kind is surface" if config.terrain.ground_prior else "terrain.ground_prior is false")
+        inert("terrain", why, keep=("terrain.dsm_kind", "terrain.min_cell_m", "terrain.ground_prior"))
     if config.mode == "deco" and r.enabled and not r.trust_first_inliers:
         inert("refine.trust_min_covis", "refine.trust_first_inliers is false")
     if config.depth.source != "onnx":

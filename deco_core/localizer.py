@@ -40,6 +40,7 @@ from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
 from deco_core.stages import Pass, Stage, stage_key
+from deco_core.terrain import GroundPrior, ground_prior, ground_weighted, runs_ground_prior
 from deco_core.tracking import CarriedPose, PoseTrack, TrackedFix
 
 log = logging.getLogger(__name__)
@@ -119,6 +120,8 @@ class LocalizationResult:
     gravity_source: str = "none"
     depth_check: DepthCheck | None = None
     """The do-no-harm check of a learned co-visibility map (None: not run)."""
+    ground_prior: GroundPrior | None = None
+    """The refined pass's ground prior on a terrain map (None: not run; deco_core.terrain)."""
     fix_pass: str = "first"
     """first | refined | track: the pass whose selection gave the reported result."""
     refine_detail: str = ""
@@ -156,6 +159,7 @@ class LocalizationResult:
             "mean_covis_all": _finite_or_none(self.mean_covis_all),
             "gravity_source": self.gravity_source, "reached_pnp": self.reached_pnp,
             "depth_check": None if self.depth_check is None else self.depth_check.to_json(),
+            "ground_prior": None if self.ground_prior is None else self.ground_prior.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
             "tracking": self.tracking, "track_lost": self.track_lost, "relocalized_from": self.relocalized_from,
             "reference_substitute": self.reference_substitute,
@@ -200,6 +204,7 @@ class _Pass:
     pnp: PnPResult | None = None
     inlier_mask: np.ndarray | None = None
     error: FrameError | None = None
+    ground: GroundPrior | None = None
 
 
 class FrameError(Exception):
@@ -433,6 +438,7 @@ class Localizer:
         kept = first
         if refine and first.error is None:
             second = self._refined_pass(first, candidates, frame, prior, timings)
+            result.ground_prior = second.ground
             if second.error is not None:
                 detail = f"refined pass not kept: {second.error.reason}"
             else:
@@ -624,13 +630,34 @@ class Localizer:
             second = _Pass(Pass.REFINED, None, first.selection, first.selected, reference)
             second.error = FrameError(Status.DEPTH_FAILED, failure or "the DSM render at the first pose hit no surface")
             return second
+        ground = None
+        if runs_ground_prior(self.config):
+            with _timed(timings, Stage.DEPTH, Pass.REFINED):
+                ground = self._ground_prior(frame, R_wc, centre)
+            if ground is not None:
+                rendered = replace(rendered, refined=ground_weighted(rendered.refined, ground))
         verified = first.selection.indices[first.matches.indices[first.inlier_mask, 0]] \
             if params.trust_first_inliers else None
         second = self._select(candidates, rendered, reference, timings, Pass.REFINED, top_k=self._full_budget()[0],
                               covisible=verified,
                               covisible_min=params.trust_min_covis)
+        second.ground = ground
         self._solve(second, frame, prior, timings)
         return second
+
+    def _ground_prior(self, frame: Frame, R_wc: np.ndarray, centre: np.ndarray) -> GroundPrior | None:
+        """The learned depth against the terrain seen from the first pass's pose (None: a
+        depth that failed, which leaves the render's ranking)."""
+        try:
+            learned = self._depth(frame, _check_image(frame), _View(centre, attitude_from_camera_to_world(R_wc),
+                                                                   "first"))
+        except FrameError as exc:
+            log.info("frame %d: no ground prior: %s", frame.stamp_ns, exc.reason)
+            return None
+        params = self.config.terrain
+        small = frame.intrinsics.scaled(max(8, round(frame.intrinsics.width * params.render_scale)),
+                                        max(8, round(frame.intrinsics.height * params.render_scale)))
+        return ground_prior(learned, self.renderer.render(R_wc, centre, small), params)
 
     def _arbitrate(self, first: "_Pass", second: "_Pass") -> tuple["_Pass", str]:
         """The refined fix, unless it lands farther from the first than either could be
