@@ -241,6 +241,8 @@ def _rows(scene_name: str, scene, run: BenchRun, results: dict[tuple[str, str], 
         if mode != "baseline":
             checks = [r.depth_check for r in res if r.depth_check is not None]
             row["depth_check"] = {"checked": len(checks), "fired": sum(c.fired for c in checks)}
+            grounds = [r.ground_prior for r in res if r.ground_prior is not None]
+            row["ground_prior"] = {"ran": len(grounds), "applied": sum(g.applied for g in grounds)}
             row["refined_fixes"] = sum(r.success and r.fix_pass == "refined" for r in res)
             row["paired"] = _json_safe(compare(outcomes[("baseline", "none")], outcomes[(mode, depth)]).to_json())
         rows.append(row)
@@ -319,8 +321,10 @@ def format_table(rows: list[dict]) -> str:
         lines.append("do-no-harm depth check (frames checked / fired: baseline ranking) and fixes from the refined pass")
         for r in checked:
             g = r["depth_check"]
+            ground = r.get("ground_prior", {})
+            terrain = f", ground prior applied {ground['applied']}/{ground['ran']}" if ground.get("ran") else ""
             lines.append(f"  {r['scene'][-28:]} {r['mode']} {r['depth']}: depth check fired {g['fired']}/{g['checked']}, "
-                         f"refined fixes {r['refined_fixes']}/{r['localized']}")
+                         f"refined fixes {r['refined_fixes']}/{r['localized']}{terrain}")
     sequence = [r for r in rows if TRACKING[0] in r]
     if sequence:
         lines.append("")

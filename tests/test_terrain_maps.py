@@ -149,3 +149,15 @@ def test_build_localizer_configures_the_localizer_for_a_terrain_map(tiny_terrain
     localizer = build_localizer(LocalizerConfig(), refmap)
     assert localizer.config.terrain.dsm_kind == "terrain" and runs_ground_prior(localizer.config)
     assert localizer.config.depth.source == "onnx"
+
+
+def test_the_bench_table_says_how_often_the_ground_prior_ran_and_was_applied():
+    from deco_tools.bench import format_table
+
+    row = {"scene": "terrain", "mode": "deco", "depth": "refine", "frames": 4, "localized": 3, "t1": 25.0,
+           "t3": 50.0, "inlier_ratio": 30.0, "mean_inliers": 40.0, "median_error_m": 2.0, "within_1sigma": 50.0,
+           "within_2sigma": 75.0, "stage_ms": {"total": 900.0}, "depth_check": {"checked": 0, "fired": 0},
+           "refined_fixes": 2}
+    assert "ground prior" not in format_table([row])
+    assert "refined fixes 2/3, ground prior applied 3/4" in format_table([{**row, "ground_prior": {"ran": 4,
+                                                                                                  "applied": 3}}])
