@@ -54,6 +54,7 @@ refine:
   patch_sigma_m: 2.0  # the second pass's reference patch is planned at the first pass's pose with this uncertainty (a smaller, finer patch than the prior's) [0, 100]
   trust_first_inliers: true  # the second pass counts the first pass's PnP inliers as co-visible (a = 1) where the render gives them at least trust_min_covis: pitched roofs and crowns that match are kept
   trust_min_covis: 0.4  # only first-pass inliers whose rendered co-visibility is at least this are trusted: the render still vetoes walls and depth edges, whose matches carry the first pose's bias (0: every inlier) [0, 1]
+  guided_below_period_s: 0.5  # where the camera's period is below this (or not known yet, with tracking: the first frame), the second pass matches each keypoint near where the first pass's pose projects the map (the tracker's guided matcher, tracking.*) instead of with models.matcher: at 5 Hz a relocalization must end within a few periods, or the frames it drops lose the track again (0: never) [0, 60]
 terrain:
   dsm_kind: auto  # what the map's DSM is: surface (buildings and trees in it), terrain (a bare DEM such as Copernicus GLO-30); auto: the DSM GeoTIFF's DSM_KIND tag, else terrain when its cells are min_cell_m or coarser (auto | surface | terrain)
   min_cell_m: 10.0  # with dsm_kind auto and no DSM_KIND tag, a DSM with cells this coarse is a terrain DEM [0.01, 10000]
@@ -88,7 +89,8 @@ tracking:
   max_innovation_m: 5.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]
   max_innovation_sigmas: 4.0  # see max_innovation_m [0.5, 100]
   relocalize_sigma_m: 0.0  # a lost track relocalizes first from the prediction, with this sigma (or the prediction's, if larger): a smaller patch for the global matcher and tighter gates than the frame's prior; when that fails, from the frame's prior (0: from the frame's prior only) [0, 100]
-  escalate_top_k: 512  # a track lost for want of support (too few keypoints, matches or inliers) is tried once more at models.query_edge with this many keypoints before relocalizing, which then reuses that detection (0: relocalize at once) [0, 4096]
+  escalate_top_k: 768  # a track lost for want of support (too few keypoints, matches or inliers) is tried once more with this many keypoints before relocalizing (0: relocalize at once) [0, 4096]
+  escalate_full_size: false  # that attempt detects the image again at models.query_edge (which a relocalization then reuses) instead of taking more of the tracked detection's keypoints: at 5 Hz through the node a full-size attempt took 450-590 ms and dropped the next frame, the tracked detection's 768 keypoints about 130 ms more than the tracked frame
   full_top_k: 768  # K of the frames that are not tracked (relocalizations, the first frame), at least covis.top_k and at most covis.num_candidates: tracked frames are cheap, so these may spend more (on a map from another time 768 localized 75 % of a 1 Hz flight within 3 m through the node, 512 65 %, inside the 1 s period) [0, 4096]
   full_reference_keypoints: 1536  # reference keypoints of those frames, at least reference.max_keypoints [0, 100000]
   full_budget_period_s: 0.5  # those frames spend full_top_k and full_reference_keypoints only where the camera's period (the shortest interval between its last frames) is at least this: at 5 Hz on 2 cores a relocalization at K 768 took 1.1-2.2 s, and the frames it dropped lost the track again [0, 60]

@@ -180,10 +180,14 @@ class TrackingConfig:
                                             "matcher and tighter gates than the frame's prior; when that fails, "
                                             "from the frame's prior (0: from the frame's prior only)",
                                        range=(0.0, 100.0))
-    escalate_top_k: int = option(512, "a track lost for want of support (too few keypoints, matches or inliers) "
-                                      "is tried once more at models.query_edge with this many keypoints before "
-                                      "relocalizing, which then reuses that detection (0: relocalize at once)",
-                                 range=(0, 4096))
+    escalate_top_k: int = option(768, "a track lost for want of support (too few keypoints, matches or inliers) "
+                                      "is tried once more with this many keypoints before relocalizing (0: "
+                                      "relocalize at once)", range=(0, 4096))
+    escalate_full_size: bool = option(False, "that attempt detects the image again at models.query_edge (which a "
+                                             "relocalization then reuses) instead of taking more of the tracked "
+                                             "detection's keypoints: at 5 Hz through the node a full-size attempt "
+                                             "took 450-590 ms and dropped the next frame, the tracked detection's "
+                                             "768 keypoints about 130 ms more than the tracked frame")
     full_top_k: int = option(768, "K of the frames that are not tracked (relocalizations, the first frame), at "
                                   "least covis.top_k and at most covis.num_candidates: tracked frames are cheap, "
                                   "so these may spend more (on a map from another time 768 localized 75 % of a "
@@ -373,6 +377,13 @@ class RefinementConfig:
     trust_min_covis: float = option(0.4, "only first-pass inliers whose rendered co-visibility is at least this "
                                          "are trusted: the render still vetoes walls and depth edges, whose "
                                          "matches carry the first pose's bias (0: every inlier)", range=(0.0, 1.0))
+    guided_below_period_s: float = option(0.5, "where the camera's period is below this (or not known yet, "
+                                               "with tracking: the first frame), the second pass matches each "
+                                               "keypoint near where "
+                                               "the first pass's pose projects the map (the tracker's guided "
+                                               "matcher, tracking.*) instead of with models.matcher: at 5 Hz a "
+                                               "relocalization must end within a few periods, or the frames it "
+                                               "drops lose the track again (0: never)", range=(0.0, 60.0))
 
     def __post_init__(self) -> None:
         if self.first_pass == "prior":

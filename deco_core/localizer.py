@@ -70,6 +70,8 @@ class Status(enum.IntEnum):
 
 CAMERA_PERIOD_FRAMES = 10
 """Frames whose stamps give the camera's period (Localizer.camera_period_s)."""
+WARM_UP_RUNS = 2
+"""Runs of each model in Localizer.warm_up."""
 SUPPORT_LOSSES = (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED, Status.REJECTED_INLIERS,
                   Status.REJECTED_INLIER_RATIO)
 """A track lost for want of support, which more keypoints may give (tracking.escalate_top_k);
@@ -263,6 +265,27 @@ class Localizer:
             self._renderer = self._make_renderer()
         return self._renderer
 
+    def warm_up(self, width: int = 640, height: int = 480) -> None:
+        """Run each detector at the sizes frames are detected at, its descriptions and
+        the matcher once, on a textured image of the camera's size, and build the DSM
+        renderer the default's passes use, so that the first live frame does not pay
+        onnxruntime's first runs and the renderer's index (a cold first frame took
+        981 ms where the same frame warm took 587; onnxruntime's second run of a size
+        was still 1.5x slower than its third). The track is left empty."""
+        image = np.random.default_rng(0).integers(0, 256, (height, width, 3), np.uint8)
+        t = self.config.tracking
+        sizes = [(self.detector, 0, self.config.covis.top_k)]
+        if t.enabled and t.guided:
+            sizes.append((self.track_detector, t.query_edge, t.top_k))
+        for detector, edge, k in sizes:
+            for _ in range(WARM_UP_RUNS):
+                candidates = self._detect_query(image, edge, detector)
+                if len(candidates):
+                    selected = candidates.subset(np.arange(min(k, len(candidates))))
+                    self.matcher.match(selected, selected)
+        if self.config.mode == "deco":
+            _ = self.renderer
+
     # -- the pipeline ----------------------------------------------------------
 
     def localize(self, frame: Frame, mode: str | None = None, debug: bool = False) -> LocalizationResult:
@@ -294,15 +317,18 @@ class Localizer:
                 attempts.append((Pass.RETRACK, self.detector, self.reference))
             losses = []
             attempt = 0
+            full_edge = self.config.models.query_edge
+            edges = {Pass.ESCALATE: full_edge if t.escalate_full_size else t.query_edge or full_edge}
+            detections: dict[tuple[int, int], Features | LazyFeatures] = {}
             while attempt < len(attempts):
                 run, detector, reference = attempts[attempt]
                 attempt += 1
-                if run is Pass.ESCALATE and candidates is not None:
-                    detected, top_k = candidates, t.escalate_top_k
-                else:
-                    edge, top_k = (0, t.escalate_top_k) if run is Pass.ESCALATE else (t.query_edge, t.top_k)
+                edge = edges.get(run, t.query_edge or full_edge)
+                top_k = t.escalate_top_k if run is Pass.ESCALATE else t.top_k
+                detected = detections.get((id(detector), edge))
+                if detected is None:
                     with _timed(timings, Stage.DETECT, run):
-                        detected = self._detect_query(image, edge, detector)
+                        detected = detections[id(detector), edge] = self._detect_query(image, edge, detector)
                 try:
                     tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k)
                 except FrameError as exc:
@@ -315,11 +341,10 @@ class Localizer:
                     lost = tracked.error
                 losses.append(f"{lost.status.name.lower()}: {lost.reason}" if len(attempts) == 1 else
                               f"{run.value} {detector.name} {lost.status.name.lower()}: {lost.reason}")
-                full_size = run is Pass.ESCALATE or not t.query_edge or t.query_edge == self.config.models.query_edge
-                if detector is self.detector and full_size:
+                if detector is self.detector and edge == full_edge:
                     candidates = detected
                 if (attempt == len(attempts) and run is not Pass.ESCALATE and lost.status in SUPPORT_LOSSES
-                        and (t.escalate_top_k > t.top_k or (t.escalate_top_k and not full_size))):
+                        and t.escalate_top_k and (t.escalate_top_k > top_k or edges[Pass.ESCALATE] != edge)):
                     attempts.append((Pass.ESCALATE, self.detector, self.reference))
             result.track_lost = "; ".join(losses)
         if result.track_lost:
@@ -437,7 +462,10 @@ class Localizer:
             self._solve(first, frame, prior, timings)
         kept = first
         if refine and first.error is None:
-            second = self._refined_pass(first, candidates, frame, prior, timings)
+            if self._guides_second_pass():
+                second = self._guided_pass(first, candidates, frame, mode, timings)
+            else:
+                second = self._refined_pass(first, candidates, frame, prior, timings)
             result.ground_prior = second.ground
             if second.error is not None:
                 detail = f"refined pass not kept: {second.error.reason}"
@@ -547,7 +575,8 @@ class Localizer:
             p.error = exc
 
     def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
-               timings: dict, run: Pass, features: ReferenceFeatureCache, top_k: int) -> "_Pass":
+               timings: dict, run: Pass, features: ReferenceFeatureCache, top_k: int,
+               covisible: np.ndarray | None = None, covisible_min: float = 0.0) -> "_Pass":
         """Frame-to-map tracking of the frame's ``candidates``: the reference patch of
         ``features`` at the predicted pose, its keypoints projected into the image, the
         query keypoints (ranked by the DSM rendered there in mode deco) matched only near
@@ -565,7 +594,8 @@ class Localizer:
         if mode == "deco":
             with _timed(timings, Stage.RENDER, run):
                 covis_map = self._rendered_covis(R_wc, centre, frame.intrinsics, t.render_scale)
-        p = self._select(candidates, covis_map, reference, timings, run, top_k=top_k)
+        p = self._select(candidates, covis_map, reference, timings, run, top_k=top_k, covisible=covisible,
+                         covisible_min=covisible_min)
         with _timed(timings, Stage.LIFT, run):
             ref_xy = reference.local_xy(reference.features.keypoints_xy)
             points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])
@@ -604,6 +634,41 @@ class Localizer:
             raise FrameError(Status.REJECTED_IMPLAUSIBLE, f"fix orientation {turn:.1f} deg from the predicted attitude "
                                                           f"(tracking.max_attitude_error_deg {t.max_attitude_error_deg})")
 
+    def _trusted(self, first: "_Pass") -> tuple[np.ndarray | None, float]:
+        """The candidates the second pass counts as co-visible (the first pass's PnP
+        inliers, refine.trust_first_inliers) and the rendered co-visibility they need."""
+        params = self.config.refine
+        if not params.trust_first_inliers:
+            return None, 0.0
+        return first.selection.indices[first.matches.indices[first.inlier_mask, 0]], params.trust_min_covis
+
+    def _guides_second_pass(self) -> bool:
+        below, t = self.config.refine.guided_below_period_s, self.config.tracking
+        period = self.camera_period_s
+        if period is None:
+            # a tracker's first frame: at 5 Hz the frames its second pass outlasts are lost
+            return below > 0 and t.enabled and t.guided
+        return period < below
+
+    def _guided_pass(self, first: "_Pass", candidates: Features | LazyFeatures, frame: Frame, mode: str,
+                     timings: dict) -> "_Pass":
+        """The second pass tracked from the first pass's pose (refine.guided_below_period_s):
+        the DSM rendered there ranks the keypoints, each matched near its prediction, and
+        the tracking gates hold the fix to that pose."""
+        pnp = first.pnp
+        sigma = max(self.config.refine.patch_sigma_m, float(np.sqrt(max(pnp.covariance[0, 0], pnp.covariance[1, 1]))))
+        carried = CarriedPose(pnp.camera_centre, attitude_from_camera_to_world(pnp.R_cw.T), sigma, 0.0, 1)
+        try:
+            second = self._track(frame, mode, candidates, carried, timings, Pass.REFINED, self.reference,
+                                 self._full_budget()[0], *self._trusted(first))
+        except FrameError as exc:
+            second = _Pass(Pass.REFINED, None, first.selection, first.selected, first.reference)
+            second.error = exc
+        if mode == "deco" and second.covis is None and second.error is None:
+            # ranked by score alone it would only repeat the first pass
+            second.error = FrameError(Status.DEPTH_FAILED, "the DSM render at the first pose hit no surface")
+        return second
+
     def _refined_pass(self, first: "_Pass", candidates: Features | LazyFeatures, frame: Frame, prior: np.ndarray,
                       timings: dict) -> "_Pass":
         """The DSM rendered at the first pass's pose ranks the keypoints again, matched
@@ -636,11 +701,9 @@ class Localizer:
                 ground = self._ground_prior(frame, R_wc, centre)
             if ground is not None:
                 rendered = replace(rendered, refined=ground_weighted(rendered.refined, ground))
-        verified = first.selection.indices[first.matches.indices[first.inlier_mask, 0]] \
-            if params.trust_first_inliers else None
+        verified, floor = self._trusted(first)
         second = self._select(candidates, rendered, reference, timings, Pass.REFINED, top_k=self._full_budget()[0],
-                              covisible=verified,
-                              covisible_min=params.trust_min_covis)
+                              covisible=verified, covisible_min=floor)
         second.ground = ground
         self._solve(second, frame, prior, timings)
         return second

@@ -44,9 +44,10 @@ class Pass(str, enum.Enum):
     RETRACK = "retrack"
     """The same with the pipeline's detector, after tracking.detector's attempt lost the track."""
     ESCALATE = "escalate"
-    """The same at the pipeline's image size and tracking.escalate_top_k keypoints, after
-    the attempts at tracking.query_edge found too little support (the relocalization
-    reuses its detection)."""
+    """The same with tracking.escalate_top_k keypoints of the tracked detection (or of a
+    detection at the pipeline's image size, tracking.escalate_full_size, which the
+    relocalization then reuses), after the attempts with tracking.top_k found too
+    little support."""
 
 
 def stage_key(stage: Stage, run: Pass = Pass.FIRST) -> str:

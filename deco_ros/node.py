@@ -127,6 +127,10 @@ class DecoNodeBase:
                 self.get_logger().info(px4.time_sync_line(p.px4.time_sync,
                                                           bool(self.get_parameter("use_sim_time").value)))
             self.localizer = build_localizer(config, self.refmap)
+            started = time.perf_counter()
+            self.localizer.warm_up()
+            self.get_logger().info(f"models warmed up in {(time.perf_counter() - started) * 1e3:.0f} ms "
+                                   "(the first frame would pay onnxruntime's first runs)")
             self._initial = self._initial_prior()
             self._prior_to_map = self._tangent_to_map(s.prior_frame_origin) if s.prior_frame_origin else None
             self._local_frame = TangentFrame(*(s.local_origin or self.refmap.local_to_wgs84(np.zeros(3))[0]))

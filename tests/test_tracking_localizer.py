@@ -71,11 +71,13 @@ def test_frames_after_the_first_two_are_tracked_and_accurate(tracked_flight):
 
 
 def test_without_guided_tracking_every_frame_runs_the_full_pipeline(flight):
-    results = _fly(flight, from_dict({"tracking": {"guided": False}}), frames=4)
+    lightglue = {"guided_below_period_s": 0.0}  # a tracker's first frame is refined guided
+    results = _fly(flight, from_dict({"tracking": {"guided": False}, "refine": lightglue}), frames=4)
     assert [r.tracking for r, _ in results] == ["full"] * 4
     # the full pipeline's fixes do not depend on tracking having run before (at the
     # budget of the frames not tracked, tracking.full_top_k, set to the configuration's)
-    same_budget = _fly(flight, from_dict({"tracking": {"full_top_k": 0, "full_reference_keypoints": 0}}), frames=2)
+    same_budget = _fly(flight, from_dict({"tracking": {"full_top_k": 0, "full_reference_keypoints": 0},
+                                          "refine": lightglue}), frames=2)
     for (r, _), (t, _) in zip(results[:2], same_budget):
         np.testing.assert_allclose(r.position_enu, t.position_enu)
 
@@ -180,16 +182,19 @@ def test_a_tracking_detector_of_its_own_tracks_with_its_own_reference_features(f
     assert all(r.success and horizontal_error(r, rec) < 1.5 for r, rec in results)
 
 
-def test_a_track_short_of_support_is_tried_at_full_size_before_relocalizing(flight):
+@pytest.mark.parametrize("full_size", [False, True])
+def test_a_track_short_of_support_is_tried_with_more_keypoints_before_relocalizing(flight, full_size):
     """tracking.top_k 16 leaves the 320-px attempt short of inliers: the frame is tracked
-    again at models.query_edge with tracking.escalate_top_k keypoints, and that detection
-    is the one a relocalization would have run; with escalate_top_k 0 it relocalizes."""
-    results = _fly(flight, from_dict({"tracking": {"top_k": 16}}), frames=6)
+    again with tracking.escalate_top_k keypoints of the same detection, or of a detection
+    at models.query_edge (escalate_full_size), the one a relocalization would have run;
+    with escalate_top_k 0 it relocalizes."""
+    results = _fly(flight, from_dict({"tracking": {"top_k": 16, "escalate_full_size": full_size}}), frames=6)
     escalated = [r for r, _ in results[2:] if r.fix_pass == "escalate"]
     assert len(escalated) >= 3, [(r.tracking, r.fix_pass, r.track_lost) for r, _ in results]
     for r in escalated:
         assert r.tracking == "tracked" and r.track_lost == ""
-        assert {"track.detect", "escalate.detect", "escalate.match", "escalate.pnp"} <= set(r.timings_ms)
+        assert {"track.detect", "escalate.match", "escalate.pnp"} <= set(r.timings_ms)
+        assert ("escalate.detect" in r.timings_ms) == full_size
         assert "detect" not in r.timings_ms and r.num_selected > 16
     _assert_no_wrong_tracked_fix(results)
     plain = _fly(flight, from_dict({"tracking": {"top_k": 16, "escalate_top_k": 0}}), frames=4)
@@ -218,3 +223,73 @@ def test_the_frames_not_tracked_spend_the_full_budget_where_the_camera_period_al
     assert budget(larger, one_hz) == (1024, 2048)
     few = from_dict({"covis": {"top_k": 64, "candidate_multiplier": 4}})
     assert budget(few, one_hz)[0] == 256
+
+
+class _Spy:
+    """A detector or matcher that records what it is given."""
+
+    def __init__(self, inner, calls):
+        self._inner, self._calls = inner, calls
+        self.name = inner.name
+
+    def detect_candidates(self, image):
+        self._calls.append(("detect", image.shape[:2]))
+        return self._inner.detect_candidates(image)
+
+    def match(self, features0, features1):
+        self._calls.append(("match", len(features0)))
+        return self._inner.match(features0, features1)
+
+
+def test_warm_up_runs_each_detection_size_and_the_matcher_and_leaves_no_track(flight):
+    """Before the first live frame the node runs the models at the sizes frames are
+    detected at (models.query_edge, tracking.query_edge), and that changes no frame's
+    result: the first frame after a warm-up is the one without."""
+    from deco_core.localizer import WARM_UP_RUNS
+
+    scene, refmap, shared = flight
+    cold = build_localizer(LocalizerConfig(), refmap, shared)
+    first = frame_from_record(scene.frames[0], NOISE)
+    expected = cold.localize(first)
+    loc = build_localizer(LocalizerConfig(), refmap, shared)
+    calls = []
+    loc.detector = loc.track_detector = _Spy(loc.detector, calls)
+    loc.matcher = _Spy(loc.matcher, calls)
+    loc.warm_up(640, 480)
+    assert calls == [("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + \
+        [("detect", (240, 320)), ("match", 256)] * WARM_UP_RUNS
+    assert loc._renderer is not None
+    assert loc.track.predict(int(first.stamp_ns), first.attitude) is None
+    got = loc.localize(first)
+    assert got.success and got.tracking == expected.tracking == "full"
+    np.testing.assert_allclose(got.position_enu, expected.position_enu, atol=1e-6)
+    baseline = build_localizer(LocalizerConfig().with_mode("baseline"), refmap, shared)
+    baseline.warm_up(640, 480)
+    assert baseline._renderer is None  # the plain pipeline renders nothing
+
+
+@pytest.mark.parametrize("stamps_s, guided_below, lightglue_runs", [
+    ((), 0.5, 0),                       # the first frame: no period known yet
+    ((9.6, 9.8), 0.5, 0),               # a 5 Hz camera
+    ((8.0, 9.0), 0.5, 1),               # a 1 Hz camera: the pipeline's matcher
+    ((9.6, 9.8), 0.0, 1),               # guided second passes turned off
+])
+def test_a_fast_camera_s_second_pass_is_guided_from_the_first_pass_pose(flight, stamps_s, guided_below,
+                                                                         lightglue_runs):
+    """refine.guided_below_period_s: below that camera period a frame that runs the full
+    pipeline refines with the tracker's guided matcher at the first pass's pose (a
+    relocalization within a few 0.2 s periods), at or above it with LightGlue; the
+    refined fix is as accurate either way."""
+    scene, refmap, shared = flight
+    loc = build_localizer(from_dict({"refine": {"guided_below_period_s": guided_below}}), refmap, shared)
+    calls = []
+    loc.matcher = _Spy(loc.matcher, calls)
+    record = scene.frames[0]
+    frame = frame_from_record(record, NOISE)
+    for t in stamps_s:
+        loc.note_frame_stamp(int(frame.stamp_ns - (10.0 - t) * 1e9))
+    result = loc.localize(frame)
+    assert result.success and result.tracking == "full"
+    assert result.fix_pass == "refined", result.refine_detail
+    assert len([c for c in calls if c[0] == "match"]) == lightglue_runs
+    assert ("refined.match" in result.timings_ms) and horizontal_error(result, record) < 1.0
