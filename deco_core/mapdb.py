@@ -15,6 +15,10 @@ A database is a folder::
                          count NO_MAP: the tile holds no map pixel; NOT_BUILT: outside
                          the build's bounds (detected lazily when a patch needs it)
 
+A tile holds the detector's features whose keypoint lies in its core, or only
+``TileKeep.max_features`` of them (the manifest's ``tile_features``; tiles detected in
+flight for such a database keep the same).
+
 A database answers for one map (sha256 and size of both rasters, CRS, local origin)
 and one pipeline (detector, its exported model, candidates, max edge, tiling); opening
 it against anything else raises MapDatabaseError naming the field and both values, as
@@ -49,6 +53,10 @@ ARRAYS = ("keypoints", "scores", "descriptors", "tiles")
 SCALES = "descriptor_scales"
 NO_MAP = -1
 NOT_BUILT = -2
+TILE_SELECTIONS = ("score", "spread")
+SPREAD_GRID = 4
+"""spread: a tile's core is cut into SPREAD_GRID x SPREAD_GRID cells, each of which keeps
+its share of max_features, best first, before the best of the rest fill what is left."""
 
 
 class MapDatabaseError(ValueError):
@@ -62,6 +70,44 @@ class TileFeatures:
     keypoints_xy: np.ndarray
     scores: np.ndarray
     descriptors: np.ndarray
+
+
+@dataclass(frozen=True)
+class TileKeep:
+    """How many of a tile's features a database keeps, and which."""
+
+    max_features: int = 0
+    """0: all of them."""
+    selection: str = "score"
+    """score: the best by detector score; spread: the best of each cell of the core first (TILE_SELECTIONS)."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.max_features <= 1 << 20 or self.selection not in TILE_SELECTIONS:
+            raise ValueError(f"tile features must be 0 (all) or more, selection one of {', '.join(TILE_SELECTIONS)}; "
+                             f"got {self.max_features!r}, {self.selection!r}")
+
+    def apply(self, tile: TileFeatures, core_xy: tuple[int, int], step: int) -> TileFeatures:
+        """``tile``'s kept features (in their stored order); ``core_xy``: the core's
+        top-left sheet pixel, ``step``: its side."""
+        n = len(tile.scores)
+        if not self.max_features or n <= self.max_features:
+            return tile
+        order = np.argsort(-tile.scores, kind="stable")
+        if self.selection == "score":
+            kept = order[:self.max_features]
+        else:
+            cell = (tile.keypoints_xy[order] - np.asarray(core_xy, np.float32)) * (SPREAD_GRID / step)
+            c = np.clip(cell.astype(int), 0, SPREAD_GRID - 1)
+            cells = c[:, 1] * SPREAD_GRID + c[:, 0]
+            # rank of each feature among those of its cell, best first
+            by_cell = np.argsort(cells, kind="stable")
+            starts = np.searchsorted(cells[by_cell], np.arange(SPREAD_GRID ** 2))
+            rank = np.empty(n, int)
+            rank[by_cell] = np.arange(n) - starts[cells[by_cell]]
+            first = rank < self.max_features // SPREAD_GRID ** 2
+            kept = np.concatenate([order[first], order[~first][:self.max_features - int(first.sum())]])
+        kept = np.sort(kept)
+        return TileFeatures(tile.keypoints_xy[kept], tile.scores[kept], tile.descriptors[kept])
 
 
 @dataclass(frozen=True)
@@ -154,12 +200,14 @@ def detector_identity(models: ModelsConfig, num_candidates: int,
 class MapDatabase:
     """An opened, checked database; tiles are views of memory-mapped arrays."""
 
-    def __init__(self, path: Path, manifest: dict, sheets: dict[tuple[int, int], StoredSheet]):
+    def __init__(self, path: Path, manifest: dict, sheets: dict[tuple[int, int], StoredSheet],
+                 tile_keep: TileKeep = TileKeep()):
         self.path = path
         self.manifest = manifest
         self.sheets = sheets
         p = manifest["pipeline"]
         self.tiling = Tiling(p["tile_px"], p["overlap_px"], p["max_features"], p["yaw_bin_deg"])
+        self.tile_keep = tile_keep
 
     @classmethod
     def open(cls, path: str | Path, refmap: ReferenceMap, detector: DetectorIdentity) -> "MapDatabase":
@@ -173,6 +221,7 @@ class MapDatabase:
             try:
                 _check_map(path, manifest, refmap)
                 _check_fields(path, "pipeline", manifest["pipeline"], asdict(detector))
+                tile_keep = TileKeep(**manifest.get("tile_features", {}))
                 sheets = {}
                 for entry in manifest["sheets"]:
                     sheet = _open_sheet(path, entry)
@@ -183,7 +232,7 @@ class MapDatabase:
                 # a damaged manifest that still parses: a missing or mistyped field
                 raise MapDatabaseError(f"map feature database {path}: {MANIFEST} is damaged "
                                        f"({type(exc).__name__}: {exc})") from None
-        return cls(path, manifest, sheets)
+        return cls(path, manifest, sheets, tile_keep)
 
     def has_sheet(self, yaw_index: int, level: int) -> bool:
         return (yaw_index, level) in self.sheets

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from deco_core.mapdb import MapDatabase, MapDatabaseError, TileFeatures, Tiling
+from deco_core.mapdb import MapDatabase, MapDatabaseError, TileFeatures, TileKeep, Tiling
 from deco_core.models.detectors import Detector
 from deco_core.models.features import Features
 from deco_core.refmap import MapRegion, ReferenceMap, grid_affine, pixel_from_local
@@ -116,12 +116,14 @@ class ReferenceFeatureCache:
         max_bytes: int = 1 << 40,
         max_substitute_yaw_deg: float = MAX_SUBSTITUTE_YAW_DEG,
         max_substitute_levels: int = MAX_SUBSTITUTE_LEVELS,
+        tile_keep: TileKeep = TileKeep(),
     ):
         """``database``: tiles detected before the flight, for exactly this map,
         detector and tiling (checked here: MapDatabaseError otherwise); what a patch
         may be cut from where it lacks the patch's own key: ``max_substitute_*``.
         Tiles detected in flight are kept up to ``max_tiles`` and ``max_bytes`` of
-        features, the least recently used going first."""
+        features, the least recently used going first. ``tile_keep``: the features a
+        detected tile keeps (a database's own, where one is given)."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
@@ -150,8 +152,10 @@ class ReferenceFeatureCache:
         self.tiles_unanswered = 0
         """Tiles of the answering keys nothing held: those patches lack their features."""
         self._reported_missing: set[tuple[int, int]] = set()
+        self.tile_keep = tile_keep
         if database is not None:
             self._check_database(database)
+            self.tile_keep = database.tile_keep
 
     # -- keys and tiling -------------------------------------------------------
 
@@ -416,7 +420,8 @@ class ReferenceFeatureCache:
             kp = f.keypoints_xy + np.array([oc, orow], np.float32)
             # Each keypoint belongs to the tile whose core holds it: no duplicates.
             own = (kp[:, 0] >= core_c) & (kp[:, 0] < core_c + step) & (kp[:, 1] >= core_r) & (kp[:, 1] < core_r + step)
-            tile = TileFeatures(kp[own], f.scores[own], f.descriptors[own])
+            tile = self.tile_keep.apply(TileFeatures(kp[own], f.scores[own], f.descriptors[own]), (core_c, core_r),
+                                        step)
         else:
             tile = None
         self.tiles_detected += 1

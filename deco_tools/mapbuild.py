@@ -12,7 +12,9 @@ from fp16-rounded reference descriptors as from float32 ones on real tiles of th
 map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
 manifest), else as float32. Asked for int8 (``BuildRequest.descriptors``), they are
 stored as int8 with a scale per descriptor (deco_core.mapdb.quantise_int8) where the
-same check holds for int8-rounded ones, else as without.
+same check holds for int8-rounded ones, else as without. A tile keeps all its
+features, or ``BuildRequest.tile_keep``'s (deco_core.mapdb.TileKeep: the best by score,
+or spread over the tile's core).
 
 Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
 in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
@@ -46,7 +48,7 @@ from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
 from deco_core.assembly import configured_detector, session_config
 from deco_core.mapdb import (FORMAT, FORMAT_VERSION, FORMAT_VERSION_INT8, MANIFEST, NO_MAP, NOT_BUILT, SCALES,
-                             MapIdentity, TileFeatures, database_lock, dequantise_int8, detector_identity, map_identity,
+                             MapIdentity, TileFeatures, TileKeep, database_lock, dequantise_int8, detector_identity, map_identity,
                              quantise_int8, sheet_name)
 from deco_core.models import pipelines
 from deco_core.models.features import Features
@@ -236,6 +238,8 @@ class BuildRequest:
     descriptors: str = "float16"
     """float16: fp16 where its parity holds, else float32; int8: int8 where its parity
     holds, else as float16 (DESCRIPTOR_STORAGE)."""
+    tile_keep: TileKeep = TileKeep()
+    """The features each tile keeps (default: all)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.tiles_per_task <= 10000:
@@ -254,6 +258,7 @@ class TileSource:
     dsm: Path
     config: LocalizerConfig
     origin: tuple[float, float, float] | None
+    tile_keep: TileKeep = TileKeep()
 
     def open_map(self) -> ReferenceMap:
         m = self.config.map
@@ -261,7 +266,7 @@ class TileSource:
                             origin=self.origin)
 
     def cache(self, refmap: ReferenceMap, detector) -> ReferenceFeatureCache:
-        return ReferenceFeatureCache(refmap, detector, self.config.reference.yaw_bin_deg)
+        return ReferenceFeatureCache(refmap, detector, self.config.reference.yaw_bin_deg, tile_keep=self.tile_keep)
 
     def worker_cache(self) -> ReferenceFeatureCache:
         """A worker's cache: the map opened and the detector loaded there, single-threaded."""
@@ -345,7 +350,7 @@ def build_database(request: BuildRequest) -> BuildReport:
     """Write the database ``request.out`` (resuming a partial build of the same map and pipeline)."""
     t0 = time.perf_counter()
     cfg = request.config
-    source = TileSource(request.ortho, request.dsm, cfg, request.origin)
+    source = TileSource(request.ortho, request.dsm, cfg, request.origin, request.tile_keep)
     refmap = source.open_map()
     _check_output(request.out, request.force)
     # with a cluster, the workers detect: this process only cuts the sheets into tiles
@@ -371,9 +376,11 @@ def build_database(request: BuildRequest) -> BuildReport:
                 "pipeline": {**asdict(detector_identity(cfg.models, cfg.covis.num_candidates)), **asdict(cache.tiling)},
                 "keys": [list(k) for k in keys], "bounds": list(request.bounds) if request.bounds else None,
                 "flight": request.flight.digest() if request.flight else None}
+    # only where not the default: a partial build of the default storage from before still resumes
     if request.descriptors != "float16":
-        # only then: a partial build of the default storage from before int8 still resumes
         identity["descriptor_storage"] = request.descriptors
+    if request.tile_keep != TileKeep():
+        identity["tile_features"] = asdict(request.tile_keep)
 
     partial = request.out.with_name(request.out.name + ".partial")
     state = _open_partial(partial, identity, request.force)
@@ -710,6 +717,8 @@ def _finish(partial: Path, out: Path, identity: dict, state: dict, entries: list
         "descriptors": state["descriptors"], "bounds": identity["bounds"], "flight": identity["flight"],
         "sheets": entries, "build": {"bytes": size, "features": sum(e["features"] for e in entries)},
     }
+    if "tile_features" in identity:
+        manifest["tile_features"] = identity["tile_features"]
     _write_json(partial / MANIFEST, manifest)
     _fsync_dir(partial)
     with database_lock(out, exclusive=True):  # no reader is between manifest and sheets

@@ -18,7 +18,7 @@ from deco_core import mapdb
 from deco_core.assembly import build_localizer
 from deco_core.attitude import camera_to_world
 from deco_core.config import load_config
-from deco_core.mapdb import RowFile, MapDatabase, MapDatabaseError, detector_identity
+from deco_core.mapdb import RowFile, MapDatabase, MapDatabaseError, TileFeatures, TileKeep, detector_identity
 from deco_core.models.detectors import SiftDetector
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
@@ -267,6 +267,67 @@ def test_int8_descriptors_are_stored_where_their_parity_holds(scene, rasters, si
         _open(out, refmap)
 
 
+def test_a_tile_keeps_its_best_features_or_the_best_of_each_cell():
+    # 4 x 4 cells of 16 px; the 40 best features crowd the first cell, 10 weaker ones in each other
+    rng = np.random.default_rng(0)
+    crowd = rng.uniform(100, 115, (40, 2))
+    rest = np.concatenate([np.array([100 + 16 * (c % 4), 100 + 16 * (c // 4)]) + rng.uniform(1, 15, (10, 2))
+                           for c in range(1, 16)])
+    kp = np.concatenate([crowd, rest]).astype(np.float32)
+    scores = np.concatenate([np.linspace(1.0, 0.9, 40), np.linspace(0.5, 0.1, 150)]).astype(np.float32)
+    tile = TileFeatures(kp, scores, np.arange(190 * 4, dtype=np.float32).reshape(190, 4))
+    assert TileKeep().apply(tile, (100, 100), 64) is tile
+    best = TileKeep(32).apply(tile, (100, 100), 64)
+    np.testing.assert_array_equal(best.scores, scores[:32])   # the best, in their stored order
+    np.testing.assert_array_equal(best.descriptors, tile.descriptors[:32])
+    spread = TileKeep(32, "spread").apply(tile, (100, 100), 64)
+    cells = ((spread.keypoints_xy - 100) // 16).astype(int)
+    counts = np.bincount(cells[:, 1] * 4 + cells[:, 0], minlength=16)
+    # two a cell (32 // 16), the best two of each, and nothing left to fill
+    assert len(spread.scores) == 32 and counts.tolist() == [2] * 16
+    assert set(spread.scores[:2]) == {scores[0], scores[1]}
+    more = TileKeep(40, "spread").apply(tile, (100, 100), 64)   # two a cell, then the 8 best of the rest
+    np.testing.assert_array_equal(more.scores[:10], scores[:10])
+    assert len(more.scores) == 40 and np.sum(np.isin(more.scores, scores[:40])) == 10
+    with pytest.raises(ValueError, match="tile features must be 0"):
+        TileKeep(-1)
+    with pytest.raises(ValueError, match="selection one of score, spread"):
+        TileKeep(8, "random")
+
+
+def test_a_database_of_k_features_a_tile_keeps_the_best_and_so_do_tiles_detected_in_flight(scene, rasters, sift_db,
+                                                                                         tmp_path):
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+                                         progress=False, tile_keep=TileKeep(64)))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["tile_features"] == {"max_features": 64, "selection": "score"}
+    assert "tile_features" not in json.loads((sift_db[0] / "manifest.json").read_text())
+    refmap = _map(scene, rasters)
+    kept, full = _open(out, refmap), _open(sift_db[0], refmap)
+    assert kept.tile_keep == TileKeep(64) and full.tile_keep == TileKeep()
+    sheet = kept.sheets[(0, LEVEL)]
+    counts = sheet.tiles[..., 1][sheet.tiles[..., 1] >= 0]
+    assert counts.max() == 64 and report.features < 0.5 * sift_db[1].features
+    rows, cols = sheet.tiles.shape[:2]
+    for r in range(rows):
+        for c in range(cols):
+            a, b = kept.tile(0, LEVEL, r, c), full.tile(0, LEVEL, r, c)
+            if b is None:
+                assert a is None
+                continue
+            best = np.sort(np.argsort(-b.scores, kind="stable")[:64])
+            np.testing.assert_array_equal(a.keypoints_xy, b.keypoints_xy[best])
+            np.testing.assert_array_equal(a.descriptors, b.descriptors[best])
+    # a tile this database lacks, detected in flight, keeps the same 64
+    cache = ReferenceFeatureCache(refmap, SiftDetector(4096), database=kept)
+    lazy = ReferenceFeatureCache(refmap, SiftDetector(4096))
+    s = cache.sheet(2, LEVEL)
+    tile, whole = cache.detect_tile(s, 1, 1), lazy.detect_tile(lazy.sheet(2, LEVEL), 1, 1)
+    assert len(whole.scores) > 64 and len(tile.scores) == 64
+    np.testing.assert_array_equal(np.sort(tile.scores), np.sort(whole.scores)[-64:])
+
+
 def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_path, monkeypatch):
     stored = mapbuild.stored_descriptors
 
@@ -396,6 +457,7 @@ def _write(path, text):
     (["--ortho", "missing.tif", "--dsm", "missing.tif"], "orthophoto missing.tif does not exist"),
     (["--altitude-range", "100", "50"], "altitude range must satisfy"),
     (["--pipeline", "nope"], "models.pipeline must be one of"),
+    (["--tile-features", "-1"], "tile features must be 0 (all) or more"),
 ])
 def test_cli_bad_input_is_one_line_and_exit_code_2(scene, tmp_path, args, message):
     if "--ortho" not in args:
