@@ -578,21 +578,33 @@ class ReferenceMap:
         xy = np.column_stack([u.ravel(), v.ravel()]) @ local_from_pixel[:, :2].T + local_from_pixel[:, 2]
         return self.dsm_height(xy).reshape(height, width).astype(np.float32)
 
-    def dsm_heightfield(self, max_cells: int = 16_000_000) -> tuple[np.ndarray, float, float, float]:
-        """The DSM as a north-up local grid (heights, west, north, gsd) for ray casting.
+    def dsm_heightfield(self, max_cells: int = 16_000_000,
+                        bounds: tuple[float, float, float, float] | None = None) -> tuple[np.ndarray, float, float, float]:
+        """The DSM as a north-up local grid (heights, west, north, gsd) for ray casting,
+        of the whole map or of the local ``bounds`` (x0, x1, y0, y1) only.
 
-        A DSM in the frame's CRS is used on its own grid (area-averaged down when it
-        has more than ``max_cells`` cells); any other DSM is resampled through world
-        coordinates onto a grid of its approximate resolution over the map bounds.
+        A DSM in the frame's CRS is used on its own grid (area-averaged down when the
+        part read has more than ``max_cells`` cells); any other DSM is resampled through
+        world coordinates onto a grid of its approximate resolution over the bounds.
         """
+        mx0, mx1, my0, my1 = self.bounds_local
+        x0, x1, y0, y1 = bounds if bounds is not None else self.bounds_local
         if self._to_dsm is None:
-            decimation = max(1, int(np.ceil(np.sqrt(self.dsm.width * self.dsm.height / max_cells))))
-            heights = self._as_heights(self.dsm.read_window(0, 0, self.dsm.width, self.dsm.height, decimation))
-            gsd = self.dsm.gsd * self.dsm.width / heights.shape[1]
             t = self.dsm.transform
-            return heights, t.c - self.frame.origin_e, t.f - self.frame.origin_n, float(gsd)
-        x0, x1, y0, y1 = self.bounds_local
-        gsd = max(self.gsd, np.sqrt((x1 - x0) * (y1 - y0) / max_cells))
+            c0, r0, c1, r1 = 0, 0, self.dsm.width, self.dsm.height
+            if bounds is not None:
+                cols, rows = self.dsm.pixel_from_crs(np.array([x0, x1]) + self.frame.origin_e,
+                                                     np.array([y1, y0]) + self.frame.origin_n)
+                c0, c1 = max(0, int(np.floor(cols[0]))), min(self.dsm.width, int(np.ceil(cols[1])) + 1)
+                r0, r1 = max(0, int(np.floor(rows[0]))), min(self.dsm.height, int(np.ceil(rows[1])) + 1)
+                c1, r1 = max(c1, c0 + 1), max(r1, r0 + 1)
+            decimation = max(1, int(np.ceil(np.sqrt((c1 - c0) * (r1 - r0) / max_cells))))
+            heights = self._as_heights(self.dsm.read_window(c0, r0, c1 - c0, r1 - r0, decimation))
+            gsd = self.dsm.gsd * (c1 - c0) / heights.shape[1]
+            return (heights, t.c + c0 * t.a - self.frame.origin_e, t.f + r0 * t.e - self.frame.origin_n,
+                    float(gsd))
+        x0, x1, y0, y1 = max(x0, mx0), min(x1, mx1), max(y0, my0), min(y1, my1)
+        gsd = max(self.gsd, np.sqrt(max(x1 - x0, self.gsd) * max(y1 - y0, self.gsd) / max_cells))
         cols = max(1, int(np.ceil((x1 - x0) / gsd)))
         rows = max(1, int(np.ceil((y1 - y0) / gsd)))
         xs = x0 + (np.arange(cols) + 0.5) * gsd

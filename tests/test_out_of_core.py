@@ -141,3 +141,27 @@ def test_the_generator_writes_tiled_rasters_with_overviews_and_a_map_of_tiles_ce
         assert (single / name).read_bytes() == (mosaic / name).read_bytes()
     refmap = ReferenceMap(mosaic / "reference" / "ortho.tif", mosaic / "reference" / "dsm.tif")
     assert refmap.bounds_local == pytest.approx((-150.0, 150.0, -150.0, 150.0), abs=1e-6)
+
+
+def test_a_dsm_too_large_to_trace_whole_is_rendered_in_a_window_around_the_camera(tmp_path, monkeypatch):
+    from deco_core.attitude import Attitude, camera_to_world
+    from deco_core.camera import Intrinsics
+    from deco_core.models import dsm_render
+
+    ortho, dsm = _big_map(tmp_path, size=1300, gsd=1.0)
+    refmap = ReferenceMap(ortho, dsm, memory_budget_mb=4.5)
+    whole = dsm_render.DsmRenderDepth(refmap, max_range_m=250.0)
+    monkeypatch.setattr(dsm_render, "HEIGHTFIELD_CELLS", 260_000)  # the window (502 x 502 cells) at 1 m, the DSM's
+    windowed = dsm_render.DsmRenderDepth(refmap, max_range_m=250.0)
+    assert whole._whole and not windowed._whole
+    K = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
+    R_wc = camera_to_world(Attitude(30.0, 75.0, 0.0))
+    centres = []
+    for x, y in ((0.0, 0.0), (100.0, -50.0), (-300.0, 250.0)):
+        centre = np.array([x, y, 650.0])
+        expected = whole.render(R_wc, centre, K)
+        assert np.isfinite(expected).mean() > 0.9
+        np.testing.assert_array_equal(windowed.render(R_wc, centre, K), expected)
+        centres.append(tuple(windowed._window_centre))
+    assert centres == [(0.0, 0.0), (0.0, 0.0), (-300.0, 250.0)]  # read again only past a quarter of the window
+    assert windowed._tracer.raster.heights.shape == (502, 502)  # 500 m and the cells it cuts at each side
