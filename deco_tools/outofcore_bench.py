@@ -7,7 +7,7 @@ with the scene's first ``--frames`` frames flown over its centre; then the peak 
 for that flight, opening it, and localizing the flight.
 
     python -m deco_tools.outofcore_bench make SCENE OUT [--tiles 17] [--frames 10]
-    python -m deco_tools.outofcore_bench measure OUT/scene [--db DIR] [--json FILE]
+    python -m deco_tools.outofcore_bench measure OUT/scene [--db DIR | --no-db] [--frames N] [--json FILE]
 
 The content outside the flown tile repeats it: what the memory measures is the map's
 size, not what the map shows."""
@@ -121,24 +121,28 @@ from deco_core.config import load_config
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import scene_reference_map
 scene = load_scene(sys.argv[1])
-config = load_config(overrides={"map": {"features": sys.argv[2]}})
+config = load_config(overrides={"map": {"features": sys.argv[2]}} if sys.argv[2] else None)
 localizer = build_localizer(config, scene_reference_map(scene, config))
-print("opened", localizer.refmap.ortho.width, localizer.refmap.ortho.height, len(localizer.reference.database.sheets))
+print("opened", localizer.refmap.ortho.width, localizer.refmap.ortho.height)
 """
 
 
-def measure(scene: Path, db: Path, report: Path | None) -> dict:
+def measure(scene: Path, db: Path | None, report: Path | None, frames: int = 0) -> dict:
+    """``db`` None: no build, and the localizer detects the reference tiles in flight."""
     deco = str(Path(sys.executable).with_name("deco"))
     with rasterio.open(scene / "reference" / "ortho.tif") as o, rasterio.open(scene / "reference" / "dsm.tif") as d:
         sizes = {"ortho_px": [o.width, o.height], "dsm_px": [d.width, d.height],
                  "km": [round(o.width * o.res[0] / 1000, 2), round(o.height * o.res[1] / 1000, 2)]}
+    features = ["--map-features", str(db)] if db else []
     steps = {
         "build": [deco, "map", "build", "--scene", str(scene), "--flight", str(scene), "--out", str(db),
                   "--workers", "1", "--force"],
-        "open": [sys.executable, "-c", _OPEN, str(scene), str(db)],
-        "localize": [deco, "localize", "--scene", str(scene), "--map-features", str(db), "--out",
-                     str(db.parent / f"{db.name}-localize.jsonl"), "--force"],
+        "open": [sys.executable, "-c", _OPEN, str(scene), str(db or "")],
+        "localize": [deco, "localize", "--scene", str(scene), *features, "--out",
+                     str(scene.parent / "localize.jsonl"), "--force", *(["--frames", str(frames)] if frames else [])],
     }
+    if db is None:
+        del steps["build"]
     results = {"scene": str(scene), **sizes, "machine": f"{os.cpu_count()} vCPU", "steps": {}}
     for name, command in steps.items():
         peak, seconds, rc = peak_rss(command)
@@ -164,12 +168,15 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("measure")
     p.add_argument("scene", type=Path)
     p.add_argument("--db", type=Path, help="database folder to build (default: beside the scene)")
+    p.add_argument("--no-db", action="store_true", help="no build: open and localize without a database")
+    p.add_argument("--frames", type=int, default=0, help="localize only the first N frames (0: all)")
     p.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     if args.step == "make":
         print(make(args.scene, args.out, args.tiles, args.frames))
     else:
-        measure(args.scene, args.db or args.scene.parent / "features", args.json)
+        measure(args.scene, None if args.no_db else args.db or args.scene.parent / "features", args.json,
+                args.frames)
     return 0
 
 
