@@ -154,7 +154,7 @@ class DecoNodeBase:
                 f"tracking.detector {config.tracking.detector} has no database (tracking.features, or "
                 f"{config.map.features}/{tracking_database_name(config.tracking.detector)}): its tiles are detected "
                 "in flight")
-        inert = inert_options(config)
+        inert = inert_options(self.localizer.config)  # as configured for the map (a terrain DEM runs depth.*)
         if inert:
             self.get_logger().info(f"{len(inert)} localizer parameter(s) change nothing under this configuration: "
                                    + "; ".join(inert_summary(inert)))
