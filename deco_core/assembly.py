@@ -161,7 +161,7 @@ def build_localizer(config: LocalizerConfig, refmap: ReferenceMap, shared: Share
     shared = shared or SharedSessions(refmap)
     if shared.refmap is not refmap:
         raise ValueError("the shared sessions belong to another reference map")
-    config = configure_for_map(config, dsm_kind(refmap.dsm.path, refmap.dsm.gsd, config.terrain))
+    config = configure_for_map(config, dsm_kind(refmap.dsm.path, refmap.dsm_cell_m, config.terrain))
     tracked = tracking_config(config)
     tracking = None if tracked is config else (shared.query_detector(tracked), shared.reference(tracked))
     return Localizer(config, refmap, shared.query_detector(config), shared.matcher(config), shared.reference(config),

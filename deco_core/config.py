@@ -753,10 +753,26 @@ def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
                                map=dataclasses.replace(config.map, features=features))
 
 
+GUIDED_PASS_KEYS = tuple(f"tracking.{k}" for k in (
+    "reference_keypoints", "render_scale", "attitude_sigma_deg", "search_sigmas", "search_floor_px", "ratio",
+    "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas", "max_attitude_error_deg"))
+"""The tracking options a second pass guided from the first pass's pose runs by
+(refine.guided_below_period_s), tracking on or off."""
+
+
+def runs_ground_prior(config: LocalizerConfig) -> bool:
+    """The refined pass ranks by the ground prior (a resolved terrain map, deco mode;
+    deco_core.terrain)."""
+    return (config.mode == "deco" and config.refine.enabled and config.terrain.dsm_kind == "terrain"
+            and config.terrain.ground_prior and config.depth.source in ("onnx", "oracle"))
+
+
 def runs_depth(config: LocalizerConfig) -> bool:
     """The configured depth source runs on some frames: DECO without a refined pass,
-    or with one whose first pass ranks by depth (the default's first pass does not)."""
-    return config.mode == "deco" and not (config.refine.enabled and config.refine.first_pass == "baseline")
+    or with one whose first pass ranks by depth (the default's first pass does not), or
+    the ground prior of a terrain map."""
+    return config.mode == "deco" and (not (config.refine.enabled and config.refine.first_pass == "baseline")
+                                      or runs_ground_prior(config))
 
 
 def inert_options(config: LocalizerConfig) -> dict[str, str]:
@@ -780,6 +796,10 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
         why = "refine.first_pass is baseline: no depth source runs"
         for section in ("depth", "depth_check", "gravity"):
             inert(section, why)
+    elif r.enabled and r.first_pass == "baseline":
+        why = "only the terrain map's ground prior runs the depth source (no depth check, no gravity)"
+        for section in ("depth_check", "gravity"):
+            inert(section, why)
     if config.mode == "deco" and not r.enabled:
         inert("refine", "refine.enabled is false: one pass", keep=("refine.enabled",))
         inert("terrain", "refine.enabled is false: the ground prior ranks the refined pass")
@@ -794,16 +814,20 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
         inert("depth_check", "the depth check tests learned depth only (depth.source onnx)")
     if not config.depth_check.enabled:
         inert("depth_check", "depth_check.enabled is false", keep=("depth_check.enabled",))
+    # a second pass guided from the first pass's pose uses the tracker's matching and gates
+    guided_pass = GUIDED_PASS_KEYS if config.mode == "deco" and r.enabled and r.guided_below_period_s > 0 else ()
     if not config.tracking.enabled:
-        inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",))
+        inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",) + guided_pass)
     elif not config.tracking.guided:
         why = "tracking.guided is false"
         for o in options():
             if o.key.startswith("tracking.") and o.key not in ("tracking.enabled", "tracking.guided", "tracking.max_age_s",
-                                                              "tracking.drift_m_per_s", "tracking.max_speed_mps"):
+                                                              "tracking.drift_m_per_s", "tracking.max_speed_mps",
+                                                              *guided_pass):
                 inert(o.key, why)
         if not runs_depth(config):
-            inert("tracking", "tracking.guided is false and no depth source runs", keep=("tracking.guided",))
+            inert("tracking", "tracking.guided is false and no depth source runs",
+                  keep=("tracking.guided",) + guided_pass)
     if config.gravity.source == "attitude":
         inert("gravity.plane_min_confidence", "gravity.source is attitude (every frame has one)")
     if pipelines.matcher(m.matcher_name).backend != "onnx":

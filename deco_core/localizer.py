@@ -266,23 +266,25 @@ class Localizer:
         return self._renderer
 
     def warm_up(self, width: int = 640, height: int = 480) -> None:
-        """Run each detector at the sizes frames are detected at, its descriptions and
-        the matcher once, on a textured image of the camera's size, and build the DSM
-        renderer the default's passes use, so that the first live frame does not pay
-        onnxruntime's first runs and the renderer's index (a cold first frame took
-        981 ms where the same frame warm took 587; onnxruntime's second run of a size
-        was still 1.5x slower than its third). The track is left empty."""
+        """Run each detector at the sizes frames are detected at with its descriptions,
+        and the matcher at the full pipeline's K, on a textured image of the camera's
+        size (640x480 unless told: the detector sees it resized to a longer side), and
+        build the DSM renderer the default's passes use, so that the first live frame
+        does not pay onnxruntime's first runs and the renderer's index (a cold first
+        frame took 981 ms where the same frame warm took 587; onnxruntime's second run
+        of a size was still 1.5x slower than its third). The track is left empty."""
         image = np.random.default_rng(0).integers(0, 256, (height, width, 3), np.uint8)
         t = self.config.tracking
-        sizes = [(self.detector, 0, self.config.covis.top_k)]
+        sizes = [(self.detector, 0, self.config.covis.top_k, self.matcher)]
         if t.enabled and t.guided:
-            sizes.append((self.track_detector, t.query_edge, t.top_k))
-        for detector, edge, k in sizes:
+            sizes.append((self.track_detector, t.query_edge, t.top_k, None))  # tracked frames match guided
+        for detector, edge, k, matcher in sizes:
             for _ in range(WARM_UP_RUNS):
                 candidates = self._detect_query(image, edge, detector)
                 if len(candidates):
                     selected = candidates.subset(np.arange(min(k, len(candidates))))
-                    self.matcher.match(selected, selected)
+                    if matcher is not None:
+                        matcher.match(selected, selected)
         if self.config.mode == "deco":
             _ = self.renderer
 

@@ -63,13 +63,21 @@ def tile_copy(src: Path, dst: Path, force: bool = False) -> tuple[int, int]:
             profile["predictor"] = 3
         partial = dst.with_name(dst.name + ".partial")
         try:
-            with rasterio.open(partial, "w", **profile) as out:
+            try:
+                out = rasterio.open(partial, "w", **profile)
+            except RasterioIOError as exc:
+                raise RasterError(f"{partial} cannot be written: {exc}") from None
+            with out:
                 for r0 in range(0, ds.height, TILE_PX):
                     window = Window(0, r0, ds.width, min(TILE_PX, ds.height - r0))
                     try:
-                        out.write(ds.read(window=window), window=window)
+                        rows = ds.read(window=window)
                     except RasterioIOError as exc:
                         raise RasterError(f"{src} is corrupt: reading rows {r0}.. failed with {exc}") from None
+                    try:
+                        out.write(rows, window=window)
+                    except RasterioIOError as exc:
+                        raise RasterError(f"{partial}: writing rows {r0}.. failed with {exc}") from None
                 out.update_tags(**ds.tags())
                 add_overviews(out)
         except BaseException:

@@ -181,9 +181,11 @@ class _Raster:
                         "(deco map tile %s OUT)", self.role, self.path, what, self.path)
 
     def _check_every_block(self) -> None:
-        """A truncated or corrupt file fails at load with its name instead of mid-flight.
-        A GeoTIFF's every block must lie inside the file (cheap: its offsets, not its
-        pixels); any other format is read once, window by window (one block row)."""
+        """A truncated file fails at load with its name instead of mid-flight. A
+        GeoTIFF's every block of full resolution must lie inside the file (cheap: its
+        offsets, not its pixels: a block whose compressed bytes are damaged, or an
+        overview's, still fails when first read, with the file's name); any other
+        format is read once, window by window (one block row)."""
         if self._ds.driver == "GTiff" and self._check_tiff_blocks():
             return
         rows = max(1, min(self.height, (64 << 20) // max(1, self.width * self.count * self.dtype.itemsize)))
@@ -425,6 +427,18 @@ class ReferenceMap:
         x0, x1, y0, y1 = self.bounds_local
         return float(np.sqrt((x1 - x0) * (y1 - y0) / (self.ortho.width * self.ortho.height)))
 
+    @property
+    def dsm_cell_m(self) -> float:
+        """The DSM's cell size in metres (a DEM such as Copernicus GLO-30 comes in
+        degrees: 1 arc second is 30.9 m north-south, less east-west)."""
+        d = self.dsm
+        if not d.crs.is_geographic:
+            return d.gsd * d.crs.axis_info[0].unit_conversion_factor if d.crs.axis_info else d.gsd
+        _, lat = d.crs_from_pixel((d.width - 1) / 2, (d.height - 1) / 2)
+        metres_per_degree = np.pi / 180.0 * 6_371_008.8
+        t = d.transform
+        return float(metres_per_degree * np.sqrt(abs(t.a * t.e) * np.cos(np.radians(float(lat)))))
+
     def contains(self, xy: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
         xy = np.asarray(xy, float).reshape(-1, 2)
         x0, x1, y0, y1 = self.bounds_local
@@ -595,8 +609,10 @@ class ReferenceMap:
             if bounds is not None:
                 cols, rows = self.dsm.pixel_from_crs(np.array([x0, x1]) + self.frame.origin_e,
                                                      np.array([y1, y0]) + self.frame.origin_n)
-                c0, c1 = max(0, int(np.floor(cols[0]))), min(self.dsm.width, int(np.ceil(cols[1])) + 1)
-                r0, r1 = max(0, int(np.floor(rows[0]))), min(self.dsm.height, int(np.ceil(rows[1])) + 1)
+                # clamped inside the DSM: a window beside it reads its nearest edge
+                c0 = min(max(0, int(np.floor(cols[0]))), self.dsm.width - 1)
+                r0 = min(max(0, int(np.floor(rows[0]))), self.dsm.height - 1)
+                c1, r1 = min(self.dsm.width, int(np.ceil(cols[1])) + 1), min(self.dsm.height, int(np.ceil(rows[1])) + 1)
                 c1, r1 = max(c1, c0 + 1), max(r1, r0 + 1)
             decimation = max(1, int(np.ceil(np.sqrt((c1 - c0) * (r1 - r0) / max_cells))))
             heights = self._as_heights(self.dsm.read_window(c0, r0, c1 - c0, r1 - r0, decimation))

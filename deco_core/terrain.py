@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import rasterio
 
-from deco_core.config import LocalizerConfig, TerrainConfig
+from deco_core.config import LocalizerConfig, TerrainConfig, runs_ground_prior
 
 DSM_KIND_TAG = "DSM_KIND"
 DSM_KINDS = ("surface", "terrain")
@@ -55,19 +55,15 @@ def dsm_kind(dsm_path: str | Path, cell_m: float, params: TerrainConfig) -> DsmK
 
 def configure_for_map(config: LocalizerConfig, kind: DsmKind) -> LocalizerConfig:
     """The configuration that runs on a map of ``kind``: ``terrain.dsm_kind`` resolved;
-    on a terrain map with the ground prior on, a depth source that sees what the DEM
+    where the ground prior is then the only user of the depth source (the refined pass
+    of mode deco, a first pass ranked by score), a depth source that sees what the DEM
     lacks (the DEM's own render, depth.source dsm_render, becomes DECO-MDE)."""
-    terrain = replace(config.terrain, dsm_kind=kind.kind)
-    depth = config.depth
-    if kind.kind == "terrain" and terrain.ground_prior and depth.source == "dsm_render":
-        depth = replace(depth, source="onnx")
-    return replace(config, terrain=terrain, depth=depth)
-
-
-def runs_ground_prior(config: LocalizerConfig) -> bool:
-    """The refined pass ranks by the ground prior (a resolved terrain map, deco mode)."""
-    return (config.mode == "deco" and config.refine.enabled and config.terrain.dsm_kind == "terrain"
-            and config.terrain.ground_prior and config.depth.source in ("onnx", "oracle"))
+    resolved = replace(config, terrain=replace(config.terrain, dsm_kind=kind.kind))
+    only_user = config.refine.first_pass == "baseline"
+    if only_user and config.depth.source == "dsm_render" and runs_ground_prior(
+            replace(resolved, depth=replace(config.depth, source="onnx"))):
+        return replace(resolved, depth=replace(config.depth, source="onnx"))
+    return resolved
 
 
 @dataclass(frozen=True)

@@ -214,8 +214,8 @@ def test_the_default_marks_what_its_baseline_first_pass_never_runs():
     ({"refine": {"enabled": False}}, "refine.render_scale", "depth.source"),
     ({"refine": {"trust_first_inliers": False}}, "refine.trust_min_covis", "refine.first_matcher"),
     ({"models": {"pipeline": "sift+mnn"}}, "models.matcher_layers", "models.detector_max_edge"),
-    ({"tracking": {"guided": False}}, "tracking.search_sigmas", "tracking.guided"),
-    ({"tracking": {"guided": False}, "refine": {"first_pass": "depth"}}, "tracking.ratio", "tracking.max_age_s"),
+    ({"tracking": {"guided": False}}, "tracking.query_edge", "tracking.search_sigmas"),  # a guided second pass
+    ({"tracking": {"guided": False}, "refine": {"first_pass": "depth"}}, "tracking.top_k", "tracking.max_age_s"),
     ({"mode": "baseline"}, "tracking.render_scale", "tracking.top_k"),
 ])
 def test_inert_options_follow_the_configuration(overrides, inert_key, live_key):

@@ -151,7 +151,7 @@ def test_a_dsm_too_large_to_trace_whole_is_rendered_in_a_window_around_the_camer
     ortho, dsm = _big_map(tmp_path, size=1300, gsd=1.0)
     refmap = ReferenceMap(ortho, dsm, memory_budget_mb=4.5)
     whole = dsm_render.DsmRenderDepth(refmap, max_range_m=250.0)
-    monkeypatch.setattr(dsm_render, "HEIGHTFIELD_CELLS", 260_000)  # the window (502 x 502 cells) at 1 m, the DSM's
+    monkeypatch.setattr(dsm_render, "HEIGHTFIELD_CELLS", 570_000)  # the window (752 x 752 cells) at 1 m, the DSM's
     windowed = dsm_render.DsmRenderDepth(refmap, max_range_m=250.0)
     assert whole._whole and not windowed._whole
     K = Intrinsics(60.0, 60.0, 31.5, 23.5, 64, 48)
@@ -162,6 +162,6 @@ def test_a_dsm_too_large_to_trace_whole_is_rendered_in_a_window_around_the_camer
         expected = whole.render(R_wc, centre, K)
         assert np.isfinite(expected).mean() > 0.9
         np.testing.assert_array_equal(windowed.render(R_wc, centre, K), expected)
-        centres.append(tuple(windowed._window_centre))
-    assert centres == [(0.0, 0.0), (0.0, 0.0), (-300.0, 250.0)]  # read again only past a quarter of the window
-    assert windowed._tracer.raster.heights.shape == (502, 502)  # 500 m and the cells it cuts at each side
+        centres.append((tuple(windowed._window_centre), windowed._tracer.raster.heights.shape))
+    # read again only past half the range; 750 m and the cells it cuts at each side, clipped by the map's edge
+    assert centres == [((0.0, 0.0), (752, 752)), ((0.0, 0.0), (752, 752)), ((-300.0, 250.0), (752, 727))]

@@ -161,3 +161,46 @@ def test_the_bench_table_says_how_often_the_ground_prior_ran_and_was_applied():
     assert "ground prior" not in format_table([row])
     assert "refined fixes 2/3, ground prior applied 3/4" in format_table([{**row, "ground_prior": {"ran": 4,
                                                                                                   "applied": 3}}])
+
+
+def test_a_dem_in_degrees_is_judged_by_its_cells_in_metres(tmp_path):
+    """Copernicus GLO-30 ships in EPSG:4326: its 1 arc second cells are about 30 m, not
+    0.0003 (degrees read as metres made every such DEM a surface model)."""
+    from deco_core.refmap import ReferenceMap
+
+    ortho = tmp_path / "ortho.tif"
+    with rasterio.open(ortho, "w", driver="GTiff", width=64, height=64, count=3, dtype="uint8", crs="EPSG:32632",
+                       transform=from_origin(690000.0, 5335000.0, 5.0, 5.0)) as ds:
+        ds.write(np.full((3, 64, 64), 128, np.uint8))
+    from pyproj import Transformer
+
+    lon, lat = Transformer.from_crs("EPSG:32632", "EPSG:4326", always_xy=True).transform(690160.0, 5334840.0)
+    arcsec = 1.0 / 3600.0
+    dem = tmp_path / "glo30.tif"
+    with rasterio.open(dem, "w", driver="GTiff", width=16, height=16, count=1, dtype="float32", crs="EPSG:4326",
+                       transform=from_origin(lon - 8 * arcsec, lat + 8 * arcsec, arcsec, arcsec)) as ds:
+        ds.write(np.full((1, 16, 16), 560.0, np.float32))
+    refmap = ReferenceMap(ortho, dem)
+    assert refmap.dsm.gsd == pytest.approx(arcsec)
+    assert refmap.dsm_cell_m == pytest.approx(30.9 * np.sqrt(np.cos(np.radians(lat))), rel=0.01)
+    assert dsm_kind(dem, refmap.dsm_cell_m, TerrainConfig()) == DsmKind("terrain", "cell size")
+    assert ReferenceMap(ortho, ortho).dsm_cell_m == pytest.approx(5.0)
+
+
+def test_the_depth_source_changes_only_where_the_ground_prior_is_its_only_user():
+    """A terrain map turns depth.source dsm_render into DECO-MDE for the ground prior of
+    the refined pass, and nowhere else: one pass without refine, or a first pass ranked
+    by depth, keep the render the user chose. Where the prior runs, depth.* is live at
+    start-up (the model loads then) and the depth check and gravity are not."""
+    from deco_core.config import runs_depth
+
+    terrain = DsmKind("terrain", "tag")
+    one_pass = configure_for_map(from_dict({"refine": {"enabled": False}}), terrain)
+    assert one_pass.depth.source == "dsm_render" and not runs_ground_prior(one_pass)
+    by_depth = configure_for_map(from_dict({"refine": {"first_pass": "depth"}}), terrain)
+    assert by_depth.depth.source == "dsm_render" and not runs_ground_prior(by_depth)
+    default = configure_for_map(LocalizerConfig(), terrain)
+    assert runs_ground_prior(default) and runs_depth(default) and not runs_depth(LocalizerConfig())
+    inert = inert_options(default)
+    assert not any(k.startswith("depth.") for k in inert)
+    assert "depth_check.enabled" in inert and "gravity.source" in inert

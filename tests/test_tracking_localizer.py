@@ -256,8 +256,7 @@ def test_warm_up_runs_each_detection_size_and_the_matcher_and_leaves_no_track(fl
     loc.detector = loc.track_detector = _Spy(loc.detector, calls)
     loc.matcher = _Spy(loc.matcher, calls)
     loc.warm_up(640, 480)
-    assert calls == [("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + \
-        [("detect", (240, 320)), ("match", 256)] * WARM_UP_RUNS
+    assert calls == [("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + [("detect", (240, 320))] * WARM_UP_RUNS
     assert loc._renderer is not None
     assert loc.track.predict(int(first.stamp_ns), first.attitude) is None
     got = loc.localize(first)
@@ -293,3 +292,17 @@ def test_a_fast_camera_s_second_pass_is_guided_from_the_first_pass_pose(flight, 
     assert result.fix_pass == "refined", result.refine_detail
     assert len([c for c in calls if c[0] == "match"]) == lightglue_runs
     assert ("refined.match" in result.timings_ms) and horizontal_error(result, record) < 1.0
+
+
+def test_the_guided_second_pass_keeps_the_tracker_s_matching_options_live_without_tracking():
+    """With tracking off a fast camera's second pass still matches by tracking.ratio,
+    search_* and the tracking gates, so `deco config show` and the node do not call them
+    inert; with refine.guided_below_period_s 0 they are."""
+    from deco_core.config import GUIDED_PASS_KEYS, inert_options
+
+    off = inert_options(from_dict({"tracking": {"enabled": False}}))
+    assert not set(GUIDED_PASS_KEYS) & set(off) and "tracking.top_k" in off
+    never = inert_options(from_dict({"tracking": {"enabled": False}, "refine": {"guided_below_period_s": 0.0}}))
+    assert set(GUIDED_PASS_KEYS) <= set(never)
+    unguided = inert_options(from_dict({"tracking": {"guided": False}}))
+    assert not set(GUIDED_PASS_KEYS) & set(unguided) and "tracking.query_edge" in unguided

@@ -23,9 +23,10 @@ HEIGHTFIELD_CELLS = 16_000_000
 
 class DsmRenderDepth:
     """A DSM that fits ``HEIGHTFIELD_CELLS`` is traced whole; a larger one (a map of
-    many km2, read by windows) in a window of twice ``max_range_m`` around the camera,
-    at the resolution those cells give, read again when the camera has moved a quarter
-    of it (what lies beyond the window is beyond the range)."""
+    many km2, read by windows) in a window of three times ``max_range_m`` around the
+    camera, at the resolution those cells give, read again when the camera has moved
+    half the range from where it was read: the window always holds the range around
+    the camera."""
 
     name = "dsm_render"
 
@@ -33,7 +34,7 @@ class DsmRenderDepth:
         self.refmap = refmap
         self.max_range_m = float(max_range_m)
         x0, x1, y0, y1 = refmap.bounds_local
-        self._window_m = 2.0 * self.max_range_m
+        self._window_m = 3.0 * self.max_range_m
         self._whole = (refmap.dsm.width * refmap.dsm.height <= HEIGHTFIELD_CELLS
                        or max(x1 - x0, y1 - y0) <= self._window_m)
         self._tracer: HeightfieldTracer | None = None
@@ -45,7 +46,7 @@ class DsmRenderDepth:
         if self._whole:
             return self._tracer
         xy = np.asarray(centre, float)[:2]
-        if self._window_centre is None or np.abs(xy - self._window_centre).max() > self._window_m / 4:
+        if self._window_centre is None or np.abs(xy - self._window_centre).max() > self.max_range_m / 2:
             half = self._window_m / 2
             self._tracer = None  # the old index goes before the new one is built
             self._tracer = HeightfieldTracer(HeightRaster(*self.refmap.dsm_heightfield(
