@@ -699,7 +699,12 @@ def run(make_node, argv: list[str] | None = None) -> int:
         print(f"{NODE_NAME}: cannot start: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, Exception) as exc:
+        # a signal's shutdown makes the next rcl call of the start-up (a publisher, a
+        # parameter) fail with RCLError: that is an interruption, not a fault
+        signalled = isinstance(exc, (KeyboardInterrupt, ExternalShutdownException)) or not rclpy.ok()
+        if not signalled:
+            raise
         ignore_further_signals()
         print(f"{NODE_NAME}: interrupted during start-up", file=sys.stderr)
         rclpy.try_shutdown()

@@ -142,3 +142,26 @@ def test_a_signal_during_start_up_exits_cleanly(bag, tmp_path, sig):
     text = log.read_text()
     assert code == 0, text[-3000:]
     assert "Traceback" not in text, text[-3000:]
+
+
+def test_a_start_up_cut_short_by_a_signal_s_shutdown_is_an_interruption_and_other_faults_are_not(capsys):
+    """A signal shuts rclpy down wherever the start-up is: the next rcl call (a publisher
+    declared after the models warmed up) fails with RCLError, which is an interruption
+    (exit 0, no traceback); the same error with rclpy still up is a fault and propagates."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    from deco_ros.node import run
+
+    def shut_down_then_publish():
+        rclpy.shutdown()  # what rclpy's SIGINT / SIGTERM handler does
+        raise RCLError("Failed to publish: publisher's context is invalid")
+
+    assert run(shut_down_then_publish, ["deco_node"]) == 0
+    assert "interrupted during start-up" in capsys.readouterr().err
+
+    def fault():
+        raise RCLError("something else")
+
+    with pytest.raises(RCLError, match="something else"):
+        run(fault, ["deco_node"])
+    rclpy.try_shutdown()
