@@ -209,6 +209,11 @@ class _Pass:
     ground: GroundPrior | None = None
 
 
+def _render_intrinsics(intrinsics: Intrinsics, scale: float) -> Intrinsics:
+    """The camera a DSM render at ``scale`` of the image resolution is made with."""
+    return intrinsics.scaled(max(8, round(intrinsics.width * scale)), max(8, round(intrinsics.height * scale)))
+
+
 class FrameError(Exception):
     """A frame that cannot be processed; carries the status to report."""
 
@@ -720,8 +725,7 @@ class Localizer:
             log.info("frame %d: no ground prior: %s", frame.stamp_ns, exc.reason)
             return None
         params = self.config.terrain
-        small = frame.intrinsics.scaled(max(8, round(frame.intrinsics.width * params.render_scale)),
-                                        max(8, round(frame.intrinsics.height * params.render_scale)))
+        small = _render_intrinsics(frame.intrinsics, params.render_scale)
         return ground_prior(learned, self.renderer.render(R_wc, centre, small), params)
 
     def _arbitrate(self, first: "_Pass", second: "_Pass") -> tuple["_Pass", str]:
@@ -845,7 +849,7 @@ class Localizer:
         """The co-visibility prior of the DSM seen from a pose, rendered at ``scale``
         of the image resolution (and brought back to it when ``full_size``); None when
         nothing is hit."""
-        small = intrinsics.scaled(max(8, round(intrinsics.width * scale)), max(8, round(intrinsics.height * scale)))
+        small = _render_intrinsics(intrinsics, scale)
         depth = self.renderer.render(R_wc, centre, small)
         if not np.any(np.isfinite(depth) & (depth > 0)):
             return None
