@@ -156,6 +156,10 @@ class TrackingConfig:
     query_edge: int = option(320, "tracked frames are detected at this longer image side, pixels (0: "
                                   "models.query_edge, which a relocalization then reuses; the detection is most "
                                   "of a tracked frame's time)", range=(0, 8192))
+    prepare_beside_detection: bool = option(True, "a tracked frame's reference patch and DSM render at the "
+                                                  "predicted pose are made on a second thread while the image "
+                                                  "is detected (they need the pose, not the image); off: one "
+                                                  "thread does all")
     render_scale: float = option(0.25, "the DSM is rendered at the predicted pose at this fraction of the image "
                                        "resolution to rank a tracked frame's keypoints (mode deco)",
                                  range=(0.05, 1.0))

@@ -16,6 +16,7 @@ import enum
 import logging
 import time
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -209,6 +210,73 @@ class _Pass:
     ground: GroundPrior | None = None
 
 
+class _AtPrediction:
+    """What tracking a frame needs at the predicted pose and not from the image: the
+    reference patch of each feature cache and the DSM render, each made once for all
+    the frame's attempts. ``start`` makes the first attempt's on another thread while the
+    image is detected (tracking.prepare_beside_detection); ``wait`` hands the stage
+    timings it took to the frame's."""
+
+    def __init__(self, localizer: "Localizer", carried: CarriedPose, intrinsics: Intrinsics, mode: str):
+        self._localizer = localizer
+        self._carried = carried
+        self._intrinsics = intrinsics
+        self._mode = mode
+        self._patches: dict[int, ReferencePatch | FrameError] = {}
+        self._covis: list[CovisMap | None] = []
+        self._future: Future | None = None
+        self._timings: dict = {}
+
+    def start(self, pool: ThreadPoolExecutor, features: ReferenceFeatureCache, run: Pass) -> None:
+        self._future = pool.submit(self._prepare, features, run)
+
+    def _prepare(self, features: ReferenceFeatureCache, run: Pass) -> None:
+        try:
+            self.patch(features, self._timings, run)
+        except FrameError:
+            return
+        if self._mode == "deco":
+            self.covis(self._timings, run)
+
+    def wait(self, timings: dict) -> None:
+        """Join the work started (its exceptions are the frame's) and add its timings."""
+        future, self._future = self._future, None
+        if future is not None:
+            try:
+                future.result()
+            finally:
+                timings.update(self._timings)
+
+    def join(self) -> None:
+        """Wait for the work started without taking its outcome: the renderer and the
+        caches are not used by two threads at once, whatever the frame ended in."""
+        if self._future is not None:
+            self._future.exception()
+
+    def patch(self, features: ReferenceFeatureCache, timings: dict, run: Pass) -> ReferencePatch:
+        found = self._patches.get(id(features))
+        if found is None:
+            loc, carried = self._localizer, self._carried
+            with _timed(timings, Stage.REFERENCE, run):
+                try:
+                    plan = loc._plan(carried.position, carried.sigma_m, carried.attitude, self._intrinsics)
+                    found = features.patch(plan, loc.config.tracking.reference_keypoints)
+                except ValueError as exc:
+                    found = FrameError(Status.BAD_INPUT, f"no reference patch at the prediction: {exc}")
+            self._patches[id(features)] = found
+        if isinstance(found, FrameError):
+            raise FrameError(found.status, found.reason)
+        return found
+
+    def covis(self, timings: dict, run: Pass) -> CovisMap | None:
+        if not self._covis:
+            loc, carried = self._localizer, self._carried
+            with _timed(timings, Stage.RENDER, run):
+                self._covis.append(loc._rendered_covis(camera_to_world(carried.attitude), carried.position,
+                                                       self._intrinsics, loc.config.tracking.render_scale))
+        return self._covis[0]
+
+
 def _render_intrinsics(intrinsics: Intrinsics, scale: float) -> Intrinsics:
     """The camera a DSM render at ``scale`` of the image resolution is made with."""
     return intrinsics.scaled(max(8, round(intrinsics.width * scale)), max(8, round(intrinsics.height * scale)))
@@ -256,12 +324,18 @@ class Localizer:
         self.track = PoseTrack(config.tracking)
         self._stamps: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
+        self._beside_detection: ThreadPoolExecutor | None = None
 
     @property
     def depth_source(self) -> DepthSource:
         if self._depth_source is None:
             self._depth_source = self._make_depth_source()
         return self._depth_source
+
+    def _prepare_thread(self) -> ThreadPoolExecutor:
+        if self._beside_detection is None:
+            self._beside_detection = ThreadPoolExecutor(1, thread_name_prefix="deco-prepare")
+        return self._beside_detection
 
     @property
     def renderer(self) -> DsmRenderDepth:
@@ -327,32 +401,39 @@ class Localizer:
             full_edge = self.config.models.query_edge
             edges = {Pass.ESCALATE: full_edge if t.escalate_full_size else t.query_edge or full_edge}
             detections: dict[tuple[int, int], Features | LazyFeatures] = {}
-            while attempt < len(attempts):
-                run, detector, reference = attempts[attempt]
-                attempt += 1
-                edge = edges.get(run, t.query_edge or full_edge)
-                top_k = t.escalate_top_k if run is Pass.ESCALATE else t.top_k
-                detected = detections.get((id(detector), edge))
-                if detected is None:
-                    with _timed(timings, Stage.DETECT, run):
-                        detected = detections[id(detector), edge] = self._detect_query(image, edge, detector)
-                try:
-                    tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k)
-                except FrameError as exc:
-                    lost = exc
-                else:
-                    if tracked.error is None:
-                        result.tracking, result.fix_pass = "tracked", run.value
-                        self._finish(tracked, frame, result, debug, None, detected)
-                        return
-                    lost = tracked.error
-                losses.append(f"{lost.status.name.lower()}: {lost.reason}" if len(attempts) == 1 else
-                              f"{run.value} {detector.name} {lost.status.name.lower()}: {lost.reason}")
-                if detector is self.detector and edge == full_edge:
-                    candidates = detected
-                if (attempt == len(attempts) and run is not Pass.ESCALATE and lost.status in SUPPORT_LOSSES
-                        and t.escalate_top_k and (t.escalate_top_k > top_k or edges[Pass.ESCALATE] != edge)):
-                    attempts.append((Pass.ESCALATE, self.detector, self.reference))
+            prepared = _AtPrediction(self, carried, frame.intrinsics, mode)
+            if t.prepare_beside_detection:
+                prepared.start(self._prepare_thread(), self.track_reference, Pass.TRACK)
+            try:
+                while attempt < len(attempts):
+                    run, detector, reference = attempts[attempt]
+                    attempt += 1
+                    edge = edges.get(run, t.query_edge or full_edge)
+                    top_k = t.escalate_top_k if run is Pass.ESCALATE else t.top_k
+                    detected = detections.get((id(detector), edge))
+                    if detected is None:
+                        with _timed(timings, Stage.DETECT, run):
+                            detected = detections[id(detector), edge] = self._detect_query(image, edge, detector)
+                    try:
+                        tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k,
+                                              prepared=prepared)
+                    except FrameError as exc:
+                        lost = exc
+                    else:
+                        if tracked.error is None:
+                            result.tracking, result.fix_pass = "tracked", run.value
+                            self._finish(tracked, frame, result, debug, None, detected)
+                            return
+                        lost = tracked.error
+                    losses.append(f"{lost.status.name.lower()}: {lost.reason}" if len(attempts) == 1 else
+                                  f"{run.value} {detector.name} {lost.status.name.lower()}: {lost.reason}")
+                    if detector is self.detector and edge == full_edge:
+                        candidates = detected
+                    if (attempt == len(attempts) and run is not Pass.ESCALATE and lost.status in SUPPORT_LOSSES
+                            and t.escalate_top_k and (t.escalate_top_k > top_k or edges[Pass.ESCALATE] != edge)):
+                        attempts.append((Pass.ESCALATE, self.detector, self.reference))
+            finally:
+                prepared.join()
             result.track_lost = "; ".join(losses)
         if result.track_lost:
             # the fixes stay: a relocalized fix with the last one gives the velocity again
@@ -583,24 +664,20 @@ class Localizer:
 
     def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
                timings: dict, run: Pass, features: ReferenceFeatureCache, top_k: int,
-               covisible: np.ndarray | None = None, covisible_min: float = 0.0) -> "_Pass":
+               covisible: np.ndarray | None = None, covisible_min: float = 0.0,
+               prepared: _AtPrediction | None = None) -> "_Pass":
         """Frame-to-map tracking of the frame's ``candidates``: the reference patch of
         ``features`` at the predicted pose, its keypoints projected into the image, the
         query keypoints (ranked by the DSM rendered there in mode deco) matched only near
         their predictions, PnP, the pipeline's gates against the prediction and the
-        tracking gates. The pass, its failure in ``error`` (FrameError: nothing to match)."""
+        tracking gates. The pass, its failure in ``error`` (FrameError: nothing to match).
+        ``prepared``: the patch and render at ``carried`` of the frame's attempts so far."""
         t = self.config.tracking
         R_wc, centre = camera_to_world(carried.attitude), carried.position
-        with _timed(timings, Stage.REFERENCE, run):
-            try:
-                plan = self._plan(centre, carried.sigma_m, carried.attitude, frame.intrinsics)
-            except ValueError as exc:
-                raise FrameError(Status.BAD_INPUT, f"no reference patch at the prediction: {exc}") from None
-            reference = features.patch(plan, t.reference_keypoints)
-        covis_map = None
-        if mode == "deco":
-            with _timed(timings, Stage.RENDER, run):
-                covis_map = self._rendered_covis(R_wc, centre, frame.intrinsics, t.render_scale)
+        prepared = prepared or _AtPrediction(self, carried, frame.intrinsics, mode)
+        prepared.wait(timings)
+        reference = prepared.patch(features, timings, run)
+        covis_map = prepared.covis(timings, run) if mode == "deco" else None
         p = self._select(candidates, covis_map, reference, timings, run, top_k=top_k, covisible=covisible,
                          covisible_min=covisible_min)
         with _timed(timings, Stage.LIFT, run):

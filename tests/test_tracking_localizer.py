@@ -5,6 +5,7 @@ prediction injected, a heading that jumps, a gap in the frames) ends in a
 relocalization, never in a wrong fix accepted as tracked."""
 
 import dataclasses
+import threading
 
 import numpy as np
 import pytest
@@ -306,3 +307,43 @@ def test_the_guided_second_pass_keeps_the_tracker_s_matching_options_live_withou
     assert set(GUIDED_PASS_KEYS) <= set(never)
     unguided = inert_options(from_dict({"tracking": {"guided": False}}))
     assert not set(GUIDED_PASS_KEYS) & set(unguided) and "tracking.query_edge" in unguided
+
+
+def test_the_patch_and_render_at_the_prediction_are_made_once_beside_the_detection(flight):
+    """tracking.prepare_beside_detection: the reference patch and the DSM render at the
+    predicted pose are made on another thread while the frame is detected, once for all
+    of a frame's attempts (an escalation reuses them), and the fixes are the ones of one
+    thread doing all."""
+    renders = []  # (frame, thread) of each DSM render
+
+    def spy_render(i, loc, frame):
+        if i == 0:
+            inner = loc._rendered_covis
+
+            def rendered(*args, **kwargs):
+                renders.append((current[0], threading.current_thread().name))
+                return inner(*args, **kwargs)
+
+            loc._rendered_covis = rendered
+        current[0] = i
+        return frame
+
+    current = [0]
+    few = {"top_k": 16}  # short of inliers: every tracked frame escalates
+    beside = _fly(flight, from_dict({"tracking": few}), frames=6, change=spy_render)
+    renders_beside, renders[:] = list(renders), []
+    alone = _fly(flight, from_dict({"tracking": {**few, "prepare_beside_detection": False}}), frames=6,
+                 change=spy_render)
+    escalated = [i for i, (r, _) in enumerate(beside) if r.fix_pass == "escalate"]
+    assert len(escalated) >= 3, [(r.tracking, r.fix_pass, r.track_lost) for r, _ in beside]
+    for i in escalated:
+        r = beside[i][0]
+        assert {"track.reference", "track.render", "escalate.match"} <= set(r.timings_ms)
+        assert not {"escalate.reference", "escalate.render"} & set(r.timings_ms)
+        assert renders_beside.count((i, "deco-prepare_0")) == 1 and (i, "MainThread") not in renders_beside
+        assert renders.count((i, "MainThread")) == 1
+    assert not any(name == "deco-prepare_0" for _, name in renders)
+    for (a, _), (b, _) in zip(beside, alone):
+        assert (a.tracking, a.fix_pass, a.success) == (b.tracking, b.fix_pass, b.success)
+        if a.success:
+            np.testing.assert_array_equal(a.position_enu, b.position_enu)
