@@ -15,7 +15,7 @@ from __future__ import annotations
 from functools import partial
 from typing import Callable
 
-from deco_core.config import LocalizerConfig, tracking_config
+from deco_core.config import LocalizerConfig, full_budget_config, tracking_config
 from deco_core.localizer import Localizer
 from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
@@ -166,7 +166,7 @@ def build_localizer(config: LocalizerConfig, refmap: ReferenceMap, shared: Share
     tracking = None if tracked is config else (shared.query_detector(tracked), shared.reference(tracked))
     return Localizer(config, refmap, shared.query_detector(config), shared.matcher(config), shared.reference(config),
                      depth_source=partial(shared.depth_source, config), renderer=shared.renderer,
-                     tracking=tracking)
+                     tracking=tracking, full_matcher=partial(shared.matcher, full_budget_config(config)))
 
 
 def _once(made: dict, key: tuple, make: Callable):

@@ -199,7 +199,12 @@ class TrackingConfig:
                              range=(0, 4096))
     full_reference_keypoints: int = option(1536, "reference keypoints of those frames, at least "
                                                  "reference.max_keypoints", range=(0, 100000))
-    full_budget_period_s: float = option(0.5, "those frames spend full_top_k and full_reference_keypoints only "
+    full_matcher_layers: int = option(5, "LightGlue layers of those frames (a truncated export of its own, "
+                                         "like models.matcher_layers; 0: all nine; at most 9): on a map from "
+                                         "another time 5 layers localized 76.7 % of a 1 Hz flight within 3 m "
+                                         "through the node at p95 1.49 s, 3 layers 71.7 %", range=(0, 9))
+    full_budget_period_s: float = option(0.5, "those frames spend full_top_k, full_reference_keypoints and "
+                                              "full_matcher_layers only "
                                               "where the camera's period (the shortest interval between its last "
                                               "frames) is at least this: at 5 Hz on 2 cores a relocalization at K "
                                               "768 took 1.1-2.2 s, and the frames it dropped lost the track again",
@@ -388,6 +393,10 @@ class RefinementConfig:
                                                "matcher, tracking.*) instead of with models.matcher: at 5 Hz a "
                                                "relocalization must end within a few periods, or the frames it "
                                                "drops lose the track again (0: never)", range=(0.0, 60.0))
+    guided_after_full_pass: bool = option(True, "where the cheap first pass failed and the full pipeline's own "
+                                                "pass (LightGlue) gave the first pose, the second pass is guided "
+                                                "from it, as below guided_below_period_s: a frame runs LightGlue "
+                                                "once (off: twice, 0.3-0.5 s more on 2 cores)")
 
     def __post_init__(self) -> None:
         if self.first_pass == "prior":
@@ -757,11 +766,20 @@ def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
                                map=dataclasses.replace(config.map, features=features))
 
 
+def full_budget_config(config: LocalizerConfig) -> LocalizerConfig:
+    """The configuration of the full-budget frames' matcher (tracking.full_matcher_layers,
+    never fewer layers than models.matcher_layers: 0 is all of them)."""
+    m, layers = config.models, config.tracking.full_matcher_layers
+    if m.matcher_layers == 0 or (layers and layers <= m.matcher_layers):
+        return config
+    return dataclasses.replace(config, models=dataclasses.replace(m, matcher_layers=layers))
+
+
 GUIDED_PASS_KEYS = tuple(f"tracking.{k}" for k in (
     "reference_keypoints", "render_scale", "attitude_sigma_deg", "search_sigmas", "search_floor_px", "ratio",
     "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas", "max_attitude_error_deg"))
 """The tracking options a second pass guided from the first pass's pose runs by
-(refine.guided_below_period_s), tracking on or off."""
+(refine.guided_below_period_s, guided_after_full_pass), tracking on or off."""
 
 
 def runs_ground_prior(config: LocalizerConfig) -> bool:
@@ -819,7 +837,8 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     if not config.depth_check.enabled:
         inert("depth_check", "depth_check.enabled is false", keep=("depth_check.enabled",))
     # a second pass guided from the first pass's pose uses the tracker's matching and gates
-    guided_pass = GUIDED_PASS_KEYS if config.mode == "deco" and r.enabled and r.guided_below_period_s > 0 else ()
+    guided_pass = GUIDED_PASS_KEYS if config.mode == "deco" and r.enabled and (
+        r.guided_below_period_s > 0 or r.guided_after_full_pass) else ()
     if not config.tracking.enabled:
         inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",) + guided_pass)
     elif not config.tracking.guided:

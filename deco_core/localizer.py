@@ -302,19 +302,24 @@ class Localizer:
         depth_source: Callable[[], DepthSource],
         renderer: Callable[[], DsmRenderDepth],
         tracking: tuple[Detector, ReferenceFeatureCache] | None = None,
+        full_matcher: Callable[[], Matcher] | None = None,
     ):
         """Assembled by deco_core.assembly.build_localizer. ``detector`` detects the
         camera images, ``reference`` holds the map's features; ``depth_source`` and
         ``renderer`` make (or hand out shared) what ``config.depth`` names and the DSM
         renderer of the depth check and the refined pass, each asked for once.
         ``tracking``: the detector and reference features of the tracked frames when
-        they are not the pipeline's (tracking.detector)."""
+        they are not the pipeline's (tracking.detector); ``full_matcher`` makes (or hands
+        out shared) the matcher of the frames that spend the full budget
+        (tracking.full_matcher_layers; default: ``matcher``)."""
         self.config = config
         self.refmap = refmap
         self.detector = detector
         self.matcher = matcher
         self.reference = reference
         self.track_detector, self.track_reference = tracking or (detector, reference)
+        self._make_full_matcher = full_matcher or (lambda: matcher)
+        self._full_matcher: Matcher | None = None
         self._make_depth_source = depth_source
         self._make_renderer = renderer
         # A configuration that runs the depth source loads it now (a bad model fails at
@@ -332,6 +337,13 @@ class Localizer:
             self._depth_source = self._make_depth_source()
         return self._depth_source
 
+    @property
+    def full_matcher(self) -> Matcher:
+        """The matcher of the frames that spend the full budget (_full_budget)."""
+        if self._full_matcher is None:
+            self._full_matcher = self._make_full_matcher()
+        return self._full_matcher
+
     def _prepare_thread(self) -> ThreadPoolExecutor:
         if self._beside_detection is None:
             self._beside_detection = ThreadPoolExecutor(1, thread_name_prefix="deco-prepare")
@@ -347,7 +359,8 @@ class Localizer:
     def warm_up(self, width: int = 640, height: int = 480) -> None:
         """Run each detector at the sizes frames are detected at with its descriptions,
         and the matcher at the full pipeline's K, on a textured image of the camera's
-        size (640x480 unless told: the detector sees it resized to a longer side), and
+        size (640x480 unless told: the detector sees it resized to a longer side), the
+        full-budget frames' matcher at their K (tracking.full_matcher_layers), and
         build the DSM renderer the default's passes use, so that the first live frame
         does not pay onnxruntime's first runs and the renderer's index (a cold first
         frame took 981 ms where the same frame warm took 587; onnxruntime's second run
@@ -364,6 +377,13 @@ class Localizer:
                     selected = candidates.subset(np.arange(min(k, len(candidates))))
                     if matcher is not None:
                         matcher.match(selected, selected)
+        if t.enabled and t.guided and self.full_matcher is not self.matcher:
+            # the full-budget frames' matcher (a 1 Hz camera's relocalizations)
+            candidates = self._detect_query(image)
+            full_k = min(max(t.full_top_k, self.config.covis.top_k), len(candidates))
+            selected = candidates.subset(np.arange(full_k))
+            for _ in range(WARM_UP_RUNS):
+                self.full_matcher.match(selected, selected)
         if self.config.mode == "deco":
             _ = self.renderer
 
@@ -547,10 +567,10 @@ class Localizer:
                 first, run = None, Pass.FULL
         if first is None:
             first = self._select(candidates, covis_map, reference, timings, run, top_k=self._full_budget()[0])
-            self._solve(first, frame, prior, timings)
+            self._solve(first, frame, prior, timings, matcher=self._budget_matcher())
         kept = first
         if refine and first.error is None:
-            if self._guides_second_pass():
+            if self._guides_second_pass() or (run is Pass.FULL and r.guided_after_full_pass):
                 second = self._guided_pass(first, candidates, frame, mode, timings)
             else:
                 second = self._refined_pass(first, candidates, frame, prior, timings)
@@ -597,15 +617,22 @@ class Localizer:
         steps = steps[steps > 0]
         return float(steps.min()) / 1e9 if len(steps) else None
 
+    def _spends_full_budget(self) -> bool:
+        t, period = self.config.tracking, self.camera_period_s
+        return t.enabled and t.guided and period is not None and period >= t.full_budget_period_s
+
+    def _budget_matcher(self) -> Matcher:
+        """The matcher of a frame's passes through the full pipeline (_full_budget)."""
+        return self.full_matcher if self._spends_full_budget() else self.matcher
+
     def _full_budget(self) -> tuple[int, int]:
         """K and the reference keypoints of a frame run through the full pipeline: with
         tracking, tracked frames are cheap, so the others may spend more where the
         camera's period allows (tracking.full_top_k, tracking.full_reference_keypoints,
-        tracking.full_budget_period_s), never less than a
-        configuration's own (covis.top_k, reference.max_keypoints)."""
+        tracking.full_matcher_layers: _budget_matcher, tracking.full_budget_period_s),
+        never less than a configuration's own (covis.top_k, reference.max_keypoints)."""
         t, cfg = self.config.tracking, self.config
-        period = self.camera_period_s
-        if not (t.enabled and t.guided) or period is None or period < t.full_budget_period_s:
+        if not self._spends_full_budget():
             return cfg.covis.top_k, cfg.reference.max_keypoints
         top_k = min(max(t.full_top_k, cfg.covis.top_k), cfg.covis.num_candidates)
         return top_k, max(t.full_reference_keypoints, cfg.reference.max_keypoints)
@@ -789,7 +816,7 @@ class Localizer:
         second = self._select(candidates, rendered, reference, timings, Pass.REFINED, top_k=self._full_budget()[0],
                               covisible=verified, covisible_min=floor)
         second.ground = ground
-        self._solve(second, frame, prior, timings)
+        self._solve(second, frame, prior, timings, matcher=self._budget_matcher())
         return second
 
     def _ground_prior(self, frame: Frame, R_wc: np.ndarray, centre: np.ndarray) -> GroundPrior | None:

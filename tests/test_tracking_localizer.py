@@ -12,7 +12,7 @@ import pytest
 
 from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.attitude import Attitude
-from deco_core.config import LocalizerConfig, from_dict
+from deco_core.config import LocalizerConfig, from_dict, full_budget_config
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_tools.scene_cache import cached_scene
@@ -229,8 +229,8 @@ def test_the_frames_not_tracked_spend_the_full_budget_where_the_camera_period_al
 class _Spy:
     """A detector or matcher that records what it is given."""
 
-    def __init__(self, inner, calls):
-        self._inner, self._calls = inner, calls
+    def __init__(self, inner, calls, tag=""):
+        self._inner, self._calls, self._tag = inner, calls, tag
         self.name = inner.name
 
     def detect_candidates(self, image):
@@ -238,7 +238,7 @@ class _Spy:
         return self._inner.detect_candidates(image)
 
     def match(self, features0, features1):
-        self._calls.append(("match", len(features0)))
+        self._calls.append((self._tag + "match", len(features0)))
         return self._inner.match(features0, features1)
 
 
@@ -256,8 +256,10 @@ def test_warm_up_runs_each_detection_size_and_the_matcher_and_leaves_no_track(fl
     calls = []
     loc.detector = loc.track_detector = _Spy(loc.detector, calls)
     loc.matcher = _Spy(loc.matcher, calls)
+    loc._full_matcher = _Spy(loc.full_matcher, calls, "full ")
     loc.warm_up(640, 480)
-    assert calls == [("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + [("detect", (240, 320))] * WARM_UP_RUNS
+    assert calls == ([("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + [("detect", (240, 320))] * WARM_UP_RUNS
+                     + [("detect", (384, 512))] + [("full match", 768)] * WARM_UP_RUNS)
     assert loc._renderer is not None
     assert loc.track.predict(int(first.stamp_ns), first.attitude) is None
     got = loc.localize(first)
@@ -269,10 +271,10 @@ def test_warm_up_runs_each_detection_size_and_the_matcher_and_leaves_no_track(fl
 
 
 @pytest.mark.parametrize("stamps_s, guided_below, lightglue_runs", [
-    ((), 0.5, 0),                       # the first frame: no period known yet
-    ((9.6, 9.8), 0.5, 0),               # a 5 Hz camera
-    ((8.0, 9.0), 0.5, 1),               # a 1 Hz camera: the pipeline's matcher
-    ((9.6, 9.8), 0.0, 1),               # guided second passes turned off
+    ((), 0.5, []),                          # the first frame: no period known yet
+    ((9.6, 9.8), 0.5, []),                  # a 5 Hz camera
+    ((8.0, 9.0), 0.5, ["full match"]),      # a 1 Hz camera: the full budget's matcher
+    ((9.6, 9.8), 0.0, ["match"]),           # guided second passes turned off: the pipeline's
 ])
 def test_a_fast_camera_s_second_pass_is_guided_from_the_first_pass_pose(flight, stamps_s, guided_below,
                                                                          lightglue_runs):
@@ -284,6 +286,7 @@ def test_a_fast_camera_s_second_pass_is_guided_from_the_first_pass_pose(flight, 
     loc = build_localizer(from_dict({"refine": {"guided_below_period_s": guided_below}}), refmap, shared)
     calls = []
     loc.matcher = _Spy(loc.matcher, calls)
+    loc._full_matcher = _Spy(loc.full_matcher, calls, "full ")
     record = scene.frames[0]
     frame = frame_from_record(record, NOISE)
     for t in stamps_s:
@@ -291,19 +294,44 @@ def test_a_fast_camera_s_second_pass_is_guided_from_the_first_pass_pose(flight, 
     result = loc.localize(frame)
     assert result.success and result.tracking == "full"
     assert result.fix_pass == "refined", result.refine_detail
-    assert len([c for c in calls if c[0] == "match"]) == lightglue_runs
+    assert [c[0] for c in calls if c[0].endswith("match")] == lightglue_runs
     assert ("refined.match" in result.timings_ms) and horizontal_error(result, record) < 1.0
+
+
+@pytest.mark.parametrize("guided_after_full, lightglue_runs", [(True, 1), (False, 2)])
+def test_a_frame_whose_cheap_first_pass_failed_runs_lightglue_once(flight, guided_after_full, lightglue_runs):
+    """refine.guided_after_full_pass: where the cheap first pass fails (here 8 keypoints,
+    fewer than the gates' inliers) the full pipeline's LightGlue pass gives the first pose
+    and the second pass is guided from it, at a 1 Hz camera too; off, LightGlue runs twice."""
+    scene, refmap, shared = flight
+    loc = build_localizer(from_dict({"refine": {"first_top_k": 8, "guided_after_full_pass": guided_after_full}}),
+                          refmap, shared)
+    calls = []
+    loc.matcher = _Spy(loc.matcher, calls)
+    loc._full_matcher = _Spy(loc.full_matcher, calls, "full ")
+    record = scene.frames[0]
+    frame = frame_from_record(record, NOISE)
+    for t in (8.0, 9.0):
+        loc.note_frame_stamp(int(frame.stamp_ns - (10.0 - t) * 1e9))
+    result = loc.localize(frame)
+    assert result.success and "cheap first pass failed" in result.refine_detail
+    assert "full.match" in result.timings_ms and "refined.match" in result.timings_ms
+    assert [c[0] for c in calls if c[0].endswith("match")] == ["full match"] * lightglue_runs
+    assert horizontal_error(result, record) < 1.0
 
 
 def test_the_guided_second_pass_keeps_the_tracker_s_matching_options_live_without_tracking():
     """With tracking off a fast camera's second pass still matches by tracking.ratio,
     search_* and the tracking gates, so `deco config show` and the node do not call them
-    inert; with refine.guided_below_period_s 0 they are."""
+    inert; with refine.guided_below_period_s 0 and guided_after_full_pass off they are."""
     from deco_core.config import GUIDED_PASS_KEYS, inert_options
 
     off = inert_options(from_dict({"tracking": {"enabled": False}}))
     assert not set(GUIDED_PASS_KEYS) & set(off) and "tracking.top_k" in off
-    never = inert_options(from_dict({"tracking": {"enabled": False}, "refine": {"guided_below_period_s": 0.0}}))
+    after_full = inert_options(from_dict({"tracking": {"enabled": False}, "refine": {"guided_below_period_s": 0.0}}))
+    assert not set(GUIDED_PASS_KEYS) & set(after_full)
+    never = inert_options(from_dict({"tracking": {"enabled": False},
+                                     "refine": {"guided_below_period_s": 0.0, "guided_after_full_pass": False}}))
     assert set(GUIDED_PASS_KEYS) <= set(never)
     unguided = inert_options(from_dict({"tracking": {"guided": False}}))
     assert not set(GUIDED_PASS_KEYS) & set(unguided) and "tracking.query_edge" in unguided
@@ -347,3 +375,16 @@ def test_the_patch_and_render_at_the_prediction_are_made_once_beside_the_detecti
         assert (a.tracking, a.fix_pass, a.success) == (b.tracking, b.fix_pass, b.success)
         if a.success:
             np.testing.assert_array_equal(a.position_enu, b.position_enu)
+
+
+def test_the_full_budget_s_matcher_keeps_more_lightglue_layers_never_fewer():
+    """tracking.full_matcher_layers: the frames that spend the full budget match with a
+    LightGlue export of their own (5 layers by default against the pipeline's 3); a
+    configuration with more layers keeps its own; 0 is all nine."""
+    layers = lambda cfg: full_budget_config(cfg).models.matcher_layers
+    assert (LocalizerConfig().models.matcher_layers, layers(LocalizerConfig())) == (3, 5)
+    assert layers(from_dict({"models": {"matcher_layers": 7}})) == 7
+    assert layers(from_dict({"models": {"matcher_layers": 0}})) == 0
+    assert layers(from_dict({"tracking": {"full_matcher_layers": 0}})) == 0
+    same = from_dict({"tracking": {"full_matcher_layers": 3}})
+    assert full_budget_config(same) is same

@@ -36,19 +36,22 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) -> list[registry.ModelEntry]:
-    """The detector and matcher a localizer configuration loads, in its variants."""
-    from deco_core.config import load_config
+    """The detector and matchers a localizer configuration loads, in their variants (the
+    full-budget frames' LightGlue layers beside the pipeline's)."""
+    from deco_core.config import full_budget_config, load_config
     from deco_core.models import pipelines
     from deco_tools import model_export as exporting
 
-    m = load_config(args.for_config).models
+    config = load_config(args.for_config)
+    m = config.models
     entries = []
     if pipelines.detector(m.detector_name).backend == "onnx":
         entries += exporting.ensure_exported([m.detector_name], args.num_keypoints, reg, Path(args.venv), args.force,
                                              precision=m.detector_precision, split=m.splits_detector)
     if pipelines.matcher(m.matcher_name).backend == "onnx":
-        entries += exporting.ensure_exported([m.matcher_name], args.num_keypoints, reg, Path(args.venv), args.force,
-                                             m.matcher_layers, m.matcher_precision)
+        for layers in sorted({m.matcher_layers, full_budget_config(config).models.matcher_layers}):
+            entries += exporting.ensure_exported([m.matcher_name], args.num_keypoints, reg, Path(args.venv),
+                                                 args.force, layers, m.matcher_precision)
     return entries
 
 
