@@ -398,6 +398,12 @@ class RefinementConfig:
                                                 "from it, as below guided_below_period_s: a frame runs LightGlue "
                                                 "once (off: twice, 0.3-0.5 s more on 2 cores)")
 
+    @property
+    def cheap_first_pass(self) -> bool:
+        """The first pass is the cheap one (first_top_k, first_reference_keypoints or
+        first_matcher set), redone at full size where it fails."""
+        return bool(self.first_top_k or self.first_reference_keypoints or self.first_matcher)
+
     def __post_init__(self) -> None:
         if self.first_pass == "prior":
             raise ValueError("first_pass 'prior' was renamed to 'depth' (the configured depth source ranks the "
@@ -837,8 +843,12 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     if not config.depth_check.enabled:
         inert("depth_check", "depth_check.enabled is false", keep=("depth_check.enabled",))
     # a second pass guided from the first pass's pose uses the tracker's matching and gates
+    after_full = r.guided_after_full_pass and r.cheap_first_pass
+    if config.mode == "deco" and r.enabled and not r.cheap_first_pass:
+        inert("refine.guided_after_full_pass", "no cheap first pass (refine.first_top_k, "
+                                               "first_reference_keypoints, first_matcher): none is redone at full size")
     guided_pass = GUIDED_PASS_KEYS if config.mode == "deco" and r.enabled and (
-        r.guided_below_period_s > 0 or r.guided_after_full_pass) else ()
+        r.guided_below_period_s > 0 or after_full) else ()
     if not config.tracking.enabled:
         inert("tracking", "tracking.enabled is false", keep=("tracking.enabled",) + guided_pass)
     elif not config.tracking.guided:
@@ -854,8 +864,12 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     if config.gravity.source == "attitude":
         inert("gravity.plane_min_confidence", "gravity.source is attitude (every frame has one)")
     if pipelines.matcher(m.matcher_name).backend != "onnx":
-        for key in ("models.match_threshold", "models.matcher_layers", "models.matcher_precision"):
+        for key in ("models.match_threshold", "models.matcher_layers", "models.matcher_precision",
+                    "tracking.full_matcher_layers"):
             inert(key, f"the matcher is {m.matcher_name}")
+    elif full_budget_config(config) is config:
+        inert("tracking.full_matcher_layers", f"models.matcher_layers {m.matcher_layers} runs as many LightGlue "
+                                              "layers or more (0: all)")
     if "tensorrt" not in m.providers:
         inert("models.gpu_fp16", "models.providers has no tensorrt")
         inert("models.engine_cache_dir", "models.providers has no tensorrt")

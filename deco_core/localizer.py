@@ -557,7 +557,7 @@ class Localizer:
                                                        "(textureless or blank frame?)")
         first, run = None, Pass.FIRST
         r = cfg.refine
-        if refine and (r.first_top_k or r.first_reference_keypoints or r.first_matcher):
+        if refine and r.cheap_first_pass:
             # a cheaper first pass: its pose only seeds the render and the patch
             first = self._select(candidates, covis_map, _strongest(reference, r.first_reference_keypoints), timings,
                                  top_k=r.first_top_k)

@@ -388,3 +388,32 @@ def test_the_full_budget_s_matcher_keeps_more_lightglue_layers_never_fewer():
     assert layers(from_dict({"tracking": {"full_matcher_layers": 0}})) == 0
     same = from_dict({"tracking": {"full_matcher_layers": 3}})
     assert full_budget_config(same) is same
+
+
+@pytest.mark.parametrize("overrides, inert", [
+    ({}, False),
+    ({"models": {"pipeline": "aliked+mnn"}}, True),  # no LightGlue to truncate
+    ({"models": {"matcher_layers": 0}}, True),  # all nine already
+    ({"tracking": {"full_matcher_layers": 3}}, True),  # the pipeline's own 3
+    ({"tracking": {"enabled": False}}, True),
+])
+def test_the_full_budget_s_matcher_layers_are_inert_where_they_change_no_matcher(overrides, inert):
+    """`deco config show` and the node call tracking.full_matcher_layers inert exactly
+    where full_budget_config leaves the pipeline's LightGlue (or there is none)."""
+    from deco_core.config import inert_options
+
+    assert ("tracking.full_matcher_layers" in inert_options(from_dict(overrides))) is inert
+
+
+def test_the_second_pass_guided_after_the_full_pass_needs_a_cheap_first_pass():
+    """refine.guided_after_full_pass acts only where a cheap first pass can fail and be
+    redone at full size; without one it is inert and keeps no tracking option live."""
+    from deco_core.config import GUIDED_PASS_KEYS, inert_options
+
+    no_cheap = {"first_matcher": "", "first_top_k": 0, "first_reference_keypoints": 0}
+    inert = inert_options(from_dict({"refine": no_cheap}))
+    assert "refine.guided_after_full_pass" in inert
+    assert "refine.guided_after_full_pass" not in inert_options(LocalizerConfig())
+    off = inert_options(from_dict({"tracking": {"enabled": False},
+                                   "refine": {**no_cheap, "guided_below_period_s": 0.0}}))
+    assert set(GUIDED_PASS_KEYS) <= set(off)
