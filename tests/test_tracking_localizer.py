@@ -388,6 +388,8 @@ def test_the_full_budget_s_matcher_keeps_more_lightglue_layers_never_fewer():
     assert layers(from_dict({"tracking": {"full_matcher_layers": 0}})) == 0
     same = from_dict({"tracking": {"full_matcher_layers": 3}})
     assert full_budget_config(same) is same
+    mnn = from_dict({"models": {"pipeline": "aliked+mnn"}})  # no layers: no second matcher to load and warm up
+    assert full_budget_config(mnn) is mnn
 
 
 @pytest.mark.parametrize("overrides, inert", [
