@@ -774,11 +774,12 @@ def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
 
 def full_budget_config(config: LocalizerConfig) -> LocalizerConfig:
     """The configuration of the full-budget frames' matcher (tracking.full_matcher_layers,
-    never fewer layers than models.matcher_layers: 0 is all of them; a matcher without
-    layers, mnn, is the pipeline's own)."""
-    m, layers = config.models, config.tracking.full_matcher_layers
-    if (pipelines.matcher(m.matcher_name).backend != "onnx" or m.matcher_layers == 0
-            or (layers and layers <= m.matcher_layers)):
+    never fewer layers than models.matcher_layers: 0 is all of them; without guided
+    tracking, no frame spends it, and a matcher without layers, mnn, is the pipeline's
+    own)."""
+    m, t, layers = config.models, config.tracking, config.tracking.full_matcher_layers
+    if (not (t.enabled and t.guided) or pipelines.matcher(m.matcher_name).backend != "onnx"
+            or m.matcher_layers == 0 or (layers and layers <= m.matcher_layers)):
         return config
     return dataclasses.replace(config, models=dataclasses.replace(m, matcher_layers=layers))
 

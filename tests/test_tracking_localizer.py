@@ -390,6 +390,8 @@ def test_the_full_budget_s_matcher_keeps_more_lightglue_layers_never_fewer():
     assert full_budget_config(same) is same
     mnn = from_dict({"models": {"pipeline": "aliked+mnn"}})  # no layers: no second matcher to load and warm up
     assert full_budget_config(mnn) is mnn
+    untracked = from_dict({"tracking": {"enabled": False}})  # `deco models export --for-config` exports no 5 layers
+    assert full_budget_config(untracked) is untracked
 
 
 @pytest.mark.parametrize("overrides, inert", [
