@@ -9,7 +9,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from deco_core.config import LocalizerConfig
+from deco_core.config import LocalizerConfig, full_budget_config
 
 
 def commit() -> str:
@@ -55,9 +55,14 @@ def model_files(cfg: LocalizerConfig) -> list[dict]:
                        lambda: reg.detector_export(m.detector_name, cfg.covis.num_candidates, m.detector_precision,
                                                    verify=False)))
     if pipelines.matcher(m.matcher_name).backend == "onnx":
-        wanted.append(("matcher", m.matcher_name,
-                       lambda: reg.resolve(m.matcher_name, layers=m.matcher_layers, precision=m.matcher_precision,
-                                           verify=False)))
+        layers = {"matcher": m.matcher_layers}
+        full = full_budget_config(cfg).models
+        if full is not m:  # tracking.full_matcher_layers: an export of its own, loaded at warm-up
+            layers["full-budget matcher"] = full.matcher_layers
+        for role, n in layers.items():
+            wanted.append((role, m.matcher_name,
+                           lambda n=n: reg.resolve(m.matcher_name, layers=n, precision=m.matcher_precision,
+                                                   verify=False)))
     out = []
     for role, name, find in wanted:
         try:

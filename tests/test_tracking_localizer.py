@@ -421,3 +421,14 @@ def test_the_second_pass_guided_after_the_full_pass_needs_a_cheap_first_pass():
     off = inert_options(from_dict({"tracking": {"enabled": False},
                                    "refine": {**no_cheap, "guided_below_period_s": 0.0}}))
     assert set(GUIDED_PASS_KEYS) <= set(off)
+
+
+def test_a_run_s_provenance_lists_the_full_budget_s_matcher_export(tmp_path, monkeypatch):
+    """A replay's record names every ONNX file the node loads: with guided tracking the
+    full-budget frames' LightGlue export beside the pipeline's (missing ones with why)."""
+    from deco_tools.provenance import model_files
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))  # an empty cache: each listed as missing
+    listed = lambda cfg: [(e["role"], "--layers 5" in e["missing"]) for e in model_files(cfg) if "matcher" in e["role"]]
+    assert listed(LocalizerConfig()) == [("matcher", False), ("full-budget matcher", True)]
+    assert listed(from_dict({"tracking": {"enabled": False}})) == [("matcher", False)]
