@@ -380,8 +380,7 @@ class Localizer:
         if t.enabled and t.guided and self.full_matcher is not self.matcher:
             # the full-budget frames' matcher (a 1 Hz camera's relocalizations)
             candidates = self._detect_query(image)
-            full_k = min(max(t.full_top_k, self.config.covis.top_k), len(candidates))
-            selected = candidates.subset(np.arange(full_k))
+            selected = candidates.subset(np.arange(min(self._full_top_k(), len(candidates))))
             for _ in range(WARM_UP_RUNS):
                 self.full_matcher.match(selected, selected)
         if self.config.mode == "deco":
@@ -631,11 +630,15 @@ class Localizer:
         camera's period allows (tracking.full_top_k, tracking.full_reference_keypoints,
         tracking.full_matcher_layers: _budget_matcher, tracking.full_budget_period_s),
         never less than a configuration's own (covis.top_k, reference.max_keypoints)."""
-        t, cfg = self.config.tracking, self.config
+        cfg = self.config
         if not self._spends_full_budget():
             return cfg.covis.top_k, cfg.reference.max_keypoints
-        top_k = min(max(t.full_top_k, cfg.covis.top_k), cfg.covis.num_candidates)
-        return top_k, max(t.full_reference_keypoints, cfg.reference.max_keypoints)
+        return self._full_top_k(), max(cfg.tracking.full_reference_keypoints, cfg.reference.max_keypoints)
+
+    def _full_top_k(self) -> int:
+        """The full budget's K (_full_budget, where the camera's period allows it)."""
+        cfg = self.config
+        return min(max(cfg.tracking.full_top_k, cfg.covis.top_k), cfg.covis.num_candidates)
 
     def _select(self, candidates: Features | LazyFeatures, covis_map: CovisMap | None, reference: ReferencePatch,
                 timings: dict, run: Pass = Pass.FIRST, top_k: int = 0, covisible: np.ndarray | None = None,
