@@ -33,7 +33,7 @@
     # map.crs_override: ""
     # map.geoid_height_m: 0.0                  # N at the map (h = H + N): for an orthometric DSM, and for PX4 (AMSL) with an ellipsoidal one
     # map.vertical_datum: auto                 # auto (from the DSM's CRS) | ellipsoidal | orthometric
-    # map.memory_budget_mb: 1024.0
+    # map.memory_budget_mb: 192.0
 
     config_file: ""                          # optional localizer YAML (config/deco.yaml format)
     # mode: deco                               # deco (two passes, DSM-rendered prior) | baseline

@@ -29,10 +29,6 @@ from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap
 from deco_core.terrain import configure_for_map, dsm_kind
 
-MIN_TILE_CACHE_BYTES = 64 << 20
-"""The reference-tile cache keeps at least this much, whatever the rasters take."""
-
-
 def session_config(config: LocalizerConfig) -> SessionConfig:
     m = config.models
     return SessionConfig(providers=m.providers, intra_op_threads=m.intra_op_threads,
@@ -71,10 +67,10 @@ def reference_cache(config: LocalizerConfig, refmap: ReferenceMap, detector: Det
                              "(the database holds the cache's tiles)")
         database = MapDatabase.open(config.map.features, refmap,
                                     detector_identity(config.models, config.covis.num_candidates))
-    budget = int(config.map.memory_budget_mb * 2**20) - refmap.resident_bytes
     return ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
                                  enabled=config.reference.cache_features, database=database,
-                                 max_bytes=max(budget, MIN_TILE_CACHE_BYTES))
+                                 max_bytes=refmap.tile_feature_budget_bytes(int(config.map.memory_budget_mb * 2**20)),
+                                 detect_missing=config.map.detect_missing_tiles)
 
 
 # -- identities: what makes two configurations' components the same ----------------
@@ -103,7 +99,8 @@ def depth_key(config: LocalizerConfig) -> tuple:
 
 def reference_key(config: LocalizerConfig) -> tuple:
     r = config.reference
-    return (detector_key(config), r.yaw_bin_deg, r.cache_features, config.map.features, config.map.memory_budget_mb)
+    return (detector_key(config), r.yaw_bin_deg, r.cache_features, config.map.features, config.map.memory_budget_mb,
+            config.map.detect_missing_tiles)
 
 
 class SharedSessions:

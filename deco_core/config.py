@@ -456,11 +456,18 @@ class MapConfig:
                                          "vertical part, else ellipsoidal), ellipsoidal or orthometric; an "
                                          "orthometric DSM with geoid_height_m 0 is warned about",
                                  choices=VERTICAL_DATUMS)
-    memory_budget_mb: float = option(1024.0, "memory for the map, MiB: rasters larger than this are read in "
-                                             "windows, and reference tiles detected in flight share what the "
-                                             "rasters leave (at least 64 MiB)", range=(16.0, 65536.0))
+    memory_budget_mb: float = option(192.0, "memory for the map, MiB: the rasters are held whole when both fit in "
+                                            "half of it (a 600 m map at 0.2 m/px: 36 MB), else each larger than a "
+                                            "quarter is read by windows through a tile cache of a quarter (GDAL's "
+                                            "block cache a sixteenth), and the reference tiles detected in flight "
+                                            "keep what is left; the node's own models take about 0.9 GB beside it",
+                                     range=(16.0, 65536.0))
     features: str = option("", "map feature database folder from `deco map build` (reference tiles detected "
                                "before the flight); empty: tiles are detected in flight as first needed")
+    detect_missing_tiles: bool = option(False, "with map.features: the tiles of a patch that no yaw bin or level "
+                                               "within 30 deg and 2 levels holds are detected between frames (each "
+                                               "a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB at its "
+                                               "peak); off: the patch goes without them")
 
     def __post_init__(self) -> None:
         check_options(self)

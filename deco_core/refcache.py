@@ -11,8 +11,10 @@ from it instead and a frame never detects: where the database lacks a tile of th
 patch's own (yaw bin, level), the patch is cut from the nearest bin or level that holds
 all of its tiles (at most ``max_substitute_yaw_deg`` from the plan's yaw and
 ``max_substitute_levels`` away), else from the one that holds most of them; only where
-none of those is complete are the missing tiles of the patch's own key detected, between
-frames (``prefetch``). The uncached path (``cache_features: false``) resamples and
+none of those is complete, and ``detect_missing`` says so, are the missing tiles of the
+patch's own key detected, between frames (``prefetch``; the node's default leaves them
+out: a 512 px detection beside the node's own took 0.4-0.6 GB at its peak and made the
+next frame wait). The uncached path (``cache_features: false``) resamples and
 detects the exact patch every frame.
 """
 
@@ -117,13 +119,16 @@ class ReferenceFeatureCache:
         max_substitute_yaw_deg: float = MAX_SUBSTITUTE_YAW_DEG,
         max_substitute_levels: int = MAX_SUBSTITUTE_LEVELS,
         tile_keep: TileKeep = TileKeep(),
+        detect_missing: bool = True,
     ):
         """``database``: tiles detected before the flight, for exactly this map,
         detector and tiling (checked here: MapDatabaseError otherwise); what a patch
         may be cut from where it lacks the patch's own key: ``max_substitute_*``.
         Tiles detected in flight are kept up to ``max_tiles`` and ``max_bytes`` of
         features, the least recently used going first. ``tile_keep``: the features a
-        detected tile keeps (a database's own, where one is given)."""
+        detected tile keeps (a database's own, where one is given). ``detect_missing``:
+        with a database, ``prefetch`` detects the tiles no key within the substitute
+        limits holds (false: those patches go without them)."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
@@ -153,6 +158,7 @@ class ReferenceFeatureCache:
         """Tiles of the answering keys nothing held: those patches lack their features."""
         self._reported_missing: set[tuple[int, int]] = set()
         self.tile_keep = tile_keep
+        self.detect_missing = bool(detect_missing)
         if database is not None:
             self._check_database(database)
             self.tile_keep = database.tile_keep
@@ -256,11 +262,12 @@ class ReferenceFeatureCache:
         """Detect up to ``max_tiles`` tiles under ``plan`` that are neither cached nor
         in the database (a frame expected there will then find them); the number
         detected. With a database, only where no key within the substitute limits
-        holds the whole patch (a frame would get a partial one). Small steps keep a
-        frame that arrives meanwhile from waiting long."""
+        holds the whole patch (a frame would get a partial one), and only with
+        ``detect_missing``. Small steps keep a frame that arrives meanwhile from
+        waiting long."""
         if not self.enabled:
             return 0
-        if self.database is not None and self._substitute_complete(plan):
+        if self.database is not None and (not self.detect_missing or self._substitute_complete(plan)):
             return 0
         (yaw_index, level), tiles = self.tiles_for(plan)
         sheet = self.sheet(yaw_index, level)
@@ -371,9 +378,10 @@ class ReferenceFeatureCache:
             return
         self._reported_missing.add(own)
         if used == own:
+            then = "they are detected between frames" if self.detect_missing else "map.detect_missing_tiles is off"
             how = (f"{s.missing} of the patch's {s.tiles} tiles are left out (no bin or level within "
                    f"{self.max_substitute_yaw_deg:.0f} deg and {self.max_substitute_levels} levels holds them all; "
-                   "they are detected between frames)")
+                   f"{then})")
         else:
             how = (f"answered from yaw bin {self.sheet(*used).yaw:.0f} deg at {self.level_gsd(used[1]):.2f} m/px, the "
                    f"nearest it holds ({s.tiles_answered} of {s.tiles} tiles)")

@@ -52,11 +52,17 @@ from deco_core.tilecache import TileCache
 
 log = logging.getLogger(__name__)
 
+WHOLE_SHARE = 2
+"""The rasters are held whole when both together fit in half of the map's memory
+budget ``map.memory_budget_mb`` ..."""
 TILE_CACHE_SHARE = 4
-"""A windowed raster's tile cache holds a quarter of the map's memory budget."""
-GDAL_CACHE_MB = 64
-"""GDAL's own block cache (its default, 5 % of the RAM, would hold decoded blocks
-beside ours); a GDAL_CACHEMAX in the environment wins."""
+"""... else a raster is held whole where it fits in a quarter, and one larger is read
+by windows through a tile cache of a quarter; ..."""
+GDAL_CACHE_SHARE = 16
+"""... GDAL's own block cache, which windowed reads pass through, holds a sixteenth
+(its default, 5 % of the RAM, would hold decoded blocks beside ours; a GDAL_CACHEMAX
+in the environment wins), and what is left is for the reference tiles detected in
+flight (``ReferenceMap.tile_feature_budget_bytes``): every part inside the budget."""
 
 
 PLAUSIBLE_HEIGHT_M = (-1000.0, 9000.0)
@@ -108,15 +114,15 @@ class LocalFrame:
         return f"{self.crs.to_string()} minus origin ({self.origin_e:.3f}, {self.origin_n:.3f}, {self.origin_h:.3f})"
 
 
-def _bound_gdal_cache() -> None:
+def _bound_gdal_cache(cache_bytes: int) -> None:
     if "GDAL_CACHEMAX" not in os.environ:
-        set_gdal_config("GDAL_CACHEMAX", GDAL_CACHE_MB)
+        set_gdal_config("GDAL_CACHEMAX", max(1, cache_bytes >> 20))  # MB
 
 
 class _Raster:
     """One raster file: georeferencing, and reads of whole or windowed data."""
 
-    def __init__(self, path: Path, role: str, crs_override: str | None, memory_budget_bytes: int):
+    def __init__(self, path: Path, role: str, crs_override: str | None):
         self.path = Path(path)
         self.role = role
         if not self.path.exists():
@@ -154,20 +160,24 @@ class _Raster:
                 f"{tuple(round(b, 3) for b in bounds)} are not degrees; it is probably in metres: "
                 "pass crs_override with its real CRS"
             )
-        size = self.width * self.height * self.count * self.dtype.itemsize
-        self.in_memory = size <= memory_budget_bytes
+        self.nbytes = self.width * self.height * self.count * self.dtype.itemsize
+        self.in_memory = False
         self._data: np.ndarray | None = None
         self.cache: TileCache | None = None
-        if self.in_memory:
+
+    def hold(self, whole: bool, cache_bytes: int) -> None:
+        """Read the raster whole, or set it up to be read by windows through a tile
+        cache of ``cache_bytes``."""
+        self.in_memory = whole
+        if whole:
             self._data = self._read(None)
-            ds.close()
-        else:
-            _bound_gdal_cache()
-            self.cache = TileCache(memory_budget_bytes // TILE_CACHE_SHARE, self._load_tile)
-            log.info("%s %s (%d MB) exceeds the memory budget: reading %d px tiles through a %d MB cache", role,
-                     self.path, size >> 20, TILE_PX, self.cache.budget_bytes >> 20)
-            self._advise_layout()
-            self._check_every_block()
+            self._ds.close()
+            return
+        self.cache = TileCache(cache_bytes, self._load_tile)
+        log.info("%s %s (%d MB) does not fit the map's memory budget: reading %d px tiles through a %d MB cache",
+                 self.role, self.path, self.nbytes >> 20, TILE_PX, self.cache.budget_bytes >> 20)
+        self._advise_layout()
+        self._check_every_block()
 
     def _advise_layout(self) -> None:
         """One line when the file's layout makes windows slow: strips (a window reads
@@ -333,9 +343,14 @@ class ReferenceMap:
         origin: tuple[float, float, float] | None = None,
         vertical_datum: str = "auto",
     ):
-        budget = int(memory_budget_mb * 2**20)
-        self.ortho = _Raster(Path(ortho_path), "orthophoto", crs_override, budget)
-        self.dsm = _Raster(Path(dsm_path), "DSM", crs_override, budget)
+        self.memory_budget_bytes = budget = int(memory_budget_mb * 2**20)
+        self.ortho = _Raster(Path(ortho_path), "orthophoto", crs_override)
+        self.dsm = _Raster(Path(dsm_path), "DSM", crs_override)
+        together = self.ortho.nbytes + self.dsm.nbytes <= budget // WHOLE_SHARE
+        if not together:
+            _bound_gdal_cache(budget // GDAL_CACHE_SHARE)
+        for raster in (self.ortho, self.dsm):
+            raster.hold(together or raster.nbytes <= budget // TILE_CACHE_SHARE, budget // TILE_CACHE_SHARE)
         if self.ortho.count not in (1, 3, 4):
             raise MapError(f"orthophoto {self.ortho.path} has {self.ortho.count} bands; expected 1, 3 or 4")
         self.geoid_height_m = float(geoid_height_m)
@@ -418,6 +433,18 @@ class ReferenceMap:
         """Memory of the rasters: those held whole (within the memory budget) and the
         tile cache budgets of those read by windows."""
         return sum(r._data.nbytes if r._data is not None else r.cache.budget_bytes for r in (self.ortho, self.dsm))
+
+    @property
+    def held_bytes(self) -> int:
+        """The rasters' memory and, where one is read by windows, GDAL's block cache."""
+        windowed = not (self.ortho.in_memory and self.dsm.in_memory)
+        return self.resident_bytes + windowed * (self.memory_budget_bytes // GDAL_CACHE_SHARE)
+
+    def tile_feature_budget_bytes(self, budget_bytes: int | None = None) -> int:
+        """What a memory budget (default: the map's own) leaves for the reference tiles
+        detected in flight beside ``held_bytes``."""
+        budget = self.memory_budget_bytes if budget_bytes is None else int(budget_bytes)
+        return max(0, budget - self.held_bytes)
 
     @property
     def gsd(self) -> float:

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from deco_core.assembly import MIN_TILE_CACHE_BYTES, SharedSessions, build_localizer
+from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.config import load_config
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.models.session import ModelLoadError
@@ -64,11 +64,11 @@ def test_a_query_detector_wrapper_wraps_once_per_detector_and_query_size(refmap)
 
 
 def test_the_tile_cache_shares_the_memory_budget_with_the_rasters(refmap):
-    mb = (refmap.resident_bytes + 3 * MIN_TILE_CACHE_BYTES) / 2**20
+    mb = 4 * refmap.resident_bytes / 2**20
     roomy = build_localizer(_with(SIFT, map={"memory_budget_mb": mb}), refmap)
-    assert roomy.reference.max_bytes == int(mb * 2**20) - refmap.resident_bytes
-    tight = build_localizer(_with(SIFT, map={"memory_budget_mb": 16.0}), refmap)
-    assert tight.reference.max_bytes == MIN_TILE_CACHE_BYTES
+    assert roomy.reference.max_bytes == refmap.tile_feature_budget_bytes(int(mb * 2**20)) == int(mb * 2**20) - refmap.held_bytes
+    assert build_localizer(_with(SIFT, map={"memory_budget_mb": 16.0}), refmap).reference.max_bytes == max(
+        0, (16 << 20) - refmap.held_bytes)
     assert roomy.reference.database is None
 
 

@@ -3,6 +3,8 @@ graph optimisation, and the GPU providers' options (TensorRT fp16 and engine cac
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import os
 import threading
@@ -73,6 +75,11 @@ class SessionConfig:
     shared_arena: bool = True
     """With memory_arena: the sessions share one process-wide CPU arena that grows by
     what is requested, instead of one arena each growing in powers of two."""
+    memory_pattern: bool = False
+    """onnxruntime plans one block for all of a run's tensors from the run before at
+    the same input shape: in an arena, a block beside the chunks the first run left
+    (the ALIKED query detector: 470 MB of arena, 700 with the pattern, and another
+    230 MB each time another input size split those chunks)."""
 
     def __post_init__(self) -> None:
         if self.intra_op_threads < 0 or self.inter_op_threads < 0:
@@ -132,6 +139,7 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
     options.inter_op_num_threads = config.inter_op_threads
     options.graph_optimization_level = _GRAPH_LEVELS[config.graph_optimization]
     options.enable_cpu_mem_arena = config.memory_arena
+    options.enable_mem_pattern = config.memory_pattern
     if config.memory_arena and config.shared_arena:
         _register_shared_arena()
         options.add_session_config_entry("session.use_env_allocators", "1")
@@ -154,6 +162,23 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
     if dropped:
         LOG.warning("%s: onnxruntime dropped %s; running on %s", path.name, dropped, session.get_providers())
     return session
+
+
+def _libc_trim():
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_MALLOC_TRIM = _libc_trim()
+
+
+def release_freed_memory() -> None:
+    """Give the C heap's free pages back to the system: a session without an arena
+    frees its tensors into the heap, which kept 60 MB of each 512 px ALIKED tile."""
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 def warm_up(session: ort.InferenceSession, feeds: dict[str, np.ndarray], runs: int = 1) -> None:

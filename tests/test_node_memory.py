@@ -1,0 +1,81 @@
+"""The node's memory on a large map (issue 29 items 5 and 6): the map's rasters, GDAL's
+block cache and the reference tiles detected in flight share one budget; onnxruntime
+plans no per-shape memory block; a split detector's map-tile graph keeps no arena."""
+
+from dataclasses import replace
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper
+from test_mapdb import LEVEL, SIFT, _map, _with_features, gap_db, rasters  # noqa: F401 - fixtures
+from test_out_of_core import _big_map
+
+from deco_core.assembly import build_localizer
+from deco_core.config import MapConfig
+from deco_core.models.detectors import OnnxDetector
+from deco_core.models.session import SessionConfig, create_session
+from deco_core.refmap import ReferenceMap
+from deco_core.refpatch import PatchPlan
+
+MB = 2**20
+
+
+def test_the_rasters_and_the_tiles_detected_in_flight_fit_one_budget(tmp_path):
+    ortho, dsm = _big_map(tmp_path)  # a 4.8 MiB orthophoto, a 6.5 MiB DSM
+    # each raster fits 16 MiB, but not both in half of it nor one in a quarter: both are read by windows
+    windowed = ReferenceMap(ortho, dsm, memory_budget_mb=16.0)
+    assert not windowed.ortho.in_memory and not windowed.dsm.in_memory
+    # the orthophoto fits a quarter of 21 MiB and is held whole, the DSM does not
+    mixed = ReferenceMap(ortho, dsm, memory_budget_mb=21.0)
+    assert mixed.ortho.in_memory and not mixed.dsm.in_memory
+    whole = ReferenceMap(ortho, dsm, memory_budget_mb=24.0)
+    assert whole.ortho.in_memory and whole.dsm.in_memory
+    assert whole.held_bytes == whole.resident_bytes == whole.ortho.nbytes + whole.dsm.nbytes
+    for refmap in (windowed, mixed, whole):
+        budget = refmap.memory_budget_bytes
+        assert refmap.held_bytes + refmap.tile_feature_budget_bytes() == budget
+        assert refmap.tile_feature_budget_bytes() >= budget * 7 // 16
+    np.testing.assert_array_equal(mixed.dsm.read_window(10, 20, 600, 700), whole.dsm.read_window(10, 20, 600, 700))
+
+
+def test_the_default_budget_holds_a_600_m_map_whole_and_reads_a_4_km2_one_by_windows():
+    budget = int(MapConfig().memory_budget_mb * MB)
+    demo = 3000 * 3000 * 3 + 1500 * 1500 * 4  # 600 m at 0.2 m/px, its DSM at 0.4 m in float32
+    big = 10_500 * 10_500 * 3 + 5250 * 5250 * 4  # 2.1 km
+    assert demo <= budget // 2 < big
+
+
+def _identity_model(path) -> str:
+    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "identity",
+                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)]), str(path))
+    return str(path)
+
+
+def test_sessions_plan_no_memory_block_per_input_shape(tmp_path):
+    session = create_session(_identity_model(tmp_path / "id.onnx"), SessionConfig())
+    assert not session.get_session_options().enable_mem_pattern
+    assert session.get_session_options().enable_cpu_mem_arena
+
+
+def test_a_split_detector_detects_map_tiles_in_a_session_without_an_arena(tmp_path):
+    path = _identity_model(tmp_path / "id.onnx")
+    detector = OnnxDetector(path, "aliked-n16", SessionConfig(), split_paths=(path, path))
+    assert all(s.get_session_options().enable_cpu_mem_arena for s in detector._split)
+    assert not detector.session.get_session_options().enable_cpu_mem_arena
+    unsplit = OnnxDetector(path, "aliked-n16", SessionConfig())
+    assert unsplit.session.get_session_options().enable_cpu_mem_arena
+
+
+def test_with_a_database_the_node_detects_no_tile_in_flight_unless_told(scene, rasters, gap_db):
+    refmap = _map(scene, rasters)
+    plan = PatchPlan(np.array([12.0, -30.0]), 180.0, refmap.gsd * 2 ** (LEVEL / 2), 300, 220, np.zeros((4, 2)))
+    node = build_localizer(_with_features(SIFT, gap_db), refmap).reference
+    # bins 15 and 330 deg only: nothing within 30 deg of 180 holds the patch
+    patch = node.patch(plan)
+    assert patch.substitute.tiles_answered == 0 and len(patch.features) == 0
+    assert node.prefetch(plan) == 0 and node.tiles_detected == 0
+    told = replace(SIFT, map=replace(SIFT.map, detect_missing_tiles=True))
+    detecting = build_localizer(_with_features(told, gap_db), refmap).reference
+    assert detecting is not node and detecting.prefetch(plan) == 1 and detecting.tiles_detected == 1
