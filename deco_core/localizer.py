@@ -437,7 +437,7 @@ class Localizer:
                         tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k,
                                               prepared=prepared)
                     except FrameError as exc:
-                        lost = exc
+                        lost = _untraced(exc)
                     else:
                         if tracked.error is None:
                             result.tracking, result.fix_pass = "tracked", run.value
@@ -690,7 +690,7 @@ class Localizer:
         try:
             self._gate(p.pnp, prior, frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m)
         except FrameError as exc:
-            p.error = exc
+            p.error = _untraced(exc)
 
     def _track(self, frame: Frame, mode: str, candidates: Features | LazyFeatures, carried: CarriedPose,
                timings: dict, run: Pass, features: ReferenceFeatureCache, top_k: int,
@@ -725,7 +725,7 @@ class Localizer:
             try:
                 self._gate_track(p.pnp, carried)
             except FrameError as exc:
-                p.error = exc
+                p.error = _untraced(exc)
         return p
 
     def _gate_track(self, pnp: PnPResult, carried: CarriedPose) -> None:
@@ -777,7 +777,7 @@ class Localizer:
                                  self._full_budget()[0], *self._trusted(first))
         except FrameError as exc:
             second = _Pass(Pass.REFINED, None, first.selection, first.selected, first.reference)
-            second.error = exc
+            second.error = _untraced(exc)
         if mode == "deco" and second.covis is None and second.error is None:
             # ranked by score alone it would only repeat the first pass
             second.error = FrameError(Status.DEPTH_FAILED, "the DSM render at the first pose hit no surface")
@@ -993,6 +993,15 @@ class Localizer:
         if np.isfinite(ground) and c[2] < ground + 1.0:
             raise FrameError(Status.REJECTED_IMPLAUSIBLE,
                              f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
+
+
+def _untraced(error: FrameError) -> FrameError:
+    """A caught error kept past its handler, without its traceback: the traceback holds
+    the frames of the pass, which hold the error (a cycle only the garbage collector
+    frees, late), and with them the query's candidates and onnxruntime's dense
+    descriptor map (96 MB a 512 px query): the shared arena grew by one map per cycle
+    not yet collected, 1.2 GB over a 64-frame flight at 1 Hz."""
+    return error.with_traceback(None)
 
 
 def _check_image(frame: Frame) -> np.ndarray:

@@ -1,21 +1,30 @@
 """The node's memory on a large map (issue 29 items 5 and 6): the map's rasters, GDAL's
-block cache and the reference tiles detected in flight share one budget; onnxruntime
-plans no per-shape memory block; a split detector's map-tile graph keeps no arena."""
+block cache and the reference tiles detected in flight share one budget; with a
+database no tile is detected in flight unless told; onnxruntime plans no per-shape
+memory block; a split detector's map-tile graph keeps no arena; a lost track leaves no
+reference cycle holding the query's detections."""
 
+import gc
 from dataclasses import replace
 
 import numpy as np
 import onnx
+import pytest
 from onnx import TensorProto, helper
+from scenes import SMALL_SEQUENCE, SMALL_SEQUENCE_NAME
 from test_mapdb import LEVEL, SIFT, _map, _with_features, gap_db, rasters  # noqa: F401 - fixtures
 from test_out_of_core import _big_map
 
 from deco_core.assembly import build_localizer
-from deco_core.config import MapConfig
+from deco_core.config import LocalizerConfig, MapConfig, from_dict
 from deco_core.models.detectors import OnnxDetector
+from deco_core.models.features import LazyFeatures
 from deco_core.models.session import SessionConfig, create_session
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import PatchPlan
+from deco_tools.dataset import load_scene
+from deco_tools.evaluate import PriorNoise, frame_from_record, scene_reference_map
+from deco_tools.scene_cache import cached_scene
 
 MB = 2**20
 
@@ -79,3 +88,27 @@ def test_with_a_database_the_node_detects_no_tile_in_flight_unless_told(scene, r
     told = replace(SIFT, map=replace(SIFT.map, detect_missing_tiles=True))
     detecting = build_localizer(_with_features(told, gap_db), refmap).reference
     assert detecting is not node and detecting.prefetch(plan) == 1 and detecting.tiles_detected == 1
+
+
+@pytest.mark.models
+def test_a_lost_track_leaves_no_cycle_holding_the_query_detections():
+    """A caught FrameError kept with its traceback held the frames of the pass, and
+    through them the query's LazyFeatures and onnxruntime's dense map (96 MB each) until
+    the garbage collector came: the shared arena grew by one map each time."""
+    scene = load_scene(cached_scene(SMALL_SEQUENCE, SMALL_SEQUENCE_NAME))
+    refmap = scene_reference_map(scene, LocalizerConfig())
+    # no tracked frame passes: every frame after the first loses the track and relocalizes
+    loc = build_localizer(from_dict({"tracking": {"min_inliers": 100000}}), refmap)
+    gc.collect()
+    gc.disable()
+    gc.set_debug(gc.DEBUG_SAVEALL)
+    try:
+        results = [loc.localize(frame_from_record(r, PriorNoise(sigma_m=10.0))) for r in scene.frames[:4]]
+        gc.collect()
+        held = [o for o in gc.garbage if isinstance(o, LazyFeatures)]
+    finally:
+        gc.set_debug(0)
+        gc.garbage.clear()
+        gc.enable()
+    assert any(r.track_lost for r in results)
+    assert held == []
