@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from deco_core.config import ConfigError, LocalizerConfig, from_dict, load_config, to_dict
+from deco_core.config import ConfigError, LocalizerConfig, from_dict, full_budget_config, load_config, to_dict
 from deco_core.assembly import SharedSessions, build_localizer
 from deco_core.localizer import LocalizationResult
 from deco_core.mapdb import detector_identity
@@ -149,8 +149,9 @@ def _model_digest(cfg: LocalizerConfig) -> str:
     m = cfg.models
     parts = [json.dumps(asdict(detector_identity(m, cfg.covis.num_candidates, reg)), sort_keys=True)]
     if pipelines.matcher(m.matcher_name).backend == "onnx":
-        parts.append(reg.resolve(m.matcher_name, layers=m.matcher_layers, precision=m.matcher_precision,
-                                 verify=False).manifest["sha256_onnx"])
+        layers = sorted({m.matcher_layers, full_budget_config(cfg).models.matcher_layers})
+        parts += [reg.resolve(m.matcher_name, layers=n, precision=m.matcher_precision,
+                              verify=False).manifest["sha256_onnx"] for n in layers]
     if cfg.mode == "deco" and cfg.depth.source == "onnx":
         parts.append(registry.file_sha256(Path(cfg.depth.model_path)))
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()

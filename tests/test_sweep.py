@@ -3,6 +3,7 @@ cached per configuration and scene; SIFT + MNN on the small cached scene."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import asdict
 from pathlib import Path
@@ -10,7 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
+from deco_core.config import LocalizerConfig, from_dict
 from deco_core.localizer import Localizer
+from deco_core.models import registry
 from deco_tools import sweep
 from scenes import SMALL_OBLIQUE, SMALL_OBLIQUE_NAME
 
@@ -98,3 +101,31 @@ def test_a_bad_spec_names_the_key(spec_file, edit, needle):
 def test_sweep_frames_are_independent_unless_a_configuration_tracks():
     spec = sweep.load_spec(Path(__file__).resolve().parents[1] / "config" / "sweeps" / "realtime.yaml")
     assert spec.configs and not any(c.config.tracking.guided for c in spec.configs)
+
+
+def test_a_row_is_keyed_by_every_matcher_export_its_configuration_loads(monkeypatch):
+    """The frames that spend the full budget load their own LightGlue export
+    (tracking.full_matcher_layers): re-exporting it invalidates the rows, as the
+    pipeline's own export does."""
+    shas = {3: "a" * 64, 5: "b" * 64}
+
+    @dataclasses.dataclass
+    class _Identity:
+        detector: str = "fixed"
+
+    class Entry:
+        def __init__(self, layers):
+            self.manifest = {"sha256_onnx": shas[layers]}
+
+    monkeypatch.setattr(registry.ModelRegistry, "resolve",
+                        lambda self, name, *a, layers=0, **k: Entry(layers))
+    monkeypatch.setattr(sweep, "detector_identity", lambda *a: _Identity())
+    cfg = LocalizerConfig()
+    assert (cfg.models.matcher_layers, cfg.tracking.full_matcher_layers) == (3, 5)
+    before = sweep._model_digest(cfg)
+    shas[5] = "c" * 64
+    assert sweep._model_digest(cfg) != before
+    untracked = from_dict({"tracking": {"guided": False}})
+    before = sweep._model_digest(untracked)
+    shas[5] = "d" * 64
+    assert sweep._model_digest(untracked) == before
