@@ -370,6 +370,7 @@ class Localizer:
         sizes = [(self.detector, 0, self.config.covis.top_k, self.matcher)]
         if t.enabled and t.guided:
             sizes.append((self.track_detector, t.query_edge, t.top_k, None))  # tracked frames match guided
+        pipeline_size = None
         for detector, edge, k, matcher in sizes:
             for _ in range(WARM_UP_RUNS):
                 candidates = self._detect_query(image, edge, detector)
@@ -377,10 +378,11 @@ class Localizer:
                     selected = candidates.subset(np.arange(min(k, len(candidates))))
                     if matcher is not None:
                         matcher.match(selected, selected)
+            pipeline_size = candidates if pipeline_size is None else pipeline_size
         if t.enabled and t.guided and self.full_matcher is not self.matcher:
-            # the full-budget frames' matcher (a 1 Hz camera's relocalizations)
-            candidates = self._detect_query(image)
-            selected = candidates.subset(np.arange(min(self._full_top_k(), len(candidates))))
+            # the full-budget frames' matcher (a 1 Hz camera's relocalizations), on the
+            # pipeline size's candidates
+            selected = pipeline_size.subset(np.arange(min(self._full_top_k(), len(pipeline_size))))
             for _ in range(WARM_UP_RUNS):
                 self.full_matcher.match(selected, selected)
         if self.config.mode == "deco":
@@ -620,6 +622,15 @@ class Localizer:
         t, period = self.config.tracking, self.camera_period_s
         return t.enabled and t.guided and period is not None and period >= t.full_budget_period_s
 
+    def _track_min_inliers(self) -> tuple[int, str]:
+        """The inliers a tracked fix needs, and the option that sets them
+        (tracking.full_budget_min_inliers where the camera's period allows the full
+        budget, else tracking.min_inliers)."""
+        t = self.config.tracking
+        if t.full_budget_min_inliers and self._spends_full_budget():
+            return t.full_budget_min_inliers, "tracking.full_budget_min_inliers"
+        return t.min_inliers, "tracking.min_inliers"
+
     def _budget_matcher(self) -> Matcher:
         """The matcher of a frame's passes through the full pipeline (_full_budget)."""
         return self.full_matcher if self._spends_full_budget() else self.matcher
@@ -715,10 +726,11 @@ class Localizer:
             points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])
             projected = project_reference(points, R_wc, centre, frame.intrinsics, carried.sigma_m,
                                           np.radians(t.attitude_sigma_deg), t.search_sigmas, t.search_floor_px)
-        if len(candidates) < t.min_inliers or projected.num_visible < t.min_inliers:
+        least, key = self._track_min_inliers()
+        if len(candidates) < least or projected.num_visible < least:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"{len(candidates)} keypoints detected, "
                                                        f"{projected.num_visible} reference keypoints predicted in the "
-                                                       f"image (tracking.min_inliers {t.min_inliers})")
+                                                       f"image ({key} {least})")
         self._solve(p, frame, centre, timings, matcher=GuidedMatcher(projected, t.ratio),
                     prior_sigma_m=carried.sigma_m)
         if p.error is None:
@@ -733,8 +745,9 @@ class Localizer:
         (its matches were found near the prediction, so few of them prove little) and
         must agree with the prediction it came from."""
         t = self.config.tracking
-        if pnp.num_inliers < t.min_inliers:
-            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < tracking.min_inliers={t.min_inliers}")
+        least, key = self._track_min_inliers()
+        if pnp.num_inliers < least:
+            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < {key}={least}")
         if pnp.inlier_ratio < t.min_inlier_ratio:
             raise FrameError(Status.REJECTED_INLIER_RATIO, f"inlier ratio {pnp.inlier_ratio:.3f} < "
                                                            f"tracking.min_inlier_ratio={t.min_inlier_ratio}")
