@@ -97,7 +97,6 @@ tracking:
   full_reference_keypoints: 1536  # reference keypoints of those frames, at least reference.max_keypoints [0, 100000]
   full_matcher_layers: 5  # LightGlue layers of those frames (a truncated export of its own, like models.matcher_layers; 0: all nine; at most 9): on a map from another time 5 layers localized 76.7 % of a 1 Hz flight within 3 m through the node at p95 1.49 s, 3 layers 71.7 % [0, 9]
   full_budget_period_s: 0.5  # those frames spend full_top_k, full_reference_keypoints and full_matcher_layers only where the camera's period (the shortest interval between its last frames) is at least this: at 5 Hz on 2 cores a relocalization at K 768 took 1.1-2.2 s, and the frames it dropped lost the track again [0, 60]
-  full_budget_min_inliers: 13  # where the camera's period is at least full_budget_period_s, a tracked frame keeps the track with this many PnP inliers instead of min_inliers (0: min_inliers): a lost track there costs a relocalization from the frame's prior, which on a map from another time fails about half the time (1 Hz, 60 frames: 81.7 % within 3 m against 78.3 % at 15); at 5 Hz a relocalization is guided and cheap, and 13 lost 1 point of T@1 there [0, 100000]
   max_attitude_error_deg: 5.0  # a tracked fix whose orientation differs from the predicted attitude by more than this loses the track [0.1, 180]
 gravity:
   source: attitude  # attitude: gravity from the IMU attitude (paper default); plane: dominant-plane fallback (Sec. 5.3), also used when a frame has no attitude (attitude | plane)

@@ -209,13 +209,6 @@ class TrackingConfig:
                                               "frames) is at least this: at 5 Hz on 2 cores a relocalization at K "
                                               "768 took 1.1-2.2 s, and the frames it dropped lost the track again",
                                          range=(0.0, 60.0))
-    full_budget_min_inliers: int = option(13, "where the camera's period is at least full_budget_period_s, a "
-                                              "tracked frame keeps the track with this many PnP inliers instead "
-                                              "of min_inliers (0: min_inliers): a lost track there costs a "
-                                              "relocalization from the frame's prior, which on a map from another "
-                                              "time fails about half the time (1 Hz, 60 frames: 81.7 % within 3 m "
-                                              "against 78.3 % at 15); at 5 Hz a relocalization is guided and "
-                                              "cheap, and 13 lost 1 point of T@1 there", range=(0, 100000))
     max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
                                                 "attitude by more than this loses the track", range=(0.1, 180.0))
 

@@ -622,15 +622,6 @@ class Localizer:
         t, period = self.config.tracking, self.camera_period_s
         return t.enabled and t.guided and period is not None and period >= t.full_budget_period_s
 
-    def _track_min_inliers(self) -> tuple[int, str]:
-        """The inliers a tracked fix needs, and the option that sets them
-        (tracking.full_budget_min_inliers where the camera's period allows the full
-        budget, else tracking.min_inliers)."""
-        t = self.config.tracking
-        if t.full_budget_min_inliers and self._spends_full_budget():
-            return t.full_budget_min_inliers, "tracking.full_budget_min_inliers"
-        return t.min_inliers, "tracking.min_inliers"
-
     def _budget_matcher(self) -> Matcher:
         """The matcher of a frame's passes through the full pipeline (_full_budget)."""
         return self.full_matcher if self._spends_full_budget() else self.matcher
@@ -726,11 +717,10 @@ class Localizer:
             points = np.column_stack([ref_xy, self.refmap.dsm_height(ref_xy)])
             projected = project_reference(points, R_wc, centre, frame.intrinsics, carried.sigma_m,
                                           np.radians(t.attitude_sigma_deg), t.search_sigmas, t.search_floor_px)
-        least, key = self._track_min_inliers()
-        if len(candidates) < least or projected.num_visible < least:
+        if len(candidates) < t.min_inliers or projected.num_visible < t.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"{len(candidates)} keypoints detected, "
                                                        f"{projected.num_visible} reference keypoints predicted in the "
-                                                       f"image ({key} {least})")
+                                                       f"image (tracking.min_inliers {t.min_inliers})")
         self._solve(p, frame, centre, timings, matcher=GuidedMatcher(projected, t.ratio),
                     prior_sigma_m=carried.sigma_m)
         if p.error is None:
@@ -745,9 +735,8 @@ class Localizer:
         (its matches were found near the prediction, so few of them prove little) and
         must agree with the prediction it came from."""
         t = self.config.tracking
-        least, key = self._track_min_inliers()
-        if pnp.num_inliers < least:
-            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < {key}={least}")
+        if pnp.num_inliers < t.min_inliers:
+            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < tracking.min_inliers={t.min_inliers}")
         if pnp.inlier_ratio < t.min_inlier_ratio:
             raise FrameError(Status.REJECTED_INLIER_RATIO, f"inlier ratio {pnp.inlier_ratio:.3f} < "
                                                            f"tracking.min_inlier_ratio={t.min_inlier_ratio}")

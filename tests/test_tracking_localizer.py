@@ -6,16 +6,13 @@ relocalization, never in a wrong fix accepted as tracked."""
 
 import dataclasses
 import threading
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from deco_core.assembly import SharedSessions, build_localizer
-from deco_core.attitude import Attitude, camera_to_world
+from deco_core.attitude import Attitude
 from deco_core.config import LocalizerConfig, from_dict, full_budget_config
-from deco_core.localizer import FrameError
-from deco_core.tracking import CarriedPose
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import PriorNoise, frame_from_record, horizontal_error, scene_reference_map
 from deco_tools.scene_cache import cached_scene
@@ -227,38 +224,6 @@ def test_the_frames_not_tracked_spend_the_full_budget_where_the_camera_period_al
     assert budget(larger, one_hz) == (1024, 2048)
     few = from_dict({"covis": {"top_k": 64, "candidate_multiplier": 4}})
     assert budget(few, one_hz)[0] == 256
-
-
-def test_a_track_at_a_slow_camera_keeps_to_fewer_inliers(flight):
-    """tracking.full_budget_min_inliers where the camera's period allows the full budget
-    (a lost track costs a relocalization of a whole period there), tracking.min_inliers at
-    5 Hz, before the period is known, without guided tracking or with the option at 0; a
-    tracked fix between the two is kept at 1 Hz and loses the track at 5 Hz, naming the
-    option that set the limit."""
-    scene, refmap, shared = flight
-    one_hz, five_hz = (10.0, 11.0, 12.0), (10.0, 10.2, 11.0, 12.0)
-
-    def localizer(config, stamps_s):
-        loc = build_localizer(config, refmap, shared)
-        for t in stamps_s:
-            loc.note_frame_stamp(int(t * 1e9))
-        return loc
-
-    default = LocalizerConfig()
-    assert (default.tracking.min_inliers, default.tracking.full_budget_min_inliers) == (15, 13)
-    assert localizer(default, one_hz)._track_min_inliers() == (13, "tracking.full_budget_min_inliers")
-    for config, stamps in ((default, five_hz), (default, ()), (from_dict({"tracking": {"guided": False}}), one_hz),
-                           (from_dict({"tracking": {"full_budget_min_inliers": 0}}), one_hz)):
-        assert localizer(config, stamps)._track_min_inliers() == (15, "tracking.min_inliers")
-
-    record = scene.frames[0]
-    attitude = record.attitude
-    carried = CarriedPose(np.asarray(record.position_enu, float), attitude, 1.0, 1.0, 2)
-    pnp = SimpleNamespace(num_inliers=14, inlier_ratio=0.5, camera_centre=carried.position,
-                          R_cw=camera_to_world(attitude).T)
-    localizer(default, one_hz)._gate_track(pnp, carried)
-    with pytest.raises(FrameError, match="14 inliers < tracking.min_inliers=15"):
-        localizer(default, five_hz)._gate_track(pnp, carried)
 
 
 class _Spy:
