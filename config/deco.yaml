@@ -107,7 +107,7 @@ map:
   vertical_datum: auto  # heights of the DSM: auto (orthometric when its CRS has an orthometric vertical part, else ellipsoidal), ellipsoidal or orthometric; an orthometric DSM with geoid_height_m 0 is warned about (auto | ellipsoidal | orthometric)
   memory_budget_mb: 192.0  # memory for the map, MiB: the rasters are held whole when both fit in half of it (a 600 m map at 0.2 m/px: 36 MB), else each larger than a quarter is read by windows through a tile cache of a quarter (GDAL's block cache a sixteenth), and the reference tiles detected in flight keep what is left; the node's own models take about 0.9 GB beside it [16, 65536]
   features: ''  # map feature database folder from `deco map build` (reference tiles detected before the flight); empty: tiles are detected in flight as first needed
-  detect_missing_tiles: false  # with map.features: the tiles of a patch that no yaw bin or level within 30 deg and 2 levels holds are detected between frames (each a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB at its peak); off: the patch goes without them
+  detect_missing_tiles: false  # with map.features: the tiles of a patch that no yaw bin or level within 30 deg and 2 levels holds are detected between frames (each a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB more of arena); off: the patch goes without them
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)

@@ -466,8 +466,8 @@ class MapConfig:
                                "before the flight); empty: tiles are detected in flight as first needed")
     detect_missing_tiles: bool = option(False, "with map.features: the tiles of a patch that no yaw bin or level "
                                                "within 30 deg and 2 levels holds are detected between frames (each "
-                                               "a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB at its "
-                                               "peak); off: the patch goes without them")
+                                               "a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB more of "
+                                               "arena); off: the patch goes without them")
 
     def __post_init__(self) -> None:
         check_options(self)

@@ -13,7 +13,7 @@ all of its tiles (at most ``max_substitute_yaw_deg`` from the plan's yaw and
 ``max_substitute_levels`` away), else from the one that holds most of them; only where
 none of those is complete, and ``detect_missing`` says so, are the missing tiles of the
 patch's own key detected, between frames (``prefetch``; the node's default leaves them
-out: a 512 px detection beside the node's own took 0.4-0.6 GB at its peak and made the
+out: a 512 px detection beside the node's own grew its arena by 0.4-0.6 GB and made the
 next frame wait). The uncached path (``cache_features: false``) resamples and
 detects the exact patch every frame.
 """

@@ -1,7 +1,7 @@
 """The node's memory on a large map (issue 29 items 5 and 6): the map's rasters, GDAL's
 block cache and the reference tiles detected in flight share one budget; with a
 database no tile is detected in flight unless told; onnxruntime plans no per-shape
-memory block; a split detector's map-tile graph keeps no arena; a lost track leaves no
+memory block; a lost track leaves no
 reference cycle holding the query's detections."""
 
 import gc
@@ -17,7 +17,6 @@ from test_out_of_core import _big_map
 
 from deco_core.assembly import build_localizer
 from deco_core.config import LocalizerConfig, MapConfig, from_dict
-from deco_core.models.detectors import OnnxDetector
 from deco_core.models.features import LazyFeatures
 from deco_core.models.session import SessionConfig, create_session
 from deco_core.refmap import ReferenceMap
@@ -66,15 +65,6 @@ def test_sessions_plan_no_memory_block_per_input_shape(tmp_path):
     session = create_session(_identity_model(tmp_path / "id.onnx"), SessionConfig())
     assert not session.get_session_options().enable_mem_pattern
     assert session.get_session_options().enable_cpu_mem_arena
-
-
-def test_a_split_detector_detects_map_tiles_in_a_session_without_an_arena(tmp_path):
-    path = _identity_model(tmp_path / "id.onnx")
-    detector = OnnxDetector(path, "aliked-n16", SessionConfig(), split_paths=(path, path))
-    assert all(s.get_session_options().enable_cpu_mem_arena for s in detector._split)
-    assert not detector.session.get_session_options().enable_cpu_mem_arena
-    unsplit = OnnxDetector(path, "aliked-n16", SessionConfig())
-    assert unsplit.session.get_session_options().enable_cpu_mem_arena
 
 
 def test_with_a_database_the_node_detects_no_tile_in_flight_unless_told(scene, rasters, gap_db):

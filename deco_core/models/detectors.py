@@ -7,7 +7,6 @@ Images are numpy arrays: (H, W) grayscale or (H, W, 3) RGB, uint8.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Protocol
 
 import cv2
@@ -16,7 +15,7 @@ import onnxruntime as ort
 
 from . import pipelines, registry
 from .features import Features, LazyFeatures
-from .session import SessionConfig, create_session, release_freed_memory
+from .session import SessionConfig, create_session
 
 
 class Detector(Protocol):
@@ -100,12 +99,9 @@ class OnnxDetector:
 
     @property
     def session(self) -> ort.InferenceSession:
-        """The single graph (loaded on first use when the split graphs serve the queries:
-        then it detects only map tiles missing in flight, at their 512 px, and runs
-        without an arena, its tensors freed after each tile: in the queries' arena a
-        tile grew the node by 400-590 MB for good)."""
+        """The single graph (loaded on first use when the split graphs serve the queries)."""
         if self._session is None:
-            self._session = create_session(self._model_path, replace(self._config, memory_arena=False))
+            self._session = create_session(self._model_path, self._config)
         return self._session
 
     @property
@@ -156,8 +152,6 @@ class OnnxDetector:
     def detect(self, image: np.ndarray) -> Features:
         tensor, sx, sy = self._network_input(image)
         kpts, scores, desc, valid = self.session.run(None, {"image": tensor})
-        if self._split is not None:
-            release_freed_memory()  # the map-tile graph's arena-less tensors
         kpts, scores, desc = kpts[valid], scores[valid], desc[valid]
         order = np.argsort(-scores, kind="stable")[: self.keep]
         kpts = to_original_pixels(kpts[order], sx, sy)

@@ -3,8 +3,6 @@ graph optimisation, and the GPU providers' options (TensorRT fp16 and engine cac
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import logging
 import os
 import threading
@@ -162,23 +160,6 @@ def create_session(path: str | Path, config: SessionConfig = SessionConfig()) ->
     if dropped:
         LOG.warning("%s: onnxruntime dropped %s; running on %s", path.name, dropped, session.get_providers())
     return session
-
-
-def _libc_trim():
-    try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc
-        return None
-
-
-_MALLOC_TRIM = _libc_trim()
-
-
-def release_freed_memory() -> None:
-    """Give the C heap's free pages back to the system: a session without an arena
-    frees its tensors into the heap, which kept 60 MB of each 512 px ALIKED tile."""
-    if _MALLOC_TRIM is not None:
-        _MALLOC_TRIM(0)
 
 
 def warm_up(session: ort.InferenceSession, feeds: dict[str, np.ndarray], runs: int = 1) -> None:
