@@ -887,6 +887,8 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
         inert("models.shared_arena", "models.memory_arena is false")
     if config.map.features and not config.reference.cache_features:
         inert("map.features", "reference.cache_features is false")
+    if not (config.map.features and config.reference.cache_features):
+        inert("map.detect_missing_tiles", "no map feature database is read (every tile is detected in flight)")
     return {o.key: out[o.key] for o in options() if o.key in out}
 
 

@@ -217,6 +217,10 @@ def test_the_default_marks_what_its_baseline_first_pass_never_runs():
     ({"tracking": {"guided": False}}, "tracking.query_edge", "tracking.search_sigmas"),  # a guided second pass
     ({"tracking": {"guided": False}, "refine": {"first_pass": "depth"}}, "tracking.top_k", "tracking.max_age_s"),
     ({"mode": "baseline"}, "tracking.render_scale", "tracking.top_k"),
+    ({}, "map.detect_missing_tiles", "map.memory_budget_mb"),  # without a database every tile is detected
+    ({"map": {"features": "map.db"}, "reference": {"cache_features": False}}, "map.detect_missing_tiles",
+     "map.memory_budget_mb"),
+    ({"map": {"features": "map.db"}}, "models.gpu_fp16", "map.detect_missing_tiles"),
 ])
 def test_inert_options_follow_the_configuration(overrides, inert_key, live_key):
     inert = inert_options(from_dict(overrides))
