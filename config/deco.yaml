@@ -77,7 +77,8 @@ tracking:
   detector: ''  # detector of the tracked frames (empty: the pipeline's); its reference tiles come from tracking.features, or are detected in flight: xfeat detects a 320-px image about 4x faster than ALIKED ("" | aliked-n16 | disk | xfeat | sift)
   retrack: true  # when tracking.detector's attempt loses the track, track the frame again with the pipeline's detector before relocalizing
   features: ''  # map feature database of tracking.detector; empty: the one `deco map build` nests in map.features (tracking-DETECTOR), else its tiles are detected in flight as first needed
-  top_k: 256  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
+  top_k: 512  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
+  behind_top_k: 256  # query keypoints of a tracked frame while its caller is dropping frames (one of the last 5 frames noted was never localized: the node's latest-frame queue replaced it) at a camera period under tracking.full_budget_period_s, so that a slower computer catches up with the camera (0: tracking.top_k always) [0, 4096]
   reference_keypoints: 2048  # reference keypoints of a tracked frame's patch, the best by score [16, 100000]
   query_edge: 320  # tracked frames are detected at this longer image side, pixels (0: models.query_edge, which a relocalization then reuses; the detection is most of a tracked frame's time) [0, 8192]
   prepare_beside_detection: true  # a tracked frame's reference patch and DSM render at the predicted pose are made on a second thread while the image is detected (they need the pose, not the image); off: one thread does all

@@ -149,8 +149,13 @@ class TrackingConfig:
     features: str = option("", "map feature database of tracking.detector; empty: the one `deco map build` "
                                "nests in map.features (tracking-DETECTOR), else its tiles are detected in flight "
                                "as first needed")
-    top_k: int = option(256, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
+    top_k: int = option(512, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
                              "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
+    behind_top_k: int = option(256, "query keypoints of a tracked frame while its caller is dropping frames (one of "
+                                    "the last 5 frames noted was never localized: the node's latest-frame queue "
+                                    "replaced it) at a camera period under tracking.full_budget_period_s, so that a "
+                                    "slower computer catches up with the camera (0: tracking.top_k always)",
+                               range=(0, 4096))
     reference_keypoints: int = option(2048, "reference keypoints of a tracked frame's patch, the best by score",
                                       range=(16, 100000))
     query_edge: int = option(320, "tracked frames are detected at this longer image side, pixels (0: "

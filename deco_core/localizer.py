@@ -71,6 +71,8 @@ class Status(enum.IntEnum):
 
 CAMERA_PERIOD_FRAMES = 10
 """Frames whose stamps give the camera's period (Localizer.camera_period_s)."""
+BEHIND_WINDOW_FRAMES = 5
+"""A second at 5 Hz: how long a caller that dropped a frame counts as behind the camera."""
 WARM_UP_RUNS = 2
 """Runs of each model in Localizer.warm_up."""
 SUPPORT_LOSSES = (Status.TOO_FEW_KEYPOINTS, Status.TOO_FEW_MATCHES, Status.PNP_FAILED, Status.REJECTED_INLIERS,
@@ -327,8 +329,9 @@ class Localizer:
         self._depth_source = depth_source() if runs_depth(config) else None
         self._renderer: DsmRenderDepth | None = None
         self.track = PoseTrack(config.tracking)
-        self._stamps: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         """The last fixes, carried to later frames for the DSM renders (deco_core.tracking)."""
+        self._stamps: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
+        self._localized: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         self._beside_detection: ThreadPoolExecutor | None = None
 
     @property
@@ -395,9 +398,13 @@ class Localizer:
         result = LocalizationResult(False, Status.INTERNAL_ERROR, "", stamp_ns=int(frame.stamp_ns))
         timings = result.timings_ms
         t_start = time.perf_counter()
+        # above the full budget's period a tracked frame is a small share of it: drops there
+        # are the relocalizations', which fewer tracked keypoints would not shorten
+        behind = self.frames_dropped_lately(int(frame.stamp_ns)) > 0 and not self._spends_full_budget()
         self.note_frame_stamp(int(frame.stamp_ns))
+        self._localized.append(int(frame.stamp_ns))
         try:
-            self._run(frame, mode, debug, result, timings)
+            self._run(frame, mode, debug, result, timings, behind)
         except FrameError as exc:
             result.status, result.reason = _untraced(exc).status, exc.reason
         except Exception as exc:  # the pipeline must never take its caller down
@@ -406,7 +413,8 @@ class Localizer:
         timings[stage_key(Stage.TOTAL)] = (time.perf_counter() - t_start) * 1e3
         return result
 
-    def _run(self, frame: Frame, mode: str, debug: bool, result: LocalizationResult, timings: dict) -> None:
+    def _run(self, frame: Frame, mode: str, debug: bool, result: LocalizationResult, timings: dict,
+             behind: bool) -> None:
         if mode not in ("deco", "baseline"):
             raise FrameError(Status.BAD_INPUT, f"unknown mode {mode!r}")
         image = _check_image(frame)
@@ -430,7 +438,8 @@ class Localizer:
                     run, detector, reference = attempts[attempt]
                     attempt += 1
                     edge = edges.get(run, t.query_edge or full_edge)
-                    top_k = t.escalate_top_k if run is Pass.ESCALATE else t.top_k
+                    top_k = (t.escalate_top_k if run is Pass.ESCALATE else
+                             t.behind_top_k if behind and t.behind_top_k else t.top_k)
                     detected = detections.get((id(detector), edge))
                     if detected is None:
                         with _timed(timings, Stage.DETECT, run):
@@ -607,7 +616,14 @@ class Localizer:
     def note_frame_stamp(self, stamp_ns: int) -> None:
         """A camera frame's stamp, localized or not: a caller that drops frames (the node's
         latest-frame slot) notes every frame, so the period is the camera's."""
-        self._stamps.append(int(stamp_ns))
+        if int(stamp_ns) not in self._stamps:
+            self._stamps.append(int(stamp_ns))
+
+    def frames_dropped_lately(self, stamp_ns: int) -> int:
+        """Of the last BEHIND_WINDOW_FRAMES frames noted before ``stamp_ns``, those never
+        localized: the caller is behind the camera (tracking.behind_top_k)."""
+        before = sorted(s for s in self._stamps if s < stamp_ns)[-BEHIND_WINDOW_FRAMES:]
+        return sum(s not in self._localized for s in before)
 
     @property
     def camera_period_s(self) -> float | None:

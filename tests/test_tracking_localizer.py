@@ -183,6 +183,28 @@ def test_a_tracking_detector_of_its_own_tracks_with_its_own_reference_features(f
     assert all(r.success and horizontal_error(r, rec) < 1.5 for r, rec in results)
 
 
+def test_a_caller_that_dropped_a_frame_tracks_the_next_five_with_fewer_keypoints(flight):
+    """tracking.behind_top_k: a frame noted but never localized (the node's latest-frame
+    queue replaced it) makes the frames tracked within the next five match
+    tracking.behind_top_k keypoints instead of tracking.top_k, so a slow computer catches
+    up; a caller that drops nothing (the bench) always gets tracking.top_k."""
+    t = LocalizerConfig().tracking
+    assert t.top_k > t.behind_top_k > 0
+
+    def drop_before_frame_4(i, loc, frame):
+        if i == 4:
+            loc.note_frame_stamp(int(frame.stamp_ns) - 100_000_000)
+        return frame
+
+    results = _fly(flight, frames=11, change=drop_before_frame_4)
+    kept = {i: r.num_selected for i, (r, _) in enumerate(results) if r.tracking == "tracked" and r.fix_pass == "track"}
+    assert {2, 3, 9, 10} <= set(kept) and len(set(kept) & set(range(4, 9))) >= 4, kept
+    assert all(kept[i] == (t.behind_top_k if 4 <= i <= 8 else t.top_k) for i in kept), kept
+    _assert_no_wrong_tracked_fix(results)
+    never = _fly(flight, from_dict({"tracking": {"behind_top_k": 0}}), frames=6, change=drop_before_frame_4)
+    assert [r.num_selected for r, _ in never[4:] if r.fix_pass == "track"] == [t.top_k] * 2
+
+
 @pytest.mark.parametrize("full_size", [False, True])
 def test_a_track_short_of_support_is_tried_with_more_keypoints_before_relocalizing(flight, full_size):
     """tracking.top_k 16 leaves the 320-px attempt short of inliers: the frame is tracked
