@@ -21,7 +21,7 @@ import hashlib
 import json
 import shutil
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 
@@ -57,7 +57,9 @@ def _main(args: argparse.Namespace) -> int:
     scene_dir = run_offline_demo(config, tuple(args.depth or ()), out, args.frames)
     if args.offline_only:
         return 0
-    bag = cached_bag(scene_dir, BagOptions(noise=DEMO_PRIOR)) / "bag"
+    # the bag's heading error is one bias for the flight, as an IMU's is (the offline
+    # half draws its sign per frame, the frames there being independent)
+    bag = cached_bag(scene_dir, BagOptions(noise=replace(DEMO_PRIOR, yaw_mode="constant"))) / "bag"
     out_bag = out / "replay"
     if out_bag.exists():
         if not (out_bag / "metadata.yaml").is_file() or "deco.replay.input" not in bag_metadata(out_bag):
