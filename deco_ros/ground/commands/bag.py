@@ -39,9 +39,10 @@ def register(subparsers) -> None:
     p.add_argument("--prior-offset-m", type=float, default=10.0, help="horizontal error of the estimator prior")
     p.add_argument("--prior-yaw-deg", type=float, default=5.0, help="yaw error injected into the orientations")
     p.add_argument("--prior-sigma-m", type=float, default=10.0, help="sigma the estimator prior claims")
-    p.add_argument("--prior-yaw-mode", choices=YAW_MODES, default="per_frame",
-                   help="per_frame: the yaw error's sign is drawn per frame; constant: one sign for the flight, "
-                        "an IMU's heading bias (what frame-to-map tracking meets)")
+    p.add_argument("--prior-yaw-mode", choices=YAW_MODES, default="constant",
+                   help="constant (default): one sign for the flight, an IMU's heading bias (what frame-to-map "
+                        "tracking meets); per_frame: the sign drawn per frame, a 2 x --prior-yaw-deg jump between "
+                        "frames half the time")
     p.add_argument("--prior-seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=0, help="only the first N frames (0: all)")
     p.add_argument("--flavour", choices=FLAVOURS, default="ros",
