@@ -37,13 +37,18 @@ def register(subparsers) -> None:
                         "parks and lawns, wide roads); default: suburban for the suburban preset, else city")
     p.add_argument("--frames", type=int, default=d.frames)
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--trajectory", choices=TRAJECTORIES, default=d.trajectory)
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default=d.trajectory,
+                   help="random viewpoints; lawnmower strips or an orbit over the centre tile; transect: a "
+                        "straight line across the map's middle row of tiles (eastwards or westwards within 10 degrees; "
+                        "at 12 m/s and 1 Hz, 68 frames or more fly over three 700 m tiles), its frames rendered "
+                        "over every tile they see")
     p.add_argument("--cross-domain", action="store_true", help="reference from another epoch, season and source "
                    "(cars moved, leaf-off trees and winter lawns, other sun and colours, blur, JPEG)")
     p.add_argument("--tile-m", type=float, default=d.tile_m)
     p.add_argument("--map-tiles", type=int, default=1, metavar="N",
                    help="reference map of N x N tiles of --tile-m (N odd), generated tile by tile in the memory of "
-                        "one; the frames fly over the centre tile (default 1)")
+                        "one; the frames fly over the centre tile, or across the tiles with --trajectory transect "
+                        "(default 1)")
     p.add_argument("--cell-m", type=float, default=d.cell_m)
     p.add_argument("--tex-factor", type=int, default=d.tex_factor)
     p.add_argument("--ortho-gsd", type=float, default=d.ortho_gsd_m)

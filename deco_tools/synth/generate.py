@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -17,16 +18,18 @@ from deco_core.camera import Intrinsics
 from deco_tools.synth import ortho
 from deco_tools.synth.camera_errors import CameraErrors, apply_camera_errors
 from deco_tools.synth.city import CityLayout, draw_cars, generate_layout
+from deco_tools.synth.composite import CompositeFrame, TileWorld, composite_frames
 from deco_tools.synth.conventional import conventional_ortho, plan_mosaic, seam_gains
 from deco_tools.synth.epoch import earlier_world, paint_sites, winter_sun
 from deco_tools.synth.imu import R_BODY_CAMERA, AttitudeError, ImuNoise, simulate_imu, write_imu_csv
+from deco_tools.synth.mapsurface import MapSurfaceBuilder, TileGrid
 from deco_tools.synth.options import SynthOptions
 from deco_tools.synth.raycast import FastHeightfieldTracer, HeightRaster
 from deco_tools.synth.render import SceneRenderer, Shading
 from deco_tools.synth.suburb import generate_suburb
 from deco_tools.synth.surface import Sun, bake_lighting, rasterize
 from deco_tools.synth.textures import facade_table, value_noise
-from deco_tools.synth.trajectory import plan_trajectory
+from deco_tools.synth.trajectory import TrajectoryPlan, check_transect_length, plan_trajectory
 
 GENERATOR_NAME = "deco_tools.synth"
 GENERATOR_VERSION = "1.2"
@@ -197,8 +200,10 @@ class _MapTile:
 
 def map_tile_options(options: SynthOptions, map_tiles: int, row: int, col: int) -> SynthOptions:
     """The options of tile (row, col) of a map of ``map_tiles`` x ``map_tiles`` tiles:
-    its own world (seed) centred where it lies."""
+    its own world (seed) centred where it lies; the centre tile's are ``options``."""
     c = map_tiles // 2
+    if (row, col) == (c, c):
+        return options
     seed = int(np.random.default_rng([int(options.seed), 1000, row, col]).integers(2**31))
     return replace(options, seed=seed, origin_easting=options.origin_easting + (col - c) * options.tile_m,
                    origin_northing=options.origin_northing - (row - c) * options.tile_m)
@@ -218,12 +223,12 @@ def map_tile_cells(options: SynthOptions, map_tiles: int) -> tuple[int, int, flo
     return round(px), round(cells), dsm_gsd
 
 
-def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int,
-                    progress: bool = False) -> tuple[SceneModel, dict]:
+def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int, progress: bool = False,
+                    on_tile: Callable[[int, int, SceneModel], None] | None = None) -> tuple[SceneModel, dict]:
     """reference/ortho.tif and dsm.tif of a map of ``map_tiles`` x ``map_tiles`` tiles
-    (odd), each tile's world built, written into its window and dropped before the
-    next (the memory of one tile, whatever the map's size); the frames are flown over
-    the centre tile, which is built last and returned with its reference metadata."""
+    (odd), each tile's world built, written into its window, shown to ``on_tile`` and
+    dropped before the next (the memory of one tile, whatever the map's size); the
+    centre tile is built last and returned with the map's reference metadata."""
     o = options
     px, cells, dsm_gsd = map_tile_cells(o, map_tiles)
     half = 0.5 * map_tiles * o.tile_m
@@ -237,11 +242,15 @@ def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int,
     with rasterio.open(ref / "ortho.tif", "w", **ortho.ortho_profile(side, side, geo, o.ortho_gsd_m, nodata)) as odst, \
             rasterio.open(ref / "dsm.tif", "w", **ortho.dsm_profile(dsm_side, dsm_side, geo, dsm_gsd)) as ddst:
         for row, col in tqdm(others, desc="map tiles", unit="tile", disable=not progress):
-            # a temporary: the tile's world is gone before the next is built
-            write_reference(build_scene(map_tile_options(o, map_tiles, row, col)), out_dir,
-                            _MapTile(odst, ddst, row, col, map_tiles, geo))
+            tile = build_scene(map_tile_options(o, map_tiles, row, col))
+            write_reference(tile, out_dir, _MapTile(odst, ddst, row, col, map_tiles, geo))
+            if on_tile is not None:
+                on_tile(row, col, tile)
+            del tile  # the tile's world is gone before the next is built
         scene = build_scene(o)
         meta = write_reference(scene, out_dir, _MapTile(odst, ddst, c, c, map_tiles, geo))
+        if on_tile is not None:
+            on_tile(c, c, scene)
         ortho.finish_ortho(odst)
         ortho.finish_dsm(ddst, o.dsm_kind)
     return scene, {**meta, "map_tiles": map_tiles}
@@ -271,16 +280,26 @@ def _ortho_rgb(scene: SceneModel, layout: CityLayout, lit: np.ndarray, renderer:
     return rgb
 
 
-def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = False,
-                   map_tiles: int = 1) -> SceneSummary:
-    """Generate a complete scene folder; same options and seed give identical files.
-    ``map_tiles`` > 1: the reference map is ``map_tiles`` x ``map_tiles`` tiles of
-    ``tile_m`` (write_map_tiles), the frames flown over its centre tile."""
-    from deco_tools.synth.writer import SceneWriter
+@dataclass(frozen=True)
+class _Flight:
+    """A planned flight, its map written, and its frames to come (rendered as they are
+    iterated, or composited over the map's tiles)."""
 
+    reference: dict
+    geo: ortho.GeoFrame
+    intrinsics: Intrinsics
+    plan: TrajectoryPlan
+    positions: np.ndarray
+    attitudes: np.ndarray
+    frames: Iterator[CompositeFrame]
+    world_s: float
+    reference_s: float
+
+
+def _flight_over_centre(o: SynthOptions, out_dir: Path, map_tiles: int, times: np.ndarray,
+                        progress: bool) -> _Flight:
+    """The frames over one world: the scene's, or a map of tiles' centre tile."""
     t_start = time.perf_counter()
-    o = options
-    out_dir = Path(out_dir)
     if map_tiles == 1:
         scene = build_scene(o)
         t_world = time.perf_counter()
@@ -289,40 +308,98 @@ def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = 
         scene, reference = write_map_tiles(o, out_dir, map_tiles, progress)
         t_world = t_start  # the tiles' worlds and rasters are built together: all reference time
     t_ref = time.perf_counter()
-    terrain = scene.layout.terrain
-    raster = scene.tracer.raster
-
-    def terrain_at(x: float, y: float) -> float:
-        r, c = raster.cell_of(x, y)
-        return float(terrain[int(np.clip(r, 0, terrain.shape[0] - 1)), int(np.clip(c, 0, terrain.shape[1] - 1))])
-
+    terrain_at = TileWorld(scene.renderer, scene.layout.terrain).terrain_at
     plan = plan_trajectory(o.trajectory, rng_for(o.seed, "trajectory"), o.frames, o.frame_rate_hz, scene.tracer,
                            terrain_at, scene.intrinsics, o.pitch_range, (o.altitude_min_m, o.altitude_max_m),
                            o.roll_max_deg, o.max_range_m, o.speed_mps)
-    times = np.arange(o.frames) / o.frame_rate_hz
     positions, attitudes = plan.sample(times)
-    writer = SceneWriter(out_dir, scene.geo)
+
+    def frames() -> Iterator[CompositeFrame]:
+        for i in tqdm(range(o.frames), desc="render", unit="frame", disable=not progress):
+            t0 = time.perf_counter()
+            frame = scene.renderer.render(camera_to_world(Attitude(*attitudes[i])), positions[i], scene.intrinsics)
+            dt = time.perf_counter() - t0
+            yield CompositeFrame(frame.rgb, frame.geometry.depth, frame.geometry.surface_class,
+                                 positions[i][2] - terrain_at(positions[i][0], positions[i][1]), dt)
+
+    return _Flight(reference, scene.geo, scene.intrinsics, plan, positions, attitudes, frames(),
+                   t_world - t_start, t_ref - t_world)
+
+
+def _flight_across(o: SynthOptions, out_dir: Path, map_tiles: int, times: np.ndarray, progress: bool) -> _Flight:
+    """A transect across the map of tiles: planned on the map's coarse surface, each
+    frame composited over the tiles it sees, one tile's world in memory at a time."""
+    t_start = time.perf_counter()
+    grid = TileGrid(map_tiles, o.tile_m)
+    check_transect_length(o.frames, o.frame_rate_hz, o.speed_mps, 2 * grid.half_m)
+    surface = MapSurfaceBuilder(grid, int(round(o.tile_m / o.cell_m)), o.cell_m)
+
+    def add(row: int, col: int, scene: SceneModel) -> None:
+        surface.add(row, col, scene.tracer.raster.heights, scene.layout.terrain)
+
+    if map_tiles == 1:
+        scene = build_scene(o)
+        reference = write_reference(scene, out_dir)
+        add(0, 0, scene)
+    else:
+        scene, reference = write_map_tiles(o, out_dir, map_tiles, progress, on_tile=add)
+    t_ref = time.perf_counter()
+    whole = surface.finish()
+    del surface
+    plan = plan_trajectory(o.trajectory, rng_for(o.seed, "trajectory"), o.frames, o.frame_rate_hz, whole.tracer,
+                           whole.terrain_at, scene.intrinsics, o.pitch_range, (o.altitude_min_m, o.altitude_max_m),
+                           o.roll_max_deg, o.max_range_m, o.speed_mps)
+    positions, attitudes = plan.sample(times)
+    c = map_tiles // 2
+    # the generator holds the centre tile's world alone, and drops it before the next
+    frames = composite_frames(grid, positions, [camera_to_world(Attitude(*a)) for a in attitudes], scene.intrinsics,
+                              o.max_range_m, whole.floor_m, lambda row, col: _tile_world(o, map_tiles, row, col),
+                              first=((c, c), TileWorld(scene.renderer, scene.layout.terrain)), scratch_in=out_dir,
+                              progress=lambda tiles: tqdm(tiles, desc="render tiles", unit="tile",
+                                                          disable=not progress))
+    flight = _Flight(reference, scene.geo, scene.intrinsics, plan, positions, attitudes, frames, 0.0,
+                     t_ref - t_start)
+    del scene
+    return flight
+
+
+def _tile_world(o: SynthOptions, map_tiles: int, row: int, col: int) -> TileWorld:
+    scene = build_scene(map_tile_options(o, map_tiles, row, col))
+    return TileWorld(scene.renderer, scene.layout.terrain)
+
+
+def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = False,
+                   map_tiles: int = 1) -> SceneSummary:
+    """Generate a complete scene folder; same options and seed give identical files.
+    ``map_tiles`` > 1: the reference map is ``map_tiles`` x ``map_tiles`` tiles of
+    ``tile_m`` (write_map_tiles); the frames fly over its centre tile, or, with the
+    ``transect`` trajectory, across the tiles (composited over their worlds)."""
+    from deco_tools.synth.writer import SceneWriter
+
+    t_start = time.perf_counter()
+    o = options
+    out_dir = Path(out_dir)
+    times = np.arange(o.frames) / o.frame_rate_hz
+    fly = _flight_across if o.trajectory == "transect" else _flight_over_centre
+    flight = fly(o, out_dir, map_tiles, times, progress)
+    writer = SceneWriter(out_dir, flight.geo)
     camera_errors = CameraErrors(o.exposure_ev, o.motion_blur_px, o.jpeg_quality)
     attitude_error = (AttitudeError.draw(o.imu_tilt_error_deg, o.imu_yaw_error_deg, rng_for(o.seed, "attitude"))
                       if o.attitude_errors else AttitudeError())
     render_s = []
-    for i in tqdm(range(o.frames), desc="render", unit="frame", disable=not progress):
-        att = Attitude(*attitudes[i])
-        t0 = time.perf_counter()
-        R_wc = camera_to_world(att)
-        frame = scene.renderer.render(R_wc, positions[i], scene.intrinsics)
-        render_s.append(time.perf_counter() - t0)
+    for i, frame in enumerate(flight.frames):
+        att = Attitude(*flight.attitudes[i])
+        render_s.append(frame.render_s)
         rgb = frame.rgb
         if camera_errors.any:
             rgb = apply_camera_errors(rgb, camera_errors, np.random.default_rng([o.seed, _STREAMS["frame_errors"], i]))
-        prior = (attitude_from_camera_to_world(attitude_error.matrix(times[i]) @ R_wc) if o.attitude_errors
-                 else None)
-        writer.add_frame(i, int(round(times[i] * 1e9)), scene.intrinsics, att, positions[i], rgb,
-                         frame.geometry.depth, frame.geometry.surface_class,
-                         positions[i][2] - terrain_at(positions[i][0], positions[i][1]), prior)
-    imu = simulate_imu(plan, o.imu_rate_hz, times[-1], ImuNoise(o.gyro_noise_rad_s, o.accel_noise_m_s2,
-                                                                 o.orientation_noise_deg), rng_for(o.seed, "imu"),
-                       attitude_error)
+        prior = (attitude_from_camera_to_world(attitude_error.matrix(times[i]) @ camera_to_world(att))
+                 if o.attitude_errors else None)
+        writer.add_frame(i, int(round(times[i] * 1e9)), flight.intrinsics, att, flight.positions[i], rgb,
+                         frame.depth, frame.surface_class, frame.height_above_ground_m, prior)
+    imu = simulate_imu(flight.plan, o.imu_rate_hz, times[-1], ImuNoise(o.gyro_noise_rad_s, o.accel_noise_m_s2,
+                                                                        o.orientation_noise_deg),
+                       rng_for(o.seed, "imu"), attitude_error)
     imu_meta = {"rate_hz": o.imu_rate_hz, "file": "imu.csv", "camera_mount_R_bc": R_BODY_CAMERA.tolist()}
     if o.attitude_errors:
         imu_meta["attitude_error"] = {k: round(v, 6) for k, v in (
@@ -334,7 +411,7 @@ def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = 
         "generator": {"name": GENERATOR_NAME, "version": GENERATOR_VERSION, "seed": o.seed, "preset": o.preset,
                       "options": o.to_dict()},
         "imu": imu_meta,
-        "reference": reference,
+        "reference": flight.reference,
         **({"camera_errors": {"exposure_ev": o.exposure_ev, "motion_blur_px": o.motion_blur_px,
                               "jpeg_quality": o.jpeg_quality}} if camera_errors.any else {}),
         "notes": ("Synthetic DECO scene. Depth is z-depth along the optical axis in metres, float32, NaN where "
@@ -342,5 +419,5 @@ def generate_scene(options: SynthOptions, out_dir: Path | str, progress: bool = 
                   "Surface classes: 0 sky, 1 horizontal-ish top surface, 2 vertical wall. "
                   f"Trajectory: {o.trajectory}."),
     })
-    t_end = time.perf_counter()
-    return SceneSummary(out_dir, o.frames, tuple(render_s), t_world - t_start, t_ref - t_world, t_end - t_start)
+    return SceneSummary(out_dir, o.frames, tuple(render_s), flight.world_s, flight.reference_s,
+                        time.perf_counter() - t_start)

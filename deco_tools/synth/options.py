@@ -12,7 +12,7 @@ PITCH_PRESETS: dict[str, tuple[float, float]] = {
 }
 DISTRICTS = ("city", "suburban")
 CAMERA_PRESETS: dict[str, tuple[int, int]] = {"640x480": (640, 480), "1024x768": (1024, 768)}
-TRAJECTORIES = ("random", "lawnmower", "orbit")
+TRAJECTORIES = ("random", "lawnmower", "orbit", "transect")
 DSM_SOURCES = ("exact", "photogrammetric", "terrain")
 DJI_DISTORTION = (-0.26, 0.11, 0.0005, -0.0003, -0.03)   # k1 k2 p1 p2 k3, a DJI Phantom 4 class camera
 # The real world's errors, all at once (docs/synthetic-scenes.md, "The real world's errors").
@@ -33,7 +33,7 @@ class SynthOptions:
     district: str = ""                   # city | suburban; empty: suburban for the suburban preset, else city
     frames: int = 100
     seed: int = 0
-    trajectory: str = "random"           # random | lawnmower | orbit
+    trajectory: str = "random"           # random | lawnmower | orbit | transect (across a map of tiles)
     tile_m: float = 600.0                # square tile side
     cell_m: float = 0.2                  # heightfield cell
     tex_factor: int = 2                  # texture cells per heightfield cell (texture GSD = cell / factor)
@@ -50,7 +50,7 @@ class SynthOptions:
     max_range_m: float = 450.0           # far clip: beyond it the view is haze/sky
     supersample: int = 2
     frame_rate_hz: float = 1.0
-    speed_mps: float = 12.0              # lawnmower / orbit ground speed
+    speed_mps: float = 12.0              # lawnmower / orbit / transect ground speed
     imu_rate_hz: float = 200.0
     gyro_noise_rad_s: float = 0.002
     accel_noise_m_s2: float = 0.02

@@ -33,6 +33,35 @@ class Frame:
     geometry: RaycastResult     # depth, surface class, normals of the pixel-centre rays
 
 
+@dataclass(frozen=True)
+class FrameSamples:
+    """One frame of one world before its pixels are averaged: what a z-buffer needs to
+    composite the frame over worlds that each hold part of the scene."""
+
+    rgb: np.ndarray             # (H * W, n_sub, 3) float64 colour of every sample
+    t: np.ndarray               # (H * W, n_sub) float64 hit parameter (z-depth), inf where nothing is hit
+    depth: np.ndarray           # (H, W) float32 z-depth of the pixel-centre rays, NaN where nothing is hit
+    surface_class: np.ndarray   # (H, W) uint8
+
+    def nearest(self, other: FrameSamples) -> FrameSamples:
+        """Per sample and per pixel, whichever of the two hits first (``self`` on ties
+        and where neither hits)."""
+        take = other.t < self.t
+        far = np.float32(np.inf)
+        pix = np.where(np.isnan(other.depth), far, other.depth) < np.where(np.isnan(self.depth), far, self.depth)
+        return FrameSamples(np.where(take[..., None], other.rgb, self.rgb), np.where(take, other.t, self.t),
+                            np.where(pix, other.depth, self.depth),
+                            np.where(pix, other.surface_class, self.surface_class))
+
+    def image(self) -> np.ndarray:
+        """(H, W, 3) uint8, averaged as :meth:`SceneRenderer.render` averages."""
+        acc = self.rgb[:, 0].copy()
+        for k in range(1, self.rgb.shape[1]):
+            acc += self.rgb[:, k]
+        rgb = (acc / self.rgb.shape[1]).astype(np.float32)
+        return _to_uint8(rgb.reshape(*self.depth.shape, 3))
+
+
 class SceneRenderer:
     """Renders frames of one scene; keeps the traversal index and texture pyramid."""
 
@@ -62,12 +91,16 @@ class SceneRenderer:
         self.tex_flat = np.concatenate([lv.ravel() for lv in levels]).astype(np.float32)
         self._rays: dict[Intrinsics, tuple[np.ndarray, np.ndarray]] = {}
 
+    def _camera_rays(self, intrinsics: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
+        """Camera rays of the samples and of the pixel centres."""
+        if intrinsics not in self._rays:
+            self._rays[intrinsics] = (pixel_rays(intrinsics, self.supersample), pixel_rays(intrinsics, 1))
+        return self._rays[intrinsics]
+
     def render(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics) -> Frame:
         R_wc = np.asarray(R_wc, np.float64)
         centre = np.asarray(centre, np.float64).reshape(3)
-        if intrinsics not in self._rays:
-            self._rays[intrinsics] = (pixel_rays(intrinsics, self.supersample), pixel_rays(intrinsics, 1))
-        rays_ss, rays_c = self._rays[intrinsics]
+        rays_ss, rays_c = self._camera_rays(intrinsics)
         H, W = intrinsics.height, intrinsics.width
         rgb = np.empty((H * W, 3), np.float32)
         r = self.tracer.raster
@@ -79,8 +112,29 @@ class SceneRenderer:
                 np.asarray(sh.sun_direction, np.float64), sh.sun_intensity, sh.ambient,
                 np.asarray(sh.haze_rgb, np.float64), sh.haze_distance_m, ZENITH, rgb)
         hits = self.tracer.trace(centre, rays_c @ R_wc.T, sh.max_range_m)
-        img = np.clip(rgb.reshape(H, W, 3) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        return Frame(rgb=img, geometry=self.tracer.images(hits, H, W))
+        return Frame(rgb=_to_uint8(rgb.reshape(H, W, 3)), geometry=self.tracer.images(hits, H, W))
+
+    def render_samples(self, R_wc: np.ndarray, centre: np.ndarray, intrinsics: Intrinsics) -> FrameSamples:
+        """The frame :meth:`render` gives, before its samples are averaged."""
+        R_wc = np.asarray(R_wc, np.float64)
+        centre = np.asarray(centre, np.float64).reshape(3)
+        rays_ss, rays_c = self._camera_rays(intrinsics)
+        n_sub = self.supersample ** 2
+        rgb = np.empty((len(rays_ss), 3), np.float64)
+        t = np.empty(len(rays_ss), np.float64)
+        r = self.tracer.raster
+        sh = self.shading
+        _render_samples(centre, R_wc, rays_ss, 0.5 * (intrinsics.fx + intrinsics.fy) * self.supersample, r.west,
+                        r.north, r.gsd, self.tracer.mip_flat, self.tracer.mip_offset, self.tracer.mip_shape,
+                        self.tracer.zmax, sh.max_range_m, self.tracer.slope_step_m, self.building_id, self.facades,
+                        self.tex_flat, self.tex_offset, self.tex_shape, self.tex_gsd, self.shadow,
+                        np.asarray(sh.sun_direction, np.float64), sh.sun_intensity, sh.ambient,
+                        np.asarray(sh.haze_rgb, np.float64), sh.haze_distance_m, ZENITH, rgb, t)
+        t[np.isnan(t)] = np.inf
+        H, W = intrinsics.height, intrinsics.width
+        geometry = self.tracer.images(self.tracer.trace(centre, rays_c @ R_wc.T, sh.max_range_m), H, W)
+        return FrameSamples(rgb.reshape(H * W, n_sub, 3), t.reshape(H * W, n_sub), geometry.depth,
+                            geometry.surface_class)
 
     def render_rays(self, origin: np.ndarray, directions: np.ndarray, f_px: float, shading: Shading) -> np.ndarray:
         """Colours (N, 3) float32 of world rays from ``origin``, one sample each;
@@ -95,6 +149,10 @@ class SceneRenderer:
                 shading.sun_intensity, shading.ambient, np.asarray(shading.haze_rgb, np.float64),
                 shading.haze_distance_m, ZENITH, rgb)
         return rgb
+
+
+def _to_uint8(rgb: np.ndarray) -> np.ndarray:
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 @njit(cache=True, inline="always")
@@ -146,8 +204,6 @@ def _render(origin, R, rays, n_sub, f_px, west, north, gsd, mip_flat, mip_offset
             slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun, sun_int, ambient,
             haze, haze_d, zenith, rgb):
     n_pix = rgb.shape[0]
-    H = bid.shape[0]
-    W = bid.shape[1]
     for p in prange(n_pix):
         acc0 = 0.0
         acc1 = 0.0
@@ -159,60 +215,93 @@ def _render(origin, R, rays, n_sub, f_px, west, north, gsd, mip_flat, mip_offset
             dx = R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz
             dy = R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz
             dz = R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz
-            norm = np.sqrt(dx * dx + dy * dy + dz * dz)
-            t, kind, row, col, axis, step = trace_ray(origin[0], origin[1], origin[2], dx, dy, dz, west, north,
-                                                      gsd, mip_flat, mip_offset, mip_shape, zmax, max_range / norm)
-            if kind == 0:
-                e = min(max(2.5 * dz / norm, 0.0), 1.0)  # sky gradient with the ray elevation
-                for j in range(3):
-                    c[j] = haze[j] * (1.0 - e) + zenith[j] * e
-            else:
-                x = origin[0] + t * dx
-                y = origin[1] + t * dy
-                z = origin[2] + t * dz
-                dist = t * norm
-                fp = dist / f_px
-                if kind == 2 and step > slope_step:
-                    nx = -np.sign(dx) if axis == 0 else 0.0
-                    ny = -np.sign(dy) if axis == 1 else 0.0
-                    if axis == 0:
-                        pr = row
-                        pc = col - 1 if dx > 0 else col + 1
-                    else:
-                        pc = col
-                        pr = row - 1 if dy < 0 else row + 1
-                    pr = min(max(pr, 0), H - 1)
-                    pc = min(max(pc, 0), W - 1)
-                    lam = max(nx * sun[0] + ny * sun[1], 0.0)
-                    lit = 1.0 if z >= shadow[pr, pc] - 0.05 else 0.0
-                    b = bid[row, col]
-                    cos_inc = abs(dx if axis == 0 else dy) / norm
-                    fpw = fp / max(cos_inc, 0.2)
-                    if b > 0 and bid[pr, pc] != b:
-                        s = (y - facades[b, F_Y0]) if axis == 0 else (x - facades[b, F_X0])
-                        hz = z - facades[b, F_BASE]
-                        facade_colour(facades[b], s, hz, fpw, c)
-                        occl = 0.72 + 0.28 * min(hz / 4.0, 1.0)
-                        light = (ambient * 0.9 + sun_int * lam * lit) * occl
-                    else:
-                        # small structures (parapet inside, vents, cars, canopy edges): their top colour
-                        _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x - 0.5 * gsd * nx,
-                             y - 0.5 * gsd * ny, fpw, c)
-                        light = (0.55 + 0.7 * lam * lit)
-                    for j in range(3):
-                        c[j] *= light
-                else:
-                    cos_inc = max(-dz / norm, 0.2)
-                    _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x, y, fp / cos_inc, c)
-                # haze, fading completely at the far clip so the cut-off is invisible
-                tr = np.exp(-dist / haze_d)
-                q = min(max((dist - 0.75 * max_range) / (0.25 * max_range), 0.0), 1.0)
-                tr *= 1.0 - q * q * (3.0 - 2.0 * q)
-                for j in range(3):
-                    c[j] = c[j] * tr + haze[j] * (1.0 - tr)
+            _shade(origin, dx, dy, dz, f_px, west, north, gsd, mip_flat, mip_offset, mip_shape, zmax, max_range,
+                   slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun, sun_int, ambient,
+                   haze, haze_d, zenith, c)
             acc0 += c[0]
             acc1 += c[1]
             acc2 += c[2]
         rgb[p, 0] = acc0 / n_sub
         rgb[p, 1] = acc1 / n_sub
         rgb[p, 2] = acc2 / n_sub
+
+
+@njit(cache=True, parallel=True)
+def _render_samples(origin, R, rays, f_px, west, north, gsd, mip_flat, mip_offset, mip_shape, zmax, max_range,
+                    slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun, sun_int, ambient,
+                    haze, haze_d, zenith, rgb, t_hit):
+    """Every sample's colour (float64, before the pixel's average) and hit parameter
+    (NaN on a miss), for compositing renders of several worlds."""
+    for i in prange(rays.shape[0]):
+        c = np.empty(3)
+        rx, ry, rz = rays[i, 0], rays[i, 1], rays[i, 2]
+        dx = R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz
+        dy = R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz
+        dz = R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz
+        t_hit[i] = _shade(origin, dx, dy, dz, f_px, west, north, gsd, mip_flat, mip_offset, mip_shape, zmax,
+                          max_range, slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun,
+                          sun_int, ambient, haze, haze_d, zenith, c)
+        rgb[i, 0] = c[0]
+        rgb[i, 1] = c[1]
+        rgb[i, 2] = c[2]
+
+
+@njit(cache=True, inline="always")
+def _shade(origin, dx, dy, dz, f_px, west, north, gsd, mip_flat, mip_offset, mip_shape, zmax, max_range,
+           slope_step, bid, facades, tex_flat, tex_off, tex_shape, tex_gsd, shadow, sun, sun_int, ambient,
+           haze, haze_d, zenith, c):
+    """Colour of one sample ray into ``c``; returns its hit parameter (NaN on a miss)."""
+    H = bid.shape[0]
+    W = bid.shape[1]
+    norm = np.sqrt(dx * dx + dy * dy + dz * dz)
+    t, kind, row, col, axis, step = trace_ray(origin[0], origin[1], origin[2], dx, dy, dz, west, north,
+                                              gsd, mip_flat, mip_offset, mip_shape, zmax, max_range / norm)
+    if kind == 0:
+        e = min(max(2.5 * dz / norm, 0.0), 1.0)  # sky gradient with the ray elevation
+        for j in range(3):
+            c[j] = haze[j] * (1.0 - e) + zenith[j] * e
+    else:
+        x = origin[0] + t * dx
+        y = origin[1] + t * dy
+        z = origin[2] + t * dz
+        dist = t * norm
+        fp = dist / f_px
+        if kind == 2 and step > slope_step:
+            nx = -np.sign(dx) if axis == 0 else 0.0
+            ny = -np.sign(dy) if axis == 1 else 0.0
+            if axis == 0:
+                pr = row
+                pc = col - 1 if dx > 0 else col + 1
+            else:
+                pc = col
+                pr = row - 1 if dy < 0 else row + 1
+            pr = min(max(pr, 0), H - 1)
+            pc = min(max(pc, 0), W - 1)
+            lam = max(nx * sun[0] + ny * sun[1], 0.0)
+            lit = 1.0 if z >= shadow[pr, pc] - 0.05 else 0.0
+            b = bid[row, col]
+            cos_inc = abs(dx if axis == 0 else dy) / norm
+            fpw = fp / max(cos_inc, 0.2)
+            if b > 0 and bid[pr, pc] != b:
+                s = (y - facades[b, F_Y0]) if axis == 0 else (x - facades[b, F_X0])
+                hz = z - facades[b, F_BASE]
+                facade_colour(facades[b], s, hz, fpw, c)
+                occl = 0.72 + 0.28 * min(hz / 4.0, 1.0)
+                light = (ambient * 0.9 + sun_int * lam * lit) * occl
+            else:
+                # small structures (parapet inside, vents, cars, canopy edges): their top colour
+                _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x - 0.5 * gsd * nx,
+                     y - 0.5 * gsd * ny, fpw, c)
+                light = (0.55 + 0.7 * lam * lit)
+            for j in range(3):
+                c[j] *= light
+        else:
+            cos_inc = max(-dz / norm, 0.2)
+            _tex(tex_flat, tex_off, tex_shape, tex_gsd, west, north, x, y, fp / cos_inc, c)
+        # haze, fading completely at the far clip so the cut-off is invisible
+        tr = np.exp(-dist / haze_d)
+        q = min(max((dist - 0.75 * max_range) / (0.25 * max_range), 0.0), 1.0)
+        tr *= 1.0 - q * q * (3.0 - 2.0 * q)
+        for j in range(3):
+            c[j] = c[j] * tr + haze[j] * (1.0 - tr)
+    return t

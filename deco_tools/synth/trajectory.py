@@ -1,8 +1,9 @@
-"""Camera trajectories (random viewpoints, lawnmower, orbit) in the project's
-attitude convention, continuous in time so that IMU samples can be drawn from them.
+"""Camera trajectories (random viewpoints, lawnmower, orbit, transect) in the
+project's attitude convention, continuous in time so that IMU samples can be drawn
+from them.
 
-Every frame must see only the mapped tile: the border rays of the image, clipped at
-the far range, have to end inside the map (see :func:`footprint_inside`).
+Every frame must see only the map: the border rays of the image, clipped at the far
+range, have to end inside it (see :func:`footprint_inside`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from deco_core.camera import Intrinsics
 from deco_tools.synth.raycast import FastHeightfieldTracer
 
 _MARGIN_M = 5.0
+_CLEARANCE_M = 15.0
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,10 @@ def plan_trajectory(kind: str, rng: np.random.Generator, n_frames: int, frame_ra
     if kind in ("lawnmower", "orbit"):
         return _structured(kind, rng, n_frames, dt, tracer, terrain_at, intrinsics, pitch_range, altitude_range,
                            roll_max, max_range, speed_mps)
-    raise ValueError(f"unknown trajectory kind {kind!r}; expected random, lawnmower or orbit")
+    if kind == "transect":
+        return _transect(rng, n_frames, dt, tracer, terrain_at, intrinsics, pitch_range, altitude_range, roll_max,
+                         max_range, speed_mps)
+    raise ValueError(f"unknown trajectory kind {kind!r}; expected random, lawnmower, orbit or transect")
 
 
 def footprint_inside(tracer: FastHeightfieldTracer, position: np.ndarray, attitude: Attitude,
@@ -72,7 +77,7 @@ def footprint_inside(tracer: FastHeightfieldTracer, position: np.ndarray, attitu
     """True when every image-border ray, clipped at ``max_range``, ends inside the map."""
     r = tracer.raster
     R = camera_to_world(attitude)
-    uv = _border_pixels(intrinsics)
+    uv = border_pixels(intrinsics)
     d = intrinsics.rays(uv) @ R.T
     hits = tracer.trace(position, d, max_range)
     t = np.where(np.isfinite(hits.t), hits.t, max_range / np.linalg.norm(d, axis=1))
@@ -83,20 +88,25 @@ def footprint_inside(tracer: FastHeightfieldTracer, position: np.ndarray, attitu
                 and r.west + margin < px < r.east - margin and r.south + margin < py < r.north - margin)
 
 
-def _border_pixels(K: Intrinsics, n: int = 12) -> np.ndarray:
+def border_pixels(K: Intrinsics, n: int = 12) -> np.ndarray:
     us = np.linspace(0, K.width - 1, n)
     vs = np.linspace(0, K.height - 1, n)
     return np.concatenate([np.column_stack([us, np.zeros(n)]), np.column_stack([us, np.full(n, K.height - 1.0)]),
                            np.column_stack([np.zeros(n), vs]), np.column_stack([np.full(n, K.width - 1.0), vs])])
 
 
-def _clearance_ok(tracer, position, clearance=15.0) -> bool:
+def _clearance_ok(tracer, position, clearance=_CLEARANCE_M) -> bool:
     """The camera must fly above every surface within 30 m."""
+    return position[2] > _top_near(tracer, position[0], position[1]) + clearance
+
+
+def _top_near(tracer, x, y) -> float:
+    """The highest surface within 30 m of (x, y); inf off the map."""
     r = tracer.raster
-    row, col = r.cell_of(position[0], position[1])
+    row, col = r.cell_of(x, y)
     k = int(30.0 / r.gsd)
     win = r.heights[max(row - k, 0):row + k, max(col - k, 0):col + k]
-    return win.size > 0 and position[2] > float(np.nanmax(win)) + clearance
+    return float(np.nanmax(win)) if win.size else np.inf
 
 
 def _draw_pitch(rng, pitch_range) -> float:
@@ -185,9 +195,53 @@ def _structured(kind, rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range,
                      f"{alt_range} at max_range {max_range} m; use a larger tile_m or a smaller max_range_m")
 
 
+def check_transect_length(n_frames: int, frame_rate_hz: float, speed_mps: float, map_m: float) -> None:
+    """A ValueError when a transect's track alone is longer than the map's side."""
+    length = speed_mps * (n_frames - 1) / frame_rate_hz
+    if length >= map_m - 2 * _MARGIN_M:
+        raise ValueError(f"no transect of {n_frames} frames ({length:.0f} m at {speed_mps:g} m/s) fits the "
+                         f"{map_m:.0f} m map; use more or larger tiles (--map-tiles, --tile-m) or fewer frames")
+
+
+def _transect(rng, n, dt, tracer, terrain_at, K, pitch_range, alt_range, roll_max, max_range,
+              speed) -> TrajectoryPlan:
+    """A straight line across the map along its middle row of tiles, eastwards or
+    westwards within 10 degrees, at one height (the highest ground under it plus the
+    lowest altitude, or higher to clear the tallest building near it), centred so that the camera's track and the track of what it looks
+    at (the optical axis's ground point) are equally far into the map's two halves."""
+    r = tracer.raster
+    cx, cy = 0.5 * (r.east + r.west), 0.5 * (r.north + r.south)
+    heading = float(rng.choice([90.0, -90.0]) + rng.uniform(-10.0, 10.0))
+    u = np.array([np.sin(np.radians(heading)), np.cos(np.radians(heading))])
+    times = np.arange(0.0, (n - 1) * dt + 1e-9 + dt, min(dt, 0.25))
+    length = speed * (n - 1) * dt
+    lo, hi = pitch_range
+    alt = alt_range[0]
+    for pitch in np.linspace(0.5 * (lo + hi), hi, 9):
+        amp = min(4.0, pitch - lo, hi - pitch)
+        ahead = alt / np.tan(np.radians(pitch))
+        s = times * speed - 0.5 * (length + ahead)
+        x, y = cx + s * u[0], cy + s * u[1]
+        m = _MARGIN_M
+        if not np.all((x > r.west + m) & (x < r.east - m) & (y > r.south + m) & (y < r.north - m)):
+            continue
+        z = max(max(terrain_at(a, b) for a, b in zip(x, y)) + alt,
+                max(_top_near(tracer, a, b) for a, b in zip(x, y)) + _CLEARANCE_M + 1.0)
+        pos = np.column_stack([x, y, np.full(len(times), z)])
+        att = np.column_stack([np.full(len(times), heading), pitch + _oscillation(rng, times, amp, 23.0),
+                               _oscillation(rng, times, roll_max, 17.0)])
+        plan = TrajectoryPlan("transect", times, pos, att, smooth_stops=False)
+        if all(footprint_inside(tracer, p, Attitude(*a), K, max_range) and _clearance_ok(tracer, p)
+               for p, a in zip(*plan.sample(np.arange(n) * dt))):
+            return plan
+    raise ValueError(f"no transect of {n} frames ({length:.0f} m at {speed:g} m/s) fits the {r.east - r.west:.0f} m "
+                     f"map with pitch {pitch_range} and altitude {alt_range} at max_range {max_range} m; use more "
+                     f"or larger tiles (--map-tiles, --tile-m), fewer frames or a smaller max_range_m")
+
+
 def _reach(K, attitude, alt, max_range) -> float:
     """Largest horizontal distance from the camera of the clipped border rays over flat ground."""
-    d = K.rays(_border_pixels(K)) @ camera_to_world(attitude).T
+    d = K.rays(border_pixels(K)) @ camera_to_world(attitude).T
     norm = np.linalg.norm(d, axis=1)
     t = np.where(d[:, 2] < 0, alt / np.maximum(-d[:, 2], 1e-9), np.inf)
     t = np.minimum(t, max_range / norm)
