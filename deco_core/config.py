@@ -214,6 +214,16 @@ class TrackingConfig:
                                               "frames) is at least this: at 5 Hz on 2 cores a relocalization at K "
                                               "768 took 1.1-2.2 s, and the frames it dropped lost the track again",
                                          range=(0.0, 60.0))
+    catch_up_wait_periods: float = option(0.2, "a frame that waited for the localizer longer than this many "
+                                               "camera periods (the frame before it overran the period: the "
+                                               "node's latest-frame queue held it) runs the full pipeline in one "
+                                               "pass at the pipeline's own budget (covis.top_k, "
+                                               "reference.max_keypoints, models.matcher_layers; no cheap first "
+                                               "pass) instead of the full budget, so that a chain of "
+                                               "relocalizations longer than the period does not push every later "
+                                               "fix further behind the camera (a map from another time at 1 Hz: "
+                                               "p95 1.1-1.3 s against 1.7-2.1 s, T@3 1 point lower; 0: never)",
+                                          range=(0.0, 100.0))
     max_attitude_error_deg: float = option(5.0, "a tracked fix whose orientation differs from the predicted "
                                                 "attitude by more than this loses the track", range=(0.1, 180.0))
 

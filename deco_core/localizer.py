@@ -97,6 +97,9 @@ class Frame:
     """1-sigma horizontal uncertainty of the prior position."""
     depth: np.ndarray | None = None
     """Ground-truth z-depth, read only by the ``oracle`` depth source (benchmarks)."""
+    waited_s: float = 0.0
+    """How long the frame waited for the localizer after it was ready (the node's
+    latest-frame queue while the frame before ran; tracking.catch_up_wait_periods)."""
 
 
 @dataclass
@@ -142,6 +145,9 @@ class LocalizationResult:
     relocalized_from: str = ""
     """prediction: a relocalization from the tracker's prediction (tracking.relocalize_sigma_m);
     else why it was not kept (the frame's prior then decided)."""
+    caught_up: bool = False
+    """The frame waited too long for the full budget (tracking.catch_up_wait_periods) and ran
+    the full pipeline in one pass at the pipeline's own."""
     reached_pnp: bool = False
     reference_substitute: str = ""
     """What answered where the map feature database lacked tiles of the patch's own yaw
@@ -167,7 +173,7 @@ class LocalizationResult:
             "ground_prior": None if self.ground_prior is None else self.ground_prior.to_json(),
             "fix_pass": self.fix_pass, "refine_detail": self.refine_detail, "render_from": self.render_from,
             "tracking": self.tracking, "track_lost": self.track_lost, "relocalized_from": self.relocalized_from,
-            "reference_substitute": self.reference_substitute,
+            "reference_substitute": self.reference_substitute, "caught_up": self.caught_up,
             "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
 
@@ -333,6 +339,7 @@ class Localizer:
         self._stamps: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         self._localized: deque[int] = deque(maxlen=CAMERA_PERIOD_FRAMES)
         self._beside_detection: ThreadPoolExecutor | None = None
+        self._catching_up = False
 
     @property
     def depth_source(self) -> DepthSource:
@@ -398,11 +405,15 @@ class Localizer:
         result = LocalizationResult(False, Status.INTERNAL_ERROR, "", stamp_ns=int(frame.stamp_ns))
         timings = result.timings_ms
         t_start = time.perf_counter()
+        if frame.waited_s > 0:
+            timings[stage_key(Stage.WAIT)] = frame.waited_s * 1e3
+        self._catching_up = False
         # above the full budget's period a tracked frame is a small share of it: drops there
         # are the relocalizations', which fewer tracked keypoints would not shorten
         behind = self.frames_dropped_lately(int(frame.stamp_ns)) > 0 and not self._spends_full_budget()
         self.note_frame_stamp(int(frame.stamp_ns))
         self._localized.append(int(frame.stamp_ns))
+        self._catching_up = result.caught_up = self._spends_full_budget() and self._waited_too_long(frame)
         try:
             self._run(frame, mode, debug, result, timings, behind)
         except FrameError as exc:
@@ -567,8 +578,10 @@ class Localizer:
                                                        "(textureless or blank frame?)")
         first, run = None, Pass.FIRST
         r = cfg.refine
-        if refine and r.cheap_first_pass:
-            # a cheaper first pass: its pose only seeds the render and the patch
+        if refine and r.cheap_first_pass and not self._catching_up:
+            # a cheaper first pass: its pose only seeds the render and the patch (a late
+            # frame's one pass is already the cheaper budget's, and it mostly fails where
+            # frames run late: on a map from another time)
             first = self._select(candidates, covis_map, _strongest(reference, r.first_reference_keypoints), timings,
                                  top_k=r.first_top_k)
             self._solve(first, frame, prior, timings, matcher=_MNN if r.first_matcher == "mnn" else None)
@@ -636,7 +649,15 @@ class Localizer:
 
     def _spends_full_budget(self) -> bool:
         t, period = self.config.tracking, self.camera_period_s
-        return t.enabled and t.guided and period is not None and period >= t.full_budget_period_s
+        return (t.enabled and t.guided and period is not None and period >= t.full_budget_period_s
+                and not self._catching_up)
+
+    def _waited_too_long(self, frame: Frame) -> bool:
+        """The frame waited for its caller longer than tracking.catch_up_wait_periods of the
+        camera's period: the frame before overran it, and a full budget now would push the
+        next fixes further behind."""
+        periods, period = self.config.tracking.catch_up_wait_periods, self.camera_period_s
+        return bool(periods and period and frame.waited_s > periods * period)
 
     def _budget_matcher(self) -> Matcher:
         """The matcher of a frame's passes through the full pipeline (_full_budget)."""

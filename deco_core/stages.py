@@ -32,6 +32,9 @@ class Stage(str, enum.Enum):
     RENDER = "render"
     """The DSM rendered at the first pass's pose (refined pass)."""
     TOTAL = "total"
+    WAIT = "wait"
+    """How long the frame waited for the localizer before it started (Frame.waited_s; not
+    in total)."""
 
 
 class Pass(str, enum.Enum):

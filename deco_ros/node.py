@@ -81,6 +81,9 @@ class Job:
     image: np.ndarray
     orientation: np.ndarray
     camera: CameraInput
+    queued_s: float
+    """When it entered the latest-frame queue (monotonic seconds): the wait the localizer
+    is told of (Frame.waited_s)."""
 
 
 class DecoNodeBase:
@@ -490,7 +493,7 @@ class DecoNodeBase:
                 self._held.append((self._now(), p))
                 if len(self._held) > MAX_HELD:
                     self._fail_without_camera_info(self._held.popleft()[1])
-            elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._camera)) is not None:
+            elif self.worker.slot.put(Job(p.stamp_ns, p.image, p.orientation, self._camera, self._now())) is not None:
                 with self._diag_lock:
                     self.diag.dropped(self._now())
 
@@ -520,7 +523,7 @@ class DecoNodeBase:
             return
         # The body/camera lever arm (centimetres) is negligible against the prior's sigma.
         frame = Frame(job.camera.image(job.image), job.camera.intrinsics, job.stamp_ns, attitude, prior.position,
-                      prior.sigma_m)
+                      prior.sigma_m, waited_s=max(0.0, self._now() - job.queued_s))
         self._apply_hook()
         result = self.localizer.localize(frame, debug=self.pub_covis is not None)
         self._publish(result, source, detail)

@@ -510,8 +510,13 @@ def test_frame_outside_the_tile_is_reported(live, feeder):
 
 
 def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder):
-    stamps = [feeder.frame(index=feeder.good_ids[0]), feeder.frame(imu=False), feeder.frame(index=feeder.good_ids[-1])]
-    statuses = [live.status(s) for s in stamps]
+    # one at a time: a frame sent while another runs would wait and relocalize at the
+    # cheaper budget (tracking.catch_up_wait_periods)
+    stamps, statuses = [], []
+    for send in (lambda: feeder.frame(index=feeder.good_ids[0]), lambda: feeder.frame(imu=False),
+                 lambda: feeder.frame(index=feeder.good_ids[-1])):
+        stamps.append(send())
+        statuses.append(live.status(stamps[-1]))
     assert [s.success for s in statuses] == [True, False, True], [(s.status, s.reason) for s in statuses]
     deadline = time.monotonic() + 30
     while True:
@@ -526,6 +531,17 @@ def test_fix_stamps_are_image_stamps_and_status_counts_every_frame(live, feeder)
             assert convert.stamp_to_ns(live.statuses[s].header.stamp) == s
         assert set(live.fixes) <= set(live.statuses)
         assert all(live.statuses[s].success for s in live.fixes)
+
+
+def test_a_frame_queued_behind_a_running_one_reports_its_wait(live, feeder):
+    """The second of two frames sent together waits in the latest-frame queue while the
+    first runs: its status carries the wait (stage "wait", which the localizer's total
+    leaves out and the latency includes; tracking.catch_up_wait_periods)."""
+    stamps = [feeder.frame(index=feeder.good_ids[0]), feeder.frame(index=feeder.good_ids[-1])]
+    statuses = [live.status(s) for s in stamps]
+    stages = [dict(zip(st.stage_names, st.stage_ms)) for st in statuses]
+    assert stages[1].get("wait", 0.0) > 1.0, stages[1]
+    assert stages[1]["wait"] + stages[1]["total"] <= statuses[1].latency_ms + 1.0, (stages[1], statuses[1].latency_ms)
 
 
 # -- parameters --------------------------------------------------------------------------

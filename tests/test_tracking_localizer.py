@@ -248,6 +248,39 @@ def test_the_frames_not_tracked_spend_the_full_budget_where_the_camera_period_al
     assert budget(few, one_hz)[0] == 256
 
 
+def test_a_frame_that_waited_for_the_localizer_runs_at_the_pipelines_budget(flight):
+    """tracking.catch_up_wait_periods: at a 1 Hz camera a frame that waited for the
+    localizer longer than 0.2 periods (the frame before overran the period) runs the full
+    pipeline in one pass at the configuration's own K instead of tracking.full_top_k, says
+    so (caught_up) and carries its wait (stage "wait", not in total)."""
+    scene, refmap, shared = flight
+    first = frame_from_record(scene.frames[0], NOISE)
+
+    calls = {}
+
+    def run(waited_s, config=LocalizerConfig()):
+        loc = build_localizer(config, refmap, shared)
+        for back_s in (2, 1):
+            loc.note_frame_stamp(int(first.stamp_ns) - back_s * 1_000_000_000)
+        calls[waited_s] = []
+        loc.matcher = _Spy(loc.matcher, calls[waited_s])
+        loc._full_matcher = _Spy(loc.full_matcher, calls[waited_s], "full ")
+        return loc.localize(dataclasses.replace(first, waited_s=waited_s))
+
+    prompt, short_wait, late = run(0.0), run(0.15), run(0.5)
+    assert all(r.success and r.tracking == "full" for r in (prompt, short_wait, late))
+    assert (prompt.num_selected, short_wait.num_selected, late.num_selected) == (768, 768, 512)
+    assert (prompt.caught_up, short_wait.caught_up, late.caught_up) == (False, False, True)
+    assert late.to_json()["caught_up"] is True
+    # the prompt frame's cheap first pass is mutual nearest neighbours, then the full
+    # budget's LightGlue; the late frame's one pass is the pipeline's LightGlue at K 512
+    assert calls[0.0] == [("full match", 768)] and calls[0.5][0] == ("match", 512), calls
+    assert not any(k.startswith("full.") for k in late.timings_ms), late.timings_ms
+    assert "wait" not in prompt.timings_ms and late.timings_ms["wait"] == pytest.approx(500.0)
+    never = run(0.5, from_dict({"tracking": {"catch_up_wait_periods": 0}}))
+    assert never.num_selected == 768 and not never.caught_up
+
+
 class _Spy:
     """A detector or matcher that records what it is given."""
 
