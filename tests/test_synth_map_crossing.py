@@ -129,3 +129,15 @@ def test_a_transect_too_long_for_the_map_is_refused_with_what_to_change(tmp_path
     # shorter than the map, but its footprints would leave it
     with pytest.raises(ValueError, match="no transect of 9 frames .* fits the 120 m map .*max_range_m"):
         generate_scene(replace(_CROSSING, frames=9), tmp_path / "wide")
+
+
+def test_deco_synth_refuses_a_transect_longer_than_the_map_in_one_line(tmp_path, capsys):
+    from deco_tools.cli import main
+
+    out = tmp_path / "scene"
+    code = main(["synth", "--out", str(out), "--trajectory", "transect", "--frames", "60", "--map-tiles", "3",
+                 "--tile-m", "120", "--camera", "160x120"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "no transect of 60 frames (708 m at 12 m/s) fits the 360 m map" in err and "--map-tiles" in err
+    assert not out.exists()

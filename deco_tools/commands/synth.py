@@ -125,11 +125,11 @@ def check_writable(out: Path) -> None:
 
 def run(args) -> int:
     from deco_tools.commands.common import check_output_folder
-    from deco_tools.synth.generate import generate_scene, map_tile_cells
+    from deco_tools.synth.generate import check_map_options, generate_scene
 
     try:
         options = options_from_args(args)
-        map_tile_cells(options, args.map_tiles)
+        check_map_options(options, args.map_tiles)
     except ValueError as exc:
         print(f"deco synth: {exc}", file=sys.stderr)
         return 2

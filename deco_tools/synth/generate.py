@@ -223,6 +223,14 @@ def map_tile_cells(options: SynthOptions, map_tiles: int) -> tuple[int, int, flo
     return round(px), round(cells), dsm_gsd
 
 
+def check_map_options(options: SynthOptions, map_tiles: int) -> None:
+    """A ValueError, before anything is built, for a map of tiles that cannot be cut or a
+    transect longer than the map."""
+    map_tile_cells(options, map_tiles)
+    if options.trajectory == "transect":
+        check_transect_length(options.frames, options.frame_rate_hz, options.speed_mps, map_tiles * options.tile_m)
+
+
 def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int, progress: bool = False,
                     on_tile: Callable[[int, int, SceneModel], None] | None = None) -> tuple[SceneModel, dict]:
     """reference/ortho.tif and dsm.tif of a map of ``map_tiles`` x ``map_tiles`` tiles
@@ -330,8 +338,8 @@ def _flight_across(o: SynthOptions, out_dir: Path, map_tiles: int, times: np.nda
     """A transect across the map of tiles: planned on the map's coarse surface, each
     frame composited over the tiles it sees, one tile's world in memory at a time."""
     t_start = time.perf_counter()
+    check_map_options(o, map_tiles)
     grid = TileGrid(map_tiles, o.tile_m)
-    check_transect_length(o.frames, o.frame_rate_hz, o.speed_mps, 2 * grid.half_m)
     surface = MapSurfaceBuilder(grid, int(round(o.tile_m / o.cell_m)), o.cell_m)
 
     def add(row: int, col: int, scene: SceneModel) -> None:
