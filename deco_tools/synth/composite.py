@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deco_core.attitude import camera_to_world
 from deco_core.camera import Intrinsics
-from deco_tools.synth.mapsurface import TileGrid
+from deco_tools.synth.mapsurface import TileGrid, terrain_at
 from deco_tools.synth.render import FrameSamples, SceneRenderer
 from deco_tools.synth.trajectory import border_pixels
 
@@ -37,9 +36,7 @@ class TileWorld:
     terrain: np.ndarray      # (n, n) on the renderer's heightfield grid
 
     def terrain_at(self, x: float, y: float) -> float:
-        r, c = self.renderer.tracer.raster.cell_of(x, y)
-        n = self.terrain.shape
-        return float(self.terrain[int(np.clip(r, 0, n[0] - 1)), int(np.clip(c, 0, n[1] - 1))])
+        return terrain_at(self.renderer.tracer.raster, self.terrain, x, y)
 
 
 @dataclass(frozen=True)

@@ -56,9 +56,15 @@ class MapSurface:
     floor_m: float           # the lowest surface of the map
 
     def terrain_at(self, x: float, y: float) -> float:
-        r, c = self.tracer.raster.cell_of(x, y)
-        n = self.terrain.shape[0]
-        return float(self.terrain[int(np.clip(r, 0, n - 1)), int(np.clip(c, 0, n - 1))])
+        return terrain_at(self.tracer.raster, self.terrain, x, y)
+
+
+def terrain_at(raster: HeightRaster, terrain: np.ndarray, x: float, y: float) -> float:
+    """The terrain height of ``terrain`` (on ``raster``'s grid) at the cell of (x, y),
+    the nearest cell off the grid."""
+    r, c = raster.cell_of(x, y)
+    n = terrain.shape
+    return float(terrain[int(np.clip(r, 0, n[0] - 1)), int(np.clip(c, 0, n[1] - 1))])
 
 
 class MapSurfaceBuilder:
