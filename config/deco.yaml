@@ -112,6 +112,7 @@ map:
   detect_missing_tiles: false  # with map.features: the tiles of a patch that no yaw bin or level within 30 deg and 2 levels holds are detected between frames (each a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB more of arena); off: the patch goes without them
 reference:
   yaw_bin_deg: 15.0  # reference features are detected once per yaw bin of this width and cached [0.5, 90]
+  yaw_span_deg: 360.0  # the yaw bins' sheets cover the compass (360) or a quarter of it (90: a quarter of the sheets, the camera image turned by quarter turns onto them, exactly) [90, 360]
   cache_features: true  # keep reference features per tile and yaw bin (off: detect every frame)
   max_keypoints: 1024  # reference keypoints per map patch, the best by detector score: the matcher's cost grows with them [16, 16384]
 patch:

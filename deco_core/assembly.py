@@ -69,6 +69,7 @@ def reference_cache(config: LocalizerConfig, refmap: ReferenceMap, detector: Det
                                     detector_identity(config.models, config.covis.num_candidates))
     return ReferenceFeatureCache(refmap, detector, config.reference.yaw_bin_deg,
                                  enabled=config.reference.cache_features, database=database,
+                                 yaw_span_deg=config.reference.yaw_span_deg,
                                  max_bytes=refmap.tile_feature_budget_bytes(int(config.map.memory_budget_mb * 2**20)),
                                  detect_missing=config.map.detect_missing_tiles)
 
@@ -99,7 +100,7 @@ def depth_key(config: LocalizerConfig) -> tuple:
 
 def reference_key(config: LocalizerConfig) -> tuple:
     r = config.reference
-    return (detector_key(config), r.yaw_bin_deg, r.cache_features, config.map.features, config.map.memory_budget_mb,
+    return (detector_key(config), r.yaw_bin_deg, r.yaw_span_deg, r.cache_features, config.map.features, config.map.memory_budget_mb,
             config.map.detect_missing_tiles)
 
 

@@ -501,6 +501,10 @@ class MapConfig:
 class ReferenceConfig:
     yaw_bin_deg: float = option(15.0, "reference features are detected once per yaw bin of this width and cached",
                                 range=(0.5, 90.0))
+    yaw_span_deg: float = option(360.0, "the yaw bins' sheets cover the compass (360) or a quarter of it (90: a "
+                                        "quarter of the sheets, the camera image turned by quarter turns onto "
+                                        "them, exactly)",
+                                 range=(90.0, 360.0))
     cache_features: bool = option(True, "keep reference features per tile and yaw bin (off: detect every frame)")
     max_keypoints: int = option(1024, "reference keypoints per map patch, the best by detector score: the "
                                       "matcher's cost grows with them",
@@ -508,6 +512,11 @@ class ReferenceConfig:
 
     def __post_init__(self) -> None:
         check_options(self)
+        if self.yaw_span_deg not in (90.0, 360.0):
+            raise ValueError(f"reference.yaw_span_deg must be 90 or 360, got {self.yaw_span_deg!r}")
+        bins = self.yaw_span_deg / self.yaw_bin_deg
+        if self.yaw_span_deg == 90.0 and abs(bins - round(bins)) > 1e-9:
+            raise ValueError(f"reference.yaw_bin_deg must divide reference.yaw_span_deg 90, got {self.yaw_bin_deg!r}")
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from deco_core.models.detectors import Detector, resize_long_edge, to_original_p
 from deco_core.models.features import Features, LazyFeatures, Matches
 from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher
 from deco_core.pose import PnPResult, solve_pnp
+from deco_core.quarterturn import turn_image, turned_features, turned_size, unturned_xy
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
@@ -451,10 +452,12 @@ class Localizer:
                     edge = edges.get(run, t.query_edge or full_edge)
                     top_k = (t.escalate_top_k if run is Pass.ESCALATE else
                              t.behind_top_k if behind and t.behind_top_k else t.top_k)
-                    detected = detections.get((id(detector), edge))
+                    turns = reference.quarter_turns(carried.attitude.yaw)
+                    detected = detections.get((id(detector), edge, turns))
                     if detected is None:
                         with _timed(timings, Stage.DETECT, run):
-                            detected = detections[id(detector), edge] = self._detect_query(image, edge, detector)
+                            detected = detections[id(detector), edge, turns] = self._detect_query(
+                                image, edge, detector, turns)
                     try:
                         tracked = self._track(frame, mode, detected, carried, timings, run, reference, top_k,
                                               prepared=prepared)
@@ -490,7 +493,7 @@ class Localizer:
                                         prior_sigma_m=max(sigma, carried.sigma_m))
                 if candidates is None:
                     with _timed(timings, Stage.DETECT):
-                        candidates = self._detect_query(image)
+                        candidates = self._detect_query(image, turns=self.reference.quarter_turns(frame.attitude.yaw))
                 try:
                     self._run_full(at_prediction, mode, image, debug, result, timings, candidates)
                     result.relocalized_from = "prediction"
@@ -547,6 +550,8 @@ class Localizer:
             except ValueError as exc:
                 raise FrameError(Status.BAD_INPUT, str(exc)) from None
             reference = self.reference.patch(plan, self._full_budget()[1])
+        if candidates is not None and candidates.turns != reference.quarter_turns:
+            candidates = None  # a tracked attempt's detection, turned onto another sheet
         result.num_reference = len(reference.features)
         result.reference_substitute = reference.substitute_note
         if len(reference.features) < cfg.gates.min_inliers:
@@ -571,7 +576,7 @@ class Localizer:
 
         if candidates is None:
             with _timed(timings, Stage.DETECT):
-                candidates = self._detect_query(image)
+                candidates = self._detect_query(image, turns=reference.quarter_turns)
         result.num_candidates = len(candidates)
         if len(candidates) < cfg.gates.min_inliers:
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
@@ -704,8 +709,12 @@ class Localizer:
         kept in ``p.error``."""
         cfg = self.config
         reference = p.reference
+        matcher = matcher or self.matcher
         with _timed(timings, Stage.MATCH, p.run):
-            p.matches = (matcher or self.matcher).match(p.selected, reference.features)
+            # a guided match compares positions in the camera image; any other, where both
+            # images are seen alike (LightGlue's positions): in the turned image
+            query = p.selected if isinstance(matcher, GuidedMatcher) else turned_features(p.selected, p.selected.turns)
+            p.matches = matcher.match(query, reference.features)
         p.inlier_mask = np.zeros(len(p.matches), bool)
         with _timed(timings, Stage.LIFT, p.run):
             uv = p.selected.keypoints_xy[p.matches.indices[:, 0]].astype(np.float64)
@@ -746,6 +755,10 @@ class Localizer:
         prepared = prepared or _AtPrediction(self, carried, frame.intrinsics, mode)
         prepared.wait(timings)
         reference = prepared.patch(features, timings, run)
+        if reference.quarter_turns != candidates.turns:
+            # a second pass whose pose reads another quarter of the compass than the prior
+            raise FrameError(Status.TOO_FEW_MATCHES, f"the patch at the pose is turned {reference.quarter_turns} "
+                                                     f"quarter turns, the image was detected at {candidates.turns}")
         covis_map = prepared.covis(timings, run) if mode == "deco" else None
         p = self._select(candidates, covis_map, reference, timings, run, top_k=top_k, covisible=covisible,
                          covisible_min=covisible_min)
@@ -834,7 +847,7 @@ class Localizer:
                 plan = self._plan(centre, params.patch_sigma_m, attitude_from_camera_to_world(R_wc), frame.intrinsics)
                 # the first patch's yaw bin and resolution level: its tiles are detected already
                 first_ref = first.reference
-                plan = replace(plan, yaw_deg=first_ref.yaw_deg, gsd=first_ref.gsd,
+                plan = replace(plan, yaw_deg=first_ref.heading_deg, gsd=first_ref.gsd,
                                width_px=max(16, int(np.ceil(plan.width_px * plan.gsd / first_ref.gsd))),
                                height_px=max(16, int(np.ceil(plan.height_px * plan.gsd / first_ref.gsd))))
                 reference = self.reference.patch(plan, self._full_budget()[1])
@@ -922,20 +935,28 @@ class Localizer:
         return plan_patch(position, sigma_m, camera_to_world(attitude), attitude.yaw, intrinsics,
                           self.refmap.ground_height(position[:2]), self.refmap.gsd, self.config.patch)
 
-    def _detect_query(self, image: np.ndarray, edge: int = 0, detector: Detector | None = None
+    def _detect_query(self, image: np.ndarray, edge: int = 0, detector: Detector | None = None, turns: int = 0
                       ) -> Features | LazyFeatures:
         """The camera image's candidates, detected at a longer side of ``edge`` pixels
-        (0: ``models.query_edge``; the reference tiles keep their own scale), in the
-        image's own pixels; with a split detector, only the ones a pass selects are
-        described."""
+        (0: ``models.query_edge``; the reference tiles keep their own scale) on the image
+        turned ``turns`` quarter turns (onto its patch's sheet, ReferencePatch.quarter_turns),
+        in the image's own pixels; with a split detector, only the ones a pass selects
+        are described."""
         edge = edge or self.config.models.query_edge
         detector = detector or self.detector
         h, w = image.shape[:2]
-        if not edge or edge == max(h, w):
-            return detector.detect_candidates(image)
-        resized, sx, sy = resize_long_edge(image, edge)
-        f = detector.detect_candidates(resized)
-        return f.relocated(to_original_pixels(f.keypoints_xy, sx, sy), (w, h))
+        if edge and edge != max(h, w):
+            resized, sx, sy = resize_long_edge(image, edge)
+        else:
+            resized, sx, sy = image, 1.0, 1.0
+        size = (resized.shape[1], resized.shape[0])
+        f = detector.detect_candidates(turn_image(resized, turns) if turns else resized)
+        xy = unturned_xy(f.keypoints_xy, turns, size) if turns else f.keypoints_xy
+        if (sx, sy) != (1.0, 1.0):
+            xy = to_original_pixels(xy, sx, sy)
+        if not turns and xy is f.keypoints_xy:
+            return f
+        return f.relocated(xy, (w, h), turns)
 
     def _render_view(self, frame: Frame, prior: np.ndarray) -> "_View":
         """The pose DSM renders are made from: the last fixes carried to this frame

@@ -70,6 +70,9 @@ class TileFeatures:
     keypoints_xy: np.ndarray
     scores: np.ndarray
     descriptors: np.ndarray
+    descriptor_scales: np.ndarray | None = None
+    """Set for a database's int8 rows (``descriptors`` then the stored rows): a patch
+    dequantises only the features it keeps (dequantise_int8)."""
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,8 @@ class Tiling:
     overlap_px: int
     max_features: int
     yaw_bin_deg: float
+    yaw_span_deg: float = 360.0
+    """The sheets' yaw bins cover the compass (360) or a quarter of it (90)."""
 
 
 @dataclass(frozen=True)
@@ -206,7 +211,9 @@ class MapDatabase:
         self.manifest = manifest
         self.sheets = sheets
         p = manifest["pipeline"]
-        self.tiling = Tiling(p["tile_px"], p["overlap_px"], p["max_features"], p["yaw_bin_deg"])
+        # databases from before quarter-compass sheets cover the compass
+        self.tiling = Tiling(p["tile_px"], p["overlap_px"], p["max_features"], p["yaw_bin_deg"],
+                             p.get("yaw_span_deg", 360.0))
         self.tile_keep = tile_keep
 
     @classmethod
@@ -249,10 +256,8 @@ class MapDatabase:
         if count == NO_MAP:
             return None
         end = start + count
-        descriptors = sheet.descriptors[start:end]
-        if sheet.descriptor_scales is not None:
-            descriptors = dequantise_int8(descriptors, sheet.descriptor_scales[start:end])
-        return TileFeatures(sheet.keypoints[start:end], sheet.scores[start:end], descriptors)
+        scales = None if sheet.descriptor_scales is None else sheet.descriptor_scales[start:end]
+        return TileFeatures(sheet.keypoints[start:end], sheet.scores[start:end], sheet.descriptors[start:end], scales)
 
 
 def quantise_int8(descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

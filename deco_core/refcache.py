@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from deco_core.mapdb import MapDatabase, MapDatabaseError, TileFeatures, TileKeep, Tiling
+from deco_core.mapdb import MapDatabase, MapDatabaseError, TileFeatures, TileKeep, Tiling, dequantise_int8
 from deco_core.models.detectors import Detector
 from deco_core.models.features import Features
 from deco_core.refmap import MapRegion, ReferenceMap, grid_affine, pixel_from_local
@@ -76,6 +76,15 @@ class ReferencePatch:
     from_cache: bool
     substitute: Substitute | None = None
     """Set where the patch's own (yaw bin, level) was not complete in the database."""
+    quarter_turns: int = 0
+    """The camera image is matched against this patch turned this many quarter turns
+    clockwise (deco_core.quarterturn): a sheet of a quarter-compass database answers a
+    heading of ``yaw_deg`` plus that many times 90 degrees."""
+
+    @property
+    def heading_deg(self) -> float:
+        """The camera heading this patch answers for (its sheet's yaw with the turns)."""
+        return (self.yaw_deg + 90.0 * self.quarter_turns) % 360.0
 
     @property
     def substitute_note(self) -> str:
@@ -120,6 +129,7 @@ class ReferenceFeatureCache:
         max_substitute_levels: int = MAX_SUBSTITUTE_LEVELS,
         tile_keep: TileKeep = TileKeep(),
         detect_missing: bool = True,
+        yaw_span_deg: float = 360.0,
     ):
         """``database``: tiles detected before the flight, for exactly this map,
         detector and tiling (checked here: MapDatabaseError otherwise); what a patch
@@ -128,14 +138,22 @@ class ReferenceFeatureCache:
         features, the least recently used going first. ``tile_keep``: the features a
         detected tile keeps (a database's own, where one is given). ``detect_missing``:
         with a database, ``prefetch`` detects the tiles no key within the substitute
-        limits holds (false: those patches go without them)."""
+        limits holds (false: those patches go without them). ``yaw_span_deg``: the
+        sheets cover the whole compass (360) or a quarter of it (90: a heading outside
+        [0, 90) reads a sheet of a bin there, the camera image turned by quarter turns
+        onto it, deco_core.quarterturn)."""
         if not 0 < yaw_bin_deg <= 90:
             raise ValueError(f"yaw_bin_deg must be in (0, 90], got {yaw_bin_deg!r}")
+        if yaw_span_deg not in (90.0, 360.0):
+            raise ValueError(f"yaw_span_deg must be 90 or 360, got {yaw_span_deg!r}")
+        if yaw_span_deg == 90.0 and abs(90.0 / yaw_bin_deg - round(90.0 / yaw_bin_deg)) > 1e-9:
+            raise ValueError(f"yaw_bin_deg must divide 90 when yaw_span_deg is 90, got {yaw_bin_deg!r}")
         if not 0 <= 2 * overlap_px < tile_px:
             raise ValueError(f"overlap_px must be in [0, tile_px / 2), got {overlap_px!r} for tile_px={tile_px!r}")
         self.refmap = refmap
         self.detector = detector
         self.yaw_bin_deg = float(yaw_bin_deg)
+        self.yaw_span_deg = float(yaw_span_deg)
         self.enabled = enabled
         self.tile_px = int(tile_px)
         self.overlap_px = int(overlap_px)
@@ -166,8 +184,18 @@ class ReferenceFeatureCache:
     # -- keys and tiling -------------------------------------------------------
 
     def yaw_bin(self, yaw_deg: float) -> tuple[int, float]:
-        index = int(round((yaw_deg % 360.0) / self.yaw_bin_deg)) % self.num_yaw_bins
+        """(bin index, the bin's sheet yaw) a heading reads."""
+        index = self._compass_bin(yaw_deg) % self.num_yaw_bins
         return index, index * self.yaw_bin_deg
+
+    def quarter_turns(self, yaw_deg: float) -> int:
+        """The quarter turns of the camera image onto the sheet ``yaw_bin`` gives a
+        heading (0 with sheets all round the compass)."""
+        return self._compass_bin(yaw_deg) // self.num_yaw_bins % 4
+
+    def _compass_bin(self, yaw_deg: float) -> int:
+        per_turn = int(round(360.0 / self.yaw_bin_deg))
+        return int(round((yaw_deg % 360.0) / self.yaw_bin_deg)) % per_turn
 
     def gsd_level(self, gsd: float) -> tuple[int, float]:
         """GSD quantised to half-octaves of the map GSD (never finer than the map)."""
@@ -180,11 +208,12 @@ class ReferenceFeatureCache:
 
     @property
     def num_yaw_bins(self) -> int:
-        return int(round(360.0 / self.yaw_bin_deg))
+        """Sheets a level has (over the yaw span)."""
+        return int(round(self.yaw_span_deg / self.yaw_bin_deg))
 
     @property
     def tiling(self) -> Tiling:
-        return Tiling(self.tile_px, self.overlap_px, self.max_features, self.yaw_bin_deg)
+        return Tiling(self.tile_px, self.overlap_px, self.max_features, self.yaw_bin_deg, self.yaw_span_deg)
 
     @property
     def tile_step(self) -> int:
@@ -214,7 +243,7 @@ class ReferenceFeatureCache:
         else:
             tiles = [self._held(yaw_index, level, tr, tc) for tr, tc in indices
                      if self._holds(yaw_index, level, tr, tc)]
-        kps, scores, descs = [], [], []
+        kps, scores, descs, scales = [], [], [], []
         for tile in tiles:
             if tile is None:
                 continue
@@ -223,30 +252,42 @@ class ReferenceFeatureCache:
             kps.append(kp[inside])
             scores.append(tile.scores[inside])
             descs.append(tile.descriptors[inside])
+            scales.append(None if tile.descriptor_scales is None else tile.descriptor_scales[inside])
         if not kps:
             empty = Features(np.zeros((0, 2), np.float32), np.zeros(0, np.float32), np.zeros((0, 0), np.float32),
                              (width, height))
-            return ReferencePatch(empty, A, width, height, gsd, yaw, True, substitute)
-        kp, sc, de = np.concatenate(kps), np.concatenate(scores), np.concatenate(descs)
+            return ReferencePatch(empty, A, width, height, gsd, yaw, True, substitute,
+                                  self.quarter_turns(plan.yaw_deg))
+        kp, sc = np.concatenate(kps), np.concatenate(scores)
         keep = np.argsort(-sc, kind="stable")[:limit]
-        # A database may store fp16 descriptors; matchers take float32.
-        feats = Features(kp[keep], sc[keep], de[keep].astype(np.float32, copy=False), (width, height))
-        return ReferencePatch(feats, A, width, height, gsd, yaw, True, substitute)
+        # matchers take float32: a database's fp16 or int8 rows are converted once kept
+        if any(s is not None for s in scales):
+            if all(s is not None for s in scales):
+                de = dequantise_int8(np.concatenate(descs)[keep], np.concatenate(scales)[keep])
+            else:  # int8 tiles beside tiles detected in flight
+                de = np.concatenate([d if s is None else dequantise_int8(d, s) for d, s in zip(descs, scales)])[keep]
+        else:
+            de = np.concatenate(descs)[keep].astype(np.float32, copy=False)
+        feats = Features(kp[keep], sc[keep], de, (width, height))
+        return ReferencePatch(feats, A, width, height, gsd, yaw, True, substitute, self.quarter_turns(plan.yaw_deg))
 
     def answering(self, plan: PatchPlan) -> tuple[tuple[int, int], Substitute | None]:
         """The (yaw bin, level) a database patch of ``plan`` is cut from: its own when
         the database (with the tiles detected between frames) holds all its tiles, else
         the nearest key within the substitute limits that does, else the one of those
         holding the largest share of its tiles (its own first). Nearest: in yaw bins
-        from the plan's yaw (wrapping at 360) plus half-octave levels from its GSD."""
+        from the plan's yaw (wrapping at 360) plus half-octave levels from its GSD; in a
+        quarter-compass database a sheet answers at the plan's own quarter turns (the
+        camera image is detected turned by those before its patch is known)."""
         own = (self.yaw_bin(plan.yaw_deg)[0], self.gsd_level(plan.gsd)[0])
+        turned = 90.0 * self.quarter_turns(plan.yaw_deg)
         own_held, own_total = self._coverage(plan, own)
         if own_held == own_total:
             return own, None
         plan_level = 2.0 * np.log2(max(plan.gsd, self.refmap.gsd) / self.refmap.gsd)
         candidates = []
         for key in set(self.database.sheets) - {own}:
-            yaw_off = abs((key[0] * self.yaw_bin_deg - plan.yaw_deg + 180.0) % 360.0 - 180.0)
+            yaw_off = abs((key[0] * self.yaw_bin_deg + turned - plan.yaw_deg + 180.0) % 360.0 - 180.0)
             if yaw_off <= self.max_substitute_yaw_deg and abs(key[1] - own[1]) <= self.max_substitute_levels:
                 candidates.append((yaw_off / self.yaw_bin_deg + abs(key[1] - plan_level), key))
         best, (held, total) = own, (own_held, own_total)
@@ -296,8 +337,11 @@ class ReferenceFeatureCache:
             yaw_index, level = key
         sheet = self.sheet(yaw_index, level)
         yaw, gsd = sheet.yaw, self.level_gsd(level)
-        width = max(16, int(np.ceil(plan.width_px * plan.gsd / gsd)))
-        height = max(16, int(np.ceil(plan.height_px * plan.gsd / gsd)))
+        # the plan's rectangle lies along its heading: across the sheet's yaw after an odd turn
+        plan_w, plan_h = ((plan.height_px, plan.width_px) if self.quarter_turns(plan.yaw_deg) % 2
+                          else (plan.width_px, plan.height_px))
+        width = max(16, int(np.ceil(plan_w * plan.gsd / gsd)))
+        height = max(16, int(np.ceil(plan_h * plan.gsd / gsd)))
         A = grid_affine(plan.centre_xy, yaw, gsd, width, height)
         # Same yaw and GSD: patch px = sheet px - offset (sub-pixel).
         offset = pixel_from_local(sheet.local_from_pixel, A[:, 2])[0]

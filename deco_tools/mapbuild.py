@@ -12,9 +12,9 @@ from fp16-rounded reference descriptors as from float32 ones on real tiles of th
 map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
 manifest), else as float32. Asked for int8 (``BuildRequest.descriptors``), they are
 stored as int8 with a scale per descriptor (deco_core.mapdb.quantise_int8) where the
-same check holds for int8-rounded ones, else as without. A tile keeps all its
-features, or ``BuildRequest.tile_keep``'s (deco_core.mapdb.TileKeep: the best by score,
-or spread over the tile's core).
+same check holds for int8-rounded ones, else as float16. A tile keeps all its features
+(DEFAULT_TILE_KEEP), or ``BuildRequest.tile_keep``'s (deco_core.mapdb.TileKeep: the
+best by score, or spread over the tile's core).
 
 Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
 in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
@@ -69,6 +69,12 @@ SHEET_DONE = "sheet.json"
 TILES_PER_TASK = 2
 """Tiles a task detects: a 512-pixel ALIKED tile takes about 0.5 s, the scheduler's
 round trip a few milliseconds (docs/performance.md, "Distributed map build")."""
+DEFAULT_DESCRIPTORS = "float16"
+DEFAULT_TILE_KEEP = TileKeep()
+"""The default storage: every feature a tile's core holds, fp16. The compact
+``TileKeep(1024, "spread")`` in int8 (0.88 GB per km2 at 0.2 m/px against 4.13) holds
+T@1 and T@3 on the random-heading and 5 Hz sets but loses a frame in 60 within 3 m on
+the cross-domain one (docs/performance.md, "2026-12-24 (afternoon)")."""
 
 
 class MapBuildError(ValueError):
@@ -235,10 +241,10 @@ class BuildRequest:
     cluster: ClusterSpec | None = None
     """Detect on this Dask cluster (deco_tools.distributed); None: here, in this process."""
     tiles_per_task: int = TILES_PER_TASK
-    descriptors: str = "float16"
+    descriptors: str = DEFAULT_DESCRIPTORS
     """float16: fp16 where its parity holds, else float32; int8: int8 where its parity
     holds, else as float16 (DESCRIPTOR_STORAGE)."""
-    tile_keep: TileKeep = TileKeep()
+    tile_keep: TileKeep = DEFAULT_TILE_KEEP
     """The features each tile keeps (default: all)."""
 
     def __post_init__(self) -> None:
@@ -266,7 +272,9 @@ class TileSource:
                             origin=self.origin)
 
     def cache(self, refmap: ReferenceMap, detector) -> ReferenceFeatureCache:
-        return ReferenceFeatureCache(refmap, detector, self.config.reference.yaw_bin_deg, tile_keep=self.tile_keep)
+        r = self.config.reference
+        return ReferenceFeatureCache(refmap, detector, r.yaw_bin_deg, tile_keep=self.tile_keep,
+                                     yaw_span_deg=r.yaw_span_deg)
 
     def worker_cache(self) -> ReferenceFeatureCache:
         """A worker's cache: the map opened and the detector loaded there, single-threaded."""
@@ -765,7 +773,10 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
     detector = detector_identity(config.models, config.covis.num_candidates)
     flight = FlightPlan.from_scene(scene, prior_sigma_m, prior_yaw_sigma_deg)
     identity = json.dumps(asdict(detector), sort_keys=True)
-    identity += repr(config.reference.yaw_bin_deg) + repr(config.patch) + json.dumps(flight.digest())
+    span = config.reference.yaw_span_deg
+    # the compass-wide databases built before the quarter span keep their folders
+    identity += (repr(config.reference.yaw_bin_deg) + ("" if span == 360.0 else f" span {span!r}") + repr(config.patch)
+                 + json.dumps(flight.digest()))
     key = hashlib.sha256(identity.encode()).hexdigest()[:12]
     out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
     if out.is_dir():

@@ -138,6 +138,31 @@ def test_bounds_build_only_the_tiles_that_cut_them(scene, rasters, tmp_path):
     assert len(patch.features) > 50 and patch.substitute is None and cache.tiles_detected == 1
 
 
+def test_a_patch_of_int8_tiles_and_tiles_detected_in_flight_holds_both_as_float32(scene, rasters, tmp_path):
+    """A patch dequantises only the int8 rows it keeps, beside the float32 ones of tiles
+    detected in flight (a bounded database): the same keypoints as the lazy cache's, the
+    stored tile's descriptors within half an int8 step, the detected ones exact."""
+    e, n, _ = _origin(scene)
+    out = tmp_path / "db"
+    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
+                                bounds=(e - 200.0, n - 200.0, e - 100.0, n - 100.0), descriptors="int8"))
+    refmap = _map(scene, rasters)
+    cache = ReferenceFeatureCache(refmap, SiftDetector(4096), database=_open(out, refmap))
+    lazy = ReferenceFeatureCache(refmap, SiftDetector(4096))
+    sheet = cache.sheet(0, LEVEL)
+    x0, x1, y0, y1 = refmap.bounds_local
+    whole = PatchPlan(np.array([(x0 + x1) / 2, (y0 + y1) / 2]), 0.0, cache.level_gsd(LEVEL), sheet.width, sheet.height,
+                      np.zeros((4, 2)))
+    while cache.prefetch(whole):
+        pass
+    a, b = cache.patch(whole, 1 << 20), lazy.patch(whole, 1 << 20)
+    assert cache.tiles_detected == 3 and a.substitute is None and a.features.descriptors.dtype == np.float32
+    np.testing.assert_array_equal(a.features.keypoints_xy, b.features.keypoints_xy)
+    step = np.abs(b.features.descriptors).max(axis=1) / 127
+    diff = np.abs(a.features.descriptors - b.features.descriptors).max(axis=1)
+    assert np.all(diff <= 0.5 * step + 1e-6) and (diff == 0).sum() > 100 and (diff > 0).sum() > 50
+
+
 class _Counting:
     """A detector that counts its calls."""
 
@@ -498,11 +523,21 @@ def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, loc
         _open(out, refmap, disk)
 
 
-def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters, tmp_path):
+def _flight(scene):
+    return mapbuild.FlightPlan.from_scene(scene, prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
+
+
+@pytest.fixture(scope="module")
+def flight_db(scene, rasters, tmp_path_factory):
+    """The small scene's flight database (SIFT, sheets all round the compass)."""
+    out = tmp_path_factory.mktemp("flight") / "db"
+    return out, build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=_flight(scene), progress=False))
+
+
+def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters, flight_db):
     refmap = _map(scene, rasters)
-    flight = mapbuild.FlightPlan.from_scene(scene, prior_sigma_m=10.0, offset_m=15.0, yaw_margin_deg=10.0)
-    out = tmp_path / "db"
-    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=flight, progress=False))
+    flight = _flight(scene)
+    out, report = flight_db
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["flight"] == flight.digest()
     loc = build_localizer(_with_features(SIFT, out), refmap)
@@ -514,6 +549,30 @@ def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters
     assert cache.tiles_not_in_database == 0 and cache.tiles_detected == 0
     with pytest.raises(MapBuildError, match="no pose"):
         mapbuild.FlightPlan(())
+
+
+def test_a_quarter_compass_flight_database_holds_bins_0_to_5_and_answers_every_heading(scene, rasters, flight_db,
+                                                                                        tmp_path):
+    """reference.yaw_span_deg 90: the small scene's headings go all round, its flight
+    database holds bins 0 to 5 only (a flight's frames each read their own bins, so it
+    saves only where headings share a bin modulo 90 degrees; a whole map's database
+    holds 6 bins of 24), and every frame reads it without detecting."""
+    quarter = replace(SIFT, reference=replace(SIFT.reference, yaw_span_deg=90.0))
+    refmap = _map(scene, rasters)
+    compass = flight_db[1]
+    report = build_database(BuildRequest(*rasters, tmp_path / "quarter", quarter, _origin(scene), flight=_flight(scene),
+                                         progress=False))
+    assert set(report.yaw_bins) <= set(range(6)) and len(compass.yaw_bins) > 6
+    assert report.tiles_detected < compass.tiles_detected
+    manifest = json.loads((tmp_path / "quarter" / "manifest.json").read_text())
+    assert manifest["pipeline"]["yaw_span_deg"] == 90.0
+    loc = build_localizer(_with_features(quarter, tmp_path / "quarter"), refmap)
+    results = [loc.localize(frame_from_record(r, PriorNoise(offset_m=10.0, yaw_deg=5.0))) for r in scene.frames]
+    assert {loc.reference.quarter_turns(r.attitude.yaw) for r in scene.frames} == {1, 2, 3}
+    assert sum(r.success for r in results) >= 3
+    assert loc.reference.tiles_not_in_database == 0 and loc.reference.tiles_detected == 0
+    with pytest.raises(MapDatabaseError, match="pipeline.yaw_span_deg is 90.0 in the database, 360.0 here"):
+        ReferenceFeatureCache(refmap, SiftDetector(4096), database=_open(tmp_path / "quarter", refmap))
 
 
 def test_a_flight_plan_holds_the_finer_patches_of_tracked_frames(scene, rasters):

@@ -14,13 +14,16 @@ class Features:
     keypoints_xy: (N, 2) float32, original-image pixels, OpenCV convention (the
     centre of the top-left pixel is (0, 0)); scores: (N,) float32, the detector's
     own score (higher is better, scale depends on the detector); descriptors:
-    (N, D) float32; image_size: (width, height) of the image they came from.
+    (N, D) float32; image_size: (width, height) of the image they came from; turns:
+    the quarter turns that image was detected turned by (deco_core.quarterturn), the
+    keypoints being in its own pixels all the same.
     """
 
     keypoints_xy: np.ndarray
     scores: np.ndarray
     descriptors: np.ndarray
     image_size: tuple[int, int]
+    turns: int = 0
 
     def __post_init__(self) -> None:
         n = self.keypoints_xy.shape[0]
@@ -41,11 +44,14 @@ class Features:
 
     def subset(self, index: np.ndarray) -> Features:
         """The features at `index` (integer indices or a boolean mask), same image."""
-        return Features(self.keypoints_xy[index], self.scores[index], self.descriptors[index], self.image_size)
+        return Features(self.keypoints_xy[index], self.scores[index], self.descriptors[index], self.image_size,
+                        self.turns)
 
-    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int]) -> Features:
-        """The same features with their keypoints in another image's pixels (a resize)."""
-        return Features(keypoints_xy, self.scores, self.descriptors, image_size)
+    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int], turns: int | None = None) -> Features:
+        """The same features with their keypoints in another image's pixels (a resize;
+        ``turns``: detected turned by that many, default as before)."""
+        return Features(keypoints_xy, self.scores, self.descriptors, image_size,
+                        self.turns if turns is None else turns)
 
 
 @dataclass(frozen=True)
@@ -82,11 +88,12 @@ class LazyFeatures:
     """
 
     def __init__(self, keypoints_xy: np.ndarray, scores: np.ndarray, image_size: tuple[int, int],
-                 describe, descriptor_dim: int) -> None:
+                 describe, descriptor_dim: int, turns: int = 0) -> None:
         Features(keypoints_xy, scores, np.zeros((len(keypoints_xy), 0), np.float32), image_size)  # validates
         self.keypoints_xy = keypoints_xy
         self.scores = scores
         self.image_size = image_size
+        self.turns = int(turns)
         self.descriptor_dim = int(descriptor_dim)
         self._describe = describe
         self._descriptors = np.zeros((len(keypoints_xy), self.descriptor_dim), np.float32)
@@ -110,7 +117,7 @@ class LazyFeatures:
                 raise ValueError(f"describe returned {desc.shape}, expected ({len(todo)}, {self.descriptor_dim})")
             self._descriptors[todo] = desc
             self._described[todo] = True
-        return Features(self.keypoints_xy[idx], self.scores[idx], self._descriptors[idx], self.image_size)
+        return Features(self.keypoints_xy[idx], self.scores[idx], self._descriptors[idx], self.image_size, self.turns)
 
     @property
     def descriptors(self) -> np.ndarray:
@@ -120,10 +127,12 @@ class LazyFeatures:
     def view(self) -> LazyFeatures:
         return self.relocated(self.keypoints_xy, self.image_size)
 
-    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int]) -> LazyFeatures:
-        """The same candidates with their keypoints in another image's pixels (a resize);
-        a descriptor memo of its own."""
-        return LazyFeatures(keypoints_xy, self.scores, image_size, self._describe, self.descriptor_dim)
+    def relocated(self, keypoints_xy: np.ndarray, image_size: tuple[int, int],
+                  turns: int | None = None) -> LazyFeatures:
+        """The same candidates with their keypoints in another image's pixels (a resize;
+        ``turns`` as in Features.relocated); a descriptor memo of its own."""
+        return LazyFeatures(keypoints_xy, self.scores, image_size, self._describe, self.descriptor_dim,
+                            self.turns if turns is None else turns)
 
 
 def fresh_view(features: Features | LazyFeatures) -> Features | LazyFeatures:

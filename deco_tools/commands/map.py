@@ -18,8 +18,10 @@ import argparse
 import json
 from pathlib import Path
 
+from deco_core.mapdb import TILE_SELECTIONS
 from deco_tools.commands.common import check_output_folder, run_guarded, setup_logging
 from deco_tools.distributed import add_cluster_arguments
+from deco_tools.mapbuild import DEFAULT_DESCRIPTORS, DEFAULT_TILE_KEEP, DESCRIPTOR_STORAGE
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -158,13 +160,15 @@ def register(subparsers) -> None:
     add_cluster_arguments(p, "detect the tiles", "default: one per CPU core")
     p.add_argument("--tiles-per-task", type=int,
                    help="tiles a Dask task detects (default: deco_tools.mapbuild.TILES_PER_TASK)")
-    p.add_argument("--descriptors", choices=("float16", "int8"), default="float16",
+    p.add_argument("--descriptors", choices=DESCRIPTOR_STORAGE, default=DEFAULT_DESCRIPTORS,
                    help="descriptor storage: float16 (where its matching parity holds, else float32) or int8 with a "
-                        "scale per descriptor (where its parity holds, else as float16): 46 %% smaller, T@1 "
-                        "1.7 points lower on the demo set (docs/performance.md; default %(default)s)")
-    p.add_argument("--tile-features", type=int, default=0, metavar="K",
-                   help="features a tile keeps (0: all the detector finds in its core; default %(default)s)")
-    p.add_argument("--tile-selection", choices=("score", "spread"), default="score",
+                        "scale per descriptor (where its parity holds, else as float16): 46 %% smaller "
+                        "(docs/performance.md; default %(default)s)")
+    p.add_argument("--tile-features", type=int, default=DEFAULT_TILE_KEEP.max_features, metavar="K",
+                   help="features a tile keeps (0: all the detector finds in its core, about 2600; default "
+                        "%(default)s; 1024 with --tile-selection spread and --descriptors int8: 0.88 GB per km2 "
+                        "instead of 4.13, docs/performance.md)")
+    p.add_argument("--tile-selection", choices=TILE_SELECTIONS, default=DEFAULT_TILE_KEEP.selection,
                    help="with --tile-features: the K best by detector score, or the best of each cell of a 4 x 4 grid "
                         "of the tile's core first (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing database at --out and discard a "
