@@ -37,7 +37,7 @@ from deco_core.models.detectors import Detector, resize_long_edge, to_original_p
 from deco_core.models.features import Features, LazyFeatures, Matches
 from deco_core.models.matchers import Matcher, MutualNearestNeighbourMatcher
 from deco_core.pose import PnPResult, solve_pnp
-from deco_core.quarterturn import turn_image, turned_features, turned_size, unturned_xy
+from deco_core.quarterturn import turn_image, turned_features, unturned_xy
 from deco_core.refcache import ReferenceFeatureCache, ReferencePatch
 from deco_core.refmap import ReferenceMap
 from deco_core.refpatch import plan_patch
