@@ -10,11 +10,12 @@ planning (refpatch.plan_patch), plus one level of margin on each side.
 Descriptors are stored as float16 when the configured matcher gives the same matches
 from fp16-rounded reference descriptors as from float32 ones on real tiles of this
 map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
-manifest), else as float32. Asked for int8 (``BuildRequest.descriptors``), they are
-stored as int8 with a scale per descriptor (deco_core.mapdb.quantise_int8) where the
-same check holds for int8-rounded ones, else as float16. A tile keeps all its features
-(DEFAULT_TILE_KEEP), or ``BuildRequest.tile_keep``'s (deco_core.mapdb.TileKeep: the
-best by score, or spread over the tile's core).
+manifest), else as float32. As int8 (``BuildRequest.descriptors``; the default,
+DEFAULT_DESCRIPTORS), they are stored as int8 with a scale per descriptor
+(deco_core.mapdb.quantise_int8) where the same check holds for int8-rounded ones, else
+as float16. A tile keeps ``BuildRequest.tile_keep``'s features (deco_core.mapdb.TileKeep:
+by default DEFAULT_TILE_KEEP, the best of each cell of the core first; or the best by
+score, or all).
 
 Resumable and atomic: each finished sheet is kept in ``MAPDIR.partial/sheets/`` (built
 in a ``.tmp`` folder and renamed, its ``sheet.json`` the done marker), a rerun skips
@@ -69,12 +70,14 @@ SHEET_DONE = "sheet.json"
 TILES_PER_TASK = 2
 """Tiles a task detects: a 512-pixel ALIKED tile takes about 0.5 s, the scheduler's
 round trip a few milliseconds (docs/performance.md, "Distributed map build")."""
-DEFAULT_DESCRIPTORS = "float16"
-DEFAULT_TILE_KEEP = TileKeep()
-"""The default storage: every feature a tile's core holds, fp16. The compact
-``TileKeep(1024, "spread")`` in int8 (0.88 GB per km2 at 0.2 m/px against 4.13) holds
-T@1 and T@3 on the random-heading and 5 Hz sets but loses a frame in 60 within 3 m on
-the cross-domain one (docs/performance.md, "2026-12-24 (afternoon)")."""
+DEFAULT_DESCRIPTORS = "int8"
+DEFAULT_TILE_KEEP = TileKeep(1024, "spread")
+"""The default storage: the best 1024 features of a tile spread over its core, int8
+(0.88 GB per km2 at 0.2 m/px over the default envelope, against 4.13 for every feature
+in fp16): T@1 and T@3 as good or better on the random-heading, demo, 5 Hz and 180
+cross-domain frames pooled, a patch 3 times cheaper to cut; X1's 60 frames alone lose
+2 within 1 m (docs/performance.md, "2026-12-24 (afternoon)"). ``TileKeep()`` and
+float16: every feature, as before."""
 
 
 class MapBuildError(ValueError):
@@ -245,7 +248,7 @@ class BuildRequest:
     """float16: fp16 where its parity holds, else float32; int8: int8 where its parity
     holds, else as float16 (DESCRIPTOR_STORAGE)."""
     tile_keep: TileKeep = DEFAULT_TILE_KEEP
-    """The features each tile keeps (default: all)."""
+    """The features each tile keeps (TileKeep(): all)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.tiles_per_task <= 10000:
@@ -776,7 +779,7 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
     span = config.reference.yaw_span_deg
     # the compass-wide databases built before the quarter span keep their folders
     identity += (repr(config.reference.yaw_bin_deg) + ("" if span == 360.0 else f" span {span!r}") + repr(config.patch)
-                 + json.dumps(flight.digest()))
+                 + json.dumps(flight.digest()) + DEFAULT_DESCRIPTORS + repr(DEFAULT_TILE_KEEP))
     key = hashlib.sha256(identity.encode()).hexdigest()[:12]
     out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
     if out.is_dir():

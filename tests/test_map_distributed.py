@@ -57,7 +57,8 @@ def test_one_and_two_workers_write_the_same_bytes_as_the_build_here(scene, one_w
     assert summary["workers"] == 2 and summary["tasks"] == report.tasks and summary["features"] == report.features
     assert "map features" in run.stderr  # the progress bar, counted from the futures
     hashes = _hashes(path)
-    assert len(hashes) == 1 + 5 * len(YAW_BINS)  # the manifest, and a sheet.json and 4 arrays a sheet
+    # the manifest, and a sheet.json and 5 arrays a sheet (the default int8 descriptors come with their scales)
+    assert len(hashes) == 1 + 6 * len(YAW_BINS)
     assert _hashes(tmp_path / "w2") == hashes
     # the same arrays as detected in this process (the manifest differs there only by
     # the parity check's largest confidence change: numpy's BLAS runs multi-threaded here)

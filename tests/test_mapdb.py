@@ -33,6 +33,14 @@ SIFT = load_config(overrides={"models": {"pipeline": "sift+mnn", "query_edge": 0
 LEVEL, YAW_BINS = 3, (0, 1)
 
 
+EVERY_FEATURE = {"descriptors": "float16", "tile_keep": TileKeep()}
+"""The storage these tests compare against the lazy cache (every feature, fp16), not the default."""
+
+
+def _request(*args, **kw) -> BuildRequest:
+    return BuildRequest(*args, **{**EVERY_FEATURE, **kw})
+
+
 def _origin(scene):
     i = scene.info
     return (i.origin_easting, i.origin_northing, i.origin_height)
@@ -57,7 +65,7 @@ def rasters(scene, tmp_path_factory):
 @pytest.fixture(scope="module")
 def sift_db(scene, rasters, tmp_path_factory):
     out = tmp_path_factory.mktemp("db") / "sift"
-    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+    report = build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
                                          progress=False))
     return out, report
 
@@ -119,7 +127,7 @@ def test_round_trip_gives_the_lazy_cache_patch(scene, rasters, sift_db):
 def test_bounds_build_only_the_tiles_that_cut_them(scene, rasters, tmp_path):
     e, n, _ = _origin(scene)
     out = tmp_path / "db"
-    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
+    build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
                                 bounds=(e - 200.0, n - 200.0, e - 100.0, n - 100.0)))
     tiles = np.load(out / "sheets" / "y000-l3" / "tiles.npy")
     assert tiles.shape == (2, 2, 2) and (tiles[..., 1] == mapdb.NOT_BUILT).sum() == 3 and tiles[1, 0, 1] > 0
@@ -144,7 +152,7 @@ def test_a_patch_of_int8_tiles_and_tiles_detected_in_flight_holds_both_as_float3
     stored tile's descriptors within half an int8 step, the detected ones exact."""
     e, n, _ = _origin(scene)
     out = tmp_path / "db"
-    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
+    build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,), progress=False,
                                 bounds=(e - 200.0, n - 200.0, e - 100.0, n - 100.0), descriptors="int8"))
     refmap = _map(scene, rasters)
     cache = ReferenceFeatureCache(refmap, SiftDetector(4096), database=_open(out, refmap))
@@ -178,7 +186,7 @@ class _Counting:
 def gap_db(scene, rasters, tmp_path_factory):
     """Yaw bins 1 (15 deg) and 22 (330 deg) at levels 3 and 4: bins 0 and 23 missing."""
     out = tmp_path_factory.mktemp("gap") / "db"
-    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL, LEVEL + 1), yaw_bins=(1, 22),
+    build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL, LEVEL + 1), yaw_bins=(1, 22),
                                 progress=False))
     return out
 
@@ -229,7 +237,7 @@ def test_the_localizer_reports_the_substitute_and_detects_no_tile(scene, rasters
     database holds bin 5 (75 deg) only."""
     refmap = _map(scene, rasters)
     out = tmp_path / "db"
-    build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(1,), yaw_bins=(5,), progress=False))
+    build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(1,), yaw_bins=(5,), progress=False))
     loc = build_localizer(_with_features(SIFT, out), refmap)
     result = loc.localize(frame_from_record(scene.frames[3]))
     assert result.reference_substitute.endswith("tiles at yaw 75 deg, 0.28 m/px for yaw 90 deg, 0.28 m/px")
@@ -265,7 +273,7 @@ def test_a_flight_plan_covers_the_priors_within_three_sigmas(scene, rasters):
 
 def test_int8_descriptors_are_stored_where_their_parity_holds(scene, rasters, sift_db, tmp_path):
     out = tmp_path / "db"
-    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+    report = build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
                                          progress=False, descriptors="int8"))
     assert report.descriptor_dtype == "int8" and report.parity.dtype == "int8" and report.parity.holds
     manifest = json.loads((out / "manifest.json").read_text())
@@ -290,6 +298,17 @@ def test_int8_descriptors_are_stored_where_their_parity_holds(scene, rasters, si
     (sheet / "descriptor_scales.npy").unlink()
     with pytest.raises(MapDatabaseError, match=re.escape(str(sheet / "descriptor_scales.npy")) + " is missing"):
         _open(out, refmap)
+
+
+def test_the_default_storage_keeps_1024_features_a_tile_spread_in_int8(scene, rasters, tmp_path):
+    out = tmp_path / "db"
+    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,),
+                                         progress=False))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["tile_features"] == {"max_features": 1024, "selection": "spread"}
+    assert report.descriptor_dtype == manifest["descriptors"]["dtype"] == "int8" and report.parity.holds
+    counts = np.load(out / "sheets" / "y000-l3" / "tiles.npy")[..., 1]
+    assert counts.max() == 1024 and (counts[counts >= 0] <= 1024).all()
 
 
 def test_a_tile_keeps_its_best_features_or_the_best_of_each_cell():
@@ -323,7 +342,7 @@ def test_a_tile_keeps_its_best_features_or_the_best_of_each_cell():
 def test_a_database_of_k_features_a_tile_keeps_the_best_and_so_do_tiles_detected_in_flight(scene, rasters, sift_db,
                                                                                          tmp_path):
     out = tmp_path / "db"
-    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
+    report = build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS,
                                          progress=False, tile_keep=TileKeep(64)))
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["tile_features"] == {"max_features": 64, "selection": "score"}
@@ -363,7 +382,7 @@ def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_p
 
     monkeypatch.setattr(mapbuild, "stored_descriptors", garbled_int8)
     out = tmp_path / "db"
-    report = build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,),
+    report = build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,),
                                          progress=False, descriptors="int8"))
     assert report.descriptor_dtype == "float16" and report.parity.dtype == "float16" and report.parity.holds
     manifest = json.loads((out / "manifest.json").read_text())
@@ -372,7 +391,7 @@ def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_p
     assert [r["dtype"] for r in rejected] == ["int8"] and not rejected[0]["holds"]
     assert np.load(out / "sheets" / "y000-l3" / "descriptors.npy").dtype == np.float16
     with pytest.raises(MapBuildError, match="descriptors must be one of float16, int8, got 'int4'"):
-        BuildRequest(*rasters, out, SIFT, descriptors="int4")
+        _request(*rasters, out, SIFT, descriptors="int4")
 
 
 def test_a_changed_map_is_refused(scene, rasters, sift_db, tmp_path):
@@ -418,7 +437,7 @@ def test_truncated_or_unfinished_database_is_refused(scene, rasters, sift_db, tm
 
 def test_interrupted_build_resumes_and_never_leaves_a_database(scene, rasters, sift_db, tmp_path, monkeypatch):
     out = tmp_path / "db"
-    request = BuildRequest(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS, progress=False)
+    request = _request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=YAW_BINS, progress=False)
     write_sheet = mapbuild._write_sheet
 
     def crash_in_the_second_sheet(cache, key, wanted, features, dtype, partial, state, seconds):
@@ -445,7 +464,7 @@ def test_interrupted_build_resumes_and_never_leaves_a_database(scene, rasters, s
     stranger = tmp_path / "photos"
     stranger.mkdir()
     with pytest.raises(MapBuildError, match="not a map feature database"):
-        build_database(BuildRequest(*rasters, stranger, SIFT, levels=(LEVEL,), yaw_bins=(0,), force=True,
+        build_database(_request(*rasters, stranger, SIFT, levels=(LEVEL,), yaw_bins=(0,), force=True,
                                     progress=False))
     assert stranger.is_dir()
 
@@ -457,7 +476,7 @@ def test_cli_builds_and_localize_takes_the_database(scene, tmp_path):
                          capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout)
-    assert summary["sheets"] == 1 and summary["descriptor_dtype"] == "float16"
+    assert summary["sheets"] == 1 and summary["descriptor_dtype"] == "int8"  # the default storage
     results = tmp_path / "r.jsonl"
     run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "localize", "--scene", str(scene.info.root),
                           "--pipeline", "sift+mnn", "--depth", "oracle", "--frames", "1", "--map-features", str(out),
@@ -503,7 +522,7 @@ def test_localizer_with_a_database_gives_the_lazy_cache_fixes(scene, refmap, loc
     cache = lazy.reference
     patches = [r.debug.reference for r in expected]
     out = tmp_path / "db"
-    report = build_database(BuildRequest(
+    report = build_database(_request(
         scene.ortho_path, scene.dsm_path, out, config, _origin(scene), progress=False,
         levels=tuple({cache.gsd_level(p.gsd)[0] for p in patches}),
         yaw_bins=tuple({cache.yaw_bin(p.yaw_deg)[0] for p in patches})))
@@ -531,7 +550,7 @@ def _flight(scene):
 def flight_db(scene, rasters, tmp_path_factory):
     """The small scene's flight database (SIFT, sheets all round the compass)."""
     out = tmp_path_factory.mktemp("flight") / "db"
-    return out, build_database(BuildRequest(*rasters, out, SIFT, _origin(scene), flight=_flight(scene), progress=False))
+    return out, build_database(_request(*rasters, out, SIFT, _origin(scene), flight=_flight(scene), progress=False))
 
 
 def test_a_flight_plan_builds_only_what_its_displaced_priors_read(scene, rasters, flight_db):
@@ -560,7 +579,7 @@ def test_a_quarter_compass_flight_database_holds_bins_0_to_5_and_answers_every_h
     quarter = replace(SIFT, reference=replace(SIFT.reference, yaw_span_deg=90.0))
     refmap = _map(scene, rasters)
     compass = flight_db[1]
-    report = build_database(BuildRequest(*rasters, tmp_path / "quarter", quarter, _origin(scene), flight=_flight(scene),
+    report = build_database(_request(*rasters, tmp_path / "quarter", quarter, _origin(scene), flight=_flight(scene),
                                          progress=False))
     assert set(report.yaw_bins) <= set(range(6)) and len(compass.yaw_bins) > 6
     assert report.tiles_detected < compass.tiles_detected

@@ -165,9 +165,8 @@ def register(subparsers) -> None:
                         "scale per descriptor (where its parity holds, else as float16): 46 %% smaller "
                         "(docs/performance.md; default %(default)s)")
     p.add_argument("--tile-features", type=int, default=DEFAULT_TILE_KEEP.max_features, metavar="K",
-                   help="features a tile keeps (0: all the detector finds in its core, about 2600; default "
-                        "%(default)s; 1024 with --tile-selection spread and --descriptors int8: 0.88 GB per km2 "
-                        "instead of 4.13, docs/performance.md)")
+                   help="features a tile keeps (0: all the detector finds in its core, about 2600: 4.13 GB per "
+                        "km2 in float16 instead of 0.88 for the default, docs/performance.md; default %(default)s)")
     p.add_argument("--tile-selection", choices=TILE_SELECTIONS, default=DEFAULT_TILE_KEEP.selection,
                    help="with --tile-features: the K best by detector score, or the best of each cell of a 4 x 4 grid "
                         "of the tile's core first (default %(default)s)")
