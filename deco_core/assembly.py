@@ -100,8 +100,8 @@ def depth_key(config: LocalizerConfig) -> tuple:
 
 def reference_key(config: LocalizerConfig) -> tuple:
     r = config.reference
-    return (detector_key(config), r.yaw_bin_deg, r.yaw_span_deg, r.cache_features, config.map.features, config.map.memory_budget_mb,
-            config.map.detect_missing_tiles)
+    return (detector_key(config), r.yaw_bin_deg, r.yaw_span_deg, r.cache_features, config.map.features,
+            config.map.memory_budget_mb, config.map.detect_missing_tiles)
 
 
 class SharedSessions:

@@ -945,17 +945,13 @@ class Localizer:
         edge = edge or self.config.models.query_edge
         detector = detector or self.detector
         h, w = image.shape[:2]
-        if edge and edge != max(h, w):
-            resized, sx, sy = resize_long_edge(image, edge)
-        else:
-            resized, sx, sy = image, 1.0, 1.0
-        size = (resized.shape[1], resized.shape[0])
+        resized, sx, sy = resize_long_edge(image, edge) if edge and edge != max(h, w) else (image, 1.0, 1.0)
         f = detector.detect_candidates(turn_image(resized, turns) if turns else resized)
-        xy = unturned_xy(f.keypoints_xy, turns, size) if turns else f.keypoints_xy
-        if (sx, sy) != (1.0, 1.0):
-            xy = to_original_pixels(xy, sx, sy)
-        if not turns and xy is f.keypoints_xy:
+        if not turns and resized is image:
             return f
+        xy = unturned_xy(f.keypoints_xy, turns, (resized.shape[1], resized.shape[0])) if turns else f.keypoints_xy
+        if resized is not image:
+            xy = to_original_pixels(xy, sx, sy)
         return f.relocated(xy, (w, h), turns)
 
     def _render_view(self, frame: Frame, prior: np.ndarray) -> "_View":

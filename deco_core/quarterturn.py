@@ -18,12 +18,6 @@ import numpy as np
 from deco_core.models.features import Features
 
 
-def turns_between(heading_deg: float, sheet_yaw_deg: float) -> int:
-    """The quarter turns (0-3) that bring a view at ``heading_deg`` onto the sheet of
-    ``sheet_yaw_deg`` (the nearest multiple of 90 degrees between them)."""
-    return int(round((heading_deg - sheet_yaw_deg) / 90.0)) % 4
-
-
 def turn_image(image: np.ndarray, turns: int) -> np.ndarray:
     """``image`` turned ``turns`` quarter turns clockwise on screen (contiguous)."""
     return np.ascontiguousarray(np.rot90(image, -(turns % 4)))

@@ -776,10 +776,9 @@ def cached_flight_database(scene_dir: Path, config: LocalizerConfig, prior_sigma
     detector = detector_identity(config.models, config.covis.num_candidates)
     flight = FlightPlan.from_scene(scene, prior_sigma_m, prior_yaw_sigma_deg)
     identity = json.dumps(asdict(detector), sort_keys=True)
-    span = config.reference.yaw_span_deg
-    # the compass-wide databases built before the quarter span keep their folders
-    identity += (repr(config.reference.yaw_bin_deg) + ("" if span == 360.0 else f" span {span!r}") + repr(config.patch)
-                 + json.dumps(flight.digest()) + DEFAULT_DESCRIPTORS + repr(DEFAULT_TILE_KEEP))
+    r = config.reference
+    identity += (repr(r.yaw_bin_deg) + repr(r.yaw_span_deg) + repr(config.patch) + json.dumps(flight.digest())
+                 + DEFAULT_DESCRIPTORS + repr(DEFAULT_TILE_KEEP))
     key = hashlib.sha256(identity.encode()).hexdigest()[:12]
     out = cache_root().parent / "mapdb" / f"{Path(scene_dir).name}-{config.models.detector_name}-{key}"
     if out.is_dir():

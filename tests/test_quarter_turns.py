@@ -13,7 +13,7 @@ from deco_core.camera import Intrinsics
 from deco_core.config import load_config
 from deco_core.models.detectors import SiftDetector
 from deco_core.models.features import Features
-from deco_core.quarterturn import turn_image, turned_features, turned_size, turned_xy, turns_between, unturned_xy
+from deco_core.quarterturn import turn_image, turned_features, turned_size, turned_xy, unturned_xy
 from deco_core.refcache import ReferenceFeatureCache
 from deco_core.refmap import ReferenceMap, grid_affine
 from deco_core.refpatch import PatchConfig, plan_patch
@@ -50,9 +50,8 @@ def _corr(a, b):
 def test_a_view_turned_by_its_quarter_turns_is_the_view_at_the_sheets_yaw(texture_map):
     sheet = _view(texture_map, 20.0)
     for heading in (110.0, 200.0, 290.0):
-        turns = turns_between(heading, 20.0)
+        turns = round((heading - 20.0) / 90.0)
         seen = _view(texture_map, heading, size=turned_size((120, 80), turns))
-        assert turns == round((heading - 20.0) / 90.0)
         assert turn_image(seen, turns).shape == sheet.shape
         assert _corr(turn_image(seen, turns), sheet) > 0.99
         # turned the other way (a half turn off the right one): a sign error fails here
@@ -85,7 +84,6 @@ def test_a_quarter_compass_cache_reads_a_bin_in_the_first_quarter_and_its_turns(
     for heading, (index, sheet_yaw, turns) in {100.0: (1, 15.0, 1), 359.0: (0, 0.0, 0), 265.0: (0, 0.0, 3),
                                                80.0: (5, 75.0, 0), 83.0: (0, 0.0, 1), -112.2: (5, 75.0, 2)}.items():
         assert cache.yaw_bin(heading) == (index, sheet_yaw) and cache.quarter_turns(heading) == turns, heading
-        assert cache.quarter_turns(heading) == turns_between(heading, sheet_yaw)
     compass = ReferenceFeatureCache(_Map(), SiftDetector(10), yaw_bin_deg=15.0)
     assert compass.yaw_bin(265.0) == (18, 270.0) and compass.quarter_turns(265.0) == 0
     with pytest.raises(ValueError, match="yaw_span_deg"):
