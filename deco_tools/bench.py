@@ -36,7 +36,7 @@ from deco_core.stages import Stage, stage_key
 from deco_tools.dataset import load_scene
 from deco_tools.distributed import ClusterSpec, dask_client, fan_out, on_worker, worker_config
 from deco_tools.evaluate import (MemoDetector, PriorNoise, charge_reused_detections, frame_from_record, outcome,
-                                 scene_reference_map, stage_medians, tracked_stage_medians)
+                                 require_recorded_priors, scene_reference_map, stage_medians, tracked_stage_medians)
 from deco_tools.metrics import FrameOutcome, Summary, summarize
 from deco_tools.paired import compare, comparison_from_json, format_comparison
 
@@ -152,6 +152,9 @@ def run_scenes(scene_dirs: list[str | Path], run: BenchRun, cluster: ClusterSpec
     the rows are those of ``run_scene``, their times excepted (each worker runs on one
     thread, beside the others)."""
     if cluster is None:
+        if run.noise.source == "scene":   # every scene's priors before the first is run
+            for scene_dir in scene_dirs:
+                _records(load_scene(scene_dir), run)
         return [row for scene_dir in scene_dirs for row in run_scene(scene_dir, run)]
     scenes = [load_scene(d) for d in scene_dirs]
     tasks, owner = [], []
@@ -170,7 +173,10 @@ def run_scenes(scene_dirs: list[str | Path], run: BenchRun, cluster: ClusterSpec
 
 
 def _records(scene, run: BenchRun) -> list:
-    return scene.frames[: run.frames] if run.frames else scene.frames
+    records = scene.frames[: run.frames] if run.frames else scene.frames
+    if run.noise.source == "scene":
+        require_recorded_priors(scene, records)
+    return records
 
 
 class _SceneBench:
@@ -230,7 +236,8 @@ def _rows(scene_name: str, scene, run: BenchRun, results: dict[tuple[str, str], 
     outcomes = {key: [outcome(r, by_stamp[r.stamp_ns]) for r in res] for key, res in results.items()}
     for (mode, depth), res in results.items():
         row = {
-            "scene": scene_name, "mode": mode, "depth": depth, **_summary_json(summarize(outcomes[(mode, depth)])),
+            "scene": scene_name, "mode": mode, "depth": depth, "prior_source": run.noise.source,
+            **_summary_json(summarize(outcomes[(mode, depth)])),
             "stage_ms": tracked_stage_medians(res) if run.sequence else stage_medians(res),
             "mean_inliers": _nan_to_none(_mean([r.num_inliers for r in res if r.reached_pnp])),
             "per_frame": [frame_json(o) for o in outcomes[(mode, depth)]],
@@ -286,7 +293,8 @@ def pooled_rows(rows: list[dict]) -> list[dict]:
     pooled = []
     for key in keys:
         row = {"scene": f"pooled ({len(scenes)} scenes)", "scenes": scenes, "mode": key[0], "depth": key[1],
-               **_summary_json(summarize(frames[key])), "stage_ms": {}, "mean_inliers": None}
+               "prior_source": by_key[key][0].get("prior_source"), **_summary_json(summarize(frames[key])),
+               "stage_ms": {}, "mean_inliers": None}
         if all(TRACKING[0] in r for r in by_key[key]):
             row.update({t: sum(r[t] for r in by_key[key]) for t in TRACKING})
         if key[0] != "baseline" and ("baseline", "none") in frames:

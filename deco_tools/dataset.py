@@ -40,6 +40,16 @@ class SceneInfo:
 
 
 @dataclass(frozen=True)
+class PositionPrior:
+    """A position prior the scene recorded for a frame (the GNSS the drone had, say),
+    which ``deco bench --prior-source scene`` gives the localizer instead of a draw."""
+
+    position_enu: np.ndarray      # (3,) local metres
+    sigma_m: float                # the uncertainty it claims, metres
+    source: str                   # what measured it, e.g. "gnss"
+
+
+@dataclass(frozen=True)
 class FrameRecord:
     id: int
     stamp_ns: int
@@ -55,6 +65,7 @@ class FrameRecord:
     classes_path: Path | None
     height_above_ground_m: float | None
     prior_attitude: Attitude | None = None   # the IMU's attitude when it errs (the truth is ``attitude``)
+    prior: PositionPrior | None = None       # a recorded position prior (the truth is ``position_enu``)
 
     def load_image(self) -> np.ndarray:
         """RGB uint8 (H, W, 3)."""
@@ -266,6 +277,7 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
         raise ValueError(f"{where}: field 'intrinsics': {problem}")
     attitude = _attitude(_field(rec, "attitude", dict, where), "attitude", where)
     prior_att = _optional(rec, "prior_attitude", dict, where)
+    prior = _optional(rec, "prior", dict, where)
     pose = _field(rec, "pose", dict, where)
     R_wc = _array(pose, "R_wc", (3, 3), where)
     if not np.allclose(R_wc, camera_to_world(attitude), atol=1e-5):
@@ -294,7 +306,16 @@ def _frame(root: Path, rec: dict, where: str) -> FrameRecord:
         classes_path=(root / classes).resolve() if classes else None,
         height_above_ground_m=float(hag) if hag is not None else None,
         prior_attitude=_attitude(prior_att, "prior_attitude", where) if prior_att is not None else None,
+        prior=_position_prior(prior, where) if prior is not None else None,
     )
+
+
+def _position_prior(prior: dict, where) -> PositionPrior:
+    source = _field(prior, "source", str, where, "prior.")
+    if not source.strip():
+        raise ValueError(f"{where}: field 'prior.source' must name what measured the prior, got {source!r}")
+    return PositionPrior(position_enu=_array(prior, "position_enu", (3,), where, "prior."),
+                         sigma_m=_positive(prior, "sigma_m", where, "prior."), source=source)
 
 
 MAX_STAMP_NS = 2**62
@@ -375,12 +396,13 @@ def _field(d: dict, key: str, kind, where, prefix: str = ""):
     return value
 
 
-def _array(d: dict, key: str, shape: tuple[int, ...], where) -> np.ndarray:
-    value = _field(d, key, list, where, "pose.")
+def _array(d: dict, key: str, shape: tuple[int, ...], where, prefix: str = "pose.") -> np.ndarray:
+    value = _field(d, key, list, where, prefix)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(f"{where}: field 'pose.{key}' is not numeric: {value!r}") from None
+        raise ValueError(f"{where}: field '{prefix}{key}' is not numeric: {one_line(repr(value))[:80]}") from None
     if arr.shape != shape or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{where}: field 'pose.{key}' must be finite with shape {shape}, got {value!r}")
+        raise ValueError(f"{where}: field '{prefix}{key}' must be finite with shape {shape}, got "
+                         f"{one_line(repr(value))[:80]}")
     return arr

@@ -2,7 +2,9 @@
 
 Priors are the ground truth perturbed deterministically per frame (a horizontal
 offset of fixed length in a seeded random direction, and a yaw error of fixed size
-and seeded sign), so baseline and DECO see exactly the same inputs.
+and seeded sign), so baseline and DECO see exactly the same inputs; or, with
+``PriorNoise.source`` "scene", the position prior each frame recorded (the GNSS an ODM
+project's photos had: docs/real-maps.md), the yaw error drawn as before.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def scene_reference_map(scene: Scene, config: LocalizerConfig) -> ReferenceMap:
 
 
 YAW_MODES = ("per_frame", "constant")
+PRIOR_SOURCES = ("truth", "scene")
 
 
 @dataclass(frozen=True)
@@ -58,12 +61,21 @@ class PriorNoise:
     """per_frame: the yaw error's sign is drawn per frame (frames as independent
     trials); constant: one sign for the whole flight, the slowly varying heading bias
     of a real IMU (what a tracker, carrying the heading from frame to frame, meets)."""
+    source: str = "truth"
+    """truth: the position prior is the truth moved by ``offset_m``, claiming ``sigma_m``;
+    scene: the position and sigma each frame recorded (FrameRecord.prior), which every
+    frame run must have (``require_recorded_priors``)."""
 
     def __post_init__(self) -> None:
         if self.offset_m < 0 or self.yaw_deg < 0 or self.sigma_m <= 0:
             raise ValueError(f"prior offset and yaw error must be >= 0 and sigma > 0, got {self}")
         if self.yaw_mode not in YAW_MODES:
             raise ValueError(f"yaw_mode must be one of {', '.join(YAW_MODES)}, got {self.yaw_mode!r}")
+        if self.source not in PRIOR_SOURCES:
+            raise ValueError(f"prior source must be one of {', '.join(PRIOR_SOURCES)}, got {self.source!r}")
+        if self.source == "scene" and self.offset_m > 0:
+            raise ValueError(f"a prior offset ({self.offset_m:g} m) moves the truth; the scene's recorded priors "
+                             "have their own error (--prior-offset-m applies to --prior-source truth)")
 
 
 class MemoDetector:
@@ -136,16 +148,41 @@ def charge_reused_detections(result: LocalizationResult, detector, track_detecto
     return result
 
 
+def require_recorded_priors(scene: Scene, records) -> None:
+    """Refuses (ValueError naming frames.jsonl) ``records`` of ``scene`` of which some
+    have no recorded position prior, which --prior-source scene needs."""
+    missing = [r.id for r in records if getattr(r, "prior", None) is None]
+    if missing:
+        ids = ", ".join(map(str, missing[:5])) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+        raise ValueError(f"{scene.info.root / 'frames.jsonl'}: frame(s) {ids} have no 'prior' (the recorded position "
+                         "prior --prior-source scene takes; `deco map import-odm --gnss-prior` writes one)")
+
+
 def noisy_prior(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> tuple[np.ndarray, Attitude]:
-    """The displaced prior position and attitude of a frame (seeded per frame id)."""
+    """The prior position and attitude of a frame: the truth displaced (seeded per frame
+    id), or the recorded position with source "scene"; the yaw error either way."""
     rng = np.random.default_rng([noise.seed, record.id])
     angle = rng.uniform(0.0, 2.0 * np.pi)
     sign = rng.choice([-1.0, 1.0])
     if noise.yaw_mode == "constant":
         sign = np.random.default_rng([noise.seed]).choice([-1.0, 1.0])
-    prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
+    if noise.source == "scene":
+        prior = np.array(_recorded(record).position_enu, dtype=float)
+    else:
+        prior = record.position_enu + noise.offset_m * np.array([np.cos(angle), np.sin(angle), 0.0])
     att = getattr(record, "prior_attitude", None) or record.attitude   # the IMU's, errors included, where recorded
     return prior, Attitude(att.yaw + sign * noise.yaw_deg, att.pitch, att.roll)
+
+
+def prior_sigma_m(record: FrameRecord, noise: PriorNoise = PriorNoise()) -> float:
+    """The uncertainty a frame's position prior claims."""
+    return _recorded(record).sigma_m if noise.source == "scene" else noise.sigma_m
+
+
+def _recorded(record: FrameRecord):
+    if getattr(record, "prior", None) is None:
+        raise ValueError(f"frame {record.id} has no recorded 'prior' in frames.jsonl (--prior-source scene)")
+    return record.prior
 
 
 def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), with_depth: bool = False) -> Frame:
@@ -156,7 +193,7 @@ def frame_from_record(record: FrameRecord, noise: PriorNoise = PriorNoise(), wit
         stamp_ns=record.stamp_ns,
         attitude=attitude,
         prior_position=prior,
-        prior_sigma_m=noise.sigma_m,
+        prior_sigma_m=prior_sigma_m(record, noise),
         depth=record.load_depth() if with_depth else None,
     )
 

@@ -43,7 +43,7 @@ Upstream sources this follows (mapillary/OpenSfM at 238744c, OpenDroneMap/ODM at
   ``odm_georeferencing/coords.txt`` (ODM ``opendm/location.py`` ``extract_utm_coords``,
   l. 6-57, ``opendm/types.py`` ``ODM_GeoRef.FromCoordsFile``, l. 285); ``proj.txt``
   holds the same CRS as PROJ text (``save_proj_srs``, l. 261). The rest of coords.txt is the photos' GNSS
-  positions, which this module does not read.
+  positions, which this module does not read (the shots' own copy, below, is what OpenSfM used).
   Detection: a ``reconstruction.topocentric.json`` beside ``reconstruction.json``
   means the latter is the projected export; without it the reconstruction is
   topocentric. A topocentric pose goes to the map grid exactly: ECEF, then latitude,
@@ -56,8 +56,23 @@ Upstream sources this follows (mapillary/OpenSfM at 238744c, OpenDroneMap/ODM at
   vertical CRS is not ODM's (its DSM has the 2-D CRS of proj.txt). ODM marks DSM holes with
   nodata -9999 (declared in the file); they become NaN.
 
-The photos' GNSS metadata (EXIF, and the shots' ``gps_position`` the reconstruction
-copied from it) is never read: the truth is the reconstruction's pose.
+* GNSS (read only with ``--gnss-prior``, and then only as each frame's ``prior``: the
+  truth stays the reconstruction's pose). ODM writes each photo's GNSS into
+  ``opensfm/exif/NAME.exif`` (``opendm/photo.py`` ``to_opensfm_exif``, l. 824-843: latitude,
+  longitude, altitude, and ``dop``, which is max(horizontal, vertical standard deviation)
+  in metres from the photo's RTK tags or ``--gps-accuracy``, 10 when unknown:
+  ``get_gps_dop``, l. 775). OpenSfM turns it into the shot's ``gps_position``, topocentric
+  at the reference, and ``gps_dop`` (``reconstruction_helpers.py`` ``exif_to_metadata``,
+  l. 129-147: the altitude only with ``use_altitude_tag``, else 2 m, which ODM sets when
+  every photo has an altitude: ``opendm/osfm.py`` l. 150-168, 319-321, written to
+  ``opensfm/config.yaml`` l. 349); ``io.py`` ``shot_to_json`` writes both as keys of the
+  shot (l. 509, 553-556), and ``export_geocoords`` moves the shots' poses and the points
+  but not their metadata (``_transform_reconstruction``, l. 121-134), so both files hold
+  it topocentric. OpenSfM's bundle adjustment takes ``gps_dop`` as the position's standard
+  deviation in metres on each axis (``src/sfm/src/ba_helpers.cc`` l. 195-214,
+  ``AddRigInstancePositionPrior`` with ``Vec3d::Constant(average_std)``), so it is the
+  prior's sigma as it stands. The position goes to the grid exactly (ECEF, latitude,
+  longitude, height, projection), as a topocentric pose does.
 """
 
 from __future__ import annotations
@@ -90,6 +105,7 @@ DSM = Path("odm_dem/dsm.tif")
 RECONSTRUCTION = Path("opensfm/reconstruction.json")
 TOPOCENTRIC = Path("opensfm/reconstruction.topocentric.json")
 REFERENCE_LLA = Path("opensfm/reference_lla.json")
+OPENSFM_CONFIG = Path("opensfm/config.yaml")
 COORDS = Path("odm_georeferencing/coords.txt")
 PROJ = Path("odm_georeferencing/proj.txt")
 IMAGES = Path("images")
@@ -110,6 +126,7 @@ class Shot:
     R_cw: np.ndarray              # world -> camera, the reconstruction's frame
     t: np.ndarray                 # x_cam = R_cw x_world + t
     capture_time: float | None
+    gnss: dict                    # the shot's gps_position and gps_dop as written, read only when asked
 
     @property
     def centre(self) -> np.ndarray:
@@ -141,13 +158,20 @@ class WorldFrame:
             enh = np.array([centre[0] + self.offset[0], centre[1] + self.offset[1], centre[2]])
             lon, lat = tr["grid->lla"].transform(enh[0], enh[1])
             return enh, R_wc, float(lat), float(lon)
-        lat0, lon0, alt0 = self.reference
-        ecef = np.array(tr["llh->ecef"].transform(lon0, lat0, alt0)) + _ecef_from_enu(lat0, lon0) @ centre
-        lon, lat, h = tr["ecef->llh"].transform(*ecef)
-        e, n = tr["lla->grid"].transform(lon, lat)
+        lat0, lon0, _ = self.reference
+        enh, lat, lon = self.point_to_grid(centre)
         R_enu = _ecef_from_enu(lat, lon).T @ _ecef_from_enu(lat0, lon0) @ R_wc
         R_grid = NorthAlignment(convergence_deg(self.crs, lat, lon)).to_grid(R_enu)
-        return np.array([e, n, h]), R_grid, float(lat), float(lon)
+        return enh, R_grid, lat, lon
+
+    def point_to_grid(self, point: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """A topocentric point as (E, N, h) in ``crs``, latitude and longitude."""
+        tr = self._transformers
+        lat0, lon0, alt0 = self.reference
+        ecef = np.array(tr["llh->ecef"].transform(lon0, lat0, alt0)) + _ecef_from_enu(lat0, lon0) @ point
+        lon, lat, h = tr["ecef->llh"].transform(*ecef)
+        e, n = tr["lla->grid"].transform(lon, lat)
+        return np.array([e, n, h]), float(lat), float(lon)
 
     def describe(self) -> str:
         if self.kind == "projected":
@@ -168,6 +192,7 @@ class ImportRequest:
     project: Path
     out: Path                     # written into: the caller has checked it (commands.common.check_output_folder)
     world_frame: str = "auto"
+    gnss_prior: bool = False      # write each frame's prior from its shot's GNSS
 
 
 @dataclass(frozen=True)
@@ -179,6 +204,7 @@ class PosedPhoto:
     R_wc: np.ndarray              # camera -> local grid ENU
     lat: float
     lon: float
+    prior: dict | None = None     # frames.jsonl's "prior" (--gnss-prior)
 
 
 @dataclass(frozen=True)
@@ -193,12 +219,14 @@ class ImportReport:
     shots_without_image: tuple[str, ...]
     images_without_shot: tuple[str, ...]
     dsm_nodata_cells: int
+    gnss_priors: int = 0          # frames given their GNSS as the prior
 
     def to_json(self) -> dict:
         return {"out": str(self.out), "crs": self.crs, "world_frame": self.world_frame,
                 "reconstruction": str(self.reconstruction), "origin": list(self.origin), "frames": self.frames,
                 "cameras": self.cameras, "shots_without_image": list(self.shots_without_image),
-                "images_without_shot": list(self.images_without_shot), "dsm_nodata_cells": self.dsm_nodata_cells}
+                "images_without_shot": list(self.images_without_shot), "dsm_nodata_cells": self.dsm_nodata_cells,
+                "gnss_priors": self.gnss_priors}
 
 
 def opensfm_camera(key: str, obj: dict, width: int, height: int, where: str) -> CameraInput:
@@ -292,7 +320,8 @@ def read_reconstruction(path: Path) -> tuple[list[dict], dict[str, dict], list[S
             R_cw, _ = cv2.Rodrigues(_vector(obj, "rotation", where))
             time = obj.get("capture_time")
             shots[name] = Shot(name, obj["camera"], R_cw, _vector(obj, "translation", where),
-                               float(time) if isinstance(time, (int, float)) and not isinstance(time, bool) else None)
+                               float(time) if isinstance(time, (int, float)) and not isinstance(time, bool) else None,
+                               {k: obj[k] for k in ("gps_position", "gps_dop") if obj.get(k) is not None})
     return data, cameras, list(shots.values())
 
 
@@ -351,8 +380,9 @@ def read_coords(project: Path) -> tuple[CRS, tuple[float, float]]:
     return (CRS.from_epsg(epsg) if epsg else crs), (east, north)
 
 
-def world_frame(project: Path, choice: str, ortho_crs: CRS) -> tuple[Path, WorldFrame, dict, list[Shot]]:
-    """The reconstruction file to read and the frame its coordinates are in."""
+def world_frame(project: Path, choice: str, ortho_crs: CRS) -> tuple[Path, WorldFrame, list[dict], dict, list[Shot]]:
+    """The reconstruction file to read, the frame its coordinates are in, and its
+    reconstructions, cameras and shots."""
     if choice not in WORLD_FRAMES:
         raise OdmError(f"world frame must be one of {WORLD_FRAMES}, got {choice!r}")
     kind = choice
@@ -360,15 +390,51 @@ def world_frame(project: Path, choice: str, ortho_crs: CRS) -> tuple[Path, World
         kind = "projected" if (project / TOPOCENTRIC).is_file() else "topocentric"
     if kind == "projected":
         path = project / RECONSTRUCTION
-        _, cameras, shots = read_reconstruction(path)
+        recs, cameras, shots = read_reconstruction(path)
         crs, offset = read_coords(project)
         if not crs.equals(ortho_crs, ignore_axis_order=True):
             raise OdmError(f"{project / COORDS}:1: CRS {crs.to_string()} is not the orthophoto's "
                            f"{ortho_crs.to_string()}")
-        return path, WorldFrame("projected", ortho_crs, offset=offset), cameras, shots
+        return path, WorldFrame("projected", ortho_crs, offset=offset), recs, cameras, shots
     path = project / TOPOCENTRIC if (project / TOPOCENTRIC).is_file() else project / RECONSTRUCTION
     recs, cameras, shots = read_reconstruction(path)
-    return path, WorldFrame("topocentric", ortho_crs, reference=_reference_lla(project, recs, path)), cameras, shots
+    frame = WorldFrame("topocentric", ortho_crs, reference=_reference_lla(project, recs, path))
+    return path, frame, recs, cameras, shots
+
+
+def gnss_frame(project: Path, path: Path, recs: list[dict], frame: WorldFrame) -> WorldFrame:
+    """The frame of the shots' ``gps_position``: topocentric at the reference in either
+    file (export_geocoords leaves the metadata as it was), refused when OpenSfM did not
+    take the photos' altitudes (it puts them 2 m above the ellipsoid then)."""
+    config = project / OPENSFM_CONFIG
+    if not config.is_file():
+        raise OdmError(f"{config}: missing: whether OpenSfM took the photos' GNSS altitudes (use_altitude_tag) is "
+                       "unknown, so the GNSS heights are too")
+    try:
+        options = yaml.safe_load(config.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise OdmError(f"{config}: not YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(options, dict) or options.get("use_altitude_tag") is not True:
+        raise OdmError(f"{config}: use_altitude_tag is not yes: OpenSfM put every photo's GNSS 2 m above the "
+                       "ellipsoid (ODM does when a photo has no altitude), so --gnss-prior has no height to give")
+    if frame.kind == "topocentric":
+        return frame
+    return WorldFrame("topocentric", frame.crs, reference=_reference_lla(project, recs, path))
+
+
+def gnss_prior(shot: Shot, frame: WorldFrame, origin, where: str) -> dict:
+    """frames.jsonl's ``prior`` of a shot: its GNSS position in the scene's local frame
+    and ``gps_dop`` (OpenSfM's standard deviation in metres) as the sigma."""
+    where = f"{where}: shots.{shot.name}"
+    if "gps_position" not in shot.gnss:
+        raise OdmError(f"{where}: no gps_position (the photo had no GNSS), but --gnss-prior gives every frame its "
+                       "GNSS as the prior")
+    position = _vector(shot.gnss, "gps_position", where)
+    sigma = _number(shot.gnss, "gps_dop", where)
+    if sigma <= 0:
+        raise OdmError(f"{where}.gps_dop: must be positive metres, got {sigma:g}")
+    enh, _, _ = frame.point_to_grid(position)
+    return {"position_enu": (enh - np.asarray(origin)).tolist(), "sigma_m": sigma, "source": "gnss"}
 
 
 def _map_paths(project: Path) -> tuple[Path, Path]:
@@ -464,7 +530,8 @@ def import_odm(request: ImportRequest) -> ImportReport:
     ortho, dsm = _map_paths(project)
     origin = _origin(ortho, dsm)
     refmap = check_map(ortho, dsm, origin)
-    path, frame, cameras, shots = world_frame(project, request.world_frame, refmap.frame.crs)
+    path, frame, recs, cameras, shots = world_frame(project, request.world_frame, refmap.frame.crs)
+    gnss = gnss_frame(project, path, recs, frame) if request.gnss_prior else None
     images = _images(project)
     posed = [s for s in shots if s.name in images]
     posed.sort(key=lambda s: (s.capture_time is None, s.capture_time or 0.0, s.name))
@@ -481,7 +548,8 @@ def import_odm(request: ImportRequest) -> ImportReport:
         if below > BELOW_DSM_TOLERANCE_M:
             raise OdmError(f"{path}: shots.{shot.name}: the camera is {below:.1f} m below the DSM {dsm} under it: "
                            "the reconstruction's heights and the DSM's are not in one vertical datum")
-        frames.append(PosedPhoto(shot, cams[cam_key], enh, local, R_grid, lat, lon))
+        prior = gnss_prior(shot, gnss, origin, str(path)) if gnss else None
+        frames.append(PosedPhoto(shot, cams[cam_key], enh, local, R_grid, lat, lon, prior))
     out.mkdir(parents=True, exist_ok=True)
     (out / "reference").mkdir(exist_ok=True)
     shutil.copyfile(ortho, out / "reference" / "ortho.tif")
@@ -491,7 +559,8 @@ def import_odm(request: ImportRequest) -> ImportReport:
     models = {k: cameras[k].get("projection_type", "perspective") for k in sorted({s.camera for s in posed})}
     return ImportReport(out, refmap.frame.crs.to_string(), frame.describe(), path, origin, len(frames), models,
                         tuple(sorted(s.name for s in shots if s.name not in images)),
-                        tuple(sorted(set(images) - {s.name for s in shots})), holes)
+                        tuple(sorted(set(images) - {s.name for s in shots})), holes,
+                        sum(f.prior is not None for f in frames))
 
 
 def _stamps(shots: list[Shot]) -> tuple[list[int], float]:
@@ -517,20 +586,24 @@ def _write_scene(out: Path, frames: list[PosedPhoto], images: dict[str, Path], r
             attitude = attitude_from_camera_to_world(f.R_wc)
             R_wc = camera_to_world(attitude)
             K = f.camera.intrinsics
-            fh.write(json.dumps({
+            rec = {
                 "id": i, "image": name, "stamp_ns": stamp, "odm_shot": f.shot.name,
                 "intrinsics": K.to_dict(), "distortion": list(K.dist),
                 "attitude": {"yaw": attitude.yaw, "pitch": attitude.pitch, "roll": attitude.roll},
                 "pose": {"position_enu": f.position_enu.tolist(), "position_crs": f.position_crs.tolist(),
                          "position_wgs84": [f.lat, f.lon, float(f.position_crs[2])], "R_wc": R_wc.tolist(),
                          "quaternion_wc": matrix_to_quaternion(R_wc).tolist()},
-            }, separators=(",", ":")) + "\n")
+            }
+            if f.prior is not None:
+                rec["prior"] = f.prior
+            fh.write(json.dumps(rec, separators=(",", ":")) + "\n")
     meta = {
         "format": SCENE_FORMAT, "crs": refmap.frame.crs.to_string(),
         "local_origin": {"easting": origin[0], "northing": origin[1], "height": origin[2]},
         "frame_rate_hz": rate,
         "generator": {"name": "deco map import-odm", "project": str(project.resolve()),
-                      "reconstruction": str(reconstruction.relative_to(project)), "world_frame": frame.kind},
+                      "reconstruction": str(reconstruction.relative_to(project)), "world_frame": frame.kind,
+                      **({"gnss_prior": True} if any(f.prior is not None for f in frames) else {})},
         "reference": {"ortho": "reference/ortho.tif", "dsm": "reference/dsm.tif", "ortho_gsd_m": refmap.ortho.gsd,
                       "dsm_gsd_m": refmap.dsm.gsd, "cross_domain": False},
         "notes": f"imported from the OpenDroneMap project {project.name}; poses from {reconstruction.name} "

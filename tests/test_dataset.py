@@ -82,3 +82,40 @@ def test_missing_files_are_named(scene_copy):
         load_scene(scene_copy)
     with pytest.raises(ValueError, match="scene folder does not exist"):
         load_scene(scene_copy / "nope")
+
+
+def _edit_first_frame(scene_copy, edit):
+    path = scene_copy / "frames.jsonl"
+    lines = path.read_text().splitlines()
+    rec = json.loads(lines[0])
+    edit(rec)
+    lines[0] = json.dumps(rec)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_a_recorded_position_prior_is_read(tiny_scene, scene_copy):
+    assert all(f.prior is None for f in load_scene(tiny_scene).frames)
+    _edit_first_frame(scene_copy, lambda rec: rec.update(prior={"position_enu": [12.5, -3.25, 101.0], "sigma_m": 2.5,
+                                                                "source": "gnss"}))
+    first, second = load_scene(scene_copy).frames
+    np.testing.assert_array_equal(first.prior.position_enu, [12.5, -3.25, 101.0])
+    assert first.prior.sigma_m == 2.5 and first.prior.source == "gnss" and second.prior is None
+
+
+@pytest.mark.parametrize("prior, expected", [
+    ({"position_enu": [1.0, 2.0], "sigma_m": 2.0, "source": "gnss"},
+     r"frames\.jsonl:1: field 'prior\.position_enu' must be finite with shape \(3,\)"),
+    ({"position_enu": [1.0, 2.0, "x"], "sigma_m": 2.0, "source": "gnss"},
+     r"frames\.jsonl:1: field 'prior\.position_enu' is not numeric"),
+    ({"position_enu": [1.0, 2.0, 3.0], "sigma_m": 0, "source": "gnss"},
+     r"frames\.jsonl:1: field 'prior\.sigma_m' must be positive, got 0"),
+    ({"position_enu": [1.0, 2.0, 3.0], "sigma_m": 2.0},
+     r"frames\.jsonl:1: field 'prior\.source' is missing"),
+    ({"position_enu": [1.0, 2.0, 3.0], "sigma_m": 2.0, "source": " "},
+     r"frames\.jsonl:1: field 'prior\.source' must name what measured the prior"),
+    ([1.0, 2.0, 3.0], r"frames\.jsonl:1: field 'prior' has the wrong type list"),
+])
+def test_a_bad_position_prior_names_the_line_and_field(scene_copy, prior, expected):
+    _edit_first_frame(scene_copy, lambda rec: rec.update(prior=prior))
+    with pytest.raises(ValueError, match=expected):
+        load_scene(scene_copy)

@@ -8,7 +8,9 @@ georeferenced variant as ODM's stages/run_opensfm.py leaves it (reconstruction.j
 projected offsets from odm_georeferencing/coords.txt, the topocentric original in
 reconstruction.topocentric.json) and the topocentric one (geo.py's frame at reference_lla).
 This file converts the scene's poses into those frames its own way (OpenSfM's geo.py
-formulas and a numerical Jacobian), not with the importer's code.
+formulas and a numerical Jacobian), not with the importer's code. The shots' GNSS
+(``gps_position``, ``gps_dop``) is topocentric in both files, as OpenSfM's
+reconstruction_helpers.py writes it and export_geocoords.py leaves it.
 """
 
 from __future__ import annotations
@@ -24,13 +26,15 @@ import rasterio
 from pyproj import CRS, Transformer
 
 from deco_core.config import LocalizerConfig
+from deco_core.localizer import LocalizationResult, Status
+from deco_tools import bench
 from deco_tools.cli import main
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import scene_reference_map
 from deco_tools.odm import OdmError, opensfm_camera
 
 OFFSET = (691000.0, 5334000.0)       # coords.txt line 2, as ODM floors the photos' mean position
-GNSS_ERROR_M = 100.0                 # the shots' gps_position (EXIF) is this far off: it must not be used
+GNSS_ERROR_M = 100.0                 # the shots' gps_position (EXIF) is this far off: never the truth
 WGS84_A, WGS84_B = 6378137.0, 6356752.314245
 
 
@@ -74,9 +78,16 @@ def photo_name(i):
     return f"DJI_{i + 1:04d}.JPG"
 
 
-def _centre(shot):
-    R_cw = cv2.Rodrigues(np.array(shot["rotation"]))[0]
-    return -R_cw.T @ np.array(shot["translation"])
+def gnss_crs(f):
+    """Where frame ``f``'s GNSS put it (E, N, h in the scene's CRS): GNSS_ERROR_M off
+    horizontally in a direction of its own, and a height error of its own."""
+    a = 0.7 * f.id
+    return np.asarray(f.position_crs, float) + [GNSS_ERROR_M * math.cos(a), GNSS_ERROR_M * math.sin(a),
+                                                 3.0 - 0.5 * f.id]
+
+
+def gnss_dop(f):
+    return 2.0 + 0.25 * f.id
 
 
 def _perspective(scene):
@@ -125,8 +136,8 @@ def write_project(root, scene, variant="projected"):
     reference = {"latitude": lat0, "longitude": lon0, "altitude": 0.0}
     (root / "opensfm/reference_lla.json").write_text(json.dumps(reference, indent=4))
     (root / "odm_georeferencing/proj.txt").write_text("+proj=utm +zone=32 +datum=WGS84 +units=m +no_defs")
-    gnss_lines = [f"{f.position_crs[0] - OFFSET[0] + GNSS_ERROR_M} {f.position_crs[1] - OFFSET[1]} 0.0"
-                  for f in scene.frames]
+    (root / "opensfm/config.yaml").write_text("use_exif_size: no\nuse_altitude_tag: yes\nalign_method: auto")
+    gnss_lines = [f"{gnss_crs(f)[0] - OFFSET[0]} {gnss_crs(f)[1] - OFFSET[1]} {gnss_crs(f)[2]}" for f in scene.frames]
     (root / "odm_georeferencing/coords.txt").write_text("WGS84 UTM 32N\n%d %d\n" % OFFSET + "\n".join(gnss_lines))
     topo = Topocentric(crs, (lat0, lon0, 0.0))
     cam = _perspective(scene)
@@ -137,12 +148,12 @@ def write_project(root, scene, variant="projected"):
         enh = np.asarray(f.position_crs, float)
         poses = {"projected": (f.R_wc.T, enh - [OFFSET[0], OFFSET[1], 0.0]),
                  "topocentric": ((topo.rotation(enh) @ f.R_wc).T, topo.point(enh))}
+        gnss = topo.point(gnss_crs(f)).tolist()   # topocentric in both files
         for kind, (R_cw, centre) in poses.items():
-            gnss = centre + [GNSS_ERROR_M, 0.0, 0.0]
             frames[kind][name] = {"rotation": cv2.Rodrigues(R_cw)[0].ravel().tolist(),
                                   "translation": (-R_cw @ centre).tolist(), "camera": "v2 test camera",
                                   "orientation": 1, "capture_time": 1_700_000_000.0 + 2.0 * i,
-                                  "gps_dop": 5.0, "gps_position": gnss.tolist()}
+                                  "gps_dop": gnss_dop(f), "gps_position": gnss}
     recs = {kind: [{"cameras": {"v2 test camera": cam}, "shots": shots, "points": {}, "biases": {},
                     "reference_lla": reference}] for kind, shots in frames.items()}
     if variant == "projected":
@@ -202,13 +213,15 @@ def test_round_trip_poses(scene, projects, tmp_path, capsys, variant):
                                                  imported.info.origin_height]
         np.testing.assert_allclose(got.position_enu, local, atol=1e-6, rtol=0)
         assert got.intrinsics == want.intrinsics
-        # the shots' GNSS position (EXIF) was 100 m off: not what the truth is
-        shot = json.loads((project / "opensfm/reconstruction.json").read_text())[0]["shots"][photo_name(got.id)]
-        assert np.linalg.norm(np.asarray(shot["gps_position"]) - _centre(shot)) == pytest.approx(GNSS_ERROR_M)
+        # the shots' GNSS position (EXIF) was 100 m off: not what the truth is, nor a prior unless asked
+        assert np.hypot(*(gnss_crs(want)[:2] - got.position_crs[:2])) == pytest.approx(GNSS_ERROR_M)
+        assert got.prior is None
         # the photo as OpenSfM reads it, no EXIF, lossless
         photo = cv2.imread(str(project / "images" / photo_name(got.id)),
                            cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
         np.testing.assert_array_equal(got.load_image(), photo[..., ::-1])
+    assert not any("prior" in json.loads(line) for line in (tmp_path / "out/frames.jsonl").read_text().splitlines())
+    assert report["gnss_priors"] == 0 and "gnss_prior" not in imported.info.generator
     # stamps from the capture times, 2 s apart
     assert [f.stamp_ns for f in imported.frames] == [2_000_000_000 * i for i in range(len(scene.frames))]
     assert imported.info.frame_rate_hz == pytest.approx(0.5)
@@ -419,3 +432,110 @@ def test_map_only_without_photos(scene, projects, tmp_path, capsys):
     report = json.loads(cap.out)
     assert report["frames"] == 0 and len(report["shots_without_image"]) == len(scene.frames)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["reference"]
+
+
+@pytest.mark.parametrize("variant, frame", [("projected", "auto"), ("projected", "topocentric"),
+                                            ("topocentric", "auto")])
+def test_gnss_prior_is_the_photos_gnss_in_the_scenes_frame(scene, projects, tmp_path, capsys, variant, frame):
+    """--gnss-prior: the shots' topocentric gps_position, whichever frame the poses are
+    read in, lands where the GNSS put the photo (gnss_crs, not the truth) in the scene's
+    local frame, with gps_dop as the sigma."""
+    code, cap = run(capsys, projects[variant], "--out", tmp_path / "out", "--world-frame", frame, "--gnss-prior",
+                    "--json")
+    assert code == 0, cap.err
+    assert json.loads(cap.out)["gnss_priors"] == len(scene.frames)
+    imported = load_scene(tmp_path / "out")
+    origin = np.array([imported.info.origin_easting, imported.info.origin_northing, imported.info.origin_height])
+    assert imported.info.generator["gnss_prior"] is True
+    for got, want in zip(imported.frames, scene.frames):
+        np.testing.assert_allclose(got.prior.position_enu, gnss_crs(want) - origin, atol=1e-6, rtol=0)
+        assert got.prior.sigma_m == gnss_dop(want) and got.prior.source == "gnss"
+        np.testing.assert_allclose(got.position_crs, want.position_crs, atol=1e-6, rtol=0)   # the truth unchanged
+
+
+def _no_gnss(rec):
+    del rec["shots"]["DJI_0003.JPG"]["gps_position"]
+
+
+def _bad_dop(rec):
+    rec["shots"]["DJI_0002.JPG"]["gps_dop"] = 0.0
+
+
+def _short_gnss(rec):
+    rec["shots"]["DJI_0004.JPG"]["gps_position"] = [1.0, 2.0]
+
+
+@pytest.mark.parametrize("break_it, expected", [
+    (lambda p: edit_reconstruction(p, _no_gnss), ("reconstruction.json: shots.DJI_0003.JPG: no gps_position",
+                                                  "--gnss-prior")),
+    (lambda p: edit_reconstruction(p, _bad_dop), "shots.DJI_0002.JPG.gps_dop: must be positive metres, got 0"),
+    (lambda p: edit_reconstruction(p, _short_gnss), "shots.DJI_0004.JPG.gps_position: must be 3 finite numbers"),
+    (lambda p: (p / "opensfm/config.yaml").write_text("use_altitude_tag: no\n"),
+     ("opensfm/config.yaml: use_altitude_tag is not yes", "2 m above the ellipsoid")),
+    (lambda p: (p / "opensfm/config.yaml").unlink(), "opensfm/config.yaml: missing"),
+])
+def test_gnss_prior_needs_every_photos_gnss(projects, tmp_path, capsys, break_it, expected):
+    project = copy_project(projects, tmp_path)
+    break_it(project)
+    line = _error(capsys, project, "--out", tmp_path / "out", "--gnss-prior")
+    assert all(part in line for part in ((expected,) if isinstance(expected, str) else expected)), line
+    assert not (tmp_path / "out").exists()
+    # without the flag the GNSS is not read at all
+    code, cap = run(capsys, project, "--out", tmp_path / "plain")
+    assert code == 0, cap.err
+
+
+class _Recorder:
+    """A localizer that keeps the frames it is given and fixes none."""
+
+    detector = track_detector = None
+
+    def __init__(self, seen):
+        self.seen = seen
+
+    def localize(self, frame):
+        self.seen.append(frame)
+        return LocalizationResult(False, Status.TOO_FEW_MATCHES, "recorder", stamp_ns=frame.stamp_ns)
+
+
+@pytest.fixture(scope="module")
+def gnss_scene(projects, tmp_path_factory):
+    out = tmp_path_factory.mktemp("gnss") / "scene"
+    assert main(["map", "import-odm", str(projects["projected"]), "--out", str(out), "--gnss-prior"]) == 0
+    return out
+
+
+@pytest.mark.parametrize("sequence", [False, True], ids=["frames", "sequence"])
+def test_bench_with_the_scenes_priors_gives_the_localizer_the_gnss(gnss_scene, monkeypatch, capsys, sequence):
+    seen = []
+    monkeypatch.setattr(bench, "build_localizer", lambda *a, **k: _Recorder(seen))
+    argv = ["bench", "--scene", str(gnss_scene), "--prior-source", "scene", "--prior-yaw-deg", "5", "--json"]
+    assert main(argv + ["--sequence"] * sequence) == 0
+    rows = json.loads(capsys.readouterr().out)["runs"]
+    assert {r["prior_source"] for r in rows} == {"scene"} and len(rows) == 2
+    records = load_scene(gnss_scene).frames
+    assert len(seen) == 2 * len(records)                    # baseline and DECO, each frame
+    for i, frame in enumerate(seen):
+        record = records[i // 2]
+        np.testing.assert_array_equal(frame.prior_position, record.prior.position_enu)
+        assert frame.prior_sigma_m == record.prior.sigma_m
+        assert abs(frame.attitude.yaw - record.attitude.yaw) == pytest.approx(5.0)
+    # the truth's draw is still the default
+    seen.clear()
+    assert main(argv[:3] + ["--prior-offset-m", "7", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][0]["prior_source"] == "truth"
+    for i, frame in enumerate(seen):
+        assert np.hypot(*(frame.prior_position - records[i // 2].position_enu)[:2]) == pytest.approx(7.0)
+        assert frame.prior_sigma_m == 10.0
+
+
+def test_bench_with_the_scenes_priors_refuses_a_scene_without_them(projects, gnss_scene, tmp_path, capsys):
+    plain = tmp_path / "plain"
+    assert run(capsys, projects["projected"], "--out", plain)[0] == 0
+    code = main(["bench", "--scene", str(gnss_scene), "--scene", str(plain), "--prior-source", "scene"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1
+    assert f"{plain.resolve() / 'frames.jsonl'}: frame(s) 0, 1, 2, 3, 4 and" in lines[0] and "no 'prior'" in lines[0]
+    code = main(["bench", "--scene", str(gnss_scene), "--prior-source", "scene", "--prior-offset-m", "5"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "--prior-offset-m applies to --prior-source truth" in lines[0]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from deco_tools.adapters import ANYVISLOC_MODES, KINDS, DatasetOptions, PreparedDataset, prepare_dataset
@@ -15,12 +16,13 @@ from deco_tools.bench import BenchRun, format_table, pooled_rows, run_scenes
 from deco_tools.commands.common import (add_config_arguments, config_from_args, prior_noise_from_args, run_guarded,
                                         setup_logging)
 from deco_tools.distributed import add_cluster_arguments, cluster_from_args
+from deco_tools.evaluate import PRIOR_SOURCES
 
 
 def bench_run(args: argparse.Namespace) -> BenchRun:
     """The typed run the bench options describe."""
-    return BenchRun(config_from_args(args), tuple(args.depth or ()), prior_noise_from_args(args), args.frames,
-                    args.sequence)
+    noise = replace(prior_noise_from_args(args), source=args.prior_source)
+    return BenchRun(config_from_args(args), tuple(args.depth or ()), noise, args.frames, args.sequence)
 
 
 def _sweep(args: argparse.Namespace) -> int:
@@ -74,6 +76,8 @@ def _main(args: argparse.Namespace) -> int:
             raise ValueError("--workers and --scheduler fan --scene folders out; a sweep runs here")
         if args.dataset:
             raise ValueError("--dataset benches a dataset's scenes; a sweep's spec names its own")
+        if args.prior_source != "truth":
+            raise ValueError("--prior-source applies to --scene folders; a sweep's spec says its own priors")
         return _sweep(args)
     dataset = _dataset(args)
     scenes = list(args.scene or []) + [str(s) for s in (dataset.scenes if dataset else ())]
@@ -118,6 +122,11 @@ def register(subparsers) -> None:
     p.add_argument("--sequence", action="store_true", help="run the frames in order with frame-to-map tracking "
                    "(tracking.guided) in every row, each tracked from its own last fixes, and report frames tracked, "
                    "relocalized and full; without it each frame is localized from its own prior (tracking.guided off)")
+    p.add_argument("--prior-source", choices=PRIOR_SOURCES, default="truth",
+                   help="truth: each frame's position prior is the truth moved by --prior-offset-m, claiming "
+                        "--prior-sigma-m; scene: the position and sigma the frame recorded (frames.jsonl 'prior', e.g. "
+                        "the photos' GNSS from `deco map import-odm --gnss-prior`), which every frame must have; the "
+                        "yaw options apply either way (default %(default)s)")
     add_cluster_arguments(p, "fan the frames out", "the rows are the serial run's, their stage times share the "
                           "CPUs; default: run here, in order")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")

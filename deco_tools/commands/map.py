@@ -6,8 +6,9 @@ the map feature database (deco_tools.mapbuild), detected on a Dask cluster
 (deco_tools.distributed).
 
 `deco map import-odm PROJECT_DIR --out DIR [--world-frame auto|projected|topocentric]
-[--force] [--json]`: an OpenDroneMap project's orthophoto and DSM as the map, and its
-posed photos as a scene folder (deco_tools.odm, docs/real-maps.md).
+[--gnss-prior] [--force] [--json]`: an OpenDroneMap project's orthophoto and DSM as the
+map, and its posed photos as a scene folder (deco_tools.odm, docs/real-maps.md), with
+the photos' GNSS as each frame's prior when asked.
 
 `deco map tile IN OUT [--force]`: a tiled copy of a raster with overviews, which the
 map reads by windows faster than a striped file (deco_core.rasterlayout)."""
@@ -87,7 +88,7 @@ def _import_odm(args: argparse.Namespace) -> int:
 
     setup_logging(args)
     check_output_folder(args.out, args.force)
-    report = import_odm(ImportRequest(Path(args.project), Path(args.out), args.world_frame))
+    report = import_odm(ImportRequest(Path(args.project), Path(args.out), args.world_frame, args.gnss_prior))
     if args.json:
         print(json.dumps(report.to_json()))
     else:
@@ -96,7 +97,8 @@ def _import_odm(args: argparse.Namespace) -> int:
         print(f"{report.out}: the map (reference/ortho.tif, reference/dsm.tif: {report.dsm_nodata_cells} nodata "
               f"cells) and {scene}; {report.crs}, origin {list(report.origin)}; poses from {report.reconstruction} "
               f"({report.world_frame}); cameras {cameras}; {len(report.shots_without_image)} shots without a photo, "
-              f"{len(report.images_without_shot)} photos without a pose")
+              f"{len(report.images_without_shot)} photos without a pose"
+              + (f"; {report.gnss_priors} frames with their GNSS as the prior" if args.gnss_prior else ""))
     return 0
 
 
@@ -188,6 +190,10 @@ def register(subparsers) -> None:
                    help="the frame of the shots' poses: projected (reconstruction.json as ODM exports it, offsets "
                         "from odm_georeferencing/coords.txt), topocentric (at reference_lla); auto: projected when "
                         "opensfm/reconstruction.topocentric.json is beside it (default %(default)s)")
+    p.add_argument("--gnss-prior", action="store_true",
+                   help="write each frame's prior from the GNSS OpenSfM recorded for its photo (the shot's "
+                        "gps_position, sigma its gps_dop), for `deco bench --prior-source scene`; every posed photo "
+                        "must have it. The truth stays the reconstruction's pose")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--json", action="store_true", help="print one JSON summary")
     p.add_argument("-v", "--verbose", action="store_true", help="log INFO messages")
