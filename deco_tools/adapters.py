@@ -3,51 +3,82 @@ folder"): one converter per dataset, and ``prepare_dataset``, which finds a data
 samples under a path and converts them once, into a folder keyed by what it read, for
 ``deco bench --dataset KIND PATH``. Each layout below is the one its authors publish;
 what they leave unsaid is an option the user gives or a default the scene's notes state.
+Sources were read at UAV-AVL/Benchmark ec73927, deepscenario/OrthoLoC d931732 and
+IntelliSensing/UAV-VisLoc 92dab48; none of the datasets was downloadable here.
 
 AnyVisLoc, KIND anyvisloc (github.com/UAV-AVL/Benchmark: README.md "Dataset Format",
 avl_data.py, avl_utils.py, docs/GROUND_TRUTH.md "Coordinate Sanitization")
   ROOT/Scene_XX/Lxx_reference.json, aerial_map.png, aerial_dsm.npy, satellite_map.png,
-  satellite_dsm.npy and samples Lxx_NNNN.npz. The JSON's ``modes.{aerial,satellite}``
-  give ``map_path`` and ``dsm_path`` (relative to the JSON), ``map_resolution[2]``,
-  ``dsm_resolution[2]``, ``map_origin_local[2]`` and ``dsm_origin_local[2]`` (the DSM's
-  origin relative to the map's). A sample holds ``image`` (H x W x 3, or empty with
-  ``image_relpath`` naming the file), ``K`` (of the stored image), ``dist[5]``,
-  ``pose_w2c`` (4x4), ``xyz``, ``euler_deg``, ``scene_id`` and ``sample_id``.
-  The local frame has its origin at the aerial map's upper-left corner (a raster's
-  corner, as GDAL gives it), x East, y *South* (row = (y - origin_y) / res), and every
-  height, the cameras' and the DSMs', minus the original DSM's mean elevation, which is
-  not published. Their PnP runs in (x, -y, z) (avl_utils.estimate_drone_pose_anyvisloc):
-  that is the scene's local ENU, ``pose_w2c`` is read in it and must put the camera at
-  ``xyz``. Their baseline looks DSM cells up by rounding (avl_utils.sample_dsm_local),
-  half a cell from the corner convention: 15 m on the 30 m satellite DSM. No CRS is
-  published: a local transverse Mercator stands in (WGS84 outputs then mean nothing).
+  satellite_dsm.npy and samples Lxx_NNNN.npz (README.md 221-241; avl_data.py 115-143
+  finds scenes by the JSON, samples by L??_????.npz). The JSON's ``modes.{aerial,
+  satellite}`` give ``map_path`` and ``dsm_path`` (relative to the JSON),
+  ``map_resolution[2]``, ``dsm_resolution[2]``, ``map_origin_local[2]`` and
+  ``dsm_origin_local[2]``, the DSM's origin relative to the map's
+  (avl_utils._reference_view_from_json, 627-660). A sample holds ``image`` (H x W x 3
+  RGB, or empty with ``image_relpath`` naming the file: avl_data.py 207-210), ``K`` (of
+  the stored image), ``dist[5]`` (OpenCV order, passed to their solvePnPRansac),
+  ``pose_w2c`` (4x4), ``xyz``, ``euler_deg`` ([roll, pitch, yaw]; yaw clockwise from
+  North, pitch from nadir: avl_utils.view_center_anyvisloc 765-800), ``scene_id`` and
+  ``sample_id``. The local frame has its origin at "the upper-left geographic
+  coordinate of the aerial reference map" (GROUND_TRUTH.md 72; read as the raster's
+  corner, as GDAL gives it), x East, y *South* ("Dataset local y points downward",
+  avl_utils.estimate_drone_pose_anyvisloc 1417), and every height, the cameras' and the
+  DSMs', minus the original DSM's mean elevation, which is not published
+  (GROUND_TRUTH.md 72). Their PnP runs in (x, -y, z): that is the scene's local ENU.
+  No code of theirs reads ``pose_w2c``; it is read in (x, -y, z) and must put the
+  camera at ``xyz``, or the sample is refused. Their own code puts pixel (0, 0)'s
+  *centre* on a raster's origin (map keypoints: local = col * res + origin,
+  Match2Pos_all_anyvisloc 1558; DSM cells by rounding, sample_dsm_local 1228): half a
+  pixel from the corner reading, 15 m on the 30 m satellite DSM. No CRS is published:
+  a local transverse Mercator stands in (WGS84 outputs then mean nothing).
 
 OrthoLoC, KIND ortholoc (github.com/deepscenario/OrthoLoC: README.md "Structure of the
 Dataset" and "Sample", ortholoc/dataset/OrthoLoC.py, ortholoc/utils/pose.py)
-  ROOT/{train,val,test_inPlace,test_outPlace}/L{location}_{R|xDOP|xDSM|xDOPDSM}{index}.npz,
-  keys sample_id, image_query, point_map (per-pixel world XYZ, NaN where nothing),
-  image_dop, dsm (x, y, z of each pixel's centre, NaN where no data), scale (m/px),
-  extrinsics (3x4 world->camera, OpenCV; the benchmark's truth, not
-  extrinsics_refined), intrinsics, keypoints, vertices, faces. Each sample has its own
-  orthophoto, so each becomes a scene; the point map becomes the frame's depth. World z
-  is up; no CRS is published (a local transverse Mercator stands in).
+  ROOT/{train,val,test_inPlace,test_outPlace}/L{location}_{R|xDOP|xDSM|xDOPDSM}{index}.npz
+  (README.md 170-213; the loader searches recursively), keys sample_id, image_query,
+  point_map (per-pixel world XYZ, NaN where nothing), image_dop, dsm (x, y, z of each
+  pixel's centre, NaN where no data: the loader takes dsm[0, 0] as the raster's offset
+  and pixel = (world - offset) / scale, pose.compute_raster_intrinsics_extrinsics),
+  scale (m/px), extrinsics (3x4 world->camera, OpenCV axes: the demo's
+  urban_residential_extrinsics.json looks along camera +z down onto a z-up world; the
+  benchmark's truth, not extrinsics_refined, OrthoLoC.py use_refined_extrinsics=False),
+  intrinsics (pixels, OpenCV's pixel-centre origin: pose.opencv_to_colmap_intrinsics
+  adds 0.5 for COLMAP), keypoints, vertices, faces. A sample whose image_query is all
+  zero is dropped by their loader (OrthoLoC.py getitem_np) and skipped here. Each
+  sample has its own orthophoto, so each becomes a scene; the point map becomes the
+  frame's depth. World z is up; no CRS is published (the demo's GeoTIFFs label a local
+  metric frame EPSG:4326), so a local transverse Mercator stands in.
 
 UAV-VisLoc, KIND uav-visloc (github.com/IntelliSensing/UAV-VisLoc README.md, "More
-detailed file structure"; the download's column names, which its README_example.txt
-explains and issue 3 quotes)
+detailed file structure"; the download's README_example.txt, as issue 3 and an audit
+of the sample release quote it; its GitHub issues)
   ROOT/satellite_coordinates_range.csv (mapname, LT_lat_map, LT_lon_map, RB_lat_map,
-  RB_lon_map, region; some downloads spell it "satellite_ coordinates_range.csv"),
-  ROOT/NN/drone/NN_XXXX.JPG, ROOT/NN/satelliteNN.tif (a WGS84 GeoTIFF; the range file's
-  corners georeference one that is not) and ROOT/NN/NN.csv (num, filename, date, lat,
-  lon, height, Omega, Kappa, Phi1, Phi2: lat/lon of the image centre, Phi1 the heading,
-  Phi2 a less trusted one). Nadir images. Not published: the camera (issues 4 and 8
-  ask for it), so the field of view is the user's (--hfov); the datum of ``height``
-  (issue 6 asks); the axes of Omega and Kappa (a few degrees), which are not used: the
-  frames are nadir with yaw Phi1 (Phi2 where Phi1 is blank). There is no DSM: the map
-  gets a flat one at the ground height (``height`` is then read as above that ground)
-  or the user's terrain DEM, and PnP lifts every keypoint onto that surface: a roof or
-  a hillside it does not know pulls the fix, more the higher it is. The frames are
-  stored at most ``max_side`` pixels wide (twice the localizer's default query_edge).
+  RB_lon_map, region; some downloads spell it "satellite_ coordinates_range.csv", the
+  sample release's row names NN.tif), ROOT/NN/drone/NN_XXXX.JPG (no EXIF),
+  ROOT/NN/satelliteNN.tif (a WGS84 GeoTIFF; the range file's corners georeference one
+  that is not; flight 09's is four tiles, issue 9) and ROOT/NN/NN.csv (num, filename,
+  date, lat, lon, height, Omega, Kappa, Phi1, Phi2: lat/lon of the image centre, Omega
+  the pitch, Kappa the roll, Phi1 the yaw, Phi2 a less trusted yaw; a CSV without
+  the Phi columns skips its flight). Phi1 (README.md 35: "drone heading angle (Phi)")
+  is read as a compass heading, degrees clockwise from true north (magnetic or true is
+  not said), along which the image's top points, and turned into the UTM grid by the
+  meridian convergence (deco_core.north; about 1.6 degrees at Taizhou, flight 03). The
+  authors state no convention; github.com/YousefAyman005/UAV_Localization (d821913)
+  measured it on the real frames: helpers/utils.py metric_crop ("compass-convention
+  (CW from north); pass Phi1 directly") turns a crop so that its top points along the
+  heading, analyze/check_crop_rotation.py matches frames against crops turned by +Phi1
+  and by -Phi1, and cache/yaw_calibration.json keeps what +Phi1 leaves per flight leg:
+  -23 to +14 degrees (flight 08), 15 of 18 legs within 9. Two scripts turn frames the
+  other way, unmeasured: that repository's caption_crops (its north_up_drone calls it
+  the opposite sign) and a crop script whose comment says to adjust the sign to the
+  CSV's definition. Not published: the camera (issues 4, 8 and 11 ask for it), so the
+  field of view is the user's (--hfov); the datum of ``height`` (issue 6 asks); the
+  signs of Omega and Kappa (a few degrees), which are not used: the frames are nadir
+  with yaw Phi1 (Phi2 where Phi1 is blank). There is no DSM: the map gets a flat one
+  at the ground height (``height`` is then read as above that ground) or the user's
+  terrain DEM, and PnP lifts every keypoint onto that surface: a roof or a hillside it
+  does not know pulls the fix, more the higher it is. The frames are stored at most
+  ``max_side`` pixels wide (twice the localizer's default query_edge).
 """
 
 from __future__ import annotations
@@ -57,6 +88,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import shutil
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -78,6 +110,7 @@ from rasterio.windows import Window
 from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_centre_from_extrinsic,
                                 camera_to_world, matrix_to_quaternion)
 from deco_core.camera import Intrinsics
+from deco_core.north import NorthAlignment, convergence_deg
 from deco_core.rasterlayout import add_overviews, tiled
 from deco_tools.scene_cache import cache_root, cached_build, with_core_imports
 
@@ -89,6 +122,11 @@ MANIFEST = "dataset.json"
 
 class AdapterError(ValueError):
     """A dataset file that does not have the expected contents."""
+
+
+class SkippedSample(AdapterError):
+    """A sample the dataset's own loader leaves out; a conversion of many skips it
+    and says so."""
 
 
 @dataclass(frozen=True)
@@ -312,6 +350,9 @@ def convert_ortholoc(sample: str | Path, out_dir: str | Path, crs: str = LOCAL_T
     """One scene from one OrthoLoC sample; the point map becomes the frame's depth."""
     sample = Path(sample)
     d = _load_npz(sample, ORTHOLOC_FIELDS, ("scale",))
+    image = _rgb_uint8(d["image_query"], f"{sample}: image_query")
+    if not image.any():  # their loader drops these (OrthoLoC.py getitem_np, "Empty image found")
+        raise SkippedSample(f"{sample}: image_query is all zero (an empty sample OrthoLoC's loader drops)")
     dsm_xyz = np.asarray(d["dsm"], float)
     dop = _rgb_uint8(d["image_dop"], f"{sample}: image_dop")
     if dsm_xyz.ndim != 3 or dsm_xyz.shape[2] != 3 or dsm_xyz.shape[:2] != dop.shape[:2] or min(dop.shape[:2]) < 2:
@@ -340,7 +381,6 @@ def convert_ortholoc(sample: str | Path, out_dir: str | Path, crs: str = LOCAL_T
         raise AdapterError(f"{sample}: extrinsics must be 3x4, got shape {M.shape}")
     R_cw, t = M[:3, :3], M[:3, 3]
     centre = camera_centre_from_extrinsic(M) - np.array([origin[0], origin[1], 0.0])
-    image = _rgb_uint8(d["image_query"], f"{sample}: image_query")
     pm = np.asarray(d["point_map"], float)
     if pm.shape != image.shape[:2] + (3,):
         raise AdapterError(f"{sample}: point_map must be {image.shape[:2] + (3,)} like image_query, got {pm.shape}")
@@ -449,10 +489,13 @@ def convert_uavvisloc(flight_dir: str | Path, out_dir: str | Path, hfov_deg: flo
         h, w = image.shape[:2]
         f = (w / 2) / math.tan(math.radians(hfov_deg) / 2)
         intr = Intrinsics(f, f, (w - 1) / 2, (h - 1) / 2, w, h)
-        R_wc = camera_to_world(Attitude(yaw=row["yaw"], pitch=90.0, roll=0.0))
+        # Phi1 is against true north, the scene's axes are the UTM grid's (deco_core.north)
+        north = NorthAlignment(convergence_deg(utm, row["lat"], row["lon"]))
+        R_wc = north.to_grid(camera_to_world(Attitude(yaw=row["yaw"], pitch=90.0, roll=0.0)))
         centre = np.array([ee - geo.origin_e, nn - geo.origin_n, row["height"] - origin_h])
         folder.add(row["id"], image, intr, R_wc, centre, stamp_ns=stamp)
-    notes = (f"UAV-VisLoc flight {flight.name}: {terrain.describe()}; nadir frames, yaw = Phi1 (Omega, Kappa unused), "
+    notes = (f"UAV-VisLoc flight {flight.name}: {terrain.describe()}; nadir frames, yaw = Phi1 clockwise from true "
+             "north, the image's top along it, turned to grid north (Omega, Kappa unused), "
              f"hfov {hfov_deg:g} deg given (no intrinsics published), truth = the CSV's GNSS lat/lon")
     if skipped:
         notes += f"; {skipped} row(s) without a heading (Phi1 and Phi2 blank) skipped"
@@ -530,22 +573,56 @@ class _SourceMap:
 
 def _uavvisloc_maps(flight: Path) -> list[_SourceMap]:
     """Each satellite*.tif of the flight, georeferenced by itself or, where it is
-    not, by the range file's corners (WGS84)."""
+    not, by the range file's corners (WGS84). Flight 09 ships its map as tiles
+    satellite09_RR-CC.tif with one range row, satellite09.tif's (issue 9): an
+    ungeoreferenced tile takes its place in that row's corners by its grid position,
+    as github.com/YousefAyman005/UAV_Localization helpers/utils.py
+    load_flight09_tiles (c74fb7a) places them."""
     tifs = sorted(flight.glob("satellite*.tif"))
     if not tifs:
         raise AdapterError(f"{flight / f'satellite{flight.name}.tif'}: the flight's satellite map is missing")
-    maps = []
+    maps, tiles = [], {}
     for tif in tifs:
         try:
             with _open_map(tif) as src:
                 crs, transform, width, height = src.crs, src.transform, src.width, src.height
         except RasterioIOError as exc:
             raise AdapterError(f"{tif}: cannot be read as a raster ({exc})") from None
+        tile = _TILE_NAME.fullmatch(tif.name)
+        if (crs is None or transform.is_identity) and tile:
+            tiles.setdefault(tile["map"], {})[(int(tile["row"]), int(tile["col"]))] = (tif, width, height)
+            continue
         if crs is None or transform.is_identity:
-            lt_lat, lt_lon, rb_lat, rb_lon = _range_corners(flight.parent, tif)
+            lt_lat, lt_lon, rb_lat, rb_lon = _range_corners(flight.parent, tif, tif.name)
             crs = CRS.from_epsg(4326)
             transform = from_bounds(lt_lon, rb_lat, rb_lon, lt_lat, width, height)
         maps.append(_SourceMap(tif, CRS.from_user_input(crs), transform, width, height))
+    for name, grid in tiles.items():
+        maps += _grid_tiles(flight, f"{name}.tif", grid)
+    return maps
+
+
+_TILE_NAME = re.compile(r"(?P<map>satellite\d+)_(?P<row>\d+)-(?P<col>\d+)\.tif")
+
+
+def _grid_tiles(flight: Path, mapname: str, grid: dict) -> list[_SourceMap]:
+    """The tiles of one map, laid out by row and column inside the range file's
+    corners for ``mapname``: columns as wide as the first row's tiles, rows as tall
+    as the first column's."""
+    rows, cols = sorted({r for r, _ in grid}), sorted({c for _, c in grid})
+    missing = [f"{r:02d}-{c:02d}" for r in rows for c in cols if (r, c) not in grid]
+    if missing:
+        raise AdapterError(f"{flight}: the tiles of {mapname} do not fill a grid; missing {', '.join(missing)}")
+    widths = [grid[(rows[0], c)][1] for c in cols]
+    heights = [grid[(r, cols[0])][2] for r in rows]
+    lt_lat, lt_lon, rb_lat, rb_lon = _range_corners(flight.parent, grid[(rows[0], cols[0])][0], mapname)
+    dlon, dlat = (rb_lon - lt_lon) / sum(widths), (lt_lat - rb_lat) / sum(heights)
+    maps = []
+    for i, r in enumerate(rows):
+        for j, c in enumerate(cols):
+            tif, width, height = grid[(r, c)]
+            transform = from_origin(lt_lon + sum(widths[:j]) * dlon, lt_lat - sum(heights[:i]) * dlat, dlon, dlat)
+            maps.append(_SourceMap(tif, CRS.from_epsg(4326), transform, width, height))
     return maps
 
 
@@ -557,20 +634,22 @@ def _open_map(path: Path):
         return rasterio.open(path)
 
 
-def _range_corners(root: Path, tif: Path) -> tuple[float, float, float, float]:
+def _range_corners(root: Path, tif: Path, mapname: str) -> tuple[float, float, float, float]:
+    """LT_lat, LT_lon, RB_lat, RB_lon of ``mapname`` (satelliteNN.tif; the sample
+    release spells it NN.tif)."""
     path = next((root / name for name in RANGE_FILES if (root / name).is_file()), None)
     if path is None:
         raise AdapterError(f"{tif}: not georeferenced, and {root / RANGE_FILES[0]} (its corners) is missing")
     with open(path, newline="", encoding="utf-8-sig") as fh:
         for r in csv.DictReader(fh):
             r = {k.strip(): (v or "").strip() for k, v in r.items() if k is not None}
-            if r.get("mapname") in (tif.name, tif.name.removeprefix("satellite")):
+            if r.get("mapname") in (mapname, mapname.removeprefix("satellite")):
                 try:
                     return tuple(float(r[k]) for k in ("LT_lat_map", "LT_lon_map", "RB_lat_map", "RB_lon_map"))
                 except (KeyError, ValueError):
-                    raise AdapterError(f"{path}: row {tif.name} needs numbers LT_lat_map, LT_lon_map, RB_lat_map, "
+                    raise AdapterError(f"{path}: row {mapname} needs numbers LT_lat_map, LT_lon_map, RB_lat_map, "
                                        "RB_lon_map") from None
-    raise AdapterError(f"{path}: no row with mapname {tif.name} (the corners of an ungeoreferenced map)")
+    raise AdapterError(f"{path}: no row with mapname {mapname} (the corners of an ungeoreferenced map)")
 
 
 def _utm_crs(lon: float, lat: float) -> CRS:
@@ -597,7 +676,7 @@ def _warp_ortho(maps: list[_SourceMap], utm: CRS, bounds: tuple[float, float, fl
     profile = tiled(dict(driver="GTiff", width=width, height=height, count=3, dtype="uint8", crs=utm,
                          transform=transform, compress="deflate"))
     strip = 1024
-    with rasterio.open(path, "w", **profile) as dst:
+    with rasterio.open(path, "w+", **profile) as dst:  # w+: a later tile reads what is written
         for i, m in enumerate(maps):
             with _open_map(m.path) as src:
                 if src.count not in (1, 3, 4):
@@ -722,12 +801,18 @@ def prepare_dataset(kind: str, path: str | Path, options: DatasetOptions = Datas
                            "(other files, or other inputs or options); give a new or empty folder")
 
     def build(tmp: Path) -> None:
+        scenes, skipped = [], list(plan.skipped)
         for name, convert in plan.scenes:
-            convert(tmp / name)
-        scenes = [name for name, _ in plan.scenes]
+            try:
+                convert(tmp / name)
+                scenes.append(name)
+            except SkippedSample as exc:
+                skipped.append(f"{name} skipped: {exc}")
+        if not scenes:
+            raise AdapterError(f"{source}: every sample was skipped; " + "; ".join(skipped))
         (tmp / MANIFEST).write_text(json.dumps({"key": key, "kind": kind, "source": str(source),
                                                 "options": _json_options(options), "scenes": scenes,
-                                                "skipped": list(plan.skipped)}, indent=1))
+                                                "skipped": skipped}, indent=1))
 
     if out is None:
         cached_build(root, build)

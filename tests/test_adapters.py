@@ -23,15 +23,15 @@ import cv2
 import numpy as np
 import pytest
 import rasterio
-from pyproj import Transformer
+from pyproj import Geod, Transformer
 from rasterio.transform import from_origin
 from rasterio.warp import Resampling, calculate_default_transform, reproject
 
-from deco_core.attitude import Attitude, camera_to_world, extrinsic_from_pose
+from deco_core.attitude import Attitude, attitude_from_camera_to_world, camera_to_world, extrinsic_from_pose
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig
-from deco_tools.adapters import (AdapterError, DatasetOptions, Terrain, convert_anyvisloc, convert_ortholoc,
-                                 convert_uavvisloc, prepare_dataset)
+from deco_tools.adapters import (AdapterError, DatasetOptions, SkippedSample, Terrain, convert_anyvisloc,
+                                 convert_ortholoc, convert_uavvisloc, prepare_dataset)
 from deco_tools.cli import main as deco
 from deco_tools.dataset import load_scene
 from deco_tools.evaluate import scene_reference_map
@@ -228,6 +228,64 @@ def test_ortholoc_names_a_malformed_sample(tmp_path):
         convert_ortholoc(tmp_path / "junk.npz", tmp_path / "scene4")
 
 
+# ortholoc/assets/demo/urban_residential_{extrinsics,intrinsics}.json of
+# github.com/deepscenario/OrthoLoC (d931732), as published: pose_w2c and K of a
+# 1024 x 768 query over the demo's DOP (0.18 m, x -92.82..+91.5, y +92.84 down).
+ORTHOLOC_DEMO_W2C = np.array([[0.10554596036672592, -0.9943498969078064, 0.01132544782012701, -10.356325149536133],
+                              [-0.9026838541030884, -0.10058131814002991, -0.4183841347694397, -22.606689453125],
+                              [0.41715937852859497, 0.03393545746803284, -0.9081996083259583, 101.86456298828125]])
+ORTHOLOC_DEMO_K = np.array([[772.4036254882812, 0.0, 516.1470947265625], [0.0, 772.4036254882812, 385.53125],
+                            [0.0, 0.0, 1.0]])
+
+
+def test_ortholoc_the_published_demo_pose_is_world_to_camera_with_opencv_axes(tmp_path):
+    """Read as world->camera with OpenCV axes, the demo's pose is a camera 83 m over
+    its DOP looking 65 degrees down, and its point map (here: the ground z = 0 seen
+    through that pose) is in front of it: read as camera->world, or with OpenGL's
+    -z forward, it would look up and see none of the ground."""
+    R, t = ORTHOLOC_DEMO_W2C[:, :3], ORTHOLOC_DEMO_W2C[:, 3]
+    centre = -R.T @ t
+    u, v = np.meshgrid(np.arange(1024, dtype=float), np.arange(768, dtype=float))
+    rays = np.stack([(u - ORTHOLOC_DEMO_K[0, 2]) / ORTHOLOC_DEMO_K[0, 0],
+                     (v - ORTHOLOC_DEMO_K[1, 2]) / ORTHOLOC_DEMO_K[1, 1], np.ones_like(u)], axis=-1) @ R
+    with np.errstate(divide="ignore"):
+        s = np.where(rays[..., 2] < 0, -centre[2] / rays[..., 2], np.nan)   # z-depth: the camera ray's z is 1
+    point_map = centre + s[..., None] * rays
+    cols, rows = np.meshgrid(np.arange(1024), np.arange(1024))
+    dsm = np.stack([-92.82 + (cols + 0.5) * 0.18, 92.84 - (rows + 0.5) * 0.18, np.zeros(cols.shape)], axis=-1)
+    path = tmp_path / "test_inPlace" / "L01_R0000.npz"
+    path.parent.mkdir()
+    np.savez(path, sample_id="L01_R0000", image_query=TEXTURE[:768, :1024], point_map=point_map,
+             image_dop=TEXTURE[:1024, :1024], dsm=dsm, scale=np.array([0.18, 0.18]), extrinsics=ORTHOLOC_DEMO_W2C,
+             intrinsics=ORTHOLOC_DEMO_K, keypoints=np.zeros((0, 3)), vertices=np.zeros((0, 3)),
+             faces=np.zeros((0, 3), np.int64), extrinsics_refined=ORTHOLOC_DEMO_W2C)
+    conv = load_scene(convert_ortholoc(path, tmp_path / "scene"))
+    (frame,) = conv.frames
+    np.testing.assert_allclose(frame.position_crs, [-61.807, -16.028, 83.172], atol=1e-3)
+    att = attitude_from_camera_to_world(frame.R_wc)
+    assert att.pitch == pytest.approx(65.3, abs=0.1) and att.yaw == pytest.approx(85.3, abs=0.1)
+    depth = frame.load_depth()
+    assert np.isfinite(depth).mean() > 0.99
+    np.testing.assert_allclose(depth[np.isfinite(s)], s[np.isfinite(s)], rtol=1e-5)
+
+
+def test_ortholoc_an_empty_sample_is_skipped_as_their_loader_drops_it(tmp_path):
+    root = tmp_path / "OrthoLoC"
+    write_ortholoc(root / "test_inPlace", 0, "L01_R0000.npz")
+    empty, _, _ = write_ortholoc(root / "test_inPlace", 1, "L01_R0001.npz")
+    d = dict(np.load(empty))
+    d["image_query"] = np.zeros_like(d["image_query"])
+    np.savez(empty, **d)
+    with pytest.raises(SkippedSample, match=r"L01_R0001\.npz: image_query is all zero"):
+        convert_ortholoc(empty, tmp_path / "one")
+    assert not (tmp_path / "one").exists()
+    made = prepare_dataset("ortholoc", root, out=tmp_path / "out")
+    assert [s.name for s in made.scenes] == ["test_inPlace-L01_R0000"]
+    assert any(n.startswith("test_inPlace-L01_R0001 skipped:") and "all zero" in n for n in made.notes)
+    with pytest.raises(AdapterError, match="every sample was skipped"):
+        prepare_dataset("ortholoc", empty, out=tmp_path / "out2")
+
+
 # -- UAV-VisLoc ---------------------------------------------------------------------------
 
 UTM51 = "EPSG:32651"
@@ -235,8 +293,10 @@ VISLOC_EN = (235_000.0, 3_584_000.0)   # near Taizhou (flight 03 of the sample r
 HFOV = 60.0
 VISLOC_CAMERA = Intrinsics(200 / np.tan(np.radians(HFOV / 2)), 200 / np.tan(np.radians(HFOV / 2)), 199.5, 149.5,
                            400, 300)
+# (local centre, Phi1: degrees clockwise from true north)
 VISLOC_POSES = [((150.0, -150.0, GROUND + 100.0), 35.0), ((140.0, -160.0, GROUND + 110.0), 215.0),
                 ((160.0, -145.0, GROUND + 95.0), 300.0)]
+_TO_UTM51 = Transformer.from_crs("EPSG:4326", UTM51, always_xy=True)
 
 
 def _visloc_lonlat(c):
@@ -245,34 +305,79 @@ def _visloc_lonlat(c):
     return lon, lat
 
 
-def write_uavvisloc(root):
-    """ROOT/03/ as README.md draws it: drone/03_000N.JPG, satellite03.tif (WGS84), 03.csv."""
-    flight = root / "03"
-    (flight / "drone").mkdir(parents=True)
+def _grid_bearing(c, phi1: float) -> float:
+    """The UTM grid bearing of the true heading ``phi1`` at ``c``: 100 m along the
+    geodesic, both ends projected (not deco_core.north's meridian step)."""
+    lon, lat = _visloc_lonlat(c)
+    lon2, lat2, _ = Geod(ellps="WGS84").fwd(lon, lat, phi1, 100.0)
+    (e0, e1), (n0, n1) = _TO_UTM51.transform([lon, lon2], [lat, lat2])
+    return float(np.degrees(np.arctan2(e1 - e0, n1 - n0)))
+
+
+def _render_heading_up(centre, bearing: float, K: Intrinsics = VISLOC_CAMERA, ground: float = GROUND):
+    """A nadir frame of the flat world whose top points along the grid ``bearing``
+    (clockwise from grid north) and whose right is 90 degrees clockwise of it: the
+    texture sampled along those two axes, as a heading-turned crop of the map
+    (github.com/YousefAyman005/UAV_Localization helpers/utils.py metric_crop); no
+    deco_core rotation is used."""
+    b = np.radians(bearing)
+    top, right = np.array([np.sin(b), np.cos(b)]), np.array([np.cos(b), -np.sin(b)])
+    metres_per_px = (centre[2] - ground) / K.fx
+    u, v = np.meshgrid(np.arange(K.width, dtype=float), np.arange(K.height, dtype=float))
+    xy = np.asarray(centre[:2]) + metres_per_px * ((u - K.cx)[..., None] * right - (v - K.cy)[..., None] * top)
+    col, row = (xy[..., 0] / GSD - 0.5).astype(np.float32), (-xy[..., 1] / GSD - 0.5).astype(np.float32)
+    return cv2.remap(TEXTURE, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def _satellite03():
+    """The world's texture as a WGS84 raster: (bands x H x W, transform)."""
     src_transform = from_origin(VISLOC_EN[0], VISLOC_EN[1], GSD, GSD)
     dst_transform, w, h = calculate_default_transform(UTM51, "EPSG:4326", SIZE, SIZE,
                                                       *rasterio.transform.array_bounds(SIZE, SIZE, src_transform))
     sat = np.zeros((3, h, w), np.uint8)
     reproject(np.moveaxis(TEXTURE, -1, 0), sat, src_transform=src_transform, src_crs=UTM51,
               dst_transform=dst_transform, dst_crs="EPSG:4326", resampling=Resampling.bilinear)
+    return sat, dst_transform
+
+
+def write_uavvisloc(root):
+    """ROOT/03/ as README.md draws it: drone/03_000N.JPG, satellite03.tif (WGS84), 03.csv."""
+    flight = root / "03"
+    (flight / "drone").mkdir(parents=True)
+    sat, transform = _satellite03()
+    h, w = sat.shape[1:]
     with rasterio.open(flight / "satellite03.tif", "w", driver="GTiff", width=w, height=h, count=3, dtype="uint8",
-                       crs="EPSG:4326", transform=dst_transform) as dst:
+                       crs="EPSG:4326", transform=transform) as dst:
         dst.write(sat)
-    west, north = dst_transform.c, dst_transform.f
+    west, north = transform.c, transform.f
     (root / "satellite_coordinates_range.csv").write_text(
         "mapname,LT_lat_map,LT_lon_map,RB_lat_map,RB_lon_map,region\n"
-        f"satellite03.tif,{north},{west},{north + h * dst_transform.e},{west + w * dst_transform.a},Taizhou\n")
+        f"satellite03.tif,{north},{west},{north + h * transform.e},{west + w * transform.a},Taizhou\n")
     lines = ["num,filename,date,lat,lon,height,Omega,Kappa,Phi1,Phi2"]
-    for i, (c, yaw) in enumerate(VISLOC_POSES, 1):
-        image, _, _ = _render(c, Attitude(yaw, 90.0, 0.0), VISLOC_CAMERA)
+    for i, (c, phi1) in enumerate(VISLOC_POSES, 1):
+        image = _render_heading_up(c, _grid_bearing(c, phi1))
         cv2.imwrite(str(flight / "drone" / f"03_{i:04d}.JPG"), image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 97])
         lon, lat = _visloc_lonlat(c)
-        phi1 = "" if i == 2 else f"{yaw:.6f}"          # a blank Phi1: Phi2 stands in
+        phi = "" if i == 2 else f"{phi1:.6f}"          # a blank Phi1: Phi2 stands in
         lines.append(f"{i},03_{i:04d}.JPG,2018-10-23T10:0{i}:00,{lat:.10f},{lon:.10f},{c[2]:.3f},1.2,-0.8,"
-                     f"{phi1},{yaw:.6f}")
+                     f"{phi},{phi1:.6f}")
     lines.append("4,03_0004.JPG,2018-10-23T10:09:00,32.35,120.05,466.0,0.1,0.2,,")   # no heading at all
     (flight / "03.csv").write_text("\n".join(lines) + "\n")
     return flight
+
+
+def _image_top_bearing(R_wc) -> float:
+    """Grid bearing of the image's up direction (camera -y) of a converted frame."""
+    up = R_wc @ np.array([0.0, -1.0, 0.0])
+    return float(np.degrees(np.arctan2(up[0], up[1])))
+
+
+def _bearing_error(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def _patch(img, x, y):
+    return img[int(y) - 8:int(y) + 8, int(x) - 8:int(x) + 8].astype(float)
 
 
 def test_uavvisloc_converted_poses_are_the_known_ones_on_a_flat_dsm(tmp_path):
@@ -281,19 +386,51 @@ def test_uavvisloc_converted_poses_are_the_known_ones_on_a_flat_dsm(tmp_path):
     assert conv.info.crs == UTM51 and len(conv.frames) == 3
     assert "flat DSM at 0 m" in conv.info.notes and "1 row(s) without a heading" in conv.info.notes
     refmap = scene_reference_map(conv, LocalizerConfig())
-    for frame, (c, yaw) in zip(conv.frames, VISLOC_POSES):
+    with rasterio.open(conv.ortho_path) as o:
+        ortho = np.moveaxis(o.read(), 0, -1)
+    for frame, (c, phi1) in zip(conv.frames, VISLOC_POSES):
         np.testing.assert_allclose(frame.position_crs, [c[0] + VISLOC_EN[0], c[1] + VISLOC_EN[1], c[2]], atol=1e-3)
-        np.testing.assert_allclose(frame.R_wc, camera_to_world(Attitude(yaw, 90.0, 0.0)), atol=1e-9)
+        # nadir, the image's top along Phi1 turned into the grid (1.5 degrees here: Phi1 read as grid north fails)
+        np.testing.assert_allclose(frame.R_wc[:, 2], [0.0, 0.0, -1.0], atol=1e-9)
+        assert _bearing_error(_image_top_bearing(frame.R_wc), _grid_bearing(c, phi1)) < 0.05
         assert frame.intrinsics.fx == pytest.approx(VISLOC_CAMERA.fx)
         assert frame.position_enu[2] - refmap.dsm_height(np.array([frame.position_enu[:2]]))[0] == pytest.approx(c[2])
         # the map carries the world where the frame says it flies
         col, row = refmap.ortho_pixel_from_local(np.array([frame.position_enu[:2]]))[0]
-        c_world = (c[0] / GSD - 0.5, -c[1] / GSD - 0.5)
-        patch = lambda img, x, y: img[int(y) - 8:int(y) + 8, int(x) - 8:int(x) + 8].astype(float)
-        with rasterio.open(conv.ortho_path) as o:
-            ortho = np.moveaxis(o.read(), 0, -1)
-        assert np.abs(patch(ortho, col, row) - patch(TEXTURE, *c_world)).mean() < 20
+        assert np.abs(_patch(ortho, col, row) - _patch(TEXTURE, c[0] / GSD - 0.5, -c[1] / GSD - 0.5)).mean() < 20
     assert [f.stamp_ns for f in conv.frames] == sorted(f.stamp_ns for f in conv.frames)
+
+
+def _reprojection_error(frame, refmap, ortho, R_wc) -> float:
+    """Mean |frame - the converted map seen through (R_wc, the frame's intrinsics and
+    centre)| over every fourth pixel, ground at the DSM's local 0."""
+    K = frame.intrinsics
+    u, v = np.meshgrid(np.arange(0, K.width, 4, dtype=float), np.arange(0, K.height, 4, dtype=float))
+    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u)], axis=-1) @ np.asarray(R_wc).T
+    p = np.asarray(frame.position_enu)
+    s = -p[2] / rays[..., 2]
+    xy = p[:2] + s[..., None] * rays[..., :2]
+    colrow = refmap.ortho_pixel_from_local(xy.reshape(-1, 2)).reshape(xy.shape).astype(np.float32)
+    seen = cv2.remap(ortho, colrow[..., 0], colrow[..., 1], cv2.INTER_LINEAR)
+    return float(np.abs(seen.astype(float) - frame.load_image()[::4, ::4].astype(float)).mean())
+
+
+def test_uavvisloc_frames_turned_by_phi1_are_their_map_seen_through_the_converted_pose(tmp_path):
+    """Each frame is the map cut along Phi1 (top along the heading, clockwise from
+    north; YousefAyman005/UAV_Localization cache/yaw_calibration.json measured the
+    real frames that way): seen through the converted pose the map is the frame
+    again, and it is not with Phi1's sign flipped or turned a quarter or a half."""
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV, Terrain(ground_height_m=GROUND)))
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    with rasterio.open(conv.ortho_path) as o:
+        ortho = np.ascontiguousarray(np.moveaxis(o.read(), 0, -1))
+    for frame, (c, phi1) in zip(conv.frames, VISLOC_POSES):
+        right = _reprojection_error(frame, refmap, ortho, frame.R_wc)
+        assert right < 12
+        grid = _grid_bearing(c, phi1)
+        for wrong in (-grid, grid + 90.0, grid - 90.0, grid + 180.0):
+            assert _reprojection_error(frame, refmap, ortho, camera_to_world(Attitude(wrong, 90.0, 0.0))) > 3 * right
 
 
 def test_uavvisloc_dem_replaces_the_flat_ground(tmp_path):
@@ -315,25 +452,51 @@ def test_uavvisloc_dem_replaces_the_flat_ground(tmp_path):
     assert "terrain DEM" in conv.info.notes
 
 
+def _ungeoreferenced(path, data):
+    with pytest.warns(rasterio.errors.NotGeoreferencedWarning):
+        with rasterio.open(path, "w", driver="GTiff", width=data.shape[2], height=data.shape[1], count=3,
+                           dtype="uint8") as dst:
+            dst.write(data)
+
+
+def _ortho_carries_the_world_under_the_frames(conv):
+    refmap = scene_reference_map(conv, LocalizerConfig())
+    with rasterio.open(conv.ortho_path) as o:
+        ortho = np.moveaxis(o.read(), 0, -1)
+    for frame, (c, _) in zip(conv.frames, VISLOC_POSES):
+        col, row = refmap.ortho_pixel_from_local(np.array([frame.position_enu[:2]]))[0]
+        assert np.abs(_patch(ortho, col, row) - _patch(TEXTURE, c[0] / GSD - 0.5, -c[1] / GSD - 0.5)).mean() < 20
+
+
 def test_uavvisloc_an_ungeoreferenced_map_takes_the_range_files_corners(tmp_path):
     flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
     with rasterio.open(flight / "satellite03.tif") as src:
         data = src.read()
     (flight / "satellite03.tif").unlink()
-    with pytest.warns(rasterio.errors.NotGeoreferencedWarning):
-        with rasterio.open(flight / "satellite03.tif", "w", driver="GTiff", width=data.shape[2], height=data.shape[1],
-                           count=3, dtype="uint8") as dst:
-            dst.write(data)
-    # the spelling some downloads carry
-    (flight.parent / "satellite_coordinates_range.csv").rename(flight.parent / "satellite_ coordinates_range.csv")
-    conv = load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV))
-    refmap = scene_reference_map(conv, LocalizerConfig())
-    c = VISLOC_POSES[0][0]
-    col, row = refmap.ortho_pixel_from_local(np.array([conv.frames[0].position_enu[:2]]))[0]
-    with rasterio.open(conv.ortho_path) as o:
-        ortho = np.moveaxis(o.read(), 0, -1)
-    patch = lambda img, x, y: img[int(y) - 8:int(y) + 8, int(x) - 8:int(x) + 8].astype(float)
-    assert np.abs(patch(ortho, col, row) - patch(TEXTURE, c[0] / GSD - 0.5, -c[1] / GSD - 0.5)).mean() < 20
+    _ungeoreferenced(flight / "satellite03.tif", data)
+    # the spellings the sample release carries: a blank in the file name, mapname 03.tif
+    rng = flight.parent / "satellite_coordinates_range.csv"
+    rng.rename(flight.parent / "satellite_ coordinates_range.csv")
+    text = (flight.parent / "satellite_ coordinates_range.csv").read_text()
+    (flight.parent / "satellite_ coordinates_range.csv").write_text(text.replace("satellite03.tif,", "03.tif,"))
+    _ortho_carries_the_world_under_the_frames(load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV)))
+
+
+def test_uavvisloc_a_map_in_ungeoreferenced_tiles_is_laid_out_in_its_range_row(tmp_path):
+    """Flight 09's map comes as satellite09_RR-CC.tif with one range row for
+    satellite09.tif (UAV-VisLoc issue 9): here flight 03's, cut into 2 x 2 tiles of
+    unequal size."""
+    flight = write_uavvisloc(tmp_path / "UAV-VisLoc")
+    (flight / "satellite03.tif").unlink()
+    sat, _ = _satellite03()
+    r, c = sat.shape[1] * 2 // 5, sat.shape[2] * 3 // 5
+    for (i, j), tile in {(1, 1): sat[:, :r, :c], (1, 2): sat[:, :r, c:], (2, 1): sat[:, r:, :c],
+                         (2, 2): sat[:, r:, c:]}.items():
+        _ungeoreferenced(flight / f"satellite03_{i:02d}-{j:02d}.tif", np.ascontiguousarray(tile))
+    _ortho_carries_the_world_under_the_frames(load_scene(convert_uavvisloc(flight, tmp_path / "scene", HFOV)))
+    (flight / "satellite03_02-01.tif").unlink()
+    with pytest.raises(AdapterError, match="the tiles of satellite03.tif do not fill a grid; missing 02-01"):
+        convert_uavvisloc(flight, tmp_path / "scene2", HFOV)
 
 
 def test_uavvisloc_a_flight_without_headings_is_skipped_and_said(tmp_path):
