@@ -16,6 +16,7 @@ from functools import partial
 from typing import Callable
 
 from deco_core.config import LocalizerConfig, full_budget_config, tracking_config
+from deco_core.conventional import configure_for_ortho, ortho_kind
 from deco_core.localizer import Localizer
 from deco_core.mapdb import MapDatabase, detector_identity
 from deco_core.models import pipelines
@@ -153,13 +154,14 @@ class SharedSessions:
 
 def build_localizer(config: LocalizerConfig, refmap: ReferenceMap, shared: SharedSessions | None = None) -> Localizer:
     """The localizer ``config`` describes over ``refmap``, wired as the node runs it
-    (ONNX models from the export cache), configured for what its DSM is
-    (deco_core.terrain). ``shared``: the sessions and caches it shares
+    (ONNX models from the export cache), configured for what its DSM and orthophoto
+    are (deco_core.terrain, deco_core.conventional). ``shared``: the sessions and caches it shares
     with other localizers over the same map (default: its own)."""
     shared = shared or SharedSessions(refmap)
     if shared.refmap is not refmap:
         raise ValueError("the shared sessions belong to another reference map")
     config = configure_for_map(config, dsm_kind(refmap.dsm.path, refmap.dsm_cell_m, config.terrain))
+    config = configure_for_ortho(config, ortho_kind(refmap.ortho.path, config.map))
     tracked = tracking_config(config)
     tracking = None if tracked is config else (shared.query_detector(tracked), shared.reference(tracked))
     return Localizer(config, refmap, shared.query_detector(config), shared.matcher(config), shared.reference(config),

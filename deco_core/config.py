@@ -483,6 +483,19 @@ class MapConfig:
                                                "within 30 deg and 2 levels holds are detected between frames (each "
                                                "a 512 px detection: seconds a frame may wait for, 0.4-0.6 GB more of "
                                                "arena); off: the patch goes without them")
+    ortho_kind: str = option("auto", "what the orthophoto is: true (rectified onto the surface model: an "
+                                     "OpenDroneMap orthophoto), conventional (rectified onto the bare terrain, "
+                                     "what stands above it leaned away from each survey photo's nadir: most "
+                                     "national and commercial orthos not sold as true); auto: the ortho GeoTIFF's "
+                                     "ORTHO_KIND tag, else true", choices=("auto", "true", "conventional"))
+    lean_max_height_m: float = option(2.0, "on a conventional ortho, matches whose reference point stands more than "
+                                           "this above the local terrain are not lifted into PnP: a roof there is "
+                                           "displaced from where the DSM has it by its height times its distance "
+                                           "from the survey photo's nadir over the flying height (photos 600 m up: "
+                                           "a 20 m roof 2-6 m); 0: every match is lifted", range=(0.0, 1000.0))
+    lean_terrain_window_m: float = option(50.0, "the local terrain under a reference point is the DSM's opening "
+                                                "over a square this wide: wider than the largest building, so that "
+                                                "no roof is taken for ground", range=(1.0, 2000.0))
 
     def __post_init__(self) -> None:
         check_options(self)
@@ -868,6 +881,11 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     if config.terrain.dsm_kind == "surface" or not config.terrain.ground_prior:
         why = ("terrain.dsm_kind is surface" if config.terrain.ground_prior else "terrain.ground_prior is false")
         inert("terrain", why, keep=("terrain.dsm_kind", "terrain.min_cell_m", "terrain.ground_prior"))
+    if config.map.ortho_kind == "true":
+        inert("map.lean_max_height_m", "map.ortho_kind is true: nothing in it leans")
+        inert("map.lean_terrain_window_m", "map.ortho_kind is true: nothing in it leans")
+    elif config.map.lean_max_height_m == 0:
+        inert("map.lean_terrain_window_m", "map.lean_max_height_m is 0: every match is lifted")
     if config.mode == "deco" and r.enabled and not r.trust_first_inliers:
         inert("refine.trust_min_covis", "refine.trust_first_inliers is false")
     if config.depth.source != "onnx":

@@ -27,6 +27,7 @@ from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_
                                 gravity_in_camera, rotation_angle_deg)
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig, runs_depth
+from deco_core.conventional import checks_lean, height_above_terrain
 from deco_core.covis import (CovisMap, Selection, covisibility_map, dominant_plane_gravity, resize_covis_map,
                              select_baseline, select_deco, top_k)
 from deco_core.depth_check import DepthCheck, check_learned_map
@@ -121,6 +122,12 @@ class LocalizationResult:
     num_reference: int = 0
     num_matches: int = 0
     num_correspondences: int = 0
+    num_leaning: int = 0
+    """Matches not lifted: on a conventional ortho, reference points above the terrain
+    (deco_core.conventional)."""
+    leaning_fallback: bool = False
+    """On a conventional ortho the ground matches alone gave no fix, so every match was
+    lifted."""
     num_inliers: int = 0
     inlier_ratio: float = float("nan")
     reprojection_rmse_px: float = float("nan")
@@ -164,7 +171,9 @@ class LocalizationResult:
             "position_wgs84": arr(self.position_wgs84), "R_wc": arr(self.R_wc), "covariance": arr(self.covariance),
             "num_candidates": self.num_candidates, "num_selected": self.num_selected,
             "num_reference": self.num_reference, "num_matches": self.num_matches,
-            "num_correspondences": self.num_correspondences, "num_inliers": self.num_inliers,
+            "num_correspondences": self.num_correspondences, "num_leaning": self.num_leaning,
+            "leaning_fallback": self.leaning_fallback,
+            "num_inliers": self.num_inliers,
             "inlier_ratio": _finite_or_none(self.inlier_ratio),
             "reprojection_rmse_px": _finite_or_none(self.reprojection_rmse_px),
             "mean_covis_selected": _finite_or_none(self.mean_covis_selected),
@@ -213,6 +222,8 @@ class _Pass:
     reference: ReferencePatch
     matches: Matches | None = None
     num_correspondences: int = 0
+    num_leaning: int = 0
+    leaning_fallback: bool = False
     pnp: PnPResult | None = None
     inlier_mask: np.ndarray | None = None
     error: FrameError | None = None
@@ -715,28 +726,50 @@ class Localizer:
             # images are seen alike (LightGlue's positions): in the turned image
             query = p.selected if isinstance(matcher, GuidedMatcher) else turned_features(p.selected, p.selected.turns)
             p.matches = matcher.match(query, reference.features)
-        p.inlier_mask = np.zeros(len(p.matches), bool)
         with _timed(timings, Stage.LIFT, p.run):
             uv = p.selected.keypoints_xy[p.matches.indices[:, 0]].astype(np.float64)
             ref_xy = reference.local_xy(reference.features.keypoints_xy[p.matches.indices[:, 1]])
             z = self.refmap.dsm_height(ref_xy)
             lifted = np.isfinite(z)
-            pts2d, pts3d = uv[lifted], np.column_stack([ref_xy[lifted], z[lifted]])
+            leaning = np.zeros_like(lifted)
+            if checks_lean(cfg):
+                # a conventional ortho shows what stands above the ground metres from where the DSM has it
+                above = height_above_terrain(self.refmap, ref_xy, z, cfg.map.lean_terrain_window_m)
+                leaning = lifted & ~(above <= cfg.map.lean_max_height_m)
+        sigma = frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m
+        self._lift_solve(p, frame, prior, sigma, timings, uv, np.column_stack([ref_xy, z]), lifted & ~leaning)
+        p.num_leaning = int(leaning.sum())
+        if p.error is not None and p.num_leaning:
+            # the ground alone gives no fix: every match lifted, as on a true ortho (a fix the lean
+            # biases rather than none)
+            p.error, p.pnp, p.num_leaning, p.leaning_fallback = None, None, 0, True
+            pnp_key = stage_key(Stage.PNP, p.run)
+            first_ms = timings.pop(pnp_key, 0.0)
+            self._lift_solve(p, frame, prior, sigma, timings, uv, np.column_stack([ref_xy, z]), lifted)
+            timings[pnp_key] = timings.get(pnp_key, 0.0) + first_ms
+
+    def _lift_solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, sigma: float, timings: dict,
+                    uv: np.ndarray, xyz: np.ndarray, lifted: np.ndarray) -> None:
+        """PnP and gates of the pass's matches where ``lifted`` (image ``uv``, map ``xyz``)."""
+        cfg = self.config
+        p.inlier_mask = np.zeros(len(p.matches), bool)
         p.num_correspondences = int(lifted.sum())
-        if len(pts2d) < cfg.gates.min_inliers:
+        if p.num_correspondences < cfg.gates.min_inliers:
+            left_out = int(np.isfinite(xyz[:, 2]).sum()) - p.num_correspondences
             p.error = FrameError(Status.TOO_FEW_MATCHES,
-                                 f"{len(p.matches)} matches, {len(pts2d)} with DSM heights: fewer than "
-                                 f"min_inliers={cfg.gates.min_inliers}")
+                                 f"{len(p.matches)} matches, {p.num_correspondences} with DSM heights"
+                                 f"{f' on the ground ({left_out} above it in a conventional ortho)' if left_out else ''}"
+                                 f": fewer than min_inliers={cfg.gates.min_inliers}")
             return
         with _timed(timings, Stage.PNP, p.run):
-            p.pnp = solve_pnp(pts2d, pts3d, frame.intrinsics, cfg.pnp)
+            p.pnp = solve_pnp(uv[lifted], xyz[lifted], frame.intrinsics, cfg.pnp)
         if p.pnp.inliers is not None:
             p.inlier_mask[np.flatnonzero(lifted)[p.pnp.inliers]] = True
         if not p.pnp.success:
             p.error = FrameError(Status.PNP_FAILED, p.pnp.reason)
             return
         try:
-            self._gate(p.pnp, prior, frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m)
+            self._gate(p.pnp, prior, sigma)
         except FrameError as exc:
             p.error = _untraced(exc)
 
@@ -908,6 +941,8 @@ class Localizer:
             result.mean_covis_selected = float(np.mean(p.selection.covis[p.selection.indices]))
         result.num_matches = len(p.matches)
         result.num_correspondences = p.num_correspondences
+        result.num_leaning = p.num_leaning
+        result.leaning_fallback = p.leaning_fallback
         if p.pnp is not None:
             result.reached_pnp = True
             result.inlier_ratio = p.pnp.inlier_ratio

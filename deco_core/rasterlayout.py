@@ -26,6 +26,14 @@ def tiled(profile: dict) -> dict:
     return {**profile, "tiled": True, "blockxsize": TILE_PX, "blockysize": TILE_PX, "BIGTIFF": "IF_SAFER"}
 
 
+def kind_tag(path: str | Path, tag: str, kinds: tuple[str, ...]) -> str | None:
+    """The kind a GeoTIFF's metadata ``tag`` names (DSM_KIND, ORTHO_KIND: the map maker
+    says what the raster is), or None when it names none of ``kinds``."""
+    with rasterio.open(path) as ds:
+        value = ds.tags().get(tag, "").strip().lower()
+    return value if value in kinds else None
+
+
 def overview_factors(width: int, height: int) -> list[int]:
     """2, 4, 8, ... while the overview's longer side keeps 256 px or more."""
     factors, f = [], 2

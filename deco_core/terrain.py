@@ -23,9 +23,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import rasterio
 
 from deco_core.config import LocalizerConfig, TerrainConfig, runs_ground_prior
+from deco_core.rasterlayout import kind_tag
 
 DSM_KIND_TAG = "DSM_KIND"
 DSM_KINDS = ("surface", "terrain")
@@ -46,9 +46,8 @@ def dsm_kind(dsm_path: str | Path, cell_m: float, params: TerrainConfig) -> DsmK
     """What the DSM at ``dsm_path`` (cells of ``cell_m``) is (see the module)."""
     if params.dsm_kind != "auto":
         return DsmKind(params.dsm_kind, "config")
-    with rasterio.open(dsm_path) as ds:
-        tag = ds.tags().get(DSM_KIND_TAG, "").strip().lower()
-    if tag in DSM_KINDS:
+    tag = kind_tag(dsm_path, DSM_KIND_TAG, DSM_KINDS)
+    if tag is not None:
         return DsmKind(tag, "tag")
     return DsmKind("terrain" if cell_m >= params.min_cell_m else "surface", "cell size")
 

@@ -16,10 +16,8 @@ from deco_core.config import LocalizerConfig, TerrainConfig, from_dict, inert_op
 from deco_core.covis import CovisMap, select_deco
 from deco_core.models.dsm_render import DsmRenderDepth
 from deco_core.terrain import DsmKind, configure_for_map, dsm_kind, ground_prior, ground_weighted, runs_ground_prior
-from deco_tools.dataset import load_scene
-from deco_tools.evaluate import scene_reference_map
-from deco_tools.synth.generate import generate_scene
 from deco_tools.synth.options import SynthOptions
+from scenes import generated
 
 TINY_TERRAIN = SynthOptions(tile_m=200.0, cell_m=0.5, dsm_gsd_m=0.5, tex_factor=1, ortho_gsd_m=0.25, frames=2,
                             camera="160x120", altitude_min_m=50.0, altitude_max_m=120.0, max_range_m=250.0, seed=3,
@@ -105,10 +103,7 @@ def test_the_ground_prior_is_not_applied_without_enough_comparable_depth():
 
 @pytest.fixture(scope="module")
 def tiny_terrain(tmp_path_factory):
-    root = tmp_path_factory.mktemp("terrain")
-    generate_scene(TINY_TERRAIN, root)
-    scene = load_scene(root)
-    return scene, scene_reference_map(scene, LocalizerConfig())
+    return generated(TINY_TERRAIN, tmp_path_factory.mktemp("terrain"))
 
 
 def test_on_a_tiny_terrain_scene_the_ground_prior_keeps_ground_keypoints_over_roofs(tiny_terrain):

@@ -164,7 +164,7 @@ def write_reference(scene: SceneModel, out_dir: Path, into: _MapTile | None = No
     if into is None:
         ref = Path(out_dir) / "reference"
         ref.mkdir(parents=True, exist_ok=True)
-        ortho.write_ortho(ref / "ortho.tif", rgb, geo, o.ortho_gsd_m, nodata)
+        ortho.write_ortho(ref / "ortho.tif", rgb, geo, o.ortho_gsd_m, nodata, o.ortho_lean_height_m > 0)
         ortho.write_dsm(ref / "dsm.tif", dsm, geo, dsm_gsd, o.dsm_kind)
     else:
         into.write(rgb, dsm)
@@ -259,7 +259,7 @@ def write_map_tiles(options: SynthOptions, out_dir: Path, map_tiles: int, progre
         meta = write_reference(scene, out_dir, _MapTile(odst, ddst, c, c, map_tiles, geo))
         if on_tile is not None:
             on_tile(c, c, scene)
-        ortho.finish_ortho(odst)
+        ortho.finish_ortho(odst, o.ortho_lean_height_m > 0)
         ortho.finish_dsm(ddst, o.dsm_kind)
     return scene, {**meta, "map_tiles": map_tiles}
 

@@ -14,6 +14,7 @@ import rasterio
 from rasterio.transform import from_origin
 from rasterio.windows import Window
 
+from deco_core.conventional import ORTHO_KIND_TAG
 from deco_core.rasterlayout import add_overviews, tiled
 
 
@@ -175,8 +176,9 @@ def write_dsm_window(dst, dsm_local: np.ndarray, geo: GeoFrame, row0: int = 0, c
     dst.write((dsm_local + np.float32(geo.height)).astype(np.float32)[None], window=Window(col0, row0, w, h))
 
 
-def finish_ortho(dst) -> None:
-    dst.update_tags(AREA_OR_POINT="Area")
+def finish_ortho(dst, conventional: bool = False) -> None:
+    """A conventional ortho says so in the tag ORTHO_KIND (deco_core.conventional)."""
+    dst.update_tags(AREA_OR_POINT="Area", **({ORTHO_KIND_TAG: "conventional"} if conventional else {}))
     add_overviews(dst)
 
 
@@ -186,11 +188,12 @@ def finish_dsm(dst, kind: str = "surface") -> None:
     add_overviews(dst)
 
 
-def write_ortho(path: Path, rgb: np.ndarray, geo: GeoFrame, gsd: float, nodata: int | None = None) -> None:
+def write_ortho(path: Path, rgb: np.ndarray, geo: GeoFrame, gsd: float, nodata: int | None = None,
+                conventional: bool = False) -> None:
     h, w = rgb.shape[:2]
     with rasterio.open(path, "w", **ortho_profile(w, h, geo, gsd, nodata)) as dst:
         write_ortho_window(dst, rgb)
-        finish_ortho(dst)
+        finish_ortho(dst, conventional)
 
 
 def write_dsm(path: Path, dsm_local: np.ndarray, geo: GeoFrame, gsd: float, kind: str = "surface") -> None:
