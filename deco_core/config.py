@@ -493,6 +493,10 @@ class MapConfig:
                                            "displaced from where the DSM has it by its height times its distance "
                                            "from the survey photo's nadir over the flying height (photos 600 m up: "
                                            "a 20 m roof 2-6 m); 0: every match is lifted", range=(0.0, 1000.0))
+    lean_buffer_m: float = option(0.0, "on a conventional ortho, a match is also left out when something within "
+                                       "this of its reference point stands above lean_max_height_m: a roof's image "
+                                       "leans out over the ground beside it by its lean (0: the point itself only)",
+                                  range=(0.0, 100.0))
     lean_terrain_window_m: float = option(50.0, "the local terrain under a reference point is the DSM's opening "
                                                 "over a square this wide: wider than the largest building, so that "
                                                 "no roof is taken for ground", range=(1.0, 2000.0))
@@ -884,8 +888,10 @@ def inert_options(config: LocalizerConfig) -> dict[str, str]:
     if config.map.ortho_kind == "true":
         inert("map.lean_max_height_m", "map.ortho_kind is true: nothing in it leans")
         inert("map.lean_terrain_window_m", "map.ortho_kind is true: nothing in it leans")
+        inert("map.lean_buffer_m", "map.ortho_kind is true: nothing in it leans")
     elif config.map.lean_max_height_m == 0:
         inert("map.lean_terrain_window_m", "map.lean_max_height_m is 0: every match is lifted")
+        inert("map.lean_buffer_m", "map.lean_max_height_m is 0: every match is lifted")
     if config.mode == "deco" and r.enabled and not r.trust_first_inliers:
         inert("refine.trust_min_covis", "refine.trust_first_inliers is false")
     if config.depth.source != "onnx":

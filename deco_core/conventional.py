@@ -65,16 +65,18 @@ def checks_lean(config: LocalizerConfig) -> bool:
     return config.map.ortho_kind == "conventional" and config.map.lean_max_height_m > 0
 
 
-def height_above_terrain(refmap: ReferenceMap, xy: np.ndarray, z: np.ndarray, window_m: float) -> np.ndarray:
+def height_above_terrain(refmap: ReferenceMap, xy: np.ndarray, z: np.ndarray, window_m: float,
+                         buffer_m: float = 0.0) -> np.ndarray:
     """Height of the DSM heights ``z`` at local points ``xy`` (N, 2) above the local
-    terrain, the DSM's opening over a square of ``window_m`` (NaN where either is
-    unknown)."""
+    terrain, the DSM's opening over a square of ``window_m``, or of the highest DSM
+    within ``buffer_m`` of the point where that is more (a roof's image leans out over
+    the ground beside it by up to its lean); NaN where either is unknown."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     out = np.full(len(xy), np.nan)
     known = np.isfinite(z) & np.all(np.isfinite(xy), axis=1)
     if not known.any():
         return out
-    lo, hi = xy[known].min(axis=0) - window_m, xy[known].max(axis=0) + window_m
+    lo, hi = xy[known].min(axis=0) - window_m - buffer_m, xy[known].max(axis=0) + window_m + buffer_m
     cell = max(TERRAIN_CELL_M, refmap.dsm_cell_m)
     cells = int(math.ceil((hi[0] - lo[0]) / cell) * math.ceil((hi[1] - lo[1]) / cell))
     heights, west, north, gsd = refmap.dsm_heightfield(max_cells=max(cells, 1), bounds=(lo[0], hi[0], lo[1], hi[1]))
@@ -83,9 +85,18 @@ def height_above_terrain(refmap: ReferenceMap, xy: np.ndarray, z: np.ndarray, wi
         return out
     col = (xy[known, 0] - west) / gsd - 0.5
     row = (north - xy[known, 1]) / gsd - 0.5
-    ground = cv2.remap(terrain, col.astype(np.float32)[None], row.astype(np.float32)[None], cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)[0]
-    out[known] = z[known] - ground
+
+    def at(grid: np.ndarray) -> np.ndarray:
+        return cv2.remap(grid, col.astype(np.float32)[None], row.astype(np.float32)[None], cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)[0]
+
+    out[known] = z[known] - at(terrain)
+    if buffer_m > 0:
+        standing = np.where(np.isfinite(heights), heights - terrain, 0.0).astype(np.float32)
+        k = 2 * int(round(buffer_m / gsd)) + 1
+        near = cv2.dilate(standing, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k)),
+                          borderType=cv2.BORDER_REPLICATE)
+        out[known] = np.maximum(out[known], at(near))
     return out
 
 

@@ -734,12 +734,13 @@ class Localizer:
             leaning = np.zeros_like(lifted)
             if checks_lean(cfg):
                 # a conventional ortho shows what stands above the ground metres from where the DSM has it
-                above = height_above_terrain(self.refmap, ref_xy, z, cfg.map.lean_terrain_window_m)
+                above = height_above_terrain(self.refmap, ref_xy, z, cfg.map.lean_terrain_window_m,
+                                             cfg.map.lean_buffer_m)
                 leaning = lifted & ~(above <= cfg.map.lean_max_height_m)
         sigma = frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m
         self._lift_solve(p, frame, prior, sigma, timings, uv, np.column_stack([ref_xy, z]), lifted & ~leaning)
         p.num_leaning = int(leaning.sum())
-        if p.error is not None and p.num_leaning:
+        if p.error is not None and p.num_leaning and int(lifted.sum()) >= cfg.gates.min_inliers:
             # the ground alone gives no fix: every match lifted, as on a true ortho (a fix the lean
             # biases rather than none)
             p.error, p.pnp, p.num_leaning, p.leaning_fallback = None, None, 0, True

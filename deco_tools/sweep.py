@@ -123,6 +123,9 @@ def load_spec(path: str | Path, base: LocalizerConfig | None = None) -> SweepSpe
         noise = PriorNoise(**noise)
     except (TypeError, ValueError) as exc:
         raise SweepSpecError(f"{path}: noise: {exc}") from None
+    if noise.source != "truth":
+        raise SweepSpecError(f"{path}: noise: source {noise.source!r}: a sweep's scenes are generated and record no "
+                             "prior of their own (source truth only)")
     return SweepSpec(path, tuple(scenes), tuple(configs), noise)
 
 

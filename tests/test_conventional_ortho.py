@@ -98,6 +98,10 @@ def test_height_above_terrain_is_a_roofs_height_a_crowns_and_zero_on_a_slope(tmp
     assert above["crown"] == pytest.approx(6.0, abs=0.5)
     for ground in ("slope west", "slope east", "beside the block", "beside the hole"):
         assert abs(above[ground]) < 0.3, ground
+    # the ground 5 m beside the block is where its roof's image may lean: a 6 m buffer says so
+    buffered = dict(zip(points, height_above_terrain(refmap, xy, z, window_m=50.0, buffer_m=6.0)))
+    assert buffered["beside the block"] == pytest.approx(20.0, abs=0.5)
+    assert abs(buffered["slope west"]) < 0.3 and buffered["roof"] == pytest.approx(20.0, abs=0.5)
     # a window narrower than the block takes its roof for ground
     narrow = height_above_terrain(refmap, xy[:1], z[:1], window_m=10.0)
     assert abs(narrow[0]) < 0.5
@@ -140,3 +144,28 @@ def test_on_a_conventional_ortho_the_lift_leaves_out_the_matches_above_the_terra
         assert a.num_correspondences + a.num_leaning <= a.num_matches
         leaning.append(a.num_leaning)
     assert sum(leaning) > 0
+
+
+@pytest.mark.slow
+def test_where_the_ground_alone_gives_no_fix_every_match_is_lifted_as_on_a_true_ortho(lean_scene):
+    from deco_core.assembly import build_localizer
+
+    scene, refmap = lean_scene
+    # a buffer as wide as the map: every match stands beside something, the ground alone has none
+    everything = build_localizer(from_dict({"map": {"lean_buffer_m": 100.0}}), refmap)
+    true = build_localizer(from_dict({"map": {"ortho_kind": "true"}}), refmap)
+    fixed = 0
+    for record in scene.frames:
+        frame = frame_from_record(record)
+        a, b = everything.localize(frame), true.localize(frame)
+        if b.num_correspondences >= 12:
+            assert a.leaning_fallback and a.num_leaning == 0
+            assert a.status == b.status and a.num_correspondences == b.num_correspondences
+        else:                                   # every match too would be too few: no second solve
+            assert not a.leaning_fallback and a.num_leaning == b.num_correspondences
+            assert a.status == b.status and a.num_correspondences == 0
+        if b.success:
+            fixed += 1
+            np.testing.assert_allclose(a.position_enu, b.position_enu)
+    assert fixed > 0
+

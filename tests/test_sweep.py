@@ -88,6 +88,7 @@ def test_shared_detection_is_charged_to_every_row(spec_file):
     (lambda s: s["configurations"][0]["config"].update(covis={"top_k": 0}), "configurations[0] (sift-k1024)"),
     (lambda s: s["scenes"][0].update(colour="red"), "scenes[0] (test-oblique)"),
     (lambda s: s.update(noise={"offset_m": -1}), "noise"),
+    (lambda s: s.update(noise={"source": "scene"}), "noise: source 'scene'"),
 ])
 def test_a_bad_spec_names_the_key(spec_file, edit, needle):
     data = yaml.safe_load(spec_file.read_text())

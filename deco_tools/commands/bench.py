@@ -125,8 +125,8 @@ def register(subparsers) -> None:
     p.add_argument("--prior-source", choices=PRIOR_SOURCES, default="truth",
                    help="truth: each frame's position prior is the truth moved by --prior-offset-m, claiming "
                         "--prior-sigma-m; scene: the position and sigma the frame recorded (frames.jsonl 'prior', e.g. "
-                        "the photos' GNSS from `deco map import-odm --gnss-prior`), which every frame must have; the "
-                        "yaw options apply either way (default %(default)s)")
+                        "the photos' GNSS from `deco map import-odm --gnss-prior`), which every frame must have, "
+                        "--prior-sigma-m unused; the yaw options apply either way (default %(default)s)")
     add_cluster_arguments(p, "fan the frames out", "the rows are the serial run's, their stage times share the "
                           "CPUs; default: run here, in order")
     p.add_argument("--json", action="store_true", help="print one JSON object {\"runs\": [...]}")
