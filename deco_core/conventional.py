@@ -105,8 +105,7 @@ def _opening(heights: np.ndarray, size_px: float) -> np.ndarray | None:
     ``size_px`` cells; holes (NaN) neither lower nor raise it, and beyond the grid's edge
     the surface continues as it leaves it (an odd reflection: a slope stays a slope
     there), so no edge takes its ground for higher than it is (None: no height)."""
-    valid = np.isfinite(heights)
-    if not valid.any():
+    if not np.isfinite(heights).any():
         return None
     k = max(1, int(round(size_px)) | 1)
     pad = min(k, *heights.shape) if min(heights.shape) > 1 else 0

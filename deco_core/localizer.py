@@ -738,7 +738,8 @@ class Localizer:
                                              cfg.map.lean_buffer_m)
                 leaning = lifted & ~(above <= cfg.map.lean_max_height_m)
         sigma = frame.prior_sigma_m if prior_sigma_m is None else prior_sigma_m
-        self._lift_solve(p, frame, prior, sigma, timings, uv, np.column_stack([ref_xy, z]), lifted & ~leaning)
+        xyz = np.column_stack([ref_xy, z])
+        self._lift_solve(p, frame, prior, sigma, timings, uv, xyz, lifted & ~leaning)
         p.num_leaning = int(leaning.sum())
         if p.error is not None and p.num_leaning and int(lifted.sum()) >= cfg.gates.min_inliers:
             # the ground alone gives no fix: every match lifted, as on a true ortho (a fix the lean
@@ -746,7 +747,7 @@ class Localizer:
             p.error, p.pnp, p.num_leaning, p.leaning_fallback = None, None, 0, True
             pnp_key = stage_key(Stage.PNP, p.run)
             first_ms = timings.pop(pnp_key, 0.0)
-            self._lift_solve(p, frame, prior, sigma, timings, uv, np.column_stack([ref_xy, z]), lifted)
+            self._lift_solve(p, frame, prior, sigma, timings, uv, xyz, lifted)
             timings[pnp_key] = timings.get(pnp_key, 0.0) + first_ms
 
     def _lift_solve(self, p: "_Pass", frame: Frame, prior: np.ndarray, sigma: float, timings: dict,
