@@ -565,7 +565,7 @@ class Localizer:
             candidates = None  # a tracked attempt's detection, turned onto another sheet
         result.num_reference = len(reference.features)
         result.reference_substitute = reference.substitute_note
-        if len(reference.features) < cfg.gates.min_inliers:
+        if len(reference.features) < self._min_support(frame):
             raise FrameError(Status.TOO_FEW_KEYPOINTS,
                              f"only {len(reference.features)} reference keypoints in the map patch")
 
@@ -589,7 +589,7 @@ class Localizer:
             with _timed(timings, Stage.DETECT):
                 candidates = self._detect_query(image, turns=reference.quarter_turns)
         result.num_candidates = len(candidates)
-        if len(candidates) < cfg.gates.min_inliers:
+        if len(candidates) < self._min_support(frame):
             raise FrameError(Status.TOO_FEW_KEYPOINTS, f"only {len(candidates)} keypoints detected in the image "
                                                        "(textureless or blank frame?)")
         first, run = None, Pass.FIRST
@@ -741,7 +741,7 @@ class Localizer:
         xyz = np.column_stack([ref_xy, z])
         self._lift_solve(p, frame, prior, sigma, timings, uv, xyz, lifted & ~leaning)
         p.num_leaning = int(leaning.sum())
-        if p.error is not None and p.num_leaning and int(lifted.sum()) >= cfg.gates.min_inliers:
+        if p.error is not None and p.num_leaning and int(lifted.sum()) >= self._min_support(frame):
             # the ground alone gives no fix: every match lifted, as on a true ortho (a fix the lean
             # biases rather than none)
             p.error, p.pnp, p.num_leaning, p.leaning_fallback = None, None, 0, True
@@ -756,12 +756,13 @@ class Localizer:
         cfg = self.config
         p.inlier_mask = np.zeros(len(p.matches), bool)
         p.num_correspondences = int(lifted.sum())
-        if p.num_correspondences < cfg.gates.min_inliers:
+        support = self._min_support(frame)
+        if p.num_correspondences < support:
             left_out = int(np.isfinite(xyz[:, 2]).sum()) - p.num_correspondences
             p.error = FrameError(Status.TOO_FEW_MATCHES,
                                  f"{len(p.matches)} matches, {p.num_correspondences} with DSM heights"
                                  f"{f' on the ground ({left_out} above it in a conventional ortho)' if left_out else ''}"
-                                 f": fewer than min_inliers={cfg.gates.min_inliers}")
+                                 f": fewer than {_support_name(support, cfg)}={support}")
             return
         with _timed(timings, Stage.PNP, p.run):
             p.pnp = solve_pnp(uv[lifted], xyz[lifted], frame.intrinsics, cfg.pnp)
@@ -771,7 +772,7 @@ class Localizer:
             p.error = FrameError(Status.PNP_FAILED, p.pnp.reason)
             return
         try:
-            self._gate(p.pnp, prior, sigma)
+            self._gate(p.pnp, prior, sigma, frame.attitude)
         except FrameError as exc:
             p.error = _untraced(exc)
 
@@ -1061,10 +1062,31 @@ class Localizer:
         floor = (c.floor_ref_px * reference_gsd) ** 2
         return cov * c.scale**2 + np.diag([floor, floor, 0.0, 0.0, 0.0, 0.0])
 
-    def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float) -> None:
+    def _min_support(self, frame: Frame) -> int:
+        """The fewest correspondences and inliers a fix of ``frame`` may have: down to
+        gates.weak_min_inliers where its attitude prior can vouch for a weak fix (_gate)."""
+        g = self.config.gates
+        return min(g.min_inliers, g.weak_min_inliers) if frame.attitude is not None else g.min_inliers
+
+    def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float, attitude: Attitude | None) -> None:
         g = self.config.gates
         if pnp.num_inliers < g.min_inliers:
-            raise FrameError(Status.REJECTED_INLIERS, f"{pnp.num_inliers} inliers < min_inliers={g.min_inliers}")
+            if attitude is None or pnp.num_inliers < g.weak_min_inliers:
+                floor = g.min_inliers if attitude is None else min(g.min_inliers, g.weak_min_inliers)
+                raise FrameError(Status.REJECTED_INLIERS,
+                                 f"{pnp.num_inliers} inliers < {_support_name(floor, self.config)}={floor}")
+            tilt = _angle_deg(gravity_in_camera(pnp.R_cw.T), gravity_from_attitude(attitude))
+            if tilt > g.weak_max_tilt_deg:
+                raise FrameError(Status.REJECTED_INLIERS,
+                                 f"{pnp.num_inliers} inliers < min_inliers={g.min_inliers}, and the fix's down "
+                                 f"direction is {tilt:.1f} deg from the attitude prior's (gates.weak_max_tilt_deg "
+                                 f"{g.weak_max_tilt_deg})")
+            off = float(np.hypot(*(pnp.camera_centre[:2] - prior[:2])))
+            if off > g.weak_max_prior_sigmas * prior_sigma_m:
+                raise FrameError(Status.REJECTED_INLIERS,
+                                 f"{pnp.num_inliers} inliers < min_inliers={g.min_inliers}, and the fix is {off:.1f} m "
+                                 f"from the prior (gates.weak_max_prior_sigmas {g.weak_max_prior_sigmas} x "
+                                 f"{prior_sigma_m:.1f} m)")
         if pnp.inlier_ratio < g.min_inlier_ratio:
             raise FrameError(Status.REJECTED_INLIER_RATIO,
                              f"inlier ratio {pnp.inlier_ratio:.3f} < min_inlier_ratio={g.min_inlier_ratio}")
@@ -1086,6 +1108,16 @@ class Localizer:
         if np.isfinite(ground) and c[2] < ground + 1.0:
             raise FrameError(Status.REJECTED_IMPLAUSIBLE,
                              f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
+
+
+def _support_name(support: int, config: LocalizerConfig) -> str:
+    g = config.gates
+    return "min_inliers" if support == g.min_inliers else "weak_min_inliers"
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two unit vectors, degrees."""
+    return float(np.degrees(np.arccos(np.clip(float(np.dot(a, b)), -1.0, 1.0))))
 
 
 def _untraced(error: FrameError) -> FrameError:

@@ -154,11 +154,13 @@ def test_where_the_ground_alone_gives_no_fix_every_match_is_lifted_as_on_a_true_
     # a buffer as wide as the map: every match stands beside something, the ground alone has none
     everything = build_localizer(from_dict({"map": {"lean_buffer_m": 100.0}}), refmap)
     true = build_localizer(from_dict({"map": {"ortho_kind": "true"}}), refmap)
+    gates = everything.config.gates
+    support = min(gates.min_inliers, gates.weak_min_inliers)   # the frames have an attitude prior
     fixed = 0
     for record in scene.frames:
         frame = frame_from_record(record)
         a, b = everything.localize(frame), true.localize(frame)
-        if b.num_correspondences >= 12:
+        if b.num_correspondences >= support:
             assert a.leaning_fallback and a.num_leaning == 0
             assert a.status == b.status and a.num_correspondences == b.num_correspondences
         else:                                   # every match too would be too few: no second solve

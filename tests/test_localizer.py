@@ -4,14 +4,16 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from deco_core.attitude import angle_between_deg, gravity_from_attitude
+from deco_core.attitude import angle_between_deg, camera_to_world, gravity_from_attitude
 from deco_core.config import DEFAULT_CONFIG_PATH, load_config
 from deco_core.covis import dominant_plane_gravity
-from deco_core.localizer import Frame, Status
+from deco_core.localizer import Frame, FrameError, Status
+from deco_core.pose import PnPResult
 from deco_core.models.depth import DepthQuery
 from deco_tools.evaluate import PriorNoise, frame_from_record, summarize_results
 
@@ -106,7 +108,7 @@ def test_textureless_image_is_refused_before_pnp(scene, localizer, localizers):
     # ALIKED returns faint keypoints on it (scores near 0.01), and none of them matches the map
     res = localizer.localize(_frame(scene, image=blank))
     assert res.status == Status.TOO_FEW_MATCHES and res.num_matches == 0 and not res.reached_pnp, res.reason
-    assert res.reason == "0 matches, 0 with DSM heights: fewer than min_inliers=12"
+    assert res.reason == "0 matches, 0 with DSM heights: fewer than weak_min_inliers=8"
 
 
 def test_too_few_matches_for_an_unrelated_image(scene, localizer):
@@ -114,8 +116,41 @@ def test_too_few_matches_for_an_unrelated_image(scene, localizer):
     res = localizer.localize(_frame(scene, image=noise))
     assert res.status == Status.TOO_FEW_MATCHES and not res.success and not res.reached_pnp, res.reason
     # the detector's full 4096 candidates, next to none of which match the map
-    assert res.num_candidates == 4096 and res.num_matches < 12
-    assert res.reason.endswith("fewer than min_inliers=12")
+    assert res.num_candidates == 4096 and res.num_matches < 8
+    assert res.reason.endswith("fewer than weak_min_inliers=8")
+
+
+def test_a_fix_with_few_inliers_is_kept_only_where_the_attitude_prior_vouches_for_its_tilt(scene, localizer):
+    rec = scene.frames[0]
+    centre = np.asarray(rec.position_enu, float)
+
+    def pnp(attitude, inliers):
+        R_cw = camera_to_world(attitude).T
+        return PnPResult(True, "", 20, R_cw, -R_cw @ centre, np.arange(inliers), 1.0, np.eye(6) * 1e-4)
+
+    def gate(fix, prior_attitude):
+        try:
+            localizer._gate(fix, centre, 10.0, prior_attitude)
+        except FrameError as exc:
+            return exc.status, str(exc)
+        return Status.OK, ""
+
+    truth = rec.attitude
+    tilted = replace(truth, pitch=truth.pitch + 4.0)
+    turned = replace(truth, yaw=truth.yaw + 20.0)
+    assert gate(pnp(truth, 9), truth) == (Status.OK, "")
+    # the IMU's heading drifts and is not asked; its pitch and roll are
+    assert gate(pnp(turned, 9), truth) == (Status.OK, "")
+    status, reason = gate(pnp(tilted, 9), truth)
+    assert status == Status.REJECTED_INLIERS and "4.0 deg from the attitude prior's" in reason, reason
+    assert "gates.weak_max_tilt_deg 2.5" in reason
+    assert gate(pnp(tilted, 12), truth) == (Status.OK, "")   # enough inliers: no tilt asked
+    far = pnp(truth, 9)
+    status, reason = gate(replace(far, t=-far.R_cw @ (centre + [31.0, 0.0, 0.0])), truth)
+    assert status == Status.REJECTED_INLIERS and "31.0 m from the prior" in reason, reason
+    assert gate(replace(far, t=-far.R_cw @ (centre + [29.0, 0.0, 0.0])), truth) == (Status.OK, "")
+    assert gate(pnp(truth, 9), None) == (Status.REJECTED_INLIERS, "9 inliers < min_inliers=12")
+    assert gate(pnp(truth, 7), truth) == (Status.REJECTED_INLIERS, "7 inliers < weak_min_inliers=8")
 
 
 def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
