@@ -80,7 +80,7 @@ tracking:
   top_k: 512  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]
   behind_top_k: 256  # query keypoints of a tracked frame while its caller is dropping frames (one of the last 5 frames noted was never localized: the node's latest-frame queue replaced it) at a camera period under tracking.full_budget_period_s, so that a slower computer catches up with the camera (0: tracking.top_k always) [0, 4096]
   reference_keypoints: 2048  # reference keypoints of a tracked frame's patch, the best by score [16, 100000]
-  query_edge: 320  # tracked frames are detected at this longer image side, pixels (0: models.query_edge, which a relocalization then reuses; the detection is most of a tracked frame's time) [0, 8192]
+  query_edge: 384  # tracked frames are detected at this longer image side, pixels (0: models.query_edge, which a relocalization then reuses; the detection is most of a tracked frame's time: at 5 Hz through the node 384 px gave T@1 99.7 % on the oblique and nadir bags where 320 gave 96.0 and 98.7, for 20 ms a frame) [0, 8192]
   prepare_beside_detection: true  # a tracked frame's reference patch and DSM render at the predicted pose are made on a second thread while the image is detected (they need the pose, not the image); off: one thread does all
   render_scale: 0.25  # the DSM is rendered at the predicted pose at this fraction of the image resolution to rank a tracked frame's keypoints (mode deco) [0.05, 1]
   attitude_sigma_deg: 1.0  # 1-sigma attitude error of the prediction (the IMU's pitch and roll, the heading the last fix corrected) [0, 30]

@@ -487,6 +487,11 @@ def _check_parity(client, source: TileSource, cache: ReferenceFeatureCache, key:
     out = {"dtype": decided.dtype if decided.holds else "float32", "parity": asdict(decided)}
     if decided is not checks[0]:
         out["rejected"] = [asdict(p) for p in checks[:checks.index(decided)]]
+        for p in checks[:checks.index(decided)]:
+            # a larger database than asked for: say so where the user looks, not only in the manifest
+            log.warning("%s descriptors failed the matching parity check (%d of %d matches unchanged, %.1f %% "
+                        "asked): the database stores %s", p.dtype, p.common, max(p.matches_fp32, p.matches_rounded),
+                        100 * PARITY_AGREEMENT, out["dtype"])
     return out, seconds
 
 

@@ -372,7 +372,7 @@ def test_a_database_of_k_features_a_tile_keeps_the_best_and_so_do_tiles_detected
     np.testing.assert_array_equal(np.sort(tile.scores), np.sort(whole.scores)[-64:])
 
 
-def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_path, monkeypatch):
+def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_path, monkeypatch, caplog):
     stored = mapbuild.stored_descriptors
 
     def garbled_int8(descriptors, dtype):
@@ -385,6 +385,9 @@ def test_int8_falls_back_to_float16_where_its_parity_fails(scene, rasters, tmp_p
     report = build_database(_request(*rasters, out, SIFT, _origin(scene), levels=(LEVEL,), yaw_bins=(0,),
                                          progress=False, descriptors="int8"))
     assert report.descriptor_dtype == "float16" and report.parity.dtype == "float16" and report.parity.holds
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING" and "parity" in r.getMessage()]
+    assert len(warned) == 1 and warned[0].startswith("int8 descriptors failed the matching parity check")
+    assert warned[0].endswith("the database stores float16"), warned
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["format_version"] == 1
     rejected = manifest["descriptors"]["rejected"]

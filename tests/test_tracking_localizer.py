@@ -313,7 +313,7 @@ def test_warm_up_runs_each_detection_size_and_the_matcher_and_leaves_no_track(fl
     loc.matcher = _Spy(loc.matcher, calls)
     loc._full_matcher = _Spy(loc.full_matcher, calls, "full ")
     loc.warm_up(640, 480)
-    assert calls == ([("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + [("detect", (240, 320))] * WARM_UP_RUNS
+    assert calls == ([("detect", (384, 512)), ("match", 512)] * WARM_UP_RUNS + [("detect", (288, 384))] * WARM_UP_RUNS
                      + [("full match", 768)] * WARM_UP_RUNS)
     assert loc._renderer is not None
     assert loc.track.predict(int(first.stamp_ns), first.attitude) is None
