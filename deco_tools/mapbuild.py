@@ -9,7 +9,7 @@ planning (refpatch.plan_patch), plus one level of margin on each side.
 
 Descriptors are stored as float16 when the configured matcher gives the same matches
 from fp16-rounded reference descriptors as from float32 ones on real tiles of this
-map (at least PARITY_AGREEMENT of them the same pairs; the counts are recorded in the
+map (at least PARITY_AGREEMENT's share of them the same pairs; the counts are recorded in the
 manifest), else as float32. As int8 (``BuildRequest.descriptors``; the default,
 DEFAULT_DESCRIPTORS), they are stored as int8 with a scale per descriptor
 (deco_core.mapdb.quantise_int8) where the same check holds for int8-rounded ones, else
@@ -64,8 +64,11 @@ log = logging.getLogger(__name__)
 BUILD_STATE = "build.json"
 # fp16 rounding (~5e-4 relative) moves match confidences by ~1e-3: a match at the
 # threshold or a near tie can flip (measured: 1 of 969 on the demo map, 0 of ~3500
-# elsewhere), which PnP RANSAC over hundreds of inliers does not feel.
-PARITY_AGREEMENT = 0.995
+# elsewhere), which PnP RANSAC over hundreds of inliers does not feel. int8 moves them by
+# ~1e-2, 20 times more: on four flight maps it lost 0, 2, 2 and 1 of 556, 539, 622 and 347
+# matches (99.4-100 %) and benched as accurately as fp16 (docs/performance.md); a storage
+# that breaks matching changes most of them.
+PARITY_AGREEMENT = {"float16": 0.995, "int8": 0.99}
 SHEET_DONE = "sheet.json"
 TILES_PER_TASK = 2
 """Tiles a task detects: a 512-pixel ALIKED tile takes about 0.5 s, the scheduler's
@@ -311,7 +314,7 @@ class DescriptorParity:
     max_score_change: float
     """Largest confidence change of a match found both ways."""
     holds: bool
-    """At least PARITY_AGREEMENT of the matches are the same pairs both ways."""
+    """At least PARITY_AGREEMENT[dtype] of the matches are the same pairs both ways."""
 
 
 @dataclass(frozen=True)
@@ -491,7 +494,7 @@ def _check_parity(client, source: TileSource, cache: ReferenceFeatureCache, key:
             # a larger database than asked for: say so where the user looks, not only in the manifest
             log.warning("%s descriptors failed the matching parity check (%d of %d matches unchanged, %.1f %% "
                         "asked): the database stores %s", p.dtype, p.common, max(p.matches_fp32, p.matches_rounded),
-                        100 * PARITY_AGREEMENT, out["dtype"])
+                        100 * PARITY_AGREEMENT[p.dtype], out["dtype"])
     return out, seconds
 
 
@@ -562,7 +565,7 @@ def descriptor_parity(cache: ReferenceFeatureCache, matcher: Matcher, key: tuple
     out = []
     for d in dtypes:
         c = counts[d]
-        holds = bool(pairs > 0 and c[2] >= PARITY_AGREEMENT * max(c[0], c[1], 1) and c[0] > 0)
+        holds = bool(pairs > 0 and c[2] >= PARITY_AGREEMENT[d] * max(c[0], c[1], 1) and c[0] > 0)
         out.append(DescriptorParity(d, matcher.name, pairs, *map(int, c), max_change[d], holds))
     return tuple(out)
 
