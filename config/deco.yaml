@@ -133,8 +133,8 @@ pnp:
   seed: 0  # seed of OpenCV's RANSAC (cv::theRNG, seeded per call for repeatability) [0, 2.14748e+09]
 gates:
   min_inliers: 12  # minimum PnP inliers for a fix [4, 100000]
-  weak_min_inliers: 8  # a fix with fewer than min_inliers but at least this many inliers is kept only where the frame has an attitude prior, the fix's down direction agrees with it within weak_max_tilt_deg (a pose fitted to a few chance matches tilts the camera; the IMU's pitch and roll do not drift) and the fix lies within weak_max_prior_sigmas of the position prior; at or above min_inliers: off (docs/performance.md, weak fixes) [4, 100000]
-  weak_max_tilt_deg: 2.5  # see weak_min_inliers: the angle between the fix's and the attitude prior's down directions in the camera [0.1, 90]
+  weak_inlier_margin: 4  # a fix with fewer than min_inliers inliers, by at most this many, is kept only where the frame has an attitude prior, the fix's down direction agrees with it within weak_max_tilt_deg (a pose fitted to a few chance matches tilts the camera; the IMU's pitch and roll do not drift) and the fix lies within weak_max_prior_sigmas of the position prior: 8-11 inliers at min_inliers 12 (docs/performance.md, weak fixes; 0: off) [0, 100000]
+  weak_max_tilt_deg: 2.5  # see weak_inlier_margin: the angle between the fix's and the attitude prior's down directions in the camera [0.1, 90]
   weak_max_prior_sigmas: 3.0  # ... and such a fix lies within this many sigmas of the position prior, horizontally (a few chance matches can fit a level camera 100 m away) [0.5, 100]
   min_inlier_ratio: 0.08  # minimum PnP inlier ratio for a fix [0, 1]
   max_prior_distance_m: 150.0  # a fix farther than this (horizontally, or 3 prior sigmas if more) from the prior is implausible [1, 100000]

@@ -541,13 +541,14 @@ class ReferenceConfig:
 @dataclass(frozen=True)
 class GatesConfig:
     min_inliers: int = option(12, "minimum PnP inliers for a fix", range=(4, 100000))
-    weak_min_inliers: int = option(8, "a fix with fewer than min_inliers but at least this many inliers is kept "
-                                      "only where the frame has an attitude prior, the fix's down direction "
-                                      "agrees with it within weak_max_tilt_deg (a pose fitted to a few chance "
-                                      "matches tilts the camera; the IMU's pitch and roll do not drift) and the "
-                                      "fix lies within weak_max_prior_sigmas of the position prior; at or above "
-                                      "min_inliers: off (docs/performance.md, weak fixes)", range=(4, 100000))
-    weak_max_tilt_deg: float = option(2.5, "see weak_min_inliers: the angle between the fix's and the attitude "
+    weak_inlier_margin: int = option(4, "a fix with fewer than min_inliers inliers, by at most this many, is kept "
+                                        "only where the frame has an attitude prior, the fix's down direction "
+                                        "agrees with it within weak_max_tilt_deg (a pose fitted to a few chance "
+                                        "matches tilts the camera; the IMU's pitch and roll do not drift) and the "
+                                        "fix lies within weak_max_prior_sigmas of the position prior: 8-11 inliers "
+                                        "at min_inliers 12 (docs/performance.md, weak fixes; 0: off)",
+                                     range=(0, 100000))
+    weak_max_tilt_deg: float = option(2.5, "see weak_inlier_margin: the angle between the fix's and the attitude "
                                            "prior's down directions in the camera", range=(0.1, 90.0))
     weak_max_prior_sigmas: float = option(3.0, "... and such a fix lies within this many sigmas of the position "
                                                "prior, horizontally (a few chance matches can fit a level camera "

@@ -762,7 +762,7 @@ class Localizer:
             p.error = FrameError(Status.TOO_FEW_MATCHES,
                                  f"{len(p.matches)} matches, {p.num_correspondences} with DSM heights"
                                  f"{f' on the ground ({left_out} above it in a conventional ortho)' if left_out else ''}"
-                                 f": fewer than {_support_name(support, cfg)}={support}")
+                                 f": fewer than {_support_text(support, cfg)}")
             return
         with _timed(timings, Stage.PNP, p.run):
             p.pnp = solve_pnp(uv[lifted], xyz[lifted], frame.intrinsics, cfg.pnp)
@@ -1064,17 +1064,17 @@ class Localizer:
 
     def _min_support(self, frame: Frame) -> int:
         """The fewest correspondences and inliers a fix of ``frame`` may have: down to
-        gates.weak_min_inliers where its attitude prior can vouch for a weak fix (_gate)."""
-        g = self.config.gates
-        return min(g.min_inliers, g.weak_min_inliers) if frame.attitude is not None else g.min_inliers
+        gates.weak_inlier_margin fewer than gates.min_inliers where its attitude prior can
+        vouch for a weak fix (_gate)."""
+        return _weak_floor(self.config) if frame.attitude is not None else self.config.gates.min_inliers
 
     def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float, attitude: Attitude | None) -> None:
         g = self.config.gates
         if pnp.num_inliers < g.min_inliers:
-            if attitude is None or pnp.num_inliers < g.weak_min_inliers:
-                floor = g.min_inliers if attitude is None else min(g.min_inliers, g.weak_min_inliers)
+            if attitude is None or pnp.num_inliers < _weak_floor(self.config):
+                floor = g.min_inliers if attitude is None else _weak_floor(self.config)
                 raise FrameError(Status.REJECTED_INLIERS,
-                                 f"{pnp.num_inliers} inliers < {_support_name(floor, self.config)}={floor}")
+                                 f"{pnp.num_inliers} inliers < {_support_text(floor, self.config)}")
             tilt = _angle_deg(gravity_in_camera(pnp.R_cw.T), gravity_from_attitude(attitude))
             if tilt > g.weak_max_tilt_deg:
                 raise FrameError(Status.REJECTED_INLIERS,
@@ -1110,9 +1110,17 @@ class Localizer:
                              f"fix height {c[2]:.1f} m is below the DSM surface ({ground:.1f} m)")
 
 
-def _support_name(support: int, config: LocalizerConfig) -> str:
+def _weak_floor(config: LocalizerConfig) -> int:
+    """The fewest inliers of a weak fix (gates.weak_inlier_margin below gates.min_inliers)."""
     g = config.gates
-    return "min_inliers" if support == g.min_inliers else "weak_min_inliers"
+    return max(4, g.min_inliers - g.weak_inlier_margin)
+
+
+def _support_text(support: int, config: LocalizerConfig) -> str:
+    g = config.gates
+    if support == g.min_inliers:
+        return f"min_inliers={g.min_inliers}"
+    return f"{support} (gates.min_inliers {g.min_inliers} less gates.weak_inlier_margin {g.weak_inlier_margin})"
 
 
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:

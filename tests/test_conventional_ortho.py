@@ -155,7 +155,7 @@ def test_where_the_ground_alone_gives_no_fix_every_match_is_lifted_as_on_a_true_
     everything = build_localizer(from_dict({"map": {"lean_buffer_m": 100.0}}), refmap)
     true = build_localizer(from_dict({"map": {"ortho_kind": "true"}}), refmap)
     gates = everything.config.gates
-    support = min(gates.min_inliers, gates.weak_min_inliers)   # the frames have an attitude prior
+    support = gates.min_inliers - gates.weak_inlier_margin   # the frames have an attitude prior
     fixed = 0
     for record in scene.frames:
         frame = frame_from_record(record)

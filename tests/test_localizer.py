@@ -108,7 +108,7 @@ def test_textureless_image_is_refused_before_pnp(scene, localizer, localizers):
     # ALIKED returns faint keypoints on it (scores near 0.01), and none of them matches the map
     res = localizer.localize(_frame(scene, image=blank))
     assert res.status == Status.TOO_FEW_MATCHES and res.num_matches == 0 and not res.reached_pnp, res.reason
-    assert res.reason == "0 matches, 0 with DSM heights: fewer than weak_min_inliers=8"
+    assert res.reason == "0 matches, 0 with DSM heights: fewer than 8 (gates.min_inliers 12 less gates.weak_inlier_margin 4)"
 
 
 def test_too_few_matches_for_an_unrelated_image(scene, localizer):
@@ -117,10 +117,11 @@ def test_too_few_matches_for_an_unrelated_image(scene, localizer):
     assert res.status == Status.TOO_FEW_MATCHES and not res.success and not res.reached_pnp, res.reason
     # the detector's full 4096 candidates, next to none of which match the map
     assert res.num_candidates == 4096 and res.num_matches < 8
-    assert res.reason.endswith("fewer than weak_min_inliers=8")
+    assert res.reason.endswith("fewer than 8 (gates.min_inliers 12 less gates.weak_inlier_margin 4)")
 
 
-def test_a_fix_with_few_inliers_is_kept_only_where_the_attitude_prior_vouches_for_its_tilt(scene, localizer):
+def test_a_fix_with_few_inliers_is_kept_only_where_the_attitude_prior_vouches_for_its_tilt(scene, localizer,
+                                                                                            localizers):
     rec = scene.frames[0]
     centre = np.asarray(rec.position_enu, float)
 
@@ -150,7 +151,12 @@ def test_a_fix_with_few_inliers_is_kept_only_where_the_attitude_prior_vouches_fo
     assert status == Status.REJECTED_INLIERS and "31.0 m from the prior" in reason, reason
     assert gate(replace(far, t=-far.R_cw @ (centre + [29.0, 0.0, 0.0])), truth) == (Status.OK, "")
     assert gate(pnp(truth, 9), None) == (Status.REJECTED_INLIERS, "9 inliers < min_inliers=12")
-    assert gate(pnp(truth, 7), truth) == (Status.REJECTED_INLIERS, "7 inliers < weak_min_inliers=8")
+    assert gate(pnp(truth, 7), truth) == (Status.REJECTED_INLIERS,
+                                          "7 inliers < 8 (gates.min_inliers 12 less gates.weak_inlier_margin 4)")
+    # a stricter min_inliers moves the weak fixes' floor with it
+    strict = localizers(load_config(PAPER, overrides={"depth": {"source": "oracle"}, "gates": {"min_inliers": 40}}))
+    with pytest.raises(FrameError, match=r"^9 inliers < 36 \(gates.min_inliers 40 less"):
+        strict._gate(pnp(truth, 9), centre, 10.0, truth)
 
 
 def test_missing_oracle_depth_is_a_depth_failure(scene, localizer):
