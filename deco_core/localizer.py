@@ -23,8 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-from deco_core.attitude import (Attitude, attitude_from_camera_to_world, camera_to_world, gravity_from_attitude,
-                                gravity_in_camera, rotation_angle_deg)
+from deco_core.attitude import (Attitude, angle_between_deg, attitude_from_camera_to_world, camera_to_world,
+                                gravity_from_attitude, gravity_in_camera, rotation_angle_deg)
 from deco_core.camera import Intrinsics
 from deco_core.config import LocalizerConfig, runs_depth
 from deco_core.conventional import checks_lean, height_above_terrain
@@ -1071,11 +1071,11 @@ class Localizer:
     def _gate(self, pnp: PnPResult, prior: np.ndarray, prior_sigma_m: float, attitude: Attitude | None) -> None:
         g = self.config.gates
         if pnp.num_inliers < g.min_inliers:
-            if attitude is None or pnp.num_inliers < _weak_floor(self.config):
-                floor = g.min_inliers if attitude is None else _weak_floor(self.config)
+            floor = g.min_inliers if attitude is None else _weak_floor(self.config)
+            if pnp.num_inliers < floor:
                 raise FrameError(Status.REJECTED_INLIERS,
                                  f"{pnp.num_inliers} inliers < {_support_text(floor, self.config)}")
-            tilt = _angle_deg(gravity_in_camera(pnp.R_cw.T), gravity_from_attitude(attitude))
+            tilt = angle_between_deg(gravity_in_camera(pnp.R_cw.T), gravity_from_attitude(attitude))
             if tilt > g.weak_max_tilt_deg:
                 raise FrameError(Status.REJECTED_INLIERS,
                                  f"{pnp.num_inliers} inliers < min_inliers={g.min_inliers}, and the fix's down "
@@ -1121,11 +1121,6 @@ def _support_text(support: int, config: LocalizerConfig) -> str:
     if support == g.min_inliers:
         return f"min_inliers={g.min_inliers}"
     return f"{support} (gates.min_inliers {g.min_inliers} less gates.weak_inlier_margin {g.weak_inlier_margin})"
-
-
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two unit vectors, degrees."""
-    return float(np.degrees(np.arccos(np.clip(float(np.dot(a, b)), -1.0, 1.0))))
 
 
 def _untraced(error: FrameError) -> FrameError:

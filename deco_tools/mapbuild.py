@@ -488,9 +488,10 @@ def _check_parity(client, source: TileSource, cache: ReferenceFeatureCache, key:
         log.info("%s descriptor parity: %s", parity.dtype, parity)
     decided = next((p for p in checks if p.holds), checks[-1])
     out = {"dtype": decided.dtype if decided.holds else "float32", "parity": asdict(decided)}
-    if decided is not checks[0]:
-        out["rejected"] = [asdict(p) for p in checks[:checks.index(decided)]]
-        for p in checks[:checks.index(decided)]:
+    rejected = checks[:checks.index(decided)]
+    if rejected:
+        out["rejected"] = [asdict(p) for p in rejected]
+        for p in rejected:
             # a larger database than asked for: say so where the user looks, not only in the manifest
             log.warning("%s descriptors failed the matching parity check (%d of %d matches unchanged, %.1f %% "
                         "asked): the database stores %s", p.dtype, p.common, max(p.matches_fp32, p.matches_rounded),
