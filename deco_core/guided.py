@@ -5,7 +5,7 @@ A global matcher must tell every reference keypoint of the patch apart from ever
 other; under a tight prediction a query keypoint has a handful of candidates within a
 few pixels, so plain descriptor similarity with a ratio test among them, kept only
 when mutual, separates what LightGlue would need its attention layers for, at the
-cost of one matrix product.
+cost of a few descriptor products per keypoint.
 """
 
 from __future__ import annotations
@@ -76,22 +76,59 @@ class GuidedMatcher:
         visible = np.flatnonzero(np.isfinite(uv).all(axis=1))
         if len(query) == 0 or len(visible) == 0:
             return Matches.empty()
-        d = query.keypoints_xy[:, None, :].astype(np.float64) - uv[None, visible, :]
-        near = np.einsum("qrk,qrk->qr", d, d) <= self.projected.radius_px[visible][None, :] ** 2
-        sims = _unit(query.descriptors) @ _unit(reference.descriptors[visible]).T
-        sims = np.where(near, sims, -np.inf)
-        best = np.argmax(sims, axis=1)
-        rows = np.arange(len(query))
-        best_sim = sims[rows, best]
-        runner_up = sims.copy()
-        runner_up[rows, best] = -np.inf
-        second_sim = runner_up.max(axis=1)
-        keep = np.isfinite(best_sim)
-        keep &= ~np.isfinite(second_sim) | (_distance(best_sim) <= self.ratio * _distance(second_sim))
-        keep &= np.argmax(sims, axis=0)[best] == rows
-        q = rows[keep]
-        indices = np.column_stack([q, visible[best[q]]]).astype(np.int64)
-        return Matches(indices, np.clip(best_sim[q], 0.0, 1.0).astype(np.float32))
+        # only the pairs within a radius are compared: a few per query keypoint, where the
+        # dense query x reference similarity cost most of a tracked frame's match
+        q, r = _pairs_within(query.keypoints_xy.astype(np.float64), uv[visible], self.projected.radius_px[visible])
+        if len(q) == 0:
+            return Matches.empty()
+        sim = np.einsum("pd,pd->p", _unit(query.descriptors)[q], _unit(reference.descriptors[visible])[r])
+        best, second = _best_two(q, r, sim, len(query))
+        candidate = np.flatnonzero(best >= 0)
+        best_sim = sim[best[candidate]]
+        runner_up = np.where(second[candidate] >= 0, sim[np.maximum(second[candidate], 0)], -np.inf)
+        keep = ~np.isfinite(runner_up) | (_distance(best_sim) <= self.ratio * _distance(runner_up))
+        # mutual: the reference keypoint's most similar query keypoint within its radius
+        back, _ = _best_two(r, q, sim, len(visible))
+        pair = best[candidate]
+        keep &= q[back[r[pair]]] == candidate
+        pair = pair[keep]
+        indices = np.column_stack([q[pair], visible[r[pair]]]).astype(np.int64)
+        return Matches(indices, np.clip(sim[pair], 0.0, 1.0).astype(np.float32))
+
+
+def _pairs_within(xy: np.ndarray, uv: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(query, reference) index pairs whose query keypoint ``xy`` lies within the
+    reference's ``radius`` of its prediction ``uv``: the references sorted by column,
+    each query compared only with those in its band of the widest radius."""
+    order = np.argsort(uv[:, 0], kind="stable")
+    column = uv[order, 0]
+    widest = float(radius.max())
+    lo = np.searchsorted(column, xy[:, 0] - widest, side="left")
+    hi = np.searchsorted(column, xy[:, 0] + widest, side="right")
+    counts = hi - lo
+    q = np.repeat(np.arange(len(xy)), counts)
+    offsets = np.arange(len(q)) - np.repeat(np.cumsum(counts) - counts, counts)
+    r = order[np.repeat(lo, counts) + offsets]
+    d = xy[q] - uv[r]
+    near = np.einsum("pk,pk->p", d, d) <= radius[r] ** 2
+    return q[near], r[near]
+
+
+def _best_two(owner: np.ndarray, other: np.ndarray, sim: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each of ``n`` owners, the pair (index into ``sim``) of its most similar and
+    second most similar ``other`` (-1: none), ties to the lowest ``other`` index."""
+    order = np.lexsort((other, -sim, owner))
+    owners = owner[order]
+    first = np.ones(len(order), bool)
+    first[1:] = owners[1:] != owners[:-1]
+    best = np.full(n, -1, np.int64)
+    best[owners[first]] = order[first]
+    later = ~first
+    next_first = np.zeros(len(order), bool)
+    next_first[1:] = first[:-1] & later[1:]
+    second = np.full(n, -1, np.int64)
+    second[owners[next_first]] = order[next_first]
+    return best, second
 
 
 def _unit(descriptors: np.ndarray) -> np.ndarray:

@@ -86,3 +86,47 @@ def test_nothing_visible_gives_no_match_and_a_mismatched_projection_is_refused()
         GuidedMatcher(hidden, 0.9).match(query, reference.subset(np.array([0])))
     with pytest.raises(ValueError, match="ratio"):
         GuidedMatcher(hidden, 0.0)
+
+
+def _dense_matches(projected, ratio, query, reference):
+    """The definition, pair by pair over every query and reference keypoint."""
+    pairs = []
+    uv, radius = projected.uv, projected.radius_px
+    q_unit, r_unit = _unit(query.descriptors), _unit(reference.descriptors)
+    sims = np.full((len(query), len(reference)), -np.inf)
+    for i, xy in enumerate(query.keypoints_xy.astype(np.float64)):
+        for j in range(len(reference)):
+            if np.all(np.isfinite(uv[j])) and np.sum((xy - uv[j]) ** 2) <= radius[j] ** 2:
+                sims[i, j] = float(q_unit[i] @ r_unit[j])
+    distance = lambda s: np.sqrt(np.maximum(2.0 - 2.0 * s, 0.0))  # noqa: E731
+    for i in range(len(query)):
+        order = np.argsort(-sims[i], kind="stable")
+        best, second = sims[i, order[0]], sims[i, order[1]]
+        if not np.isfinite(best) or (np.isfinite(second) and distance(best) > ratio * distance(second)):
+            continue
+        j = order[0]
+        if np.argmax(sims[:, j]) == i:
+            pairs.append([i, j])
+    return pairs
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_matches_are_the_definition_s_for_radii_of_every_size(seed):
+    # reference keypoints near their query keypoints, others anywhere, hidden ones, and
+    # radii from 2 to 60 px: the band of the widest radius must not lose a pair
+    rng = np.random.default_rng(seed)
+    n_query, n_ref, true = 60, 90, 40
+    q_desc = rng.normal(size=(n_query, 16))
+    r_desc = rng.normal(size=(n_ref, 16))
+    r_desc[:true] = q_desc[:true] + 0.6 * rng.normal(size=(true, 16))
+    q_xy = rng.uniform(0, 640, (n_query, 2))
+    uv = rng.uniform(0, 640, (n_ref, 2))
+    uv[:true] = q_xy[:true] + rng.normal(0.0, 4.0, (true, 2))
+    uv[rng.choice(n_ref, 10, replace=False)] = np.nan
+    radius = rng.uniform(2.0, 60.0, n_ref)
+    projected = ProjectedReference(uv, radius)
+    query, reference = _features(q_xy, q_desc), _features(np.zeros((n_ref, 2)), r_desc)
+    for ratio in (0.8, 0.95, 1.0):
+        got = GuidedMatcher(projected, ratio).match(query, reference).indices.tolist()
+        assert got == _dense_matches(projected, ratio, query, reference)
+        assert got  # the near true pairs match
