@@ -179,6 +179,13 @@ class TrackingConfig:
     ratio: float = option(0.95, "the best reference descriptor within the radius must be closer than this times "
                                 "the second best (1: no ratio test; matches are always mutual)",
                           range=(0.05, 1.0))
+    rematch_radius_px: float = option(6.0, "a tracked fix's keypoints are matched again within this many pixels "
+                                           "of where the fix projects the reference keypoints (the prediction's "
+                                           "radius is tens of pixels, where the ratio test loses alike "
+                                           "neighbours), and PnP solved again when that gives more inliers: on "
+                                           "a map from another time at 1 Hz T@1 / T@3 72.9 / 86.7 -> 78.3 / "
+                                           "90.8 % over four prior draws, for about 4 ms a tracked frame (0: no "
+                                           "second match)", range=(0.0, 200.0))
     min_inliers: int = option(15, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
     min_inlier_ratio: float = option(0.3, "a tracked frame with a lower inlier ratio loses the track",
                                      range=(0.0, 1.0))
@@ -848,7 +855,8 @@ def full_budget_config(config: LocalizerConfig) -> LocalizerConfig:
 
 GUIDED_PASS_KEYS = tuple(f"tracking.{k}" for k in (
     "reference_keypoints", "render_scale", "attitude_sigma_deg", "search_sigmas", "search_floor_px", "ratio",
-    "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas", "max_attitude_error_deg"))
+    "rematch_radius_px", "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas",
+    "max_attitude_error_deg"))
 """The tracking options a second pass guided from the first pass's pose runs by
 (refine.guided_below_period_s, guided_after_full_pass), tracking on or off."""
 

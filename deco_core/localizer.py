@@ -809,11 +809,32 @@ class Localizer:
                                                        f"image (tracking.min_inliers {t.min_inliers})")
         self._solve(p, frame, centre, timings, matcher=GuidedMatcher(projected, t.ratio),
                     prior_sigma_m=carried.sigma_m)
+        if p.error is None and t.rematch_radius_px > 0:
+            p = self._rematched(p, frame, centre, points, carried, timings)
         if p.error is None:
             try:
                 self._gate_track(p.pnp, carried)
             except FrameError as exc:
                 p.error = _untraced(exc)
+        return p
+
+    def _rematched(self, p: "_Pass", frame: Frame, centre: np.ndarray, points: np.ndarray, carried: CarriedPose,
+                   timings: dict) -> "_Pass":
+        """The pass matched again from its own fix: the reference keypoints projected with
+        the PnP pose, each query keypoint matched within tracking.rematch_radius_px of
+        them, PnP again; kept when it has more inliers."""
+        t, projecting, solving = self.config.tracking, {}, {}
+        with _timed(projecting, Stage.LIFT, p.run):
+            projected = project_reference(points, p.pnp.R_cw.T, p.pnp.camera_centre, frame.intrinsics, 0.0, 0.0, 0.0,
+                                          t.rematch_radius_px)
+        again = _Pass(p.run, p.covis, p.selection, p.selected, p.reference)
+        self._solve(again, frame, centre, solving, matcher=GuidedMatcher(projected, t.ratio),
+                    prior_sigma_m=carried.sigma_m)
+        for part in (projecting, solving):  # the stages' times are the first solve's and these
+            for key, ms in part.items():
+                timings[key] = timings.get(key, 0.0) + ms
+        if again.error is None and again.pnp.num_inliers > p.pnp.num_inliers:
+            return again
         return p
 
     def _gate_track(self, pnp: PnPResult, carried: CarriedPose) -> None:

@@ -205,6 +205,24 @@ def test_a_caller_that_dropped_a_frame_tracks_the_next_five_with_fewer_keypoints
     assert [r.num_selected for r, _ in never[4:] if r.fix_pass == "track"] == [t.top_k] * 2
 
 
+def test_a_tracked_fix_is_matched_again_from_itself_and_keeps_the_solve_with_more_inliers(flight):
+    """tracking.rematch_radius_px: the tracked frame's keypoints matched again within a
+    few pixels of where its own fix projects the reference keypoints find the matches
+    the prediction's wider radius lost to the ratio test and fewer wrong ones; PnP on
+    them replaces the fix when it has more inliers. Frames 0-1 are not tracked, so frame 2's prediction is the same
+    with and without it."""
+    once = _fly(flight, from_dict({"tracking": {"rematch_radius_px": 0.0}}), frames=5)
+    again = _fly(flight, from_dict({"tracking": {"rematch_radius_px": 6.0}}), frames=5)
+    assert [r.tracking for r, _ in again[2:]] == ["tracked"] * 3
+    first_once, first_again = once[2][0], again[2][0]
+    assert first_again.num_inliers > first_once.num_inliers, (first_once.num_inliers, first_again.num_inliers)
+    assert first_again.inlier_ratio > first_once.inlier_ratio
+    for r, rec in again:
+        assert r.success and horizontal_error(r, rec) < 1.5, (rec.id, horizontal_error(r, rec))
+    # both matches and solves are timed
+    assert first_again.timings_ms["track.match"] > 0 and first_again.timings_ms["track.pnp"] > 0
+
+
 @pytest.mark.parametrize("full_size", [False, True])
 def test_a_track_short_of_support_is_tried_with_more_keypoints_before_relocalizing(flight, full_size):
     """tracking.top_k 16 leaves the 320-px attempt short of inliers: the frame is tracked
