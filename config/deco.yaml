@@ -87,7 +87,7 @@ tracking:
   search_sigmas: 3.0  # a query keypoint is matched to reference keypoints predicted within this many sigmas of it (from the position's and the attitude's) [0.5, 20]
   search_floor_px: 4.0  # ... plus this many pixels (keypoint localisation) [0, 200]
   ratio: 0.95  # the best reference descriptor within the radius must be closer than this times the second best (1: no ratio test; matches are always mutual) [0.05, 1]
-  rematch_radius_px: 6.0  # a tracked fix's keypoints are matched again within this many pixels of where the fix projects the reference keypoints (the prediction's radius is tens of pixels, where the ratio test loses alike neighbours), and PnP solved again when that gives more inliers: on a map from another time at 1 Hz T@1 / T@3 72.9 / 86.7 -> 78.3 / 90.8 % over four prior draws, for about 4 ms a tracked frame (0: no second match) [0, 200]
+  rematch_radius_px: 6.0  # a tracked fix's keypoints are matched again within this many pixels of where the fix projects the reference keypoints (the prediction's radius is tens of pixels, where the ratio test loses alike neighbours), and PnP solved again: its pose is kept when it has more inliers and passes the gates, the track held or lost on the first match's support (5 Hz oblique flights in sequence: T@1 99.0 -> 99.7 % and 69.7 -> 74.0 %, T@3 unchanged, for about 4 ms a tracked frame; 0: no second match) [0, 200]
   min_inliers: 15  # a tracked frame with fewer PnP inliers loses the track [4, 100000]
   min_inlier_ratio: 0.3  # a tracked frame with a lower inlier ratio loses the track [0, 1]
   max_innovation_m: 5.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]

@@ -182,10 +182,11 @@ class TrackingConfig:
     rematch_radius_px: float = option(6.0, "a tracked fix's keypoints are matched again within this many pixels "
                                            "of where the fix projects the reference keypoints (the prediction's "
                                            "radius is tens of pixels, where the ratio test loses alike "
-                                           "neighbours), and PnP solved again when that gives more inliers: on "
-                                           "a map from another time at 1 Hz T@1 / T@3 72.9 / 86.7 -> 78.3 / "
-                                           "90.8 % over four prior draws, for about 4 ms a tracked frame (0: no "
-                                           "second match)", range=(0.0, 200.0))
+                                           "neighbours), and PnP solved again: its pose is kept when it has "
+                                           "more inliers and passes the gates, the track held or lost on the "
+                                           "first match's support (5 Hz oblique flights in sequence: T@1 99.0 "
+                                           "-> 99.7 % and 69.7 -> 74.0 %, T@3 unchanged, for about 4 ms a "
+                                           "tracked frame; 0: no second match)", range=(0.0, 200.0))
     min_inliers: int = option(15, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
     min_inlier_ratio: float = option(0.3, "a tracked frame with a lower inlier ratio loses the track",
                                      range=(0.0, 1.0))

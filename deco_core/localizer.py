@@ -809,20 +809,24 @@ class Localizer:
                                                        f"image (tracking.min_inliers {t.min_inliers})")
         self._solve(p, frame, centre, timings, matcher=GuidedMatcher(projected, t.ratio),
                     prior_sigma_m=carried.sigma_m)
-        if p.error is None and t.rematch_radius_px > 0:
-            p = self._rematched(p, frame, centre, points, carried, timings)
         if p.error is None:
             try:
                 self._gate_track(p.pnp, carried)
             except FrameError as exc:
                 p.error = _untraced(exc)
+        if p.error is None and t.rematch_radius_px > 0:
+            p = self._rematched(p, frame, centre, points, carried, timings)
         return p
 
     def _rematched(self, p: "_Pass", frame: Frame, centre: np.ndarray, points: np.ndarray, carried: CarriedPose,
                    timings: dict) -> "_Pass":
-        """The pass matched again from its own fix: the reference keypoints projected with
-        the PnP pose, each query keypoint matched within tracking.rematch_radius_px of
-        them, PnP again; kept when it has more inliers."""
+        """The tracked pass matched again from its own fix: the reference keypoints
+        projected with the PnP pose, each query keypoint matched within
+        tracking.rematch_radius_px of them, PnP again; its pose kept when it has more
+        inliers and passes the gates. The track was held on the first match's support:
+        matches found around a fix prove nothing about it (kept on their own counts, a
+        track held through frames it should have lost, 3-5 m off on a map from another
+        time)."""
         t, projecting, solving = self.config.tracking, {}, {}
         with _timed(projecting, Stage.LIFT, p.run):
             projected = project_reference(points, p.pnp.R_cw.T, p.pnp.camera_centre, frame.intrinsics, 0.0, 0.0, 0.0,
@@ -834,6 +838,10 @@ class Localizer:
             for key, ms in part.items():
                 timings[key] = timings.get(key, 0.0) + ms
         if again.error is None and again.pnp.num_inliers > p.pnp.num_inliers:
+            try:
+                self._gate_track(again.pnp, carried)
+            except FrameError:
+                return p
             return again
         return p
 

@@ -221,6 +221,13 @@ def test_a_tracked_fix_is_matched_again_from_itself_and_keeps_the_solve_with_mor
         assert r.success and horizontal_error(r, rec) < 1.5, (rec.id, horizontal_error(r, rec))
     # both matches and solves are timed
     assert first_again.timings_ms["track.match"] > 0 and first_again.timings_ms["track.pnp"] > 0
+    # the track is held on the prediction's matches: a frame whose first solve is short of
+    # tracking.min_inliers is lost though its second one would have enough (not tried with
+    # more keypoints, which would hold it on their own first match)
+    short = from_dict({"tracking": {"rematch_radius_px": 6.0, "min_inliers": first_once.num_inliers + 1,
+                                    "escalate_top_k": 0}})
+    lost = _fly(flight, short, frames=3)[2][0]
+    assert lost.tracking == "relocalized" and "tracking.min_inliers" in lost.track_lost, lost.track_lost
 
 
 @pytest.mark.parametrize("full_size", [False, True])
