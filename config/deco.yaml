@@ -88,6 +88,7 @@ tracking:
   search_floor_px: 4.0  # ... plus this many pixels (keypoint localisation) [0, 200]
   ratio: 0.95  # the best reference descriptor within the radius must be closer than this times the second best (1: no ratio test; matches are always mutual) [0.05, 1]
   rematch_radius_px: 6.0  # a tracked fix's keypoints are matched again within this many pixels of where the fix projects the reference keypoints (the prediction's radius is tens of pixels, where the ratio test loses alike neighbours), and PnP solved again: its pose is kept when it has more inliers and passes the gates, the track held or lost on the first match's support (5 Hz oblique flights in sequence: T@1 99.0 -> 99.7 % and 69.7 -> 74.0 %, T@3 unchanged, for about 4 ms a tracked frame; 0: no second match) [0, 200]
+  rematch_max_shift_sigmas: 8.0  # the rematched pose is kept only this close to the first fix, in sigmas of the first fix's PnP position covariance: more matches that move a fix farther slid along an ambiguity of the view (nadir 5 Hz in sequence: the rematches that moved a fix 9-13 sigmas took it from 0.1-0.4 to 1.2-2.4 m; on the map from another time 8 keeps what no limit gives, 3 loses T@1) [0.1, 1000]
   min_inliers: 15  # a tracked frame with fewer PnP inliers loses the track [4, 100000]
   min_inlier_ratio: 0.3  # a tracked frame with a lower inlier ratio loses the track [0, 1]
   max_innovation_m: 5.0  # a tracked fix farther than this (or max_innovation_sigmas of the prediction, if more) from the predicted position loses the track [0.1, 1000]

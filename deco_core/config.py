@@ -187,6 +187,13 @@ class TrackingConfig:
                                            "first match's support (5 Hz oblique flights in sequence: T@1 99.0 "
                                            "-> 99.7 % and 69.7 -> 74.0 %, T@3 unchanged, for about 4 ms a "
                                            "tracked frame; 0: no second match)", range=(0.0, 200.0))
+    rematch_max_shift_sigmas: float = option(8.0, "the rematched pose is kept only this close to the first fix, "
+                                                  "in sigmas of the first fix's PnP position covariance: more "
+                                                  "matches that move a fix farther slid along an ambiguity of "
+                                                  "the view (nadir 5 Hz in sequence: the rematches that moved a "
+                                                  "fix 9-13 sigmas took it from 0.1-0.4 to 1.2-2.4 m; on the map "
+                                                  "from another time 8 keeps what no limit gives, 3 loses T@1)",
+                                             range=(0.1, 1000.0))
     min_inliers: int = option(15, "a tracked frame with fewer PnP inliers loses the track", range=(4, 100000))
     min_inlier_ratio: float = option(0.3, "a tracked frame with a lower inlier ratio loses the track",
                                      range=(0.0, 1.0))
@@ -856,7 +863,7 @@ def full_budget_config(config: LocalizerConfig) -> LocalizerConfig:
 
 GUIDED_PASS_KEYS = tuple(f"tracking.{k}" for k in (
     "reference_keypoints", "render_scale", "attitude_sigma_deg", "search_sigmas", "search_floor_px", "ratio",
-    "rematch_radius_px", "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas",
+    "rematch_radius_px", "rematch_max_shift_sigmas", "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas",
     "max_attitude_error_deg"))
 """The tracking options a second pass guided from the first pass's pose runs by
 (refine.guided_below_period_s, guided_after_full_pass), tracking on or off."""

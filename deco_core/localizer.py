@@ -823,7 +823,8 @@ class Localizer:
         """The tracked pass matched again from its own fix: the reference keypoints
         projected with the PnP pose, each query keypoint matched within
         tracking.rematch_radius_px of them, PnP again; its pose kept when it has more
-        inliers and passes the gates. The track was held on the first match's support:
+        inliers, within tracking.rematch_max_shift_sigmas of the first fix and passes
+        the gates. The track was held on the first match's support:
         matches found around a fix prove nothing about it (kept on their own counts, a
         track held through frames it should have lost, 3-5 m off on a map from another
         time)."""
@@ -837,7 +838,8 @@ class Localizer:
         for part in (projecting, solving):  # the stages' times are the first solve's and these
             for key, ms in part.items():
                 timings[key] = timings.get(key, 0.0) + ms
-        if again.error is None and again.pnp.num_inliers > p.pnp.num_inliers:
+        if again.error is None and again.pnp.num_inliers > p.pnp.num_inliers and \
+                _shift_sigmas(p.pnp, again.pnp) <= t.rematch_max_shift_sigmas:
             try:
                 self._gate_track(again.pnp, carried)
             except FrameError:
@@ -1150,6 +1152,19 @@ def _support_text(support: int, config: LocalizerConfig) -> str:
     if support == g.min_inliers:
         return f"min_inliers={g.min_inliers}"
     return f"{support} (gates.min_inliers {g.min_inliers} less gates.weak_inlier_margin {g.weak_inlier_margin})"
+
+
+def _shift_sigmas(first: PnPResult, second: PnPResult) -> float:
+    """How far ``second``'s camera centre lies from ``first``'s, in sigmas of the first
+    fix's position covariance (Mahalanobis; infinite where it has none)."""
+    shift = second.camera_centre - first.camera_centre
+    cov = None if first.covariance is None else first.covariance[:3, :3]
+    if cov is None or not np.all(np.isfinite(cov)):
+        return float("inf")
+    try:
+        return float(np.sqrt(max(shift @ np.linalg.solve(cov, shift), 0.0)))
+    except np.linalg.LinAlgError:
+        return float("inf")
 
 
 def _untraced(error: FrameError) -> FrameError:

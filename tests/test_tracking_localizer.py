@@ -228,6 +228,16 @@ def test_a_tracked_fix_is_matched_again_from_itself_and_keeps_the_solve_with_mor
                                     "escalate_top_k": 0}})
     lost = _fly(flight, short, frames=3)[2][0]
     assert lost.tracking == "relocalized" and "tracking.min_inliers" in lost.track_lost, lost.track_lost
+    # a rematched pose farther from the first fix than tracking.rematch_max_shift_sigmas of
+    # that fix's position covariance is not kept: the first solve stands (0.28 sigma apart
+    # in the reported covariance, whose sigmas are covariance.scale 2.2 times the solve's)
+    shift = first_again.position_enu - first_once.position_enu
+    assert float(np.sqrt(shift @ np.linalg.solve(first_once.covariance[:3, :3], shift))) > 0.2
+    for limit, kept in ((0.1, first_once), (1000.0, first_again)):
+        held = _fly(flight, from_dict({"tracking": {"rematch_radius_px": 6.0, "rematch_max_shift_sigmas": limit}}),
+                    frames=3)[2][0]
+        assert held.num_inliers == kept.num_inliers, (limit, held.num_inliers, kept.num_inliers)
+        np.testing.assert_allclose(held.position_enu, kept.position_enu, atol=1e-9)
 
 
 @pytest.mark.parametrize("full_size", [False, True])
