@@ -863,8 +863,8 @@ def full_budget_config(config: LocalizerConfig) -> LocalizerConfig:
 
 GUIDED_PASS_KEYS = tuple(f"tracking.{k}" for k in (
     "reference_keypoints", "render_scale", "attitude_sigma_deg", "search_sigmas", "search_floor_px", "ratio",
-    "rematch_radius_px", "rematch_max_shift_sigmas", "min_inliers", "min_inlier_ratio", "max_innovation_m", "max_innovation_sigmas",
-    "max_attitude_error_deg"))
+    "rematch_radius_px", "rematch_max_shift_sigmas", "min_inliers", "min_inlier_ratio", "max_innovation_m",
+    "max_innovation_sigmas", "max_attitude_error_deg"))
 """The tracking options a second pass guided from the first pass's pose runs by
 (refine.guided_below_period_s, guided_after_full_pass), tracking on or off."""
 
