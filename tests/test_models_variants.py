@@ -1,6 +1,6 @@
 """Truncated, quantised and split model variants: exported into the same cache under
 their own keys, loaded through the same runtime classes, and still matching a real
-photograph (or, split, giving exactly the single graph's features). The fixture exports
+photograph (or, split, giving the single graph's features to float rounding). The fixture exports
 what is missing (LightGlue-ALIKED cut to 5 layers, the int8 ALIKED detector, ALIKED's
 keypoints and descriptors graphs), a no-op when current."""
 
@@ -16,6 +16,7 @@ from deco_core.models.matchers import LightGlueMatcher
 from deco_core.models.session import SessionConfig
 from deco_tools import model_export as exporting
 from deco_tools import model_quantize
+from deco_tools.export import parity
 
 pytestmark = pytest.mark.models
 
@@ -91,9 +92,13 @@ def test_split_graphs_have_their_own_files_and_the_pair_passed_parity(models):
             assert entry.manifest["parity"][image]["max_descriptor_error"] < 1e-4
 
 
-@pytest.mark.parametrize("shape", [(384, 512), (512, 512), (467, 633)])
-def test_split_detector_describes_only_what_is_taken_and_exactly_as_the_single_graph(models, photo_pair, shape):
-    """Camera-sized, tile-sized and odd-sized (padded) inputs, keeping the best 3072 of 4096."""
+@pytest.mark.parametrize("shape", [(384, 512), (512, 512), (467, 633), (288, 384)])
+def test_split_detector_describes_only_what_is_taken_and_as_the_single_graph(models, photo_pair, shape):
+    """Camera-sized, tile-sized, odd-sized (padded) and tracked-frame inputs, keeping the
+    best 3072 of 4096. The keypoints graph sums the score head's first convolution over
+    the branches before upsampling them (the single graph after), so the scores agree
+    to float rounding, and where two neighbours tie one may take the other's place: the
+    export's own parity rule (parity.compare_detector)."""
     image = cv2.resize(photo_pair[1], shape[::-1], interpolation=cv2.INTER_AREA)
     single = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models)
     split = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models, split=True)
@@ -101,13 +106,16 @@ def test_split_detector_describes_only_what_is_taken_and_exactly_as_the_single_g
     whole = single.detect(image)
     lazy = split.detect_candidates(image)
     assert len(lazy) == len(whole) == 3072 and lazy.num_described == 0
-    np.testing.assert_array_equal(lazy.keypoints_xy, whole.keypoints_xy)
-    np.testing.assert_array_equal(lazy.scores, whole.scores)
     taken = np.random.default_rng(0).choice(3072, 300, replace=False)
     part = lazy.subset(taken)
     assert lazy.num_described == 300
-    np.testing.assert_array_equal(part.keypoints_xy, whole.keypoints_xy[taken])
-    np.testing.assert_allclose(part.descriptors, whole.descriptors[taken], atol=1e-5)
+    np.testing.assert_array_equal(part.keypoints_xy, lazy.keypoints_xy[taken])
+    every = split.detect_candidates(image).subset(np.arange(3072))
+    agreement = parity.compare_detector(every.keypoints_xy, every.scores, every.descriptors, np.ones(3072, bool),
+                                        whole.keypoints_xy, whole.scores, whole.descriptors)
+    assert agreement.tie_swaps <= 3 and agreement.max_keypoint_error_px < 1e-3
+    assert agreement.max_descriptor_error < 1e-5
+    np.testing.assert_allclose(part.descriptors, every.descriptors[taken], atol=1e-6)
     # the single graph is still there for map tiles, where every keypoint is kept
     np.testing.assert_array_equal(split.detect(image).keypoints_xy, whole.keypoints_xy)
 

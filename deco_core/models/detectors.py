@@ -164,8 +164,10 @@ class OnnxDetector:
             return self.detect(image)
         tensor, sx, sy = self._network_input(image)
         keypoints_graph, descriptors_graph = self._split
-        kp_n, scores, valid, dense = keypoints_graph.run_with_ort_values(
+        kp_n, scores, valid, *maps = keypoints_graph.run_with_ort_values(
             None, {"image": ort.OrtValue.ortvalue_from_numpy(tensor)})
+        # the feature maps go to the descriptors graph's inputs of the same names
+        maps = dict(zip((o.name for o in keypoints_graph.get_outputs()[3:]), maps))
         valid = valid.numpy()
         kp_n, scores = kp_n.numpy()[valid], scores.numpy()[valid]
         order = np.argsort(-scores, kind="stable")[: self.keep]
@@ -177,7 +179,7 @@ class OnnxDetector:
         image_hw = ort.OrtValue.ortvalue_from_numpy(np.array(tensor.shape[2:], np.int64))
 
         def describe(indices: np.ndarray) -> np.ndarray:
-            feeds = {"dense": dense, "image_hw": image_hw,
+            feeds = {**maps, "image_hw": image_hw,
                      "keypoints_n": ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(kp_n[indices]))}
             return descriptors_graph.run_with_ort_values(None, feeds)[0].numpy()
 

@@ -23,7 +23,7 @@ PRECISIONS = ("fp32", "int8")
 quantised per call), written beside it by `deco models export --quantize int8`."""
 PARTS = ("keypoints", "descriptors")
 """The two graphs of a split detector (pipelines.DetectorSpec.split): image -> keypoints,
-scores and the dense feature map; feature map + chosen keypoints -> their descriptors."""
+scores and the feature maps; feature maps + chosen keypoints -> their descriptors."""
 
 
 class ModelNotFoundError(FileNotFoundError):

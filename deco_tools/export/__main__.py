@@ -48,11 +48,15 @@ PART_CONTRACTS = {
             "keypoints_n": "float32 (K, 2), x / (W - 1) * 2 - 1, y / (H - 1) * 2 - 1, pixel centres at integers",
             "scores": DETECTOR_CONTRACT["outputs"]["scores"],
             "valid": DETECTOR_CONTRACT["outputs"]["valid"],
-            "dense": "float32 (H' * W', 128), unnormalised features of the image padded to a multiple of 32, pixel-major",
+            "fine": "float32 (H' * W', 32), the full-resolution branch of the image padded to H' x W' (multiples of "
+                    "32), unnormalised, pixel-major",
+            "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', 32), the 1/2, 1/8 and 1/32 branches upsampled along x "
+                      "to W', unnormalised, pixel-major, one after the other",
         },
     },
     "descriptors": {
-        "inputs": {"dense": "float32 (H' * W', 128) from the keypoints graph",
+        "inputs": {"fine": "float32 (H' * W', 32) from the keypoints graph",
+                   "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', 32) from the keypoints graph",
                    "keypoints_n": "float32 (N, 2), any subset of its keypoints_n",
                    "image_hw": "int64 (2,), the image's H, W"},
         "outputs": {"descriptors": "float32 (N, 128), L2-normalised, as the single graph gives them"},
@@ -123,30 +127,32 @@ def _export_part(name: str, k: int, part: str, out: Path) -> dict:
     full = reference.export_wrapper(name, k)
     keypoints, descriptors = ALIKEDKeypointsExport(full).eval(), ALIKEDDescriptorsExport(full).eval()
     example = reference.image_tensor(parity.parity_images()[0])
+    maps = list(PART_CONTRACTS["keypoints"]["outputs"])[3:]
     if part == "keypoints":
         torch.onnx.export(
             keypoints, (example,), str(out), dynamo=False, opset_version=OPSET,
-            input_names=["image"], output_names=["keypoints_n", "scores", "valid", "dense"],
-            dynamic_axes={"image": {2: "height", 3: "width"}, "dense": {0: "pixels"}},
+            input_names=["image"], output_names=list(PART_CONTRACTS["keypoints"]["outputs"]),
+            dynamic_axes={"image": {2: "height", 3: "width"}, **{m: {0: f"{m}_pixels"} for m in maps}},
         )
         session = _session(out)
 
         def run(t):
-            kp_n, scores, valid, dense = session.run(None, {"image": t.numpy()})
-            desc = descriptors(torch.from_numpy(dense), torch.from_numpy(kp_n), _hw(t)).numpy()
+            kp_n, scores, valid, *branches = session.run(None, {"image": t.numpy()})
+            desc = descriptors(*map(torch.from_numpy, branches), torch.from_numpy(kp_n), _hw(t)).numpy()
             return _pixels(kp_n, t), scores, desc, valid
     elif part == "descriptors":
-        kp_n, _, _, dense = keypoints(example)
+        kp_n, _, _, *branches = keypoints(example)
         torch.onnx.export(
-            descriptors, (dense, kp_n[: k // 4], _hw(example)), str(out), dynamo=False, opset_version=OPSET,
-            input_names=["dense", "keypoints_n", "image_hw"], output_names=["descriptors"],
-            dynamic_axes={"dense": {0: "pixels"}, "keypoints_n": {0: "n"}, "descriptors": {0: "n"}},
+            descriptors, (*branches, kp_n[: k // 4], _hw(example)), str(out), dynamo=False, opset_version=OPSET,
+            input_names=list(PART_CONTRACTS["descriptors"]["inputs"]), output_names=["descriptors"],
+            dynamic_axes={**{m: {0: f"{m}_pixels"} for m in maps}, "keypoints_n": {0: "n"}, "descriptors": {0: "n"}},
         )
         session = _session(out)
 
         def run(t):
-            kp_n, scores, valid, dense = (x.numpy() for x in keypoints(t))
-            desc = session.run(None, {"dense": dense, "keypoints_n": kp_n, "image_hw": _hw(t).numpy()})[0]
+            kp_n, scores, valid, *branches = (x.numpy() for x in keypoints(t))
+            feeds = dict(zip(maps, branches), keypoints_n=kp_n, image_hw=_hw(t).numpy())
+            desc = session.run(None, feeds)[0]
             return _pixels(kp_n, t), scores, desc, valid
     else:
         raise SystemExit(f"--part must be keypoints or descriptors, got {part!r}")
