@@ -1171,9 +1171,9 @@ def _untraced(error: FrameError) -> FrameError:
     """A caught error without its traceback: the traceback holds the frames of the pass,
     which hold the error where it is kept (a pass's ``error``, raised again by
     ``_finish``), a cycle only the garbage collector frees, late, and with it the
-    query's candidates and onnxruntime's dense descriptor map (96 MB a 512 px query):
-    the shared arena grew by one map per cycle not yet collected, 1.2 GB over a
-    64-frame flight at 1 Hz."""
+    query's candidates and onnxruntime's feature maps (96 MB a 512 px query when the
+    split graphs still made the 128-channel map): the shared arena grew by one map per
+    cycle not yet collected, 1.2 GB over a 64-frame flight at 1 Hz."""
     return error.with_traceback(None)
 
 

@@ -1,5 +1,7 @@
 """`deco models bench`: onnxruntime timings, median of N runs after one warm-up, on the
-configured providers (CPU, CUDA, TensorRT; unavailable ones fall back to CPU, logged)."""
+configured providers (CPU, CUDA, TensorRT; unavailable ones fall back to CPU, logged),
+with the sessions the localizer makes by default (models.*: no spinning threads, one
+shared arena)."""
 
 from __future__ import annotations
 
@@ -8,9 +10,12 @@ import platform
 import resource
 import statistics
 import time
+from dataclasses import replace
 
 import numpy as np
 
+from deco_core.assembly import session_config
+from deco_core.config import LocalizerConfig
 from deco_core.models import pipelines, registry
 from deco_core.models.detectors import OnnxDetector
 from deco_core.models.features import Features
@@ -20,6 +25,8 @@ from deco_core.models.session import SessionConfig
 IMAGE_SIZES = ((640, 480), (1024, 768))
 POINT_COUNTS = ((1024, 1024), (1024, 2048))
 SPLIT_DESCRIBED = 512
+SPLIT_SIZES = ((384, 288),) + IMAGE_SIZES
+"""A tracked frame (tracking.query_edge) and the camera sizes."""
 
 
 def _cpu_seconds() -> float:
@@ -69,7 +76,7 @@ def run(
     for name in names or ():
         registry.spec(name)
     names = list(names or registry.MODELS)
-    config = SessionConfig(tuple(providers), intra_op_threads=threads)
+    config = replace(session_config(LocalizerConfig()), providers=tuple(providers), intra_op_threads=threads)
     rng = np.random.default_rng(0)
     rows = []
     for name in (n for n in names if registry.spec(n).kind == "detector"):
@@ -109,7 +116,7 @@ def _split_rows(name: str, num_keypoints: int, config: SessionConfig, reg: regis
     except registry.ModelNotFoundError:
         return []
     rows = []
-    for w, h in IMAGE_SIZES:
+    for w, h in SPLIT_SIZES:
         image = _textured_image(w, h, rng)
 
         def one_pass():

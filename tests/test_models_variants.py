@@ -126,6 +126,7 @@ def test_models_bench_times_the_split_detector_beside_the_single_graph(models):
     rows = model_bench.run(models, 3072, 1, 0, ["aliked-n16"])
     variants = [(r["variant"], r["input"]) for r in rows]
     assert variants == [("fp32", "640x480 image, K=3072"), ("fp32", "1024x768 image, K=3072"),
+                        ("split, 512 described", "384x288 image, K=3072"),
                         ("split, 512 described", "640x480 image, K=3072"),
                         ("split, 512 described", "1024x768 image, K=3072")]
     assert all(r["providers"] == "CPUExecutionProvider" and r["median_s"] > 0 for r in rows)
