@@ -197,9 +197,8 @@ class ALIKEDKeypointsExport(nn.Module):
     coarse ((H'/2 + H'/8 + H'/32) * W', 32), the other three upsampled along x only,
     each row of each branch after the other, pixel-major.
 
-    The 128-channel full-resolution map is never made: building, transposing and
-    reading it was most of the graph's time at 384x288 beside a backbone a third of
-    it. The score head's first 1x1 convolution is applied to each branch at its own
+    The 128-channel full-resolution map is never made: upsampling, concatenating and
+    transposing it took about a third of the graph's time at 384x288. The score head's first 1x1 convolution is applied to each branch at its own
     resolution before the upsampling (both are linear, so they commute), and the
     bilinear upsampling is separable, so the descriptors graph finishes it along y at
     the pixels it reads."""
