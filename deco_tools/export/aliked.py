@@ -261,22 +261,28 @@ class ALIKEDDescriptorsExport(nn.Module):
         hp, wp = h + pad_h, w + pad_w
         wh = torch.stack([w - 1, h - 1]).to(dtype)
 
+        # per padded row y: where each coarse branch's rows above and below y start, and
+        # the weight of the one below (align_corners), so a read is three gathers
+        upper, lower, weight = [], [], []
+        start = torch.zeros((), dtype=torch.long)
+        rows = torch.arange(hp)
+        for factor in COARSE_FACTORS:
+            hk = torch.div(hp, factor, rounding_mode="trunc")
+            sy = rows.to(dtype) * ((hk - 1).to(dtype) / (hp - 1).to(dtype))
+            y0 = sy.long()
+            weight.append(sy - y0.to(dtype))
+            upper.append(start + y0 * wp)
+            lower.append(start + torch.minimum(y0 + 1, hk - 1) * wp)
+            start = start + hk * wp
+        upper, lower, weight = (torch.stack(v, dim=1) for v in (upper, lower, weight))  # (H', 3)
+        c = coarse.shape[1]
+
         def read(px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
             """The unnormalised 128 channels at image pixels (px, py), (M, 128)."""
             x, y = px + left, py + top
-            rows, lower = [], []
-            start = torch.zeros((), dtype=torch.long)
-            for factor in COARSE_FACTORS:
-                hk = torch.div(hp, factor, rounding_mode="trunc")
-                sy = y.to(dtype) * ((hk - 1).to(dtype) / (hp - 1).to(dtype))  # align_corners
-                y0 = sy.long()
-                lower.append(sy - y0.to(dtype))
-                rows += [start + y0 * wp + x, start + torch.minimum(y0 + 1, hk - 1) * wp + x]
-                start = start + hk * wp
-            c = coarse.shape[1]
-            pairs = coarse[torch.stack(rows, dim=1).reshape(-1)].reshape(-1, len(COARSE_FACTORS), 2, c)
-            t = torch.stack(lower, dim=1)[..., None]
-            upsampled = pairs[:, :, 0] * (1 - t) + pairs[:, :, 1] * t
+            above = coarse[(upper[y] + x[:, None]).reshape(-1)].reshape(-1, len(COARSE_FACTORS), c)
+            below = coarse[(lower[y] + x[:, None]).reshape(-1)].reshape(-1, len(COARSE_FACTORS), c)
+            upsampled = above + (below - above) * weight[y][..., None]
             return torch.cat([fine[y * wp + x], upsampled.reshape(-1, len(COARSE_FACTORS) * c)], dim=1)
 
         ps = sddh.kernel_size
