@@ -93,6 +93,8 @@ class OnnxDetector:
         self._model_path, self._config = model_path, config
         self._session = None if split_paths else create_session(model_path, config)
         self._split = tuple(create_session(p, config) for p in split_paths) if split_paths else None
+        # the keypoints graph's feature maps go to the descriptors graph's inputs of the same names
+        self._map_names = [o.name for o in self._split[0].get_outputs()[3:]] if self._split else []
         # the export fixes K (recorded in the manifest); top-K needs at least K pixels
         self.num_candidates = num_candidates
         self.keep = keep
@@ -166,8 +168,7 @@ class OnnxDetector:
         keypoints_graph, descriptors_graph = self._split
         kp_n, scores, valid, *maps = keypoints_graph.run_with_ort_values(
             None, {"image": ort.OrtValue.ortvalue_from_numpy(tensor)})
-        # the feature maps go to the descriptors graph's inputs of the same names
-        maps = dict(zip((o.name for o in keypoints_graph.get_outputs()[3:]), maps))
+        maps = dict(zip(self._map_names, maps))
         valid = valid.numpy()
         kp_n, scores = kp_n.numpy()[valid], scores.numpy()[valid]
         order = np.argsort(-scores, kind="stable")[: self.keep]

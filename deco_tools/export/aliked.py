@@ -198,10 +198,10 @@ class ALIKEDKeypointsExport(nn.Module):
     each row of each branch after the other, pixel-major.
 
     The 128-channel full-resolution map is never made: upsampling, concatenating and
-    transposing it took about a third of the graph's time at 384x288. The score head's first 1x1 convolution is applied to each branch at its own
-    resolution before the upsampling (both are linear, so they commute), and the
-    bilinear upsampling is separable, so the descriptors graph finishes it along y at
-    the pixels it reads."""
+    transposing it took about a third of the graph's time at 384x288. The score head's
+    first 1x1 convolution is applied to each branch at its own resolution before the
+    upsampling (both are linear, so they commute), and the bilinear upsampling is
+    separable, so the descriptors graph finishes it along y at the pixels it reads."""
 
     def __init__(self, full: ALIKEDExport) -> None:
         super().__init__()
