@@ -5,8 +5,8 @@
 
 mode: deco  # deco: DECO co-visibility selection, in two passes (refine.*: a cheap first pass, then the DSM rendered at its pose ranks the keypoints); baseline: top-K by detector score, the plain pipeline (deco | baseline)
 models:
-  pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | sift+mnn)
-  detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | disk | xfeat | sift)
+  pipeline: aliked+lightglue  # named detector + matcher pair (docs/models.md) ("" | aliked+lightglue | disk+lightglue | xfeat+lighterglue | aliked+mnn | aliked-t16+mnn | sift+mnn)
+  detector: ''  # detector replacing the pipeline's own (checked against the matcher); empty: the pipeline's ("" | aliked-n16 | aliked-t16 | disk | xfeat | sift)
   matcher: ''  # matcher replacing the pipeline's own (checked against the detector); empty: the pipeline's ("" | lightglue-aliked | lightglue-disk | lighterglue-xfeat | mnn)
   match_threshold: 0.1  # LightGlue match confidence threshold [0, 0.999]
   providers: [cpu]  # onnxruntime providers in priority order (cuda, tensorrt, cpu); unavailable ones fall back to the next with a warning (cpu | cuda | tensorrt)
@@ -74,7 +74,7 @@ tracking:
   max_speed_mps: 30.0  # the fastest the UAV flies: two fixes that imply more give no velocity, and with a single fix the carried position's sigma grows by this per second [0.1, 200]
   max_sigma_m: 5.0  # a prediction less certain than this is not tracked: the full pipeline runs (the first frame after a single fix, a long gap) [0.1, 1000]
   guided: true  # track each frame against the map from the pose the last fixes predict: the reference keypoints projected into the image, each query keypoint matched only near its predicted position, then PnP; the full pipeline relocalizes when the track is lost (~/status tracking, track_lost)
-  detector: ''  # detector of the tracked frames (empty: the pipeline's); its reference tiles come from tracking.features, or are detected in flight: xfeat detects a 320-px image about 4x faster than ALIKED ("" | aliked-n16 | disk | xfeat | sift)
+  detector: ''  # detector of the tracked frames; empty: the pipeline's tracker (aliked-t16 for the ALIKED pipelines, else the pipeline's own detector); its reference tiles come from tracking.features, or are detected in flight: ALIKED-t16 (half of ALIKED-n16's channels) detects and describes a 384-px frame in 56 ms where ALIKED-n16 takes 91, and in sequence at 5 Hz tracked the oblique and nadir flights more precisely (T@1 100 %, median error 0.14-0.15 m against 0.17-0.18) ("" | aliked-n16 | aliked-t16 | disk | xfeat | sift)
   retrack: true  # when tracking.detector's attempt loses the track, track the frame again with the pipeline's detector before relocalizing
   features: ''  # map feature database of tracking.detector; empty: the one `deco map build` nests in map.features (tracking-DETECTOR), else its tiles are detected in flight as first needed
   top_k: 512  # query keypoints a tracked frame matches (ranked by the DSM rendered at the predicted pose in mode deco, by detector score in baseline) [16, 4096]

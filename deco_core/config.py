@@ -141,9 +141,13 @@ class TrackingConfig:
                                 "reference keypoints projected into the image, each query keypoint matched only "
                                 "near its predicted position, then PnP; the full pipeline relocalizes when the "
                                 "track is lost (~/status tracking, track_lost)")
-    detector: str = option("", "detector of the tracked frames (empty: the pipeline's); its reference tiles come "
-                               "from tracking.features, or are detected in flight: xfeat detects a 320-px image "
-                               "about 4x faster than ALIKED", choices=("",) + tuple(pipelines.DETECTORS))
+    detector: str = option("", "detector of the tracked frames; empty: the pipeline's tracker (aliked-t16 for the "
+                               "ALIKED pipelines, else the pipeline's own detector); its reference tiles come from "
+                               "tracking.features, or are detected in flight: ALIKED-t16 (half of ALIKED-n16's "
+                               "channels) detects and describes a 384-px frame in 56 ms where ALIKED-n16 takes 91, "
+                               "and in sequence at 5 Hz tracked the oblique and nadir flights more precisely (T@1 "
+                               "100 %, median error 0.14-0.15 m against 0.17-0.18)",
+                           choices=("",) + tuple(pipelines.DETECTORS))
     retrack: bool = option(True, "when tracking.detector's attempt loses the track, track the frame again with "
                                  "the pipeline's detector before relocalizing")
     features: str = option("", "map feature database of tracking.detector; empty: the one `deco map build` "
@@ -832,19 +836,29 @@ def tracking_database_name(detector: str) -> str:
     return f"tracking-{detector}"
 
 
+def tracking_detector_name(config: LocalizerConfig) -> str:
+    """The detector of the tracked frames: tracking.detector, else the pipeline's tracker
+    (pipelines.tracker); the pipeline's own where no frame is tracked (tracking.enabled,
+    tracking.guided off)."""
+    t, m = config.tracking, config.models
+    if not (t.enabled and t.guided):
+        return m.detector_name
+    return t.detector or pipelines.tracker(m.pipeline, m.detector_name)
+
+
 def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
     """The configuration of the tracked frames' detector and reference tiles: the
-    pipeline's own unless tracking.detector names another, with its own database
-    (tracking.features, else the one `deco map build` nests in map.features; guided
-    matching needs no matcher, so mnn pairs with any detector)."""
-    t = config.tracking
-    if not t.detector or t.detector == config.models.detector_name:
+    pipeline's own unless the tracked frames have another (tracking_detector_name), with
+    its own database (tracking.features, else the one `deco map build` nests in
+    map.features; guided matching needs no matcher, so mnn pairs with any detector)."""
+    detector = tracking_detector_name(config)
+    if detector == config.models.detector_name:
         return config
-    features = t.features
+    features = config.tracking.features
     if not features and config.map.features:
-        nested = Path(config.map.features) / tracking_database_name(t.detector)
+        nested = Path(config.map.features) / tracking_database_name(detector)
         features = str(nested) if nested.is_dir() else ""
-    return dataclasses.replace(config, models=dataclasses.replace(config.models, pipeline="", detector=t.detector,
+    return dataclasses.replace(config, models=dataclasses.replace(config.models, pipeline="", detector=detector,
                                                                    matcher="mnn", detector_precision="fp32"),
                                map=dataclasses.replace(config.map, features=features))
 

@@ -154,9 +154,9 @@ class DecoNodeBase:
                 "made 6 fixes of 40); build one before the flight with `deco map build --flight`")
         elif (tracked := tracking_config(config)) is not config and not tracked.map.features:
             self.get_logger().warning(
-                f"tracking.detector {config.tracking.detector} has no database (tracking.features, or "
-                f"{config.map.features}/{tracking_database_name(config.tracking.detector)}): its tiles are detected "
-                "in flight")
+                f"the tracked frames' detector {tracked.models.detector_name} has no database (tracking.features, "
+                f"or {config.map.features}/{tracking_database_name(tracked.models.detector_name)}): its tiles are "
+                "detected in flight")
         inert = inert_options(self.localizer.config)  # as configured for the map (a terrain DEM runs depth.*)
         if inert:
             self.get_logger().info(f"{len(inert)} localizer parameter(s) change nothing under this configuration: "

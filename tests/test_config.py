@@ -130,6 +130,24 @@ def test_an_explicit_pair_replaces_the_pipeline_and_mnn_goes_with_any_detector()
     assert cfg.models.detector_name == "xfeat"
 
 
+def test_the_tracked_frames_detector_is_the_pipelines_tracker_unless_named():
+    from deco_core.config import tracking_config, tracking_detector_name
+
+    assert tracking_detector_name(LocalizerConfig()) == "aliked-t16"  # the ALIKED pipelines' tracker
+    assert tracking_detector_name(from_dict({"models": {"pipeline": "aliked+mnn"}})) == "aliked-t16"
+    assert tracking_detector_name(from_dict({"tracking": {"detector": "aliked-n16"}})) == "aliked-n16"
+    assert tracking_detector_name(from_dict({"tracking": {"detector": "xfeat"}})) == "xfeat"
+    # a pipeline without a tracker, another detector in the ALIKED pipeline's place, no tracking
+    assert tracking_detector_name(from_dict({"models": {"pipeline": "sift+mnn"}})) == "sift"
+    assert tracking_detector_name(from_dict({"models": {"detector": "disk", "matcher": "mnn"}})) == "disk"
+    assert tracking_detector_name(from_dict({"tracking": {"guided": False}})) == "aliked-n16"
+    tracked = tracking_config(from_dict({"map": {"features": "/nowhere"}}))
+    assert (tracked.models.detector_name, tracked.models.matcher_name) == ("aliked-t16", "mnn")
+    assert tracked.map.features == ""  # no nested database there: its tiles are detected in flight
+    untracked = from_dict({"tracking": {"detector": "aliked-n16"}})
+    assert tracking_config(untracked) is untracked
+
+
 def test_k_is_bounded_by_the_exported_candidates():
     x4 = {"candidate_multiplier": 4}
     assert from_dict({"covis": {"top_k": 1024, **x4}}).covis.num_candidates == pipelines.EXPORTED_CANDIDATES

@@ -58,7 +58,7 @@ def _top(features: Features, n: int) -> Features:
     return features.subset(np.arange(min(n, len(features))))  # detect() sorts by score
 
 
-@pytest.mark.parametrize("name", ["aliked-n16", "disk", "xfeat"])
+@pytest.mark.parametrize("name", ["aliked-n16", "aliked-t16", "disk", "xfeat"])
 def test_detector_matches_pytorch(models, photo_pair, tmp_path, name):
     image = photo_pair[0][:467, :633]  # odd size: padding inside the graph
     features = OnnxDetector.from_registry(name, config=CONFIG, reg=models).detect(image)

@@ -224,6 +224,35 @@ def test_export_for_a_bad_config_is_one_line_and_exit_code_2(tmp_path):
     assert "applies to the ONNX detectors" in run.stderr and "Traceback" not in run.stderr
 
 
+def test_export_for_a_config_takes_the_tracked_frames_detector_too(tmp_path, monkeypatch):
+    """The tracked frames' detector (the ALIKED pipelines' tracker, aliked-t16, unless
+    tracking.detector names another) is exported beside the pipeline's, each split where
+    it splits, with the matcher's layers; none where no frame is tracked."""
+    import argparse
+
+    from deco_tools.commands import models as command
+
+    exported = []
+    monkeypatch.setattr(exporting, "ensure_exported",
+                        lambda names, *args, **kwargs: exported.append((*names, kwargs.get("split"), args[4:])) or [])
+    config = tmp_path / "config.yaml"
+    args = argparse.Namespace(for_config=str(config), num_keypoints=4096, venv=str(tmp_path / "venv"), force=False)
+
+    def export(text: str) -> list:
+        exported.clear()
+        config.write_text(text)
+        command._export_for_config(args, registry.ModelRegistry(tmp_path / "models"))
+        return list(exported)
+
+    default = export("tracking: {detector: ''}\n")
+    assert [e[:2] for e in default if registry.spec(e[0]).kind == "detector"] == [("aliked-n16", True),
+                                                                                  ("aliked-t16", True)]
+    assert sorted(e[2][0] for e in default if e[0] == "lightglue-aliked") == [3, 5]
+    assert [e[0] for e in export("tracking: {detector: aliked-n16}\n")] == ["aliked-n16"] + ["lightglue-aliked"] * 2
+    assert [e[0] for e in export("tracking: {enabled: false}\n")] == ["aliked-n16", "lightglue-aliked"]
+    assert [e[0] for e in export("models: {pipeline: sift+mnn}\n")] == []
+
+
 def test_split_parts_are_options_of_their_own_only_for_split_detectors():
     assert registry.export_options("aliked-n16", 4096, part="keypoints") == {"num_keypoints": 4096, "part": "keypoints"}
     names = {exporting.file_name("aliked-n16", 4096, part=p) for p in ("", "keypoints", "descriptors")}

@@ -29,7 +29,7 @@ def models() -> registry.ModelRegistry:
     reg = registry.ModelRegistry()
     exporting.ensure_exported(["lightglue-aliked"], reg=reg, layers=5)
     exporting.ensure_exported(["aliked-n16"], reg=reg, precision="int8")
-    exporting.ensure_exported(["aliked-n16"], reg=reg, split=True)
+    exporting.ensure_exported(["aliked-n16", "aliked-t16"], reg=reg, split=True)
     return reg
 
 
@@ -92,16 +92,18 @@ def test_split_graphs_have_their_own_files_and_the_pair_passed_parity(models):
             assert entry.manifest["parity"][image]["max_descriptor_error"] < 1e-4
 
 
-@pytest.mark.parametrize("shape", [(384, 512), (512, 512), (467, 633), (288, 384)])
-def test_split_detector_describes_only_what_is_taken_and_as_the_single_graph(models, photo_pair, shape):
+@pytest.mark.parametrize(("name", "shape"), [("aliked-n16", (384, 512)), ("aliked-n16", (512, 512)),
+                                           ("aliked-n16", (467, 633)), ("aliked-n16", (288, 384)),
+                                           ("aliked-t16", (467, 633)), ("aliked-t16", (288, 384))])
+def test_split_detector_describes_only_what_is_taken_and_as_the_single_graph(models, photo_pair, name, shape):
     """Camera-sized, tile-sized, odd-sized (padded) and tracked-frame inputs, keeping the
     best 3072 of 4096. The keypoints graph sums the score head's first convolution over
     the branches before upsampling them (the single graph after), so the scores agree
     to float rounding, and where two neighbours tie one may take the other's place: the
     export's own parity rule (parity.compare_detector)."""
     image = cv2.resize(photo_pair[1], shape[::-1], interpolation=cv2.INTER_AREA)
-    single = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models)
-    split = OnnxDetector.from_registry("aliked-n16", 3072, CONFIG, models, split=True)
+    single = OnnxDetector.from_registry(name, 3072, CONFIG, models)
+    split = OnnxDetector.from_registry(name, 3072, CONFIG, models, split=True)
     assert split.splits and not single.splits
     whole = single.detect(image)
     lazy = split.detect_candidates(image)

@@ -43,10 +43,14 @@ class Pipeline:
     detector: str
     matcher: str
     description: str
+    tracker: str = ""
+    """The detector of its tracked frames (frame-to-map tracking matches guided, with no
+    matcher, against that detector's own reference tiles); empty: ``detector``."""
 
 
 DETECTORS: dict[str, DetectorSpec] = {
     "aliked-n16": DetectorSpec("aliked-n16", "onnx", 128, EXPORTED_CANDIDATES, split=True),
+    "aliked-t16": DetectorSpec("aliked-t16", "onnx", 64, EXPORTED_CANDIDATES, split=True),
     "disk": DetectorSpec("disk", "onnx", 128, EXPORTED_CANDIDATES),
     "xfeat": DetectorSpec("xfeat", "onnx", 64, EXPORTED_CANDIDATES),
     "sift": DetectorSpec("sift", "opencv", 128, 16384),
@@ -60,10 +64,13 @@ MATCHERS: dict[str, MatcherSpec] = {
 }
 
 PIPELINES: dict[str, Pipeline] = {p.name: p for p in (
-    Pipeline("aliked+lightglue", "aliked-n16", "lightglue-aliked", "ALIKED-n16 + LightGlue (the paper's best pair)"),
+    Pipeline("aliked+lightglue", "aliked-n16", "lightglue-aliked", "ALIKED-n16 + LightGlue (the paper's best pair)",
+             "aliked-t16"),
     Pipeline("disk+lightglue", "disk", "lightglue-disk", "DISK + LightGlue"),
     Pipeline("xfeat+lighterglue", "xfeat", "lighterglue-xfeat", "XFeat + LighterGlue (the lightest learned pair)"),
-    Pipeline("aliked+mnn", "aliked-n16", "mnn", "ALIKED-n16 + mutual nearest neighbour"),
+    Pipeline("aliked+mnn", "aliked-n16", "mnn", "ALIKED-n16 + mutual nearest neighbour", "aliked-t16"),
+    Pipeline("aliked-t16+mnn", "aliked-t16", "mnn", "ALIKED-t16 (half ALIKED-n16's channels) + mutual nearest "
+                                                      "neighbour"),
     Pipeline("sift+mnn", "sift", "mnn", "OpenCV SIFT + mutual nearest neighbour (needs no weights)"),
 )}
 
@@ -119,6 +126,13 @@ def onnx_models() -> dict[str, str | None]:
     out: dict[str, str | None] = {d.name: None for d in DETECTORS.values() if d.backend == "onnx"}
     out.update({m.name: m.trained_for for m in MATCHERS.values() if m.backend == "onnx"})
     return out
+
+
+def tracker(name: str, detector_name: str) -> str:
+    """The detector of the tracked frames of pipeline ``name`` run with ``detector_name``:
+    the pipeline's tracker where the pipeline's own detector runs, else that detector."""
+    p = pipeline(name) if name else None
+    return p.tracker if p is not None and p.tracker and p.detector == detector_name else detector_name
 
 
 def _pipeline_of(detector_name: str) -> str:

@@ -36,18 +36,20 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) -> list[registry.ModelEntry]:
-    """The detector and matchers a localizer configuration loads, in their variants (the
-    full-budget frames' LightGlue layers beside the pipeline's)."""
-    from deco_core.config import full_budget_config, load_config
+    """The detectors and matchers a localizer configuration loads, in their variants (the
+    full-budget frames' LightGlue layers beside the pipeline's, the tracked frames'
+    detector when tracking.detector names another)."""
+    from deco_core.config import full_budget_config, load_config, tracking_config
     from deco_core.models import pipelines
     from deco_tools import model_export as exporting
 
     config = load_config(args.for_config)
     m = config.models
     entries = []
-    if pipelines.detector(m.detector_name).backend == "onnx":
-        entries += exporting.ensure_exported([m.detector_name], args.num_keypoints, reg, Path(args.venv), args.force,
-                                             precision=m.detector_precision, split=m.splits_detector)
+    for d in dict.fromkeys([m, tracking_config(config).models]):
+        if pipelines.detector(d.detector_name).backend == "onnx":
+            entries += exporting.ensure_exported([d.detector_name], args.num_keypoints, reg, Path(args.venv),
+                                                 args.force, precision=d.detector_precision, split=d.splits_detector)
     if pipelines.matcher(m.matcher_name).backend == "onnx":
         for layers in sorted({m.matcher_layers, full_budget_config(config).models.matcher_layers}):
             entries += exporting.ensure_exported([m.matcher_name], args.num_keypoints, reg, Path(args.venv),

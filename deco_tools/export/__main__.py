@@ -27,7 +27,7 @@ import torch
 from . import parity, reference
 
 LOG = logging.getLogger("deco_tools.export")
-DETECTORS = ("aliked-n16", "disk", "xfeat")
+DETECTORS = ("aliked-n16", "aliked-t16", "disk", "xfeat")
 MATCH_THRESHOLD = 0.1
 PARITY_MATCH_POINTS = 1024
 OPSET = 19
@@ -37,7 +37,7 @@ DETECTOR_CONTRACT = {
     "outputs": {
         "keypoints": "float32 (K, 2), x, y in input pixels, pixel centres at integer coordinates",
         "scores": "float32 (K,), detector score",
-        "descriptors": "float32 (K, D), L2-normalised (D = 128; 64 for xfeat)",
+        "descriptors": "float32 (K, D), L2-normalised (D = 128; 64 for aliked-t16 and xfeat)",
         "valid": "bool (K,), false for padding when the image has fewer than K maxima",
     },
 }
@@ -48,18 +48,18 @@ PART_CONTRACTS = {
             "keypoints_n": "float32 (K, 2), x / (W - 1) * 2 - 1, y / (H - 1) * 2 - 1, pixel centres at integers",
             "scores": DETECTOR_CONTRACT["outputs"]["scores"],
             "valid": DETECTOR_CONTRACT["outputs"]["valid"],
-            "fine": "float32 (H' * W', 32), the full-resolution branch of the image padded to H' x W' (multiples of "
+            "fine": "float32 (H' * W', C), the full-resolution branch of the image padded to H' x W' (multiples of "
                     "32), unnormalised, pixel-major",
-            "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', 32), the 1/2, 1/8 and 1/32 branches upsampled along x "
+            "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', C), the 1/2, 1/8 and 1/32 branches upsampled along x "
                       "to W', unnormalised, pixel-major, one after the other",
         },
     },
     "descriptors": {
-        "inputs": {"fine": "float32 (H' * W', 32) from the keypoints graph",
-                   "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', 32) from the keypoints graph",
+        "inputs": {"fine": "float32 (H' * W', C) from the keypoints graph (C = 32; 16 for aliked-t16)",
+                   "coarse": "float32 ((H'/2 + H'/8 + H'/32) * W', C) from the keypoints graph",
                    "keypoints_n": "float32 (N, 2), any subset of its keypoints_n",
                    "image_hw": "int64 (2,), the image's H, W"},
-        "outputs": {"descriptors": "float32 (N, 128), L2-normalised, as the single graph gives them"},
+        "outputs": {"descriptors": "float32 (N, D), L2-normalised, as the single graph gives them"},
     },
 }
 MATCHER_CONTRACT = {
@@ -120,8 +120,9 @@ def _detector_parity(name: str, k: int, run) -> dict:
 def _export_part(name: str, k: int, part: str, out: Path) -> dict:
     """One graph of a detector split in two (deco_tools/export/aliked.py); its parity
     is that of the pair, the other half run in PyTorch."""
-    if name != "aliked-n16":
-        raise SystemExit(f"--part applies to aliked-n16 (a sparse descriptor head), not to {name!r}")
+    if name not in reference.ALIKED_MODELS:
+        raise SystemExit(f"--part applies to {' and '.join(reference.ALIKED_MODELS)} (a sparse descriptor head), "
+                         f"not to {name!r}")
     from .aliked import ALIKEDDescriptorsExport, ALIKEDKeypointsExport
 
     full = reference.export_wrapper(name, k)
@@ -280,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             p.add_argument("--layers", type=int, default=0, help="matcher: keep the first L layers (0: all)")
             p.add_argument("--features", help="the detector ONNX whose features a matcher's parity check uses")
             p.add_argument("--part", choices=("keypoints", "descriptors"),
-                           help="aliked-n16: one graph of the split detector (keypoints + feature map; descriptors)")
+                           help="aliked-n16, aliked-t16: one graph of the split detector (keypoints + feature map; descriptors)")
         else:
             p.add_argument("--input", required=True)
         p.set_defaults(func=func)

@@ -74,7 +74,7 @@ def _simple_nms(scores: torch.Tensor, radius: int) -> torch.Tensor:
 
 class ALIKEDExport(nn.Module):
     """Outputs for a (1, 3, H, W) RGB image in [0, 1]: keypoints (K, 2) pixel xy with
-    integer pixel centres, scores (K,), descriptors (K, 128), valid (K,) (false where
+    integer pixel centres, scores (K,), descriptors (K, D), valid (K,) (false where
     fewer than K NMS maxima exist and top-K had to take suppressed pixels)."""
 
     def __init__(self, aliked: nn.Module, num_keypoints: int) -> None:
@@ -193,8 +193,8 @@ class ALIKEDKeypointsExport(nn.Module):
     (x / (W - 1), y / (H - 1), pixel centres at integer coordinates), scores (K,) and
     valid (K,) as the single graph gives them to float rounding, and the branches the
     descriptors graph reads the feature map from, on the image padded to H' x W' (a
-    multiple of 32), unnormalised: fine (H' * W', 32), the full-resolution branch, and
-    coarse ((H'/2 + H'/8 + H'/32) * W', 32), the other three upsampled along x only,
+    multiple of 32), unnormalised: fine (H' * W', C), the full-resolution branch, and
+    coarse ((H'/2 + H'/8 + H'/32) * W', C), the other three upsampled along x only,
     each row of each branch after the other, pixel-major.
 
     The 128-channel full-resolution map is never made: upsampling, concatenating and
@@ -241,7 +241,7 @@ def _unit_rows(v: torch.Tensor) -> torch.Tensor:
 
 class ALIKEDDescriptorsExport(nn.Module):
     """The second graph: fine and coarse from the first, keypoints_n (N, 2) any of its
-    keypoints and image_hw (2,) int64, the image's (H, W) -> descriptors (N, 128), the
+    keypoints and image_hw (2,) int64, the image's (H, W) -> descriptors (N, D), the
     single graph's to float rounding: the same patch, offsets and bilinear sampling
     (align_corners, zeros outside the image) of the normalised feature map, each pixel
     it reads assembled from the branches and normalised there. The SDDH head's KxK
@@ -278,7 +278,7 @@ class ALIKEDDescriptorsExport(nn.Module):
         c = coarse.shape[1]
 
         def read(px: torch.Tensor, py: torch.Tensor) -> torch.Tensor:
-            """The unnormalised 128 channels at image pixels (px, py), (M, 128)."""
+            """The unnormalised 4C channels at image pixels (px, py), (M, 4C)."""
             x, y = px + left, py + top
             above = coarse[(upper[y] + x[:, None]).reshape(-1)].reshape(-1, len(COARSE_FACTORS), c)
             below = coarse[(lower[y] + x[:, None]).reshape(-1)].reshape(-1, len(COARSE_FACTORS), c)
