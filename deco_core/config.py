@@ -148,11 +148,11 @@ class TrackingConfig:
                                "and in sequence at 5 Hz tracked the oblique and nadir flights more precisely (T@1 "
                                "100 %, median error 0.14-0.15 m against 0.17-0.18)",
                            choices=("",) + tuple(pipelines.DETECTORS))
-    retrack: bool = option(True, "when tracking.detector's attempt loses the track, track the frame again with "
-                                 "the pipeline's detector before relocalizing")
-    features: str = option("", "map feature database of tracking.detector; empty: the one `deco map build` "
-                               "nests in map.features (tracking-DETECTOR), else its tiles are detected in flight "
-                               "as first needed")
+    retrack: bool = option(True, "when the tracked frames' own detector (tracking.detector) loses the track, track "
+                                 "the frame again with the pipeline's detector before relocalizing")
+    features: str = option("", "map feature database of the tracked frames' own detector; empty: the one `deco map "
+                               "build` nests in map.features (tracking-DETECTOR), else its tiles are detected in "
+                               "flight as first needed")
     top_k: int = option(512, "query keypoints a tracked frame matches (ranked by the DSM rendered at the "
                              "predicted pose in mode deco, by detector score in baseline)", range=(16, 4096))
     behind_top_k: int = option(256, "query keypoints of a tracked frame while its caller is dropping frames (one of "
@@ -832,7 +832,7 @@ def option_keys() -> frozenset[str]:
 
 def tracking_database_name(detector: str) -> str:
     """The folder inside a map feature database where `deco map build` puts the
-    database of tracking.detector."""
+    database of the tracked frames' own detector (tracking_detector_name)."""
     return f"tracking-{detector}"
 
 

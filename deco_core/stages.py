@@ -45,7 +45,7 @@ class Pass(str, enum.Enum):
     TRACK = "track"
     """A frame tracked against the map from the predicted pose (guided matching)."""
     RETRACK = "retrack"
-    """The same with the pipeline's detector, after tracking.detector's attempt lost the track."""
+    """The same with the pipeline's detector, after the tracked frames' own detector lost the track."""
     ESCALATE = "escalate"
     """The same with tracking.escalate_top_k keypoints of the tracked detection (or of a
     detection at the pipeline's image size, tracking.escalate_full_size, which the
