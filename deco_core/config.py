@@ -142,11 +142,12 @@ class TrackingConfig:
                                 "near its predicted position, then PnP; the full pipeline relocalizes when the "
                                 "track is lost (~/status tracking, track_lost)")
     detector: str = option("", "detector of the tracked frames; empty: the pipeline's tracker (aliked-t16 for the "
-                               "ALIKED pipelines, else the pipeline's own detector); its reference tiles come from "
-                               "tracking.features, or are detected in flight: ALIKED-t16 (half of ALIKED-n16's "
-                               "channels) detects and describes a 384-px frame in 56 ms where ALIKED-n16 takes 91, "
-                               "and in sequence at 5 Hz tracked the oblique and nadir flights more precisely (T@1 "
-                               "100 %, median error 0.14-0.15 m against 0.17-0.18)",
+                               "ALIKED pipelines) where its database is at hand (tracking.features, or the one `deco "
+                               "map build` nests in map.features), else the pipeline's own detector; a detector named "
+                               "here without a database has its tiles detected in flight. ALIKED-t16 (half of "
+                               "ALIKED-n16's channels) detects and describes a 384-px frame in 56 ms where "
+                               "ALIKED-n16 takes 91, and in sequence at 5 Hz tracked the oblique and nadir flights "
+                               "more precisely (T@1 100 %, median error 0.14-0.15 m against 0.17-0.18)",
                            choices=("",) + tuple(pipelines.DETECTORS))
     retrack: bool = option(True, "when the tracked frames' own detector (tracking.detector) loses the track, track "
                                  "the frame again with the pipeline's detector before relocalizing")
@@ -837,20 +838,25 @@ def tracking_database_name(detector: str) -> str:
 
 
 def tracking_detector_name(config: LocalizerConfig) -> str:
-    """The detector of the tracked frames: tracking.detector, else the pipeline's tracker
-    (pipelines.tracker); the pipeline's own where no frame is tracked (tracking.enabled,
-    tracking.guided off)."""
+    """The detector the tracked frames are planned for: tracking.detector, else the
+    pipeline's tracker (pipelines.tracker); the pipeline's own where no frame is tracked
+    (tracking.enabled, tracking.guided off)."""
     t, m = config.tracking, config.models
     if not (t.enabled and t.guided):
         return m.detector_name
     return t.detector or pipelines.tracker(m.pipeline, m.detector_name)
 
 
-def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
+def tracking_config(config: LocalizerConfig, planned: bool = False) -> LocalizerConfig:
     """The configuration of the tracked frames' detector and reference tiles: the
-    pipeline's own unless the tracked frames have another (tracking_detector_name), with
-    its own database (tracking.features, else the one `deco map build` nests in
-    map.features; guided matching needs no matcher, so mnn pairs with any detector)."""
+    pipeline's own unless they are planned for another (tracking_detector_name), with its
+    own database (tracking.features, else the one `deco map build` nests in
+    map.features; guided matching needs no matcher, so mnn pairs with any detector).
+    The pipeline's tracker (tracking.detector empty) runs only where its database is at
+    hand: with a database built without it, or none, the pipeline's own detector tracks
+    from the tiles it has already, rather than detecting a second set in flight.
+    ``planned``: the tracker's configuration whatever is at hand (what `deco map build`
+    and `deco models export --for-config` prepare)."""
     detector = tracking_detector_name(config)
     if detector == config.models.detector_name:
         return config
@@ -858,6 +864,8 @@ def tracking_config(config: LocalizerConfig) -> LocalizerConfig:
     if not features and config.map.features:
         nested = Path(config.map.features) / tracking_database_name(detector)
         features = str(nested) if nested.is_dir() else ""
+    if not (features or config.tracking.detector or planned):
+        return config
     return dataclasses.replace(config, models=dataclasses.replace(config.models, pipeline="", detector=detector,
                                                                    matcher="mnn", detector_precision="fp32"),
                                map=dataclasses.replace(config.map, features=features))

@@ -157,6 +157,12 @@ class DecoNodeBase:
                 f"the tracked frames' detector {tracked.models.detector_name} has no database (tracking.features, "
                 f"or {config.map.features}/{tracking_database_name(tracked.models.detector_name)}): its tiles are "
                 "detected in flight")
+        elif tracked is config and (planned := tracking_config(config, planned=True)) is not config:
+            name = planned.models.detector_name
+            self.get_logger().info(
+                f"{config.map.features} has no {tracking_database_name(name)}: the tracked frames run "
+                f"{config.models.detector_name} on its tiles (`deco map build` writes the {name} tiles, which track "
+                "in about two thirds of the time)")
         inert = inert_options(self.localizer.config)  # as configured for the map (a terrain DEM runs depth.*)
         if inert:
             self.get_logger().info(f"{len(inert)} localizer parameter(s) change nothing under this configuration: "

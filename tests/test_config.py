@@ -130,7 +130,7 @@ def test_an_explicit_pair_replaces_the_pipeline_and_mnn_goes_with_any_detector()
     assert cfg.models.detector_name == "xfeat"
 
 
-def test_the_tracked_frames_detector_is_the_pipelines_tracker_unless_named():
+def test_the_tracked_frames_detector_is_the_pipelines_tracker_unless_named(tmp_path):
     from deco_core.config import tracking_config, tracking_detector_name
 
     assert tracking_detector_name(LocalizerConfig()) == "aliked-t16"  # the ALIKED pipelines' tracker
@@ -141,11 +141,23 @@ def test_the_tracked_frames_detector_is_the_pipelines_tracker_unless_named():
     assert tracking_detector_name(from_dict({"models": {"pipeline": "sift+mnn"}})) == "sift"
     assert tracking_detector_name(from_dict({"models": {"detector": "disk", "matcher": "mnn"}})) == "disk"
     assert tracking_detector_name(from_dict({"tracking": {"guided": False}})) == "aliked-n16"
-    tracked = tracking_config(from_dict({"map": {"features": "/nowhere"}}))
+    # the pipeline's tracker runs where its database is at hand, the pipeline's own elsewhere
+    database = tmp_path / "db"
+    (database / "tracking-aliked-t16").mkdir(parents=True)
+    tracked = tracking_config(from_dict({"map": {"features": str(database)}}))
     assert (tracked.models.detector_name, tracked.models.matcher_name) == ("aliked-t16", "mnn")
-    assert tracked.map.features == ""  # no nested database there: its tiles are detected in flight
+    assert tracked.map.features == str(database / "tracking-aliked-t16")
+    given = tracking_config(from_dict({"tracking": {"features": str(tmp_path / "t16")}}))
+    assert given.models.detector_name == "aliked-t16" and given.map.features == str(tmp_path / "t16")
+    for without in (from_dict({"map": {"features": str(tmp_path)}}), LocalizerConfig()):
+        assert tracking_config(without) is without
+        planned = tracking_config(without, planned=True)  # what `deco map build` writes
+        assert planned.models.detector_name == "aliked-t16" and planned.map.features == ""
+    # a detector named without a database has its tiles detected in flight
+    named = tracking_config(from_dict({"tracking": {"detector": "xfeat"}, "map": {"features": str(tmp_path)}}))
+    assert named.models.detector_name == "xfeat" and named.map.features == ""
     untracked = from_dict({"tracking": {"detector": "aliked-n16"}})
-    assert tracking_config(untracked) is untracked
+    assert tracking_config(untracked) is untracked and tracking_config(untracked, planned=True) is untracked
 
 
 def test_k_is_bounded_by_the_exported_candidates():

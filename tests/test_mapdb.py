@@ -472,6 +472,26 @@ def test_interrupted_build_resumes_and_never_leaves_a_database(scene, rasters, s
     assert stranger.is_dir()
 
 
+@pytest.mark.models
+def test_a_map_build_writes_the_tracked_frames_tiles_beside_the_pipelines(scene, tmp_path):
+    """The ALIKED pipelines track with ALIKED-t16 (pipelines.tracker): `deco map build`
+    writes its tiles beside the pipeline's, where the localizer's tracked frames find them."""
+    from deco_core.config import tracking_config
+
+    out = tmp_path / "db"
+    run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "map", "build", "--scene", str(scene.info.root),
+                          "--out", str(out), "--bounds", "691300", "5334670", "691400", "5334770", "--levels", "0",
+                          "--yaw-bins", "0", "--workers", "1", "--json"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    nested = out / "tracking-aliked-t16"
+    assert summary["tracking"]["path"] == str(nested) and summary["tracking"]["tiles"] == summary["tiles"] > 0
+    pipelines = [json.loads((d / "manifest.json").read_text())["pipeline"]["detector"] for d in (out, nested)]
+    assert pipelines == ["aliked-n16", "aliked-t16"]
+    tracked = tracking_config(load_config(overrides={"map": {"features": str(out)}}))
+    assert tracked.models.detector_name == "aliked-t16" and tracked.map.features == str(nested)
+
+
 def test_cli_builds_and_localize_takes_the_database(scene, tmp_path):
     out = tmp_path / "db"
     run = subprocess.run([sys.executable, "-m", "deco_tools.cli", "map", "build", "--scene", str(scene.info.root),

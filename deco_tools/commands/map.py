@@ -63,7 +63,7 @@ def _build(args: argparse.Namespace) -> int:
                            **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task is not None else {}))
     report = build_database(request)
     # tracked frames detected by another detector (the pipeline's tracker, tracking.detector) read its own tiles
-    tracked = tracking_config(config)
+    tracked = tracking_config(config, planned=True)
     track_report = None if tracked is config else build_database(
         replace(request, out=request.out / tracking_database_name(tracked.models.detector_name), config=tracked))
     if args.json:

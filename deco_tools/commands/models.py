@@ -46,7 +46,7 @@ def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) ->
     config = load_config(args.for_config)
     m = config.models
     entries = []
-    for d in dict.fromkeys([m, tracking_config(config).models]):
+    for d in dict.fromkeys([m, tracking_config(config, planned=True).models]):
         if pipelines.detector(d.detector_name).backend == "onnx":
             entries += exporting.ensure_exported([d.detector_name], args.num_keypoints, reg, Path(args.venv),
                                                  args.force, precision=d.detector_precision, split=d.splits_detector)
