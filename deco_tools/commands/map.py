@@ -62,7 +62,7 @@ def _build(args: argparse.Namespace) -> int:
                            tile_keep=TileKeep(args.tile_features, args.tile_selection),
                            **({"tiles_per_task": args.tiles_per_task} if args.tiles_per_task is not None else {}))
     report = build_database(request)
-    # tracked frames detected by another detector (the pipeline's tracker, tracking.detector) read its own tiles
+    # tracked frames planned for another detector (the pipeline's tracker, tracking.detector) read its own tiles
     tracked = tracking_config(config, planned=True)
     track_report = None if tracked is config else build_database(
         replace(request, out=request.out / tracking_database_name(tracked.models.detector_name), config=tracked))
@@ -78,8 +78,8 @@ def _build(args: argparse.Namespace) -> int:
               f"{report.descriptor_dtype} ({p.dtype} parity with {p.matcher}: {p.common}/{p.matches_fp32} matches "
               f"equal{'' if p.holds else ', not held'})")
         if track_report is not None:
-            print(f"{track_report.path}: the tracked frames' {tracked.models.detector_name} tiles, {track_report.tiles} "
-                  f"tiles, {track_report.bytes / 2**20:.1f} MiB, {track_report.seconds:.1f} s")
+            print(f"{track_report.path}: the tracked frames' {tracked.models.detector_name} tiles, "
+                  f"{track_report.tiles} tiles, {track_report.bytes / 2**20:.1f} MiB, {track_report.seconds:.1f} s")
     return 0
 
 

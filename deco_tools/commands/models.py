@@ -37,8 +37,9 @@ def _export(args: argparse.Namespace) -> int:
 
 def _export_for_config(args: argparse.Namespace, reg: registry.ModelRegistry) -> list[registry.ModelEntry]:
     """The detectors and matchers a localizer configuration loads, in their variants (the
-    full-budget frames' LightGlue layers beside the pipeline's, the tracked frames'
-    detector when tracking.detector names another)."""
+    full-budget frames' LightGlue layers beside the pipeline's, the tracked frames' own
+    detector where they are planned for another: the pipeline's tracker or
+    tracking.detector)."""
     from deco_core.config import full_budget_config, load_config, tracking_config
     from deco_core.models import pipelines
     from deco_tools import model_export as exporting
